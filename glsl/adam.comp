@@ -1,0 +1,41 @@
+#version 460
+// adam: one Adam step over a flat parameter buffer, in place.
+// Bindings: 0 params [n] f32 (read-write), 1 grads [n] f32, 2 m [n] f32 (rw), 3 v [n] f32 (rw).
+// Mapping: one invocation per parameter.
+// Oracle: src/oracle/adam.rs
+layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
+
+layout(std430, set = 0, binding = 0) buffer Params { float params[]; };
+layout(std430, set = 0, binding = 1) readonly buffer Grads { float grads[]; };
+layout(std430, set = 0, binding = 2) buffer FirstMoment { float m[]; };
+layout(std430, set = 0, binding = 3) buffer SecondMoment { float v[]; };
+
+layout(push_constant) uniform Push {
+    uint n;
+    float lr;
+    float beta1;
+    float beta2;
+    float epsilon;
+    float l2;
+    // 1 - beta1^t and 1 - beta2^t, computed on the host in f64.
+    float bias1;
+    float bias2;
+    // Gradients are multiplied by this first (e.g. 1 / loss scale).
+    float grad_scale;
+} pc;
+
+void main() {
+    uint i = gl_GlobalInvocationID.x;
+    if (i >= pc.n) {
+        return;
+    }
+    float p = params[i];
+    float g = grads[i] * pc.grad_scale + pc.l2 * p;
+    float mi = pc.beta1 * m[i] + (1.0 - pc.beta1) * g;
+    float vi = pc.beta2 * v[i] + (1.0 - pc.beta2) * (g * g);
+    m[i] = mi;
+    v[i] = vi;
+    float m_hat = mi / pc.bias1;
+    float v_hat = vi / pc.bias2;
+    params[i] = p - pc.lr * m_hat / (sqrt(v_hat) + pc.epsilon);
+}

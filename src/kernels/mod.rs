@@ -1,0 +1,10 @@
+//! Host wrappers: one per GLSL kernel under `glsl/`, named after it. Each builds
+//! its pipelines from the device's properties and records dispatches that
+//! declare what they read and write.
+
+pub mod adam;
+pub mod composite;
+pub mod hash_encode;
+pub mod mlp;
+pub mod reduce;
+pub mod sh_encode;

@@ -1,0 +1,20 @@
+//! vknerf: neural radiance fields on Vulkan compute.
+//!
+//! Layout: `vk` holds thin Vulkan wrappers (context, buffers, pipelines, the
+//! barrier-deriving recorder, the timestamp profiler); `kernels` holds one host
+//! wrapper per GLSL kernel under `glsl/`; `oracle` holds the plain-Rust CPU
+//! implementation of every kernel, forward and backward, under the same name.
+
+pub mod compare;
+pub mod error;
+pub mod kernels;
+pub mod oracle;
+pub mod rng;
+pub mod vk;
+
+pub use error::{Error, Result};
+
+/// SPIR-V of every kernel, compiled from `glsl/*.comp` by `build.rs`.
+pub mod shaders {
+    include!(concat!(env!("OUT_DIR"), "/shaders.rs"));
+}

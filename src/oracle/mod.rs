@@ -1,0 +1,10 @@
+//! CPU oracles: a plain, readable Rust implementation of every kernel, forward
+//! and backward, under the kernel's name, over the same flat buffers.
+
+pub mod adam;
+pub mod composite;
+pub mod gradcheck;
+pub mod hash_encode;
+pub mod mlp;
+pub mod reduce;
+pub mod sh_encode;

@@ -1,0 +1,18 @@
+//! Thin, explicit Vulkan compute: one object per file.
+
+mod buffer;
+mod context;
+mod device;
+mod pipeline;
+mod profiler;
+mod recorder;
+mod reflect;
+mod validation;
+
+pub use buffer::Buffer;
+pub use context::{Context, ContextOptions, ValidationReport};
+pub use device::DeviceInfo;
+pub use pipeline::{Pipeline, PipelineDesc, Spec};
+pub use profiler::{ScopeTiming, MAX_SCOPES};
+pub use recorder::{Bind, Recorder};
+pub use reflect::{reflect, PushConstants, Reflection};

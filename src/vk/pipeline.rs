@@ -1,0 +1,296 @@
+//! Compute pipelines from embedded SPIR-V.
+//!
+//! Every kernel binds its storage buffers at set 0, bindings 0..n, takes one
+//! push-constant block, and reads its workgroup size from specialization
+//! constants 0 (x), 1 (y), 2 (z) via `local_size_x_id`; kernel-specific knobs
+//! use constant ids from 3 up.
+
+use std::sync::Arc;
+
+use ash::vk;
+
+use super::context::{Context, Inner};
+use super::reflect::{reflect, PushConstants};
+use crate::error::{Error, Result, VkCall};
+
+/// A specialization-constant value (all are 32 bits wide).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Spec {
+    /// `layout(constant_id = N) const uint`.
+    U32(u32),
+    /// `const int`.
+    I32(i32),
+    /// `const float`.
+    F32(f32),
+    /// `const bool`.
+    Bool(bool),
+}
+
+impl Spec {
+    fn bits(self) -> u32 {
+        match self {
+            Spec::U32(v) => v,
+            Spec::I32(v) => v as u32,
+            Spec::F32(v) => v.to_bits(),
+            Spec::Bool(v) => v as u32,
+        }
+    }
+}
+
+/// What a compute pipeline is made of.
+#[derive(Debug, Clone)]
+pub struct PipelineDesc<'a> {
+    /// Debug name; also the name the profiler and errors use.
+    pub name: &'a str,
+    /// SPIR-V words as bytes (from [`crate::shaders`]).
+    pub spirv: &'a [u8],
+    /// Number of storage buffers at set 0, bindings `0..bindings`.
+    pub bindings: u32,
+    /// Size of the push-constant block in bytes (0 for none).
+    pub push_constant_bytes: u32,
+    /// Field offsets of the Rust push-constant struct
+    /// ([`super::PushConstants::OFFSETS`]); checked against the SPIR-V block.
+    pub push_offsets: &'a [u32],
+    /// Workgroup size (specialization constants 0, 1, 2).
+    pub local_size: [u32; 3],
+    /// Further specialization constants as `(constant_id, value)`, ids from 3.
+    pub spec: &'a [(u32, Spec)],
+    /// Require this subgroup size (subgroup size control), e.g. for kernels
+    /// whose reductions assume full subgroups. `None` leaves it to the driver.
+    pub subgroup_size: Option<u32>,
+}
+
+impl<'a> PipelineDesc<'a> {
+    /// A kernel with `bindings` storage buffers, no push constants, a 64-wide
+    /// workgroup and no further specialization constants.
+    pub fn new(name: &'a str, spirv: &'a [u8], bindings: u32) -> Self {
+        PipelineDesc {
+            name,
+            spirv,
+            bindings,
+            push_constant_bytes: 0,
+            push_offsets: &[],
+            local_size: [64, 1, 1],
+            spec: &[],
+            subgroup_size: None,
+        }
+    }
+
+    /// Sets the push-constant block to `P`.
+    pub fn push<P: PushConstants>(mut self) -> Self {
+        self.push_constant_bytes = std::mem::size_of::<P>() as u32;
+        self.push_offsets = P::OFFSETS;
+        self
+    }
+
+    /// Sets the workgroup size.
+    pub fn local_size(mut self, size: [u32; 3]) -> Self {
+        self.local_size = size;
+        self
+    }
+
+    /// Sets the specialization constants from id 3 up.
+    pub fn spec(mut self, spec: &'a [(u32, Spec)]) -> Self {
+        self.spec = spec;
+        self
+    }
+}
+
+/// A compute pipeline with its layouts.
+pub struct Pipeline {
+    pub(crate) raw: vk::Pipeline,
+    pub(crate) layout: vk::PipelineLayout,
+    pub(crate) set_layout: vk::DescriptorSetLayout,
+    pub(crate) bindings: u32,
+    pub(crate) push_constant_bytes: u32,
+    local_size: [u32; 3],
+    name: String,
+    inner: Arc<Inner>,
+}
+
+impl Pipeline {
+    /// The debug name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Workgroup size it was built with.
+    pub fn local_size(&self) -> [u32; 3] {
+        self.local_size
+    }
+
+    /// Workgroups needed to cover `n` invocations along x.
+    pub fn groups_for(&self, n: u64) -> u32 {
+        n.div_ceil(self.local_size[0] as u64).max(1) as u32
+    }
+}
+
+impl std::fmt::Debug for Pipeline {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "Pipeline({:?}, local size {:?})",
+            self.name, self.local_size
+        )
+    }
+}
+
+impl Drop for Pipeline {
+    fn drop(&mut self) {
+        unsafe {
+            self.inner.device.destroy_pipeline(self.raw, None);
+            self.inner.device.destroy_pipeline_layout(self.layout, None);
+            self.inner
+                .device
+                .destroy_descriptor_set_layout(self.set_layout, None);
+        }
+    }
+}
+
+impl Context {
+    /// Builds a compute pipeline; checks the workgroup size and push-constant
+    /// size against the device's limits.
+    pub fn create_pipeline(&self, desc: &PipelineDesc<'_>) -> Result<Pipeline> {
+        let info = self.info();
+        let invocations: u64 = desc.local_size.iter().map(|&v| v as u64).product();
+        if invocations == 0
+            || invocations > info.max_workgroup_invocations as u64
+            || desc
+                .local_size
+                .iter()
+                .zip(info.max_workgroup_size)
+                .any(|(&a, b)| a > b)
+        {
+            return Err(Error::Limit(format!(
+                "{}: workgroup size {:?} exceeds the device's limits ({:?}, {} invocations)",
+                desc.name, desc.local_size, info.max_workgroup_size, info.max_workgroup_invocations
+            )));
+        }
+        if desc.push_constant_bytes > info.max_push_constants {
+            return Err(Error::Limit(format!(
+                "{}: {} bytes of push constants, the device allows {}",
+                desc.name, desc.push_constant_bytes, info.max_push_constants
+            )));
+        }
+        let words = ash::util::read_spv(&mut std::io::Cursor::new(desc.spirv))
+            .map_err(|e| Error::Invalid(format!("{}: bad SPIR-V: {e}", desc.name)))?;
+        let refl = reflect(&words).map_err(|e| Error::Invalid(format!("{}: {e}", desc.name)))?;
+        if let Some(&b) = refl.bindings.iter().find(|&&b| b >= desc.bindings) {
+            return Err(Error::Invalid(format!(
+                "{}: the kernel declares binding {b}, the wrapper binds {}",
+                desc.name, desc.bindings
+            )));
+        }
+        if refl.push_bytes != desc.push_constant_bytes || refl.push_offsets != desc.push_offsets {
+            return Err(Error::Invalid(format!(
+                "{}: push-constant block mismatch: GLSL has offsets {:?} ({} bytes), Rust has {:?} ({} bytes)",
+                desc.name, refl.push_offsets, refl.push_bytes, desc.push_offsets, desc.push_constant_bytes
+            )));
+        }
+        let device = self.device();
+        let module = unsafe {
+            device.create_shader_module(&vk::ShaderModuleCreateInfo::default().code(&words), None)
+        }
+        .call("vkCreateShaderModule")?;
+
+        let bindings: Vec<_> = (0..desc.bindings)
+            .map(|i| {
+                vk::DescriptorSetLayoutBinding::default()
+                    .binding(i)
+                    .descriptor_type(vk::DescriptorType::STORAGE_BUFFER)
+                    .descriptor_count(1)
+                    .stage_flags(vk::ShaderStageFlags::COMPUTE)
+            })
+            .collect();
+        let set_layout = unsafe {
+            device.create_descriptor_set_layout(
+                &vk::DescriptorSetLayoutCreateInfo::default().bindings(&bindings),
+                None,
+            )
+        };
+        let set_layout = match set_layout {
+            Ok(l) => l,
+            Err(result) => {
+                unsafe { device.destroy_shader_module(module, None) };
+                return Err(Error::Vulkan {
+                    call: "vkCreateDescriptorSetLayout",
+                    result,
+                });
+            }
+        };
+        let ranges = [vk::PushConstantRange::default()
+            .stage_flags(vk::ShaderStageFlags::COMPUTE)
+            .offset(0)
+            .size(desc.push_constant_bytes)];
+        let set_layouts = [set_layout];
+        let mut layout_info = vk::PipelineLayoutCreateInfo::default().set_layouts(&set_layouts);
+        if desc.push_constant_bytes > 0 {
+            layout_info = layout_info.push_constant_ranges(&ranges);
+        }
+        let layout = match unsafe { device.create_pipeline_layout(&layout_info, None) } {
+            Ok(l) => l,
+            Err(result) => unsafe {
+                device.destroy_descriptor_set_layout(set_layout, None);
+                device.destroy_shader_module(module, None);
+                return Err(Error::Vulkan {
+                    call: "vkCreatePipelineLayout",
+                    result,
+                });
+            },
+        };
+
+        let mut values: Vec<(u32, u32)> =
+            (0..3).map(|i| (i, desc.local_size[i as usize])).collect();
+        values.extend(desc.spec.iter().map(|&(id, v)| (id, v.bits())));
+        let entries: Vec<_> = values
+            .iter()
+            .enumerate()
+            .map(|(i, &(id, _))| vk::SpecializationMapEntry {
+                constant_id: id,
+                offset: (i * 4) as u32,
+                size: 4,
+            })
+            .collect();
+        let data: Vec<u32> = values.iter().map(|&(_, v)| v).collect();
+        let spec_info = vk::SpecializationInfo::default()
+            .map_entries(&entries)
+            .data(bytemuck::cast_slice(&data));
+        let mut required = vk::PipelineShaderStageRequiredSubgroupSizeCreateInfo::default();
+        let mut stage = vk::PipelineShaderStageCreateInfo::default()
+            .stage(vk::ShaderStageFlags::COMPUTE)
+            .module(module)
+            .name(c"main")
+            .specialization_info(&spec_info);
+        if let Some(size) = desc.subgroup_size {
+            required = required.required_subgroup_size(size);
+            stage = stage.push_next(&mut required);
+        }
+        let create = [vk::ComputePipelineCreateInfo::default()
+            .stage(stage)
+            .layout(layout)];
+        let result =
+            unsafe { device.create_compute_pipelines(self.inner.pipeline_cache, &create, None) };
+        unsafe { device.destroy_shader_module(module, None) };
+        let raw = match result {
+            Ok(p) => p[0],
+            Err((_, result)) => unsafe {
+                device.destroy_pipeline_layout(layout, None);
+                device.destroy_descriptor_set_layout(set_layout, None);
+                return Err(Error::Vulkan {
+                    call: "vkCreateComputePipelines",
+                    result,
+                });
+            },
+        };
+        Ok(Pipeline {
+            raw,
+            layout,
+            set_layout,
+            bindings: desc.bindings,
+            push_constant_bytes: desc.push_constant_bytes,
+            local_size: desc.local_size,
+            name: desc.name.to_string(),
+            inner: self.inner.clone(),
+        })
+    }
+}

@@ -1,0 +1,528 @@
+//! A recording of dispatches, fills and copies over named buffers. Each command
+//! declares what it reads and writes; the recorder derives the buffer memory
+//! barriers (synchronization2) from that, so kernel code never writes an access
+//! mask, and every barrier is still explicit in the recorded command stream.
+
+use std::collections::HashMap;
+
+use ash::vk;
+
+use super::buffer::Buffer;
+use super::context::Context;
+use super::pipeline::Pipeline;
+use super::profiler::{ScopeTiming, MAX_SCOPES};
+use crate::error::{Error, Result, VkCall};
+
+/// How a dispatch uses one of its buffers. The position in the slice passed to
+/// [`Recorder::dispatch`] is the binding number.
+#[derive(Debug, Clone, Copy)]
+pub enum Bind<'a> {
+    /// Only read.
+    Read(&'a Buffer),
+    /// Only written (every element the kernel touches is overwritten).
+    Write(&'a Buffer),
+    /// Read and written, atomics included.
+    ReadWrite(&'a Buffer),
+}
+
+impl<'a> Bind<'a> {
+    fn buffer(&self) -> &'a Buffer {
+        match *self {
+            Bind::Read(b) | Bind::Write(b) | Bind::ReadWrite(b) => b,
+        }
+    }
+    fn reads(&self) -> bool {
+        !matches!(self, Bind::Write(_))
+    }
+    fn writes(&self) -> bool {
+        !matches!(self, Bind::Read(_))
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct BarrierOp {
+    buffer: vk::Buffer,
+    src_stage: vk::PipelineStageFlags2,
+    src_access: vk::AccessFlags2,
+    dst_stage: vk::PipelineStageFlags2,
+    dst_access: vk::AccessFlags2,
+}
+
+enum Cmd<'a> {
+    Barriers(Vec<BarrierOp>),
+    Dispatch {
+        pipeline: &'a Pipeline,
+        buffers: Vec<&'a Buffer>,
+        push: Vec<u8>,
+        groups: [u32; 3],
+    },
+    Fill {
+        buffer: &'a Buffer,
+        value: u32,
+    },
+    Copy {
+        src: &'a Buffer,
+        dst: &'a Buffer,
+        bytes: u64,
+    },
+    Timestamp(u32),
+}
+
+/// Hazard state of one buffer within a recording.
+#[derive(Default, Clone, Copy)]
+struct BufState {
+    /// The last write, if any: its stage and access.
+    write: Option<(vk::PipelineStageFlags2, vk::AccessFlags2)>,
+    /// Stages the last write has already been made visible to.
+    visible_to: vk::PipelineStageFlags2,
+    /// Stages that read the buffer since the last write.
+    reads: vk::PipelineStageFlags2,
+}
+
+/// A list of commands over buffers, submitted with [`Context::submit`].
+pub struct Recorder<'a> {
+    ctx: &'a Context,
+    cmds: Vec<Cmd<'a>>,
+    states: HashMap<vk::Buffer, BufState>,
+    scope_names: Vec<String>,
+    open_scopes: Vec<u32>,
+    omit_barriers: bool,
+    barrier_count: usize,
+}
+
+const COMPUTE: vk::PipelineStageFlags2 = vk::PipelineStageFlags2::COMPUTE_SHADER;
+const TRANSFER: vk::PipelineStageFlags2 = vk::PipelineStageFlags2::TRANSFER;
+
+impl<'a> Recorder<'a> {
+    fn new(ctx: &'a Context) -> Self {
+        Recorder {
+            ctx,
+            cmds: Vec::new(),
+            states: HashMap::new(),
+            scope_names: Vec::new(),
+            open_scopes: Vec::new(),
+            omit_barriers: false,
+            barrier_count: 0,
+        }
+    }
+
+    /// Test-only switch: record no barriers at all, so that synchronization
+    /// validation can be shown to catch the hazards they would have prevented.
+    #[doc(hidden)]
+    pub fn omit_barriers_for_test(&mut self) {
+        self.omit_barriers = true;
+    }
+
+    /// Buffer barriers recorded so far.
+    pub fn barrier_count(&self) -> usize {
+        self.barrier_count
+    }
+
+    /// Declares an access and returns the barrier it needs, if any.
+    fn access(
+        &mut self,
+        buffer: &Buffer,
+        stage: vk::PipelineStageFlags2,
+        read: Option<vk::AccessFlags2>,
+        write: Option<vk::AccessFlags2>,
+    ) -> Option<BarrierOp> {
+        let state = self.states.entry(buffer.raw).or_default();
+        let mut src_stage = vk::PipelineStageFlags2::NONE;
+        let mut src_access = vk::AccessFlags2::NONE;
+        let mut dst_access = vk::AccessFlags2::NONE;
+        if let (Some(r), Some((ws, wa))) = (read, state.write) {
+            // Read after write: make the write available and visible here.
+            if !state.visible_to.contains(stage) {
+                src_stage |= ws;
+                src_access |= wa;
+                dst_access |= r;
+            }
+        }
+        if let Some(w) = write {
+            if let Some((ws, wa)) = state.write {
+                // Write after write: order them and make the first available.
+                src_stage |= ws;
+                src_access |= wa;
+                dst_access |= w;
+            }
+            if !state.reads.is_empty() {
+                // Write after read: an execution dependency suffices.
+                src_stage |= state.reads;
+                dst_access |= w;
+            }
+        }
+        if let Some(w) = write {
+            state.write = Some((stage, w));
+            state.visible_to = vk::PipelineStageFlags2::NONE;
+            state.reads = vk::PipelineStageFlags2::NONE;
+        } else if read.is_some() {
+            state.reads |= stage;
+            state.visible_to |= stage;
+        }
+        (!src_stage.is_empty()).then_some(BarrierOp {
+            buffer: buffer.raw,
+            src_stage,
+            src_access,
+            dst_stage: stage,
+            dst_access,
+        })
+    }
+
+    fn push_barriers(&mut self, ops: Vec<BarrierOp>) {
+        if ops.is_empty() || self.omit_barriers {
+            return;
+        }
+        self.barrier_count += ops.len();
+        self.cmds.push(Cmd::Barriers(ops));
+    }
+
+    /// Records a dispatch of `pipeline` over `groups` workgroups. `binds[i]` is
+    /// binding `i`; `push` is the push-constant block (its size must match the
+    /// pipeline's).
+    pub fn dispatch(
+        &mut self,
+        pipeline: &'a Pipeline,
+        binds: &[Bind<'a>],
+        push: &[u8],
+        groups: [u32; 3],
+    ) -> Result<()> {
+        let info = self.ctx.info();
+        if binds.len() as u32 != pipeline.bindings {
+            return Err(Error::Invalid(format!(
+                "{}: {} buffers bound, the kernel has {} bindings",
+                pipeline.name(),
+                binds.len(),
+                pipeline.bindings
+            )));
+        }
+        if push.len() as u32 != pipeline.push_constant_bytes {
+            return Err(Error::Invalid(format!(
+                "{}: {} bytes of push constants, the kernel takes {}",
+                pipeline.name(),
+                push.len(),
+                pipeline.push_constant_bytes
+            )));
+        }
+        if groups
+            .iter()
+            .zip(info.max_workgroup_count)
+            .any(|(&g, m)| g > m)
+        {
+            return Err(Error::Limit(format!(
+                "{}: {:?} workgroups exceed the device's maximum {:?}; split the work",
+                pipeline.name(),
+                groups,
+                info.max_workgroup_count
+            )));
+        }
+        for b in binds {
+            let buf = b.buffer();
+            if buf.size() > info.max_storage_buffer_range {
+                return Err(Error::Limit(format!(
+                    "{}: buffer '{}' ({} MiB) exceeds the device's storage-buffer range ({} MiB); chunk it",
+                    pipeline.name(),
+                    buf.name(),
+                    buf.size() >> 20,
+                    info.max_storage_buffer_range >> 20
+                )));
+            }
+        }
+        // Merge the accesses of a buffer bound more than once.
+        let mut merged: Vec<(&'a Buffer, bool, bool)> = Vec::new();
+        for b in binds {
+            match merged.iter_mut().find(|(m, _, _)| m.raw == b.buffer().raw) {
+                Some(m) => {
+                    m.1 |= b.reads();
+                    m.2 |= b.writes();
+                }
+                None => merged.push((b.buffer(), b.reads(), b.writes())),
+            }
+        }
+        let mut ops = Vec::new();
+        for (buf, r, w) in merged {
+            let read = r.then_some(vk::AccessFlags2::SHADER_STORAGE_READ);
+            let write = w.then_some(vk::AccessFlags2::SHADER_STORAGE_WRITE);
+            ops.extend(self.access(buf, COMPUTE, read, write));
+        }
+        self.push_barriers(ops);
+        self.cmds.push(Cmd::Dispatch {
+            pipeline,
+            buffers: binds.iter().map(|b| b.buffer()).collect(),
+            push: push.to_vec(),
+            groups,
+        });
+        Ok(())
+    }
+
+    /// Fills the whole buffer with a 32-bit pattern (`0` clears it).
+    pub fn fill(&mut self, buffer: &'a Buffer, value: u32) {
+        let op = self.access(
+            buffer,
+            TRANSFER,
+            None,
+            Some(vk::AccessFlags2::TRANSFER_WRITE),
+        );
+        self.push_barriers(op.into_iter().collect());
+        self.cmds.push(Cmd::Fill { buffer, value });
+    }
+
+    /// Copies all of `src` (at most `dst`'s size) to the start of `dst`.
+    pub fn copy(&mut self, src: &'a Buffer, dst: &'a Buffer) {
+        let mut ops: Vec<BarrierOp> = self
+            .access(src, TRANSFER, Some(vk::AccessFlags2::TRANSFER_READ), None)
+            .into_iter()
+            .collect();
+        ops.extend(self.access(dst, TRANSFER, None, Some(vk::AccessFlags2::TRANSFER_WRITE)));
+        self.push_barriers(ops);
+        self.cmds.push(Cmd::Copy {
+            src,
+            dst,
+            bytes: src.size().min(dst.size()),
+        });
+    }
+
+    /// Opens a named timing scope; close it with [`Recorder::end_scope`].
+    pub fn begin_scope(&mut self, name: &str) -> Result<()> {
+        let index = self.scope_names.len() as u32;
+        if index >= MAX_SCOPES {
+            return Err(Error::Limit(format!(
+                "more than {MAX_SCOPES} timing scopes in one submission"
+            )));
+        }
+        self.scope_names.push(name.to_string());
+        self.open_scopes.push(index);
+        self.cmds.push(Cmd::Timestamp(2 * index));
+        Ok(())
+    }
+
+    /// Closes the innermost open scope.
+    pub fn end_scope(&mut self) -> Result<()> {
+        let index = self
+            .open_scopes
+            .pop()
+            .ok_or_else(|| Error::Invalid("end_scope without begin_scope".into()))?;
+        self.cmds.push(Cmd::Timestamp(2 * index + 1));
+        Ok(())
+    }
+}
+
+impl Context {
+    /// Starts a recording.
+    pub fn recorder(&self) -> Recorder<'_> {
+        Recorder::new(self)
+    }
+
+    /// Records the commands into a command buffer, submits it, waits for it and
+    /// returns the timings of its scopes.
+    pub fn submit(&self, rec: Recorder<'_>) -> Result<Vec<ScopeTiming>> {
+        if !rec.open_scopes.is_empty() {
+            return Err(Error::Invalid(format!(
+                "{} timing scope(s) left open",
+                rec.open_scopes.len()
+            )));
+        }
+        let device = self.device();
+        let sub = self.submitter.lock().unwrap_or_else(|e| e.into_inner());
+        let timestamps = self.profiler.enabled && !rec.scope_names.is_empty();
+
+        let n_sets = rec
+            .cmds
+            .iter()
+            .filter(|c| matches!(c, Cmd::Dispatch { .. }))
+            .count() as u32;
+        let n_descriptors: u32 = rec
+            .cmds
+            .iter()
+            .map(|c| match c {
+                Cmd::Dispatch { buffers, .. } => buffers.len() as u32,
+                _ => 0,
+            })
+            .sum();
+        let pool_sizes = [vk::DescriptorPoolSize {
+            ty: vk::DescriptorType::STORAGE_BUFFER,
+            descriptor_count: n_descriptors.max(1),
+        }];
+        let desc_pool = unsafe {
+            device.create_descriptor_pool(
+                &vk::DescriptorPoolCreateInfo::default()
+                    .max_sets(n_sets.max(1))
+                    .pool_sizes(&pool_sizes),
+                None,
+            )
+        }
+        .call("vkCreateDescriptorPool")?;
+        let cleanup = |cmd: Option<vk::CommandBuffer>| unsafe {
+            if let Some(cmd) = cmd {
+                device.free_command_buffers(sub.pool, &[cmd]);
+            }
+            device.destroy_descriptor_pool(desc_pool, None);
+        };
+
+        let alloc = vk::CommandBufferAllocateInfo::default()
+            .command_pool(sub.pool)
+            .level(vk::CommandBufferLevel::PRIMARY)
+            .command_buffer_count(1);
+        let cmd = match unsafe { device.allocate_command_buffers(&alloc) } {
+            Ok(c) => c[0],
+            Err(result) => {
+                cleanup(None);
+                return Err(Error::Vulkan {
+                    call: "vkAllocateCommandBuffers",
+                    result,
+                });
+            }
+        };
+        let result = (|| -> Result<()> {
+            unsafe {
+                device
+                    .begin_command_buffer(
+                        cmd,
+                        &vk::CommandBufferBeginInfo::default()
+                            .flags(vk::CommandBufferUsageFlags::ONE_TIME_SUBMIT),
+                    )
+                    .call("vkBeginCommandBuffer")?;
+                if timestamps {
+                    device.cmd_reset_query_pool(
+                        cmd,
+                        self.profiler.pool,
+                        0,
+                        rec.scope_names.len() as u32 * 2,
+                    );
+                }
+                for c in &rec.cmds {
+                    match c {
+                        Cmd::Barriers(ops) => {
+                            let barriers: Vec<_> = ops
+                                .iter()
+                                .map(|o| {
+                                    vk::BufferMemoryBarrier2::default()
+                                        .src_stage_mask(o.src_stage)
+                                        .src_access_mask(o.src_access)
+                                        .dst_stage_mask(o.dst_stage)
+                                        .dst_access_mask(o.dst_access)
+                                        .src_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
+                                        .dst_queue_family_index(vk::QUEUE_FAMILY_IGNORED)
+                                        .buffer(o.buffer)
+                                        .offset(0)
+                                        .size(vk::WHOLE_SIZE)
+                                })
+                                .collect();
+                            device.cmd_pipeline_barrier2(
+                                cmd,
+                                &vk::DependencyInfo::default().buffer_memory_barriers(&barriers),
+                            );
+                        }
+                        Cmd::Dispatch {
+                            pipeline,
+                            buffers,
+                            push,
+                            groups,
+                        } => {
+                            let layouts = [pipeline.set_layout];
+                            let set = device
+                                .allocate_descriptor_sets(
+                                    &vk::DescriptorSetAllocateInfo::default()
+                                        .descriptor_pool(desc_pool)
+                                        .set_layouts(&layouts),
+                                )
+                                .call("vkAllocateDescriptorSets")?[0];
+                            let infos: Vec<[vk::DescriptorBufferInfo; 1]> = buffers
+                                .iter()
+                                .map(|b| {
+                                    [vk::DescriptorBufferInfo::default()
+                                        .buffer(b.raw)
+                                        .offset(0)
+                                        .range(vk::WHOLE_SIZE)]
+                                })
+                                .collect();
+                            let writes: Vec<_> = infos
+                                .iter()
+                                .enumerate()
+                                .map(|(i, info)| {
+                                    vk::WriteDescriptorSet::default()
+                                        .dst_set(set)
+                                        .dst_binding(i as u32)
+                                        .descriptor_type(vk::DescriptorType::STORAGE_BUFFER)
+                                        .buffer_info(info)
+                                })
+                                .collect();
+                            device.update_descriptor_sets(&writes, &[]);
+                            device.cmd_bind_pipeline(
+                                cmd,
+                                vk::PipelineBindPoint::COMPUTE,
+                                pipeline.raw,
+                            );
+                            device.cmd_bind_descriptor_sets(
+                                cmd,
+                                vk::PipelineBindPoint::COMPUTE,
+                                pipeline.layout,
+                                0,
+                                &[set],
+                                &[],
+                            );
+                            if !push.is_empty() {
+                                device.cmd_push_constants(
+                                    cmd,
+                                    pipeline.layout,
+                                    vk::ShaderStageFlags::COMPUTE,
+                                    0,
+                                    push,
+                                );
+                            }
+                            device.cmd_dispatch(cmd, groups[0], groups[1], groups[2]);
+                        }
+                        Cmd::Fill { buffer, value } => {
+                            device.cmd_fill_buffer(cmd, buffer.raw, 0, vk::WHOLE_SIZE, *value);
+                        }
+                        Cmd::Copy { src, dst, bytes } => {
+                            let region = [vk::BufferCopy {
+                                src_offset: 0,
+                                dst_offset: 0,
+                                size: *bytes,
+                            }];
+                            device.cmd_copy_buffer(cmd, src.raw, dst.raw, &region);
+                        }
+                        Cmd::Timestamp(q) => {
+                            if timestamps {
+                                device.cmd_write_timestamp2(
+                                    cmd,
+                                    vk::PipelineStageFlags2::ALL_COMMANDS,
+                                    self.profiler.pool,
+                                    *q,
+                                );
+                            }
+                        }
+                    }
+                }
+                // Make every device write visible to the host once the fence signals.
+                let to_host = [vk::MemoryBarrier2::default()
+                    .src_stage_mask(vk::PipelineStageFlags2::ALL_COMMANDS)
+                    .src_access_mask(vk::AccessFlags2::MEMORY_WRITE)
+                    .dst_stage_mask(vk::PipelineStageFlags2::HOST)
+                    .dst_access_mask(vk::AccessFlags2::HOST_READ)];
+                device.cmd_pipeline_barrier2(
+                    cmd,
+                    &vk::DependencyInfo::default().memory_barriers(&to_host),
+                );
+                device.end_command_buffer(cmd).call("vkEndCommandBuffer")?;
+                let cmds = [cmd];
+                let submit = [vk::SubmitInfo::default().command_buffers(&cmds)];
+                device
+                    .queue_submit(sub.queue, &submit, sub.fence)
+                    .call("vkQueueSubmit")?;
+                let waited = device
+                    .wait_for_fences(&[sub.fence], true, u64::MAX)
+                    .call("vkWaitForFences");
+                device.reset_fences(&[sub.fence]).call("vkResetFences")?;
+                waited
+            }
+        })();
+        cleanup(Some(cmd));
+        result?;
+        if timestamps {
+            self.profiler.read(device, &rec.scope_names)
+        } else {
+            Ok(Vec::new())
+        }
+    }
+}

@@ -1,0 +1,129 @@
+//! A minimal SPIR-V reader: just enough to check that a kernel's declared
+//! storage-buffer bindings and push-constant block match what its Rust wrapper
+//! passes, so a hand-written `#[repr(C)]` copy of a GLSL block cannot drift.
+
+use std::collections::HashMap;
+
+use crate::error::{Error, Result};
+
+/// What a compute kernel's SPIR-V declares.
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct Reflection {
+    /// Binding numbers of descriptor set 0.
+    pub bindings: Vec<u32>,
+    /// Byte offsets of the push-constant block's members, in declaration order.
+    pub push_offsets: Vec<u32>,
+    /// Size of the push-constant block (last member's offset plus its size).
+    pub push_bytes: u32,
+}
+
+const OP_TYPE_INT: u32 = 21;
+const OP_TYPE_FLOAT: u32 = 22;
+const OP_TYPE_VECTOR: u32 = 23;
+const OP_TYPE_STRUCT: u32 = 30;
+const OP_TYPE_POINTER: u32 = 32;
+const OP_VARIABLE: u32 = 59;
+const OP_DECORATE: u32 = 71;
+const OP_MEMBER_DECORATE: u32 = 72;
+const DECORATION_BINDING: u32 = 33;
+const DECORATION_OFFSET: u32 = 35;
+const STORAGE_PUSH_CONSTANT: u32 = 9;
+
+/// Reads bindings and the push-constant layout from SPIR-V words.
+pub fn reflect(words: &[u32]) -> Result<Reflection> {
+    if words.len() < 5 || words[0] != 0x0723_0203 {
+        return Err(Error::Invalid("not a SPIR-V module".into()));
+    }
+    let mut sizes: HashMap<u32, u32> = HashMap::new();
+    let mut structs: HashMap<u32, Vec<u32>> = HashMap::new();
+    let mut pointers: HashMap<u32, (u32, u32)> = HashMap::new();
+    let mut offsets: HashMap<(u32, u32), u32> = HashMap::new();
+    let mut bindings = Vec::new();
+    let mut push_type = None;
+    let mut i = 5;
+    while i < words.len() {
+        let count = (words[i] >> 16) as usize;
+        let op = words[i] & 0xffff;
+        if count == 0 || i + count > words.len() {
+            return Err(Error::Invalid("truncated SPIR-V instruction".into()));
+        }
+        let w = &words[i..i + count];
+        match op {
+            OP_TYPE_INT | OP_TYPE_FLOAT => {
+                sizes.insert(w[1], w[2] / 8);
+            }
+            OP_TYPE_VECTOR => {
+                let s = sizes.get(&w[2]).copied().unwrap_or(0) * w[3];
+                sizes.insert(w[1], s);
+            }
+            OP_TYPE_STRUCT => {
+                structs.insert(w[1], w[2..].to_vec());
+            }
+            OP_TYPE_POINTER => {
+                pointers.insert(w[1], (w[2], w[3]));
+            }
+            OP_VARIABLE => {
+                if w[3] == STORAGE_PUSH_CONSTANT {
+                    push_type = pointers.get(&w[1]).map(|p| p.1);
+                }
+            }
+            OP_DECORATE if w[2] == DECORATION_BINDING => bindings.push(w[3]),
+            OP_MEMBER_DECORATE if w[3] == DECORATION_OFFSET => {
+                offsets.insert((w[1], w[2]), w[4]);
+            }
+            _ => {}
+        }
+        i += count;
+    }
+    bindings.sort_unstable();
+    bindings.dedup();
+    let mut out = Reflection {
+        bindings,
+        ..Default::default()
+    };
+    if let Some(ty) = push_type {
+        let members = structs
+            .get(&ty)
+            .ok_or_else(|| Error::Invalid("push-constant block is not a struct".into()))?;
+        for m in 0..members.len() as u32 {
+            out.push_offsets
+                .push(offsets.get(&(ty, m)).copied().unwrap_or(0));
+        }
+        if let (Some(&last_off), Some(last_ty)) = (out.push_offsets.last(), members.last()) {
+            let size = sizes.get(last_ty).copied().ok_or_else(|| {
+                Error::Invalid(
+                    "push-constant block ends in a member that is not a scalar or vector".into(),
+                )
+            })?;
+            out.push_bytes = last_off + size;
+        }
+    }
+    Ok(out)
+}
+
+/// A `#[repr(C)]` push-constant block whose field offsets are known, so
+/// pipeline creation can compare them with the GLSL block's. Implement it with
+/// [`crate::push_constants!`].
+pub trait PushConstants: bytemuck::Pod {
+    /// Byte offset of every field, in declaration order.
+    const OFFSETS: &'static [u32];
+}
+
+impl PushConstants for () {
+    const OFFSETS: &'static [u32] = &[];
+}
+
+/// Declares a `#[repr(C)]`, `Pod` push-constant struct and its field offsets.
+/// Fields must be laid out without implicit padding (add explicit `_pad` fields).
+#[macro_export]
+macro_rules! push_constants {
+    ($(#[$meta:meta])* $vis:vis struct $name:ident { $($(#[$fmeta:meta])* $fvis:vis $field:ident : $ty:ty),* $(,)? }) => {
+        $(#[$meta])*
+        #[repr(C)]
+        #[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+        $vis struct $name { $($(#[$fmeta])* $fvis $field: $ty),* }
+        impl $crate::vk::PushConstants for $name {
+            const OFFSETS: &'static [u32] = &[$(::std::mem::offset_of!($name, $field) as u32),*];
+        }
+    };
+}

@@ -1,0 +1,112 @@
+//! Adam and the sum reduction against their oracles (src/oracle/{adam,reduce}.rs).
+
+mod common;
+
+use vknerf::compare::assert_close;
+use vknerf::kernels::{adam::Adam, reduce::ReduceSum};
+use vknerf::oracle::{adam as adam_oracle, adam::AdamConfig, reduce as reduce_oracle};
+use vknerf::rng::Rng;
+
+/// Adam is elementwise: a handful of f32 operations per element, so the kernel
+/// agrees with the oracle to a few ulps (relative 1e-5 of the magnitude).
+#[test]
+fn adam_matches_oracle_over_several_steps() {
+    let ctx = common::context();
+    let adam = Adam::new(&ctx).unwrap();
+    let mut rng = Rng::new(7);
+    for &n in &common::ODD_SIZES {
+        let cfg = AdamConfig {
+            l2_reg: if n % 2 == 0 { 1e-3 } else { 0.0 },
+            ..AdamConfig::default()
+        };
+        let mut params = rng.vec(n, -1.0, 1.0);
+        let (mut m, mut v) = (vec![0.0; n], vec![0.0; n]);
+        let p_buf = ctx.buffer_from("params", &params).unwrap();
+        let m_buf = ctx.create_buffer("m", 4 * n as u64).unwrap();
+        let v_buf = ctx.create_buffer("v", 4 * n as u64).unwrap();
+        let g_buf = ctx.create_buffer("grads", 4 * n as u64).unwrap();
+        for step in 1..=3 {
+            let grads = rng.vec(n, -2.0, 2.0);
+            ctx.upload(&g_buf, &grads).unwrap();
+            let mut rec = ctx.recorder();
+            adam.record(
+                &mut rec, &cfg, step, 0.5, n as u32, &p_buf, &g_buf, &m_buf, &v_buf,
+            )
+            .unwrap();
+            ctx.submit(rec).unwrap();
+            adam_oracle::adam(&cfg, step, 0.5, &mut params, &grads, &mut m, &mut v);
+        }
+        assert_close(
+            "adam params",
+            &ctx.download::<f32>(&p_buf).unwrap(),
+            &params,
+            0.0,
+            1e-5,
+        );
+        assert_close(
+            "adam m",
+            &ctx.download::<f32>(&m_buf).unwrap(),
+            &m,
+            0.0,
+            1e-5,
+        );
+        assert_close(
+            "adam v",
+            &ctx.download::<f32>(&v_buf).unwrap(),
+            &v,
+            0.0,
+            1e-5,
+        );
+    }
+    drop(adam);
+    common::finish(ctx);
+}
+
+/// The kernel sums in f32 along a tree; the oracle sums in f64. The f32 tree
+/// sum of n values of magnitude <= 1 errs by about log2(n) ulps of the sum of
+/// magnitudes, so the tolerance is relative to the sum of |x| (1e-5 of it).
+#[test]
+fn reduce_sum_matches_oracle() {
+    let ctx = common::context();
+    let reduce = ReduceSum::new(&ctx, 1 << 21).unwrap();
+    let out = ctx.create_buffer("sum", 8).unwrap();
+    let mut rng = Rng::new(11);
+    for &n in &[1usize, 37, 1000, 70_001, 1 << 21] {
+        let x = rng.vec(n, -1.0, 1.0);
+        let input = ctx.buffer_from("x", &x).unwrap();
+        let mut rec = ctx.recorder();
+        reduce.record(&mut rec, &input, n as u32, &out).unwrap();
+        ctx.submit(rec).unwrap();
+        let got = ctx.download::<f32>(&out).unwrap();
+        let (sum, mean) = reduce_oracle::reduce_sum(&x);
+        let magnitude: f64 = x.iter().map(|v| v.abs() as f64).sum();
+        let tol = 1e-5 * magnitude;
+        assert!(
+            ((got[0] - sum) as f64).abs() <= tol,
+            "n={n}: sum {} vs {sum}",
+            got[0]
+        );
+        assert!(
+            ((got[1] - mean) as f64).abs() <= tol / n as f64,
+            "n={n}: mean {} vs {mean}",
+            got[1]
+        );
+    }
+    drop((reduce, out));
+    common::finish(ctx);
+}
+
+/// The reduction of an empty input is zero (one pass over no data).
+#[test]
+fn reduce_sum_of_nothing_is_zero() {
+    let ctx = common::context();
+    let reduce = ReduceSum::new(&ctx, 16).unwrap();
+    let input = ctx.create_buffer("x", 4).unwrap();
+    let out = ctx.buffer_from("sum", &[5.0f32, 5.0]).unwrap();
+    let mut rec = ctx.recorder();
+    reduce.record(&mut rec, &input, 0, &out).unwrap();
+    ctx.submit(rec).unwrap();
+    assert_eq!(ctx.download::<f32>(&out).unwrap(), vec![0.0, 0.0]);
+    drop((reduce, input, out));
+    common::finish(ctx);
+}

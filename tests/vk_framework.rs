@@ -1,0 +1,151 @@
+//! The Vulkan layer itself: validation catches a missing barrier, the recorder's
+//! barriers satisfy synchronization validation, push-constant layouts are
+//! checked against the SPIR-V, the profiler times scopes, teardown is clean.
+
+mod common;
+
+use vknerf::kernels::{adam::Adam, reduce::ReduceSum};
+use vknerf::oracle::adam::AdamConfig;
+use vknerf::push_constants;
+use vknerf::vk::{reflect, PipelineDesc};
+
+/// Adam writes `params`, then the reduction reads them: a read-after-write
+/// hazard that only the recorder's barrier prevents.
+fn write_then_read(omit_barriers: bool) -> (Vec<String>, usize) {
+    let ctx = common::context();
+    let n = 4096u32;
+    let adam = Adam::new(&ctx).unwrap();
+    let reduce = ReduceSum::new(&ctx, n as u64).unwrap();
+    let params = ctx.create_buffer("params", 4 * n as u64).unwrap();
+    let grads = ctx.buffer_from("grads", &vec![1.0f32; n as usize]).unwrap();
+    let m = ctx.create_buffer("m", 4 * n as u64).unwrap();
+    let v = ctx.create_buffer("v", 4 * n as u64).unwrap();
+    let out = ctx.create_buffer("out", 8).unwrap();
+    let mut rec = ctx.recorder();
+    if omit_barriers {
+        rec.omit_barriers_for_test();
+    }
+    adam.record(
+        &mut rec,
+        &AdamConfig::default(),
+        1,
+        1.0,
+        n,
+        &params,
+        &grads,
+        &m,
+        &v,
+    )
+    .unwrap();
+    reduce.record(&mut rec, &params, n, &out).unwrap();
+    adam.record(
+        &mut rec,
+        &AdamConfig::default(),
+        2,
+        1.0,
+        n,
+        &params,
+        &grads,
+        &m,
+        &v,
+    )
+    .unwrap();
+    let barriers = rec.barrier_count();
+    ctx.submit(rec).unwrap();
+    drop((adam, reduce, params, grads, m, v, out));
+    let report = ctx.finish().unwrap();
+    (report.messages, barriers)
+}
+
+#[test]
+fn synchronization_validation_reports_a_missing_barrier() {
+    let (messages, barriers) = write_then_read(true);
+    assert_eq!(barriers, 0);
+    assert!(
+        messages.iter().any(|m| m.contains("SYNC-HAZARD")),
+        "expected a SYNC-HAZARD report without barriers, got: {messages:#?}"
+    );
+}
+
+#[test]
+fn derived_barriers_satisfy_synchronization_validation() {
+    let (messages, barriers) = write_then_read(false);
+    // params RAW before the reduction; params WAR and m, v WAW before the second Adam step.
+    assert!(
+        barriers >= 4,
+        "expected at least 4 barriers, recorded {barriers}"
+    );
+    assert!(messages.is_empty(), "validation messages: {messages:#?}");
+}
+
+push_constants! {
+    struct WrongPush { n: u32, lr: f32 }
+}
+
+#[test]
+fn push_constant_layout_is_checked_against_spirv() {
+    let ctx = common::context();
+    let err = ctx
+        .create_pipeline(&PipelineDesc::new("adam", vknerf::shaders::ADAM, 4).push::<WrongPush>())
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("push-constant block mismatch"), "{err}");
+    let err = ctx
+        .create_pipeline(
+            &PipelineDesc::new("adam", vknerf::shaders::ADAM, 3)
+                .push::<vknerf::kernels::adam::AdamPush>(),
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("declares binding 3"), "{err}");
+    common::finish(ctx);
+}
+
+#[test]
+fn reflection_reads_bindings_and_push_offsets() {
+    let words = ash::util::read_spv(&mut std::io::Cursor::new(vknerf::shaders::ADAM)).unwrap();
+    let r = reflect(&words).unwrap();
+    assert_eq!(r.bindings, vec![0, 1, 2, 3]);
+    assert_eq!(r.push_offsets, (0..9).map(|i| 4 * i).collect::<Vec<u32>>());
+    assert_eq!(r.push_bytes, 36);
+}
+
+#[test]
+fn profiler_times_named_scopes() {
+    let ctx = common::context();
+    let n = 1 << 16;
+    let reduce = ReduceSum::new(&ctx, n).unwrap();
+    let x = ctx.buffer_from("x", &vec![1.0f32; n as usize]).unwrap();
+    let out = ctx.create_buffer("out", 8).unwrap();
+    let mut rec = ctx.recorder();
+    rec.begin_scope("outer").unwrap();
+    rec.begin_scope("reduce").unwrap();
+    reduce.record(&mut rec, &x, n as u32, &out).unwrap();
+    rec.end_scope().unwrap();
+    rec.end_scope().unwrap();
+    let timings = ctx.submit(rec).unwrap();
+    assert_eq!(timings.len(), 2);
+    assert_eq!(timings[0].name, "outer");
+    assert_eq!(timings[1].name, "reduce");
+    assert!(timings.iter().all(|t| t.ms.is_finite() && t.ms >= 0.0));
+    assert!(timings[0].ms >= timings[1].ms);
+    assert_eq!(ctx.download::<f32>(&out).unwrap()[0], n as f32);
+    drop((reduce, x, out));
+    common::finish(ctx);
+}
+
+#[test]
+fn finish_refuses_while_buffers_live_and_uploads_are_bounded() {
+    let ctx = common::context();
+    let b = ctx.create_buffer("small", 8).unwrap();
+    let err = ctx.upload(&b, &[0f32; 3]).unwrap_err().to_string();
+    assert!(err.contains("small"), "{err}");
+    let info = ctx.info().clone();
+    assert!(info.subgroup_size >= 1 && info.max_shared_memory > 0);
+    assert!(!format!("{info}").is_empty());
+    // A buffer kept alive makes finish fail rather than leak silently.
+    let kept = b;
+    let err = ctx.finish().unwrap_err().to_string();
+    assert!(err.contains("still alive"), "{err}");
+    drop(kept);
+}
