@@ -5,14 +5,20 @@
 //! wrapper per GLSL kernel under `glsl/`; `oracle` holds the plain-Rust CPU
 //! implementation of every kernel, forward and backward, under the same name.
 
+pub mod bench;
 pub mod compare;
 pub mod error;
+pub mod io;
 pub mod kernels;
 pub mod oracle;
 pub mod rng;
 pub mod vk;
 
 pub use error::{Error, Result};
+
+#[doc = include_str!("../README.md")]
+#[cfg(doctest)]
+pub struct ReadmeDoctests;
 
 /// SPIR-V of every kernel, compiled from `glsl/*.comp` by `build.rs`.
 pub mod shaders {

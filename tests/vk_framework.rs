@@ -149,3 +149,31 @@ fn finish_refuses_while_buffers_live_and_uploads_are_bounded() {
     assert!(err.contains("still alive"), "{err}");
     drop(kept);
 }
+
+#[test]
+fn device_is_chosen_by_index_or_name_and_a_bad_selector_is_a_clear_error() {
+    use vknerf::vk::{Context, ContextOptions};
+    let devices = Context::list_devices().unwrap();
+    assert!(!devices.is_empty(), "no Vulkan device: run tools/setup.sh");
+    let err = Context::new(&ContextOptions {
+        validation: true,
+        device: Some("no-such-device-xyz".into()),
+    })
+    .err()
+    .expect("a selector that matches nothing must fail")
+    .to_string();
+    assert!(
+        err.contains("matches none") && err.contains("tools/setup.sh"),
+        "{err}"
+    );
+    let first = &devices[0];
+    for selector in [first.index.to_string(), first.name[..3].to_lowercase()] {
+        let ctx = Context::new(&ContextOptions {
+            validation: true,
+            device: Some(selector),
+        })
+        .unwrap();
+        assert_eq!(ctx.info().name, first.name);
+        common::finish(ctx);
+    }
+}

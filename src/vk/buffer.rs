@@ -215,7 +215,7 @@ impl Context {
     /// Reads the whole buffer as a vector of `T` (its size must be a multiple of `T`'s).
     pub fn download<T: bytemuck::Pod>(&self, buffer: &Buffer) -> Result<Vec<T>> {
         let elem = std::mem::size_of::<T>() as u64;
-        if buffer.size % elem != 0 {
+        if !buffer.size.is_multiple_of(elem) {
             return Err(Error::Invalid(format!(
                 "buffer '{}' of {} bytes is not a whole number of {}-byte elements",
                 buffer.name, buffer.size, elem

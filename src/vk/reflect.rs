@@ -28,6 +28,7 @@ const OP_MEMBER_DECORATE: u32 = 72;
 const DECORATION_BINDING: u32 = 33;
 const DECORATION_OFFSET: u32 = 35;
 const STORAGE_PUSH_CONSTANT: u32 = 9;
+const STORAGE_PHYSICAL_BUFFER: u32 = 5349;
 
 /// Reads bindings and the push-constant layout from SPIR-V words.
 pub fn reflect(words: &[u32]) -> Result<Reflection> {
@@ -61,11 +62,12 @@ pub fn reflect(words: &[u32]) -> Result<Reflection> {
             }
             OP_TYPE_POINTER => {
                 pointers.insert(w[1], (w[2], w[3]));
-            }
-            OP_VARIABLE => {
-                if w[3] == STORAGE_PUSH_CONSTANT {
-                    push_type = pointers.get(&w[1]).map(|p| p.1);
+                if w[2] == STORAGE_PHYSICAL_BUFFER {
+                    sizes.insert(w[1], 8);
                 }
+            }
+            OP_VARIABLE if w[3] == STORAGE_PUSH_CONSTANT => {
+                push_type = pointers.get(&w[1]).map(|p| p.1);
             }
             OP_DECORATE if w[2] == DECORATION_BINDING => bindings.push(w[3]),
             OP_MEMBER_DECORATE if w[3] == DECORATION_OFFSET => {

@@ -1,0 +1,212 @@
+//! The timing harness behind `vknerf-bench`: every stage is timed with the
+//! context's timestamp profiler (median of N after warm-up, plus the first
+//! submission's wall time, which includes lavapipe's JIT compile) and checked
+//! against its CPU oracle.
+
+pub mod kernels;
+pub mod roofline;
+
+use std::time::Instant;
+
+use crate::compare::ErrorStats;
+use crate::error::Result;
+use crate::vk::{Context, Recorder};
+
+/// How many times to run each stage.
+#[derive(Debug, Clone, Copy)]
+pub struct BenchOptions {
+    /// Untimed runs after the first.
+    pub warmup: usize,
+    /// Timed runs; the report gives their median, min and max.
+    pub repeats: usize,
+    /// Problem sizes are divided by this (1 = the stated sizes; the demo's
+    /// quick check uses a larger divisor).
+    pub size_divisor: u64,
+}
+
+impl Default for BenchOptions {
+    fn default() -> Self {
+        BenchOptions {
+            warmup: 2,
+            repeats: 10,
+            size_divisor: 1,
+        }
+    }
+}
+
+/// Device timings of one stage.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct Timing {
+    /// Wall time of the first submission (pipeline compile included on drivers
+    /// that compile at first dispatch, as lavapipe does).
+    pub ms_first: f64,
+    /// Median device time of the timed runs.
+    pub ms_median: f64,
+    /// Fastest timed run.
+    pub ms_min: f64,
+    /// Slowest timed run.
+    pub ms_max: f64,
+}
+
+/// One row of `vknerf-bench kernels`.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct StageReport {
+    /// Stage name (kernel and direction).
+    pub name: String,
+    /// Problem size in `unit`s (samples, rays, parameters...).
+    pub size: u64,
+    /// What `size` counts.
+    pub size_unit: String,
+    /// See [`Timing`].
+    pub ms_first: f64,
+    /// See [`Timing`].
+    pub ms_median: f64,
+    /// See [`Timing`].
+    pub ms_min: f64,
+    /// See [`Timing`].
+    pub ms_max: f64,
+    /// Elements per second at the median time.
+    pub throughput: f64,
+    /// Unit of `throughput`.
+    pub unit: String,
+    /// Arithmetic rate at the median time, where the stage is arithmetic-bound.
+    pub gflops: Option<f64>,
+    /// Memory traffic rate at the median time, where the stage is memory-bound.
+    pub gbps: Option<f64>,
+    /// Largest absolute difference from the oracle over all outputs.
+    pub max_abs_err: f64,
+    /// Largest difference relative to the oracle's magnitude.
+    pub max_rel_err: f64,
+    /// Relative tolerance the stage is held to.
+    pub tolerance: f64,
+    /// Whether every output is within tolerance.
+    pub pass: bool,
+    /// The variant that ran (e.g. float atomics or a fallback), if any.
+    pub variant: Option<String>,
+}
+
+/// Work done by one run of a stage, for the rates.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Work {
+    /// Elements processed.
+    pub elements: u64,
+    /// Floating-point operations.
+    pub flops: Option<f64>,
+    /// Bytes read and written.
+    pub bytes: Option<f64>,
+}
+
+impl StageReport {
+    /// Builds a row from timings, work and the comparisons with the oracle.
+    pub fn new(
+        name: &str,
+        size_unit: &str,
+        timing: Timing,
+        work: Work,
+        errors: &[ErrorStats],
+        tolerance: f64,
+    ) -> Self {
+        let secs = timing.ms_median.max(1e-9) * 1e-3;
+        let max_abs = errors.iter().fold(0f64, |m, e| m.max(e.max_abs));
+        let max_rel = errors.iter().fold(0f64, |m, e| m.max(e.max_rel));
+        let pass = !errors.is_empty() && errors.iter().all(|e| e.within(0.0, tolerance));
+        StageReport {
+            name: name.to_string(),
+            size: work.elements,
+            size_unit: size_unit.to_string(),
+            ms_first: timing.ms_first,
+            ms_median: timing.ms_median,
+            ms_min: timing.ms_min,
+            ms_max: timing.ms_max,
+            throughput: work.elements as f64 / secs,
+            unit: format!("{size_unit}/s"),
+            gflops: work.flops.map(|f| f / secs * 1e-9),
+            gbps: work.bytes.map(|b| b / secs * 1e-9),
+            max_abs_err: max_abs,
+            max_rel_err: max_rel,
+            tolerance,
+            pass,
+            variant: None,
+        }
+    }
+
+    /// Names the variant that ran.
+    pub fn with_variant(mut self, variant: impl Into<String>) -> Self {
+        self.variant = Some(variant.into());
+        self
+    }
+}
+
+/// Runs `record` once untimed (measuring its wall time), `warmup` more times,
+/// then `repeats` times inside a timestamp scope, and summarises.
+pub fn time_stage<'a>(
+    ctx: &'a Context,
+    opts: &BenchOptions,
+    mut record: impl FnMut(&mut Recorder<'a>) -> Result<()>,
+) -> Result<Timing> {
+    let start = Instant::now();
+    let mut rec = ctx.recorder();
+    record(&mut rec)?;
+    ctx.submit(rec)?;
+    let ms_first = start.elapsed().as_secs_f64() * 1e3;
+    for _ in 0..opts.warmup {
+        let mut rec = ctx.recorder();
+        record(&mut rec)?;
+        ctx.submit(rec)?;
+    }
+    let mut samples = Vec::with_capacity(opts.repeats);
+    for _ in 0..opts.repeats.max(1) {
+        let mut rec = ctx.recorder();
+        rec.begin_scope("stage")?;
+        record(&mut rec)?;
+        rec.end_scope()?;
+        let t = ctx.submit(rec)?;
+        // Without device timestamps, fall back to nothing rather than guess.
+        samples.push(t.first().map(|s| s.ms).unwrap_or(f64::NAN));
+    }
+    samples.sort_by(|a, b| a.total_cmp(b));
+    Ok(Timing {
+        ms_first,
+        ms_median: samples[samples.len() / 2],
+        ms_min: samples[0],
+        ms_max: samples[samples.len() - 1],
+    })
+}
+
+/// A human-readable table of stage reports.
+pub fn format_table(rows: &[StageReport]) -> String {
+    let opt = |v: Option<f64>| v.map(|g| format!("{g:.2}")).unwrap_or_else(|| "-".into());
+    let mut s = format!(
+        "{:<30} {:>9} {:>10} {:>9} {:>9} {:>9} {:>11} {:>8} {:>7} {:>9} {:>9} {:>4}\n",
+        "stage",
+        "size",
+        "first ms",
+        "median",
+        "min",
+        "max",
+        "elem/s",
+        "GFLOP/s",
+        "GB/s",
+        "max abs",
+        "max rel",
+        "ok"
+    );
+    for r in rows {
+        s += &format!(
+            "{:<30} {:>9} {:>10.1} {:>9.3} {:>9.3} {:>9.3} {:>11.3e} {:>8} {:>7} {:>9.2e} {:>9.2e} {:>4}\n",
+            r.name,
+            r.size,
+            r.ms_first,
+            r.ms_median,
+            r.ms_min,
+            r.ms_max,
+            r.throughput,
+            opt(r.gflops),
+            opt(r.gbps),
+            r.max_abs_err,
+            r.max_rel_err,
+            if r.pass { "pass" } else { "FAIL" }
+        );
+    }
+    s
+}
