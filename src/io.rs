@@ -60,3 +60,42 @@ pub fn utc_now() -> String {
 
 /// The git commit this binary was built from (or "unknown").
 pub const GIT_COMMIT: &str = env!("VKNERF_GIT_COMMIT");
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn write_atomic_replaces_and_leaves_no_temporary_file() {
+        let dir = std::env::temp_dir().join(format!("vknerf-io-test-{}", std::process::id()));
+        let path = dir.join("sub").join("out.json");
+        write_atomic(&path, b"first").unwrap();
+        write_atomic(&path, b"second").unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"second");
+        let names: Vec<_> = std::fs::read_dir(path.parent().unwrap())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("out.json")]);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn write_atomic_names_the_file_it_cannot_write() {
+        let err = write_atomic(Path::new("/proc/vknerf-cannot-write/x.json"), b"x").unwrap_err();
+        assert!(
+            err.to_string().contains("/proc/vknerf-cannot-write"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn utc_now_is_iso_8601() {
+        let s = utc_now();
+        assert_eq!(s.len(), 20, "{s}");
+        assert!(
+            s.starts_with("20") && s.ends_with('Z') && &s[10..11] == "T",
+            "{s}"
+        );
+    }
+}

@@ -38,6 +38,23 @@ impl ContextOptions {
     }
 }
 
+/// The user's cache folder for vknerf: `$XDG_CACHE_HOME/vknerf` or `~/.cache/vknerf`.
+pub fn cache_dir() -> Option<std::path::PathBuf> {
+    let base = std::env::var_os("XDG_CACHE_HOME")
+        .filter(|v| !v.is_empty())
+        .map(std::path::PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| std::path::PathBuf::from(h).join(".cache")))?;
+    Some(base.join("vknerf"))
+}
+
+/// Where this device's `VkPipelineCache` is kept; `VKNERF_PIPELINE_CACHE=0` disables it.
+fn pipeline_cache_path(info: &DeviceInfo) -> Option<std::path::PathBuf> {
+    if std::env::var("VKNERF_PIPELINE_CACHE").is_ok_and(|v| v == "0") {
+        return None;
+    }
+    Some(cache_dir()?.join(format!("pipeline-cache-{}.bin", info.pipeline_cache_uuid)))
+}
+
 /// Everything whose lifetime ends with the device. Buffers and pipelines hold an
 /// `Arc` of it so they can free themselves.
 pub(crate) struct Inner {
@@ -47,6 +64,8 @@ pub(crate) struct Inner {
     pub device: ash::Device,
     pub allocator: ManuallyDrop<Mutex<Allocator>>,
     pub pipeline_cache: vk::PipelineCache,
+    /// Where the pipeline cache is persisted (`None`: not persisted).
+    pipeline_cache_path: Option<std::path::PathBuf>,
     /// Keeps the messenger's user data alive until the instance is gone.
     _log: Arc<ValidationLog>,
 }
@@ -56,6 +75,12 @@ impl Drop for Inner {
         unsafe {
             let _ = self.device.device_wait_idle();
             ManuallyDrop::drop(&mut self.allocator);
+            if let Some(path) = &self.pipeline_cache_path {
+                if let Ok(data) = self.device.get_pipeline_cache_data(self.pipeline_cache) {
+                    // Losing the cache only costs compile time at the next start.
+                    let _ = crate::io::write_atomic(path, &data);
+                }
+            }
             self.device
                 .destroy_pipeline_cache(self.pipeline_cache, None);
             self.device.destroy_device(None);
@@ -289,8 +314,19 @@ impl Context {
             .flags(vk::CommandPoolCreateFlags::RESET_COMMAND_BUFFER);
         let pool = unsafe { device.create_command_pool(&pool_info, None) };
         let fence = unsafe { device.create_fence(&vk::FenceCreateInfo::default(), None) };
-        let cache =
-            unsafe { device.create_pipeline_cache(&vk::PipelineCacheCreateInfo::default(), None) };
+        let cache_path = pipeline_cache_path(&info);
+        let initial = cache_path
+            .as_ref()
+            .and_then(|p| std::fs::read(p).ok())
+            .unwrap_or_default();
+        // Drivers validate the header (vendor, device, cache UUID) and ignore
+        // data that is not theirs, so a stale or foreign file is harmless.
+        let cache = unsafe {
+            device.create_pipeline_cache(
+                &vk::PipelineCacheCreateInfo::default().initial_data(&initial),
+                None,
+            )
+        };
         let (pool, fence, cache) = match (pool, fence, cache) {
             (Ok(p), Ok(f), Ok(c)) => (p, f, c),
             (_, _, Err(result)) | (_, Err(result), _) | (Err(result), _, _) => {
@@ -314,6 +350,7 @@ impl Context {
             device,
             allocator: ManuallyDrop::new(Mutex::new(allocator)),
             pipeline_cache: cache,
+            pipeline_cache_path: cache_path,
             _log: log.clone(),
         });
         let profiler =

@@ -52,6 +52,8 @@ pub struct DeviceInfo {
     pub subgroup_shuffle: bool,
     /// `shaderFloat16`.
     pub float16: bool,
+    /// `pipelineCacheUUID` in hex: names the persisted pipeline cache.
+    pub pipeline_cache_uuid: String,
 }
 
 impl std::fmt::Display for DeviceInfo {
@@ -210,6 +212,11 @@ pub(crate) fn candidates(instance: &ash::Instance) -> Result<Vec<Candidate>> {
                     .supported_operations
                     .contains(vk::SubgroupFeatureFlags::SHUFFLE),
             float16: f12.shader_float16 == vk::TRUE,
+            pipeline_cache_uuid: props
+                .pipeline_cache_uuid
+                .iter()
+                .map(|b| format!("{b:02x}"))
+                .collect(),
         };
         let _ = type_rank;
         out.push((
