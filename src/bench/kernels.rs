@@ -86,6 +86,297 @@ pub fn reduce_sum(ctx: &Context, opts: &BenchOptions) -> Result<StageReport> {
     ))
 }
 
+/// Samples for the hash-encoding stages (2^18: one Instant-NGP training batch).
+fn hash_samples(opts: &BenchOptions) -> usize {
+    ((1u64 << 18) / opts.size_divisor).max(1) as usize
+}
+
+/// Hash encoding with Instant-NGP's configuration (L=16, F=2, T=2^19,
+/// N_min=16, N_max=2048) over 2^18 positions: forward, backward to the table
+/// (every variant the device supports), backward to the positions.
+pub fn hash_encode(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
+    use crate::kernels::hash_encode::{HashEncoding, TableGradVariant};
+    use crate::oracle::hash_encode as hash_oracle;
+    let n = hash_samples(opts);
+    let cfg = hash_oracle::HashGridConfig::default();
+    let mut rng = Rng::new(3);
+    let positions = rng.vec(3 * n, 0.0, 1.0);
+    let enc = HashEncoding::new(ctx, &cfg)?;
+    let table = rng.vec(enc.n_params(), -1.0, 1.0);
+    let outputs = n * enc.n_output_dims();
+    let d_out = rng.vec(outputs, -1.0, 1.0);
+    let pos_buf = ctx.buffer_from("positions", &positions)?;
+    let table_buf = ctx.buffer_from("table", &table)?;
+    let out_buf = ctx.create_buffer("encoded", 4 * outputs as u64)?;
+    let d_out_buf = ctx.buffer_from("d_encoded", &d_out)?;
+    let d_table_buf = ctx.create_buffer("d_table", 4 * table.len() as u64)?;
+    let d_pos_buf = ctx.create_buffer("d_positions", 12 * n as u64)?;
+    let gathers = n as f64 * cfg.n_levels as f64 * 8.0;
+    let bytes_per_gather = 4.0 * cfg.n_features_per_level as f64;
+    let mut rows = Vec::new();
+
+    let timing = time_stage(ctx, opts, |rec| {
+        enc.record_forward(rec, &pos_buf, &table_buf, &out_buf, n as u32)
+    })?;
+    let want = hash_oracle::hash_encode_forward(&cfg, &positions, &table);
+    let errors = [compare(&ctx.download::<f32>(&out_buf)?, &want)];
+    let work = Work {
+        elements: n as u64,
+        flops: None,
+        bytes: Some(gathers * bytes_per_gather),
+    };
+    rows.push(
+        StageReport::new(
+            "hash_encode_fwd",
+            "samples",
+            timing,
+            work,
+            &errors,
+            ELEMENTWISE_TOL,
+        )
+        .with_gathers(gathers),
+    );
+
+    let mut want_table = vec![0.0; table.len()];
+    hash_oracle::hash_encode_backward_table(&cfg, &positions, &d_out, &mut want_table);
+    let mut variants = vec![TableGradVariant::CompareSwap];
+    if ctx.info().float_atomic_add {
+        variants.insert(0, TableGradVariant::FloatAtomic);
+    }
+    for variant in variants {
+        let enc_v = HashEncoding::with_variant(ctx, &cfg, variant)?;
+        let timing = time_stage(ctx, opts, |rec| {
+            rec.fill(&d_table_buf, 0);
+            enc_v.record_backward_table(rec, &pos_buf, &d_out_buf, &d_table_buf, n as u32)
+        })?;
+        let errors = [compare(&ctx.download::<f32>(&d_table_buf)?, &want_table)];
+        let work = Work {
+            elements: n as u64,
+            flops: None,
+            bytes: Some(gathers * bytes_per_gather),
+        };
+        // Atomic accumulation order differs from the oracle's: hashed entries
+        // collect thousands of terms, so allow 1e-4 of the largest gradient.
+        rows.push(
+            StageReport::new(
+                "hash_encode_bwd_table",
+                "samples",
+                timing,
+                work,
+                &errors,
+                1e-4,
+            )
+            .with_variant(format!("{variant:?}"))
+            .with_gathers(gathers),
+        );
+    }
+
+    let timing = time_stage(ctx, opts, |rec| {
+        enc.record_backward_position(rec, &pos_buf, &table_buf, &d_out_buf, &d_pos_buf, n as u32)
+    })?;
+    let want = hash_oracle::hash_encode_backward_position(&cfg, &positions, &table, &d_out);
+    let errors = [compare(&ctx.download::<f32>(&d_pos_buf)?, &want)];
+    let work = Work {
+        elements: n as u64,
+        flops: None,
+        bytes: Some(gathers * bytes_per_gather),
+    };
+    rows.push(
+        StageReport::new(
+            "hash_encode_bwd_pos",
+            "samples",
+            timing,
+            work,
+            &errors,
+            ELEMENTWISE_TOL,
+        )
+        .with_gathers(gathers),
+    );
+    Ok(rows)
+}
+
+/// Degree-4 spherical harmonics (16 coefficients) of 2^20 directions, forward and backward.
+pub fn sh_encode(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
+    use crate::kernels::sh_encode::SphericalHarmonics;
+    use crate::oracle::sh_encode as sh_oracle;
+    let n = ((1u64 << 20) / opts.size_divisor).max(1) as usize;
+    let mut rng = Rng::new(4);
+    let dirs = rng.unit_vectors(n);
+    let sh = SphericalHarmonics::new(ctx, 4)?;
+    let k = sh.n_coefficients() as usize;
+    let d_out = rng.vec(n * k, -1.0, 1.0);
+    let dirs_buf = ctx.buffer_from("dirs", &dirs)?;
+    let out_buf = ctx.create_buffer("sh", 4 * (n * k) as u64)?;
+    let d_out_buf = ctx.buffer_from("d_sh", &d_out)?;
+    let d_dir_buf = ctx.create_buffer("d_dirs", 12 * n as u64)?;
+    let timing = time_stage(ctx, opts, |rec| {
+        sh.record_forward(rec, &dirs_buf, &out_buf, n as u32)
+    })?;
+    let errors = [compare(
+        &ctx.download::<f32>(&out_buf)?,
+        &sh_oracle::sh_encode_forward(4, &dirs),
+    )];
+    let work = Work {
+        elements: n as u64,
+        flops: Some(60.0 * n as f64),
+        bytes: Some((12 + 4 * k) as f64 * n as f64),
+    };
+    let mut rows = vec![StageReport::new(
+        "sh_encode_fwd",
+        "dirs",
+        timing,
+        work,
+        &errors,
+        ELEMENTWISE_TOL,
+    )];
+    let timing = time_stage(ctx, opts, |rec| {
+        sh.record_backward(rec, &dirs_buf, &d_out_buf, &d_dir_buf, n as u32)
+    })?;
+    let want = sh_oracle::sh_encode_backward(4, &dirs, &d_out);
+    let errors = [compare(&ctx.download::<f32>(&d_dir_buf)?, &want)];
+    let work = Work {
+        elements: n as u64,
+        flops: Some(150.0 * n as f64),
+        bytes: Some((24 + 4 * k) as f64 * n as f64),
+    };
+    rows.push(StageReport::new(
+        "sh_encode_bwd",
+        "dirs",
+        timing,
+        work,
+        &errors,
+        ELEMENTWISE_TOL,
+    ));
+    Ok(rows)
+}
+
+/// Compositing 2^16 rays of 0 to 64 samples each (about 2^21 samples), forward
+/// and the fused Huber loss + backward.
+pub fn composite(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
+    use crate::kernels::composite::{
+        Compositor, ForwardBuffers, GradientBuffers, Loss, SampleBuffers, DEFAULT_THRESHOLD,
+    };
+    use crate::oracle::composite as comp_oracle;
+    let n_rays = ((1u64 << 16) / opts.size_divisor).max(1) as usize;
+    let mut rng = Rng::new(5);
+    let mut rays = Vec::with_capacity(n_rays);
+    let mut total = 0u32;
+    for _ in 0..n_rays {
+        let count = rng.below(65);
+        rays.push([total, count]);
+        total += count;
+    }
+    let s = total as usize;
+    let sigma = rng.vec(s, 0.0, 8.0);
+    let rgb = rng.vec(3 * s, 0.0, 1.0);
+    let dt = rng.vec(s, 0.005, 0.05);
+    let t: Vec<f32> = (0..s).map(|i| 0.5 + 0.01 * (i % 64) as f32).collect();
+    let background = rng.vec(3 * n_rays, 0.0, 1.0);
+    let target = rng.vec(3 * n_rays, 0.0, 1.0);
+    let comp = Compositor::new(ctx, DEFAULT_THRESHOLD)?;
+    let flat_rays: Vec<u32> = rays.iter().flatten().copied().collect();
+    let bufs = [
+        ctx.buffer_from("rays", &flat_rays)?,
+        ctx.buffer_from("sigma", &sigma)?,
+        ctx.buffer_from("rgb", &rgb)?,
+        ctx.buffer_from("dt", &dt)?,
+        ctx.buffer_from("t", &t)?,
+    ];
+    let samples = SampleBuffers {
+        rays: &bufs[0],
+        sigma: &bufs[1],
+        rgb: &bufs[2],
+        dt: &bufs[3],
+        t: &bufs[4],
+    };
+    let bg_buf = ctx.buffer_from("background", &background)?;
+    let target_buf = ctx.buffer_from("target", &target)?;
+    let fwd_bufs = [
+        ctx.create_buffer("color", 12 * n_rays as u64)?,
+        ctx.create_buffer("opacity", 4 * n_rays as u64)?,
+        ctx.create_buffer("depth", 4 * n_rays as u64)?,
+        ctx.create_buffer("samples_used", 4 * n_rays as u64)?,
+    ];
+    let fwd = ForwardBuffers {
+        color: &fwd_bufs[0],
+        opacity: &fwd_bufs[1],
+        depth: &fwd_bufs[2],
+        samples_used: &fwd_bufs[3],
+    };
+    let grad_bufs = [
+        ctx.create_buffer("d_sigma", 4 * s as u64)?,
+        ctx.create_buffer("d_rgb", 12 * s as u64)?,
+        ctx.create_buffer("loss", 4 * n_rays as u64)?,
+    ];
+    let grads = GradientBuffers {
+        d_sigma: &grad_bufs[0],
+        d_rgb: &grad_bufs[1],
+        loss: &grad_bufs[2],
+    };
+    let oracle_samples = comp_oracle::RaySamples {
+        rays: &rays,
+        sigma: &sigma,
+        rgb: &rgb,
+        dt: &dt,
+        t: &t,
+    };
+    let want = comp_oracle::composite_forward(&oracle_samples, &background, DEFAULT_THRESHOLD);
+
+    let timing = time_stage(ctx, opts, |rec| {
+        comp.record_forward(rec, &samples, &bg_buf, &fwd, n_rays as u32)
+    })?;
+    let errors = [
+        compare(&ctx.download::<f32>(&fwd_bufs[0])?, &want.color),
+        compare(&ctx.download::<f32>(&fwd_bufs[1])?, &want.opacity),
+        compare(&ctx.download::<f32>(&fwd_bufs[2])?, &want.depth),
+    ];
+    let used: u64 = want.samples_used.iter().map(|&u| u as u64).sum();
+    let work = Work {
+        elements: used,
+        flops: Some(20.0 * used as f64),
+        bytes: Some(24.0 * used as f64),
+    };
+    let mut rows = vec![StageReport::new(
+        "composite_fwd",
+        "samples",
+        timing,
+        work,
+        &errors,
+        ELEMENTWISE_TOL,
+    )];
+
+    let loss = Loss::Huber { delta: 0.1 };
+    let scale = 1.0 / n_rays as f32;
+    let timing = time_stage(ctx, opts, |rec| {
+        comp.record_backward(
+            rec,
+            &samples,
+            &target_buf,
+            &fwd,
+            loss,
+            scale,
+            &grads,
+            n_rays as u32,
+        )
+    })?;
+    let want_g = comp_oracle::composite_backward(&oracle_samples, &target, &want, loss, scale);
+    let errors = [
+        compare(&ctx.download::<f32>(&grad_bufs[0])?, &want_g.d_sigma),
+        compare(&ctx.download::<f32>(&grad_bufs[1])?, &want_g.d_rgb),
+        compare(&ctx.download::<f32>(&grad_bufs[2])?, &want_g.loss),
+    ];
+    // d_sigma is a difference of nearly equal terms (exp() ulps amplified): 3e-5.
+    rows.push(StageReport::new(
+        "composite_bwd_huber",
+        "samples",
+        timing,
+        work,
+        &errors,
+        3e-5,
+    ));
+    Ok(rows)
+}
+
 /// Every kernel's stages, in a fixed order.
 pub fn run_all(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
     run_filtered(ctx, opts, None)
@@ -102,6 +393,9 @@ pub fn run_filtered(
     let stages: Vec<(&str, Stage)> = vec![
         ("adam", |c, o| adam(c, o).map(|r| vec![r])),
         ("reduce_sum", |c, o| reduce_sum(c, o).map(|r| vec![r])),
+        ("hash_encode", hash_encode),
+        ("sh_encode", sh_encode),
+        ("composite", composite),
     ];
     let mut rows = Vec::new();
     for (name, stage) in stages {

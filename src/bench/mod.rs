@@ -83,6 +83,8 @@ pub struct StageReport {
     pub pass: bool,
     /// The variant that ran (e.g. float atomics or a fallback), if any.
     pub variant: Option<String>,
+    /// Random table gathers per second, for gather-bound stages.
+    pub gathers_per_second: Option<f64>,
 }
 
 /// Work done by one run of a stage, for the rates.
@@ -127,7 +129,14 @@ impl StageReport {
             tolerance,
             pass,
             variant: None,
+            gathers_per_second: None,
         }
+    }
+
+    /// Records the stage's random gathers (per run), for its gather rate.
+    pub fn with_gathers(mut self, gathers: f64) -> Self {
+        self.gathers_per_second = Some(gathers / (self.ms_median.max(1e-9) * 1e-3));
+        self
     }
 
     /// Names the variant that ran.

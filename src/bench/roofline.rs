@@ -216,7 +216,12 @@ pub fn measure(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
         format!("{gathers} random vec2 gathers, table 2^19 x 8 B, buffer device address"),
     ));
     // Shared memory: the largest power-of-two table that fits in half of it.
-    let shared_entries = ((info.max_shared_memory / 2 / 8) as u32).next_power_of_two() / 2;
+    let half = (info.max_shared_memory / 2 / 8).max(1);
+    let shared_entries = if half.is_power_of_two() {
+        half
+    } else {
+        half.next_power_of_two() / 2
+    };
     let shared_entries = shared_entries.clamp(64, 1 << 14);
     let spec_shared = [(3, Spec::U32(shared_entries))];
     let shared = ctx.create_pipeline(

@@ -1,1 +1,270 @@
-//! (in progress)
+//! Host side of `glsl/composite.comp` (forward) and
+//! `glsl/composite_backward.comp` (fused loss and backward); oracle:
+//! [`crate::oracle::composite`].
+
+use crate::error::{Error, Result};
+pub use crate::oracle::composite::{Loss, DEFAULT_THRESHOLD};
+use crate::push_constants;
+use crate::shaders;
+use crate::vk::{Bind, Buffer, Context, Pipeline, PipelineDesc, Recorder};
+
+push_constants! {
+    /// Mirrors `Push` in `glsl/composite.comp`.
+    pub struct CompositePush {
+        pub n_rays: u32,
+        pub n_samples: u32,
+        pub threshold: f32,
+    }
+}
+
+push_constants! {
+    /// Mirrors `Push` in `glsl/composite_backward.comp`.
+    pub struct CompositeBackwardPush {
+        pub n_rays: u32,
+        pub n_samples: u32,
+        /// 0: L2, 1: Huber.
+        pub loss_kind: u32,
+        pub huber_delta: f32,
+        pub loss_scale: f32,
+    }
+}
+
+/// The per-sample inputs of both passes. `S` is the number of samples
+/// (`sigma.size() / 4`); every ray's range must lie within `0..S` (the kernels
+/// clip ranges that do not).
+#[derive(Debug, Clone, Copy)]
+pub struct SampleBuffers<'a> {
+    /// rays: [n_rays] (u32 offset, u32 count) into the sample arrays.
+    pub rays: &'a Buffer,
+    /// sigma: [S] f32, activated density (>= 0).
+    pub sigma: &'a Buffer,
+    /// rgb: [S, 3] f32.
+    pub rgb: &'a Buffer,
+    /// dt: [S] f32, step length of each sample.
+    pub dt: &'a Buffer,
+    /// t: [S] f32, distance along the ray (for the depth; the backward ignores it).
+    pub t: &'a Buffer,
+}
+
+/// The forward pass's outputs (and the backward's inputs).
+#[derive(Debug, Clone, Copy)]
+pub struct ForwardBuffers<'a> {
+    /// color: [n_rays, 3] f32, background included.
+    pub color: &'a Buffer,
+    /// opacity: [n_rays] f32, the sum of the weights (1 - final transmittance).
+    pub opacity: &'a Buffer,
+    /// depth: [n_rays] f32, expected depth `sum w t` (not normalised).
+    pub depth: &'a Buffer,
+    /// samples_used: [n_rays] u32, samples composited before early termination.
+    pub samples_used: &'a Buffer,
+}
+
+/// The backward pass's outputs.
+#[derive(Debug, Clone, Copy)]
+pub struct GradientBuffers<'a> {
+    /// d_sigma: [S] f32 (overwritten within every ray's range; zero after termination).
+    pub d_sigma: &'a Buffer,
+    /// d_rgb: [S, 3] f32 (overwritten like `d_sigma`).
+    pub d_rgb: &'a Buffer,
+    /// loss: [n_rays] f32, per-ray loss times `loss_scale`.
+    pub loss: &'a Buffer,
+}
+
+/// Volume compositing of packed per-ray samples with early termination, and
+/// its fused loss + backward. One invocation per ray.
+pub struct Compositor {
+    forward: Pipeline,
+    backward: Pipeline,
+    threshold: f32,
+    /// `maxComputeWorkGroupCount[0]` of the device.
+    max_groups: u32,
+}
+
+fn check_size(what: &str, buffer: &Buffer, bytes: u64) -> Result<()> {
+    if buffer.size() < bytes {
+        return Err(Error::Invalid(format!(
+            "composite: {what} buffer '{}' holds {} bytes, {bytes} needed",
+            buffer.name(),
+            buffer.size()
+        )));
+    }
+    Ok(())
+}
+
+impl Compositor {
+    /// Builds both pipelines. `threshold`: rays stop once their transmittance
+    /// falls below it ([`DEFAULT_THRESHOLD`] = 1e-4; 0 disables termination).
+    pub fn new(ctx: &Context, threshold: f32) -> Result<Self> {
+        if threshold.is_nan() || threshold < 0.0 {
+            return Err(Error::Invalid(format!(
+                "composite: transmittance threshold {threshold} must be >= 0"
+            )));
+        }
+        let info = ctx.info();
+        // One ray per invocation, loops of uneven length: moderate groups
+        // spread the rays over the device's cores; 128 or the device's maximum.
+        let wg = info
+            .max_workgroup_invocations
+            .min(info.max_workgroup_size[0])
+            .min(128);
+        let forward = ctx.create_pipeline(
+            &PipelineDesc::new("composite", shaders::COMPOSITE, 10)
+                .push::<CompositePush>()
+                .local_size([wg, 1, 1]),
+        )?;
+        let backward = ctx.create_pipeline(
+            &PipelineDesc::new("composite_backward", shaders::COMPOSITE_BACKWARD, 10)
+                .push::<CompositeBackwardPush>()
+                .local_size([wg, 1, 1]),
+        )?;
+        Ok(Compositor {
+            forward,
+            backward,
+            threshold,
+            max_groups: info.max_workgroup_count[0],
+        })
+    }
+
+    /// The early-termination threshold.
+    pub fn threshold(&self) -> f32 {
+        self.threshold
+    }
+
+    fn groups(&self, pipeline: &Pipeline, n_rays: u32) -> Result<u32> {
+        let groups = pipeline.groups_for(n_rays as u64);
+        if groups > self.max_groups {
+            let max = self.max_groups;
+            let most = max as u64 * pipeline.local_size()[0] as u64;
+            return Err(Error::Limit(format!(
+                "{}: {n_rays} rays need {groups} workgroups, the device allows {max} \
+                 (at most {most} rays per call); split the batch",
+                pipeline.name()
+            )));
+        }
+        Ok(groups)
+    }
+
+    /// Checks the sample arrays and returns `S`.
+    fn samples(samples: &SampleBuffers<'_>, n_rays: u32) -> Result<u32> {
+        let s = samples.sigma.size() / 4;
+        let s32 = u32::try_from(s)
+            .map_err(|_| Error::Limit(format!("composite: {s} samples exceed u32")))?;
+        check_size("rays", samples.rays, 8 * n_rays as u64)?;
+        check_size("rgb", samples.rgb, 12 * s)?;
+        check_size("dt", samples.dt, 4 * s)?;
+        check_size("t", samples.t, 4 * s)?;
+        Ok(s32)
+    }
+
+    /// Records the forward pass over `n_rays` rays.
+    /// `background`: [n_rays, 3] f32 (per ray); outputs in `out` (overwritten).
+    pub fn record_forward<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        samples: &SampleBuffers<'a>,
+        background: &'a Buffer,
+        out: &ForwardBuffers<'a>,
+        n_rays: u32,
+    ) -> Result<()> {
+        if n_rays == 0 {
+            return Ok(());
+        }
+        let n_samples = Self::samples(samples, n_rays)?;
+        let r = n_rays as u64;
+        check_size("background", background, 12 * r)?;
+        check_size("color", out.color, 12 * r)?;
+        check_size("opacity", out.opacity, 4 * r)?;
+        check_size("depth", out.depth, 4 * r)?;
+        check_size("samples_used", out.samples_used, 4 * r)?;
+        let push = CompositePush {
+            n_rays,
+            n_samples,
+            threshold: self.threshold,
+        };
+        let groups = self.groups(&self.forward, n_rays)?;
+        rec.dispatch(
+            &self.forward,
+            &[
+                Bind::Read(samples.rays),
+                Bind::Read(samples.sigma),
+                Bind::Read(samples.rgb),
+                Bind::Read(samples.dt),
+                Bind::Read(samples.t),
+                Bind::Read(background),
+                Bind::Write(out.color),
+                Bind::Write(out.opacity),
+                Bind::Write(out.depth),
+                Bind::Write(out.samples_used),
+            ],
+            bytemuck::bytes_of(&push),
+            [groups, 1, 1],
+        )
+    }
+
+    /// Records the fused loss and backward pass over `n_rays` rays.
+    /// `background`, `target`: [n_rays, 3] f32; `forward`: the forward's
+    /// outputs for the same inputs (its `color` and `samples_used` are read, so
+    /// the backward keeps exactly the forward's termination points). The loss
+    /// is `loss_scale * sum_channels loss(C - target)` (e.g. `loss_scale =
+    /// 1 / n_rays` for a mean). Gradients and losses go to `grads`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn record_backward<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        samples: &SampleBuffers<'a>,
+        target: &'a Buffer,
+        forward: &ForwardBuffers<'a>,
+        loss: Loss,
+        loss_scale: f32,
+        grads: &GradientBuffers<'a>,
+        n_rays: u32,
+    ) -> Result<()> {
+        if n_rays == 0 {
+            return Ok(());
+        }
+        let n_samples = Self::samples(samples, n_rays)?;
+        let r = n_rays as u64;
+        check_size("target", target, 12 * r)?;
+        check_size("color", forward.color, 12 * r)?;
+        check_size("samples_used", forward.samples_used, 4 * r)?;
+        check_size("d_sigma", grads.d_sigma, 4 * n_samples as u64)?;
+        check_size("d_rgb", grads.d_rgb, 12 * n_samples as u64)?;
+        check_size("loss", grads.loss, 4 * r)?;
+        let (loss_kind, huber_delta) = match loss {
+            Loss::L2 => (0, 0.0),
+            Loss::Huber { delta } => {
+                if delta.is_nan() || delta <= 0.0 {
+                    return Err(Error::Invalid(format!(
+                        "composite: Huber delta {delta} must be > 0"
+                    )));
+                }
+                (1, delta)
+            }
+        };
+        let push = CompositeBackwardPush {
+            n_rays,
+            n_samples,
+            loss_kind,
+            huber_delta,
+            loss_scale,
+        };
+        let groups = self.groups(&self.backward, n_rays)?;
+        rec.dispatch(
+            &self.backward,
+            &[
+                Bind::Read(samples.rays),
+                Bind::Read(samples.sigma),
+                Bind::Read(samples.rgb),
+                Bind::Read(samples.dt),
+                Bind::Read(target),
+                Bind::Read(forward.color),
+                Bind::Read(forward.samples_used),
+                Bind::Write(grads.d_sigma),
+                Bind::Write(grads.d_rgb),
+                Bind::Write(grads.loss),
+            ],
+            bytemuck::bytes_of(&push),
+            [groups, 1, 1],
+        )
+    }
+}

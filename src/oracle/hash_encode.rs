@@ -1,1 +1,373 @@
-//! (in progress)
+//! Oracle of the multiresolution hash encoding (Instant-NGP, matching
+//! tiny-cuda-nn's `GridEncoding` with `type: "Hash"`, linear interpolation, 3-D
+//! input): `glsl/hash_encode_fwd.comp`, `glsl/hash_encode_bwd_atomic.comp`,
+//! `glsl/hash_encode_bwd_cas.comp` and `glsl/hash_encode_bwd_pos.comp`, whose
+//! shared math is `glsl/common/hash_grid.glsl`.
+//!
+//! This module is also the one place the level math lives: the host wrapper
+//! ([`crate::kernels::hash_encode`]) uploads exactly the [`LevelInfo`]s that
+//! [`levels`] returns, so kernel and oracle read the same `f32` scales.
+//!
+//! Every loop runs in the kernel's order (sample, level, corner, feature) with
+//! the same `f32` operations, so the forward pass agrees with the kernel to
+//! rounding of reordered or contracted operations only.
+
+use crate::error::{Error, Result};
+
+/// The hash grid's hyper-parameters, with tiny-cuda-nn's JSON key names
+/// (`{"otype": "HashGrid", "n_levels": 16, ...}` deserializes; unknown keys
+/// such as `otype` are ignored, missing keys take the [`Default`] values).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default)]
+pub struct HashGridConfig {
+    /// Number of levels L (tcnn `n_levels`).
+    #[serde(rename = "n_levels")]
+    pub n_levels: u32,
+    /// Features per level F: 1, 2, 4 or 8 (tcnn `n_features_per_level`).
+    #[serde(rename = "n_features_per_level")]
+    pub n_features_per_level: u32,
+    /// log2 of the largest level's entry count T (tcnn `log2_hashmap_size`).
+    #[serde(rename = "log2_hashmap_size")]
+    pub log2_hashmap_size: u32,
+    /// Coarsest resolution N_min (tcnn `base_resolution`).
+    #[serde(rename = "base_resolution")]
+    pub base_resolution: u32,
+    /// Growth factor b between levels (tcnn `per_level_scale`).
+    #[serde(rename = "per_level_scale")]
+    pub per_level_scale: f32,
+}
+
+impl HashGridConfig {
+    /// A grid whose finest level has resolution `max_resolution` (N_max):
+    /// `b = exp((ln N_max - ln N_min) / (L - 1))` (b = 1 for a single level).
+    pub fn from_max_resolution(
+        n_levels: u32,
+        n_features_per_level: u32,
+        log2_hashmap_size: u32,
+        base_resolution: u32,
+        max_resolution: u32,
+    ) -> Self {
+        let per_level_scale = if n_levels > 1 {
+            (((max_resolution as f64).ln() - (base_resolution as f64).ln()) / (n_levels - 1) as f64)
+                .exp() as f32
+        } else {
+            1.0
+        };
+        HashGridConfig {
+            n_levels,
+            n_features_per_level,
+            log2_hashmap_size,
+            base_resolution,
+            per_level_scale,
+        }
+    }
+
+    /// Checks the parameters and that every table index fits in a `u32`.
+    pub fn validate(&self) -> Result<()> {
+        if self.n_levels == 0 {
+            return Err(Error::Invalid(
+                "hash grid: n_levels must be at least 1".into(),
+            ));
+        }
+        if !matches!(self.n_features_per_level, 1 | 2 | 4 | 8) {
+            return Err(Error::Invalid(format!(
+                "hash grid: n_features_per_level is {}, supported are 1, 2, 4 and 8",
+                self.n_features_per_level
+            )));
+        }
+        if !(1..=30).contains(&self.log2_hashmap_size) {
+            return Err(Error::Invalid(format!(
+                "hash grid: log2_hashmap_size is {}, supported are 1 to 30",
+                self.log2_hashmap_size
+            )));
+        }
+        if self.base_resolution == 0 {
+            return Err(Error::Invalid(
+                "hash grid: base_resolution must be at least 1".into(),
+            ));
+        }
+        if !(self.per_level_scale.is_finite() && self.per_level_scale >= 1.0) {
+            return Err(Error::Invalid(format!(
+                "hash grid: per_level_scale is {}, it must be finite and at least 1",
+                self.per_level_scale
+            )));
+        }
+        let top = level_scale(self, self.n_levels - 1);
+        if !(top.is_finite() && top < (1u32 << 24) as f32) {
+            return Err(Error::Invalid(format!(
+                "hash grid: the finest level's scale {top} is too large"
+            )));
+        }
+        let entries = total_entries(&levels(self));
+        let floats = entries * self.n_features_per_level as u64;
+        if floats > u32::MAX as u64 {
+            return Err(Error::Invalid(format!(
+                "hash grid: {floats} parameters do not fit 32-bit indices"
+            )));
+        }
+        Ok(())
+    }
+
+    /// Entries of all levels together (rows of the `[entries, F]` table).
+    pub fn n_entries(&self) -> usize {
+        total_entries(&levels(self)) as usize
+    }
+
+    /// Parameters of the table: entries times F.
+    pub fn n_params(&self) -> usize {
+        self.n_entries() * self.n_features_per_level as usize
+    }
+
+    /// Width of the encoding: L times F.
+    pub fn n_output_dims(&self) -> usize {
+        (self.n_levels * self.n_features_per_level) as usize
+    }
+}
+
+impl Default for HashGridConfig {
+    /// Instant-NGP's NeRF grid: 16 levels of 2 features, T = 2^19, N_min 16,
+    /// N_max 2048 (so b = 128^(1/15), about 1.3819).
+    fn default() -> Self {
+        HashGridConfig::from_max_resolution(16, 2, 19, 16, 2048)
+    }
+}
+
+/// One level of the grid, as the kernels read it: a std430 array element
+/// `{ uint offset; uint size; uint res; float scale; }` (`Level` in
+/// `glsl/common/hash_grid.glsl`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, bytemuck::Pod, bytemuck::Zeroable)]
+pub struct LevelInfo {
+    /// First entry of the level in the table (running sum of sizes).
+    pub offset: u32,
+    /// Entries of the level: `min(T, next multiple of 8 of res^3)`.
+    pub size: u32,
+    /// Grid vertices per axis: `ceil(scale) + 1`.
+    pub resolution: u32,
+    /// `exp2(l * log2(b)) * N_min - 1`, in `f32`.
+    pub scale: f32,
+}
+
+impl LevelInfo {
+    /// Whether the level is indexed densely (`res^3 <= size`) rather than hashed.
+    pub fn is_dense(&self) -> bool {
+        (self.resolution as u64).pow(3) <= self.size as u64
+    }
+
+    /// Table entry (row) of grid vertex `g`: dense `x + y res + z res^2` or the
+    /// spatial hash, modulo the level size, plus the level offset. `u32`
+    /// wrapping arithmetic, as in the kernel.
+    pub fn entry(&self, g: [u32; 3]) -> u32 {
+        let r = self.resolution;
+        let index = if self.is_dense() {
+            g[0].wrapping_add(g[1].wrapping_mul(r))
+                .wrapping_add(g[2].wrapping_mul(r).wrapping_mul(r))
+        } else {
+            grid_hash(g)
+        };
+        self.offset + index % self.size
+    }
+}
+
+/// tiny-cuda-nn's `coherent_prime_hash` in 3-D: `x * 1 ^ y * 2654435761 ^ z * 805459861`.
+pub fn grid_hash(g: [u32; 3]) -> u32 {
+    g[0].wrapping_mul(1) ^ g[1].wrapping_mul(2_654_435_761) ^ g[2].wrapping_mul(805_459_861)
+}
+
+/// `scale_l = exp2(l * log2(b)) * N_min - 1` in `f32`, as tcnn's `grid_scale`.
+/// The `- 1` makes `base_resolution` count grid vertices rather than cells.
+pub fn level_scale(cfg: &HashGridConfig, level: u32) -> f32 {
+    (level as f32 * cfg.per_level_scale.log2()).exp2() * cfg.base_resolution as f32 - 1.0
+}
+
+/// The levels of a (valid) config, coarsest first.
+pub fn levels(cfg: &HashGridConfig) -> Vec<LevelInfo> {
+    let t = 1u64 << cfg.log2_hashmap_size;
+    let mut offset = 0u64;
+    (0..cfg.n_levels)
+        .map(|l| {
+            let scale = level_scale(cfg, l);
+            let resolution = scale.ceil() as u32 + 1;
+            let dense = (resolution as u64).pow(3);
+            let size = dense.next_multiple_of(8).min(t);
+            let level = LevelInfo {
+                offset: offset as u32,
+                size: size as u32,
+                resolution,
+                scale,
+            };
+            offset += size;
+            level
+        })
+        .collect()
+}
+
+/// Entries of all levels together.
+pub fn total_entries(levels: &[LevelInfo]) -> u64 {
+    levels.last().map_or(0, |l| l.offset as u64 + l.size as u64)
+}
+
+/// Where `p` (one coordinate, in [0, 1]) falls in a level: the grid vertex below
+/// and the fraction past it. `pos = p * scale + 0.5`: tcnn's `pos_fract` offset,
+/// which staggers the levels against each other so that their grid lines never
+/// align at integer scales (Instant-NGP, appendix A). Multiply and add are
+/// rounded separately, as the kernel's `precise` expression is.
+pub fn pos_fract(p: f32, scale: f32) -> (u32, f32) {
+    let pos = p * scale + 0.5;
+    let floor = pos.floor();
+    (floor as i32 as u32, pos - floor)
+}
+
+/// Grid vertex and interpolation weights of corner `c` (bit d set: the upper
+/// vertex along axis d): the vertex, the weight `wx * wy * wz` and its
+/// derivatives with respect to the three fractions.
+pub fn corner(grid: [u32; 3], frac: [f32; 3], c: u32) -> ([u32; 3], f32, [f32; 3]) {
+    let mut g = grid;
+    let mut w = [0f32; 3];
+    let mut sign = [0f32; 3];
+    for d in 0..3 {
+        if (c >> d) & 1 == 1 {
+            g[d] += 1;
+            w[d] = frac[d];
+            sign[d] = 1.0;
+        } else {
+            w[d] = 1.0 - frac[d];
+            sign[d] = -1.0;
+        }
+    }
+    let weight = w[0] * w[1] * w[2];
+    let dweight = [
+        sign[0] * (w[1] * w[2]),
+        sign[1] * (w[0] * w[2]),
+        sign[2] * (w[0] * w[1]),
+    ];
+    (g, weight, dweight)
+}
+
+/// Grid vertex below and fractions of sample `p` in `level`.
+fn locate(p: [f32; 3], level: &LevelInfo) -> ([u32; 3], [f32; 3]) {
+    let mut grid = [0u32; 3];
+    let mut frac = [0f32; 3];
+    for d in 0..3 {
+        (grid[d], frac[d]) = pos_fract(p[d], level.scale);
+    }
+    (grid, frac)
+}
+
+fn sample(positions: &[f32], i: usize) -> [f32; 3] {
+    [positions[3 * i], positions[3 * i + 1], positions[3 * i + 2]]
+}
+
+/// Forward pass. `positions`: [n, 3] f32 in [0, 1]; `table`: [entries, F] f32.
+/// Returns `encoded`: [n, L * F] f32, `encoded[i, l * F + f] = sum over the 8
+/// corners of weight * table[entry, f]`.
+pub fn hash_encode_forward(cfg: &HashGridConfig, positions: &[f32], table: &[f32]) -> Vec<f32> {
+    let levels = levels(cfg);
+    let f_count = cfg.n_features_per_level as usize;
+    let width = levels.len() * f_count;
+    let n = positions.len() / 3;
+    assert_eq!(
+        table.len(),
+        total_entries(&levels) as usize * f_count,
+        "table size"
+    );
+    let mut out = vec![0f32; n * width];
+    for i in 0..n {
+        let p = sample(positions, i);
+        for (l, level) in levels.iter().enumerate() {
+            let (grid, frac) = locate(p, level);
+            let mut acc = vec![0f32; f_count];
+            for c in 0..8 {
+                let (g, weight, _) = corner(grid, frac, c);
+                let row = level.entry(g) as usize * f_count;
+                for f in 0..f_count {
+                    acc[f] += weight * table[row + f];
+                }
+            }
+            out[i * width + l * f_count..][..f_count].copy_from_slice(&acc);
+        }
+    }
+    out
+}
+
+/// Backward pass to the table, accumulating (`+=`, as the kernels do; zero
+/// `d_table` first for a plain gradient): `d_table[entry, f] += weight *
+/// d_out[i, l * F + f]`. `positions`: [n, 3]; `d_out`: [n, L * F]; `d_table`:
+/// [entries, F]. Samples are added in order, in `f32`.
+pub fn hash_encode_backward_table(
+    cfg: &HashGridConfig,
+    positions: &[f32],
+    d_out: &[f32],
+    d_table: &mut [f32],
+) {
+    let levels = levels(cfg);
+    let f_count = cfg.n_features_per_level as usize;
+    let width = levels.len() * f_count;
+    let n = positions.len() / 3;
+    assert_eq!(d_out.len(), n * width, "d_out size");
+    assert_eq!(
+        d_table.len(),
+        total_entries(&levels) as usize * f_count,
+        "d_table size"
+    );
+    for i in 0..n {
+        let p = sample(positions, i);
+        for (l, level) in levels.iter().enumerate() {
+            let (grid, frac) = locate(p, level);
+            for c in 0..8 {
+                let (g, weight, _) = corner(grid, frac, c);
+                let row = level.entry(g) as usize * f_count;
+                for f in 0..f_count {
+                    d_table[row + f] += weight * d_out[i * width + l * f_count + f];
+                }
+            }
+        }
+    }
+}
+
+/// Backward pass to the positions. `positions`: [n, 3]; `table`: [entries, F];
+/// `d_out`: [n, L * F]. Returns `d_pos`: [n, 3], `d_pos[i, d] = sum over levels
+/// of scale_l * sum over corners of (sum over f of d_out * table) * d weight /
+/// d frac_d`. Undefined exactly on a grid line, where the encoding has a kink.
+pub fn hash_encode_backward_position(
+    cfg: &HashGridConfig,
+    positions: &[f32],
+    table: &[f32],
+    d_out: &[f32],
+) -> Vec<f32> {
+    let levels = levels(cfg);
+    let f_count = cfg.n_features_per_level as usize;
+    let width = levels.len() * f_count;
+    let n = positions.len() / 3;
+    assert_eq!(d_out.len(), n * width, "d_out size");
+    assert_eq!(
+        table.len(),
+        total_entries(&levels) as usize * f_count,
+        "table size"
+    );
+    let mut d_pos = vec![0f32; 3 * n];
+    for i in 0..n {
+        let p = sample(positions, i);
+        let mut acc = [0f32; 3];
+        for (l, level) in levels.iter().enumerate() {
+            let (grid, frac) = locate(p, level);
+            let mut grad = [0f32; 3];
+            for c in 0..8 {
+                let (g, _, dweight) = corner(grid, frac, c);
+                let row = level.entry(g) as usize * f_count;
+                let mut dot = 0f32;
+                for f in 0..f_count {
+                    dot += d_out[i * width + l * f_count + f] * table[row + f];
+                }
+                for d in 0..3 {
+                    grad[d] += dot * dweight[d];
+                }
+            }
+            for d in 0..3 {
+                acc[d] += level.scale * grad[d];
+            }
+        }
+        d_pos[3 * i..3 * i + 3].copy_from_slice(&acc);
+    }
+    d_pos
+}

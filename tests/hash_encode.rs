@@ -1,0 +1,450 @@
+//! The multiresolution hash encoding: kernels against the oracle
+//! (src/oracle/hash_encode.rs), and the oracle's gradients against central
+//! finite differences on the CPU alone.
+
+mod common;
+
+use vknerf::compare::{assert_close, compare};
+use vknerf::kernels::hash_encode::{HashEncoding, HashGridConfig, TableGradVariant};
+use vknerf::oracle::gradcheck::{assert_gradients, central_difference, weighted_sum};
+use vknerf::oracle::hash_encode::{
+    self as oracle, grid_hash, hash_encode_backward_position, hash_encode_backward_table,
+    hash_encode_forward, levels,
+};
+use vknerf::rng::Rng;
+use vknerf::vk::{Buffer, Context};
+
+/// 8 levels from N_min 4 to N_max 256 with T = 2^14: levels 0-3 (resolutions
+/// 4, 8, 14, 24) are dense, levels 4-7 are hashed.
+fn test_config(features: u32) -> HashGridConfig {
+    HashGridConfig::from_max_resolution(8, features, 14, 4, 256)
+}
+
+/// `n` positions in [0, 1]^3; the first two are the cube's corners (0,0,0) and
+/// (1,1,1), where dense indices wrap past the last vertex.
+fn positions(rng: &mut Rng, n: usize) -> Vec<f32> {
+    let mut p = rng.vec(3 * n, 0.0, 1.0);
+    for (i, v) in [0.0f32, 1.0].into_iter().enumerate().take(n) {
+        p[3 * i..3 * i + 3].fill(v);
+    }
+    p
+}
+
+fn upload(ctx: &Context, name: &str, data: &[f32]) -> Buffer {
+    ctx.buffer_from(name, data).unwrap()
+}
+
+#[test]
+fn levels_follow_tiny_cuda_nn() {
+    let cfg = test_config(2);
+    let lv = levels(&cfg);
+    assert_eq!(lv.len(), 8);
+    let res: Vec<u32> = lv.iter().map(|l| l.resolution).collect();
+    assert_eq!(&res[..4], &[4, 8, 14, 24]);
+    assert_eq!(lv[0].scale, 3.0);
+    // b^7 = 64 exactly, but in f32 the finest scale rounds to just above 255.
+    assert!((lv[7].scale - 255.0).abs() < 1e-3, "{}", lv[7].scale);
+    let dense: Vec<bool> = lv.iter().map(|l| l.is_dense()).collect();
+    assert_eq!(dense, [true, true, true, true, false, false, false, false]);
+    let mut offset = 0;
+    for l in &lv {
+        assert_eq!(l.offset, offset);
+        let want = ((l.resolution as u64).pow(3).next_multiple_of(8)).min(1 << 14);
+        assert_eq!(l.size as u64, want);
+        assert_eq!(l.scale.ceil() as u32 + 1, l.resolution);
+        offset += l.size;
+    }
+    assert_eq!(lv[0].size, 64);
+    assert_eq!(lv[2].size, 2744);
+    assert_eq!(cfg.n_entries(), offset as usize);
+    assert_eq!(cfg.n_params(), 2 * offset as usize);
+    assert_eq!(cfg.n_output_dims(), 16);
+    // Dense indexing and the hash.
+    assert_eq!(lv[1].entry([1, 2, 3]), 64 + 1 + 2 * 8 + 3 * 64);
+    assert_eq!(grid_hash([1, 1, 1]), 1 ^ 2_654_435_761 ^ 805_459_861);
+    assert_eq!(
+        lv[4].entry([5, 6, 7]),
+        lv[4].offset + grid_hash([5, 6, 7]) % (1 << 14)
+    );
+    // Instant-NGP's NeRF default: b = 128^(1/15).
+    let d = HashGridConfig::default();
+    assert_eq!(
+        (
+            d.n_levels,
+            d.n_features_per_level,
+            d.log2_hashmap_size,
+            d.base_resolution
+        ),
+        (16, 2, 19, 16)
+    );
+    assert!(
+        (d.per_level_scale - 1.381_912_8).abs() < 1e-6,
+        "{}",
+        d.per_level_scale
+    );
+    assert!((oracle::level_scale(&d, 15) - 2047.0).abs() < 1e-2);
+}
+
+#[test]
+fn config_uses_tiny_cuda_nn_keys_and_validates() {
+    let json = r#"{"otype": "HashGrid", "n_levels": 8, "n_features_per_level": 4,
+        "log2_hashmap_size": 14, "base_resolution": 4, "per_level_scale": 1.5}"#;
+    let cfg: HashGridConfig = serde_json::from_str(json).unwrap();
+    assert_eq!(
+        cfg,
+        HashGridConfig {
+            n_levels: 8,
+            n_features_per_level: 4,
+            log2_hashmap_size: 14,
+            base_resolution: 4,
+            per_level_scale: 1.5
+        }
+    );
+    let back: HashGridConfig = serde_json::from_str(&serde_json::to_string(&cfg).unwrap()).unwrap();
+    assert_eq!(back, cfg);
+    let partial: HashGridConfig = serde_json::from_str(r#"{"n_levels": 16}"#).unwrap();
+    assert_eq!(partial, HashGridConfig::default());
+    assert!(cfg.validate().is_ok());
+    for bad in [
+        HashGridConfig {
+            n_features_per_level: 3,
+            ..cfg
+        },
+        HashGridConfig { n_levels: 0, ..cfg },
+        HashGridConfig {
+            base_resolution: 0,
+            ..cfg
+        },
+        HashGridConfig {
+            log2_hashmap_size: 31,
+            ..cfg
+        },
+        HashGridConfig {
+            per_level_scale: f32::NAN,
+            ..cfg
+        },
+    ] {
+        assert!(bad.validate().is_err(), "{bad:?} should be rejected");
+    }
+}
+
+/// The encoding is linear in the table, so central differences are exact up to
+/// the f32 rounding of the forward outputs (about 1e-7 per output, divided by
+/// the step 2 eps = 0.02): relative 1e-3 of the largest gradient is ample.
+#[test]
+fn oracle_table_gradient_matches_finite_differences() {
+    let mut rng = Rng::new(21);
+    for features in [1, 2, 4] {
+        let cfg = test_config(features);
+        let n = 16;
+        let pos = positions(&mut rng, n);
+        let table = rng.vec(cfg.n_params(), -1.0, 1.0);
+        let w = rng.vec(n * cfg.n_output_dims(), -1.0, 1.0);
+        let mut analytic = vec![0.0; cfg.n_params()];
+        hash_encode_backward_table(&cfg, &pos, &w, &mut analytic);
+        // Every parameter sample 3 touches (all levels, corners and features),
+        // plus random ones, most of which no sample touches (gradient 0).
+        let f = features as usize;
+        let mut probes = Vec::new();
+        for level in levels(&cfg) {
+            let mut grid = [0; 3];
+            let mut frac = [0.0; 3];
+            for d in 0..3 {
+                (grid[d], frac[d]) = oracle::pos_fract(pos[9 + d], level.scale);
+            }
+            for c in 0..8 {
+                let (g, _, _) = oracle::corner(grid, frac, c);
+                let row = level.entry(g) as usize;
+                probes.extend((0..f).map(|k| row * f + k));
+            }
+        }
+        probes.extend((0..32).map(|_| rng.below(cfg.n_params() as u32) as usize));
+        let numeric = central_difference(&table, &probes, 1e-2, |t| {
+            weighted_sum(&hash_encode_forward(&cfg, &pos, t), &w)
+        });
+        let picked: Vec<f32> = probes.iter().map(|&i| analytic[i]).collect();
+        assert!(picked.iter().any(|&g| g != 0.0));
+        assert_gradients("d table", &picked, &numeric, 1e-4, 1e-3);
+    }
+}
+
+/// Along one axis, inside a cell of every level, the encoding is exactly linear
+/// in the coordinate, so central differences are exact up to rounding, as long
+/// as no probe crosses a grid line: probes whose `pos = p * scale + 0.5` lies
+/// within 2 eps scale of an integer at any level are skipped (about 20% of them
+/// with eps = 1e-4). Rounding: the f32 outputs err by about 1e-7 and
+/// `p * scale` by half an ulp of 256 (1.5e-5) against steps of 2 eps scale
+/// (0.05 at the finest level), so relative 2e-3 of the largest gradient.
+#[test]
+fn oracle_position_gradient_matches_finite_differences() {
+    let mut rng = Rng::new(22);
+    let eps = 1e-4f32;
+    for features in [1, 2, 4] {
+        let cfg = test_config(features);
+        let lv = levels(&cfg);
+        let n = 48;
+        let pos = rng.vec(3 * n, 0.0, 1.0);
+        let table = rng.vec(cfg.n_params(), -1.0, 1.0);
+        let w = rng.vec(n * cfg.n_output_dims(), -1.0, 1.0);
+        let analytic = hash_encode_backward_position(&cfg, &pos, &table, &w);
+        let probes: Vec<usize> = (0..3 * n)
+            .filter(|&k| {
+                lv.iter().all(|l| {
+                    let x = pos[k] * l.scale + 0.5;
+                    let margin = 2.0 * eps * l.scale;
+                    let fr = x - x.floor();
+                    fr > margin && fr < 1.0 - margin
+                })
+            })
+            .collect();
+        assert!(probes.len() >= 2 * n, "only {} probes kept", probes.len());
+        let numeric = central_difference(&pos, &probes, eps, |p| {
+            weighted_sum(&hash_encode_forward(&cfg, p, &table), &w)
+        });
+        let picked: Vec<f32> = probes.iter().map(|&i| analytic[i]).collect();
+        assert_gradients("d positions", &picked, &numeric, 0.0, 2e-3);
+    }
+}
+
+/// The kernel runs the oracle's f32 operations in the oracle's order (the cell
+/// lookup is `precise`, so the same corners and fractions); each output is a
+/// convex combination of 8 table values, so any reassociation or contraction a
+/// driver applies costs a few ulps of the table's magnitude: relative 1e-5 of
+/// the oracle's largest output.
+#[test]
+fn forward_matches_oracle() {
+    let ctx = common::context();
+    let mut rng = Rng::new(31);
+    for (features, sizes) in [
+        (1, &common::ODD_SIZES[..]),
+        (2, &common::ODD_SIZES[..]),
+        (4, &common::ODD_SIZES[..]),
+        (8, &[1000][..]),
+    ] {
+        let cfg = test_config(features);
+        let enc = HashEncoding::new(&ctx, &cfg).unwrap();
+        assert_eq!(enc.n_params(), cfg.n_params());
+        let table = rng.vec(enc.n_params(), -1.0, 1.0);
+        let table_buf = upload(&ctx, "table", &table);
+        for &n in sizes {
+            let pos = positions(&mut rng, n);
+            let pos_buf = upload(&ctx, "positions", &pos);
+            let out = ctx
+                .create_buffer("encoded", 4 * (n * enc.n_output_dims()) as u64)
+                .unwrap();
+            let mut rec = ctx.recorder();
+            enc.record_forward(&mut rec, &pos_buf, &table_buf, &out, n as u32)
+                .unwrap();
+            ctx.submit(rec).unwrap();
+            let want = hash_encode_forward(&cfg, &pos, &table);
+            let got = ctx.download::<f32>(&out).unwrap();
+            let what = format!("forward F={features} n={n}");
+            eprintln!("{what}: {}", compare(&got, &want));
+            assert_close(&what, &got, &want, 0.0, 1e-5);
+        }
+    }
+    common::finish(ctx);
+}
+
+/// Both table-gradient kernels add with atomics, so the order of each entry's
+/// additions differs from the oracle's sample order and varies from run to
+/// run. Two f32 sums of the same k terms in different orders differ by at most
+/// about 2 k u sum|terms| (u = 2^-24) and, in practice, by a few sqrt(k) u
+/// sum|terms|; the coarsest level here takes up to about 9000 additions per
+/// entry (sqrt(k) u = 6e-6). So each entry must be within 1e-5 of its own sum
+/// of |terms| (the oracle run on |d_out|, plus any starting value): loose
+/// enough for any order, tight enough to catch a lost contribution of
+/// typical size (weight 1/8 times |d_out| 1/2, against 1e-5 of the coarsest
+/// entries' sum|terms| of about 550 at n = 70001, F = 1).
+#[test]
+fn backward_table_matches_oracle_both_variants() {
+    let ctx = common::context();
+    assert!(ctx.info().float_atomic_add, "lavapipe has float atomics");
+    let mut rng = Rng::new(41);
+    for variant in [TableGradVariant::FloatAtomic, TableGradVariant::CompareSwap] {
+        for features in [1, 2, 4] {
+            let cfg = test_config(features);
+            let enc = HashEncoding::with_variant(&ctx, &cfg, variant).unwrap();
+            assert_eq!(enc.variant(), variant);
+            for &n in &common::ODD_SIZES {
+                let pos = positions(&mut rng, n);
+                let d_out = rng.vec(n * enc.n_output_dims(), -1.0, 1.0);
+                // n = 37 starts from a non-zero d_table: the kernels accumulate.
+                let start = if n == 37 {
+                    rng.vec(enc.n_params(), -1.0, 1.0)
+                } else {
+                    vec![0.0; enc.n_params()]
+                };
+                let pos_buf = upload(&ctx, "positions", &pos);
+                let d_out_buf = upload(&ctx, "d_encoded", &d_out);
+                let d_table = if n == 37 {
+                    upload(&ctx, "d_table", &start)
+                } else {
+                    ctx.create_buffer("d_table", 4 * enc.n_params() as u64)
+                        .unwrap()
+                };
+                let mut rec = ctx.recorder();
+                if n != 37 {
+                    // Dirty it first so the fill is what zeroes it.
+                    rec.fill(&d_table, 0x7fc0_0000);
+                    rec.fill(&d_table, 0);
+                }
+                enc.record_backward_table(&mut rec, &pos_buf, &d_out_buf, &d_table, n as u32)
+                    .unwrap();
+                ctx.submit(rec).unwrap();
+                let got = ctx.download::<f32>(&d_table).unwrap();
+                let mut want = start.clone();
+                hash_encode_backward_table(&cfg, &pos, &d_out, &mut want);
+                let abs_d_out: Vec<f32> = d_out.iter().map(|v| v.abs()).collect();
+                let mut abs_sum: Vec<f32> = start.iter().map(|v| v.abs()).collect();
+                hash_encode_backward_table(&cfg, &pos, &abs_d_out, &mut abs_sum);
+                let what = format!("d_table {variant:?} F={features} n={n}");
+                let mut worst = 0f64;
+                for (i, ((&g, &w), &s)) in got.iter().zip(&want).zip(&abs_sum).enumerate() {
+                    let d = (g as f64 - w as f64).abs();
+                    assert!(
+                        d <= 1e-5 * s as f64,
+                        "{what}: [{i}] got {g}, want {w}, |diff| {d:.3e} > 1e-5 * {s}"
+                    );
+                    if s > 0.0 {
+                        worst = worst.max(d / s as f64);
+                    }
+                }
+                eprintln!(
+                    "{what}: {}; worst |diff| / sum|terms| {worst:.2e}",
+                    compare(&got, &want)
+                );
+            }
+        }
+    }
+    common::finish(ctx);
+}
+
+/// The kernel runs the oracle's f32 operations in the oracle's order (corners,
+/// then levels; the same cell, since the lookup is `precise`). Each component
+/// sums 8 L F terms of size up to scale_l |d_out| |table|; any reassociation or
+/// contraction a driver applies costs a few ulps of the largest terms, which
+/// are of the order of the largest component: relative 1e-5 of the oracle's
+/// largest component.
+#[test]
+fn backward_position_matches_oracle() {
+    let ctx = common::context();
+    let mut rng = Rng::new(51);
+    for features in [1, 2, 4] {
+        let cfg = test_config(features);
+        let enc = HashEncoding::new(&ctx, &cfg).unwrap();
+        let table = rng.vec(enc.n_params(), -1.0, 1.0);
+        let table_buf = upload(&ctx, "table", &table);
+        for &n in &common::ODD_SIZES {
+            let pos = positions(&mut rng, n);
+            let d_out = rng.vec(n * enc.n_output_dims(), -1.0, 1.0);
+            let pos_buf = upload(&ctx, "positions", &pos);
+            let d_out_buf = upload(&ctx, "d_encoded", &d_out);
+            let d_pos = upload(&ctx, "d_pos", &vec![f32::NAN; 3 * n]);
+            let mut rec = ctx.recorder();
+            enc.record_backward_position(
+                &mut rec, &pos_buf, &table_buf, &d_out_buf, &d_pos, n as u32,
+            )
+            .unwrap();
+            ctx.submit(rec).unwrap();
+            let want = hash_encode_backward_position(&cfg, &pos, &table, &d_out);
+            let got = ctx.download::<f32>(&d_pos).unwrap();
+            let what = format!("d_pos F={features} n={n}");
+            eprintln!("{what}: {}", compare(&got, &want));
+            assert_close(&what, &got, &want, 0.0, 1e-5);
+        }
+    }
+    common::finish(ctx);
+}
+
+/// Inputs larger than one dispatch's workgroup count are split into several
+/// dispatches (forced small here); all three passes in one recording, each
+/// reading what the previous wrote, so the derived barriers are exercised too.
+#[test]
+fn chunked_dispatches_match_oracle() {
+    let ctx = common::context();
+    let mut rng = Rng::new(61);
+    let cfg = test_config(2);
+    let mut enc = HashEncoding::new(&ctx, &cfg).unwrap();
+    enc.limit_groups_for_test(3);
+    let n = 5001;
+    let pos = positions(&mut rng, n);
+    let table = rng.vec(enc.n_params(), -1.0, 1.0);
+    let pos_buf = upload(&ctx, "positions", &pos);
+    let table_buf = upload(&ctx, "table", &table);
+    let out = ctx
+        .create_buffer("encoded", 4 * (n * enc.n_output_dims()) as u64)
+        .unwrap();
+    let d_table = ctx
+        .create_buffer("d_table", 4 * enc.n_params() as u64)
+        .unwrap();
+    let d_pos = ctx.create_buffer("d_pos", 4 * 3 * n as u64).unwrap();
+    // The encoding itself serves as d_out: a loss of 0.5 |encoded|^2.
+    let mut rec = ctx.recorder();
+    enc.record_forward(&mut rec, &pos_buf, &table_buf, &out, n as u32)
+        .unwrap();
+    rec.fill(&d_table, 0);
+    enc.record_backward_table(&mut rec, &pos_buf, &out, &d_table, n as u32)
+        .unwrap();
+    enc.record_backward_position(&mut rec, &pos_buf, &table_buf, &out, &d_pos, n as u32)
+        .unwrap();
+    ctx.submit(rec).unwrap();
+    let encoded = hash_encode_forward(&cfg, &pos, &table);
+    assert_close(
+        "chunked forward",
+        &ctx.download::<f32>(&out).unwrap(),
+        &encoded,
+        0.0,
+        1e-5,
+    );
+    let mut want = vec![0.0; enc.n_params()];
+    hash_encode_backward_table(&cfg, &pos, &encoded, &mut want);
+    // Few additions per entry here (n = 5001), so a relative 1e-5 of the magnitude holds.
+    assert_close(
+        "chunked d_table",
+        &ctx.download::<f32>(&d_table).unwrap(),
+        &want,
+        0.0,
+        1e-5,
+    );
+    let want = hash_encode_backward_position(&cfg, &pos, &table, &encoded);
+    assert_close(
+        "chunked d_pos",
+        &ctx.download::<f32>(&d_pos).unwrap(),
+        &want,
+        0.0,
+        1e-5,
+    );
+    drop((enc, pos_buf, table_buf, out, d_table, d_pos));
+    common::finish(ctx);
+}
+
+/// The device's variant is the default; buffers too small for `n` samples are
+/// refused before anything is recorded.
+#[test]
+fn small_buffers_are_rejected() {
+    let ctx = common::context();
+    let cfg = test_config(2);
+    let enc = HashEncoding::new(&ctx, &cfg).unwrap();
+    // lavapipe has float atomics, so the default is the float-atomic kernel.
+    assert_eq!(enc.variant(), TableGradVariant::FloatAtomic);
+    let n = 10u32;
+    let pos = ctx.create_buffer("positions", 4 * 3 * n as u64).unwrap();
+    let table = ctx
+        .create_buffer("table", 4 * enc.n_params() as u64)
+        .unwrap();
+    let short = ctx.create_buffer("short", 4 * 3 * n as u64).unwrap();
+    let mut rec = ctx.recorder();
+    assert!(enc
+        .record_forward(&mut rec, &pos, &table, &short, n)
+        .is_err());
+    assert!(enc
+        .record_forward(&mut rec, &short, &short, &short, n)
+        .is_err());
+    assert!(enc
+        .record_backward_table(&mut rec, &pos, &short, &table, n)
+        .is_err());
+    drop(rec);
+    drop((enc, pos, table, short));
+    common::finish(ctx);
+}
