@@ -377,6 +377,115 @@ pub fn composite(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>>
     Ok(rows)
 }
 
+/// Multiply-adds of one forward pass per sample.
+fn mlp_macs(cfg: &crate::oracle::mlp::MlpConfig) -> f64 {
+    (0..cfg.n_layers())
+        .map(|l| {
+            let (rows, cols) = cfg.layer_shape(l);
+            (rows * cols) as f64
+        })
+        .sum()
+}
+
+/// The fused MLP at Instant-NGP's two shapes, batch 2^16: the density network
+/// (32 -> 64 -> 16) and the colour network (32 -> 64 -> 64 -> 3, sigmoid).
+/// Forward, and backward (input and weight gradients) with every weight-gradient
+/// reduction the device supports.
+pub fn mlp(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
+    use crate::kernels::mlp::{FusedMlp, GradReduction};
+    use crate::oracle::mlp::{self as mlp_oracle, MlpConfig, OutputActivation};
+    let n = ((1u64 << 16) / opts.size_divisor).max(1) as usize;
+    let shapes = [
+        (
+            "density",
+            MlpConfig::new(32, 64, 1, 16, OutputActivation::None),
+        ),
+        (
+            "color",
+            MlpConfig::new(32, 64, 2, 3, OutputActivation::Sigmoid),
+        ),
+    ];
+    let mut rows = Vec::new();
+    for (label, cfg) in shapes {
+        let mut rng = Rng::new(6);
+        let weights = cfg.init_params(&mut rng);
+        let input = rng.vec(n * cfg.n_input as usize, -1.0, 1.0);
+        let d_output = rng.vec(n * cfg.n_output as usize, -1.0, 1.0);
+        let mut net = FusedMlp::new(ctx, &cfg)?;
+        let w_buf = ctx.buffer_from("weights", &weights)?;
+        let in_buf = ctx.buffer_from("input", &input)?;
+        let out_buf = ctx.create_buffer("output", 4 * (n * cfg.n_output as usize) as u64)?;
+        let act_buf = ctx.create_buffer("activations", 4 * cfg.activations_len(n) as u64)?;
+        let d_out_buf = ctx.buffer_from("d_output", &d_output)?;
+        let d_in_buf = ctx.create_buffer("d_input", 4 * input.len() as u64)?;
+        let d_w_buf = ctx.create_buffer("d_weights", 4 * weights.len() as u64)?;
+        let macs = mlp_macs(&cfg) * n as f64;
+
+        let timing = time_stage(ctx, opts, |rec| {
+            net.record_forward(rec, &in_buf, &w_buf, &out_buf, &act_buf, n as u32)
+        })?;
+        let (want_out, want_act) = mlp_oracle::mlp_forward(&cfg, &weights, &input, n);
+        let errors = [
+            compare(&ctx.download::<f32>(&out_buf)?, &want_out),
+            compare(&ctx.download::<f32>(&act_buf)?, &want_act),
+        ];
+        let work = Work {
+            elements: n as u64,
+            flops: Some(2.0 * macs),
+            bytes: None,
+        };
+        rows.push(StageReport::new(
+            &format!("mlp_{label}_fwd"),
+            "samples",
+            timing,
+            work,
+            &errors,
+            ELEMENTWISE_TOL,
+        ));
+
+        let (want_d_in, want_d_w) =
+            mlp_oracle::mlp_backward(&cfg, &weights, &input, &want_act, &want_out, &d_output, n);
+        let mut reductions = vec![GradReduction::Partials];
+        if ctx.info().float_atomic_add {
+            reductions.insert(0, GradReduction::FloatAtomics);
+        }
+        for reduction in reductions {
+            net.set_grad_reduction(ctx, reduction)?;
+            let net = &net;
+            let timing = time_stage(ctx, opts, |rec| {
+                rec.fill(&d_w_buf, 0);
+                net.record_backward(
+                    rec, &in_buf, &w_buf, &act_buf, &out_buf, &d_out_buf, &d_in_buf, &d_w_buf,
+                    n as u32,
+                )
+            })?;
+            let errors = [
+                compare(&ctx.download::<f32>(&d_in_buf)?, &want_d_in),
+                compare(&ctx.download::<f32>(&d_w_buf)?, &want_d_w),
+            ];
+            // Input and weight gradients: two multiply-adds per weight per sample.
+            let work = Work {
+                elements: n as u64,
+                flops: Some(4.0 * macs),
+                bytes: None,
+            };
+            // Weight gradients sum n terms in another order than the oracle's f64 sum.
+            rows.push(
+                StageReport::new(
+                    &format!("mlp_{label}_bwd"),
+                    "samples",
+                    timing,
+                    work,
+                    &errors,
+                    1e-4,
+                )
+                .with_variant(format!("{reduction:?}")),
+            );
+        }
+    }
+    Ok(rows)
+}
+
 /// Every kernel's stages, in a fixed order.
 pub fn run_all(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
     run_filtered(ctx, opts, None)
@@ -396,6 +505,7 @@ pub fn run_filtered(
         ("hash_encode", hash_encode),
         ("sh_encode", sh_encode),
         ("composite", composite),
+        ("mlp", mlp),
     ];
     let mut rows = Vec::new();
     for (name, stage) in stages {

@@ -186,7 +186,7 @@ pub fn time_stage<'a>(
 pub fn format_table(rows: &[StageReport]) -> String {
     let opt = |v: Option<f64>| v.map(|g| format!("{g:.2}")).unwrap_or_else(|| "-".into());
     let mut s = format!(
-        "{:<30} {:>9} {:>10} {:>9} {:>9} {:>9} {:>11} {:>8} {:>7} {:>9} {:>9} {:>4}\n",
+        "{:<38} {:>9} {:>10} {:>9} {:>9} {:>9} {:>11} {:>8} {:>7} {:>9} {:>9} {:>4}\n",
         "stage",
         "size",
         "first ms",
@@ -202,8 +202,11 @@ pub fn format_table(rows: &[StageReport]) -> String {
     );
     for r in rows {
         s += &format!(
-            "{:<30} {:>9} {:>10.1} {:>9.3} {:>9.3} {:>9.3} {:>11.3e} {:>8} {:>7} {:>9.2e} {:>9.2e} {:>4}\n",
-            r.name,
+            "{:<38} {:>9} {:>10.1} {:>9.3} {:>9.3} {:>9.3} {:>11.3e} {:>8} {:>7} {:>9.2e} {:>9.2e} {:>4}\n",
+            match &r.variant {
+                Some(v) => format!("{} [{v}]", r.name),
+                None => r.name.clone(),
+            },
             r.size,
             r.ms_first,
             r.ms_median,
