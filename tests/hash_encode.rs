@@ -5,7 +5,7 @@
 mod common;
 
 use vknerf::compare::{assert_close, compare};
-use vknerf::kernels::hash_encode::{HashEncoding, HashGridConfig, TableGradVariant};
+use vknerf::kernels::hash_encode::{HashEncoding, HashGridConfig, Mapping, TableGradVariant};
 use vknerf::oracle::gradcheck::{assert_gradients, central_difference, weighted_sum};
 use vknerf::oracle::hash_encode::{
     self as oracle, grid_hash, hash_encode_backward_position, hash_encode_backward_table,
@@ -28,6 +28,26 @@ fn positions(rng: &mut Rng, n: usize) -> Vec<f32> {
         p[3 * i..3 * i + 3].fill(v);
     }
     p
+}
+
+/// Every mapping the configuration supports, each with `variant`: level per
+/// invocation always, lane per sample (several level blocks) where F = 2; all
+/// run on lavapipe.
+fn encodings(ctx: &Context, cfg: &HashGridConfig, variant: TableGradVariant) -> Vec<HashEncoding> {
+    let mut out =
+        vec![HashEncoding::with_options(ctx, cfg, variant, Mapping::LevelPerInvocation).unwrap()];
+    if cfg.n_features_per_level == 2 {
+        // Blocks of 1 level, of 3 (the last block short), and all levels in one.
+        for block in [1, 3, cfg.n_levels] {
+            let enc = HashEncoding::with_lane_block(ctx, cfg, variant, block).unwrap();
+            assert_eq!(
+                (enc.mapping(), enc.lane_block()),
+                (Mapping::LanePerSample, block)
+            );
+            out.push(enc);
+        }
+    }
+    out
 }
 
 fn upload(ctx: &Context, name: &str, data: &[f32]) -> Buffer {
@@ -222,25 +242,30 @@ fn forward_matches_oracle() {
         (8, &[1000][..]),
     ] {
         let cfg = test_config(features);
-        let enc = HashEncoding::new(&ctx, &cfg).unwrap();
-        assert_eq!(enc.n_params(), cfg.n_params());
-        let table = rng.vec(enc.n_params(), -1.0, 1.0);
-        let table_buf = upload(&ctx, "table", &table);
-        for &n in sizes {
-            let pos = positions(&mut rng, n);
-            let pos_buf = upload(&ctx, "positions", &pos);
-            let out = ctx
-                .create_buffer("encoded", 4 * (n * enc.n_output_dims()) as u64)
-                .unwrap();
-            let mut rec = ctx.recorder();
-            enc.record_forward(&mut rec, &pos_buf, &table_buf, &out, n as u32)
-                .unwrap();
-            ctx.submit(rec).unwrap();
-            let want = hash_encode_forward(&cfg, &pos, &table);
-            let got = ctx.download::<f32>(&out).unwrap();
-            let what = format!("forward F={features} n={n}");
-            eprintln!("{what}: {}", compare(&got, &want));
-            assert_close(&what, &got, &want, 0.0, 1e-5);
+        for enc in encodings(&ctx, &cfg, TableGradVariant::for_device(&ctx)) {
+            assert_eq!(enc.n_params(), cfg.n_params());
+            let table = rng.vec(enc.n_params(), -1.0, 1.0);
+            let table_buf = upload(&ctx, "table", &table);
+            for &n in sizes {
+                let pos = positions(&mut rng, n);
+                let pos_buf = upload(&ctx, "positions", &pos);
+                let out = ctx
+                    .create_buffer("encoded", 4 * (n * enc.n_output_dims()) as u64)
+                    .unwrap();
+                let mut rec = ctx.recorder();
+                enc.record_forward(&mut rec, &pos_buf, &table_buf, &out, n as u32)
+                    .unwrap();
+                ctx.submit(rec).unwrap();
+                let want = hash_encode_forward(&cfg, &pos, &table);
+                let got = ctx.download::<f32>(&out).unwrap();
+                let what = format!(
+                    "forward {:?}/{} F={features} n={n}",
+                    enc.mapping(),
+                    enc.lane_block()
+                );
+                eprintln!("{what}: {}", compare(&got, &want));
+                assert_close(&what, &got, &want, 0.0, 1e-5);
+            }
         }
     }
     common::finish(ctx);
@@ -264,56 +289,61 @@ fn backward_table_matches_oracle_both_variants() {
     for variant in [TableGradVariant::FloatAtomic, TableGradVariant::CompareSwap] {
         for features in [1, 2, 4] {
             let cfg = test_config(features);
-            let enc = HashEncoding::with_variant(&ctx, &cfg, variant).unwrap();
-            assert_eq!(enc.variant(), variant);
-            for &n in &common::ODD_SIZES {
-                let pos = positions(&mut rng, n);
-                let d_out = rng.vec(n * enc.n_output_dims(), -1.0, 1.0);
-                // n = 37 starts from a non-zero d_table: the kernels accumulate.
-                let start = if n == 37 {
-                    rng.vec(enc.n_params(), -1.0, 1.0)
-                } else {
-                    vec![0.0; enc.n_params()]
-                };
-                let pos_buf = upload(&ctx, "positions", &pos);
-                let d_out_buf = upload(&ctx, "d_encoded", &d_out);
-                let d_table = if n == 37 {
-                    upload(&ctx, "d_table", &start)
-                } else {
-                    ctx.create_buffer("d_table", 4 * enc.n_params() as u64)
-                        .unwrap()
-                };
-                let mut rec = ctx.recorder();
-                if n != 37 {
-                    // Dirty it first so the fill is what zeroes it.
-                    rec.fill(&d_table, 0x7fc0_0000);
-                    rec.fill(&d_table, 0);
-                }
-                enc.record_backward_table(&mut rec, &pos_buf, &d_out_buf, &d_table, n as u32)
-                    .unwrap();
-                ctx.submit(rec).unwrap();
-                let got = ctx.download::<f32>(&d_table).unwrap();
-                let mut want = start.clone();
-                hash_encode_backward_table(&cfg, &pos, &d_out, &mut want);
-                let abs_d_out: Vec<f32> = d_out.iter().map(|v| v.abs()).collect();
-                let mut abs_sum: Vec<f32> = start.iter().map(|v| v.abs()).collect();
-                hash_encode_backward_table(&cfg, &pos, &abs_d_out, &mut abs_sum);
-                let what = format!("d_table {variant:?} F={features} n={n}");
-                let mut worst = 0f64;
-                for (i, ((&g, &w), &s)) in got.iter().zip(&want).zip(&abs_sum).enumerate() {
-                    let d = (g as f64 - w as f64).abs();
-                    assert!(
-                        d <= 1e-5 * s as f64,
-                        "{what}: [{i}] got {g}, want {w}, |diff| {d:.3e} > 1e-5 * {s}"
-                    );
-                    if s > 0.0 {
-                        worst = worst.max(d / s as f64);
+            for enc in encodings(&ctx, &cfg, variant) {
+                assert_eq!(enc.variant(), variant);
+                for &n in &common::ODD_SIZES {
+                    let pos = positions(&mut rng, n);
+                    let d_out = rng.vec(n * enc.n_output_dims(), -1.0, 1.0);
+                    // n = 37 starts from a non-zero d_table: the kernels accumulate.
+                    let start = if n == 37 {
+                        rng.vec(enc.n_params(), -1.0, 1.0)
+                    } else {
+                        vec![0.0; enc.n_params()]
+                    };
+                    let pos_buf = upload(&ctx, "positions", &pos);
+                    let d_out_buf = upload(&ctx, "d_encoded", &d_out);
+                    let d_table = if n == 37 {
+                        upload(&ctx, "d_table", &start)
+                    } else {
+                        ctx.create_buffer("d_table", 4 * enc.n_params() as u64)
+                            .unwrap()
+                    };
+                    let mut rec = ctx.recorder();
+                    if n != 37 {
+                        // Dirty it first so the fill is what zeroes it.
+                        rec.fill(&d_table, 0x7fc0_0000);
+                        rec.fill(&d_table, 0);
                     }
+                    enc.record_backward_table(&mut rec, &pos_buf, &d_out_buf, &d_table, n as u32)
+                        .unwrap();
+                    ctx.submit(rec).unwrap();
+                    let got = ctx.download::<f32>(&d_table).unwrap();
+                    let mut want = start.clone();
+                    hash_encode_backward_table(&cfg, &pos, &d_out, &mut want);
+                    let abs_d_out: Vec<f32> = d_out.iter().map(|v| v.abs()).collect();
+                    let mut abs_sum: Vec<f32> = start.iter().map(|v| v.abs()).collect();
+                    hash_encode_backward_table(&cfg, &pos, &abs_d_out, &mut abs_sum);
+                    let what = format!(
+                        "d_table {variant:?} {:?}/{} F={features} n={n}",
+                        enc.mapping(),
+                        enc.lane_block()
+                    );
+                    let mut worst = 0f64;
+                    for (i, ((&g, &w), &s)) in got.iter().zip(&want).zip(&abs_sum).enumerate() {
+                        let d = (g as f64 - w as f64).abs();
+                        assert!(
+                            d <= 1e-5 * s as f64,
+                            "{what}: [{i}] got {g}, want {w}, |diff| {d:.3e} > 1e-5 * {s}"
+                        );
+                        if s > 0.0 {
+                            worst = worst.max(d / s as f64);
+                        }
+                    }
+                    eprintln!(
+                        "{what}: {}; worst |diff| / sum|terms| {worst:.2e}",
+                        compare(&got, &want)
+                    );
                 }
-                eprintln!(
-                    "{what}: {}; worst |diff| / sum|terms| {worst:.2e}",
-                    compare(&got, &want)
-                );
             }
         }
     }
@@ -332,26 +362,31 @@ fn backward_position_matches_oracle() {
     let mut rng = Rng::new(51);
     for features in [1, 2, 4] {
         let cfg = test_config(features);
-        let enc = HashEncoding::new(&ctx, &cfg).unwrap();
-        let table = rng.vec(enc.n_params(), -1.0, 1.0);
-        let table_buf = upload(&ctx, "table", &table);
-        for &n in &common::ODD_SIZES {
-            let pos = positions(&mut rng, n);
-            let d_out = rng.vec(n * enc.n_output_dims(), -1.0, 1.0);
-            let pos_buf = upload(&ctx, "positions", &pos);
-            let d_out_buf = upload(&ctx, "d_encoded", &d_out);
-            let d_pos = upload(&ctx, "d_pos", &vec![f32::NAN; 3 * n]);
-            let mut rec = ctx.recorder();
-            enc.record_backward_position(
-                &mut rec, &pos_buf, &table_buf, &d_out_buf, &d_pos, n as u32,
-            )
-            .unwrap();
-            ctx.submit(rec).unwrap();
-            let want = hash_encode_backward_position(&cfg, &pos, &table, &d_out);
-            let got = ctx.download::<f32>(&d_pos).unwrap();
-            let what = format!("d_pos F={features} n={n}");
-            eprintln!("{what}: {}", compare(&got, &want));
-            assert_close(&what, &got, &want, 0.0, 1e-5);
+        for enc in encodings(&ctx, &cfg, TableGradVariant::for_device(&ctx)) {
+            let table = rng.vec(enc.n_params(), -1.0, 1.0);
+            let table_buf = upload(&ctx, "table", &table);
+            for &n in &common::ODD_SIZES {
+                let pos = positions(&mut rng, n);
+                let d_out = rng.vec(n * enc.n_output_dims(), -1.0, 1.0);
+                let pos_buf = upload(&ctx, "positions", &pos);
+                let d_out_buf = upload(&ctx, "d_encoded", &d_out);
+                let d_pos = upload(&ctx, "d_pos", &vec![f32::NAN; 3 * n]);
+                let mut rec = ctx.recorder();
+                enc.record_backward_position(
+                    &mut rec, &pos_buf, &table_buf, &d_out_buf, &d_pos, n as u32,
+                )
+                .unwrap();
+                ctx.submit(rec).unwrap();
+                let want = hash_encode_backward_position(&cfg, &pos, &table, &d_out);
+                let got = ctx.download::<f32>(&d_pos).unwrap();
+                let what = format!(
+                    "d_pos {:?}/{} F={features} n={n}",
+                    enc.mapping(),
+                    enc.lane_block()
+                );
+                eprintln!("{what}: {}", compare(&got, &want));
+                assert_close(&what, &got, &want, 0.0, 1e-5);
+            }
         }
     }
     common::finish(ctx);

@@ -1,7 +1,7 @@
 //! `vknerf-bench kernels`: each kernel at a stated, fixed size, timed and
 //! checked against its oracle on the same inputs.
 
-use super::{time_stage, BenchOptions, StageReport, Work};
+use super::{time_stage, timed, BenchOptions, StageReport, Work};
 use crate::compare::compare;
 use crate::error::Result;
 use crate::kernels::{adam::Adam, reduce::ReduceSum};
@@ -37,7 +37,8 @@ pub fn adam(ctx: &Context, opts: &BenchOptions) -> Result<StageReport> {
     kernel.record(&mut rec, &cfg, 1, 1.0, n as u32, &p, &g, &m, &v)?;
     ctx.submit(rec)?;
     let (mut want, mut wm, mut wv) = (params.clone(), vec![0.0; n], vec![0.0; n]);
-    oracle::adam::adam(&cfg, 1, 1.0, &mut want, &grads, &mut wm, &mut wv);
+    let ((), oracle_ms) =
+        timed(|| oracle::adam::adam(&cfg, 1, 1.0, &mut want, &grads, &mut wm, &mut wv));
     let errors = [
         compare(&ctx.download::<f32>(&p)?, &want),
         compare(&ctx.download::<f32>(&m)?, &wm),
@@ -49,14 +50,10 @@ pub fn adam(ctx: &Context, opts: &BenchOptions) -> Result<StageReport> {
         flops: Some(14.0 * n as f64),
         bytes: Some(28.0 * n as f64),
     };
-    Ok(StageReport::new(
-        "adam",
-        "params",
-        timing,
-        work,
-        &errors,
-        ELEMENTWISE_TOL,
-    ))
+    Ok(
+        StageReport::new("adam", "params", timing, work, &errors, ELEMENTWISE_TOL)
+            .with_oracle_ms(oracle_ms),
+    )
 }
 
 /// Sum and mean of 2^22 floats.
@@ -68,7 +65,7 @@ pub fn reduce_sum(ctx: &Context, opts: &BenchOptions) -> Result<StageReport> {
     let out = ctx.create_buffer("sum", 8)?;
     let timing = time_stage(ctx, opts, |rec| kernel.record(rec, &input, n as u32, &out))?;
     let got = ctx.download::<f32>(&out)?;
-    let (sum, mean) = oracle::reduce::reduce_sum(&x);
+    let ((sum, mean), oracle_ms) = timed(|| oracle::reduce::reduce_sum(&x));
     let errors = [compare(&got, &[sum, mean])];
     let work = Work {
         elements: n as u64,
@@ -76,14 +73,10 @@ pub fn reduce_sum(ctx: &Context, opts: &BenchOptions) -> Result<StageReport> {
         bytes: Some(4.0 * n as f64),
     };
     // f32 tree summation of positive values: relative error grows like log2(n) ulps.
-    Ok(StageReport::new(
-        "reduce_sum",
-        "floats",
-        timing,
-        work,
-        &errors,
-        1e-5,
-    ))
+    Ok(
+        StageReport::new("reduce_sum", "floats", timing, work, &errors, 1e-5)
+            .with_oracle_ms(oracle_ms),
+    )
 }
 
 /// Samples for the hash-encoding stages (2^18: one Instant-NGP training batch).
@@ -95,15 +88,14 @@ fn hash_samples(opts: &BenchOptions) -> usize {
 /// N_min=16, N_max=2048) over 2^18 positions: forward, backward to the table
 /// (every variant the device supports), backward to the positions.
 pub fn hash_encode(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
-    use crate::kernels::hash_encode::{HashEncoding, TableGradVariant};
+    use crate::kernels::hash_encode::{HashEncoding, Mapping, TableGradVariant};
     use crate::oracle::hash_encode as hash_oracle;
     let n = hash_samples(opts);
     let cfg = hash_oracle::HashGridConfig::default();
     let mut rng = Rng::new(3);
     let positions = rng.vec(3 * n, 0.0, 1.0);
-    let enc = HashEncoding::new(ctx, &cfg)?;
-    let table = rng.vec(enc.n_params(), -1.0, 1.0);
-    let outputs = n * enc.n_output_dims();
+    let table = rng.vec(cfg.n_params(), -1.0, 1.0);
+    let outputs = n * cfg.n_output_dims();
     let d_out = rng.vec(outputs, -1.0, 1.0);
     let pos_buf = ctx.buffer_from("positions", &positions)?;
     let table_buf = ctx.buffer_from("table", &table)?;
@@ -112,86 +104,87 @@ pub fn hash_encode(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport
     let d_table_buf = ctx.create_buffer("d_table", 4 * table.len() as u64)?;
     let d_pos_buf = ctx.create_buffer("d_positions", 12 * n as u64)?;
     let gathers = n as f64 * cfg.n_levels as f64 * 8.0;
-    let bytes_per_gather = 4.0 * cfg.n_features_per_level as f64;
-    let mut rows = Vec::new();
-
-    let timing = time_stage(ctx, opts, |rec| {
-        enc.record_forward(rec, &pos_buf, &table_buf, &out_buf, n as u32)
-    })?;
-    let want = hash_oracle::hash_encode_forward(&cfg, &positions, &table);
-    let errors = [compare(&ctx.download::<f32>(&out_buf)?, &want)];
+    let bytes = gathers * 4.0 * cfg.n_features_per_level as f64;
     let work = Work {
         elements: n as u64,
         flops: None,
-        bytes: Some(gathers * bytes_per_gather),
+        bytes: Some(bytes),
     };
-    rows.push(
-        StageReport::new(
-            "hash_encode_fwd",
-            "samples",
-            timing,
-            work,
-            &errors,
-            ELEMENTWISE_TOL,
-        )
-        .with_gathers(gathers),
-    );
-
+    let (want_fwd, fwd_ms) = timed(|| hash_oracle::hash_encode_forward(&cfg, &positions, &table));
     let mut want_table = vec![0.0; table.len()];
-    hash_oracle::hash_encode_backward_table(&cfg, &positions, &d_out, &mut want_table);
+    let ((), table_ms) = timed(|| {
+        hash_oracle::hash_encode_backward_table(&cfg, &positions, &d_out, &mut want_table)
+    });
+    let (want_pos, pos_ms) =
+        timed(|| hash_oracle::hash_encode_backward_position(&cfg, &positions, &table, &d_out));
     let mut variants = vec![TableGradVariant::CompareSwap];
     if ctx.info().float_atomic_add {
         variants.insert(0, TableGradVariant::FloatAtomic);
     }
-    for variant in variants {
-        let enc_v = HashEncoding::with_variant(ctx, &cfg, variant)?;
+    let mut rows = Vec::new();
+    // Both mappings run on every device, so each one's speed is on record.
+    for mapping in [Mapping::LevelPerInvocation, Mapping::LanePerSample] {
+        let enc = HashEncoding::with_options(ctx, &cfg, variants[0], mapping)?;
         let timing = time_stage(ctx, opts, |rec| {
-            rec.fill(&d_table_buf, 0);
-            enc_v.record_backward_table(rec, &pos_buf, &d_out_buf, &d_table_buf, n as u32)
+            enc.record_forward(rec, &pos_buf, &table_buf, &out_buf, n as u32)
         })?;
-        let errors = [compare(&ctx.download::<f32>(&d_table_buf)?, &want_table)];
-        let work = Work {
-            elements: n as u64,
-            flops: None,
-            bytes: Some(gathers * bytes_per_gather),
-        };
-        // Atomic accumulation order differs from the oracle's: hashed entries
-        // collect thousands of terms, so allow 1e-4 of the largest gradient.
+        let errors = [compare(&ctx.download::<f32>(&out_buf)?, &want_fwd)];
         rows.push(
             StageReport::new(
-                "hash_encode_bwd_table",
+                "hash_encode_fwd",
                 "samples",
                 timing,
                 work,
                 &errors,
-                1e-4,
+                ELEMENTWISE_TOL,
             )
-            .with_variant(format!("{variant:?}"))
+            .with_oracle_ms(fwd_ms)
+            .with_variant(format!("{mapping:?}"))
+            .with_gathers(gathers),
+        );
+        for &variant in &variants {
+            let enc_v = HashEncoding::with_options(ctx, &cfg, variant, mapping)?;
+            let timing = time_stage(ctx, opts, |rec| {
+                rec.fill(&d_table_buf, 0);
+                enc_v.record_backward_table(rec, &pos_buf, &d_out_buf, &d_table_buf, n as u32)
+            })?;
+            let errors = [compare(&ctx.download::<f32>(&d_table_buf)?, &want_table)];
+            // Atomic accumulation order differs from the oracle's: hashed entries
+            // collect thousands of terms, so allow 1e-4 of the largest gradient.
+            rows.push(
+                StageReport::new(
+                    "hash_encode_bwd_table",
+                    "samples",
+                    timing,
+                    work,
+                    &errors,
+                    1e-4,
+                )
+                .with_oracle_ms(table_ms)
+                .with_variant(format!("{mapping:?}, {variant:?}"))
+                .with_gathers(gathers),
+            );
+        }
+        let timing = time_stage(ctx, opts, |rec| {
+            enc.record_backward_position(
+                rec, &pos_buf, &table_buf, &d_out_buf, &d_pos_buf, n as u32,
+            )
+        })?;
+        let errors = [compare(&ctx.download::<f32>(&d_pos_buf)?, &want_pos)];
+        rows.push(
+            StageReport::new(
+                "hash_encode_bwd_pos",
+                "samples",
+                timing,
+                work,
+                &errors,
+                ELEMENTWISE_TOL,
+            )
+            .with_oracle_ms(pos_ms)
+            .with_variant(format!("{mapping:?}"))
             .with_gathers(gathers),
         );
     }
-
-    let timing = time_stage(ctx, opts, |rec| {
-        enc.record_backward_position(rec, &pos_buf, &table_buf, &d_out_buf, &d_pos_buf, n as u32)
-    })?;
-    let want = hash_oracle::hash_encode_backward_position(&cfg, &positions, &table, &d_out);
-    let errors = [compare(&ctx.download::<f32>(&d_pos_buf)?, &want)];
-    let work = Work {
-        elements: n as u64,
-        flops: None,
-        bytes: Some(gathers * bytes_per_gather),
-    };
-    rows.push(
-        StageReport::new(
-            "hash_encode_bwd_pos",
-            "samples",
-            timing,
-            work,
-            &errors,
-            ELEMENTWISE_TOL,
-        )
-        .with_gathers(gathers),
-    );
     Ok(rows)
 }
 
@@ -209,13 +202,11 @@ pub fn sh_encode(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>>
     let out_buf = ctx.create_buffer("sh", 4 * (n * k) as u64)?;
     let d_out_buf = ctx.buffer_from("d_sh", &d_out)?;
     let d_dir_buf = ctx.create_buffer("d_dirs", 12 * n as u64)?;
+    let (sh_want, sh_fwd_ms) = timed(|| sh_oracle::sh_encode_forward(4, &dirs));
     let timing = time_stage(ctx, opts, |rec| {
         sh.record_forward(rec, &dirs_buf, &out_buf, n as u32)
     })?;
-    let errors = [compare(
-        &ctx.download::<f32>(&out_buf)?,
-        &sh_oracle::sh_encode_forward(4, &dirs),
-    )];
+    let errors = [compare(&ctx.download::<f32>(&out_buf)?, &sh_want)];
     let work = Work {
         elements: n as u64,
         flops: Some(60.0 * n as f64),
@@ -228,25 +219,29 @@ pub fn sh_encode(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>>
         work,
         &errors,
         ELEMENTWISE_TOL,
-    )];
+    )
+    .with_oracle_ms(sh_fwd_ms)];
     let timing = time_stage(ctx, opts, |rec| {
         sh.record_backward(rec, &dirs_buf, &d_out_buf, &d_dir_buf, n as u32)
     })?;
-    let want = sh_oracle::sh_encode_backward(4, &dirs, &d_out);
+    let (want, sh_bwd_ms) = timed(|| sh_oracle::sh_encode_backward(4, &dirs, &d_out));
     let errors = [compare(&ctx.download::<f32>(&d_dir_buf)?, &want)];
     let work = Work {
         elements: n as u64,
         flops: Some(150.0 * n as f64),
         bytes: Some((24 + 4 * k) as f64 * n as f64),
     };
-    rows.push(StageReport::new(
-        "sh_encode_bwd",
-        "dirs",
-        timing,
-        work,
-        &errors,
-        ELEMENTWISE_TOL,
-    ));
+    rows.push(
+        StageReport::new(
+            "sh_encode_bwd",
+            "dirs",
+            timing,
+            work,
+            &errors,
+            ELEMENTWISE_TOL,
+        )
+        .with_oracle_ms(sh_bwd_ms),
+    );
     Ok(rows)
 }
 
@@ -320,7 +315,8 @@ pub fn composite(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>>
         dt: &dt,
         t: &t,
     };
-    let want = comp_oracle::composite_forward(&oracle_samples, &background, DEFAULT_THRESHOLD);
+    let (want, comp_fwd_ms) =
+        timed(|| comp_oracle::composite_forward(&oracle_samples, &background, DEFAULT_THRESHOLD));
 
     let timing = time_stage(ctx, opts, |rec| {
         comp.record_forward(rec, &samples, &bg_buf, &fwd, n_rays as u32)
@@ -343,7 +339,8 @@ pub fn composite(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>>
         work,
         &errors,
         ELEMENTWISE_TOL,
-    )];
+    )
+    .with_oracle_ms(comp_fwd_ms)];
 
     let loss = Loss::Huber { delta: 0.1 };
     let scale = 1.0 / n_rays as f32;
@@ -359,21 +356,25 @@ pub fn composite(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>>
             n_rays as u32,
         )
     })?;
-    let want_g = comp_oracle::composite_backward(&oracle_samples, &target, &want, loss, scale);
+    let (want_g, comp_bwd_ms) =
+        timed(|| comp_oracle::composite_backward(&oracle_samples, &target, &want, loss, scale));
     let errors = [
         compare(&ctx.download::<f32>(&grad_bufs[0])?, &want_g.d_sigma),
         compare(&ctx.download::<f32>(&grad_bufs[1])?, &want_g.d_rgb),
         compare(&ctx.download::<f32>(&grad_bufs[2])?, &want_g.loss),
     ];
     // d_sigma is a difference of nearly equal terms (exp() ulps amplified): 3e-5.
-    rows.push(StageReport::new(
-        "composite_bwd_huber",
-        "samples",
-        timing,
-        work,
-        &errors,
-        3e-5,
-    ));
+    rows.push(
+        StageReport::new(
+            "composite_bwd_huber",
+            "samples",
+            timing,
+            work,
+            &errors,
+            3e-5,
+        )
+        .with_oracle_ms(comp_bwd_ms),
+    );
     Ok(rows)
 }
 
@@ -424,7 +425,8 @@ pub fn mlp(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
         let timing = time_stage(ctx, opts, |rec| {
             net.record_forward(rec, &in_buf, &w_buf, &out_buf, &act_buf, n as u32)
         })?;
-        let (want_out, want_act) = mlp_oracle::mlp_forward(&cfg, &weights, &input, n);
+        let ((want_out, want_act), mlp_fwd_ms) =
+            timed(|| mlp_oracle::mlp_forward(&cfg, &weights, &input, n));
         let errors = [
             compare(&ctx.download::<f32>(&out_buf)?, &want_out),
             compare(&ctx.download::<f32>(&act_buf)?, &want_act),
@@ -434,17 +436,21 @@ pub fn mlp(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
             flops: Some(2.0 * macs),
             bytes: None,
         };
-        rows.push(StageReport::new(
-            &format!("mlp_{label}_fwd"),
-            "samples",
-            timing,
-            work,
-            &errors,
-            ELEMENTWISE_TOL,
-        ));
+        rows.push(
+            StageReport::new(
+                &format!("mlp_{label}_fwd"),
+                "samples",
+                timing,
+                work,
+                &errors,
+                ELEMENTWISE_TOL,
+            )
+            .with_oracle_ms(mlp_fwd_ms),
+        );
 
-        let (want_d_in, want_d_w) =
-            mlp_oracle::mlp_backward(&cfg, &weights, &input, &want_act, &want_out, &d_output, n);
+        let ((want_d_in, want_d_w), mlp_bwd_ms) = timed(|| {
+            mlp_oracle::mlp_backward(&cfg, &weights, &input, &want_act, &want_out, &d_output, n)
+        });
         let mut reductions = vec![GradReduction::Partials];
         if ctx.info().float_atomic_add {
             reductions.insert(0, GradReduction::FloatAtomics);
@@ -479,6 +485,7 @@ pub fn mlp(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
                     &errors,
                     1e-4,
                 )
+                .with_oracle_ms(mlp_bwd_ms)
                 .with_variant(format!("{reduction:?}")),
             );
         }

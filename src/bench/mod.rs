@@ -85,6 +85,10 @@ pub struct StageReport {
     pub variant: Option<String>,
     /// Random table gathers per second, for gather-bound stages.
     pub gathers_per_second: Option<f64>,
+    /// Wall time of the plain-Rust oracle doing the same work on one core.
+    pub oracle_ms: Option<f64>,
+    /// How many times faster the kernel's median is than the oracle.
+    pub speedup_vs_oracle: Option<f64>,
 }
 
 /// Work done by one run of a stage, for the rates.
@@ -130,6 +134,8 @@ impl StageReport {
             pass,
             variant: None,
             gathers_per_second: None,
+            oracle_ms: None,
+            speedup_vs_oracle: None,
         }
     }
 
@@ -139,11 +145,26 @@ impl StageReport {
         self
     }
 
+    /// Records the oracle's time for the same work.
+    pub fn with_oracle_ms(mut self, ms: f64) -> Self {
+        self.oracle_ms = Some(ms);
+        self.speedup_vs_oracle = Some(ms / self.ms_median.max(1e-9));
+        self
+    }
+
     /// Names the variant that ran.
     pub fn with_variant(mut self, variant: impl Into<String>) -> Self {
         self.variant = Some(variant.into());
         self
     }
+}
+
+/// Runs `f` and returns its result with its wall time in milliseconds (for
+/// timing the single-threaded oracles).
+pub fn timed<T>(f: impl FnOnce() -> T) -> (T, f64) {
+    let start = Instant::now();
+    let out = f();
+    (out, start.elapsed().as_secs_f64() * 1e3)
 }
 
 /// Runs `record` once untimed (measuring its wall time), `warmup` more times,
@@ -186,7 +207,7 @@ pub fn time_stage<'a>(
 pub fn format_table(rows: &[StageReport]) -> String {
     let opt = |v: Option<f64>| v.map(|g| format!("{g:.2}")).unwrap_or_else(|| "-".into());
     let mut s = format!(
-        "{:<38} {:>9} {:>10} {:>9} {:>9} {:>9} {:>11} {:>8} {:>7} {:>9} {:>9} {:>4}\n",
+        "{:<54} {:>8} {:>9} {:>9} {:>9} {:>9} {:>10} {:>7} {:>6} {:>9} {:>9} {:>4} {:>10}\n",
         "stage",
         "size",
         "first ms",
@@ -198,11 +219,12 @@ pub fn format_table(rows: &[StageReport]) -> String {
         "GB/s",
         "max abs",
         "max rel",
-        "ok"
+        "ok",
+        "oracle ms"
     );
     for r in rows {
         s += &format!(
-            "{:<38} {:>9} {:>10.1} {:>9.3} {:>9.3} {:>9.3} {:>11.3e} {:>8} {:>7} {:>9.2e} {:>9.2e} {:>4}\n",
+            "{:<54} {:>8} {:>9.1} {:>9.3} {:>9.3} {:>9.3} {:>10.3e} {:>7} {:>6} {:>9.2e} {:>9.2e} {:>4} {:>10}\n",
             match &r.variant {
                 Some(v) => format!("{} [{v}]", r.name),
                 None => r.name.clone(),
@@ -217,7 +239,8 @@ pub fn format_table(rows: &[StageReport]) -> String {
             opt(r.gbps),
             r.max_abs_err,
             r.max_rel_err,
-            if r.pass { "pass" } else { "FAIL" }
+            if r.pass { "pass" } else { "FAIL" },
+            r.oracle_ms.map(|m| format!("{m:.1}")).unwrap_or_else(|| "-".into())
         );
     }
     s

@@ -24,6 +24,84 @@ push_constants! {
     }
 }
 
+push_constants! {
+    /// Mirrors `Push` in every `glsl/hash_encode*_lane.comp`.
+    pub struct HashEncodeLanePush {
+        /// First sample of the dispatch.
+        pub base: u32,
+        /// Samples in total.
+        pub n: u32,
+        /// 0 at run time: the opaque shuffle's index offset (glsl/common/opaque.glsl).
+        pub zero: u32,
+    }
+}
+
+/// How invocations map to the work.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mapping {
+    /// One invocation per (sample, level), level metadata from a buffer
+    /// (`glsl/hash_encode_fwd.comp` ...): plenty of parallelism for GPUs.
+    LevelPerInvocation,
+    /// One invocation per sample walking every level in straight-line code,
+    /// the levels' constants specialised in (`glsl/hash_encode_*_lane.comp`):
+    /// the layout CPU drivers such as lavapipe run fastest (no loops, no
+    /// branches, no level loads). Needs F = 2 and at most 16 levels.
+    LanePerSample,
+}
+
+/// Most levels the lane-per-sample kernels expand.
+pub const LANE_MAX_LEVELS: u32 = 16;
+
+/// Levels per lane-per-sample pipeline: each dispatch then touches only a few
+/// levels' tables, which stay in cache. Measured on lavapipe (BENCHMARKS.md):
+/// blocks of one level are fastest at 2^18 samples; `VKNERF_HASH_LANE_BLOCK`
+/// overrides it.
+fn lane_block(_info: &crate::vk::DeviceInfo) -> u32 {
+    std::env::var("VKNERF_HASH_LANE_BLOCK")
+        .ok()
+        .and_then(|v| v.parse::<u32>().ok())
+        .filter(|&b| (1..=LANE_MAX_LEVELS).contains(&b))
+        .unwrap_or(1)
+}
+
+/// Specialization constants of one lane-per-sample level block (see
+/// glsl/common/hash_grid_lane.glsl): slot k's scale, resolution, size, offset
+/// and dense flag at ids 16 + 5k.
+fn lane_spec(block: &[LevelInfo], base: u32, total: u32) -> Vec<(u32, Spec)> {
+    let mut spec = vec![
+        (4, Spec::U32(block.len() as u32)),
+        (5, Spec::U32(base)),
+        (6, Spec::U32(total)),
+    ];
+    for (k, lv) in block.iter().enumerate() {
+        let id = 16 + 5 * k as u32;
+        spec.extend([
+            (id, Spec::F32(lv.scale)),
+            (id + 1, Spec::U32(lv.resolution)),
+            (id + 2, Spec::U32(lv.size)),
+            (id + 3, Spec::U32(lv.offset)),
+            (id + 4, Spec::Bool(lv.is_dense())),
+        ]);
+    }
+    spec
+}
+
+impl Mapping {
+    /// Lane per sample on CPU devices where the configuration allows it,
+    /// level per invocation elsewhere.
+    pub fn for_device(ctx: &Context, config: &HashGridConfig) -> Self {
+        if ctx.info().device_type == "CPU" && Self::lane_supports(config) {
+            Mapping::LanePerSample
+        } else {
+            Mapping::LevelPerInvocation
+        }
+    }
+
+    fn lane_supports(config: &HashGridConfig) -> bool {
+        config.n_features_per_level == 2 && config.n_levels <= LANE_MAX_LEVELS
+    }
+}
+
 /// How the backward pass to the table accumulates into `d_table`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TableGradVariant {
@@ -52,9 +130,12 @@ pub struct HashEncoding {
     levels: Vec<LevelInfo>,
     level_buffer: Buffer,
     variant: TableGradVariant,
-    forward: Pipeline,
-    backward_table: Pipeline,
-    backward_position: Pipeline,
+    mapping: Mapping,
+    lane_block: u32,
+    /// One pipeline per level block (one block for the level-per-invocation mapping).
+    forward: Vec<Pipeline>,
+    backward_table: Vec<Pipeline>,
+    backward_position: Vec<Pipeline>,
     /// Most workgroups along x in one dispatch (the device's limit).
     max_groups: u32,
 }
@@ -73,7 +154,51 @@ impl HashEncoding {
         config: &HashGridConfig,
         variant: TableGradVariant,
     ) -> Result<Self> {
+        Self::with_options(ctx, config, variant, Mapping::for_device(ctx, config))
+    }
+
+    /// Builds the kernels with a chosen table-gradient variant and mapping;
+    /// [`Mapping::LanePerSample`] needs F = 2 and at most 16 levels.
+    pub fn with_options(
+        ctx: &Context,
+        config: &HashGridConfig,
+        variant: TableGradVariant,
+        mapping: Mapping,
+    ) -> Result<Self> {
+        Self::build(ctx, config, variant, mapping, lane_block(ctx.info()))
+    }
+
+    /// The lane-per-sample mapping with `block` levels per pipeline (the
+    /// tuning knob [`Mapping::LanePerSample`] otherwise takes from the device).
+    pub fn with_lane_block(
+        ctx: &Context,
+        config: &HashGridConfig,
+        variant: TableGradVariant,
+        block: u32,
+    ) -> Result<Self> {
+        if !(1..=LANE_MAX_LEVELS).contains(&block) {
+            return Err(Error::Invalid(format!(
+                "hash encoding: a lane block of {block} levels; use 1 to {LANE_MAX_LEVELS}"
+            )));
+        }
+        Self::build(ctx, config, variant, Mapping::LanePerSample, block)
+    }
+
+    fn build(
+        ctx: &Context,
+        config: &HashGridConfig,
+        variant: TableGradVariant,
+        mapping: Mapping,
+        lane_block: u32,
+    ) -> Result<Self> {
         config.validate()?;
+        if mapping == Mapping::LanePerSample && !Mapping::lane_supports(config) {
+            return Err(Error::Invalid(format!(
+                "hash encoding: the lane-per-sample mapping needs n_features_per_level = 2 and \
+                 n_levels <= {LANE_MAX_LEVELS} (got {} and {}); use Mapping::LevelPerInvocation",
+                config.n_features_per_level, config.n_levels
+            )));
+        }
         let info = ctx.info();
         if variant == TableGradVariant::FloatAtomic && !info.float_atomic_add {
             return Err(Error::Limit(format!(
@@ -103,21 +228,79 @@ impl HashEncoding {
                     .spec(&spec),
             )
         };
-        let forward = pipeline("hash_encode_fwd", shaders::HASH_ENCODE_FWD, 4)?;
-        let backward_table = match variant {
-            TableGradVariant::FloatAtomic => {
-                pipeline("hash_encode_bwd_atomic", shaders::HASH_ENCODE_BWD_ATOMIC, 4)?
-            }
-            TableGradVariant::CompareSwap => {
-                pipeline("hash_encode_bwd_cas", shaders::HASH_ENCODE_BWD_CAS, 4)?
+        let (forward, backward_table, backward_position) = match mapping {
+            Mapping::LevelPerInvocation => (
+                vec![pipeline("hash_encode_fwd", shaders::HASH_ENCODE_FWD, 4)?],
+                vec![match variant {
+                    TableGradVariant::FloatAtomic => {
+                        pipeline("hash_encode_bwd_atomic", shaders::HASH_ENCODE_BWD_ATOMIC, 4)?
+                    }
+                    TableGradVariant::CompareSwap => {
+                        pipeline("hash_encode_bwd_cas", shaders::HASH_ENCODE_BWD_CAS, 4)?
+                    }
+                }],
+                vec![pipeline(
+                    "hash_encode_bwd_pos",
+                    shaders::HASH_ENCODE_BWD_POS,
+                    5,
+                )?],
+            ),
+            Mapping::LanePerSample => {
+                let block = lane_block.min(config.n_levels);
+                let mut fwd = Vec::new();
+                let mut bwd = Vec::new();
+                for base in (0..config.n_levels).step_by(block as usize) {
+                    let count = block.min(config.n_levels - base);
+                    let blk = &levels[base as usize..(base + count) as usize];
+                    let lane = |name: &str, spirv: &[u8], bindings: u32| {
+                        ctx.create_pipeline(
+                            &PipelineDesc::new(name, spirv, bindings)
+                                .push::<HashEncodeLanePush>()
+                                .local_size([wg, 1, 1])
+                                .spec(&lane_spec(blk, base, config.n_levels)),
+                        )
+                    };
+                    fwd.push(lane(
+                        "hash_encode_fwd_lane",
+                        shaders::HASH_ENCODE_FWD_LANE,
+                        3,
+                    )?);
+                    bwd.push(match variant {
+                        TableGradVariant::FloatAtomic => lane(
+                            "hash_encode_bwd_atomic_lane",
+                            shaders::HASH_ENCODE_BWD_ATOMIC_LANE,
+                            3,
+                        )?,
+                        TableGradVariant::CompareSwap => lane(
+                            "hash_encode_bwd_cas_lane",
+                            shaders::HASH_ENCODE_BWD_CAS_LANE,
+                            3,
+                        )?,
+                    });
+                }
+                // The position pass sums over all levels per sample, so it runs as
+                // one block: blocks would have to add to d_pos, and the surplus
+                // lanes that redo the last sample would then add twice.
+                let pos = ctx.create_pipeline(
+                    &PipelineDesc::new(
+                        "hash_encode_bwd_pos_lane",
+                        shaders::HASH_ENCODE_BWD_POS_LANE,
+                        4,
+                    )
+                    .push::<HashEncodeLanePush>()
+                    .local_size([wg, 1, 1])
+                    .spec(&lane_spec(&levels, 0, config.n_levels)),
+                )?;
+                (fwd, bwd, vec![pos])
             }
         };
-        let backward_position = pipeline("hash_encode_bwd_pos", shaders::HASH_ENCODE_BWD_POS, 5)?;
         Ok(HashEncoding {
             config: *config,
             levels,
             level_buffer,
             variant,
+            mapping,
+            lane_block,
             forward,
             backward_table,
             backward_position,
@@ -140,6 +323,16 @@ impl HashEncoding {
     /// The levels, as uploaded to the kernels.
     pub fn levels(&self) -> &[LevelInfo] {
         &self.levels
+    }
+
+    /// How invocations map to the work.
+    pub fn mapping(&self) -> Mapping {
+        self.mapping
+    }
+
+    /// Levels per pipeline of the lane-per-sample mapping.
+    pub fn lane_block(&self) -> u32 {
+        self.lane_block
     }
 
     /// Which backward-to-table kernel runs.
@@ -176,18 +369,25 @@ impl HashEncoding {
         self.check("positions", positions, 3 * n as u64)?;
         self.check("table", table, self.n_params() as u64)?;
         self.check("out", out, n as u64 * self.n_output_dims() as u64)?;
-        self.dispatch_chunks(
-            rec,
-            &self.forward,
-            n,
-            self.config.n_levels,
-            &[
-                Bind::Read(&self.level_buffer),
-                Bind::Read(positions),
-                Bind::Read(table),
-                Bind::Write(out),
-            ],
-        )
+        match self.mapping {
+            Mapping::LevelPerInvocation => self.dispatch_chunks(
+                rec,
+                &self.forward,
+                n,
+                &[
+                    Bind::Read(&self.level_buffer),
+                    Bind::Read(positions),
+                    Bind::Read(table),
+                    Bind::Write(out),
+                ],
+            ),
+            Mapping::LanePerSample => self.dispatch_chunks(
+                rec,
+                &self.forward,
+                n,
+                &[Bind::Read(positions), Bind::Read(table), Bind::Write(out)],
+            ),
+        }
     }
 
     /// Records the backward pass to the table over `n` samples, accumulating:
@@ -205,18 +405,29 @@ impl HashEncoding {
         self.check("positions", positions, 3 * n as u64)?;
         self.check("d_out", d_out, n as u64 * self.n_output_dims() as u64)?;
         self.check("d_table", d_table, self.n_params() as u64)?;
-        self.dispatch_chunks(
-            rec,
-            &self.backward_table,
-            n,
-            self.config.n_levels,
-            &[
-                Bind::Read(&self.level_buffer),
-                Bind::Read(positions),
-                Bind::Read(d_out),
-                Bind::ReadWrite(d_table),
-            ],
-        )
+        match self.mapping {
+            Mapping::LevelPerInvocation => self.dispatch_chunks(
+                rec,
+                &self.backward_table,
+                n,
+                &[
+                    Bind::Read(&self.level_buffer),
+                    Bind::Read(positions),
+                    Bind::Read(d_out),
+                    Bind::ReadWrite(d_table),
+                ],
+            ),
+            Mapping::LanePerSample => self.dispatch_chunks(
+                rec,
+                &self.backward_table,
+                n,
+                &[
+                    Bind::Read(positions),
+                    Bind::Read(d_out),
+                    Bind::ReadWrite(d_table),
+                ],
+            ),
+        }
     }
 
     /// Records the backward pass to the positions over `n` samples.
@@ -235,19 +446,31 @@ impl HashEncoding {
         self.check("table", table, self.n_params() as u64)?;
         self.check("d_out", d_out, n as u64 * self.n_output_dims() as u64)?;
         self.check("d_pos", d_pos, 3 * n as u64)?;
-        self.dispatch_chunks(
-            rec,
-            &self.backward_position,
-            n,
-            1,
-            &[
-                Bind::Read(&self.level_buffer),
-                Bind::Read(positions),
-                Bind::Read(table),
-                Bind::Read(d_out),
-                Bind::Write(d_pos),
-            ],
-        )
+        match self.mapping {
+            Mapping::LevelPerInvocation => self.dispatch_chunks(
+                rec,
+                &self.backward_position,
+                n,
+                &[
+                    Bind::Read(&self.level_buffer),
+                    Bind::Read(positions),
+                    Bind::Read(table),
+                    Bind::Read(d_out),
+                    Bind::Write(d_pos),
+                ],
+            ),
+            Mapping::LanePerSample => self.dispatch_chunks(
+                rec,
+                &self.backward_position,
+                n,
+                &[
+                    Bind::Read(positions),
+                    Bind::Read(table),
+                    Bind::Read(d_out),
+                    Bind::Write(d_pos),
+                ],
+            ),
+        }
     }
 
     /// Fails unless `buffer` holds at least `floats` f32 values.
@@ -264,31 +487,62 @@ impl HashEncoding {
     }
 
     /// Dispatches `pipeline` over `n` samples along x (in chunks of at most
-    /// `max_groups` workgroups) and `groups_y` workgroups along y.
+    /// `max_groups` workgroups); the level-per-invocation kernels also span
+    /// the levels along y (except the position backward, which loops over them).
     fn dispatch_chunks<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
-        pipeline: &'a Pipeline,
+        pipelines: &'a [Pipeline],
         n: u32,
-        groups_y: u32,
         binds: &[Bind<'a>],
     ) -> Result<()> {
+        for pipeline in pipelines {
+            self.dispatch_one(
+                rec,
+                pipeline,
+                std::ptr::eq(pipelines, &self.backward_position[..]),
+                n,
+                binds,
+            )?;
+        }
+        Ok(())
+    }
+
+    fn dispatch_one<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        pipeline: &'a Pipeline,
+        position_pass: bool,
+        n: u32,
+        binds: &[Bind<'a>],
+    ) -> Result<()> {
+        let lane = self.mapping == Mapping::LanePerSample;
+        let groups_y = if lane || position_pass {
+            1
+        } else {
+            self.config.n_levels
+        };
         let wg = pipeline.local_size()[0] as u64;
         let per_dispatch = wg * self.max_groups as u64;
         let mut base = 0u64;
         while base < n as u64 {
             let count = (n as u64 - base).min(per_dispatch);
-            let push = HashEncodePush {
-                base: base as u32,
-                n,
-                n_levels: self.config.n_levels,
-            };
-            rec.dispatch(
-                pipeline,
-                binds,
-                bytemuck::bytes_of(&push),
-                [count.div_ceil(wg) as u32, groups_y, 1],
-            )?;
+            let groups = [count.div_ceil(wg) as u32, groups_y, 1];
+            if lane {
+                let push = HashEncodeLanePush {
+                    base: base as u32,
+                    n,
+                    zero: 0,
+                };
+                rec.dispatch(pipeline, binds, bytemuck::bytes_of(&push), groups)?;
+            } else {
+                let push = HashEncodePush {
+                    base: base as u32,
+                    n,
+                    n_levels: self.config.n_levels,
+                };
+                rec.dispatch(pipeline, binds, bytemuck::bytes_of(&push), groups)?;
+            }
             base += count;
         }
         Ok(())
