@@ -245,3 +245,36 @@ pub fn format_table(rows: &[StageReport]) -> String {
     }
     s
 }
+
+/// The stage reports as a Markdown table (for BENCHMARKS.md).
+pub fn format_markdown(rows: &[StageReport]) -> String {
+    let opt = |v: Option<f64>, digits: usize| {
+        v.map(|g| format!("{g:.digits$}"))
+            .unwrap_or_else(|| "-".into())
+    };
+    let mut s = String::from(
+        "| stage | variant | size | first ms | median ms | min ms | max ms | GFLOP/s | GB/s | Ggather/s | max rel err | pass | oracle ms (1 core) | vs oracle |\n\
+         |---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|\n",
+    );
+    for r in rows {
+        s += &format!(
+            "| {} | {} | {} {} | {:.1} | {:.3} | {:.3} | {:.3} | {} | {} | {} | {:.1e} | {} | {} | {} |\n",
+            r.name,
+            r.variant.as_deref().unwrap_or("-"),
+            r.size,
+            r.size_unit,
+            r.ms_first,
+            r.ms_median,
+            r.ms_min,
+            r.ms_max,
+            opt(r.gflops, 2),
+            opt(r.gbps, 2),
+            opt(r.gathers_per_second.map(|g| g * 1e-9), 3),
+            r.max_rel_err,
+            if r.pass { "yes" } else { "**no**" },
+            opt(r.oracle_ms, 1),
+            opt(r.speedup_vs_oracle, 1) + "x",
+        );
+    }
+    s
+}

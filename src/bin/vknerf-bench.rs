@@ -40,6 +40,9 @@ enum Command {
         /// Only stages whose name contains this.
         #[arg(long)]
         filter: Option<String>,
+        /// Also print the table as Markdown.
+        #[arg(long)]
+        markdown: bool,
     },
     /// Measured ceilings: multiply-add rate, streaming bandwidth, random gathers.
     Roofline {
@@ -96,6 +99,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             repeats,
             warmup,
             filter,
+            markdown,
         } => {
             let ctx = open(cli)?;
             println!("{}", ctx.info());
@@ -106,6 +110,9 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             };
             let rows = bench::kernels::run_filtered(&ctx, &opts, filter.as_deref())?;
             print!("{}", bench::format_table(&rows));
+            if *markdown {
+                print!("\n{}", bench::format_markdown(&rows));
+            }
             let pass = rows.iter().all(|r| r.pass);
             if let Some(path) = json {
                 let body =
