@@ -7,11 +7,13 @@
 
 pub mod bench;
 pub mod compare;
+pub mod data;
 pub mod error;
 pub mod io;
 pub mod kernels;
 pub mod oracle;
 pub mod rng;
+pub mod scene;
 pub mod vk;
 
 pub use error::{Error, Result};

@@ -1,0 +1,747 @@
+//! Posed image datasets: the NeRF-synthetic ("Blender") format and the
+//! Instant-NGP / nerfstudio `transforms.json` format.
+//!
+//! Every loader returns a [`Dataset`] of one [`Split`]: frames (camera + 8-bit
+//! image + file), the scene box and the background colour. All cameras use
+//! the OpenGL/NeRF convention of [`camera`] (camera-to-world, looking down
+//! -Z, +Y up). Failures are [`DatasetError`]s that name the file and the JSON
+//! field; no input makes a loader panic.
+//!
+//! Images keep their 8 bits (the trainer uploads them as they are);
+//! [`Image::rgb_f32`] gives float RGB composited on a background for
+//! evaluation. `downscale = N` applies an `N x N` area filter (premultiplied
+//! alpha) at load time and scales the intrinsics to match; a size that `N`
+//! does not divide is cropped at the right and bottom, with a warning.
+
+pub mod blender;
+pub mod camera;
+pub mod images;
+pub mod ngp;
+
+use std::path::{Path, PathBuf};
+
+use glam::{Mat4, Vec3, Vec4};
+use serde_json::Value;
+
+pub use blender::{load_blender, BLENDER_AABB};
+pub use camera::{Camera, Distortion, Intrinsics};
+pub use images::Image;
+pub use ngp::{load_ngp, NGP_DEFAULT_OFFSET, NGP_DEFAULT_SCALE, NGP_HOLDOUT_EVERY};
+
+/// Which part of a dataset.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Split {
+    /// Training views.
+    Train,
+    /// Validation views.
+    Val,
+    /// Test views.
+    Test,
+}
+
+impl Split {
+    /// `"train"`, `"val"` or `"test"` (as in `transforms_train.json`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Train => "train",
+            Split::Val => "val",
+            Split::Test => "test",
+        }
+    }
+}
+
+impl std::fmt::Display for Split {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Split {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "train" => Ok(Split::Train),
+            "val" => Ok(Split::Val),
+            "test" => Ok(Split::Test),
+            _ => Err(format!("unknown split '{s}' (train, val or test)")),
+        }
+    }
+}
+
+/// An axis-aligned box, world space.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Aabb {
+    /// Minimum corner.
+    pub min: Vec3,
+    /// Maximum corner.
+    pub max: Vec3,
+}
+
+impl Aabb {
+    /// A box from its corners.
+    pub const fn new(min: Vec3, max: Vec3) -> Self {
+        Aabb { min, max }
+    }
+
+    /// The cube of side `size` centred on `center`.
+    pub fn cube(center: Vec3, size: f32) -> Self {
+        Aabb {
+            min: center - Vec3::splat(0.5 * size),
+            max: center + Vec3::splat(0.5 * size),
+        }
+    }
+
+    /// True when `p` lies inside or on the box.
+    pub fn contains(&self, p: Vec3) -> bool {
+        p.cmpge(self.min).all() && p.cmple(self.max).all()
+    }
+
+    /// The box centre.
+    pub fn center(&self) -> Vec3 {
+        0.5 * (self.min + self.max)
+    }
+
+    /// The box size.
+    pub fn size(&self) -> Vec3 {
+        self.max - self.min
+    }
+}
+
+/// Which format a dataset was read from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    /// NeRF-synthetic: `transforms_{train,val,test}.json`.
+    Blender,
+    /// Instant-NGP / nerfstudio: one `transforms.json`.
+    Ngp,
+}
+
+/// One posed view.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    /// The camera (intrinsics already downscaled to match `image`).
+    pub camera: Camera,
+    /// The image, 8-bit RGB or RGBA.
+    pub image: Image,
+    /// The image file it came from.
+    pub file: PathBuf,
+    /// The frame's depth map (vknerf's generated scenes: `depth_file_path`,
+    /// an EXR of depth along the camera -Z axis), when the JSON names one.
+    pub depth_file: Option<PathBuf>,
+}
+
+/// One split of a dataset, loaded.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    /// The format it was read from.
+    pub format: Format,
+    /// The split.
+    pub split: Split,
+    /// The JSON file it was read from.
+    pub source: PathBuf,
+    /// The frames, all of one size.
+    pub frames: Vec<Frame>,
+    /// The scene box (world space), where the radiance field lives.
+    pub aabb: Aabb,
+    /// Background colour for compositing (white by default, the standard
+    /// NeRF protocol).
+    pub background: [f32; 3],
+    /// Image width after downscaling.
+    pub width: u32,
+    /// Image height after downscaling.
+    pub height: u32,
+    /// The downscale factor applied.
+    pub downscale: u32,
+    /// Every warning the loader printed (also written to stderr).
+    pub warnings: Vec<String>,
+}
+
+impl Dataset {
+    /// Number of frames.
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// True when there are no frames (loaders never return such a dataset).
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+
+    /// The same dataset with another scene box.
+    pub fn with_aabb(mut self, aabb: Aabb) -> Self {
+        self.aabb = aabb;
+        self
+    }
+
+    /// Frame `i`'s float RGB composited on the dataset's background.
+    pub fn rgb_f32(&self, i: usize) -> Vec<f32> {
+        self.frames[i].image.rgb_f32(self.background)
+    }
+}
+
+/// Loads `path` in whichever format it holds: a folder with
+/// `transforms.json` (or a `.json` file other than `transforms_<split>.json`)
+/// is Instant-NGP; a folder with `transforms_<split>.json` files is Blender.
+pub fn load(path: &Path, split: Split, downscale: u32) -> Result<Dataset, DatasetError> {
+    if path.is_file() {
+        let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
+        if name.starts_with("transforms_") {
+            let dir = path.parent().unwrap_or(Path::new("."));
+            return load_blender(dir, split, downscale);
+        }
+        return load_ngp(path, split, downscale);
+    }
+    if path.join("transforms.json").is_file() {
+        return load_ngp(path, split, downscale);
+    }
+    load_blender(path, split, downscale)
+}
+
+/// Every way loading a dataset fails. Each message names the file and, for
+/// JSON content, the field (`frames[3].transform_matrix`).
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    /// A file the format requires does not exist.
+    #[error("{}: file not found ({what})", .path.display())]
+    MissingFile {
+        /// The file looked for.
+        path: PathBuf,
+        /// What it is and what to do.
+        what: String,
+    },
+    /// A file exists but could not be read.
+    #[error("{}: {source}", .path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The JSON does not parse.
+    #[error("{}:{line}:{column}: malformed JSON: {message}", .path.display())]
+    Json {
+        /// The file.
+        path: PathBuf,
+        /// 1-based line.
+        line: usize,
+        /// 1-based column.
+        column: usize,
+        /// serde_json's message.
+        message: String,
+    },
+    /// A required field is absent.
+    #[error("{}: missing field `{field}`{hint}", .path.display())]
+    MissingField {
+        /// The file.
+        path: PathBuf,
+        /// The field, as a path (`frames[2].file_path`).
+        field: String,
+        /// Extra advice (may be empty).
+        hint: String,
+    },
+    /// A field has the wrong JSON type or shape.
+    #[error("{}: field `{field}` should be {expected}, found {found}", .path.display())]
+    WrongType {
+        /// The file.
+        path: PathBuf,
+        /// The field.
+        field: String,
+        /// What was expected.
+        expected: String,
+        /// What is there.
+        found: String,
+    },
+    /// A field has a value out of range.
+    #[error("{}: field `{field}`: {message}", .path.display())]
+    InvalidValue {
+        /// The file.
+        path: PathBuf,
+        /// The field.
+        field: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// A matrix holds NaN or infinity.
+    #[error("{}: field `{field}` has a non-finite entry (row {row}, column {column}: {value})", .path.display())]
+    NonFinite {
+        /// The file.
+        path: PathBuf,
+        /// The field.
+        field: String,
+        /// Row of the entry.
+        row: usize,
+        /// Column of the entry.
+        column: usize,
+        /// The value (as text).
+        value: String,
+    },
+    /// A camera matrix whose rotation part is singular.
+    #[error("{}: field `{field}`: the rotation part is singular (|det| = {det:e}); a camera-to-world matrix needs orthonormal axes", .path.display())]
+    Singular {
+        /// The file.
+        path: PathBuf,
+        /// The field.
+        field: String,
+        /// Determinant of the 3x3 rotation part.
+        det: f64,
+    },
+    /// A frame's image file does not exist.
+    #[error("{}: field `{field}`: image {} not found{tried}", .json.display(), .image.display())]
+    MissingImage {
+        /// The JSON file naming it.
+        json: PathBuf,
+        /// The field (`frames[3].file_path`).
+        field: String,
+        /// The path as given, resolved against the JSON's folder.
+        image: PathBuf,
+        /// The other names tried (may be empty).
+        tried: String,
+    },
+    /// An image file could not be decoded.
+    #[error("{}: cannot decode image: {message}", .path.display())]
+    ImageDecode {
+        /// The image.
+        path: PathBuf,
+        /// The decoder's message.
+        message: String,
+    },
+    /// An image whose size differs from the split's or the JSON's.
+    #[error("{}: field `{field}`: image {} is {}x{}, but {} is {}x{}", .json.display(), .image.display(), .found.0, .found.1, .reference, .expected.0, .expected.1)]
+    ImageSize {
+        /// The JSON file.
+        json: PathBuf,
+        /// The field naming the image.
+        field: String,
+        /// The image.
+        image: PathBuf,
+        /// Its size.
+        found: (u32, u32),
+        /// The size it should have.
+        expected: (u32, u32),
+        /// Where `expected` comes from.
+        reference: String,
+    },
+    /// A split without frames.
+    #[error("{}: split '{split}' has no frames ({reason})", .path.display())]
+    EmptySplit {
+        /// The file.
+        path: PathBuf,
+        /// The split.
+        split: Split,
+        /// Why.
+        reason: String,
+    },
+    /// A feature of the format vknerf does not implement.
+    #[error("{}: field `{field}`: {message}", .path.display())]
+    Unsupported {
+        /// The file.
+        path: PathBuf,
+        /// The field.
+        field: String,
+        /// What is unsupported.
+        message: String,
+    },
+    /// A bad downscale factor.
+    #[error("downscale factor {factor} is invalid: it must be at least 1 and leave at least one pixel ({width}x{height} image)")]
+    Downscale {
+        /// The factor.
+        factor: u32,
+        /// Image width before downscaling.
+        width: u32,
+        /// Image height before downscaling.
+        height: u32,
+    },
+}
+
+impl From<DatasetError> for crate::Error {
+    /// I/O failures keep their path and OS error; everything else becomes
+    /// [`crate::Error::Invalid`] with the full message.
+    fn from(e: DatasetError) -> Self {
+        match e {
+            DatasetError::Io { path, source } => crate::Error::Io { path, source },
+            other => crate::Error::Invalid(other.to_string()),
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Shared helpers for the loaders.
+
+/// Reads and parses a JSON file.
+pub(crate) fn read_json(path: &Path, what: &str) -> Result<Value, DatasetError> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(DatasetError::MissingFile {
+                path: path.to_path_buf(),
+                what: what.to_string(),
+            })
+        }
+        Err(source) => {
+            return Err(DatasetError::Io {
+                path: path.to_path_buf(),
+                source,
+            })
+        }
+    };
+    match serde_json::from_str(&text) {
+        Ok(v) => Ok(v),
+        Err(e) => {
+            // Python's json module writes NaN / Infinity as bare tokens, which
+            // JSON forbids. Re-read them as markers so the error can name the
+            // field holding them; any other syntax error is reported as is.
+            if let Some(fixed) = mark_non_finite(&text) {
+                if let Ok(v) = serde_json::from_str(&fixed) {
+                    return Ok(v);
+                }
+            }
+            Err(DatasetError::Json {
+                path: path.to_path_buf(),
+                line: e.line(),
+                column: e.column(),
+                message: e.to_string(),
+            })
+        }
+    }
+}
+
+/// The marker string standing for a bare NaN / Infinity token, as written
+/// into the JSON text (`\u0000` escape) and as it reads once parsed.
+const NON_FINITE_JSON: &str = "\\u0000vknerf-non-finite:";
+const NON_FINITE_PARSED: &str = "\u{0}vknerf-non-finite:";
+
+/// `text` with every bare `NaN`, `Infinity`, `-Infinity` (outside strings)
+/// replaced by a marker string, or `None` when there is none.
+fn mark_non_finite(text: &str) -> Option<String> {
+    let mut out = String::with_capacity(text.len() + 64);
+    let (mut in_str, mut escape, mut found) = (false, false, false);
+    let mut rest = text;
+    while let Some(c) = rest.chars().next() {
+        if in_str {
+            if escape {
+                escape = false;
+            } else if c == '\\' {
+                escape = true;
+            } else if c == '"' {
+                in_str = false;
+            }
+        } else if c == '"' {
+            in_str = true;
+        } else {
+            let token = ["-Infinity", "Infinity", "NaN"]
+                .into_iter()
+                .find(|t| rest.starts_with(t));
+            if let Some(t) = token {
+                out.push_str(&format!("\"{NON_FINITE_JSON}{t}\""));
+                rest = &rest[t.len()..];
+                found = true;
+                continue;
+            }
+        }
+        out.push(c);
+        rest = &rest[c.len_utf8()..];
+    }
+    found.then_some(out)
+}
+
+/// The bare token a marker string stands for (`"NaN"`, ...).
+fn non_finite_token(v: &Value) -> Option<&str> {
+    v.as_str()?.strip_prefix(NON_FINITE_PARSED)
+}
+
+fn type_name(v: &Value) -> String {
+    match v {
+        Value::Null => "null".into(),
+        Value::Bool(b) => format!("the boolean {b}"),
+        Value::Number(n) => format!("the number {n}"),
+        Value::String(s) => format!("the string {s:?}"),
+        Value::Array(a) => format!("an array of {} elements", a.len()),
+        Value::Object(_) => "an object".into(),
+    }
+}
+
+/// Typed access to a JSON document that names the file and field on error.
+pub(crate) struct Json<'a> {
+    pub path: &'a Path,
+}
+
+impl Json<'_> {
+    pub fn wrong(&self, field: &str, expected: &str, v: &Value) -> DatasetError {
+        DatasetError::WrongType {
+            path: self.path.to_path_buf(),
+            field: field.to_string(),
+            expected: expected.to_string(),
+            found: type_name(v),
+        }
+    }
+
+    pub fn missing(&self, field: &str, hint: &str) -> DatasetError {
+        DatasetError::MissingField {
+            path: self.path.to_path_buf(),
+            field: field.to_string(),
+            hint: hint.to_string(),
+        }
+    }
+
+    pub fn invalid(&self, field: &str, message: impl Into<String>) -> DatasetError {
+        DatasetError::InvalidValue {
+            path: self.path.to_path_buf(),
+            field: field.to_string(),
+            message: message.into(),
+        }
+    }
+
+    /// `obj[key]` if `obj` is an object holding `key` (and not null).
+    pub fn get<'v>(&self, obj: &'v Value, key: &str) -> Option<&'v Value> {
+        obj.as_object()
+            .and_then(|o| o.get(key))
+            .filter(|v| !v.is_null())
+    }
+
+    pub fn number(&self, v: &Value, field: &str) -> Result<f64, DatasetError> {
+        if let Some(t) = non_finite_token(v) {
+            return Err(self.invalid(field, format!("is {t}; it must be a finite number")));
+        }
+        v.as_f64().ok_or_else(|| self.wrong(field, "a number", v))
+    }
+
+    /// An optional number at `obj[key]`, named `prefix + key` in errors.
+    pub fn opt_number(
+        &self,
+        obj: &Value,
+        key: &str,
+        prefix: &str,
+    ) -> Result<Option<f64>, DatasetError> {
+        match self.get(obj, key) {
+            None => Ok(None),
+            Some(v) => {
+                let field = format!("{prefix}{key}");
+                let x = self.number(v, &field)?;
+                if !x.is_finite() {
+                    return Err(self.invalid(&field, "must be finite"));
+                }
+                Ok(Some(x))
+            }
+        }
+    }
+
+    pub fn string<'v>(&self, v: &'v Value, field: &str) -> Result<&'v str, DatasetError> {
+        v.as_str().ok_or_else(|| self.wrong(field, "a string", v))
+    }
+
+    pub fn array<'v>(&self, v: &'v Value, field: &str) -> Result<&'v [Value], DatasetError> {
+        v.as_array()
+            .map(|a| a.as_slice())
+            .ok_or_else(|| self.wrong(field, "an array", v))
+    }
+
+    /// A 3-vector (array of 3 numbers).
+    pub fn vec3(&self, v: &Value, field: &str) -> Result<Vec3, DatasetError> {
+        let a = self.array(v, field)?;
+        if a.len() != 3 {
+            return Err(self.wrong(field, "an array of 3 numbers", v));
+        }
+        let mut out = [0f32; 3];
+        for (k, x) in a.iter().enumerate() {
+            out[k] = self.number(x, &format!("{field}[{k}]"))? as f32;
+        }
+        Ok(Vec3::from(out))
+    }
+
+    /// An axis-aligned box `[[minx, miny, minz], [maxx, maxy, maxz]]`.
+    pub fn aabb(&self, v: &Value, field: &str) -> Result<Aabb, DatasetError> {
+        let a = self.array(v, field)?;
+        if a.len() != 2 {
+            return Err(self.wrong(field, "[[min x, y, z], [max x, y, z]]", v));
+        }
+        let min = self.vec3(&a[0], &format!("{field}[0]"))?;
+        let max = self.vec3(&a[1], &format!("{field}[1]"))?;
+        if !(min.is_finite() && max.is_finite() && min.cmplt(max).all()) {
+            return Err(self.invalid(field, "needs finite corners with min < max"));
+        }
+        Ok(Aabb::new(min, max))
+    }
+
+    /// A camera-to-world `transform_matrix`: 4 rows of 4 numbers (or 3 rows;
+    /// the last row is taken as `[0, 0, 0, 1]` either way), finite, with a
+    /// non-singular rotation part. Computed as f64, returned as f32.
+    pub fn matrix(&self, v: &Value, field: &str) -> Result<Mat4, DatasetError> {
+        let shape = "a 4x4 (or 3x4) array of numbers";
+        let rows = self.array(v, field)?;
+        if rows.len() != 4 && rows.len() != 3 {
+            return Err(self.wrong(field, shape, v));
+        }
+        let mut m = [[0f64; 4]; 3];
+        for (r, row) in rows.iter().enumerate() {
+            let cols = self.array(row, &format!("{field}[{r}]"))?;
+            if cols.len() != 4 {
+                return Err(self.wrong(&format!("{field}[{r}]"), "an array of 4 numbers", row));
+            }
+            for (c, x) in cols.iter().enumerate() {
+                let val = match non_finite_token(x) {
+                    Some(t) => {
+                        return Err(DatasetError::NonFinite {
+                            path: self.path.to_path_buf(),
+                            field: field.to_string(),
+                            row: r,
+                            column: c,
+                            value: t.to_string(),
+                        })
+                    }
+                    None => self.number(x, &format!("{field}[{r}][{c}]"))?,
+                };
+                if !val.is_finite() {
+                    return Err(DatasetError::NonFinite {
+                        path: self.path.to_path_buf(),
+                        field: field.to_string(),
+                        row: r,
+                        column: c,
+                        value: x.to_string(),
+                    });
+                }
+                if r < 3 {
+                    m[r][c] = val;
+                }
+            }
+        }
+        let rot = glam::DMat3::from_cols_array_2d(&[
+            [m[0][0], m[1][0], m[2][0]],
+            [m[0][1], m[1][1], m[2][1]],
+            [m[0][2], m[1][2], m[2][2]],
+        ]);
+        let det = rot.determinant();
+        if det.abs() < 1e-6 || !det.is_finite() {
+            return Err(DatasetError::Singular {
+                path: self.path.to_path_buf(),
+                field: field.to_string(),
+                det,
+            });
+        }
+        let col = |c: usize, w: f32| Vec4::new(m[0][c] as f32, m[1][c] as f32, m[2][c] as f32, w);
+        Ok(Mat4::from_cols(
+            col(0, 0.0),
+            col(1, 0.0),
+            col(2, 0.0),
+            col(3, 1.0),
+        ))
+    }
+}
+
+/// Resolves a frame's `file_path` against the JSON's folder: as given, then
+/// with each of `extensions` appended (`"./train/r_0"` + `".png"`).
+pub(crate) fn resolve_image(
+    base: &Path,
+    file_path: &str,
+    extensions: &[&str],
+) -> Result<PathBuf, String> {
+    let given = base.join(file_path.replace('\\', "/"));
+    if given.is_file() {
+        return Ok(given);
+    }
+    let mut tried = Vec::new();
+    for ext in extensions {
+        let mut s = given.clone().into_os_string();
+        s.push(ext);
+        let p = PathBuf::from(s);
+        if p.is_file() {
+            return Ok(p);
+        }
+        tried.push(p.display().to_string());
+    }
+    Err(if tried.is_empty() {
+        String::new()
+    } else {
+        format!(" (also tried {})", tried.join(", "))
+    })
+}
+
+/// One frame to decode: its image, the field naming it, its camera before
+/// downscaling (intrinsics may still need the image size: see `finish`).
+pub(crate) struct PendingFrame {
+    pub image_path: PathBuf,
+    pub field: String,
+    pub c2w: Mat4,
+    pub depth_file: Option<PathBuf>,
+}
+
+/// Decodes the images of `frames` on every core, in order; the first error
+/// (in frame order) wins.
+pub(crate) fn decode_all(frames: &[PendingFrame]) -> Result<Vec<Image>, DatasetError> {
+    let n = frames.len();
+    let threads = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .min(n.max(1));
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let results: Vec<std::sync::Mutex<Option<Result<Image, DatasetError>>>> =
+        (0..n).map(|_| std::sync::Mutex::new(None)).collect();
+    std::thread::scope(|s| {
+        for _ in 0..threads {
+            s.spawn(|| loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                if i >= n {
+                    break;
+                }
+                let r = Image::decode(&frames[i].image_path);
+                *results[i].lock().unwrap() = Some(r);
+            });
+        }
+    });
+    results
+        .into_iter()
+        .map(|m| m.into_inner().unwrap().expect("every frame decoded"))
+        .collect()
+}
+
+/// Checks every image has the size of the first (or `expected`), validates
+/// and applies `downscale`, returns the downscaled images and the warnings.
+pub(crate) fn check_sizes_and_downscale(
+    json: &Path,
+    frames: &[PendingFrame],
+    images: Vec<Image>,
+    downscale: u32,
+    warnings: &mut Vec<String>,
+) -> Result<Vec<Image>, DatasetError> {
+    let (w, h) = (images[0].width, images[0].height);
+    for (f, img) in frames.iter().zip(&images).skip(1) {
+        if (img.width, img.height) != (w, h) {
+            return Err(DatasetError::ImageSize {
+                json: json.to_path_buf(),
+                field: f.field.clone(),
+                image: f.image_path.clone(),
+                found: (img.width, img.height),
+                expected: (w, h),
+                reference: format!("the split's first image {}", frames[0].image_path.display()),
+            });
+        }
+    }
+    if downscale == 0 || w / downscale == 0 || h / downscale == 0 {
+        return Err(DatasetError::Downscale {
+            factor: downscale,
+            width: w,
+            height: h,
+        });
+    }
+    if downscale > 1 && (w % downscale != 0 || h % downscale != 0) {
+        warn(
+            warnings,
+            format!(
+                "{}: downscale {downscale} does not divide the {w}x{h} images; they are cropped to {}x{} (right and bottom) before downscaling",
+                json.display(),
+                w / downscale * downscale,
+                h / downscale * downscale
+            ),
+        );
+    }
+    Ok(if downscale == 1 {
+        images
+    } else {
+        images.into_iter().map(|i| i.downscale(downscale)).collect()
+    })
+}
+
+/// Records a warning and prints it on stderr.
+pub(crate) fn warn(warnings: &mut Vec<String>, message: String) {
+    eprintln!("warning: {message}");
+    warnings.push(message);
+}
