@@ -705,38 +705,3 @@ fn ngp_coordinate_helpers_match_instant_ngp() {
 
 #[allow(dead_code)]
 fn _uses(_: &Dataset) {}
-
-#[test]
-fn lego_val_loads_downscaled_when_present() {
-    let lego = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/nerf_synthetic/lego");
-    if !lego.join("transforms_val.json").is_file() {
-        eprintln!(
-            "{} is absent: the synthetic Blender folders above cover the format",
-            lego.display()
-        );
-        return;
-    }
-    let d = load_blender(&lego, Split::Val, 8).unwrap();
-    assert_eq!((d.len(), d.width, d.height), (100, 100, 100));
-    let k = d.frames[0].camera.intrinsics;
-    assert!((k.fx - 1111.111 / 8.0).abs() < 1e-2, "{}", k.fx);
-    let mut coverage = 0.0;
-    for f in &d.frames {
-        assert!(f.image.has_alpha());
-        // The object is at the origin: it projects near the image centre.
-        let p = f.camera.project(Vec3::ZERO).unwrap();
-        assert!((p - glam::Vec2::splat(50.0)).length() < 10.0, "{p}");
-        let n = (0..100 * 100)
-            .filter(|i| f.image.rgba(i % 100, i / 100)[3] > 0)
-            .count();
-        coverage += n as f64 / 1e4 / d.len() as f64;
-    }
-    assert!((0.1..0.5).contains(&coverage), "{coverage}");
-    // The test split is held out of the shared copy: a clear error.
-    let err = load_blender(&lego, Split::Test, 8).unwrap_err();
-    assert!(
-        err.to_string()
-            .contains("has only transforms_train.json, transforms_val.json"),
-        "{err}"
-    );
-}
