@@ -33,6 +33,22 @@ enum Command {
         #[arg(long, default_value = "out/demo")]
         out: PathBuf,
     },
+    /// Render the built-in procedural scene into a posed dataset (Blender
+    /// format: transforms_{train,val,test}.json, RGBA PNGs, exact depth as EXR).
+    Generate {
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Training views (validation and test get a quarter each).
+        #[arg(long, default_value_t = vknerf::scene::generator::GenerateOptions::default().views)]
+        views: usize,
+        /// Image side in pixels.
+        #[arg(long, default_value_t = vknerf::scene::generator::GenerateOptions::default().size)]
+        size: u32,
+        /// Random seed for the cameras.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
     /// Print the chosen device and its limits.
     Info,
     /// List the Vulkan devices vknerf can use, best first.
@@ -54,6 +70,31 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             for info in Context::list_devices()? {
                 println!("{info}");
             }
+            Ok(true)
+        }
+        Command::Generate {
+            out,
+            views,
+            size,
+            seed,
+        } => {
+            let opts = vknerf::scene::generator::GenerateOptions {
+                views: *views,
+                size: *size,
+                seed: *seed,
+            };
+            let start = std::time::Instant::now();
+            let g = vknerf::scene::generator::generate(out, &opts)?;
+            println!(
+                "wrote {} ({} train, {} val, {} test views at {}x{} px, depth EXR under depth/) in {:.1} s",
+                g.dir.display(),
+                g.train,
+                g.val,
+                g.test,
+                g.size,
+                g.size,
+                start.elapsed().as_secs_f64()
+            );
             Ok(true)
         }
         Command::Info => {
