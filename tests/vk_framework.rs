@@ -158,6 +158,7 @@ fn device_is_chosen_by_index_or_name_and_a_bad_selector_is_a_clear_error() {
     let err = Context::new(&ContextOptions {
         validation: true,
         device: Some("no-such-device-xyz".into()),
+        ..ContextOptions::default()
     })
     .err()
     .expect("a selector that matches nothing must fail")
@@ -171,9 +172,59 @@ fn device_is_chosen_by_index_or_name_and_a_bad_selector_is_a_clear_error() {
         let ctx = Context::new(&ContextOptions {
             validation: true,
             device: Some(selector),
+            ..ContextOptions::default()
         })
         .unwrap();
         assert_eq!(ctx.info().name, first.name);
         common::finish(ctx);
     }
+}
+
+/// The staging path (device memory the host cannot map, as on discrete GPUs):
+/// forced on lavapipe, uploads, a kernel and downloads give the same bits as
+/// the mapped path, with the copies' barriers clean under validation.
+#[test]
+fn staging_uploads_and_downloads_match_the_mapped_path() {
+    use vknerf::vk::{Context, ContextOptions};
+    let run = |force_staging: bool| {
+        let options = ContextOptions {
+            validation: true,
+            force_staging,
+            ..ContextOptions::from_env()
+        };
+        let ctx = Context::new(&options).unwrap();
+        let n = 1000u32;
+        let params: Vec<f32> = (0..n).map(|i| (i as f32 * 0.37).sin()).collect();
+        let grads: Vec<f32> = (0..n).map(|i| (i as f32 * 0.11).cos()).collect();
+        let adam = Adam::new(&ctx).unwrap();
+        let p = ctx.buffer_from("params", &params).unwrap();
+        assert_eq!(p.is_mapped(), !force_staging);
+        let g = ctx.buffer_from("grads", &grads).unwrap();
+        let m = ctx.create_buffer("m", 4 * n as u64).unwrap();
+        let v = ctx.create_buffer("v", 4 * n as u64).unwrap();
+        for step in 1..=2 {
+            let mut rec = ctx.recorder();
+            adam.record(
+                &mut rec,
+                &AdamConfig::default(),
+                step,
+                1.0,
+                n,
+                &p,
+                &g,
+                &m,
+                &v,
+            )
+            .unwrap();
+            ctx.submit(rec).unwrap();
+        }
+        let out = (
+            ctx.download::<f32>(&p).unwrap(),
+            ctx.download::<f32>(&v).unwrap(),
+        );
+        drop((adam, p, g, m, v));
+        common::finish(ctx);
+        out
+    };
+    assert_eq!(run(true), run(false));
 }

@@ -20,6 +20,9 @@ pub struct Buffer {
     size: u64,
     name: String,
     address: vk::DeviceAddress,
+    /// Whether the host reads and writes it through its mapping (false for
+    /// memory that is not host-visible, or when staging is forced).
+    direct: bool,
     inner: Arc<Inner>,
 }
 
@@ -45,16 +48,23 @@ impl Buffer {
         self.address
     }
 
-    /// Whether the host can read and write the buffer's memory directly.
+    /// Whether the host reads and writes the buffer's memory directly.
     pub fn is_mapped(&self) -> bool {
-        self.allocation
-            .as_ref()
-            .is_some_and(|a| a.mapped_ptr().is_some())
+        self.direct
+            && self
+                .allocation
+                .as_ref()
+                .is_some_and(|a| a.mapped_ptr().is_some())
     }
 
     /// Copies `src` into the mapped memory at byte `offset`; false if not mapped.
     fn write_mapped(&self, offset: usize, src: &[u8]) -> bool {
-        let Some(ptr) = self.allocation.as_ref().and_then(|a| a.mapped_ptr()) else {
+        let Some(ptr) = self
+            .allocation
+            .as_ref()
+            .and_then(|a| a.mapped_ptr())
+            .filter(|_| self.direct)
+        else {
             return false;
         };
         assert!(offset + src.len() <= self.size as usize);
@@ -72,7 +82,12 @@ impl Buffer {
 
     /// Copies mapped memory into `dst`; false if not mapped.
     fn read_mapped(&self, dst: &mut [u8]) -> bool {
-        let Some(ptr) = self.allocation.as_ref().and_then(|a| a.mapped_ptr()) else {
+        let Some(ptr) = self
+            .allocation
+            .as_ref()
+            .and_then(|a| a.mapped_ptr())
+            .filter(|_| self.direct)
+        else {
             return false;
         };
         assert!(dst.len() <= self.size as usize);
@@ -142,6 +157,7 @@ impl Context {
             size: bytes,
             name: name.to_string(),
             address: 0,
+            direct: location != MemoryLocation::GpuOnly || !self.force_staging,
             inner: self.inner.clone(),
         };
         let mut buffer = buffer;

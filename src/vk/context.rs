@@ -23,6 +23,11 @@ pub struct ContextOptions {
     pub validation: bool,
     /// Device index or name substring (`VKNERF_DEVICE`).
     pub device: Option<String>,
+    /// Test switch: treat device buffers as not host-visible even where they
+    /// are (as on lavapipe), so uploads and downloads go through staging
+    /// buffers and copies, the path discrete GPUs take.
+    #[doc(hidden)]
+    pub force_staging: bool,
 }
 
 impl ContextOptions {
@@ -34,6 +39,7 @@ impl ContextOptions {
         ContextOptions {
             validation,
             device: std::env::var("VKNERF_DEVICE").ok(),
+            force_staging: false,
         }
     }
 }
@@ -108,6 +114,7 @@ pub struct Context {
     info: DeviceInfo,
     log: Arc<ValidationLog>,
     validation: bool,
+    pub(crate) force_staging: bool,
 }
 
 /// What the validation layer said over a context's whole life.
@@ -203,14 +210,18 @@ impl Context {
                 return Err(e);
             }
         };
-        match Self::open_device(
+        let opened = Self::open_device(
             entry,
             instance.clone(),
             debug,
             chosen,
             log.clone(),
             options.validation,
-        ) {
+        );
+        match opened.map(|mut ctx| {
+            ctx.force_staging = options.force_staging;
+            ctx
+        }) {
             Ok(ctx) => Ok(ctx),
             Err((e, debug)) => {
                 destroy_instance(debug);
@@ -368,6 +379,7 @@ impl Context {
             info,
             log,
             validation,
+            force_staging: false,
         })
     }
 
