@@ -9,6 +9,7 @@ pub mod bench;
 pub mod compare;
 pub mod data;
 pub mod error;
+pub mod eval;
 pub mod io;
 pub mod kernels;
 pub mod oracle;

@@ -1,0 +1,18 @@
+//! Evaluation: image metrics ([`metrics`]: PSNR and SSIM, as NeRF papers
+//! report them) and the files an evaluation writes ([`output`]: PNG, depth
+//! EXR, colourised depth preview, animated GIF, metrics JSON).
+//!
+//! Metrics take linear float RGB images, row-major `[h, w, 3]` `f32` in
+//! `[0, 1]`, with the ground truth composited on the same background as the
+//! render ([`crate::data::Image::rgb_f32`]). Every file is encoded in memory
+//! and written through [`crate::io::write_atomic`] (temporary file + rename,
+//! parent folders created), so a reader never sees half a file.
+
+pub mod metrics;
+pub mod output;
+
+pub use metrics::{json_f64, psnr, ssim, PerView, Summary};
+pub use output::{
+    unpremultiply, viridis, write_depth_exr, write_depth_preview, write_gif, write_metrics_json,
+    write_png_rgb, write_png_rgba, DEPTH_BACKGROUND,
+};
