@@ -493,6 +493,27 @@ pub fn mlp(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
     Ok(rows)
 }
 
+/// The generated, straight-line MLP kernels (src/kernels/mlp_fast.rs) at
+/// Instant-NGP's shapes, batches 2^16 and 2^18 (divided by the size divisor),
+/// each beside the multiply-add ceiling measured just before it.
+pub fn mlp_generated(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
+    use crate::kernels::mlp_fast::{bench_generated_mlp, MlpBenchOptions};
+    let defaults = MlpBenchOptions::default();
+    let batches = defaults
+        .batches
+        .iter()
+        .map(|&b| ((b as u64 / opts.size_divisor).max(1)) as u32)
+        .collect();
+    bench_generated_mlp(
+        ctx,
+        &MlpBenchOptions {
+            bench: *opts,
+            batches,
+            ..defaults
+        },
+    )
+}
+
 /// Every kernel's stages, in a fixed order.
 pub fn run_all(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
     run_filtered(ctx, opts, None)
@@ -513,6 +534,7 @@ pub fn run_filtered(
         ("sh_encode", sh_encode),
         ("composite", composite),
         ("mlp", mlp),
+        ("mlp_generated", mlp_generated),
     ];
     let mut rows = Vec::new();
     for (name, stage) in stages {

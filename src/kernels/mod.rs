@@ -6,5 +6,7 @@ pub mod adam;
 pub mod composite;
 pub mod hash_encode;
 pub mod mlp;
+pub mod mlp_codegen;
+pub mod mlp_fast;
 pub mod reduce;
 pub mod sh_encode;

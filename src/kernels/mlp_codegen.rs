@@ -1,0 +1,925 @@
+//! GLSL generated for one MLP shape, laid out for lavapipe's execution model
+//! (see `shared/LAVAPIPE.md`); plain `std`, no other dependency.
+//!
+//! Network: tiny-cuda-nn's fully fused MLP (no biases, ReLU after every hidden
+//! layer, an optional output activation), weights in the flat layout of
+//! `crate::oracle::mlp::MlpConfig`: layer 0 `[H, in]` row-major `W[o * in + i]`,
+//! then `n_hidden_layers - 1` matrices `[H, H]`, then the output layer `[out, H]`.
+//!
+//! Memory: weights are read through a `buffer_reference` pointer passed in push
+//! constants, each at a literal offset (one scalar load and a broadcast, no
+//! bounds-check branch). Per-sample rows (inputs, activations, gradients) go
+//! through storage buffers (on lavapipe a lane-dependent address is a loop over
+//! the 8 lanes per component either way, and measured 6x slower through a
+//! buffer device address), as `vec4` where a row holds a multiple of 4 floats;
+//! inside the weight-gradient kernels' sample loops as `u64vec2` (two floats
+//! per lane loop instead of one: up to 2.5x faster there, but ~1.5x slower in
+//! the straight-line forward). `VKNERF_MLP_FAST_MEM=f32` generates `vec4` everywhere.
+//!
+//! - [`generate_forward`]: lane = sample. Straight-line code, no loop, no array,
+//!   no `if`: the sample index is clamped to `n - 1` (surplus lanes redo the last
+//!   sample and store the same values), every weight is read at a literal offset,
+//!   activations are named scalars, each layer is computed 8 outputs at a time
+//!   ([`CHUNK`] named accumulators, then one multiply-add per output for each
+//!   input in order), and every stored value goes through `opaque_store_value`.
+//! - [`generate_backward`]: the same mapping for the data gradient: from the
+//!   output, `d_output` and the saved activations it computes each layer's
+//!   pre-activation gradient `delta_l` (stored for the weight gradient) and
+//!   `d_input` (overwritten).
+//! - [`generate_weight_grad`]: `dW_l = sum_s delta_l[s]^T a_l[s]` for a block of
+//!   weight rows. Lane = sample again, but each invocation walks a tile of
+//!   samples in a loop (the body holds only per-lane loads and arithmetic, no
+//!   weight loads, so nothing is lost to lavapipe's loop masking but the loads'
+//!   lane loops), keeping one lane-local partial sum per weight. After the loop
+//!   an 8-lane transpose-reduce (3 butterfly stages of select + shuffle + add)
+//!   leaves lane `k` of each group holding the subgroup's sum for weight
+//!   `group + k`, and the workgroup (one subgroup of 8 invocations) adds it to
+//!   `d_weights` with one float atomic per weight ([`GradVariant::Atomic`]) or
+//!   stores it in its own row of a partials buffer ([`GradVariant::Partials`],
+//!   summed in a fixed order by [`generate_sum_partials`]).
+//! - [`generate_backward_fused`]: both gradients in one kernel (weights
+//!   preloaded into named scalars before the sample loop, deltas never stored);
+//!   fewer memory operations, but a compile time that grows steeply with the
+//!   network (see `mlp_fast::GradTuning::fused`).
+
+use std::fmt::Write as _;
+
+/// Outputs computed together as named accumulators.
+pub const CHUNK: usize = 8;
+/// Invocations per workgroup of the weight-gradient kernels (one subgroup of 8:
+/// the transpose-reduce works on 8 lanes).
+pub const GRAD_LANES: u32 = 8;
+/// Most hidden layers the push-constant blocks have room for.
+pub const MAX_HIDDEN_LAYERS: u32 = 8;
+
+/// Activation of the output layer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum OutputAct {
+    /// Identity.
+    None,
+    /// `1 / (1 + exp(-x))`.
+    Sigmoid,
+    /// `exp(x)`.
+    Exponential,
+}
+
+/// The network shape a kernel is generated for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Shape {
+    /// Input width.
+    pub n_input: u32,
+    /// Hidden width (a multiple of 8).
+    pub n_neurons: u32,
+    /// Hidden layers (1 to [`MAX_HIDDEN_LAYERS`]).
+    pub n_hidden_layers: u32,
+    /// Output width.
+    pub n_output: u32,
+    /// Output activation.
+    pub output_activation: OutputAct,
+    /// Whether the forward pass stores the hidden activations `[n_hidden_layers, n, H]`.
+    pub save_activations: bool,
+}
+
+/// How the weight-gradient kernel adds its workgroups' sums together.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum GradVariant {
+    /// `atomicAdd` on f32 into `d_weights` (needs `shaderBufferFloat32AtomicAdd`).
+    Atomic,
+    /// Each workgroup stores its sums in row `workgroup` of a `[groups, n_params]`
+    /// buffer; [`generate_sum_partials`] adds the rows to `d_weights`.
+    Partials,
+}
+
+/// Rows `rows.0 .. rows.1` of weight matrix `layer`: one weight-gradient kernel's share.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct GradBlock {
+    /// Weight matrix index (0 = input layer, `n_hidden_layers` = output layer).
+    pub layer: usize,
+    /// First and one-past-last row.
+    pub rows: (usize, usize),
+}
+
+impl Shape {
+    /// Weight matrices.
+    pub fn n_layers(&self) -> usize {
+        self.n_hidden_layers as usize + 1
+    }
+
+    /// `(rows, cols)` of matrix `l`.
+    pub fn layer_shape(&self, l: usize) -> (usize, usize) {
+        let h = self.n_neurons as usize;
+        let rows = if l + 1 == self.n_layers() {
+            self.n_output as usize
+        } else {
+            h
+        };
+        let cols = if l == 0 { self.n_input as usize } else { h };
+        (rows, cols)
+    }
+
+    /// Offset of matrix `l` in the flat weights.
+    pub fn layer_offset(&self, l: usize) -> usize {
+        (0..l)
+            .map(|k| {
+                let (r, c) = self.layer_shape(k);
+                r * c
+            })
+            .sum()
+    }
+
+    /// Total weights.
+    pub fn n_params(&self) -> usize {
+        self.layer_offset(self.n_layers())
+    }
+
+    /// Multiply-adds per sample of one forward pass.
+    pub fn macs_per_sample(&self) -> usize {
+        self.n_params()
+    }
+
+    /// Whether the generators support the shape; the error says what to change.
+    pub fn check(&self) -> Result<(), String> {
+        if self.n_neurons == 0 || !self.n_neurons.is_multiple_of(8) {
+            return Err(format!(
+                "generated MLP: n_neurons = {} must be a positive multiple of 8",
+                self.n_neurons
+            ));
+        }
+        if !(1..=MAX_HIDDEN_LAYERS).contains(&self.n_hidden_layers) {
+            return Err(format!(
+                "generated MLP: n_hidden_layers = {} must be 1 to {MAX_HIDDEN_LAYERS}",
+                self.n_hidden_layers
+            ));
+        }
+        if self.n_input == 0 || self.n_output == 0 {
+            return Err("generated MLP: n_input and n_output must be positive".into());
+        }
+        Ok(())
+    }
+
+    /// Splits the weight gradient into kernels of at most about `max_weights`
+    /// weights each: whole layers where they fit, else blocks of rows (a
+    /// multiple of 8 rows, so every block is a whole number of 8-weight groups).
+    pub fn grad_blocks(&self, max_weights: usize) -> Vec<GradBlock> {
+        let mut out = Vec::new();
+        for l in 0..self.n_layers() {
+            let (rows, cols) = self.layer_shape(l);
+            let per = if rows * cols <= max_weights || rows % 8 != 0 {
+                rows
+            } else {
+                ((max_weights / cols) / 8 * 8).clamp(8, rows)
+            };
+            let mut r = 0;
+            while r < rows {
+                let e = (r + per).min(rows);
+                out.push(GradBlock {
+                    layer: l,
+                    rows: (r, e),
+                });
+                r = e;
+            }
+        }
+        out
+    }
+}
+
+const HEADER: &str = "#version 460
+#extension GL_EXT_buffer_reference : require
+#extension GL_EXT_shader_explicit_arithmetic_types_int64 : require
+#extension GL_KHR_shader_subgroup_basic : require
+#extension GL_KHR_shader_subgroup_shuffle : require
+";
+
+const REFS: &str = "layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
+layout(buffer_reference, std430, buffer_reference_align = 4) buffer F { float v[]; };
+layout(buffer_reference, std430, buffer_reference_align = 16) buffer F4 { vec4 v[]; };
+";
+
+/// How rows of per-sample data are moved. llvmpipe turns every load or store
+/// of a lane-dependent address into a loop over the 8 lanes *per component*, so
+/// a vec4 costs four such loops; 64-bit components move two floats per loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum RowForm {
+    /// `u64vec2` (4 floats, 2 lane loops): rows of a multiple of 4 floats.
+    Quad64,
+    /// `vec4` (4 floats, 4 lane loops).
+    Vec4,
+    /// `float`: other rows.
+    Scalar,
+}
+
+thread_local! {
+    /// Whether the kernel being generated moves rows in 64-bit components: yes
+    /// inside the sample loops of the weight-gradient kernels (where it measured
+    /// up to 2.5x faster), no in the straight-line kernels (where the packing
+    /// made the forward ~1.5x slower).
+    static WIDE_ROWS: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+fn set_wide_rows(wide: bool) {
+    WIDE_ROWS.with(|w| w.set(wide));
+}
+
+fn row_form(row_floats: usize, store: bool) -> RowForm {
+    let mode = std::env::var("VKNERF_MLP_FAST_MEM").unwrap_or_default();
+    let wide = match mode.as_str() {
+        "f32" => false,
+        "loads" => !store || WIDE_ROWS.with(|w| w.get()),
+        _ => WIDE_ROWS.with(|w| w.get()),
+    };
+    if !row_floats.is_multiple_of(4) {
+        RowForm::Scalar
+    } else if wide {
+        RowForm::Quad64
+    } else {
+        RowForm::Vec4
+    }
+}
+
+/// Declares storage buffer `binding` as block instance `name`, viewed in the
+/// [`RowForm`] of rows of `row_floats` floats.
+fn emit_ssbo(s: &mut String, binding: usize, name: &str, row_floats: usize, access: &str) {
+    let ty = match row_form(row_floats, access.contains("writeonly")) {
+        RowForm::Quad64 => "u64vec2",
+        RowForm::Vec4 => "vec4",
+        RowForm::Scalar => "float",
+    };
+    let _ = writeln!(
+        s,
+        "layout(std430, set = 0, binding = {binding}) {access} buffer B_{name} {{ {ty} v[]; }} {name};"
+    );
+}
+
+/// Emits loads of floats `k0..k1` of row `row` (a GLSL expression) of a buffer
+/// of rows of `count` floats into named scalars `name(k)`, each multiplied by
+/// `scale` if given (`k0`, `k1` multiples of 4 for 4-float forms).
+fn emit_load_part(
+    s: &mut String,
+    buf: &str,
+    row: &str,
+    count: usize,
+    (k0, k1): (usize, usize),
+    scale: Option<&str>,
+    name: &dyn Fn(usize) -> String,
+) {
+    let sc = scale.map(|m| format!(" * {m}")).unwrap_or_default();
+    match row_form(count, false) {
+        RowForm::Quad64 | RowForm::Vec4 => {
+            let q = count / 4;
+            for k in k0 / 4..k1 / 4 {
+                let t = format!("{}_v", name(4 * k));
+                if row_form(count, false) == RowForm::Quad64 {
+                    let _ = writeln!(s, "    u64vec2 {t}_u = {buf}.v[({row}) * {q}u + {k}u];");
+                    let _ = writeln!(
+                        s,
+                        "    vec4 {t} = uintBitsToFloat(uvec4(unpackUint2x32({t}_u.x), unpackUint2x32({t}_u.y))){sc};"
+                    );
+                } else {
+                    let _ = writeln!(s, "    vec4 {t} = {buf}.v[({row}) * {q}u + {k}u]{sc};");
+                }
+                for (c, comp) in ["x", "y", "z", "w"].iter().enumerate() {
+                    let _ = writeln!(s, "    float {} = {t}.{comp};", name(4 * k + c));
+                }
+            }
+        }
+        RowForm::Scalar => {
+            for k in k0..k1 {
+                let _ = writeln!(
+                    s,
+                    "    float {} = {buf}.v[({row}) * {count}u + {k}u]{sc};",
+                    name(k)
+                );
+            }
+        }
+    }
+}
+
+/// Emits loads of a whole row of `count` floats into named scalars `name(k)`.
+fn emit_load_row(
+    s: &mut String,
+    buf: &str,
+    row: &str,
+    count: usize,
+    name: &dyn Fn(usize) -> String,
+) {
+    emit_load_part(s, buf, row, count, (0, count), None, name);
+}
+
+/// Emits stores of named scalars `name(k)` as row `row` of `count` floats,
+/// each through `opaque_store_value`.
+fn emit_store_row(
+    s: &mut String,
+    buf: &str,
+    row: &str,
+    count: usize,
+    name: &dyn Fn(usize) -> String,
+) {
+    match row_form(count, true) {
+        RowForm::Quad64 | RowForm::Vec4 => {
+            let q = count / 4;
+            for k in 0..q {
+                let v = format!(
+                    "opaque_store_value(vec4({}, {}, {}, {}), pc.zero)",
+                    name(4 * k),
+                    name(4 * k + 1),
+                    name(4 * k + 2),
+                    name(4 * k + 3)
+                );
+                if row_form(count, true) == RowForm::Quad64 {
+                    let t = format!("{}_s", name(4 * k));
+                    let _ = writeln!(s, "    uvec4 {t} = floatBitsToUint({v});");
+                    let _ = writeln!(
+                        s,
+                        "    {buf}.v[({row}) * {q}u + {k}u] = u64vec2(packUint2x32({t}.xy), packUint2x32({t}.zw));"
+                    );
+                } else {
+                    let _ = writeln!(s, "    {buf}.v[({row}) * {q}u + {k}u] = {v};");
+                }
+            }
+        }
+        RowForm::Scalar => {
+            for k in 0..count {
+                let _ = writeln!(
+                    s,
+                    "    {buf}.v[({row}) * {count}u + {k}u] = opaque_store_value({}, pc.zero);",
+                    name(k)
+                );
+            }
+        }
+    }
+}
+
+/// `out[r] = sum_c w[off + r * cols + c] * inp[c]` (in order of c), computed
+/// [`CHUNK`] outputs at a time; `transpose` reads `w[off + c * rows + r]`
+/// instead (the backward's `W^T delta`, `rows` = the matrix's cols).
+#[allow(clippy::too_many_arguments)]
+fn emit_matvec(
+    s: &mut String,
+    off: usize,
+    rows: usize,
+    cols: usize,
+    transpose: bool,
+    inp: &dyn Fn(usize) -> String,
+    out: &dyn Fn(usize) -> String,
+) {
+    emit_matvec_w(s, off, rows, cols, transpose, inp, out, &|i| {
+        format!("w.v[{i}]")
+    });
+}
+
+/// [`emit_matvec`] with weight `i` of the flat buffer written as `weight(i)`.
+#[allow(clippy::too_many_arguments)]
+fn emit_matvec_w(
+    s: &mut String,
+    off: usize,
+    rows: usize,
+    cols: usize,
+    transpose: bool,
+    inp: &dyn Fn(usize) -> String,
+    out: &dyn Fn(usize) -> String,
+    weight: &dyn Fn(usize) -> String,
+) {
+    let widx = |r: usize, c: usize| {
+        if transpose {
+            off + c * rows + r
+        } else {
+            off + r * cols + c
+        }
+    };
+    let mut r0 = 0;
+    while r0 < rows {
+        let r1 = (r0 + CHUNK).min(rows);
+        for r in r0..r1 {
+            let _ = writeln!(
+                s,
+                "    float {} = {} * {};",
+                out(r),
+                weight(widx(r, 0)),
+                inp(0)
+            );
+        }
+        for c in 1..cols {
+            for r in r0..r1 {
+                let _ = writeln!(s, "    {} += {} * {};", out(r), weight(widx(r, c)), inp(c));
+            }
+        }
+        r0 = r1;
+    }
+}
+
+/// Forward pass. Bindings: 0 input `[n, in]`, 1 weights (unused: read through
+/// the address `w`), 2 output `[n, out]` (after the output activation), 3 hidden
+/// activations `[n_hidden_layers, n, H]` (after each ReLU; only when
+/// `shape.save_activations`). Push constants (mirrored by `FwdPush` in
+/// `mlp_fast.rs`): `w` the weights' device address, `n` samples, `zero` = 0.
+pub fn generate_forward(shape: &Shape) -> String {
+    set_wide_rows(false);
+    let (n_in, h, n_out) = (
+        shape.n_input as usize,
+        shape.n_neurons as usize,
+        shape.n_output as usize,
+    );
+    let last = shape.n_layers() - 1;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{HEADER}// Generated forward pass: {n_in} -> {h} x {} -> {n_out} ({:?}), save activations: {}.",
+        shape.n_hidden_layers, shape.output_activation, shape.save_activations
+    );
+    s += "#include \"opaque.glsl\"\n";
+    s += REFS;
+    emit_ssbo(&mut s, 0, "bx", n_in, "readonly");
+    emit_ssbo(&mut s, 2, "by", n_out, "writeonly");
+    if shape.save_activations {
+        emit_ssbo(&mut s, 3, "bact", h, "writeonly");
+    }
+    s += "layout(push_constant) uniform Push { uint64_t w; uint n; uint zero; } pc;\n";
+    s += "void main() {\n    uint s = min(gl_GlobalInvocationID.x, pc.n - 1u);\n    F w = F(pc.w);\n";
+    emit_load_row(&mut s, "bx", "s", n_in, &|k| format!("x_{k}"));
+    let mut prev: Box<dyn Fn(usize) -> String> = Box::new(|k| format!("x_{k}"));
+    for l in 0..shape.n_hidden_layers as usize {
+        let (rows, cols) = shape.layer_shape(l);
+        let _ = writeln!(s, "    // layer {l}: [{rows}, {cols}]");
+        let name = move |k: usize| format!("h{l}_{k}");
+        emit_matvec(
+            &mut s,
+            shape.layer_offset(l),
+            rows,
+            cols,
+            false,
+            &*prev,
+            &name,
+        );
+        for k in 0..rows {
+            let _ = writeln!(s, "    {} = max({}, 0.0);", name(k), name(k));
+        }
+        if shape.save_activations {
+            let row = format!("{l}u * pc.n + s");
+            emit_store_row(&mut s, "bact", &row, rows, &name);
+        }
+        prev = Box::new(name);
+    }
+    let (rows, cols) = shape.layer_shape(last);
+    let _ = writeln!(s, "    // output layer {last}: [{rows}, {cols}]");
+    emit_matvec(
+        &mut s,
+        shape.layer_offset(last),
+        rows,
+        cols,
+        false,
+        &*prev,
+        &|k| format!("o_{k}"),
+    );
+    for k in 0..n_out {
+        let e = match shape.output_activation {
+            OutputAct::None => continue,
+            OutputAct::Sigmoid => format!("1.0 / (1.0 + exp(-o_{k}))"),
+            OutputAct::Exponential => format!("exp(o_{k})"),
+        };
+        let _ = writeln!(s, "    o_{k} = {e};");
+    }
+    emit_store_row(&mut s, "by", "s", n_out, &|k| format!("o_{k}"));
+    s += "}\n";
+    s
+}
+
+/// Data gradient. Bindings: 0 weights (unused: read through the address `w`),
+/// 1 saved activations, 2 output, 3 d_output `[n, out]`, 4 d_input `[n, in]`
+/// (overwritten), `5 + l` layer `l`'s pre-activation gradient `delta_l`
+/// `[n, rows_l]` (written, for the weight gradient). Push constants (mirrored
+/// by `BwdPush` in `mlp_fast.rs`): `w`, `n`, `zero`.
+pub fn generate_backward(shape: &Shape) -> String {
+    set_wide_rows(false);
+    let (n_in, h, n_out) = (
+        shape.n_input as usize,
+        shape.n_neurons as usize,
+        shape.n_output as usize,
+    );
+    let last = shape.n_layers() - 1;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{HEADER}// Generated data backward: {n_in} -> {h} x {} -> {n_out} ({:?}).",
+        shape.n_hidden_layers, shape.output_activation
+    );
+    s += "#include \"opaque.glsl\"\n";
+    s += REFS;
+    emit_ssbo(&mut s, 1, "bact", h, "readonly");
+    emit_ssbo(&mut s, 2, "by", n_out, "readonly");
+    emit_ssbo(&mut s, 3, "bdy", n_out, "readonly");
+    emit_ssbo(&mut s, 4, "bdx", n_in, "writeonly");
+    for l in 0..=last {
+        emit_ssbo(
+            &mut s,
+            5 + l,
+            &format!("bd{l}"),
+            shape.layer_shape(l).0,
+            "writeonly",
+        );
+    }
+    s += "layout(push_constant) uniform Push { uint64_t w; uint n; uint zero; } pc;\n";
+    s += "void main() {\n    uint s = min(gl_GlobalInvocationID.x, pc.n - 1u);\n    F w = F(pc.w);\n";
+    emit_load_row(&mut s, "by", "s", n_out, &|k| format!("y_{k}"));
+    emit_load_row(&mut s, "bdy", "s", n_out, &|k| format!("dy_{k}"));
+    for k in 0..n_out {
+        let e = match shape.output_activation {
+            OutputAct::None => format!("dy_{k}"),
+            OutputAct::Sigmoid => format!("dy_{k} * (y_{k} * (1.0 - y_{k}))"),
+            OutputAct::Exponential => format!("dy_{k} * y_{k}"),
+        };
+        let _ = writeln!(s, "    float g{last}_{k} = {e};");
+    }
+    for l in (0..=last).rev() {
+        let (rows, cols) = shape.layer_shape(l);
+        let g = move |k: usize| format!("g{l}_{k}");
+        let _ = writeln!(s, "    // layer {l}: [{rows}, {cols}]");
+        emit_store_row(&mut s, &format!("bd{l}"), "s", rows, &g);
+        let b = move |k: usize| format!("b{l}_{k}");
+        emit_matvec(&mut s, shape.layer_offset(l), cols, rows, true, &g, &b);
+        if l == 0 {
+            emit_store_row(&mut s, "bdx", "s", cols, &b);
+        } else {
+            // Through the ReLU that produced this layer's input activation l - 1.
+            let a = move |k: usize| format!("a{}_{k}", l - 1);
+            emit_load_row(&mut s, "bact", &format!("{}u * pc.n + s", l - 1), cols, &a);
+            for k in 0..cols {
+                let _ = writeln!(
+                    s,
+                    "    float g{}_{k} = {} > 0.0 ? {} : 0.0;",
+                    l - 1,
+                    a(k),
+                    b(k)
+                );
+            }
+        }
+    }
+    s += "}\n";
+    s
+}
+
+/// Weight gradient of `blocks` (all of one kernel), accumulated over samples.
+/// Bindings: 0 input `[n, in]`, 1 saved activations, `2 + l` `delta_l` from
+/// [`generate_backward`], `3 + n_hidden_layers` the output (`d_weights` for
+/// [`GradVariant::Atomic`], the `[groups, n_params]` partials for
+/// [`GradVariant::Partials`]). Push constants (mirrored by `GradPush` in
+/// `mlp_fast.rs`): `n` samples, `tiles` (each workgroup takes samples
+/// `[group * tiles * 8, (group + 1) * tiles * 8)`), `zero`.
+/// `unroll` samples per lane are handled per loop iteration (`tiles` must be a
+/// multiple of it). Dispatch with workgroups of [`GRAD_LANES`].
+pub fn generate_weight_grad(
+    shape: &Shape,
+    blocks: &[GradBlock],
+    variant: GradVariant,
+    unroll: usize,
+) -> String {
+    let unroll = unroll.max(1);
+    set_wide_rows(true);
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{HEADER}// Generated weight gradient ({variant:?}) of {:?} for {} -> {} x {} -> {}.",
+        blocks, shape.n_input, shape.n_neurons, shape.n_hidden_layers, shape.n_output
+    );
+    if variant == GradVariant::Atomic {
+        s += "#extension GL_EXT_shader_atomic_float : require\n";
+    }
+    s += "#include \"opaque.glsl\"\n";
+    s += REFS;
+    let last = shape.n_layers() - 1;
+    emit_ssbo(&mut s, 0, "bx", shape.n_input as usize, "readonly");
+    emit_ssbo(&mut s, 1, "bact", shape.n_neurons as usize, "readonly");
+    for l in 0..=last {
+        emit_ssbo(
+            &mut s,
+            2 + l,
+            &format!("bd{l}"),
+            shape.layer_shape(l).0,
+            "readonly",
+        );
+    }
+    emit_ssbo(&mut s, 3 + last, "bout", 1, "");
+    s += "layout(push_constant) uniform Push { uint n; uint tiles; uint zero; } pc;\n";
+    s += "void main() {\n    uint lane = gl_SubgroupInvocationID;\n";
+    s += "    uint first = gl_WorkGroupID.x * pc.tiles * 8u + gl_LocalInvocationID.x;\n";
+    // Accumulators, one per weight of the blocks.
+    let acc = |l: usize, o: usize, i: usize| format!("q{l}_{o}_{i}");
+    for b in blocks {
+        let (_, cols) = shape.layer_shape(b.layer);
+        for o in b.rows.0..b.rows.1 {
+            let names: Vec<String> = (0..cols).map(|i| acc(b.layer, o, i)).collect();
+            let _ = writeln!(s, "    float {} = 0.0;", names.join(" = 0.0, "));
+        }
+    }
+    let _ = writeln!(s, "    for (uint t = 0u; t < pc.tiles; t += {unroll}u) {{");
+    for u in 0..unroll {
+        let _ = writeln!(
+            s,
+            "    uint s0_{u} = first + (t + {u}u) * 8u;\n    float m_{u} = s0_{u} < pc.n ? 1.0 : 0.0;\n    uint s_{u} = min(s0_{u}, pc.n - 1u);"
+        );
+        let sv = format!("s_{u}");
+        let mv = format!("m_{u}");
+        let mut loaded_inputs = std::collections::HashSet::new();
+        for b in blocks {
+            let l = b.layer;
+            let (rows, cols) = shape.layer_shape(l);
+            let a = move |k: usize| format!("a{l}_{k}_{u}");
+            // This layer's input activation.
+            if loaded_inputs.insert(l) {
+                if l == 0 {
+                    emit_load_row(&mut s, "bx", &sv, cols, &a);
+                } else {
+                    let row = format!("{}u * pc.n + {sv}", l - 1);
+                    emit_load_row(&mut s, "bact", &row, cols, &a);
+                }
+            }
+            // The rows' deltas, zeroed past the batch.
+            let (r0, r1) = b.rows;
+            let e = move |o: usize| format!("e{l}_{o}_{u}");
+            emit_load_part(
+                &mut s,
+                &format!("bd{l}"),
+                &sv,
+                rows,
+                (r0, r1),
+                Some(&mv),
+                &e,
+            );
+            for o in r0..r1 {
+                for i in 0..cols {
+                    let _ = writeln!(s, "    {} += {} * {};", acc(l, o, i), e(o), a(i));
+                }
+            }
+        }
+    }
+    s += "    }\n";
+    emit_lane_reduce(&mut s, shape, blocks, variant);
+    s += "}\n";
+    s
+}
+
+/// Fused backward: data gradient and weight gradient in one kernel, for
+/// workgroups of [`GRAD_LANES`]. Every weight is loaded once, before the sample
+/// loop, at a literal offset (a broadcast) into a named scalar; each lane then
+/// walks `tiles` samples (`[group * tiles * 8, (group + 1) * tiles * 8)`, 8 at a
+/// time), computing that sample's deltas from the named weights, storing its
+/// `d_input`, and adding `delta_l^T a_l` into lane-local accumulators, which the
+/// 8-lane transpose-reduce and one atomic add (or partials store) per weight
+/// finish after the loop. No scratch buffers: the deltas never leave registers.
+/// Bindings: 0 input, 1 weights (unused: read by address), 2 activations,
+/// 3 output, 4 d_output, 5 d_input, 6 `d_weights` (Atomic) or partials.
+/// Push constants (mirrored by `FusedPush` in `mlp_fast.rs`): `w`, `n`, `tiles`, `zero`.
+pub fn generate_backward_fused(shape: &Shape, variant: GradVariant) -> String {
+    set_wide_rows(true);
+    let (n_in, h, n_out) = (
+        shape.n_input as usize,
+        shape.n_neurons as usize,
+        shape.n_output as usize,
+    );
+    let last = shape.n_layers() - 1;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{HEADER}// Generated fused backward ({variant:?}): {n_in} -> {h} x {} -> {n_out} ({:?}).",
+        shape.n_hidden_layers, shape.output_activation
+    );
+    if variant == GradVariant::Atomic {
+        s += "#extension GL_EXT_shader_atomic_float : require\n";
+    }
+    s += "#include \"opaque.glsl\"\n";
+    s += REFS;
+    emit_ssbo(&mut s, 0, "bx", n_in, "readonly");
+    emit_ssbo(&mut s, 2, "bact", h, "readonly");
+    emit_ssbo(&mut s, 3, "by", n_out, "readonly");
+    emit_ssbo(&mut s, 4, "bdy", n_out, "readonly");
+    emit_ssbo(&mut s, 5, "bdx", n_in, "writeonly");
+    emit_ssbo(&mut s, 6, "bout", 1, "");
+    s += "layout(push_constant) uniform Push { uint64_t w; uint n; uint tiles; uint zero; uint pad_; } pc;\n";
+    s += "void main() {\n    uint lane = gl_SubgroupInvocationID;\n";
+    s += "    uint first = gl_WorkGroupID.x * pc.tiles * 8u + gl_LocalInvocationID.x;\n    F w = F(pc.w);\n";
+    let n_params = shape.n_params();
+    for k in 0..n_params {
+        let _ = writeln!(s, "    float wr_{k} = w.v[{k}];");
+    }
+    let blocks: Vec<GradBlock> = (0..shape.n_layers())
+        .map(|l| GradBlock {
+            layer: l,
+            rows: (0, shape.layer_shape(l).0),
+        })
+        .collect();
+    let acc = |l: usize, o: usize, i: usize| format!("q{l}_{o}_{i}");
+    for b in &blocks {
+        let (_, cols) = shape.layer_shape(b.layer);
+        for o in b.rows.0..b.rows.1 {
+            let names: Vec<String> = (0..cols).map(|i| acc(b.layer, o, i)).collect();
+            let _ = writeln!(s, "    float {} = 0.0;", names.join(" = 0.0, "));
+        }
+    }
+    s += "    for (uint t = 0u; t < pc.tiles; ++t) {\n";
+    s += "    uint s0 = first + t * 8u;\n    float m = s0 < pc.n ? 1.0 : 0.0;\n    uint s = min(s0, pc.n - 1u);\n";
+    emit_load_row(&mut s, "by", "s", n_out, &|k| format!("y_{k}"));
+    emit_load_row(&mut s, "bdy", "s", n_out, &|k| format!("dy_{k}"));
+    for k in 0..n_out {
+        let e = match shape.output_activation {
+            OutputAct::None => format!("dy_{k}"),
+            OutputAct::Sigmoid => format!("dy_{k} * (y_{k} * (1.0 - y_{k}))"),
+            OutputAct::Exponential => format!("dy_{k} * y_{k}"),
+        };
+        let _ = writeln!(s, "    float g{last}_{k} = {e};");
+    }
+    for l in (0..=last).rev() {
+        let (rows, cols) = shape.layer_shape(l);
+        let g = move |k: usize| format!("g{l}_{k}");
+        let _ = writeln!(s, "    // layer {l}: [{rows}, {cols}]");
+        // This layer's input: the network input or hidden activation l - 1.
+        let a = move |k: usize| format!("a{l}_{k}");
+        if l == 0 {
+            emit_load_row(&mut s, "bx", "s", cols, &a);
+        } else {
+            emit_load_row(&mut s, "bact", &format!("{}u * pc.n + s", l - 1), cols, &a);
+        }
+        // Weight gradient: masked deltas (zero past the batch) times the input.
+        for o in 0..rows {
+            let _ = writeln!(s, "    float e{l}_{o} = g{l}_{o} * m;");
+        }
+        for o in 0..rows {
+            for i in 0..cols {
+                let _ = writeln!(s, "    {} += e{l}_{o} * {};", acc(l, o, i), a(i));
+            }
+        }
+        // Data gradient (unmasked: surplus lanes redo sample n - 1 exactly).
+        let b = move |k: usize| format!("b{l}_{k}");
+        emit_matvec_w(
+            &mut s,
+            shape.layer_offset(l),
+            cols,
+            rows,
+            true,
+            &g,
+            &b,
+            &|i| format!("wr_{i}"),
+        );
+        if l == 0 {
+            emit_store_row(&mut s, "bdx", "s", cols, &b);
+        } else {
+            for k in 0..cols {
+                let _ = writeln!(
+                    s,
+                    "    float g{}_{k} = {} > 0.0 ? {} : 0.0;",
+                    l - 1,
+                    a(k),
+                    b(k)
+                );
+            }
+        }
+    }
+    s += "    }\n";
+    emit_lane_reduce(&mut s, shape, &blocks, variant);
+    s += "}\n";
+    s
+}
+
+/// After the sample loop: transpose-reduce each group of 8 consecutive weights
+/// of `blocks` (accumulators `q{layer}_{o}_{i}`) over the 8 lanes, then one
+/// atomic add or partials store per weight (lane `k` holds weight `group + k`).
+fn emit_lane_reduce(s: &mut String, shape: &Shape, blocks: &[GradBlock], variant: GradVariant) {
+    let n_params = shape.n_params();
+    let acc = |l: usize, o: usize, i: usize| format!("q{l}_{o}_{i}");
+    // Transpose-reduce each group of 8 consecutive weights over the 8 lanes.
+    *s += "    bool b4 = (lane & 4u) != 0u, b2 = (lane & 2u) != 0u, b1 = (lane & 1u) != 0u;\n";
+    *s += "    uint l4 = lane ^ 4u, l2 = lane ^ 2u, l1 = lane ^ 1u;\n";
+    let out_base = match variant {
+        GradVariant::Atomic => String::new(),
+        GradVariant::Partials => format!("gl_WorkGroupID.x * {n_params}u + "),
+    };
+    let mut group = 0usize;
+    for b in blocks {
+        let l = b.layer;
+        let (_, cols) = shape.layer_shape(l);
+        let off = shape.layer_offset(l);
+        let start = off + b.rows.0 * cols;
+        let end = off + b.rows.1 * cols;
+        let mut f = start;
+        while f < end {
+            let p: Vec<String> = (f..f + 8)
+                .map(|w| {
+                    let o = (w - off) / cols;
+                    let i = (w - off) % cols;
+                    acc(l, o, i)
+                })
+                .collect();
+            let r = format!("r{group}");
+            // Stage 1: lanes with bit 2 keep weights 4..8.
+            for k in 0..4 {
+                let _ = writeln!(
+                    s,
+                    "    float {r}_1_{k} = (b4 ? {hi} : {lo}) + subgroupShuffle(b4 ? {lo} : {hi}, l4);",
+                    hi = p[k + 4],
+                    lo = p[k]
+                );
+            }
+            for k in 0..2 {
+                let _ = writeln!(
+                    s,
+                    "    float {r}_2_{k} = (b2 ? {r}_1_{hi} : {r}_1_{k}) + subgroupShuffle(b2 ? {r}_1_{k} : {r}_1_{hi}, l2);",
+                    hi = k + 2
+                );
+            }
+            let _ = writeln!(
+                s,
+                "    float {r} = (b1 ? {r}_2_1 : {r}_2_0) + subgroupShuffle(b1 ? {r}_2_0 : {r}_2_1, l1);"
+            );
+            match variant {
+                GradVariant::Atomic => {
+                    let _ = writeln!(
+                        s,
+                        "    atomicAdd(bout.v[{f}u + lane], opaque_store_value({r}, pc.zero));"
+                    );
+                }
+                GradVariant::Partials => {
+                    let _ = writeln!(
+                        s,
+                        "    bout.v[{out_base}{f}u + lane] = opaque_store_value({r}, pc.zero);"
+                    );
+                }
+            }
+            group += 1;
+            f += 8;
+        }
+    }
+}
+
+/// Sums the partials rows: `d_weights[j] += sum_g partials[g * n_params + j]`
+/// in order of `g` (deterministic). Bindings: 0 partials, 1 `d_weights`. Push
+/// constants (mirrored by `SumPush` in `mlp_fast.rs`): `n_params`, `groups`.
+/// One invocation per weight (a bounds check: this kernel is tiny); any
+/// workgroup size.
+pub fn generate_sum_partials() -> String {
+    set_wide_rows(false);
+    let mut s = String::new();
+    s += HEADER;
+    s += "// Sum of the weight-gradient partials rows into d_weights (fixed order).\n";
+    s += "layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;\n";
+    emit_ssbo(&mut s, 0, "bp", 1, "readonly");
+    emit_ssbo(&mut s, 1, "bdw", 1, "");
+    s += "layout(push_constant) uniform Push { uint n_params; uint groups; } pc;\n";
+    s +=
+        "void main() {\n    uint j = gl_GlobalInvocationID.x;\n    if (j >= pc.n_params) return;\n";
+    s += "    float acc = 0.0;\n";
+    s += "    for (uint g = 0u; g < pc.groups; ++g) acc += bp.v[g * pc.n_params + j];\n";
+    s += "    bdw.v[j] += acc;\n}\n";
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shape() -> Shape {
+        Shape {
+            n_input: 3,
+            n_neurons: 16,
+            n_hidden_layers: 2,
+            n_output: 3,
+            output_activation: OutputAct::Sigmoid,
+            save_activations: true,
+        }
+    }
+
+    #[test]
+    fn hot_paths_have_no_control_flow() {
+        let sh = shape();
+        for src in [generate_forward(&sh), generate_backward(&sh)] {
+            let body = &src[src.find("void main").unwrap()..];
+            for bad in ["for (", "if (", "while", "return", "["] {
+                let hits: Vec<_> = body
+                    .lines()
+                    .filter(|l| !l.trim_start().starts_with("//"))
+                    .filter(|l| l.contains(bad) && !l.contains(".v["))
+                    .collect();
+                assert!(hits.is_empty(), "{bad}: {hits:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn grad_blocks_cover_every_weight_once() {
+        let sh = Shape {
+            n_input: 32,
+            n_neurons: 64,
+            n_hidden_layers: 2,
+            n_output: 3,
+            ..shape()
+        };
+        for max in [64, 500, 2048, 100_000] {
+            let blocks = sh.grad_blocks(max);
+            let total: usize = blocks
+                .iter()
+                .map(|b| (b.rows.1 - b.rows.0) * sh.layer_shape(b.layer).1)
+                .sum();
+            assert_eq!(total, sh.n_params());
+            for b in &blocks {
+                assert_eq!((b.rows.1 - b.rows.0) * sh.layer_shape(b.layer).1 % 8, 0);
+            }
+        }
+    }
+}

@@ -1,0 +1,1205 @@
+//! Host side of the MLP kernels generated per shape by [`super::mlp_codegen`];
+//! oracle: [`crate::oracle::mlp`]. Same shapes and contract as
+//! [`super::mlp::FusedMlp`]: input `[n, in]`, output `[n, out]` (after the output
+//! activation), saved activations `[n_hidden_layers, n, H]`, weights and their
+//! gradient `[n_params]` in [`MlpConfig`]'s layout.
+//!
+//! The GLSL is generated for the shape, compiled at run time with shaderc and
+//! cached per source (in memory, and on disk under
+//! `$XDG_CACHE_HOME/vknerf/spirv/<hash>.spv`, else `~/.cache/...`).
+//!
+//! - forward: one dispatch, one invocation per sample;
+//! - backward (default): one dispatch for the data gradient (also storing each
+//!   layer's pre-activation gradient `delta` in scratch buffers owned by the
+//!   [`GeneratedMlp`], see [`GeneratedMlp::reserve`]), then one dispatch per
+//!   weight block of at most [`GradTuning::max_weights_per_kernel`] weights for
+//!   the weight gradient (workgroups of 8 lanes, each lane looping over
+//!   [`GradTuning::min_samples_per_lane`] samples or more), with float atomics
+//!   ([`GradVariant::Atomic`]) or per-workgroup partials plus a fixed-order sum
+//!   kernel ([`GradVariant::Partials`]); the two live in separate SPIR-V modules,
+//!   and the atomic one is only built where the device has f32 atomic add;
+//! - backward (fused, [`GradTuning::fused`]): one kernel for both gradients.
+//!
+//! Weights are read through their buffer device address; every buffer is still
+//! declared to the recorder (the weights as a descriptor the kernels do not use)
+//! so that it derives the barriers a real GPU needs.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::Instant;
+
+// Links Debian's static glslang archives that the run-time shaderc needs.
+use glslang_link as _;
+
+use super::mlp_codegen::{self, GradBlock, GradVariant, OutputAct, Shape};
+use crate::bench::{time_stage, BenchOptions, StageReport, Work};
+use crate::compare::compare;
+use crate::error::{Error, Result};
+use crate::oracle::mlp::{self as oracle, MlpConfig, OutputActivation};
+use crate::push_constants;
+use crate::rng::Rng;
+use crate::vk::{Bind, Buffer, Context, Pipeline, PipelineDesc, Recorder};
+
+push_constants! {
+    /// Mirrors `Push` of [`mlp_codegen::generate_forward`].
+    pub struct FwdPush { pub w: u64, pub n: u32, pub zero: u32 }
+}
+push_constants! {
+    /// Mirrors `Push` of [`mlp_codegen::generate_backward`].
+    pub struct BwdPush { pub w: u64, pub n: u32, pub zero: u32 }
+}
+push_constants! {
+    /// Mirrors `Push` of [`mlp_codegen::generate_weight_grad`].
+    pub struct GradPush { pub n: u32, pub tiles: u32, pub zero: u32 }
+}
+push_constants! {
+    /// Mirrors `Push` of [`mlp_codegen::generate_backward_fused`].
+    pub struct FusedPush { pub w: u64, pub n: u32, pub tiles: u32, pub zero: u32, pub pad: u32 }
+}
+push_constants! {
+    /// Mirrors `Push` of [`mlp_codegen::generate_sum_partials`].
+    pub struct SumPush { pub n_params: u32, pub groups: u32 }
+}
+
+/// Bumped whenever the compile options change, so stale cache files are ignored.
+const CACHE_VERSION: &str = "vknerf-mlp-fast-spirv-1";
+const OPAQUE_GLSL: &str = include_str!("../../glsl/common/opaque.glsl");
+
+/// How one kernel's SPIR-V was obtained.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct CompileInfo {
+    /// Kernel name.
+    pub name: String,
+    /// Bytes of generated GLSL.
+    pub glsl_bytes: usize,
+    /// `"shaderc"`, `"memory"` or `"disk"`.
+    pub source: String,
+    /// shaderc's compile time (0 when cached).
+    pub shaderc_ms: f64,
+    /// `vkCreateComputePipelines` time (lavapipe compiles at the first dispatch).
+    pub pipeline_ms: f64,
+}
+
+fn fnv1a64(parts: &[&str]) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    for p in parts {
+        for b in p.bytes().chain(std::iter::once(0xff)) {
+            h ^= b as u64;
+            h = h.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+    h
+}
+
+fn memory_cache() -> &'static Mutex<HashMap<u64, Arc<Vec<u8>>>> {
+    static CACHE: OnceLock<Mutex<HashMap<u64, Arc<Vec<u8>>>>> = OnceLock::new();
+    CACHE.get_or_init(|| Mutex::new(HashMap::new()))
+}
+
+/// `$XDG_CACHE_HOME/vknerf/spirv`, else `$HOME/.cache/vknerf/spirv`.
+pub fn spirv_cache_dir() -> Option<PathBuf> {
+    let base = std::env::var_os("XDG_CACHE_HOME")
+        .filter(|v| !v.is_empty())
+        .map(PathBuf::from)
+        .or_else(|| {
+            std::env::var_os("HOME")
+                .filter(|v| !v.is_empty())
+                .map(|h| PathBuf::from(h).join(".cache"))
+        })?;
+    Some(base.join("vknerf").join("spirv"))
+}
+
+fn is_spirv(bytes: &[u8]) -> bool {
+    bytes.len() >= 20 && bytes.len().is_multiple_of(4) && bytes[..4] == 0x0723_0203u32.to_le_bytes()
+}
+
+/// Compiles `source` (a compute shader) to SPIR-V, through the memory and disk caches.
+/// Returns the SPIR-V, where it came from and shaderc's time in ms.
+pub fn compile_glsl(name: &str, source: &str) -> Result<(Arc<Vec<u8>>, &'static str, f64)> {
+    let key = fnv1a64(&[CACHE_VERSION, OPAQUE_GLSL, source]);
+    if let Some(s) = memory_cache()
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .get(&key)
+    {
+        return Ok((s.clone(), "memory", 0.0));
+    }
+    let path = spirv_cache_dir().map(|d| d.join(format!("{key:016x}.spv")));
+    if let Some(bytes) = path.as_ref().and_then(|p| std::fs::read(p).ok()) {
+        if is_spirv(&bytes) {
+            let bytes = Arc::new(bytes);
+            memory_cache()
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .insert(key, bytes.clone());
+            return Ok((bytes, "disk", 0.0));
+        }
+    }
+    let start = Instant::now();
+    let compiler = shaderc::Compiler::new()
+        .map_err(|e| Error::Invalid(format!("shaderc: cannot create a compiler: {e}")))?;
+    let mut options = shaderc::CompileOptions::new()
+        .map_err(|e| Error::Invalid(format!("shaderc: cannot create compile options: {e}")))?;
+    options.set_target_env(
+        shaderc::TargetEnv::Vulkan,
+        shaderc::EnvVersion::Vulkan1_3 as u32,
+    );
+    options.set_target_spirv(shaderc::SpirvVersion::V1_6);
+    // LLVM optimises the straight-line code anyway; spirv-opt on tens of
+    // thousands of lines only costs compile time.
+    options.set_optimization_level(shaderc::OptimizationLevel::Zero);
+    options.set_include_callback(|requested, _ty, requester, _depth| match requested {
+        "opaque.glsl" => Ok(shaderc::ResolvedInclude {
+            resolved_name: "glsl/common/opaque.glsl".into(),
+            content: OPAQUE_GLSL.into(),
+        }),
+        other => Err(format!("{requester}: cannot include {other}")),
+    });
+    let artifact = compiler
+        .compile_into_spirv(
+            source,
+            shaderc::ShaderKind::Compute,
+            name,
+            "main",
+            Some(&options),
+        )
+        .map_err(|e| Error::Invalid(format!("{name}: generated GLSL does not compile: {e}")))?;
+    let ms = start.elapsed().as_secs_f64() * 1e3;
+    let bytes = Arc::new(artifact.as_binary_u8().to_vec());
+    if let Some(p) = &path {
+        // A cache that cannot be written only costs the next run a compile.
+        let _ = crate::io::write_atomic(p, &bytes);
+    }
+    memory_cache()
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .insert(key, bytes.clone());
+    Ok((bytes, "shaderc", ms))
+}
+
+/// Tuning of the weight-gradient kernels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GradTuning {
+    /// Most weights (lane-local accumulators) per weight-gradient kernel.
+    pub max_weights_per_kernel: usize,
+    /// Samples each lane accumulates at least before the cross-lane reduction
+    /// (fewer workgroups when the batch is small).
+    pub min_samples_per_lane: u32,
+    /// Most workgroups (rows of the partials buffer).
+    pub max_groups: u32,
+    /// Samples per lane per loop iteration of the split weight-gradient kernels.
+    pub unroll: usize,
+    /// One fused backward kernel ([`mlp_codegen::generate_backward_fused`])
+    /// instead of the data-gradient kernel plus weight-gradient kernels. Off by
+    /// default: its loop keeps every weight and every accumulator live, and
+    /// lavapipe's first-dispatch compile of it took 14 s (32 -> 64 -> 16) and
+    /// 74 s (32 -> 64 x2 -> 3) with Mesa's shader cache disabled.
+    pub fused: bool,
+}
+
+impl Default for GradTuning {
+    /// Tuned on lavapipe (2 threads): few long-running 8-lane workgroups, so
+    /// the per-workgroup weight preload and reduction are amortised over many samples.
+    fn default() -> Self {
+        GradTuning {
+            max_weights_per_kernel: 1024,
+            min_samples_per_lane: 512,
+            max_groups: 256,
+            unroll: 1,
+            fused: false,
+        }
+    }
+}
+
+impl GradTuning {
+    /// The default for `ctx`'s device: on a GPU (thousands of lanes) many more,
+    /// shorter workgroups. Only correctness is tested there.
+    pub fn for_device(ctx: &Context) -> Self {
+        if ctx.info().device_type == "CPU" {
+            GradTuning::default()
+        } else {
+            GradTuning {
+                min_samples_per_lane: 16,
+                max_groups: 1024,
+                ..GradTuning::default()
+            }
+        }
+    }
+}
+
+struct GradKernel {
+    blocks: Vec<GradBlock>,
+    atomic: Option<Pipeline>,
+    partials: Pipeline,
+}
+
+/// The generated MLP for one [`MlpConfig`]: forward (training and inference)
+/// and backward kernels.
+pub struct GeneratedMlp {
+    config: MlpConfig,
+    shape: Shape,
+    workgroup: u32,
+    forward: Pipeline,
+    inference: Pipeline,
+    backward: Option<Pipeline>,
+    grads: Vec<GradKernel>,
+    /// Fused backward: (atomic, partials).
+    fused: Option<(Option<Pipeline>, Pipeline)>,
+    sum_partials: Pipeline,
+    variant: GradVariant,
+    tuning: GradTuning,
+    /// Per layer `[capacity, rows_l]` pre-activation gradients.
+    deltas: Vec<Buffer>,
+    partials: Buffer,
+    capacity: u32,
+    compile: Vec<CompileInfo>,
+}
+
+impl std::fmt::Debug for GeneratedMlp {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GeneratedMlp")
+            .field("config", &self.config)
+            .field("variant", &self.variant)
+            .field("workgroup", &self.workgroup)
+            .field("tuning", &self.tuning)
+            .field("capacity", &self.capacity)
+            .finish()
+    }
+}
+
+fn shape_of(config: &MlpConfig, save_activations: bool) -> Shape {
+    Shape {
+        n_input: config.n_input,
+        n_neurons: config.n_neurons,
+        n_hidden_layers: config.n_hidden_layers,
+        n_output: config.n_output,
+        output_activation: match config.output_activation {
+            OutputActivation::None => OutputAct::None,
+            OutputActivation::Sigmoid => OutputAct::Sigmoid,
+            OutputActivation::Exponential => OutputAct::Exponential,
+        },
+        save_activations,
+    }
+}
+
+impl GeneratedMlp {
+    /// Generates, compiles and builds every kernel for `config` with the default
+    /// [`GradTuning`]. The weight-gradient variant is [`GradVariant::Atomic`]
+    /// where the device has f32 buffer atomic add, else [`GradVariant::Partials`].
+    /// Call [`GeneratedMlp::reserve`] before recording a backward pass.
+    pub fn new(ctx: &Context, config: &MlpConfig) -> Result<Self> {
+        Self::with_tuning(ctx, config, GradTuning::for_device(ctx))
+    }
+
+    /// [`GeneratedMlp::new`] with explicit weight-gradient tuning.
+    pub fn with_tuning(ctx: &Context, config: &MlpConfig, tuning: GradTuning) -> Result<Self> {
+        let shape = shape_of(config, true);
+        shape.check().map_err(Error::Invalid)?;
+        let info = ctx.info();
+        if !info.subgroup_shuffle {
+            return Err(Error::Limit(
+                "the generated MLP needs subgroup shuffles in compute shaders; choose another \
+                 device with VKNERF_DEVICE"
+                    .into(),
+            ));
+        }
+        if info.max_subgroup_size < mlp_codegen::GRAD_LANES {
+            return Err(Error::Limit(format!(
+                "the generated MLP's weight gradient reduces over 8-lane subgroups; this device's \
+                 subgroups have at most {} lanes",
+                info.max_subgroup_size
+            )));
+        }
+        let workgroup = info
+            .max_workgroup_invocations
+            .min(info.max_workgroup_size[0])
+            .min(256);
+        let mut compile = Vec::new();
+        let mut build = |name: &str,
+                         src: String,
+                         bindings: u32,
+                         push: (u32, &[u32]),
+                         wg: u32|
+         -> Result<Pipeline> {
+            let (spirv, source, shaderc_ms) = compile_glsl(name, &src)?;
+            let start = Instant::now();
+            let mut desc = PipelineDesc::new(name, &spirv, bindings).local_size([wg, 1, 1]);
+            desc.push_constant_bytes = push.0;
+            desc.push_offsets = push.1;
+            if wg == mlp_codegen::GRAD_LANES && info.subgroup_size < wg {
+                desc.subgroup_size = Some(wg);
+            }
+            let p = ctx.create_pipeline(&desc)?;
+            compile.push(CompileInfo {
+                name: name.into(),
+                glsl_bytes: src.len(),
+                source: source.into(),
+                shaderc_ms,
+                pipeline_ms: start.elapsed().as_secs_f64() * 1e3,
+            });
+            Ok(p)
+        };
+        use crate::vk::PushConstants;
+        let fwd_push = (std::mem::size_of::<FwdPush>() as u32, FwdPush::OFFSETS);
+        let bwd_push = (std::mem::size_of::<BwdPush>() as u32, BwdPush::OFFSETS);
+        let grad_push = (std::mem::size_of::<GradPush>() as u32, GradPush::OFFSETS);
+        let sum_push = (std::mem::size_of::<SumPush>() as u32, SumPush::OFFSETS);
+        let n_layers = shape.n_layers() as u32;
+        let forward = build(
+            "mlp_fast_forward",
+            mlp_codegen::generate_forward(&shape),
+            4,
+            fwd_push,
+            workgroup,
+        )?;
+        let inference = build(
+            "mlp_fast_inference",
+            mlp_codegen::generate_forward(&shape_of(config, false)),
+            3,
+            fwd_push,
+            workgroup,
+        )?;
+        let fused_push = (std::mem::size_of::<FusedPush>() as u32, FusedPush::OFFSETS);
+        let mut backward = None;
+        let mut grads = Vec::new();
+        let mut fused = None;
+        if tuning.fused {
+            let atomic = if info.float_atomic_add {
+                Some(build(
+                    "mlp_fast_backward_fused_atomic",
+                    mlp_codegen::generate_backward_fused(&shape, GradVariant::Atomic),
+                    7,
+                    fused_push,
+                    mlp_codegen::GRAD_LANES,
+                )?)
+            } else {
+                None
+            };
+            let partials = build(
+                "mlp_fast_backward_fused_partials",
+                mlp_codegen::generate_backward_fused(&shape, GradVariant::Partials),
+                7,
+                fused_push,
+                mlp_codegen::GRAD_LANES,
+            )?;
+            fused = Some((atomic, partials));
+        } else {
+            backward = Some(build(
+                "mlp_fast_backward",
+                mlp_codegen::generate_backward(&shape),
+                5 + n_layers,
+                bwd_push,
+                workgroup,
+            )?);
+            for (k, block) in shape
+                .grad_blocks(tuning.max_weights_per_kernel)
+                .into_iter()
+                .enumerate()
+            {
+                let blocks = vec![block];
+                // Float-atomic instructions live in their own module: a device
+                // without the feature never sees them.
+                let atomic = if info.float_atomic_add {
+                    Some(build(
+                        &format!("mlp_fast_dw{k}_atomic"),
+                        mlp_codegen::generate_weight_grad(
+                            &shape,
+                            &blocks,
+                            GradVariant::Atomic,
+                            tuning.unroll,
+                        ),
+                        3 + n_layers,
+                        grad_push,
+                        mlp_codegen::GRAD_LANES,
+                    )?)
+                } else {
+                    None
+                };
+                let partials = build(
+                    &format!("mlp_fast_dw{k}_partials"),
+                    mlp_codegen::generate_weight_grad(
+                        &shape,
+                        &blocks,
+                        GradVariant::Partials,
+                        tuning.unroll,
+                    ),
+                    3 + n_layers,
+                    grad_push,
+                    mlp_codegen::GRAD_LANES,
+                )?;
+                grads.push(GradKernel {
+                    blocks,
+                    atomic,
+                    partials,
+                });
+            }
+        }
+        let sum_partials = build(
+            "mlp_fast_sum_partials",
+            mlp_codegen::generate_sum_partials(),
+            2,
+            sum_push,
+            workgroup,
+        )?;
+        let max_groups = tuning.max_groups.clamp(1, info.max_workgroup_count[0]);
+        let partials = ctx.create_buffer(
+            "mlp_fast partial weight gradients",
+            max_groups as u64 * shape.n_params() as u64 * 4,
+        )?;
+        let variant = if info.float_atomic_add {
+            GradVariant::Atomic
+        } else {
+            GradVariant::Partials
+        };
+        Ok(GeneratedMlp {
+            config: *config,
+            shape,
+            workgroup,
+            forward,
+            inference,
+            backward,
+            grads,
+            fused,
+            sum_partials,
+            variant,
+            tuning: GradTuning {
+                max_groups,
+                ..tuning
+            },
+            deltas: Vec::new(),
+            partials,
+            capacity: 0,
+            compile,
+        })
+    }
+
+    /// The network's shape.
+    pub fn config(&self) -> &MlpConfig {
+        &self.config
+    }
+
+    /// Invocations per workgroup of the forward and data-backward kernels.
+    pub fn workgroup_size(&self) -> u32 {
+        self.workgroup
+    }
+
+    /// How each kernel's SPIR-V was obtained, with shaderc and pipeline times.
+    pub fn compile_info(&self) -> &[CompileInfo] {
+        &self.compile
+    }
+
+    /// The generated GLSL of every kernel (for inspection).
+    pub fn sources(&self) -> Vec<(String, String)> {
+        let mut v = vec![
+            ("forward".into(), mlp_codegen::generate_forward(&self.shape)),
+            (
+                "inference".into(),
+                mlp_codegen::generate_forward(&shape_of(&self.config, false)),
+            ),
+            (
+                "backward".into(),
+                mlp_codegen::generate_backward(&self.shape),
+            ),
+        ];
+        for (k, g) in self.grads.iter().enumerate() {
+            v.push((
+                format!("dw{k}_partials"),
+                mlp_codegen::generate_weight_grad(
+                    &self.shape,
+                    &g.blocks,
+                    GradVariant::Partials,
+                    self.tuning.unroll,
+                ),
+            ));
+        }
+        v
+    }
+
+    /// Which weight-gradient reduction [`GeneratedMlp::record_backward`] uses.
+    pub fn grad_variant(&self) -> GradVariant {
+        self.variant
+    }
+
+    /// Forces a weight-gradient variant (tests run both); `Atomic` fails on a
+    /// device without f32 buffer atomic add.
+    pub fn set_grad_variant(&mut self, variant: GradVariant) -> Result<()> {
+        let missing = self.grads.iter().any(|g| g.atomic.is_none())
+            || self.fused.as_ref().is_some_and(|f| f.0.is_none());
+        if variant == GradVariant::Atomic && missing {
+            return Err(Error::Limit(
+                "GradVariant::Atomic needs shaderBufferFloat32AtomicAdd (VK_EXT_shader_atomic_float), \
+                 which this device lacks; use GradVariant::Partials"
+                    .into(),
+            ));
+        }
+        self.variant = variant;
+        Ok(())
+    }
+
+    /// The weight-gradient tuning in use.
+    pub fn tuning(&self) -> GradTuning {
+        self.tuning
+    }
+
+    /// Changes how many samples each lane accumulates at least (the number of
+    /// weight-gradient workgroups follows); capped by `max_groups` as built.
+    pub fn set_min_samples_per_lane(&mut self, samples: u32) {
+        self.tuning.min_samples_per_lane = samples.max(1);
+    }
+
+    /// Makes room for backward passes of up to `n` samples (the per-layer
+    /// `delta` scratch buffers).
+    pub fn reserve(&mut self, ctx: &Context, n: u32) -> Result<()> {
+        if n <= self.capacity {
+            return Ok(());
+        }
+        let mut deltas = Vec::new();
+        for l in 0..self.shape.n_layers() {
+            let (rows, _) = self.shape.layer_shape(l);
+            deltas.push(ctx.create_buffer(
+                &format!("mlp_fast delta layer {l}"),
+                n as u64 * rows as u64 * 4,
+            )?);
+        }
+        self.deltas = deltas;
+        self.capacity = n;
+        Ok(())
+    }
+
+    fn check(what: &str, buffer: &Buffer, floats: u64) -> Result<()> {
+        if buffer.size() < floats * 4 {
+            return Err(Error::Invalid(format!(
+                "generated mlp {what}: buffer '{}' holds {} bytes, needs {}",
+                buffer.name(),
+                buffer.size(),
+                floats * 4
+            )));
+        }
+        Ok(())
+    }
+
+    fn groups(&self, n: u32) -> u32 {
+        n.div_ceil(self.workgroup).max(1)
+    }
+
+    /// Records the forward pass. input `[n, in]`, weights `[n_params]`, output
+    /// `[n, out]` (written); `activations` `[n_hidden_layers, n, H]` (written)
+    /// for training, `None` for inference.
+    pub fn record_forward<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        input: &'a Buffer,
+        weights: &'a Buffer,
+        output: &'a Buffer,
+        activations: Option<&'a Buffer>,
+        n: u32,
+    ) -> Result<()> {
+        let c = &self.config;
+        Self::check("input", input, n as u64 * c.n_input as u64)?;
+        Self::check("weights", weights, c.n_params() as u64)?;
+        Self::check("output", output, n as u64 * c.n_output as u64)?;
+        if let Some(a) = activations {
+            Self::check("activations", a, c.activations_len(n as usize) as u64)?;
+        }
+        if n == 0 {
+            return Ok(());
+        }
+        let push = FwdPush {
+            w: weights.device_address(),
+            n,
+            zero: 0,
+        };
+        let groups = [self.groups(n), 1, 1];
+        match activations {
+            Some(a) => rec.dispatch(
+                &self.forward,
+                &[
+                    Bind::Read(input),
+                    Bind::Read(weights),
+                    Bind::Write(output),
+                    Bind::Write(a),
+                ],
+                bytemuck::bytes_of(&push),
+                groups,
+            ),
+            None => rec.dispatch(
+                &self.inference,
+                &[Bind::Read(input), Bind::Read(weights), Bind::Write(output)],
+                bytemuck::bytes_of(&push),
+                groups,
+            ),
+        }
+    }
+
+    /// Dispatches every kernel once, each in its own submission on a tiny batch,
+    /// and returns each one's wall time: on lavapipe the first dispatch of a
+    /// pipeline is its LLVM compile (unless Mesa's shader cache has it; set
+    /// `MESA_SHADER_CACHE_DISABLE=true` to measure cold compiles). Leaves the
+    /// gradient variant as it was.
+    pub fn first_dispatch_times(&mut self, ctx: &Context) -> Result<Vec<(String, f64)>> {
+        let c = self.config;
+        let n = 8u32;
+        self.reserve(ctx, n)?;
+        let bufs = [
+            ctx.create_buffer("warm-up input", (n * c.n_input * 4) as u64)?,
+            ctx.create_buffer("warm-up weights", c.n_params() as u64 * 4)?,
+            ctx.create_buffer("warm-up output", (n * c.n_output * 4) as u64)?,
+            ctx.create_buffer(
+                "warm-up activations",
+                c.activations_len(n as usize) as u64 * 4,
+            )?,
+            ctx.create_buffer("warm-up d_input", (n * c.n_input * 4) as u64)?,
+            ctx.create_buffer("warm-up d_weights", c.n_params() as u64 * 4)?,
+        ];
+        let [x, w, y, a, dx, dw] = &bufs;
+        let mut out = Vec::new();
+        macro_rules! time {
+            ($name:expr, $rec:ident => $body:expr) => {{
+                let start = Instant::now();
+                let mut $rec = ctx.recorder();
+                $body?;
+                ctx.submit($rec)?;
+                out.push(($name.to_string(), start.elapsed().as_secs_f64() * 1e3));
+            }};
+        }
+        let this = &*self;
+        time!("forward", rec => this.record_forward(&mut rec, x, w, y, Some(a), n));
+        time!("inference", rec => this.record_forward(&mut rec, x, w, y, None, n));
+        let push = BwdPush {
+            w: w.device_address(),
+            n,
+            zero: 0,
+        };
+        if let Some(b) = &this.backward {
+            time!("backward (data)", rec => {
+                let mut binds = vec![
+                    Bind::Read(w),
+                    Bind::Read(a),
+                    Bind::Read(y),
+                    Bind::Read(y),
+                    Bind::Write(dx),
+                ];
+                binds.extend(this.deltas.iter().map(Bind::Write));
+                rec.dispatch(b, &binds, bytemuck::bytes_of(&push), [1, 1, 1])
+            });
+        }
+        let gpush = GradPush {
+            n,
+            tiles: 1,
+            zero: 0,
+        };
+        for (k, g) in this.grads.iter().enumerate() {
+            let mut list: Vec<(&str, &Pipeline, &Buffer)> =
+                vec![("partials", &g.partials, &this.partials)];
+            if let Some(p) = &g.atomic {
+                list.push(("atomic", p, dw));
+            }
+            for (what, p, o) in list {
+                time!(format!("dW block {k} (layer {} rows {}..{} {what})", g.blocks[0].layer, g.blocks[0].rows.0, g.blocks[0].rows.1), rec => {
+                    let mut binds = vec![Bind::Read(x), Bind::Read(a)];
+                    binds.extend(this.deltas.iter().map(Bind::Read));
+                    binds.push(Bind::ReadWrite(o));
+                    rec.dispatch(p, &binds, bytemuck::bytes_of(&gpush), [1, 1, 1])
+                });
+            }
+        }
+        if let Some((atomic, partials)) = &this.fused {
+            let fpush = FusedPush {
+                w: w.device_address(),
+                n,
+                tiles: 1,
+                zero: 0,
+                pad: 0,
+            };
+            let mut list: Vec<(&str, &Pipeline, &Buffer)> =
+                vec![("partials", partials, &this.partials)];
+            if let Some(p) = atomic {
+                list.push(("atomic", p, dw));
+            }
+            for (what, p, o) in list {
+                time!(format!("fused backward ({what})"), rec => {
+                    let binds = [
+                        Bind::Read(x),
+                        Bind::Read(w),
+                        Bind::Read(a),
+                        Bind::Read(y),
+                        Bind::Read(y),
+                        Bind::Write(dx),
+                        Bind::ReadWrite(o),
+                    ];
+                    rec.dispatch(p, &binds, bytemuck::bytes_of(&fpush), [1, 1, 1])
+                });
+            }
+        }
+        time!("sum partials", rec => {
+            let sum = SumPush {
+                n_params: c.n_params() as u32,
+                groups: 1,
+            };
+            rec.dispatch(
+                &this.sum_partials,
+                &[Bind::Read(&this.partials), Bind::ReadWrite(dw)],
+                bytemuck::bytes_of(&sum),
+                [this.groups(c.n_params() as u32), 1, 1],
+            )
+        });
+        drop(bufs);
+        Ok(out)
+    }
+
+    /// Weight-gradient workgroups and samples per lane for `n` samples.
+    pub fn grad_grid(&self, n: u32) -> (u32, u32) {
+        let lanes = mlp_codegen::GRAD_LANES;
+        let per_group = lanes * self.tuning.min_samples_per_lane;
+        let groups = n.div_ceil(per_group).clamp(1, self.tuning.max_groups);
+        let u = self.tuning.unroll.max(1) as u32;
+        let tiles = n.div_ceil(groups * lanes).div_ceil(u).max(1) * u;
+        (groups, tiles)
+    }
+
+    /// Records the backward pass (the contract of [`oracle::mlp_backward`]).
+    /// input `[n, in]`, weights `[n_params]`, activations and output from
+    /// [`GeneratedMlp::record_forward`], d_output `[n, out]`; d_input `[n, in]`
+    /// (overwritten); d_weights `[n_params]` (accumulated `+=`: zero-fill it
+    /// first). Needs [`GeneratedMlp::reserve`]`(n)`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn record_backward<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        input: &'a Buffer,
+        weights: &'a Buffer,
+        activations: &'a Buffer,
+        output: &'a Buffer,
+        d_output: &'a Buffer,
+        d_input: &'a Buffer,
+        d_weights: &'a Buffer,
+        n: u32,
+    ) -> Result<()> {
+        let c = &self.config;
+        let n64 = n as u64;
+        Self::check("input", input, n64 * c.n_input as u64)?;
+        Self::check("weights", weights, c.n_params() as u64)?;
+        Self::check(
+            "activations",
+            activations,
+            c.activations_len(n as usize) as u64,
+        )?;
+        Self::check("output", output, n64 * c.n_output as u64)?;
+        Self::check("d_output", d_output, n64 * c.n_output as u64)?;
+        Self::check("d_input", d_input, n64 * c.n_input as u64)?;
+        Self::check("d_weights", d_weights, c.n_params() as u64)?;
+        if n == 0 {
+            return Ok(());
+        }
+        if let Some((atomic, partials)) = &self.fused {
+            let (groups, tiles) = self.grad_grid(n);
+            let push = FusedPush {
+                w: weights.device_address(),
+                n,
+                tiles,
+                zero: 0,
+                pad: 0,
+            };
+            let mut binds = vec![
+                Bind::Read(input),
+                Bind::Read(weights),
+                Bind::Read(activations),
+                Bind::Read(output),
+                Bind::Read(d_output),
+                Bind::Write(d_input),
+            ];
+            let pipeline = match self.variant {
+                GradVariant::Atomic => {
+                    binds.push(Bind::ReadWrite(d_weights));
+                    atomic
+                        .as_ref()
+                        .expect("Atomic is only selectable with atomics")
+                }
+                GradVariant::Partials => {
+                    binds.push(Bind::Write(&self.partials));
+                    partials
+                }
+            };
+            rec.dispatch(pipeline, &binds, bytemuck::bytes_of(&push), [groups, 1, 1])?;
+            return self.record_sum_partials(rec, d_weights, groups);
+        }
+        if n > self.capacity {
+            return Err(Error::Invalid(format!(
+                "generated mlp backward of {n} samples: call reserve({n}) first (room for {})",
+                self.capacity
+            )));
+        }
+        let push = BwdPush {
+            w: weights.device_address(),
+            n,
+            zero: 0,
+        };
+        let mut binds = vec![
+            Bind::Read(weights),
+            Bind::Read(activations),
+            Bind::Read(output),
+            Bind::Read(d_output),
+            Bind::Write(d_input),
+        ];
+        binds.extend(self.deltas.iter().map(Bind::Write));
+        rec.dispatch(
+            self.backward
+                .as_ref()
+                .expect("the split backward kernels exist unless fused"),
+            &binds,
+            bytemuck::bytes_of(&push),
+            [self.groups(n), 1, 1],
+        )?;
+        self.record_weight_grad(rec, input, activations, d_weights, n)
+    }
+
+    /// The weight-gradient half of [`GeneratedMlp::record_backward`], from the
+    /// deltas its data half stored (exposed for timing the halves apart).
+    pub fn record_weight_grad<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        input: &'a Buffer,
+        activations: &'a Buffer,
+        d_weights: &'a Buffer,
+        n: u32,
+    ) -> Result<()> {
+        if n == 0 || n > self.capacity || self.fused.is_some() {
+            return Ok(());
+        }
+        let (groups, tiles) = self.grad_grid(n);
+        let out = match self.variant {
+            GradVariant::Atomic => d_weights,
+            GradVariant::Partials => &self.partials,
+        };
+        let push = GradPush { n, tiles, zero: 0 };
+        for g in &self.grads {
+            let mut binds = vec![Bind::Read(input), Bind::Read(activations)];
+            binds.extend(self.deltas.iter().map(Bind::Read));
+            let pipeline = match self.variant {
+                GradVariant::Atomic => {
+                    binds.push(Bind::ReadWrite(out));
+                    g.atomic
+                        .as_ref()
+                        .expect("Atomic is only selectable with atomics")
+                }
+                GradVariant::Partials => {
+                    binds.push(Bind::Write(out));
+                    &g.partials
+                }
+            };
+            rec.dispatch(pipeline, &binds, bytemuck::bytes_of(&push), [groups, 1, 1])?;
+        }
+        self.record_sum_partials(rec, d_weights, groups)
+    }
+
+    fn record_sum_partials<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        d_weights: &'a Buffer,
+        groups: u32,
+    ) -> Result<()> {
+        let c = &self.config;
+        if self.variant == GradVariant::Partials {
+            let sum = SumPush {
+                n_params: c.n_params() as u32,
+                groups,
+            };
+            rec.dispatch(
+                &self.sum_partials,
+                &[Bind::Read(&self.partials), Bind::ReadWrite(d_weights)],
+                bytemuck::bytes_of(&sum),
+                [self.groups(c.n_params() as u32), 1, 1],
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// Floating-point operations of one forward pass over `n` samples (2 per multiply-add).
+pub fn forward_flops(config: &MlpConfig, n: u64) -> f64 {
+    2.0 * n as f64 * config.n_params() as f64
+}
+
+/// Floating-point operations of one backward pass: input gradients plus weight
+/// gradients (twice the forward), not counting the elementwise work.
+pub fn backward_flops(config: &MlpConfig, n: u64) -> f64 {
+    2.0 * forward_flops(config, n)
+}
+
+/// The multiply-add ceiling (`glsl/roofline_fma.comp`, as `vknerf-bench
+/// roofline` measures it) in GFLOP/s, at the median and at the fastest run.
+pub fn fma_ceiling(ctx: &Context, opts: &BenchOptions) -> Result<(f64, f64)> {
+    use crate::bench::roofline::FmaPush;
+    let wg = ctx.info().max_workgroup_invocations.min(256);
+    let invocations = ((1u64 << 20) / wg as u64 * wg as u64).max(wg as u64);
+    let fma = ctx.create_pipeline(
+        &PipelineDesc::new("roofline_fma", crate::shaders::ROOFLINE_FMA, 1)
+            .push::<FmaPush>()
+            .local_size([wg, 1, 1]),
+    )?;
+    let y = ctx.create_buffer("roofline fma out", 4 * invocations)?;
+    let push = FmaPush {
+        m: 0.999,
+        c: 1e-3,
+        zero: 0,
+    };
+    let groups = (invocations / wg as u64) as u32;
+    let t = time_stage(ctx, opts, |rec| {
+        rec.dispatch(
+            &fma,
+            &[Bind::Write(&y)],
+            bytemuck::bytes_of(&push),
+            [groups, 1, 1],
+        )
+    })?;
+    let flops = invocations as f64 * 2048.0;
+    Ok((
+        flops / (t.ms_median * 1e-3) * 1e-9,
+        flops / (t.ms_min * 1e-3) * 1e-9,
+    ))
+}
+
+/// Options of [`bench_generated_mlp`].
+#[derive(Debug, Clone)]
+pub struct MlpBenchOptions {
+    /// Repeats and warm-up.
+    pub bench: BenchOptions,
+    /// Batch sizes (samples).
+    pub batches: Vec<u32>,
+    /// Networks to measure, with a name each.
+    pub configs: Vec<(String, MlpConfig)>,
+    /// Samples compared with the oracle (the first ones and the last one).
+    pub check_samples: u32,
+    /// Which weight-gradient variants to time (a device without float atomics skips `Atomic`).
+    pub variants: Vec<GradVariant>,
+    /// Weight-gradient tuning (`None`: [`GradTuning::for_device`]).
+    pub tuning: Option<GradTuning>,
+}
+
+impl Default for MlpBenchOptions {
+    fn default() -> Self {
+        MlpBenchOptions {
+            bench: BenchOptions::default(),
+            batches: vec![1 << 16, 1 << 18],
+            configs: vec![
+                (
+                    "density".into(),
+                    MlpConfig::new(32, 64, 1, 16, OutputActivation::None),
+                ),
+                (
+                    "colour".into(),
+                    MlpConfig::new(32, 64, 2, 3, OutputActivation::Sigmoid),
+                ),
+            ],
+            check_samples: 2048,
+            variants: vec![GradVariant::Atomic, GradVariant::Partials],
+            tuning: None,
+        }
+    }
+}
+
+/// Times the generated forward and backward passes of each network at each batch
+/// size and checks them against the oracle: forward output and d_input on the
+/// first `check_samples` samples and the last one of each timed batch, d_weights
+/// on a separate run over the first `check_samples` samples (the oracle sums in
+/// f64). Rows: `mlp_fast <net> forward`, `mlp_fast <net> backward <variant>`;
+/// `ms_first` is the first submission's wall time (lavapipe's JIT compile included).
+pub fn bench_generated_mlp(ctx: &Context, opts: &MlpBenchOptions) -> Result<Vec<StageReport>> {
+    let mut rows = Vec::new();
+    for (net, cfg) in &opts.configs {
+        let tuning = opts.tuning.unwrap_or_else(|| GradTuning::for_device(ctx));
+        let mut mlp = GeneratedMlp::with_tuning(ctx, cfg, tuning)?;
+        let max_n = opts.batches.iter().copied().max().unwrap_or(1);
+        mlp.reserve(ctx, max_n)?;
+        let jit = mlp.first_dispatch_times(ctx)?;
+        let compile: Vec<String> = mlp
+            .compile_info()
+            .iter()
+            .map(|c| format!("{} {} {:.0} ms", c.name, c.source, c.shaderc_ms))
+            .chain(
+                jit.iter()
+                    .map(|(k, ms)| format!("first dispatch of {k}: {ms:.0} ms")),
+            )
+            .collect();
+        let mut rng = Rng::new(0x5eed ^ cfg.n_params() as u64);
+        let weights = cfg.init_params(&mut rng);
+        let w_buf = ctx.buffer_from("bench weights", &weights)?;
+        for &n in &opts.batches {
+            let (ni, no) = (cfg.n_input as usize, cfg.n_output as usize);
+            let x = rng.vec(n as usize * ni, -1.0, 1.0);
+            let dy = rng.vec(n as usize * no, -1.0, 1.0);
+            let x_buf = ctx.buffer_from("bench input", &x)?;
+            let dy_buf = ctx.buffer_from("bench d_output", &dy)?;
+            let y_buf = ctx.create_buffer("bench output", n as u64 * no as u64 * 4)?;
+            let a_buf = ctx.create_buffer(
+                "bench activations",
+                cfg.activations_len(n as usize) as u64 * 4,
+            )?;
+            let dx_buf = ctx.create_buffer("bench d_input", n as u64 * ni as u64 * 4)?;
+            let dw_buf = ctx.create_buffer("bench d_weights", cfg.n_params() as u64 * 4)?;
+            let ceiling = fma_ceiling(ctx, &opts.bench)?;
+            let t = time_stage(ctx, &opts.bench, |rec| {
+                mlp.record_forward(rec, &x_buf, &w_buf, &y_buf, Some(&a_buf), n)
+            })?;
+            let pct = |t: &crate::bench::Timing, flops: f64, ceiling: (f64, f64)| {
+                format!(
+                    "fma ceiling {:.1} GFLOP/s (fastest {:.1}) just before: median {:.0}%, fastest {:.0}% of it",
+                    ceiling.0,
+                    ceiling.1,
+                    flops / (t.ms_median * 1e-3) * 1e-9 / ceiling.0 * 100.0,
+                    flops / (t.ms_min * 1e-3) * 1e-9 / ceiling.1 * 100.0
+                )
+            };
+            let fwd_pct = pct(&t, forward_flops(cfg, n as u64), ceiling);
+            // Oracle on a subset: the first samples and the last one.
+            let m = (opts.check_samples.min(n)) as usize;
+            let mut idx: Vec<usize> = (0..m).collect();
+            if *idx.last().unwrap() != n as usize - 1 {
+                idx.push(n as usize - 1);
+            }
+            let sub_x: Vec<f32> = idx
+                .iter()
+                .flat_map(|&s| x[s * ni..(s + 1) * ni].to_vec())
+                .collect();
+            let sub_dy: Vec<f32> = idx
+                .iter()
+                .flat_map(|&s| dy[s * no..(s + 1) * no].to_vec())
+                .collect();
+            let (want_y, want_a) = oracle::mlp_forward(cfg, &weights, &sub_x, idx.len());
+            let got_y = ctx.download::<f32>(&y_buf)?;
+            let got_y: Vec<f32> = idx
+                .iter()
+                .flat_map(|&s| got_y[s * no..(s + 1) * no].to_vec())
+                .collect();
+            let fwd_err = [compare(&got_y, &want_y)];
+            rows.push(
+                StageReport::new(
+                    &format!("mlp_fast {net} forward"),
+                    "samples",
+                    t,
+                    Work {
+                        elements: n as u64,
+                        flops: Some(forward_flops(cfg, n as u64)),
+                        bytes: None,
+                    },
+                    &fwd_err,
+                    1e-5,
+                )
+                .with_variant(format!("{fwd_pct}; {}", compile.join(", "))),
+            );
+            // Inference (no activations stored): the same arithmetic, fewer stores.
+            let ceiling = fma_ceiling(ctx, &opts.bench)?;
+            let yi_buf = ctx.create_buffer("bench output (inference)", n as u64 * no as u64 * 4)?;
+            let t = time_stage(ctx, &opts.bench, |rec| {
+                mlp.record_forward(rec, &x_buf, &w_buf, &yi_buf, None, n)
+            })?;
+            let got_yi = ctx.download::<f32>(&yi_buf)?;
+            let got_yi: Vec<f32> = idx
+                .iter()
+                .flat_map(|&s| got_yi[s * no..(s + 1) * no].to_vec())
+                .collect();
+            rows.push(
+                StageReport::new(
+                    &format!("mlp_fast {net} inference"),
+                    "samples",
+                    t,
+                    Work {
+                        elements: n as u64,
+                        flops: Some(forward_flops(cfg, n as u64)),
+                        bytes: None,
+                    },
+                    &[compare(&got_yi, &want_y)],
+                    1e-5,
+                )
+                .with_variant(pct(&t, forward_flops(cfg, n as u64), ceiling)),
+            );
+            drop(yi_buf);
+            let (want_dx, _) =
+                oracle::mlp_backward(cfg, &weights, &sub_x, &want_a, &want_y, &sub_dy, idx.len());
+            for &variant in &opts.variants {
+                if mlp.set_grad_variant(variant).is_err() {
+                    continue;
+                }
+                let ceiling = fma_ceiling(ctx, &opts.bench)?;
+                let t = time_stage(ctx, &opts.bench, |rec| {
+                    mlp.record_backward(
+                        rec, &x_buf, &w_buf, &a_buf, &y_buf, &dy_buf, &dx_buf, &dw_buf, n,
+                    )
+                })?;
+                let bwd_pct = pct(&t, backward_flops(cfg, n as u64), ceiling);
+                // The weight-gradient half alone (from the deltas just stored).
+                let t_dw = time_stage(ctx, &opts.bench, |rec| {
+                    mlp.record_weight_grad(rec, &x_buf, &a_buf, &dw_buf, n)
+                })?;
+                let got_dx = ctx.download::<f32>(&dx_buf)?;
+                let got_dx: Vec<f32> = idx
+                    .iter()
+                    .flat_map(|&s| got_dx[s * ni..(s + 1) * ni].to_vec())
+                    .collect();
+                // d_weights on a batch of the first m samples alone.
+                let m32 = m as u32;
+                let mut rec = ctx.recorder();
+                rec.fill(&dw_buf, 0);
+                mlp.record_forward(&mut rec, &x_buf, &w_buf, &y_buf, Some(&a_buf), m32)?;
+                mlp.record_backward(
+                    &mut rec, &x_buf, &w_buf, &a_buf, &y_buf, &dy_buf, &dx_buf, &dw_buf, m32,
+                )?;
+                ctx.submit(rec)?;
+                let (_, want_dw) = oracle::mlp_backward(
+                    cfg,
+                    &weights,
+                    &x[..m * ni],
+                    &want_a_prefix(cfg, &weights, &x, m),
+                    &oracle::mlp_forward(cfg, &weights, &x[..m * ni], m).0,
+                    &dy[..m * no],
+                    m,
+                );
+                let got_dw = ctx.download::<f32>(&dw_buf)?;
+                let (groups, tiles) = mlp.grad_grid(n);
+                let errs = [compare(&got_dx, &want_dx), compare(&got_dw, &want_dw)];
+                rows.push(
+                    StageReport::new(
+                        &format!("mlp_fast {net} backward"),
+                        "samples",
+                        t,
+                        Work {
+                            elements: n as u64,
+                            flops: Some(backward_flops(cfg, n as u64)),
+                            bytes: None,
+                        },
+                        &errs,
+                        1e-4,
+                    )
+                    .with_variant(format!(
+                        "{variant:?}, {} dW kernels, {groups} groups x {tiles} samples/lane; {bwd_pct}",
+                        mlp.grads.len()
+                    )),
+                );
+                if mlp.fused.is_some() {
+                    continue;
+                }
+                rows.push(
+                    StageReport::new(
+                        &format!("mlp_fast {net} dW only"),
+                        "samples",
+                        t_dw,
+                        Work {
+                            elements: n as u64,
+                            flops: Some(forward_flops(cfg, n as u64)),
+                            bytes: None,
+                        },
+                        &errs[1..],
+                        1e-4,
+                    )
+                    .with_variant(format!("{variant:?}")),
+                );
+            }
+        }
+    }
+    Ok(rows)
+}
+
+fn want_a_prefix(cfg: &MlpConfig, weights: &[f32], x: &[f32], m: usize) -> Vec<f32> {
+    oracle::mlp_forward(cfg, weights, &x[..m * cfg.n_input as usize], m).1
+}

@@ -1,0 +1,445 @@
+//! The generated MLP kernels (src/kernels/mlp_fast.rs, src/kernels/mlp_codegen.rs)
+//! against the oracle (src/oracle/mlp.rs): forward output, d_input and d_weights,
+//! both weight-gradient variants, at batch sizes that are not multiples of the
+//! workgroup size and span many workgroups.
+
+mod common;
+
+use vknerf::compare::compare;
+use vknerf::kernels::mlp_codegen::GradVariant;
+use vknerf::kernels::mlp_fast::{compile_glsl, GeneratedMlp, GradTuning};
+use vknerf::oracle::mlp::{self as oracle, MlpConfig, OutputActivation};
+use vknerf::rng::Rng;
+
+const BATCHES: [usize; 4] = [1, 37, 1000, 20001];
+
+/// Forward: the kernel does the oracle's multiply-adds in the oracle's order
+/// (acc = w0 x0, then acc += w x for each input in order), so on lavapipe (no FMA
+/// contraction) it is exact; a GPU may contract to FMA or compute exp and the
+/// sigmoid's division to a few ulps: relative 1e-5 of the output's magnitude.
+const FWD_TOL: f64 = 1e-5;
+/// d_input: the same sums as the oracle in the same order, through one more
+/// chain of layers: relative 1e-5 of the magnitude.
+const DX_TOL: f64 = 1e-5;
+/// d_weights: the oracle sums in f64; the kernel sums each lane's samples in f32
+/// (up to ~n/8/groups terms), then a tree over 8 lanes, then across workgroups
+/// (atomics: in any order). The f32 error grows like (terms) x 2^-24 of the sum of
+/// |terms|, which for these inputs stays below 1e-4 of the largest gradient.
+const DW_TOL: f64 = 1e-4;
+
+fn check_shape(cfg: MlpConfig, seed: u64, fused: bool) {
+    let ctx = common::context();
+    let tuning = GradTuning {
+        fused,
+        ..GradTuning::for_device(&ctx)
+    };
+    let mut mlp = GeneratedMlp::with_tuning(&ctx, &cfg, tuning).unwrap();
+    mlp.reserve(&ctx, *BATCHES.iter().max().unwrap() as u32)
+        .unwrap();
+    let mut variants = vec![GradVariant::Partials];
+    if ctx.info().float_atomic_add {
+        variants.push(GradVariant::Atomic);
+    } else {
+        assert!(mlp.set_grad_variant(GradVariant::Atomic).is_err());
+    }
+    let mut rng = Rng::new(seed);
+    let weights = cfg.init_params(&mut rng);
+    let w_buf = ctx.buffer_from("weights", &weights).unwrap();
+    let (ni, no) = (cfg.n_input as usize, cfg.n_output as usize);
+    for &n in &BATCHES {
+        let x = rng.vec(n * ni, -1.0, 1.0);
+        let dy = rng.vec(n * no, -1.0, 1.0);
+        let (want_y, want_a) = oracle::mlp_forward(&cfg, &weights, &x, n);
+        let (want_dx, want_dw) = oracle::mlp_backward(&cfg, &weights, &x, &want_a, &want_y, &dy, n);
+        let x_buf = ctx.buffer_from("input", &x).unwrap();
+        let dy_buf = ctx.buffer_from("d_output", &dy).unwrap();
+        let y_buf = ctx.create_buffer("output", (n * no * 4) as u64).unwrap();
+        let y2_buf = ctx
+            .create_buffer("output (inference)", (n * no * 4) as u64)
+            .unwrap();
+        let a_buf = ctx
+            .create_buffer("activations", (cfg.activations_len(n) * 4) as u64)
+            .unwrap();
+        let dx_buf = ctx.create_buffer("d_input", (n * ni * 4) as u64).unwrap();
+        let dw_buf = ctx
+            .create_buffer("d_weights", (weights.len() * 4) as u64)
+            .unwrap();
+        for &variant in &variants {
+            mlp.set_grad_variant(variant).unwrap();
+            let mut rec = ctx.recorder();
+            rec.fill(&dw_buf, 0);
+            rec.fill(&dx_buf, 0x7fc0_0000); // NaN: every element must be overwritten
+            mlp.record_forward(&mut rec, &x_buf, &w_buf, &y_buf, Some(&a_buf), n as u32)
+                .unwrap();
+            mlp.record_forward(&mut rec, &x_buf, &w_buf, &y2_buf, None, n as u32)
+                .unwrap();
+            mlp.record_backward(
+                &mut rec, &x_buf, &w_buf, &a_buf, &y_buf, &dy_buf, &dx_buf, &dw_buf, n as u32,
+            )
+            .unwrap();
+            ctx.submit(rec).unwrap();
+            let what = format!("{cfg:?} n={n} {variant:?}");
+            let got = |b| ctx.download::<f32>(b).unwrap();
+            let e = compare(&got(&y_buf), &want_y);
+            assert!(e.within(0.0, FWD_TOL), "{what} output: {e}");
+            let e = compare(&got(&y2_buf), &want_y);
+            assert!(e.within(0.0, FWD_TOL), "{what} inference output: {e}");
+            let e = compare(&got(&a_buf), &want_a);
+            assert!(e.within(0.0, FWD_TOL), "{what} activations: {e}");
+            let e = compare(&got(&dx_buf), &want_dx);
+            assert!(e.within(0.0, DX_TOL), "{what} d_input: {e}");
+            let e = compare(&got(&dw_buf), &want_dw);
+            assert!(e.within(0.0, DW_TOL), "{what} d_weights: {e}");
+        }
+        // d_weights accumulates: a second backward pass doubles it.
+        let mut rec = ctx.recorder();
+        mlp.record_backward(
+            &mut rec, &x_buf, &w_buf, &a_buf, &y_buf, &dy_buf, &dx_buf, &dw_buf, n as u32,
+        )
+        .unwrap();
+        ctx.submit(rec).unwrap();
+        let twice: Vec<f32> = want_dw.iter().map(|v| 2.0 * v).collect();
+        let e = compare(&ctx.download::<f32>(&dw_buf).unwrap(), &twice);
+        assert!(
+            e.within(0.0, DW_TOL),
+            "{cfg:?} n={n}: accumulated d_weights: {e}"
+        );
+    }
+    drop(mlp);
+    drop(w_buf);
+    common::finish(ctx);
+}
+
+#[test]
+fn sigmoid_8_16x2_4() {
+    check_shape(
+        MlpConfig::new(8, 16, 2, 4, OutputActivation::Sigmoid),
+        1,
+        false,
+    );
+}
+
+#[test]
+fn none_16_32x1_16() {
+    check_shape(
+        MlpConfig::new(16, 32, 1, 16, OutputActivation::None),
+        2,
+        false,
+    );
+}
+
+#[test]
+fn exponential_4_16x1_3() {
+    check_shape(
+        MlpConfig::new(4, 16, 1, 3, OutputActivation::Exponential),
+        3,
+        false,
+    );
+}
+
+/// The fused backward (one kernel: data and weight gradients, weights preloaded
+/// before the sample loop), the alternative to the default split one.
+#[test]
+fn fused_sigmoid_8_16x2_4() {
+    check_shape(
+        MlpConfig::new(8, 16, 2, 4, OutputActivation::Sigmoid),
+        5,
+        true,
+    );
+}
+
+#[test]
+fn fused_exponential_4_16x1_3() {
+    check_shape(
+        MlpConfig::new(4, 16, 1, 3, OutputActivation::Exponential),
+        6,
+        true,
+    );
+}
+
+/// Odd widths (input 3, output 1: scalar loads and stores) and weight blocks
+/// split by rows across several weight-gradient kernels.
+#[test]
+fn split_blocks_3_16x1_1() {
+    let cfg = MlpConfig::new(3, 16, 1, 1, OutputActivation::None);
+    let ctx = common::context();
+    let tuning = GradTuning {
+        max_weights_per_kernel: 64,
+        min_samples_per_lane: 4,
+        max_groups: 16,
+        unroll: 2,
+        fused: false,
+    };
+    let mut mlp = GeneratedMlp::with_tuning(&ctx, &cfg, tuning).unwrap();
+    mlp.reserve(&ctx, 1000).unwrap();
+    mlp.set_grad_variant(GradVariant::Partials).unwrap();
+    let mut rng = Rng::new(4);
+    let weights = cfg.init_params(&mut rng);
+    let n = 999;
+    let x = rng.vec(n * 3, -1.0, 1.0);
+    let dy = rng.vec(n, -1.0, 1.0);
+    let (want_y, want_a) = oracle::mlp_forward(&cfg, &weights, &x, n);
+    let (want_dx, want_dw) = oracle::mlp_backward(&cfg, &weights, &x, &want_a, &want_y, &dy, n);
+    let bufs = (
+        ctx.buffer_from("weights", &weights).unwrap(),
+        ctx.buffer_from("input", &x).unwrap(),
+        ctx.buffer_from("d_output", &dy).unwrap(),
+        ctx.create_buffer("output", (n * 4) as u64).unwrap(),
+        ctx.create_buffer("activations", (cfg.activations_len(n) * 4) as u64)
+            .unwrap(),
+        ctx.create_buffer("d_input", (n * 12) as u64).unwrap(),
+        ctx.create_buffer("d_weights", (weights.len() * 4) as u64)
+            .unwrap(),
+    );
+    let (w, xb, dyb, y, a, dx, dw) = (
+        &bufs.0, &bufs.1, &bufs.2, &bufs.3, &bufs.4, &bufs.5, &bufs.6,
+    );
+    let mut rec = ctx.recorder();
+    mlp.record_forward(&mut rec, xb, w, y, Some(a), n as u32)
+        .unwrap();
+    mlp.record_backward(&mut rec, xb, w, a, y, dyb, dx, dw, n as u32)
+        .unwrap();
+    ctx.submit(rec).unwrap();
+    let e = compare(&ctx.download::<f32>(y).unwrap(), &want_y);
+    assert!(e.within(0.0, FWD_TOL), "output: {e}");
+    let e = compare(&ctx.download::<f32>(dx).unwrap(), &want_dx);
+    assert!(e.within(0.0, DX_TOL), "d_input: {e}");
+    let e = compare(&ctx.download::<f32>(dw).unwrap(), &want_dw);
+    assert!(e.within(0.0, DW_TOL), "d_weights: {e}");
+    drop((mlp, bufs));
+    common::finish(ctx);
+}
+
+/// The SPIR-V cache: a second compile of the same source comes from memory.
+#[test]
+fn spirv_is_cached() {
+    let src = vknerf::kernels::mlp_codegen::generate_sum_partials();
+    let (a, _, _) = compile_glsl("sum", &src).unwrap();
+    let (b, how, ms) = compile_glsl("sum", &src).unwrap();
+    assert_eq!(a, b);
+    assert_eq!(how, "memory");
+    assert_eq!(ms, 0.0);
+}
+
+/// Timings (not a correctness test): `cargo test --release --test mlp_fast -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn bench() {
+    let ctx = vknerf::vk::Context::new(&vknerf::vk::ContextOptions {
+        validation: false,
+        ..vknerf::vk::ContextOptions::from_env()
+    })
+    .unwrap();
+    let mut opts = vknerf::kernels::mlp_fast::MlpBenchOptions::default();
+    if let Ok(b) = std::env::var("MLP_FAST_BATCHES") {
+        opts.batches = b.split(',').map(|v| v.parse().unwrap()).collect();
+    }
+    if let Ok(f) = std::env::var("MLP_FAST_NETS") {
+        opts.configs.retain(|(n, _)| f.contains(n.as_str()));
+    }
+    if std::env::var("MLP_FAST_FUSED").is_ok_and(|v| v == "1") {
+        opts.tuning = Some(GradTuning {
+            fused: true,
+            ..GradTuning::for_device(&ctx)
+        });
+    }
+    if let Ok(w) = std::env::var("MLP_FAST_MAXW") {
+        let t = opts.tuning.unwrap_or_else(|| GradTuning::for_device(&ctx));
+        opts.tuning = Some(GradTuning {
+            max_weights_per_kernel: w.parse().unwrap(),
+            ..t
+        });
+    }
+    opts.bench.repeats = 5;
+    opts.bench.warmup = 1;
+    let rows = vknerf::kernels::mlp_fast::bench_generated_mlp(&ctx, &opts).unwrap();
+    print!("{}", vknerf::bench::format_table(&rows));
+    for r in &rows {
+        println!("{}: {}", r.name, r.variant.clone().unwrap_or_default());
+    }
+}
+
+/// Weight-gradient tuning sweep (timings only): `MLP_FAST_SWEEP=1 cargo test
+/// --release --test mlp_fast -- --ignored --nocapture sweep`.
+#[test]
+#[ignore]
+fn sweep() {
+    let ctx = vknerf::vk::Context::new(&vknerf::vk::ContextOptions {
+        validation: false,
+        ..vknerf::vk::ContextOptions::from_env()
+    })
+    .unwrap();
+    let cfg = match std::env::var("MLP_FAST_NET").as_deref() {
+        Ok("colour") => MlpConfig::new(32, 64, 2, 3, OutputActivation::Sigmoid),
+        _ => MlpConfig::new(32, 64, 1, 16, OutputActivation::None),
+    };
+    let n: u32 = std::env::var("MLP_FAST_N")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(1 << 16);
+    let list: Vec<(usize, u32, usize)> = std::env::var("MLP_FAST_SWEEP")
+        .unwrap_or("4096:128:1".into())
+        .split(',')
+        .map(|p| {
+            let v: Vec<&str> = p.split(':').collect();
+            (
+                v[0].parse().unwrap(),
+                v[1].parse().unwrap(),
+                v[2].parse().unwrap(),
+            )
+        })
+        .collect();
+    let mut rng = Rng::new(9);
+    let weights = cfg.init_params(&mut rng);
+    let x = rng.vec(n as usize * cfg.n_input as usize, -1.0, 1.0);
+    let w = ctx.buffer_from("w", &weights).unwrap();
+    let xb = ctx.buffer_from("x", &x).unwrap();
+    let a = ctx
+        .create_buffer("a", (cfg.activations_len(n as usize) * 4) as u64)
+        .unwrap();
+    let y = ctx
+        .create_buffer("y", (n * cfg.n_output * 4) as u64)
+        .unwrap();
+    let dy = ctx
+        .buffer_from("dy", &rng.vec((n * cfg.n_output) as usize, -1.0, 1.0))
+        .unwrap();
+    let dx = ctx
+        .create_buffer("dx", (n * cfg.n_input * 4) as u64)
+        .unwrap();
+    let dw = ctx.create_buffer("dw", (weights.len() * 4) as u64).unwrap();
+    let opts = vknerf::bench::BenchOptions {
+        warmup: 1,
+        repeats: 5,
+        size_divisor: 1,
+    };
+    for (max_w, spl, unroll) in list {
+        let t0 = std::time::Instant::now();
+        let mut mlp = GeneratedMlp::with_tuning(
+            &ctx,
+            &cfg,
+            GradTuning {
+                max_weights_per_kernel: max_w,
+                min_samples_per_lane: spl,
+                max_groups: 1024,
+                unroll,
+                fused: max_w == 0,
+            },
+        )
+        .unwrap();
+        mlp.reserve(&ctx, n).unwrap();
+        let build = t0.elapsed().as_secs_f64();
+        let t1 = std::time::Instant::now();
+        let mut rec = ctx.recorder();
+        mlp.record_forward(&mut rec, &xb, &w, &y, Some(&a), n)
+            .unwrap();
+        ctx.submit(rec).unwrap();
+        let first_fwd = t1.elapsed().as_secs_f64();
+        let t1 = std::time::Instant::now();
+        let mut rec = ctx.recorder();
+        mlp.record_backward(&mut rec, &xb, &w, &a, &y, &dy, &dx, &dw, n)
+            .unwrap();
+        ctx.submit(rec).unwrap();
+        let first_bwd = t1.elapsed().as_secs_f64();
+        let fwd = vknerf::bench::time_stage(&ctx, &opts, |rec| {
+            mlp.record_forward(rec, &xb, &w, &y, Some(&a), n)
+        })
+        .unwrap();
+        let bwd = vknerf::bench::time_stage(&ctx, &opts, |rec| {
+            mlp.record_backward(rec, &xb, &w, &a, &y, &dy, &dx, &dw, n)
+        })
+        .unwrap();
+        let t = vknerf::bench::time_stage(&ctx, &opts, |rec| {
+            mlp.record_weight_grad(rec, &xb, &a, &dw, n)
+        })
+        .unwrap();
+        let f = 2.0 * n as f64 * weights.len() as f64;
+        println!(
+            "max_w {max_w:5} spl {spl:4} unroll {unroll} grid {:?} {:?}: build {build:.1} s, first fwd {first_fwd:.1} s bwd {first_bwd:.1} s, fwd {:.2} ms {:.1} GF/s, bwd {:.2} ms {:.1} GF/s, dW {:.2} ms {:.1} GF/s (first {:.0} ms)",
+            mlp.grad_grid(n), mlp.grad_variant(), fwd.ms_median, f / fwd.ms_median * 1e-6,
+            bwd.ms_median, 2.0 * f / bwd.ms_median * 1e-6,
+            t.ms_median, f / t.ms_median * 1e-6, t.ms_first
+        );
+    }
+}
+
+/// Loop-cost probe (timings only): multiply-adds into `acc` accumulators inside a
+/// uniform loop of `iters` iterations, per lane.
+#[test]
+#[ignore]
+fn loop_probe() {
+    use vknerf::vk::{Bind, PipelineDesc, PushConstants};
+    vknerf::push_constants! { struct P { n: u32, iters: u32, zero: u32 } }
+    let ctx = vknerf::vk::Context::new(&vknerf::vk::ContextOptions {
+        validation: false,
+        ..vknerf::vk::ContextOptions::from_env()
+    })
+    .unwrap();
+    let lanes = 1u32 << 14;
+    let out = ctx.create_buffer("out", lanes as u64 * 4).unwrap();
+    let opts = vknerf::bench::BenchOptions {
+        warmup: 1,
+        repeats: 5,
+        size_divisor: 1,
+    };
+    for (acc, loads, wg) in [
+        (16usize, 0usize, 8u32),
+        (16, 0, 256),
+        (256, 0, 8),
+        (1024, 0, 8),
+        (256, 8, 8),
+        (1024, 16, 8),
+    ] {
+        let mut s = String::from("#version 460\n#extension GL_KHR_shader_subgroup_basic : require\n#include \"opaque.glsl\"\nlayout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;\nlayout(std430, set = 0, binding = 0) buffer O { vec4 v[]; } o;\nlayout(push_constant) uniform Push { uint n; uint iters; uint zero; } pc;\nvoid main() {\n  uint g = gl_GlobalInvocationID.x;\n  float x = float(g) * 1e-3;\n");
+        let r = 16usize; // distinct multiplicands
+        for k in 0..acc {
+            s += &format!("  float a{k} = 0.0;\n");
+        }
+        s += "  for (uint t = 0u; t < pc.iters; ++t) {\n    float f = float(t) * 1e-4;\n";
+        for j in 0..r {
+            s += &format!("    float e{j} = x * {}.0 + f;\n", j + 1);
+        }
+        for j in 0..loads {
+            s += &format!("    vec4 l{j} = o.v[(g * {loads}u + {j}u) & 16383u];\n");
+        }
+        for k in 0..acc {
+            let src = if loads > 0 && k % 8 == 0 {
+                format!("l{}.x", (k / 8) % loads)
+            } else {
+                format!("e{}", k % r)
+            };
+            s += &format!("    a{k} += e{} * {src};\n", (k / r) % r);
+        }
+        s += "  }\n  float sum = 0.0";
+        for k in 0..acc {
+            s += &format!(" + a{k}");
+        }
+        s += ";\n  o.v[g & 16383u].x = opaque_store_value(sum, pc.zero);\n}\n";
+        let (spv, _, _) = compile_glsl("loop_probe", &s).unwrap();
+        let mut desc = PipelineDesc::new("loop_probe", &spv, 1).local_size([wg, 1, 1]);
+        desc.push_constant_bytes = 12;
+        desc.push_offsets = P::OFFSETS;
+        let p = ctx.create_pipeline(&desc).unwrap();
+        let iters = 64u32;
+        let push = P {
+            n: lanes,
+            iters,
+            zero: 0,
+        };
+        let t = vknerf::bench::time_stage(&ctx, &opts, |rec| {
+            rec.dispatch(
+                &p,
+                &[Bind::ReadWrite(&out)],
+                bytemuck::bytes_of(&push),
+                [lanes / wg, 1, 1],
+            )
+        })
+        .unwrap();
+        let macs = lanes as f64 * iters as f64 * acc as f64;
+        println!(
+            "acc {acc:5} loads {loads:3} wg {wg:3}: {:.2} ms, {:.1} GFLOP/s, first {:.0} ms",
+            t.ms_median,
+            2.0 * macs / t.ms_median * 1e-6,
+            t.ms_first
+        );
+    }
+}
