@@ -89,6 +89,12 @@ pub struct StageReport {
     pub oracle_ms: Option<f64>,
     /// How many times faster the kernel's median is than the oracle.
     pub speedup_vs_oracle: Option<f64>,
+    /// The ceiling this stage is held against (`fma`, `stream`, `gather_ssbo`).
+    pub roofline_kind: Option<String>,
+    /// The stage's rate as a fraction of that ceiling, measured in the same run.
+    pub roofline_fraction: Option<f64>,
+    /// Free-form details (compile times, tuning).
+    pub notes: Option<String>,
 }
 
 /// Work done by one run of a stage, for the rates.
@@ -136,6 +142,9 @@ impl StageReport {
             gathers_per_second: None,
             oracle_ms: None,
             speedup_vs_oracle: None,
+            roofline_kind: None,
+            roofline_fraction: None,
+            notes: None,
         }
     }
 
@@ -152,10 +161,50 @@ impl StageReport {
         self
     }
 
+    /// Holds the stage against a ceiling: `rate` is the ceiling in the unit
+    /// of the stage's matching figure (GFLOP/s for `fma`, GB/s for `stream`,
+    /// gathers/s for gathers).
+    pub fn with_roofline(mut self, kind: &str, ceiling: f64) -> Self {
+        let own = match kind {
+            "fma" => self.gflops,
+            "stream" => self.gbps,
+            _ => self.gathers_per_second,
+        };
+        if let Some(own) = own.filter(|_| ceiling > 0.0) {
+            self.roofline_kind = Some(kind.to_string());
+            self.roofline_fraction = Some(own / ceiling);
+        }
+        self
+    }
+
+    /// Attaches free-form details.
+    pub fn with_notes(mut self, notes: impl Into<String>) -> Self {
+        self.notes = Some(notes.into());
+        self
+    }
+
     /// Names the variant that ran.
     pub fn with_variant(mut self, variant: impl Into<String>) -> Self {
         self.variant = Some(variant.into());
         self
+    }
+}
+
+/// Holds each stage without a ceiling yet against the one its work is bound
+/// by, from a roofline measured in the same run: gathers for gather-bound
+/// stages, multiply-adds for the networks, streaming bandwidth for the rest.
+pub fn annotate_roofline(rows: &mut [StageReport], roof: &roofline::Roofline) {
+    for r in rows.iter_mut().filter(|r| r.roofline_kind.is_none()) {
+        let (kind, ceiling) = if r.gathers_per_second.is_some() {
+            ("gather_ssbo", roof.rate("gather_ssbo").map(|g| g * 1e9))
+        } else if r.name.starts_with("mlp") {
+            ("fma", roof.rate("fma"))
+        } else {
+            ("stream", roof.rate("stream"))
+        };
+        if let Some(c) = ceiling {
+            *r = r.clone().with_roofline(kind, c);
+        }
     }
 }
 
@@ -207,7 +256,7 @@ pub fn time_stage<'a>(
 pub fn format_table(rows: &[StageReport]) -> String {
     let opt = |v: Option<f64>| v.map(|g| format!("{g:.2}")).unwrap_or_else(|| "-".into());
     let mut s = format!(
-        "{:<54} {:>8} {:>9} {:>9} {:>9} {:>9} {:>10} {:>7} {:>6} {:>9} {:>9} {:>4} {:>10}\n",
+        "{:<54} {:>8} {:>9} {:>9} {:>9} {:>9} {:>10} {:>7} {:>6} {:>9} {:>9} {:>4} {:>10} {:>12}\n",
         "stage",
         "size",
         "first ms",
@@ -220,11 +269,12 @@ pub fn format_table(rows: &[StageReport]) -> String {
         "max abs",
         "max rel",
         "ok",
-        "oracle ms"
+        "oracle ms",
+        "roof"
     );
     for r in rows {
         s += &format!(
-            "{:<54} {:>8} {:>9.1} {:>9.3} {:>9.3} {:>9.3} {:>10.3e} {:>7} {:>6} {:>9.2e} {:>9.2e} {:>4} {:>10}\n",
+            "{:<54} {:>8} {:>9.1} {:>9.3} {:>9.3} {:>9.3} {:>10.3e} {:>7} {:>6} {:>9.2e} {:>9.2e} {:>4} {:>10} {:>12}\n",
             match &r.variant {
                 Some(v) => format!("{} [{v}]", r.name),
                 None => r.name.clone(),
@@ -240,7 +290,11 @@ pub fn format_table(rows: &[StageReport]) -> String {
             r.max_abs_err,
             r.max_rel_err,
             if r.pass { "pass" } else { "FAIL" },
-            r.oracle_ms.map(|m| format!("{m:.1}")).unwrap_or_else(|| "-".into())
+            r.oracle_ms.map(|m| format!("{m:.1}")).unwrap_or_else(|| "-".into()),
+            match (&r.roofline_kind, r.roofline_fraction) {
+                (Some(k), Some(f)) => format!("{:.0}% {k}", f * 100.0),
+                _ => "-".into(),
+            }
         );
     }
     s
@@ -253,12 +307,12 @@ pub fn format_markdown(rows: &[StageReport]) -> String {
             .unwrap_or_else(|| "-".into())
     };
     let mut s = String::from(
-        "| stage | variant | size | first ms | median ms | min ms | max ms | GFLOP/s | GB/s | Ggather/s | max rel err | pass | oracle ms (1 core) | vs oracle |\n\
-         |---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|\n",
+        "| stage | variant | size | first ms | median ms | min ms | max ms | GFLOP/s | GB/s | Ggather/s | max rel err | pass | oracle ms (1 core) | vs oracle | of ceiling |\n\
+         |---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|\n",
     );
     for r in rows {
         s += &format!(
-            "| {} | {} | {} {} | {:.1} | {:.3} | {:.3} | {:.3} | {} | {} | {} | {:.1e} | {} | {} | {} |\n",
+            "| {} | {} | {} {} | {:.1} | {:.3} | {:.3} | {:.3} | {} | {} | {} | {:.1e} | {} | {} | {} | {} |\n",
             r.name,
             r.variant.as_deref().unwrap_or("-"),
             r.size,
@@ -274,6 +328,10 @@ pub fn format_markdown(rows: &[StageReport]) -> String {
             if r.pass { "yes" } else { "**no**" },
             opt(r.oracle_ms, 1),
             opt(r.speedup_vs_oracle, 1) + "x",
+            match (&r.roofline_kind, r.roofline_fraction) {
+                (Some(k), Some(f)) => format!("{:.0}% {k}", f * 100.0),
+                _ => "-".into(),
+            },
         );
     }
     s

@@ -43,6 +43,9 @@ enum Command {
         /// Also print the table as Markdown.
         #[arg(long)]
         markdown: bool,
+        /// Skip measuring the roofline first (no fractions of a ceiling).
+        #[arg(long)]
+        no_roofline: bool,
     },
     /// Measured ceilings: multiply-add rate, streaming bandwidth, random gathers.
     Roofline {
@@ -100,6 +103,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             warmup,
             filter,
             markdown,
+            no_roofline,
         } => {
             let ctx = open(cli)?;
             println!("{}", ctx.info());
@@ -108,7 +112,17 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 repeats: *repeats,
                 size_divisor: 1,
             };
-            let rows = bench::kernels::run_filtered(&ctx, &opts, filter.as_deref())?;
+            let roof = if *no_roofline {
+                None
+            } else {
+                let r = bench::roofline::measure(&ctx, &BenchOptions { repeats: 5, ..opts })?;
+                print!("{}", bench::roofline::format_table(&r));
+                Some(r)
+            };
+            let mut rows = bench::kernels::run_filtered(&ctx, &opts, filter.as_deref())?;
+            if let Some(r) = &roof {
+                bench::annotate_roofline(&mut rows, r);
+            }
             print!("{}", bench::format_table(&rows));
             if *markdown {
                 print!("\n{}", bench::format_markdown(&rows));

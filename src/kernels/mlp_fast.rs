@@ -1086,7 +1086,8 @@ pub fn bench_generated_mlp(ctx: &Context, opts: &MlpBenchOptions) -> Result<Vec<
                     &fwd_err,
                     1e-5,
                 )
-                .with_variant(format!("{fwd_pct}; {}", compile.join(", "))),
+                .with_roofline("fma", ceiling.0)
+                .with_notes(format!("{fwd_pct}; {}", compile.join(", "))),
             );
             // Inference (no activations stored): the same arithmetic, fewer stores.
             let ceiling = fma_ceiling(ctx, &opts.bench)?;
@@ -1112,7 +1113,8 @@ pub fn bench_generated_mlp(ctx: &Context, opts: &MlpBenchOptions) -> Result<Vec<
                     &[compare(&got_yi, &want_y)],
                     1e-5,
                 )
-                .with_variant(pct(&t, forward_flops(cfg, n as u64), ceiling)),
+                .with_roofline("fma", ceiling.0)
+                .with_notes(pct(&t, forward_flops(cfg, n as u64), ceiling)),
             );
             drop(yi_buf);
             let (want_dx, _) =
@@ -1171,8 +1173,10 @@ pub fn bench_generated_mlp(ctx: &Context, opts: &MlpBenchOptions) -> Result<Vec<
                         &errs,
                         1e-4,
                     )
-                    .with_variant(format!(
-                        "{variant:?}, {} dW kernels, {groups} groups x {tiles} samples/lane; {bwd_pct}",
+                    .with_variant(format!("{variant:?}"))
+                    .with_roofline("fma", ceiling.0)
+                    .with_notes(format!(
+                        "{} dW kernels, {groups} groups x {tiles} samples/lane; {bwd_pct}",
                         mlp.grads.len()
                     )),
                 );
