@@ -5,8 +5,10 @@
 pub mod adam;
 pub mod composite;
 pub mod hash_encode;
+pub mod march;
 pub mod mlp;
 pub mod mlp_codegen;
 pub mod mlp_fast;
+pub mod occupancy;
 pub mod reduce;
 pub mod sh_encode;

@@ -5,6 +5,8 @@ pub mod adam;
 pub mod composite;
 pub mod gradcheck;
 pub mod hash_encode;
+pub mod march;
 pub mod mlp;
+pub mod occupancy;
 pub mod reduce;
 pub mod sh_encode;

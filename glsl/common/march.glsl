@@ -1,0 +1,170 @@
+// march.glsl: Instant-NGP's ray marcher over the cascaded occupancy bitfield,
+// shared by march_count.comp and march_write.comp (which defines MARCH_WRITE
+// and the sample buffers before including it). Every f32 operation matches
+// src/oracle/march.rs in order (documented there); `precise` keeps compilers
+// from contracting them into FMAs.
+// Needs: buffers origins[], dirs[] (float), bitfield[] (uint).
+#include "occupancy.glsl"
+
+// Loop iterations per ray at most (each one sample, one empty cell jumped
+// with constant steps, or one dt step through an empty cell with a cone
+// angle): half of llvmpipe's 65535-iteration budget per invocation
+// (LP_MAX_TGSI_LOOP_ITERATIONS).
+const uint MAX_ITERATIONS = 32768u;
+
+layout(push_constant) uniform Push {
+    uint n_rays;
+    // Sample slots in the output arrays (write pass).
+    uint capacity;
+    uint max_samples;
+    uint res;
+    uint cascades;
+    // 1: jitter the first sample of ray r by calc_dt(t0) unit_float(hash3(seed, r, 0)).
+    uint jitter;
+    uint seed;
+    float box_min_x;
+    float box_min_y;
+    float box_min_z;
+    float inv_size_x;
+    float inv_size_y;
+    float inv_size_z;
+    float dt_min;
+    float dt_max;
+    float cone_angle;
+    float dt_to_cells;
+} pc;
+
+float calc_dt(float t) {
+    return min(max(t * pc.cone_angle, pc.dt_min), pc.dt_max);
+}
+
+// frexp's exponent of a positive float, from its bits (0 gives -126).
+int frexp_exponent(float x) {
+    return int((floatBitsToUint(x) >> 23) & 0xffu) - 126;
+}
+
+uint mip_from_pos(vec3 u) {
+    precise vec3 a = abs(u - 0.5);
+    float m = max(max(a.x, a.y), a.z);
+    return uint(clamp(frexp_exponent(m) + 1, 0, int(pc.cascades) - 1));
+}
+
+uint mip_from_dt(float dt, vec3 u) {
+    int mip = int(mip_from_pos(u));
+    precise float x = dt * pc.dt_to_cells;
+    if (x < 1.0) {
+        return uint(mip);
+    }
+    return uint(min(max(frexp_exponent(x), mip), int(pc.cascades) - 1));
+}
+
+uint cell_at(vec3 u, uint mip) {
+    float s = pow2(-int(mip));
+    float r = float(pc.res);
+    precise vec3 uc = (u - 0.5) * s + 0.5;
+    uvec3 xyz = uvec3(clamp(floor(uc * r), vec3(0.0), vec3(r - 1.0)));
+    return mip * pc.res * pc.res * pc.res + xyz.x + pc.res * (xyz.y + pc.res * xyz.z);
+}
+
+bool occupied(uint cell) {
+    return ((bitfield[cell >> 5u] >> (cell & 31u)) & 1u) != 0u;
+}
+
+// instant-ngp's distance_to_next_voxel in world t (see the oracle).
+float distance_to_next_voxel(vec3 u, vec3 d_n, vec3 idir, uint mip) {
+    float res_mip = float(pc.res) * pow2(-int(mip));
+    float t = uintBitsToFloat(0x7f800000u);
+    for (int k = 0; k < 3; ++k) {
+        if (d_n[k] != 0.0) {
+            precise float q = res_mip * (u[k] - 0.5);
+            float sgn = d_n[k] > 0.0 ? 1.0 : -1.0;
+            precise float boundary = floor(q + 0.5 + 0.5 * sgn);
+            precise float tk = (boundary - q) * idir[k];
+            t = min(t, tk);
+        }
+    }
+    precise float scaled = t * (1.0 / res_mip);
+    return max(scaled, 0.0);
+}
+
+// The ray's [t0, t1] in the march domain (t0 >= 0); false if it misses.
+bool ray_domain(vec3 o_n, vec3 d_n, vec3 idir, out float t0, out float t1) {
+    float half_size = 0.5 * pow2(int(pc.cascades) - 1);
+    float lo = 0.5 - half_size;
+    float hi = 0.5 + half_size;
+    t0 = 0.0;
+    t1 = uintBitsToFloat(0x7f800000u);
+    bool hit = true;
+    for (int k = 0; k < 3; ++k) {
+        if (d_n[k] == 0.0) {
+            hit = hit && o_n[k] >= lo && o_n[k] <= hi;
+        } else {
+            precise float a = (lo - o_n[k]) * idir[k];
+            precise float b = (hi - o_n[k]) * idir[k];
+            t0 = max(t0, min(a, b));
+            t1 = min(t1, max(a, b));
+        }
+    }
+    return hit && t0 < t1;
+}
+
+// Marches ray `ray`, at most `limit` samples; with MARCH_WRITE writes them
+// from slot `base`. Returns the number of samples.
+uint march(uint ray, uint limit, uint base) {
+    vec3 o = vec3(origins[3u * ray], origins[3u * ray + 1u], origins[3u * ray + 2u]);
+    vec3 d = vec3(dirs[3u * ray], dirs[3u * ray + 1u], dirs[3u * ray + 2u]);
+    vec3 box_min = vec3(pc.box_min_x, pc.box_min_y, pc.box_min_z);
+    vec3 inv_size = vec3(pc.inv_size_x, pc.inv_size_y, pc.inv_size_z);
+    precise vec3 o_n = (o - box_min) * inv_size;
+    precise vec3 d_n = d * inv_size;
+    vec3 idir = 1.0 / d_n;
+    float t0, t1;
+    if (!ray_domain(o_n, d_n, idir, t0, t1)) {
+        return 0u;
+    }
+    precise float t = t0;
+    if (pc.jitter != 0u) {
+        precise float offset = calc_dt(t0) * unit_float(hash3(pc.seed, ray, 0u));
+        t = t0 + offset;
+    }
+    float t_skip = t;
+    uint n = 0u;
+#ifdef MARCH_WRITE
+    float domain_scale = pow2(1 - int(pc.cascades));
+#endif
+    for (uint it = 0u; it < MAX_ITERATIONS && t < t1 && n < limit; ++it) {
+        float dt = calc_dt(t);
+        if (t >= t_skip) {
+            precise vec3 u = o_n + t * d_n;
+            uint mip = mip_from_dt(dt, u);
+            if (occupied(cell_at(u, mip))) {
+#ifdef MARCH_WRITE
+                uint s = base + n;
+                precise vec3 v = (u - 0.5) * domain_scale + 0.5;
+                v = clamp(v, vec3(0.0), vec3(1.0));
+                positions[3u * s] = v.x;
+                positions[3u * s + 1u] = v.y;
+                positions[3u * s + 2u] = v.z;
+                sample_dirs[3u * s] = d.x;
+                sample_dirs[3u * s + 1u] = d.y;
+                sample_dirs[3u * s + 2u] = d.z;
+                sample_dt[s] = dt;
+                sample_t[s] = t;
+#endif
+                n += 1u;
+            } else {
+                float dist = distance_to_next_voxel(u, d_n, idir, mip);
+                if (pc.cone_angle == 0.0) {
+                    // Constant steps: jump the whole steps at once.
+                    precise float jump = ceil(max(dist / dt, 0.5)) * dt;
+                    t += jump;
+                    continue;
+                }
+                precise float skip = t + dist;
+                t_skip = skip;
+            }
+        }
+        t += dt;
+    }
+    return n;
+}

@@ -1,0 +1,328 @@
+//! Host side of `glsl/march_count.comp`, `glsl/march_scan.comp` and
+//! `glsl/march_write.comp`: Instant-NGP's ray marcher over the occupancy
+//! bitfield ([`crate::kernels::occupancy`]). Oracle (and the exact step,
+//! skip and compaction rules): [`crate::oracle::march`].
+//!
+//! [`Marcher::record`] records three stages, deterministic end to end:
+//! 1. `march_count`: one invocation per ray marches it and writes its sample
+//!    count (at most `max_samples`);
+//! 2. `march_scan`: an in-place exclusive prefix sum of the counts
+//!    (`[n_rays + 1]`, the last element the total), blocks of 1024 scanned in
+//!    shared memory, block totals scanned recursively, then added back;
+//! 3. `march_write`: every ray marches again and writes its samples at its
+//!    offset, if `offset + count <= capacity` (else its count is 0: rays
+//!    beyond capacity are dropped whole, a prefix of the rays always fits).
+//!
+//! Outputs use the layout `glsl/composite.comp` reads: `rays` (offset,
+//! count), per-sample `dt` and `t` (world units), plus positions normalised
+//! to the march domain (the hash encoding's input) and directions (the SH
+//! encoding's input). `totals = [written, wanted]` stays on the device; read
+//! it only when the sample count is needed.
+
+use crate::error::{Error, Result};
+pub use crate::oracle::march::{MarchParams, MAX_ITERATIONS};
+use crate::push_constants;
+use crate::shaders;
+use crate::vk::{Bind, Buffer, Context, Pipeline, PipelineDesc, Recorder, Spec};
+
+push_constants! {
+    /// Mirrors `Push` in `glsl/common/march.glsl`.
+    pub struct MarchPush {
+        pub n_rays: u32,
+        pub capacity: u32,
+        pub max_samples: u32,
+        pub res: u32,
+        pub cascades: u32,
+        pub jitter: u32,
+        pub seed: u32,
+        pub box_min_x: f32,
+        pub box_min_y: f32,
+        pub box_min_z: f32,
+        pub inv_size_x: f32,
+        pub inv_size_y: f32,
+        pub inv_size_z: f32,
+        pub dt_min: f32,
+        pub dt_max: f32,
+        pub cone_angle: f32,
+        pub dt_to_cells: f32,
+    }
+}
+
+push_constants! {
+    /// Mirrors `Push` in `glsl/march_scan.comp`.
+    pub struct ScanPush {
+        pub n: u32,
+        pub phase: u32,
+    }
+}
+
+/// Elements each scan invocation handles.
+const SCAN_ITEMS: u32 = 4;
+
+/// The rays to march.
+#[derive(Debug, Clone, Copy)]
+pub struct RayBuffers<'a> {
+    /// origins: `[n_rays, 3]` f32, world units.
+    pub origins: &'a Buffer,
+    /// dirs: `[n_rays, 3]` f32, unit length.
+    pub dirs: &'a Buffer,
+}
+
+/// Where the samples go. The capacity `S` is the smallest of
+/// `positions / 12`, `dirs / 12`, `dt / 4`, `t / 4` bytes.
+#[derive(Debug, Clone, Copy)]
+pub struct MarchBuffers<'a> {
+    /// rays: `[n_rays]` (u32 offset, u32 count), the compositor's `rays`.
+    pub rays: &'a Buffer,
+    /// positions: `[S, 3]` f32, normalised to the march domain, in `[0, 1]^3`.
+    pub positions: &'a Buffer,
+    /// dirs: `[S, 3]` f32, the ray's direction.
+    pub dirs: &'a Buffer,
+    /// dt: `[S]` f32, step length (world units).
+    pub dt: &'a Buffer,
+    /// t: `[S]` f32, distance along the ray (world units).
+    pub t: &'a Buffer,
+    /// totals: `[2]` u32, (samples written, samples all rays wanted).
+    pub totals: &'a Buffer,
+}
+
+/// The ray marcher.
+pub struct Marcher {
+    count: Pipeline,
+    write: Pipeline,
+    scan: Pipeline,
+    /// `[max_rays + 1]` u32: counts, then offsets.
+    offsets: Buffer,
+    /// Block totals of each scan level.
+    levels: Vec<Buffer>,
+    max_rays: u32,
+    max_groups: u32,
+}
+
+fn check_size(what: &str, buffer: &Buffer, bytes: u64) -> Result<()> {
+    if buffer.size() < bytes {
+        return Err(Error::Invalid(format!(
+            "march: {what} buffer '{}' holds {} bytes, {bytes} needed",
+            buffer.name(),
+            buffer.size()
+        )));
+    }
+    Ok(())
+}
+
+impl Marcher {
+    /// Builds the pipelines and scratch space for batches of up to `max_rays`.
+    pub fn new(ctx: &Context, max_rays: u32) -> Result<Self> {
+        let info = ctx.info();
+        // One ray per invocation, loops of uneven length (as the compositor).
+        let wg = info
+            .max_workgroup_invocations
+            .min(info.max_workgroup_size[0])
+            .min(128);
+        let count = ctx.create_pipeline(
+            &PipelineDesc::new("march_count", shaders::MARCH_COUNT, 4)
+                .push::<MarchPush>()
+                .local_size([wg, 1, 1]),
+        )?;
+        let write = ctx.create_pipeline(
+            &PipelineDesc::new("march_write", shaders::MARCH_WRITE, 10)
+                .push::<MarchPush>()
+                .local_size([wg, 1, 1]),
+        )?;
+        let scan_wg = info
+            .max_workgroup_invocations
+            .min(info.max_workgroup_size[0])
+            .min(256);
+        let spec = [(3, Spec::U32(SCAN_ITEMS)), (4, Spec::U32(scan_wg))];
+        let scan = ctx.create_pipeline(
+            &PipelineDesc::new("march_scan", shaders::MARCH_SCAN, 2)
+                .push::<ScanPush>()
+                .local_size([scan_wg, 1, 1])
+                .spec(&spec),
+        )?;
+        let max_groups = info.max_workgroup_count[0];
+        if max_rays as u64 + 1 > max_groups as u64 * wg as u64 {
+            return Err(Error::Limit(format!(
+                "march: {max_rays} rays need more than the device's {max_groups} workgroups"
+            )));
+        }
+        let per_block = (scan_wg * SCAN_ITEMS) as u64;
+        let mut levels = Vec::new();
+        let mut n = max_rays as u64 + 1;
+        loop {
+            let blocks = n.div_ceil(per_block);
+            levels.push(
+                ctx.create_buffer(&format!("march scan level {}", levels.len()), 4 * blocks)?,
+            );
+            if blocks <= 1 {
+                break;
+            }
+            n = blocks;
+        }
+        Ok(Marcher {
+            count,
+            write,
+            scan,
+            offsets: ctx.create_buffer("march offsets", 4 * (max_rays as u64 + 1))?,
+            levels,
+            max_rays,
+            max_groups,
+        })
+    }
+
+    /// The rays per batch at most.
+    pub fn max_rays(&self) -> u32 {
+        self.max_rays
+    }
+
+    /// `[max_rays + 1]` u32: after [`Marcher::record`], the exclusive offsets
+    /// of the sample counts (element `n_rays` the total).
+    pub fn offsets(&self) -> &Buffer {
+        &self.offsets
+    }
+
+    /// Records an in-place exclusive prefix sum of the first `n` u32 of
+    /// `data` (`n <= max_rays + 1`).
+    pub fn record_scan<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        data: &'a Buffer,
+        n: u32,
+    ) -> Result<()> {
+        if n as u64 > self.max_rays as u64 + 1 {
+            return Err(Error::Invalid(format!(
+                "march_scan: {n} elements, built for at most {}",
+                self.max_rays as u64 + 1
+            )));
+        }
+        check_size("scan data", data, 4 * n as u64)?;
+        self.scan_level(rec, data, n, 0)
+    }
+
+    fn scan_level<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        data: &'a Buffer,
+        n: u32,
+        level: usize,
+    ) -> Result<()> {
+        if n == 0 {
+            return Ok(());
+        }
+        let per_block = self.scan.local_size()[0] * SCAN_ITEMS;
+        let blocks = n.div_ceil(per_block);
+        let sums = &self.levels[level];
+        let mut push = ScanPush { n, phase: 0 };
+        rec.dispatch(
+            &self.scan,
+            &[Bind::ReadWrite(data), Bind::Write(sums)],
+            bytemuck::bytes_of(&push),
+            [blocks, 1, 1],
+        )?;
+        if blocks > 1 {
+            self.scan_level(rec, sums, blocks, level + 1)?;
+            push.phase = 1;
+            rec.dispatch(
+                &self.scan,
+                &[Bind::ReadWrite(data), Bind::Read(sums)],
+                bytemuck::bytes_of(&push),
+                [blocks, 1, 1],
+            )?;
+        }
+        Ok(())
+    }
+
+    /// Records the march of `n_rays` rays through `bitfield` (the occupancy
+    /// grid's, laid out as `params.layout`); `seed` jitters each ray's first
+    /// sample (training), `None` for rendering. Zero rays only zero `totals`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn record<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        params: &MarchParams,
+        rays: &RayBuffers<'a>,
+        bitfield: &'a Buffer,
+        out: &MarchBuffers<'a>,
+        n_rays: u32,
+        seed: Option<u32>,
+    ) -> Result<()> {
+        if n_rays == 0 {
+            check_size("totals", out.totals, 8)?;
+            rec.fill(out.totals, 0);
+            return Ok(());
+        }
+        if n_rays > self.max_rays {
+            return Err(Error::Invalid(format!(
+                "march: {n_rays} rays, built for at most {}",
+                self.max_rays
+            )));
+        }
+        if params.max_samples == 0 || params.max_samples > MAX_ITERATIONS {
+            return Err(Error::Invalid(format!(
+                "march: max_samples {} must lie in 1..={MAX_ITERATIONS}",
+                params.max_samples
+            )));
+        }
+        let r = n_rays as u64;
+        check_size("origins", rays.origins, 12 * r)?;
+        check_size("dirs", rays.dirs, 12 * r)?;
+        check_size("bitfield", bitfield, 4 * params.layout.words() as u64)?;
+        check_size("rays", out.rays, 8 * r)?;
+        check_size("totals", out.totals, 8)?;
+        let capacity = (out.positions.size() / 12)
+            .min(out.dirs.size() / 12)
+            .min(out.dt.size() / 4)
+            .min(out.t.size() / 4)
+            .min(u32::MAX as u64) as u32;
+        let push = MarchPush {
+            n_rays,
+            capacity,
+            max_samples: params.max_samples,
+            res: params.layout.res,
+            cascades: params.layout.cascades,
+            jitter: seed.is_some() as u32,
+            seed: seed.unwrap_or(0),
+            box_min_x: params.box_min[0],
+            box_min_y: params.box_min[1],
+            box_min_z: params.box_min[2],
+            inv_size_x: params.inv_size[0],
+            inv_size_y: params.inv_size[1],
+            inv_size_z: params.inv_size[2],
+            dt_min: params.dt_min,
+            dt_max: params.dt_max,
+            cone_angle: params.cone_angle,
+            dt_to_cells: params.dt_to_cells,
+        };
+        let groups = self.count.groups_for(r + 1);
+        debug_assert!(groups <= self.max_groups);
+        rec.dispatch(
+            &self.count,
+            &[
+                Bind::Read(rays.origins),
+                Bind::Read(rays.dirs),
+                Bind::Read(bitfield),
+                Bind::Write(&self.offsets),
+            ],
+            bytemuck::bytes_of(&push),
+            [groups, 1, 1],
+        )?;
+        self.record_scan(rec, &self.offsets, n_rays + 1)?;
+        rec.dispatch(
+            &self.write,
+            &[
+                Bind::Read(rays.origins),
+                Bind::Read(rays.dirs),
+                Bind::Read(bitfield),
+                Bind::Read(&self.offsets),
+                Bind::Write(out.rays),
+                Bind::Write(out.positions),
+                Bind::Write(out.dirs),
+                Bind::Write(out.dt),
+                Bind::Write(out.t),
+                Bind::Write(out.totals),
+            ],
+            bytemuck::bytes_of(&push),
+            [self.write.groups_for(r), 1, 1],
+        )
+    }
+}
