@@ -12,6 +12,7 @@ pub mod error;
 pub mod eval;
 pub mod io;
 pub mod kernels;
+pub mod nerf;
 pub mod oracle;
 pub mod rng;
 pub mod scene;

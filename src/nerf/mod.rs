@@ -1,0 +1,5 @@
+//! The radiance-field model: its configuration (presets with tiny-cuda-nn's
+//! key names) and its checkpoint format.
+
+pub mod checkpoint;
+pub mod config;
