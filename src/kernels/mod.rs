@@ -4,11 +4,13 @@
 
 pub mod adam;
 pub mod composite;
+pub mod field_glue;
 pub mod hash_encode;
 pub mod march;
 pub mod mlp;
 pub mod mlp_codegen;
 pub mod mlp_fast;
 pub mod occupancy;
+pub mod ray_batch;
 pub mod reduce;
 pub mod sh_encode;

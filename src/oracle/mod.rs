@@ -3,10 +3,12 @@
 
 pub mod adam;
 pub mod composite;
+pub mod field_glue;
 pub mod gradcheck;
 pub mod hash_encode;
 pub mod march;
 pub mod mlp;
 pub mod occupancy;
+pub mod ray_batch;
 pub mod reduce;
 pub mod sh_encode;

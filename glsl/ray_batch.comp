@@ -1,0 +1,127 @@
+#version 460
+// ray_batch: a batch of training rays drawn uniformly over every pixel of
+// every training image, with their target colours.
+// Bindings: 0 cameras [n_images] CameraParams (glsl/common/camera.glsl, read),
+//           1..4 images: chunks of whole images, 8-bit RGBA packed one u32 per
+//             pixel (r | g << 8 | b << 16 | a << 24), [images_per_chunk, h, w]
+//             each; image i lives in chunk i / images_per_chunk (unused
+//             chunk bindings alias chunk 0 and are never read),
+//           5 origin [R, 3] f32, 6 direction [R, 3] f32 (unit, world space),
+//           7 target [R, 3] f32 (rgb a + bg (1 - a)), 8 background [R, 3] f32,
+//           9 pixel [R, 2] u32 (image index, y * w + x) (all written).
+// Push: n_rays, seed, step, n_images, width, height, images_per_chunk, flags
+//       (bit 0: jitter, bit 1: random background), bg (fixed background).
+// Random numbers: key = H(H(H(seed) ^ step) ^ ray), draw k = H(key + k *
+//   0x9E3779B9) with H the PCG hash (PCG-RXS-M-XS 32, Jarzynski & Olano
+//   2020). Draw 0: image = mulhi(draw, n_images); 1: pixel = mulhi(draw, w h),
+//   x = pixel % w, y = pixel / w; 2, 3: jitter (draw >> 8) / 2^24 in [0, 1)
+//   (0.5 without jitter); 4, 5, 6: background r, g, b likewise.
+// Mapping: one invocation per ray. Oracle: src/oracle/ray_batch.rs (ray_batch).
+#include "camera.glsl"
+
+layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
+
+layout(std430, set = 0, binding = 0) readonly buffer Cameras { CameraParams cameras[]; };
+layout(std430, set = 0, binding = 1) readonly buffer Image0 { uint image0[]; };
+layout(std430, set = 0, binding = 2) readonly buffer Image1 { uint image1[]; };
+layout(std430, set = 0, binding = 3) readonly buffer Image2 { uint image2[]; };
+layout(std430, set = 0, binding = 4) readonly buffer Image3 { uint image3[]; };
+layout(std430, set = 0, binding = 5) writeonly buffer Origin { float origin[]; };
+layout(std430, set = 0, binding = 6) writeonly buffer Direction { float direction[]; };
+layout(std430, set = 0, binding = 7) writeonly buffer Target { float target[]; };
+layout(std430, set = 0, binding = 8) writeonly buffer Background { float background[]; };
+layout(std430, set = 0, binding = 9) writeonly buffer Pixel { uint pixel[]; };
+
+layout(push_constant) uniform Push {
+    uint n_rays;
+    uint seed;
+    uint step;
+    uint n_images;
+    uint width;
+    uint height;
+    uint images_per_chunk;
+    uint flags;
+    float bg_r;
+    float bg_g;
+    float bg_b;
+} pc;
+
+uint pcg_hash(uint v) {
+    uint state = v * 747796405u + 2891336453u;
+    uint word = ((state >> ((state >> 28u) + 4u)) ^ state) * 277803737u;
+    return (word >> 22u) ^ word;
+}
+
+uint draw(uint key, uint k) {
+    return pcg_hash(key + k * 0x9E3779B9u);
+}
+
+uint below(uint r, uint n) {
+    uint hi, lo;
+    umulExtended(r, n, hi, lo);
+    return hi;
+}
+
+float unit_float(uint r) {
+    return float(r >> 8u) * (1.0 / 16777216.0);
+}
+
+void main() {
+    uint ray = gl_GlobalInvocationID.x;
+    if (ray >= pc.n_rays) {
+        return;
+    }
+    uint key = pcg_hash(pcg_hash(pcg_hash(pc.seed) ^ pc.step) ^ ray);
+    uint image = below(draw(key, 0u), pc.n_images);
+    uint npix = pc.width * pc.height;
+    uint p = below(draw(key, 1u), npix);
+    uint x = p % pc.width;
+    uint y = p / pc.width;
+    bool jitter = (pc.flags & 1u) != 0u;
+    float jx = jitter ? unit_float(draw(key, 2u)) : 0.5;
+    float jy = jitter ? unit_float(draw(key, 3u)) : 0.5;
+    vec3 bg;
+    if ((pc.flags & 2u) != 0u) {
+        bg = vec3(unit_float(draw(key, 4u)), unit_float(draw(key, 5u)),
+                  unit_float(draw(key, 6u)));
+    } else {
+        bg = vec3(pc.bg_r, pc.bg_g, pc.bg_b);
+    }
+
+    uint chunk = image / pc.images_per_chunk;
+    uint word = (image - chunk * pc.images_per_chunk) * npix + p;
+    uint rgba;
+    if (chunk == 0u) {
+        rgba = image0[word];
+    } else if (chunk == 1u) {
+        rgba = image1[word];
+    } else if (chunk == 2u) {
+        rgba = image2[word];
+    } else {
+        rgba = image3[word];
+    }
+    float r = float(rgba & 255u) / 255.0;
+    float g = float((rgba >> 8u) & 255u) / 255.0;
+    float b = float((rgba >> 16u) & 255u) / 255.0;
+    float a = float(rgba >> 24u) / 255.0;
+
+    vec3 o;
+    vec3 d;
+    camera_ray(cameras[image], float(x) + jx, float(y) + jy, o, d);
+
+    uint o3 = 3u * ray;
+    origin[o3 + 0u] = o.x;
+    origin[o3 + 1u] = o.y;
+    origin[o3 + 2u] = o.z;
+    direction[o3 + 0u] = d.x;
+    direction[o3 + 1u] = d.y;
+    direction[o3 + 2u] = d.z;
+    target[o3 + 0u] = r * a + bg.x * (1.0 - a);
+    target[o3 + 1u] = g * a + bg.y * (1.0 - a);
+    target[o3 + 2u] = b * a + bg.z * (1.0 - a);
+    background[o3 + 0u] = bg.x;
+    background[o3 + 1u] = bg.y;
+    background[o3 + 2u] = bg.z;
+    pixel[2u * ray + 0u] = image;
+    pixel[2u * ray + 1u] = p;
+}

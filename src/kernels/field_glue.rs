@@ -1,0 +1,205 @@
+//! Host side of `glsl/field_glue.comp` (forward) and
+//! `glsl/field_glue_backward.comp` (backward): the small kernels between
+//! Instant-NGP's density and colour MLPs. Oracle: [`crate::oracle::field_glue`].
+
+use crate::error::{Error, Result};
+pub use crate::oracle::field_glue::{
+    ColorInputLayout, DensityActivation, GlueConfig, DENSITY_CLAMP, MAX_WIDTH,
+};
+use crate::push_constants;
+use crate::shaders;
+use crate::vk::{Bind, Buffer, Context, Pipeline, PipelineDesc, Recorder, Spec};
+
+push_constants! {
+    /// Mirrors `Push` in `glsl/field_glue.comp` and `glsl/field_glue_backward.comp`.
+    pub struct FieldGluePush {
+        pub n: u32,
+    }
+}
+
+/// The density/colour glue: forward (sigma and the colour MLP's input) and
+/// backward (into the density MLP's output, optionally the SH encoding). One
+/// invocation per sample; widths, layout and activation are specialization
+/// constants fixed at construction.
+pub struct FieldGlue {
+    cfg: GlueConfig,
+    forward: Pipeline,
+    backward: Pipeline,
+    backward_sh: Pipeline,
+    max_groups: u32,
+}
+
+fn check_size(what: &str, buffer: &Buffer, bytes: u64) -> Result<()> {
+    if buffer.size() < bytes {
+        return Err(Error::Invalid(format!(
+            "field_glue: {what} buffer '{}' holds {} bytes, {bytes} needed",
+            buffer.name(),
+            buffer.size()
+        )));
+    }
+    Ok(())
+}
+
+impl FieldGlue {
+    /// Builds the pipelines for `cfg` (widths in `1..=MAX_WIDTH`).
+    pub fn new(ctx: &Context, cfg: GlueConfig) -> Result<Self> {
+        cfg.validate().map_err(Error::Invalid)?;
+        let info = ctx.info();
+        let wg = info
+            .max_workgroup_invocations
+            .min(info.max_workgroup_size[0])
+            .min(256);
+        let density_first = cfg.layout == ColorInputLayout::DensityFirst;
+        let base = [
+            (3, Spec::U32(cfg.n_sh)),
+            (4, Spec::U32(cfg.n_density)),
+            (5, Spec::Bool(density_first)),
+            (6, Spec::U32(cfg.activation.code())),
+        ];
+        let forward = ctx.create_pipeline(
+            &PipelineDesc::new("field_glue", shaders::FIELD_GLUE, 4)
+                .push::<FieldGluePush>()
+                .local_size([wg, 1, 1])
+                .spec(&base),
+        )?;
+        let mut spec = base.to_vec();
+        spec.push((7, Spec::Bool(false)));
+        let backward = ctx.create_pipeline(
+            &PipelineDesc::new("field_glue_backward", shaders::FIELD_GLUE_BACKWARD, 5)
+                .push::<FieldGluePush>()
+                .local_size([wg, 1, 1])
+                .spec(&spec),
+        )?;
+        spec[4] = (7, Spec::Bool(true));
+        let backward_sh = ctx.create_pipeline(
+            &PipelineDesc::new("field_glue_backward_sh", shaders::FIELD_GLUE_BACKWARD, 5)
+                .push::<FieldGluePush>()
+                .local_size([wg, 1, 1])
+                .spec(&spec),
+        )?;
+        Ok(FieldGlue {
+            cfg,
+            forward,
+            backward,
+            backward_sh,
+            max_groups: info.max_workgroup_count[0],
+        })
+    }
+
+    /// The configuration it was built for.
+    pub fn config(&self) -> &GlueConfig {
+        &self.cfg
+    }
+
+    fn groups(&self, pipeline: &Pipeline, n: u32) -> Result<u32> {
+        let groups = pipeline.groups_for(n as u64);
+        if groups > self.max_groups {
+            let max = self.max_groups;
+            let most = max as u64 * pipeline.local_size()[0] as u64;
+            return Err(Error::Limit(format!(
+                "{}: {n} samples need {groups} workgroups, the device allows {max} \
+                 (at most {most} samples per call); split the batch",
+                pipeline.name()
+            )));
+        }
+        Ok(groups)
+    }
+
+    /// Records the forward over `n` samples. `density_out`: [n, n_density]
+    /// f32; `sh`: [n, n_sh] f32; writes `sigma` `[n]` and `color_in`
+    /// [n, n_sh + n_density].
+    pub fn record_forward<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        density_out: &'a Buffer,
+        sh: &'a Buffer,
+        sigma: &'a Buffer,
+        color_in: &'a Buffer,
+        n: u32,
+    ) -> Result<()> {
+        if n == 0 {
+            return Ok(());
+        }
+        let n64 = n as u64;
+        check_size(
+            "density_out",
+            density_out,
+            4 * n64 * self.cfg.n_density as u64,
+        )?;
+        check_size("sh", sh, 4 * n64 * self.cfg.n_sh as u64)?;
+        check_size("sigma", sigma, 4 * n64)?;
+        check_size("color_in", color_in, 4 * n64 * self.cfg.n_color_in() as u64)?;
+        let groups = self.groups(&self.forward, n)?;
+        rec.dispatch(
+            &self.forward,
+            &[
+                Bind::Read(density_out),
+                Bind::Read(sh),
+                Bind::Write(sigma),
+                Bind::Write(color_in),
+            ],
+            bytemuck::bytes_of(&FieldGluePush { n }),
+            [groups, 1, 1],
+        )
+    }
+
+    /// Records the backward over `n` samples. `density_out`: the forward's
+    /// input [n, n_density]; `d_sigma` `[n]` and `d_color_in`
+    /// [n, n_sh + n_density]: gradients of the forward's outputs. Writes
+    /// `d_density_out` [n, n_density] and, when given, `d_sh` [n, n_sh]
+    /// (`None`: the SH gradient is neither computed nor stored).
+    #[allow(clippy::too_many_arguments)]
+    pub fn record_backward<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        density_out: &'a Buffer,
+        d_sigma: &'a Buffer,
+        d_color_in: &'a Buffer,
+        d_density_out: &'a Buffer,
+        d_sh: Option<&'a Buffer>,
+        n: u32,
+    ) -> Result<()> {
+        if n == 0 {
+            return Ok(());
+        }
+        let n64 = n as u64;
+        check_size(
+            "density_out",
+            density_out,
+            4 * n64 * self.cfg.n_density as u64,
+        )?;
+        check_size("d_sigma", d_sigma, 4 * n64)?;
+        check_size(
+            "d_color_in",
+            d_color_in,
+            4 * n64 * self.cfg.n_color_in() as u64,
+        )?;
+        check_size(
+            "d_density_out",
+            d_density_out,
+            4 * n64 * self.cfg.n_density as u64,
+        )?;
+        if let Some(d_sh) = d_sh {
+            check_size("d_sh", d_sh, 4 * n64 * self.cfg.n_sh as u64)?;
+        }
+        let pipeline = if d_sh.is_some() {
+            &self.backward_sh
+        } else {
+            &self.backward
+        };
+        let groups = self.groups(pipeline, n)?;
+        // Without d_sh, binding 4 is never accessed: bind d_density_out there.
+        rec.dispatch(
+            pipeline,
+            &[
+                Bind::Read(density_out),
+                Bind::Read(d_sigma),
+                Bind::Read(d_color_in),
+                Bind::Write(d_density_out),
+                Bind::Write(d_sh.unwrap_or(d_density_out)),
+            ],
+            bytemuck::bytes_of(&FieldGluePush { n }),
+            [groups, 1, 1],
+        )
+    }
+}

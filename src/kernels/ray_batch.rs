@@ -1,0 +1,491 @@
+//! Host side of `glsl/ray_batch.comp` (training rays drawn across all
+//! training images) and `glsl/ray_batch_render.comp` (the rays of every pixel
+//! of one camera); oracle: [`crate::oracle::ray_batch`], which also documents
+//! the hash, the jitter and the background.
+//!
+//! Training images live on the device as 8-bit RGBA packed one u32 per pixel,
+//! `[n_images, h, w]`. A storage buffer may not exceed the device's
+//! `maxStorageBufferRange` (128 MiB on lavapipe: 52 images of 800 x 800), so
+//! [`TrainImages`] splits them into up to [`MAX_IMAGE_CHUNKS`] buffers of whole
+//! images, `images_per_chunk = floor(range / image bytes)` each; image `i` is
+//! in chunk `i / images_per_chunk`. What does not fit is an [`Error::Limit`].
+
+use crate::data::{Camera, Dataset, Frame};
+use crate::error::{Error, Result};
+pub use crate::oracle::ray_batch::{
+    pack_rgba8, Background, CameraParams, RayBatchOptions, RayBatchOutput,
+};
+use crate::push_constants;
+use crate::shaders;
+use crate::vk::{Bind, Buffer, Context, Pipeline, PipelineDesc, Recorder};
+
+/// Most image buffers a batch reads (bindings 1..=4 of `ray_batch.comp`).
+pub const MAX_IMAGE_CHUNKS: usize = 4;
+
+push_constants! {
+    /// Mirrors `Push` in `glsl/ray_batch.comp`.
+    pub struct RayBatchPush {
+        pub n_rays: u32,
+        pub seed: u32,
+        pub step: u32,
+        pub n_images: u32,
+        pub width: u32,
+        pub height: u32,
+        pub images_per_chunk: u32,
+        /// Bit 0: jitter; bit 1: random background.
+        pub flags: u32,
+        pub bg_r: f32,
+        pub bg_g: f32,
+        pub bg_b: f32,
+    }
+}
+
+push_constants! {
+    /// Mirrors `Push` in `glsl/ray_batch_render.comp`.
+    pub struct RenderRaysPush {
+        pub camera: u32,
+        pub width: u32,
+        pub first_pixel: u32,
+        pub n_rays: u32,
+    }
+}
+
+fn check_size(what: &str, buffer: &Buffer, bytes: u64) -> Result<()> {
+    if buffer.size() < bytes {
+        return Err(Error::Invalid(format!(
+            "ray_batch: {what} buffer '{}' holds {} bytes, {bytes} needed",
+            buffer.name(),
+            buffer.size()
+        )));
+    }
+    Ok(())
+}
+
+/// Cameras on the device: a [`CameraParams`] array, with their image sizes.
+pub struct CameraTable {
+    buffer: Buffer,
+    params: Vec<CameraParams>,
+    sizes: Vec<(u32, u32)>,
+}
+
+impl CameraTable {
+    /// Uploads `cameras` (at least one).
+    pub fn new(ctx: &Context, cameras: &[Camera]) -> Result<Self> {
+        if cameras.is_empty() {
+            return Err(Error::Invalid("ray_batch: no cameras".into()));
+        }
+        let params: Vec<CameraParams> = cameras.iter().map(CameraParams::from_camera).collect();
+        let sizes = cameras
+            .iter()
+            .map(|c| (c.intrinsics.width, c.intrinsics.height))
+            .collect();
+        let buffer = ctx.buffer_from("ray_batch cameras", &params)?;
+        Ok(CameraTable {
+            buffer,
+            params,
+            sizes,
+        })
+    }
+
+    /// The device array.
+    pub fn buffer(&self) -> &Buffer {
+        &self.buffer
+    }
+
+    /// The host copy of what was uploaded.
+    pub fn params(&self) -> &[CameraParams] {
+        &self.params
+    }
+
+    /// Number of cameras.
+    pub fn len(&self) -> usize {
+        self.params.len()
+    }
+
+    /// Always false (a table holds at least one camera).
+    pub fn is_empty(&self) -> bool {
+        self.params.is_empty()
+    }
+
+    /// Width and height of camera `i`'s image.
+    pub fn size(&self, i: usize) -> (u32, u32) {
+        self.sizes[i]
+    }
+}
+
+/// The training images (packed RGBA8, in chunks of whole images) and their
+/// cameras, on the device.
+pub struct TrainImages {
+    chunks: Vec<Buffer>,
+    cameras: CameraTable,
+    width: u32,
+    height: u32,
+    images_per_chunk: u32,
+    has_alpha: bool,
+}
+
+impl TrainImages {
+    /// Uploads a dataset's frames (load it with `Split::Train` for training),
+    /// with buffers up to the device's `maxStorageBufferRange`.
+    pub fn from_dataset(ctx: &Context, dataset: &Dataset) -> Result<Self> {
+        Self::new(ctx, &dataset.frames)
+    }
+
+    /// Uploads every frame (for a training dataset: `&dataset.frames`), with
+    /// buffers up to the device's `maxStorageBufferRange`.
+    pub fn new(ctx: &Context, frames: &[Frame]) -> Result<Self> {
+        Self::with_buffer_limit(ctx, frames, u64::MAX)
+    }
+
+    /// As [`TrainImages::new`], with image buffers of at most
+    /// `min(max_buffer_bytes, maxStorageBufferRange)` bytes (a smaller value
+    /// forces chunking, for tests).
+    pub fn with_buffer_limit(
+        ctx: &Context,
+        frames: &[Frame],
+        max_buffer_bytes: u64,
+    ) -> Result<Self> {
+        let first = frames
+            .first()
+            .ok_or_else(|| Error::Invalid("ray_batch: no training frames".into()))?;
+        let (width, height) = (first.image.width, first.image.height);
+        if width == 0 || height == 0 {
+            return Err(Error::Invalid("ray_batch: empty images".into()));
+        }
+        for (i, f) in frames.iter().enumerate() {
+            let k = &f.camera.intrinsics;
+            if (f.image.width, f.image.height) != (width, height)
+                || (k.width, k.height) != (width, height)
+            {
+                return Err(Error::Invalid(format!(
+                    "ray_batch: frame {i} ({}) has a {}x{} image and a {}x{} camera; every \
+                     training image must be {width}x{height}",
+                    f.file.display(),
+                    f.image.width,
+                    f.image.height,
+                    k.width,
+                    k.height
+                )));
+            }
+        }
+        let n_images = frames.len() as u64;
+        let pixels = width as u64 * height as u64;
+        if pixels > u32::MAX as u64 || n_images > u32::MAX as u64 {
+            return Err(Error::Limit(format!(
+                "ray_batch: {n_images} images of {width}x{height} exceed the kernel's 32-bit indices"
+            )));
+        }
+        let image_bytes = 4 * pixels;
+        let device_range = ctx.info().max_storage_buffer_range;
+        let limit = device_range.min(max_buffer_bytes);
+        let per_chunk = limit / image_bytes;
+        if per_chunk == 0 {
+            return Err(Error::Limit(format!(
+                "ray_batch: one {width}x{height} RGBA8 image takes {image_bytes} bytes, more than \
+                 a storage buffer may span (maxStorageBufferRange {device_range} bytes{}); \
+                 downscale the images",
+                if limit < device_range {
+                    format!(", limited to {limit}")
+                } else {
+                    String::new()
+                }
+            )));
+        }
+        let per_chunk = per_chunk.min(n_images);
+        let n_chunks = n_images.div_ceil(per_chunk);
+        if n_chunks > MAX_IMAGE_CHUNKS as u64 {
+            return Err(Error::Limit(format!(
+                "ray_batch: {n_images} RGBA8 images of {width}x{height} ({} MiB) need {n_chunks} \
+                 buffers of at most {per_chunk} images each (maxStorageBufferRange {device_range} \
+                 bytes{}), the kernel reads at most {MAX_IMAGE_CHUNKS}; downscale the images or \
+                 train on fewer",
+                (n_images * image_bytes) >> 20,
+                if limit < device_range {
+                    format!(", limited to {limit}")
+                } else {
+                    String::new()
+                }
+            )));
+        }
+        let mut chunks = Vec::with_capacity(n_chunks as usize);
+        for (c, group) in frames.chunks(per_chunk as usize).enumerate() {
+            let mut packed = Vec::with_capacity(group.len() * pixels as usize);
+            for f in group {
+                packed.extend(pack_rgba8(&f.image));
+            }
+            chunks.push(ctx.buffer_from(&format!("ray_batch images {c}"), &packed)?);
+        }
+        let cameras: Vec<Camera> = frames.iter().map(|f| f.camera).collect();
+        Ok(TrainImages {
+            chunks,
+            cameras: CameraTable::new(ctx, &cameras)?,
+            width,
+            height,
+            images_per_chunk: per_chunk as u32,
+            has_alpha: frames.iter().any(|f| f.image.has_alpha()),
+        })
+    }
+
+    /// Number of images.
+    pub fn n_images(&self) -> u32 {
+        self.cameras.len() as u32
+    }
+
+    /// Image width.
+    pub fn width(&self) -> u32 {
+        self.width
+    }
+
+    /// Image height.
+    pub fn height(&self) -> u32 {
+        self.height
+    }
+
+    /// Whether any image has an alpha channel.
+    pub fn has_alpha(&self) -> bool {
+        self.has_alpha
+    }
+
+    /// Images per buffer.
+    pub fn images_per_chunk(&self) -> u32 {
+        self.images_per_chunk
+    }
+
+    /// The image buffers, in order.
+    pub fn chunks(&self) -> &[Buffer] {
+        &self.chunks
+    }
+
+    /// The cameras, one per image.
+    pub fn cameras(&self) -> &CameraTable {
+        &self.cameras
+    }
+}
+
+/// Where a training batch goes; every buffer holds at least `n_rays` rows.
+#[derive(Debug, Clone, Copy)]
+pub struct RayBuffers<'a> {
+    /// `[R, 3]` f32.
+    pub origin: &'a Buffer,
+    /// `[R, 3]` f32, unit.
+    pub direction: &'a Buffer,
+    /// `[R, 3]` f32.
+    pub target: &'a Buffer,
+    /// `[R, 3]` f32.
+    pub background: &'a Buffer,
+    /// `[R, 2]` u32: image index, `y * width + x`.
+    pub pixel: &'a Buffer,
+}
+
+/// Device buffers for a batch of `n_rays` training rays.
+pub struct RayBatch {
+    /// Rays they hold.
+    pub n_rays: u32,
+    /// `[R, 3]` f32.
+    pub origin: Buffer,
+    /// `[R, 3]` f32.
+    pub direction: Buffer,
+    /// `[R, 3]` f32.
+    pub target: Buffer,
+    /// `[R, 3]` f32.
+    pub background: Buffer,
+    /// `[R, 2]` u32.
+    pub pixel: Buffer,
+}
+
+impl RayBatch {
+    /// Zeroed buffers for `n_rays` rays.
+    pub fn new(ctx: &Context, n_rays: u32) -> Result<Self> {
+        let r = n_rays as u64;
+        Ok(RayBatch {
+            n_rays,
+            origin: ctx.create_buffer("ray origin", 12 * r)?,
+            direction: ctx.create_buffer("ray direction", 12 * r)?,
+            target: ctx.create_buffer("ray target", 12 * r)?,
+            background: ctx.create_buffer("ray background", 12 * r)?,
+            pixel: ctx.create_buffer("ray pixel", 8 * r)?,
+        })
+    }
+
+    /// The buffers as [`RayBuffers`].
+    pub fn buffers(&self) -> RayBuffers<'_> {
+        RayBuffers {
+            origin: &self.origin,
+            direction: &self.direction,
+            target: &self.target,
+            background: &self.background,
+            pixel: &self.pixel,
+        }
+    }
+
+    /// Reads the whole batch back.
+    pub fn download(&self, ctx: &Context) -> Result<RayBatchOutput> {
+        Ok(RayBatchOutput {
+            origin: ctx.download(&self.origin)?,
+            direction: ctx.download(&self.direction)?,
+            target: ctx.download(&self.target)?,
+            background: ctx.download(&self.background)?,
+            pixel: ctx.download(&self.pixel)?,
+        })
+    }
+}
+
+/// The ray generators: training batches and per-camera render rays. One
+/// invocation per ray.
+pub struct RayGenerator {
+    batch: Pipeline,
+    render: Pipeline,
+    max_groups: u32,
+}
+
+impl RayGenerator {
+    /// Builds both pipelines.
+    pub fn new(ctx: &Context) -> Result<Self> {
+        let info = ctx.info();
+        let wg = info
+            .max_workgroup_invocations
+            .min(info.max_workgroup_size[0])
+            .min(128);
+        let batch = ctx.create_pipeline(
+            &PipelineDesc::new("ray_batch", shaders::RAY_BATCH, 10)
+                .push::<RayBatchPush>()
+                .local_size([wg, 1, 1]),
+        )?;
+        let render = ctx.create_pipeline(
+            &PipelineDesc::new("ray_batch_render", shaders::RAY_BATCH_RENDER, 3)
+                .push::<RenderRaysPush>()
+                .local_size([wg, 1, 1]),
+        )?;
+        Ok(RayGenerator {
+            batch,
+            render,
+            max_groups: info.max_workgroup_count[0],
+        })
+    }
+
+    fn groups(&self, pipeline: &Pipeline, n: u32) -> Result<u32> {
+        let groups = pipeline.groups_for(n as u64);
+        if groups > self.max_groups {
+            let max = self.max_groups;
+            let most = max as u64 * pipeline.local_size()[0] as u64;
+            return Err(Error::Limit(format!(
+                "{}: {n} rays need {groups} workgroups, the device allows {max} \
+                 (at most {most} rays per call); split the batch",
+                pipeline.name()
+            )));
+        }
+        Ok(groups)
+    }
+
+    /// Records the drawing of `n_rays` training rays of batch `(seed, step)`
+    /// from `images` into `out` (overwritten). The same `(seed, step)` gives
+    /// the same batch.
+    #[allow(clippy::too_many_arguments)]
+    pub fn record_batch<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        images: &'a TrainImages,
+        seed: u32,
+        step: u32,
+        options: &RayBatchOptions,
+        out: &RayBuffers<'a>,
+        n_rays: u32,
+    ) -> Result<()> {
+        if n_rays == 0 {
+            return Ok(());
+        }
+        let r = n_rays as u64;
+        check_size("origin", out.origin, 12 * r)?;
+        check_size("direction", out.direction, 12 * r)?;
+        check_size("target", out.target, 12 * r)?;
+        check_size("background", out.background, 12 * r)?;
+        check_size("pixel", out.pixel, 8 * r)?;
+        let bg = options.fixed_background();
+        let push = RayBatchPush {
+            n_rays,
+            seed,
+            step,
+            n_images: images.n_images(),
+            width: images.width,
+            height: images.height,
+            images_per_chunk: images.images_per_chunk,
+            flags: options.flags(),
+            bg_r: bg[0],
+            bg_g: bg[1],
+            bg_b: bg[2],
+        };
+        let chunk = |i: usize| Bind::Read(images.chunks.get(i).unwrap_or(&images.chunks[0]));
+        let groups = self.groups(&self.batch, n_rays)?;
+        rec.dispatch(
+            &self.batch,
+            &[
+                Bind::Read(images.cameras.buffer()),
+                chunk(0),
+                chunk(1),
+                chunk(2),
+                chunk(3),
+                Bind::Write(out.origin),
+                Bind::Write(out.direction),
+                Bind::Write(out.target),
+                Bind::Write(out.background),
+                Bind::Write(out.pixel),
+            ],
+            bytemuck::bytes_of(&push),
+            [groups, 1, 1],
+        )
+    }
+
+    /// Records the rays of pixels `first_pixel .. first_pixel + n_rays`
+    /// (row-major) of camera `camera` of `cameras`, through the pixel
+    /// centres, into `origin` and `direction` ([n_rays, 3] f32 each). A whole
+    /// image is `first_pixel = 0`, `n_rays = width * height`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn record_render<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        cameras: &'a CameraTable,
+        camera: u32,
+        first_pixel: u32,
+        n_rays: u32,
+        origin: &'a Buffer,
+        direction: &'a Buffer,
+    ) -> Result<()> {
+        if camera as usize >= cameras.len() {
+            return Err(Error::Invalid(format!(
+                "ray_batch_render: camera {camera} of {}",
+                cameras.len()
+            )));
+        }
+        let (width, height) = cameras.size(camera as usize);
+        let pixels = width as u64 * height as u64;
+        if first_pixel as u64 + n_rays as u64 > pixels {
+            return Err(Error::Invalid(format!(
+                "ray_batch_render: pixels {first_pixel}..{} are outside the {width}x{height} image",
+                first_pixel as u64 + n_rays as u64
+            )));
+        }
+        if n_rays == 0 {
+            return Ok(());
+        }
+        let r = n_rays as u64;
+        check_size("origin", origin, 12 * r)?;
+        check_size("direction", direction, 12 * r)?;
+        let push = RenderRaysPush {
+            camera,
+            width,
+            first_pixel,
+            n_rays,
+        };
+        let groups = self.groups(&self.render, n_rays)?;
+        rec.dispatch(
+            &self.render,
+            &[
+                Bind::Read(cameras.buffer()),
+                Bind::Write(origin),
+                Bind::Write(direction),
+            ],
+            bytemuck::bytes_of(&push),
+            [groups, 1, 1],
+        )
+    }
+}
