@@ -3,3 +3,5 @@
 
 pub mod checkpoint;
 pub mod config;
+pub mod field;
+pub mod trainer;

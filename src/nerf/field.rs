@@ -1,0 +1,367 @@
+//! The Instant-NGP radiance field on the device: hash grid -> density MLP ->
+//! (truncated exp, SH of the direction) -> colour MLP, with its parameters,
+//! gradients, Adam state and the scratch buffers one batch of samples needs.
+//! Reads like the algorithm: `record_forward` (encode, density MLP, glue,
+//! colour MLP), `record_backward` (the same in reverse), `record_adam`.
+
+use crate::error::{Error, Result};
+use crate::kernels::adam::Adam;
+use crate::kernels::field_glue::{FieldGlue, GlueConfig};
+use crate::kernels::hash_encode::HashEncoding;
+use crate::kernels::mlp::FusedMlp;
+use crate::kernels::mlp_fast::GeneratedMlp;
+use crate::kernels::sh_encode::SphericalHarmonics;
+use crate::nerf::config::ModelConfig;
+use crate::oracle::mlp::MlpConfig;
+use crate::rng::Rng;
+use crate::vk::{Buffer, Context, Recorder};
+
+/// An MLP kernel family: the generated straight-line kernels on CPU devices
+/// (lavapipe), the loop-based fused kernel elsewhere.
+pub enum Network {
+    /// `kernels::mlp_fast`.
+    Generated(Box<GeneratedMlp>),
+    /// `kernels::mlp`.
+    Fused(Box<FusedMlp>),
+}
+
+impl Network {
+    fn new(ctx: &Context, cfg: &MlpConfig, capacity: u32) -> Result<Self> {
+        if ctx.info().device_type == "CPU" {
+            let mut m = GeneratedMlp::new(ctx, cfg)?;
+            m.reserve(ctx, capacity)?;
+            Ok(Network::Generated(Box::new(m)))
+        } else {
+            Ok(Network::Fused(Box::new(FusedMlp::new(ctx, cfg)?)))
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn record_forward<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        input: &'a Buffer,
+        weights: &'a Buffer,
+        output: &'a Buffer,
+        activations: Option<&'a Buffer>,
+        n: u32,
+    ) -> Result<()> {
+        match (self, activations) {
+            (Network::Generated(m), a) => m.record_forward(rec, input, weights, output, a, n),
+            (Network::Fused(m), Some(a)) => m.record_forward(rec, input, weights, output, a, n),
+            (Network::Fused(m), None) => m.record_inference(rec, input, weights, output, n),
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn record_backward<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        input: &'a Buffer,
+        weights: &'a Buffer,
+        activations: &'a Buffer,
+        output: &'a Buffer,
+        d_output: &'a Buffer,
+        d_input: &'a Buffer,
+        d_weights: &'a Buffer,
+        n: u32,
+    ) -> Result<()> {
+        match self {
+            Network::Generated(m) => m.record_backward(
+                rec,
+                input,
+                weights,
+                activations,
+                output,
+                d_output,
+                d_input,
+                d_weights,
+                n,
+            ),
+            Network::Fused(m) => m.record_backward(
+                rec,
+                input,
+                weights,
+                activations,
+                output,
+                d_output,
+                d_input,
+                d_weights,
+                n,
+            ),
+        }
+    }
+}
+
+/// One parameter group: values, gradient, Adam moments.
+pub struct ParamGroup {
+    /// Parameter values, f32.
+    pub values: Buffer,
+    /// Their gradient (zeroed before each backward).
+    pub grads: Buffer,
+    m: Buffer,
+    v: Buffer,
+    /// Number of f32 values.
+    pub len: u32,
+}
+
+impl ParamGroup {
+    fn new(ctx: &Context, name: &str, init: &[f32]) -> Result<Self> {
+        let bytes = 4 * init.len() as u64;
+        Ok(ParamGroup {
+            values: ctx.buffer_from(name, init)?,
+            grads: ctx.create_buffer(&format!("{name} grads"), bytes)?,
+            m: ctx.create_buffer(&format!("{name} adam m"), bytes)?,
+            v: ctx.create_buffer(&format!("{name} adam v"), bytes)?,
+            len: init.len() as u32,
+        })
+    }
+}
+
+/// Per-sample buffers for up to `capacity` samples.
+pub struct FieldScratch {
+    /// Hash encoding [S, L*F].
+    pub encoded: Buffer,
+    /// Density MLP output [S, 16].
+    pub density_out: Buffer,
+    density_act: Buffer,
+    /// SH of the direction [S, degree^2].
+    pub sh: Buffer,
+    /// Colour MLP input [S, 32].
+    pub color_in: Buffer,
+    color_act: Buffer,
+    /// Density sigma [S].
+    pub sigma: Buffer,
+    /// Colour [S, 3].
+    pub rgb: Buffer,
+    /// Gradient of the loss with respect to sigma [S] (from the compositor).
+    pub d_sigma: Buffer,
+    /// Gradient with respect to rgb [S, 3] (from the compositor).
+    pub d_rgb: Buffer,
+    d_color_in: Buffer,
+    d_density_out: Buffer,
+    d_encoded: Buffer,
+    /// Samples the buffers hold.
+    pub capacity: u32,
+}
+
+/// The field: kernels, parameters and scratch.
+pub struct Field {
+    /// The configuration it was built from.
+    pub config: ModelConfig,
+    hash: HashEncoding,
+    density: Network,
+    sh: SphericalHarmonics,
+    glue: FieldGlue,
+    color: Network,
+    adam: Adam,
+    /// Hash table.
+    pub table: ParamGroup,
+    /// Density MLP weights.
+    pub density_weights: ParamGroup,
+    /// Colour MLP weights.
+    pub color_weights: ParamGroup,
+    /// Scratch for one batch.
+    pub scratch: FieldScratch,
+}
+
+impl Field {
+    /// Builds the kernels, initialises the parameters from `seed` and
+    /// allocates scratch for `capacity` samples.
+    pub fn new(ctx: &Context, config: &ModelConfig, capacity: u32, seed: u64) -> Result<Self> {
+        config.validate()?;
+        let hash = HashEncoding::new(ctx, &config.encoding)?;
+        let density = Network::new(ctx, &config.network, capacity)?;
+        let color = Network::new(ctx, &config.rgb_network, capacity)?;
+        let sh = SphericalHarmonics::new(ctx, config.dir_encoding.degree)?;
+        let n_sh = config.dir_encoding.degree.pow(2);
+        let glue = FieldGlue::new(
+            ctx,
+            GlueConfig {
+                n_sh,
+                n_density: config.network.n_output,
+                ..GlueConfig::default()
+            },
+        )?;
+        let mut rng = Rng::new(seed);
+        let table = ParamGroup::new(ctx, "hash table", &hash.init_params(&mut rng))?;
+        let density_weights = ParamGroup::new(
+            ctx,
+            "density weights",
+            &config.network.init_params(&mut rng),
+        )?;
+        let color_weights = ParamGroup::new(
+            ctx,
+            "color weights",
+            &config.rgb_network.init_params(&mut rng),
+        )?;
+        let s = capacity as u64;
+        let f = |name: &str, width: u64| ctx.create_buffer(name, 4 * s * width);
+        let enc_w = config.encoding.n_output_dims() as u64;
+        let dens_w = config.network.n_output as u64;
+        let h_d = config.network.n_neurons as u64 * config.network.n_hidden_layers as u64;
+        let h_c = config.rgb_network.n_neurons as u64 * config.rgb_network.n_hidden_layers as u64;
+        let col_w = config.rgb_network.n_input as u64;
+        let scratch = FieldScratch {
+            encoded: f("encoded", enc_w)?,
+            density_out: f("density out", dens_w)?,
+            density_act: f("density activations", h_d)?,
+            sh: f("sh", n_sh as u64)?,
+            color_in: f("color in", col_w)?,
+            color_act: f("color activations", h_c)?,
+            sigma: f("sigma", 1)?,
+            rgb: f("rgb", 3)?,
+            d_sigma: f("d sigma", 1)?,
+            d_rgb: f("d rgb", 3)?,
+            d_color_in: f("d color in", col_w)?,
+            d_density_out: f("d density out", dens_w)?,
+            d_encoded: f("d encoded", enc_w)?,
+            capacity,
+        };
+        Ok(Field {
+            config: config.clone(),
+            hash,
+            density,
+            sh,
+            glue,
+            color,
+            adam: Adam::new(ctx)?,
+            table,
+            density_weights,
+            color_weights,
+            scratch,
+        })
+    }
+
+    fn check(&self, n: u32) -> Result<()> {
+        if n > self.scratch.capacity {
+            return Err(Error::Invalid(format!(
+                "field: {n} samples, scratch holds {}",
+                self.scratch.capacity
+            )));
+        }
+        Ok(())
+    }
+
+    /// Density only (for the occupancy grid): `positions` [n, 3] in the box's
+    /// [0,1]^3 -> `sigma` in the scratch (uses the SH slot as zeros).
+    pub fn record_density<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        positions: &'a Buffer,
+        n: u32,
+    ) -> Result<()> {
+        self.check(n)?;
+        let s = &self.scratch;
+        self.hash
+            .record_forward(rec, positions, &self.table.values, &s.encoded, n)?;
+        self.density.record_forward(
+            rec,
+            &s.encoded,
+            &self.density_weights.values,
+            &s.density_out,
+            None,
+            n,
+        )?;
+        self.glue
+            .record_forward(rec, &s.density_out, &s.sh, &s.sigma, &s.color_in, n)
+    }
+
+    /// Forward over `n` samples: `positions` [n, 3] in [0,1]^3, `dirs` [n, 3]
+    /// unit; writes `sigma` and `rgb` in the scratch. `train` keeps what the
+    /// backward needs.
+    pub fn record_forward<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        positions: &'a Buffer,
+        dirs: &'a Buffer,
+        n: u32,
+        train: bool,
+    ) -> Result<()> {
+        self.check(n)?;
+        let s = &self.scratch;
+        self.hash
+            .record_forward(rec, positions, &self.table.values, &s.encoded, n)?;
+        let dact = train.then_some(&s.density_act);
+        self.density.record_forward(
+            rec,
+            &s.encoded,
+            &self.density_weights.values,
+            &s.density_out,
+            dact,
+            n,
+        )?;
+        self.sh.record_forward(rec, dirs, &s.sh, n)?;
+        self.glue
+            .record_forward(rec, &s.density_out, &s.sh, &s.sigma, &s.color_in, n)?;
+        let cact = train.then_some(&s.color_act);
+        self.color.record_forward(
+            rec,
+            &s.color_in,
+            &self.color_weights.values,
+            &s.rgb,
+            cact,
+            n,
+        )
+    }
+
+    /// Backward from `d_sigma` and `d_rgb` in the scratch into the three
+    /// parameter gradients (zeroed first).
+    pub fn record_backward<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        positions: &'a Buffer,
+        n: u32,
+    ) -> Result<()> {
+        self.check(n)?;
+        let s = &self.scratch;
+        rec.fill(&self.color_weights.grads, 0);
+        rec.fill(&self.density_weights.grads, 0);
+        rec.fill(&self.table.grads, 0);
+        self.color.record_backward(
+            rec,
+            &s.color_in,
+            &self.color_weights.values,
+            &s.color_act,
+            &s.rgb,
+            &s.d_rgb,
+            &s.d_color_in,
+            &self.color_weights.grads,
+            n,
+        )?;
+        self.glue.record_backward(
+            rec,
+            &s.density_out,
+            &s.d_sigma,
+            &s.d_color_in,
+            &s.d_density_out,
+            None,
+            n,
+        )?;
+        self.density.record_backward(
+            rec,
+            &s.encoded,
+            &self.density_weights.values,
+            &s.density_act,
+            &s.density_out,
+            &s.d_density_out,
+            &s.d_encoded,
+            &self.density_weights.grads,
+            n,
+        )?;
+        self.hash
+            .record_backward_table(rec, positions, &s.d_encoded, &self.table.grads, n)
+    }
+
+    /// One Adam step (1-based) on every parameter group, the learning rate
+    /// scaled by the schedule.
+    pub fn record_adam<'a>(&'a self, rec: &mut Recorder<'a>, step: u32) -> Result<()> {
+        let mut cfg = self.config.optimizer;
+        cfg.learning_rate *= self.config.schedule.factor(step.saturating_sub(1));
+        for g in [&self.table, &self.density_weights, &self.color_weights] {
+            self.adam
+                .record(rec, &cfg, step, 1.0, g.len, &g.values, &g.grads, &g.m, &g.v)?;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,418 @@
+//! Training on the device, Instant-NGP style: a batch of rays across all
+//! training images, marched through the occupancy grid, the field forward,
+//! compositing + loss + its backward, the field backward, Adam; the occupancy
+//! grid refreshed every few steps. Only counters and losses are read back.
+
+use crate::data::camera::Camera;
+use crate::data::{Aabb, Dataset};
+use crate::error::{Error, Result};
+use crate::kernels::composite::{Compositor, ForwardBuffers, GradientBuffers, Loss, SampleBuffers};
+use crate::kernels::march::{MarchBuffers, MarchParams, Marcher, RayBuffers as MarchRays};
+use crate::kernels::occupancy::{CellSelection, GridLayout, OccupancyConfig, OccupancyGrid};
+use crate::kernels::ray_batch::CameraTable;
+use crate::kernels::ray_batch::{RayBatch, RayBatchOptions, RayGenerator, TrainImages};
+use crate::kernels::reduce::ReduceSum;
+use crate::nerf::config::ModelConfig;
+use crate::nerf::field::Field;
+use crate::vk::{Buffer, Context};
+
+/// A rendered view: linear RGB composited on the background, expected depth
+/// (along the ray) and opacity, row-major.
+#[derive(Debug, Clone)]
+pub struct Rendered {
+    /// Width in pixels.
+    pub width: u32,
+    /// Height in pixels.
+    pub height: u32,
+    /// [h, w, 3] f32.
+    pub rgb: Vec<f32>,
+    /// [h, w] f32, expected distance along the ray (weighted by opacity).
+    pub depth: Vec<f32>,
+    /// [h, w] f32.
+    pub opacity: Vec<f32>,
+}
+
+/// Huber loss threshold on colour residuals.
+pub const HUBER_DELTA: f32 = 0.1;
+
+/// What one step did.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct StepStats {
+    /// Step number (1-based).
+    pub step: u32,
+    /// Rays in the batch.
+    pub rays: u32,
+    /// Samples marched (and evaluated).
+    pub samples: u32,
+    /// Mean loss per ray, when it was read back this step.
+    pub loss: Option<f32>,
+}
+
+/// Per-sample buffers of the marcher.
+struct Samples {
+    rays: Buffer,
+    positions: Buffer,
+    dirs: Buffer,
+    dt: Buffer,
+    t: Buffer,
+    totals: Buffer,
+}
+
+/// The trainer: owns the field, the grid and every buffer of a step.
+pub struct Trainer<'c> {
+    ctx: &'c Context,
+    /// The field being trained.
+    pub field: Field,
+    /// The scene box.
+    pub aabb: Aabb,
+    images: TrainImages,
+    raygen: RayGenerator,
+    batch: RayBatch,
+    grid: OccupancyGrid,
+    marcher: Marcher,
+    params: MarchParams,
+    compositor: Compositor,
+    reduce: ReduceSum,
+    samples: Samples,
+    fwd: [Buffer; 4],
+    loss: Buffer,
+    loss_sum: Buffer,
+    cells_positions: Buffer,
+    cells_indices: Buffer,
+    max_rays: u32,
+    rays: u32,
+    step: u32,
+    seed: u32,
+}
+
+impl<'c> Trainer<'c> {
+    /// A trainer for `dataset`'s training frames with `config`.
+    pub fn new(
+        ctx: &'c Context,
+        dataset: &Dataset,
+        config: &ModelConfig,
+        seed: u64,
+    ) -> Result<Self> {
+        config.validate()?;
+        if dataset.frames.is_empty() {
+            return Err(Error::Invalid("trainer: the dataset has no frames".into()));
+        }
+        let capacity = config.batch_samples;
+        let field = Field::new(ctx, config, capacity, seed)?;
+        let s = &config.sampling;
+        let layout = GridLayout::new(s.grid_resolution, 1).ok_or_else(|| {
+            Error::Invalid(format!(
+                "sampling.grid_resolution {} must be a power of two from 4 to 512",
+                s.grid_resolution
+            ))
+        })?;
+        let grid = OccupancyGrid::new(
+            ctx,
+            &dataset.aabb,
+            layout,
+            OccupancyConfig {
+                decay: s.density_decay,
+                threshold: s.density_threshold,
+            },
+        )?;
+        let params = MarchParams::new(&dataset.aabb, layout, s.cone_angle, s.max_samples_per_ray);
+        let max_rays = (capacity / 4).max(1024);
+        let c = capacity as u64;
+        let samples = Samples {
+            rays: ctx.create_buffer("march rays", 8 * max_rays as u64)?,
+            positions: ctx.create_buffer("march positions", 12 * c)?,
+            dirs: ctx.create_buffer("march dirs", 12 * c)?,
+            dt: ctx.create_buffer("march dt", 4 * c)?,
+            t: ctx.create_buffer("march t", 4 * c)?,
+            totals: ctx.create_buffer("march totals", 8)?,
+        };
+        let r = max_rays as u64;
+        let fwd = [
+            ctx.create_buffer("ray color", 12 * r)?,
+            ctx.create_buffer("ray opacity", 4 * r)?,
+            ctx.create_buffer("ray depth", 4 * r)?,
+            ctx.create_buffer("ray samples used", 4 * r)?,
+        ];
+        // Cell batches for the occupancy update go through the field's scratch.
+        Ok(Trainer {
+            ctx,
+            images: TrainImages::from_dataset(ctx, dataset)?,
+            raygen: RayGenerator::new(ctx)?,
+            batch: RayBatch::new(ctx, max_rays)?,
+            marcher: Marcher::new(ctx, max_rays)?,
+            compositor: Compositor::new(ctx, s.transmittance_threshold)?,
+            reduce: ReduceSum::new(ctx, max_rays as u64)?,
+            loss: ctx.create_buffer("ray loss", 4 * r)?,
+            loss_sum: ctx.create_buffer("loss sum", 8)?,
+            cells_positions: ctx.create_buffer("cell positions", 12 * c)?,
+            cells_indices: ctx.create_buffer("cell indices", 4 * c)?,
+            field,
+            aabb: dataset.aabb,
+            grid,
+            params,
+            samples,
+            fwd,
+            max_rays,
+            rays: 4096.min(max_rays),
+            step: 0,
+            seed: seed as u32,
+        })
+    }
+
+    /// Steps taken.
+    pub fn step_count(&self) -> u32 {
+        self.step
+    }
+
+    /// The occupancy grid.
+    pub fn grid(&self) -> &OccupancyGrid {
+        &self.grid
+    }
+
+    /// The march parameters (step sizes, box).
+    pub fn march_params(&self) -> &MarchParams {
+        &self.params
+    }
+
+    /// Refreshes the occupancy grid: every cell during warm-up, then a random
+    /// quarter of them, in batches the field's scratch holds.
+    fn update_grid(&self) -> Result<()> {
+        let cells = self.grid.layout().cells();
+        let warm = self.step <= self.field.config.sampling.warmup_steps;
+        let todo = if warm { cells } else { (cells / 4).max(1) };
+        let chunk = self.field.scratch.capacity;
+        let mut done = 0;
+        while done < todo {
+            let n = chunk.min(todo - done);
+            let sel = if warm {
+                CellSelection::Range { first: done }
+            } else {
+                CellSelection::Random {
+                    seed: self.seed ^ self.step.wrapping_mul(0x9E37_79B9) ^ done,
+                }
+            };
+            let mut rec = self.ctx.recorder();
+            let jitter = Some(self.step ^ done);
+            self.grid.record_sample(
+                &mut rec,
+                sel,
+                n,
+                jitter,
+                &self.cells_positions,
+                &self.cells_indices,
+            )?;
+            self.field
+                .record_density(&mut rec, &self.cells_positions, n)?;
+            self.grid
+                .record_update(&mut rec, &self.cells_indices, &self.field.scratch.sigma, n)?;
+            self.ctx.submit(rec)?;
+            done += n;
+        }
+        let mut rec = self.ctx.recorder();
+        self.grid.record_bitfield(&mut rec)?;
+        self.ctx.submit(rec)?;
+        Ok(())
+    }
+
+    /// Renders `camera` over `background` with the current field (no jitter).
+    pub fn render(&self, camera: &Camera, background: [f32; 3]) -> Result<Rendered> {
+        let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
+        let pixels = w * h;
+        let table = CameraTable::new(self.ctx, std::slice::from_ref(camera))?;
+        let bg = self.ctx.buffer_from(
+            "render background",
+            &background.repeat(self.max_rays as usize),
+        )?;
+        let rb = self.batch.buffers();
+        let s = &self.samples;
+        let sc = &self.field.scratch;
+        let mut out = Rendered {
+            width: w,
+            height: h,
+            rgb: Vec::with_capacity(3 * pixels as usize),
+            depth: Vec::with_capacity(pixels as usize),
+            opacity: Vec::with_capacity(pixels as usize),
+        };
+        let mut first = 0;
+        let mut chunk = self.max_rays.min(8192);
+        while first < pixels {
+            let n_rays = chunk.min(pixels - first);
+            let mut rec = self.ctx.recorder();
+            self.raygen.record_render(
+                &mut rec,
+                &table,
+                0,
+                first,
+                n_rays,
+                rb.origin,
+                rb.direction,
+            )?;
+            let march_out = MarchBuffers {
+                rays: &s.rays,
+                positions: &s.positions,
+                dirs: &s.dirs,
+                dt: &s.dt,
+                t: &s.t,
+                totals: &s.totals,
+            };
+            self.marcher.record(
+                &mut rec,
+                &self.params,
+                &MarchRays {
+                    origins: rb.origin,
+                    dirs: rb.direction,
+                },
+                self.grid.bitfield(),
+                &march_out,
+                n_rays,
+                None,
+            )?;
+            self.ctx.submit(rec)?;
+            let totals: Vec<u32> = self.ctx.download(&s.totals)?;
+            if totals[1] > sc.capacity && n_rays > 1 {
+                // Some rays did not fit: retry this part in smaller pieces.
+                chunk = (n_rays / 2).max(1);
+                continue;
+            }
+            let n = totals[0];
+            let samples = SampleBuffers {
+                rays: &s.rays,
+                sigma: &sc.sigma,
+                rgb: &sc.rgb,
+                dt: &s.dt,
+                t: &s.t,
+            };
+            let fwd = ForwardBuffers {
+                color: &self.fwd[0],
+                opacity: &self.fwd[1],
+                depth: &self.fwd[2],
+                samples_used: &self.fwd[3],
+            };
+            let mut rec = self.ctx.recorder();
+            if n > 0 {
+                self.field
+                    .record_forward(&mut rec, &s.positions, &s.dirs, n, false)?;
+            }
+            self.compositor
+                .record_forward(&mut rec, &samples, &bg, &fwd, n_rays)?;
+            self.ctx.submit(rec)?;
+            let k = n_rays as usize;
+            out.rgb
+                .extend_from_slice(&self.ctx.download::<f32>(&self.fwd[0])?[..3 * k]);
+            out.opacity
+                .extend_from_slice(&self.ctx.download::<f32>(&self.fwd[1])?[..k]);
+            out.depth
+                .extend_from_slice(&self.ctx.download::<f32>(&self.fwd[2])?[..k]);
+            first += n_rays;
+        }
+        Ok(out)
+    }
+
+    /// One training step; reads the loss back when `read_loss`.
+    pub fn step(&mut self, read_loss: bool) -> Result<StepStats> {
+        self.step += 1;
+        let sampling = self.field.config.sampling;
+        if self.step == 1 || self.step.is_multiple_of(sampling.update_interval.max(1)) {
+            self.update_grid()?;
+        }
+        let n_rays = self.rays;
+        let rb = self.batch.buffers();
+        let s = &self.samples;
+        let march_out = MarchBuffers {
+            rays: &s.rays,
+            positions: &s.positions,
+            dirs: &s.dirs,
+            dt: &s.dt,
+            t: &s.t,
+            totals: &s.totals,
+        };
+        let mut rec = self.ctx.recorder();
+        self.raygen.record_batch(
+            &mut rec,
+            &self.images,
+            self.seed,
+            self.step,
+            &RayBatchOptions::default(),
+            &rb,
+            n_rays,
+        )?;
+        self.marcher.record(
+            &mut rec,
+            &self.params,
+            &MarchRays {
+                origins: rb.origin,
+                dirs: rb.direction,
+            },
+            self.grid.bitfield(),
+            &march_out,
+            n_rays,
+            Some(self.seed ^ self.step),
+        )?;
+        self.ctx.submit(rec)?;
+        let totals: Vec<u32> = self.ctx.download(&s.totals)?;
+        let n = totals[0].min(self.field.scratch.capacity);
+        let wanted = totals[1];
+
+        let mut rec = self.ctx.recorder();
+        let sc = &self.field.scratch;
+        let samples = SampleBuffers {
+            rays: &s.rays,
+            sigma: &sc.sigma,
+            rgb: &sc.rgb,
+            dt: &s.dt,
+            t: &s.t,
+        };
+        let fwd = ForwardBuffers {
+            color: &self.fwd[0],
+            opacity: &self.fwd[1],
+            depth: &self.fwd[2],
+            samples_used: &self.fwd[3],
+        };
+        let grads = GradientBuffers {
+            d_sigma: &sc.d_sigma,
+            d_rgb: &sc.d_rgb,
+            loss: &self.loss,
+        };
+        if n > 0 {
+            self.field
+                .record_forward(&mut rec, &s.positions, &s.dirs, n, true)?;
+        }
+        self.compositor
+            .record_forward(&mut rec, &samples, rb.background, &fwd, n_rays)?;
+        self.compositor.record_backward(
+            &mut rec,
+            &samples,
+            rb.target,
+            &fwd,
+            Loss::Huber { delta: HUBER_DELTA },
+            1.0 / n_rays as f32,
+            &grads,
+            n_rays,
+        )?;
+        if n > 0 {
+            self.field.record_backward(&mut rec, &s.positions, n)?;
+            self.field.record_adam(&mut rec, self.step)?;
+        }
+        if read_loss {
+            self.reduce
+                .record(&mut rec, &self.loss, n_rays, &self.loss_sum)?;
+        }
+        self.ctx.submit(rec)?;
+        let loss = if read_loss {
+            Some(self.ctx.download::<f32>(&self.loss_sum)?[0])
+        } else {
+            None
+        };
+        // Aim the next batch at the target sample count (instant-ngp adapts
+        // its ray count the same way).
+        let per_ray = (wanted as f32 / n_rays as f32).max(1.0);
+        let target = self.field.config.batch_samples as f32 / per_ray;
+        self.rays = (target as u32).clamp(256, self.max_rays);
+        Ok(StepStats {
+            step: self.step,
+            rays: n_rays,
+            samples: n,
+            loss,
+        })
+    }
+}

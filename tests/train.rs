@@ -1,0 +1,86 @@
+//! End to end: train the Instant-NGP field on a tiny generated scene and check
+//! held-out views, under validation.
+
+mod common;
+
+use vknerf::data::{load_blender, Split};
+use vknerf::eval::metrics::psnr;
+use vknerf::nerf::config::ModelConfig;
+use vknerf::nerf::trainer::Trainer;
+use vknerf::scene::generator::{generate, GenerateOptions};
+
+/// A small model so the test compiles and trains in seconds on lavapipe.
+fn tiny_config() -> ModelConfig {
+    let mut cfg = ModelConfig::instant_ngp(256);
+    cfg.encoding =
+        vknerf::oracle::hash_encode::HashGridConfig::from_max_resolution(8, 2, 15, 8, 256);
+    cfg.network.n_input = cfg.encoding.n_output_dims() as u32;
+    cfg.batch_samples = 1 << 15;
+    cfg.sampling.grid_resolution = 32;
+    cfg.sampling.warmup_steps = 64;
+    cfg
+}
+
+#[test]
+fn training_a_tiny_scene_reaches_a_psnr_floor_on_held_out_views() {
+    let dir = std::env::temp_dir().join(format!("vknerf-train-test-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    generate(
+        &dir,
+        &GenerateOptions {
+            views: 40,
+            size: 48,
+            seed: 3,
+        },
+    )
+    .unwrap();
+    let train = load_blender(&dir, Split::Train, 1).unwrap();
+    let test = load_blender(&dir, Split::Test, 1).unwrap();
+    let ctx = common::context();
+    let cfg = tiny_config();
+    let mut trainer = Trainer::new(&ctx, &train, &cfg, 7).unwrap();
+    let mut last = None;
+    for i in 0..300 {
+        let stats = trainer.step(i % 50 == 49).unwrap();
+        assert!(stats.samples > 0, "step {}: no samples marched", stats.step);
+        if let Some(l) = stats.loss {
+            assert!(l.is_finite(), "loss {l} at step {}", stats.step);
+            eprintln!(
+                "step {} rays {} samples {} loss {l}",
+                stats.step, stats.rays, stats.samples
+            );
+            last = Some(l);
+        }
+    }
+    assert!(last.is_some());
+    let mut sum = 0.0;
+    let mut baseline = 0.0;
+    for (i, frame) in test.frames.iter().enumerate() {
+        let out = trainer.render(&frame.camera, [1.0, 1.0, 1.0]).unwrap();
+        let truth = test.rgb_f32(i);
+        let p = psnr(&out.rgb, &truth);
+        let white = vec![1.0f32; truth.len()];
+        baseline += psnr(&white, &truth);
+        eprintln!("test view {i}: {p:.2} dB");
+        sum += p;
+    }
+    let n = test.frames.len() as f64;
+    let (mean, baseline) = (sum / n, baseline / n);
+    eprintln!("mean test PSNR {mean:.2} dB, white-background baseline {baseline:.2} dB");
+    // The floor: predicting the white background everywhere scores about
+    // 13 dB here; this model reached 26 dB at this seed on lavapipe. 22 dB
+    // leaves 4 dB for run-to-run differences (atomic summation order on other
+    // devices) and is still 9 dB above the baseline, far beyond what a model
+    // that learned only the silhouette or the mean colour can reach.
+    assert!(
+        baseline < 16.0,
+        "baseline {baseline}: the test scene changed"
+    );
+    assert!(
+        mean > 22.0,
+        "mean test PSNR {mean:.2} dB (baseline {baseline:.2} dB)"
+    );
+    drop(trainer);
+    common::finish(ctx);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
