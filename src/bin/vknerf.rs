@@ -5,6 +5,10 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use vknerf::bench::{self, BenchOptions};
+use vknerf::data::Split;
+use vknerf::nerf::config::ModelConfig;
+use vknerf::nerf::run::{self, Budget};
+use vknerf::nerf::trainer::Trainer;
 use vknerf::vk::{Context, ContextOptions};
 
 #[derive(Parser)]
@@ -26,11 +30,88 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// The main job. For now: the kernel check (every kernel against its CPU
-    /// oracle on the selected device); the training demo replaces it.
+    /// The main job: generate the built-in scene if absent, train about three
+    /// minutes, evaluate on its test split, render an orbit.
     Demo {
-        /// Where to write the results.
+        /// Where everything goes.
         #[arg(long, default_value = "out/demo")]
+        out: PathBuf,
+        /// Training seconds.
+        #[arg(long, default_value_t = 180.0)]
+        seconds: f64,
+    },
+    /// Train a radiance field on a dataset (Blender or Instant-NGP format).
+    Train {
+        /// Dataset folder (or transforms.json).
+        #[arg(long)]
+        data: PathBuf,
+        /// Output folder: checkpoint.safetensors, metrics.json.
+        #[arg(long)]
+        out: PathBuf,
+        /// Train for this many seconds...
+        #[arg(long, conflicts_with = "steps")]
+        seconds: Option<f64>,
+        /// ...or this many steps (default: 120 seconds).
+        #[arg(long)]
+        steps: Option<u32>,
+        /// Average N x N pixel blocks when loading.
+        #[arg(long, default_value_t = 1)]
+        downscale: u32,
+        /// Model preset (`vknerf presets`).
+        #[arg(long, default_value = "instant_ngp")]
+        preset: String,
+        /// Samples per training batch.
+        #[arg(long)]
+        batch_samples: Option<u32>,
+        /// Continue from out/checkpoint.safetensors.
+        #[arg(long)]
+        resume: bool,
+        /// Seed for initialisation and sampling.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// Render a split (PNG, depth EXR and preview per view) or an orbit (GIF).
+    Render {
+        /// checkpoint.safetensors from `train`.
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// The dataset (for its cameras).
+        #[arg(long)]
+        data: PathBuf,
+        /// test, val or orbit.
+        #[arg(long, default_value = "test")]
+        split: String,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Average N x N pixel blocks when loading.
+        #[arg(long, default_value_t = 1)]
+        downscale: u32,
+    },
+    /// Evaluate a checkpoint on a split: PSNR and SSIM per view and mean, in metrics.json.
+    Eval {
+        /// checkpoint.safetensors from `train`.
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// The dataset.
+        #[arg(long)]
+        data: PathBuf,
+        /// test or val.
+        #[arg(long, default_value = "test")]
+        split: String,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Average N x N pixel blocks when loading.
+        #[arg(long, default_value_t = 1)]
+        downscale: u32,
+    },
+    /// List the model presets.
+    Presets,
+    /// Every kernel against its CPU oracle on the selected device (reduced sizes).
+    Check {
+        /// Where to write the results.
+        #[arg(long, default_value = "out/check")]
         out: PathBuf,
     },
     /// Render the built-in procedural scene into a posed dataset (Blender
@@ -97,11 +178,173 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             );
             Ok(true)
         }
+        Command::Presets => {
+            for name in ModelConfig::PRESETS {
+                let cfg = ModelConfig::preset(name)?;
+                println!(
+                    "{name}: {}",
+                    serde_json::to_string(&cfg).expect("plain data")
+                );
+            }
+            Ok(true)
+        }
+        Command::Train {
+            data,
+            out,
+            seconds,
+            steps,
+            downscale,
+            preset,
+            batch_samples,
+            resume,
+            seed,
+        } => {
+            let ctx = open(cli)?;
+            println!("{}", ctx.info().name);
+            let train = load(data, Split::Train, *downscale)?;
+            let mut cfg = ModelConfig::preset(preset)?;
+            if let Some(b) = batch_samples {
+                cfg.batch_samples = *b;
+            }
+            let ckpt = out.join("checkpoint.safetensors");
+            let mut trainer = if *resume {
+                run::trainer_from_checkpoint(&ctx, &train, &ckpt)?
+            } else {
+                Trainer::new(&ctx, &train, &cfg, *seed)?
+            };
+            let budget = match (seconds, steps) {
+                (_, Some(n)) => Budget::Steps(*n),
+                (Some(s), None) => Budget::Seconds(*s),
+                (None, None) => Budget::Seconds(120.0),
+            };
+            let report = run::train(&mut trainer, budget, out, 60.0, true)?;
+            println!(
+                "{} steps in {:.1} s, {:.0} samples/s; checkpoint {}",
+                report.steps,
+                report.train_seconds,
+                report.samples_per_second,
+                report.checkpoint.display()
+            );
+            let summary = held_out(data, *downscale)
+                .map(|d| run::evaluate(&trainer, &d, None))
+                .transpose()?;
+            if let Some(s) = &summary {
+                println!(
+                    "held-out PSNR {:.2} dB, SSIM {:.4}",
+                    s.mean_psnr, s.mean_ssim
+                );
+            }
+            write_metrics(
+                out,
+                &run::metrics_json(&ctx, Some(&report), summary.as_ref()),
+            )?;
+            Ok(true)
+        }
+        Command::Render {
+            checkpoint,
+            data,
+            split,
+            out,
+            downscale,
+        } => {
+            let ctx = open(cli)?;
+            let (dataset, orbit) = match split.as_str() {
+                "orbit" => (load(data, Split::Train, *downscale)?, true),
+                other => (
+                    load(
+                        data,
+                        other.parse().map_err(vknerf::Error::Invalid)?,
+                        *downscale,
+                    )?,
+                    false,
+                ),
+            };
+            let trainer = run::trainer_from_checkpoint(&ctx, &dataset, checkpoint)?;
+            if orbit {
+                let gif = run::render_orbit(&trainer, &dataset, out, 36)?;
+                println!("wrote {}", gif.display());
+            } else {
+                for (i, frame) in dataset.frames.iter().enumerate() {
+                    let r = trainer.render(&frame.camera, dataset.background)?;
+                    run::write_view(out, &format!("{i:03}"), &r)?;
+                }
+                println!("wrote {} views to {}", dataset.frames.len(), out.display());
+            }
+            Ok(true)
+        }
+        Command::Eval {
+            checkpoint,
+            data,
+            split,
+            out,
+            downscale,
+        } => {
+            let ctx = open(cli)?;
+            let dataset = load(
+                data,
+                split.parse().map_err(vknerf::Error::Invalid)?,
+                *downscale,
+            )?;
+            let trainer = run::trainer_from_checkpoint(&ctx, &dataset, checkpoint)?;
+            let summary = run::evaluate(&trainer, &dataset, Some(out))?;
+            for v in &summary.views {
+                println!(
+                    "{:>4}  {:6.2} dB  SSIM {:.4}  {}",
+                    v.index, v.psnr, v.ssim, v.file
+                );
+            }
+            println!(
+                "mean  {:6.2} dB  SSIM {:.4}",
+                summary.mean_psnr, summary.mean_ssim
+            );
+            write_metrics(out, &run::metrics_json(&ctx, None, Some(&summary)))?;
+            Ok(true)
+        }
+        Command::Demo { out, seconds } => {
+            let ctx = open(cli)?;
+            println!("{}\n", ctx.info());
+            let scene = out.join("scene");
+            if !scene.join("transforms_train.json").is_file() {
+                let g = vknerf::scene::generator::generate(&scene, &Default::default())?;
+                println!(
+                    "generated the built-in scene: {} ({} train views, {} px)",
+                    g.dir.display(),
+                    g.train,
+                    g.size
+                );
+            }
+            let train = load(&scene, Split::Train, 1)?;
+            let test = load(&scene, Split::Test, 1)?;
+            let cfg = ModelConfig::demo();
+            let mut trainer = Trainer::new(&ctx, &train, &cfg, 0)?;
+            println!("training for {seconds} s ...");
+            let report = run::train(&mut trainer, Budget::Seconds(*seconds), out, 60.0, true)?;
+            let views = out.join("test");
+            let summary = run::evaluate(&trainer, &test, Some(&views))?;
+            let gif = run::render_orbit(&trainer, &train, &out.join("orbit"), 24)?;
+            let metrics = out.join("metrics.json");
+            write_metrics(out, &run::metrics_json(&ctx, Some(&report), Some(&summary)))?;
+            println!(
+                "\n{} steps in {:.0} s ({:.0} samples/s)\ntest PSNR {:.2} dB, SSIM {:.4} over {} views\n\
+                 checkpoint: {}\ntest renders: {}\norbit: {}\nmetrics: {}",
+                report.steps,
+                report.train_seconds,
+                report.samples_per_second,
+                summary.mean_psnr,
+                summary.mean_ssim,
+                summary.views.len(),
+                report.checkpoint.display(),
+                views.display(),
+                gif.display(),
+                metrics.display()
+            );
+            Ok(true)
+        }
         Command::Info => {
             println!("{}", open(cli)?.info());
             Ok(true)
         }
-        Command::Demo { out } => {
+        Command::Check { out } => {
             let ctx = open(cli)?;
             println!("{}\n", ctx.info());
             println!("kernel check: every kernel against its CPU oracle (reduced sizes)");
@@ -131,6 +374,29 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             Ok(pass)
         }
     }
+}
+
+/// Loads a split, turning the loader's error (which names file and field) into the CLI's.
+fn load(
+    path: &std::path::Path,
+    split: Split,
+    downscale: u32,
+) -> vknerf::Result<vknerf::data::Dataset> {
+    Ok(vknerf::data::load(path, split, downscale)?)
+}
+
+/// The split to report held-out figures on: val if present, else test.
+fn held_out(path: &std::path::Path, downscale: u32) -> Option<vknerf::data::Dataset> {
+    load(path, Split::Val, downscale)
+        .or_else(|_| load(path, Split::Test, downscale))
+        .ok()
+}
+
+fn write_metrics(out: &std::path::Path, value: &serde_json::Value) -> vknerf::Result<()> {
+    let path = out.join("metrics.json");
+    vknerf::eval::output::write_metrics_json(&path, value)?;
+    println!("wrote {}", path.display());
+    Ok(())
 }
 
 fn main() -> ExitCode {

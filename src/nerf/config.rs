@@ -137,10 +137,24 @@ impl ModelConfig {
         }
     }
 
+    /// The demo's model, sized to the built-in 128-pixel scene and to a CPU
+    /// device: Instant-NGP's architecture with 16 levels up to N_max = 512,
+    /// a 2^17-entry table, a 64^3 occupancy grid and 2^16 samples per batch.
+    pub fn demo() -> Self {
+        let mut cfg = Self::instant_ngp(512);
+        cfg.preset = "demo".into();
+        cfg.encoding = HashGridConfig::from_max_resolution(16, 2, 17, 16, 512);
+        cfg.batch_samples = 1 << 16;
+        cfg.sampling.grid_resolution = 64;
+        cfg.sampling.warmup_steps = 128;
+        cfg
+    }
+
     /// The named preset (`vknerf presets` lists them).
     pub fn preset(name: &str) -> Result<Self> {
         match name {
             "instant_ngp" => Ok(Self::instant_ngp(2048)),
+            "demo" => Ok(Self::demo()),
             other => Err(Error::Invalid(format!(
                 "unknown preset '{other}'; available: {}",
                 Self::PRESETS.join(", ")
@@ -149,7 +163,7 @@ impl ModelConfig {
     }
 
     /// Names of the presets.
-    pub const PRESETS: &'static [&'static str] = &["instant_ngp"];
+    pub const PRESETS: &'static [&'static str] = &["instant_ngp", "demo"];
 
     /// Checks that the pieces fit together; the message says what to change.
     pub fn validate(&self) -> Result<()> {

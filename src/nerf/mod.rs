@@ -4,4 +4,5 @@
 pub mod checkpoint;
 pub mod config;
 pub mod field;
+pub mod run;
 pub mod trainer;

@@ -3,6 +3,8 @@
 //! compositing + loss + its backward, the field backward, Adam; the occupancy
 //! grid refreshed every few steps. Only counters and losses are read back.
 
+use std::collections::BTreeMap;
+
 use crate::data::camera::Camera;
 use crate::data::{Aabb, Dataset};
 use crate::error::{Error, Result};
@@ -12,6 +14,7 @@ use crate::kernels::occupancy::{CellSelection, GridLayout, OccupancyConfig, Occu
 use crate::kernels::ray_batch::CameraTable;
 use crate::kernels::ray_batch::{RayBatch, RayBatchOptions, RayGenerator, TrainImages};
 use crate::kernels::reduce::ReduceSum;
+use crate::nerf::checkpoint::{Checkpoint, Tensor};
 use crate::nerf::config::ModelConfig;
 use crate::nerf::field::Field;
 use crate::vk::{Buffer, Context};
@@ -306,6 +309,71 @@ impl<'c> Trainer<'c> {
             first += n_rays;
         }
         Ok(out)
+    }
+
+    /// The parameters, the occupancy grid and the configuration as a checkpoint.
+    pub fn checkpoint(&self) -> Result<Checkpoint> {
+        let mut tensors = BTreeMap::new();
+        let mut put = |name: &str, buf: &Buffer| -> Result<()> {
+            let data: Vec<f32> = self.ctx.download(buf)?;
+            tensors.insert(
+                name.to_string(),
+                Tensor {
+                    shape: vec![data.len()],
+                    data,
+                },
+            );
+            Ok(())
+        };
+        put("hash_table", &self.field.table.values)?;
+        put("density_weights", &self.field.density_weights.values)?;
+        put("color_weights", &self.field.color_weights.values)?;
+        put("occupancy_grid", self.grid.grid())?;
+        let mut metadata = BTreeMap::new();
+        metadata.insert(
+            "aabb".into(),
+            serde_json::to_string(&[self.aabb.min.to_array(), self.aabb.max.to_array()])
+                .unwrap_or_default(),
+        );
+        metadata.insert("seed".into(), self.seed.to_string());
+        Ok(Checkpoint {
+            config: self.field.config.clone(),
+            step: self.step as u64,
+            metadata,
+            tensors,
+        })
+    }
+
+    /// Restores parameters, grid and step count from `ck` (whose configuration
+    /// must be this trainer's); the bitfield is rebuilt from the grid.
+    pub fn restore(&mut self, ck: &Checkpoint) -> Result<()> {
+        if ck.config != self.field.config {
+            return Err(Error::Invalid(
+                "checkpoint: its configuration differs from the trainer's".into(),
+            ));
+        }
+        let groups = [
+            ("hash_table", &self.field.table.values),
+            ("density_weights", &self.field.density_weights.values),
+            ("color_weights", &self.field.color_weights.values),
+            ("occupancy_grid", self.grid.grid()),
+        ];
+        for (name, buf) in groups {
+            let t = ck.tensor(name)?;
+            if 4 * t.data.len() as u64 != buf.size() {
+                return Err(Error::Invalid(format!(
+                    "checkpoint tensor '{name}' holds {} values, the model needs {}",
+                    t.data.len(),
+                    buf.size() / 4
+                )));
+            }
+            self.ctx.upload(buf, &t.data)?;
+        }
+        let mut rec = self.ctx.recorder();
+        self.grid.record_bitfield(&mut rec)?;
+        self.ctx.submit(rec)?;
+        self.step = ck.step as u32;
+        Ok(())
     }
 
     /// One training step; reads the loss back when `read_loss`.

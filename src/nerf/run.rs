@@ -1,0 +1,258 @@
+//! The jobs behind the CLI, as library calls: train for a time or a number of
+//! steps with periodic checkpoints, evaluate a split (PSNR, SSIM, per view),
+//! render a split or an orbit to PNG, depth EXR and GIF.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use glam::Vec3;
+use serde_json::json;
+
+use crate::data::{Camera, Dataset};
+use crate::error::{Error, Result};
+use crate::eval::metrics::{json_f64, psnr, ssim, PerView, Summary};
+use crate::eval::output;
+use crate::nerf::checkpoint::Checkpoint;
+use crate::nerf::trainer::{Rendered, Trainer};
+use crate::vk::Context;
+
+/// When training stops.
+#[derive(Debug, Clone, Copy)]
+pub enum Budget {
+    /// Wall-clock seconds of training.
+    Seconds(f64),
+    /// Training steps.
+    Steps(u32),
+}
+
+/// What `train` reports.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct TrainReport {
+    /// Steps taken (in total, a resumed run included).
+    pub steps: u32,
+    /// Seconds spent in this run's steps.
+    pub train_seconds: f64,
+    /// Samples evaluated per second.
+    pub samples_per_second: f64,
+    /// Rays per second.
+    pub rays_per_second: f64,
+    /// The last loss read back.
+    pub last_loss: Option<f32>,
+    /// Where the checkpoint went.
+    pub checkpoint: PathBuf,
+}
+
+/// Trains until `budget` is spent, printing progress (step, loss, PSNR
+/// estimate, samples/s, ETA) when `progress`, and writes
+/// `out/checkpoint.safetensors` every `checkpoint_every` seconds and at the end.
+pub fn train(
+    trainer: &mut Trainer<'_>,
+    budget: Budget,
+    out: &Path,
+    checkpoint_every: f64,
+    progress: bool,
+) -> Result<TrainReport> {
+    let ckpt = out.join("checkpoint.safetensors");
+    let start = Instant::now();
+    let mut last_save = Instant::now();
+    let (mut samples, mut rays, mut steps) = (0u64, 0u64, 0u32);
+    let mut last_loss = None;
+    loop {
+        let elapsed = start.elapsed().as_secs_f64();
+        let done = match budget {
+            Budget::Seconds(s) => elapsed >= s,
+            Budget::Steps(n) => steps >= n,
+        };
+        if done {
+            break;
+        }
+        let read = steps % 25 == 24;
+        let st = trainer.step(read)?;
+        steps += 1;
+        samples += st.samples as u64;
+        rays += st.rays as u64;
+        if let Some(l) = st.loss {
+            last_loss = Some(l);
+            if progress {
+                let elapsed = start.elapsed().as_secs_f64();
+                let frac = match budget {
+                    Budget::Seconds(s) => elapsed / s,
+                    Budget::Steps(n) => steps as f64 / n as f64,
+                };
+                // Below the Huber threshold the loss is half the squared error
+                // summed over 3 channels: MSE ~ 2 loss / 3.
+                let psnr_est = -10.0 * (2.0 * l as f64 / 3.0).max(1e-12).log10();
+                eprint!(
+                    "\rstep {:>6}  loss {:.5}  ~PSNR {:5.2} dB  {:>9.0} samples/s  ETA {:>5.0} s   ",
+                    st.step,
+                    l,
+                    psnr_est,
+                    samples as f64 / elapsed.max(1e-9),
+                    (elapsed / frac.max(1e-9) - elapsed).max(0.0)
+                );
+            }
+        }
+        if last_save.elapsed().as_secs_f64() >= checkpoint_every {
+            trainer.checkpoint()?.save(&ckpt)?;
+            last_save = Instant::now();
+        }
+    }
+    if progress {
+        eprintln!();
+    }
+    let secs = start.elapsed().as_secs_f64();
+    trainer.checkpoint()?.save(&ckpt)?;
+    Ok(TrainReport {
+        steps: trainer.step_count(),
+        train_seconds: secs,
+        samples_per_second: samples as f64 / secs.max(1e-9),
+        rays_per_second: rays as f64 / secs.max(1e-9),
+        last_loss,
+        checkpoint: ckpt,
+    })
+}
+
+/// A trainer rebuilt from a checkpoint, over `dataset`'s frames (used for
+/// their cameras and, when training resumes, their images).
+pub fn trainer_from_checkpoint<'c>(
+    ctx: &'c Context,
+    dataset: &Dataset,
+    path: &Path,
+) -> Result<Trainer<'c>> {
+    let ck = Checkpoint::load(path)?;
+    let seed = ck
+        .metadata
+        .get("seed")
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    let mut t = Trainer::new(ctx, dataset, &ck.config, seed)?;
+    t.restore(&ck)?;
+    Ok(t)
+}
+
+/// Renders every frame of `dataset`, scores it against its image composited
+/// on the dataset's background, writes `out/NNN.png`, `out/NNN_depth.exr`
+/// and a depth preview when `out` is given, and returns the summary.
+pub fn evaluate(trainer: &Trainer<'_>, dataset: &Dataset, out: Option<&Path>) -> Result<Summary> {
+    let mut views = Vec::new();
+    for (i, frame) in dataset.frames.iter().enumerate() {
+        let r = trainer.render(&frame.camera, dataset.background)?;
+        let truth = dataset.rgb_f32(i);
+        if let Some(dir) = out {
+            write_view(dir, &format!("{i:03}"), &r)?;
+        }
+        views.push(PerView {
+            index: i,
+            file: frame.file.display().to_string(),
+            psnr: psnr(&r.rgb, &truth),
+            ssim: ssim(&r.rgb, &truth, r.width, r.height),
+        });
+    }
+    Ok(Summary::from_views(views))
+}
+
+/// Writes a rendered view as `NAME.png`, `NAME_depth.exr` and `NAME_depth.png`.
+pub fn write_view(dir: &Path, name: &str, r: &Rendered) -> Result<()> {
+    output::write_png_rgb(&dir.join(format!("{name}.png")), r.width, r.height, &r.rgb)?;
+    // Expected depth is opacity-weighted; divide it out where the ray hit.
+    let depth: Vec<f32> = r
+        .depth
+        .iter()
+        .zip(&r.opacity)
+        .map(|(&d, &a)| if a > 1e-3 { d / a } else { f32::INFINITY })
+        .collect();
+    output::write_depth_exr(
+        &dir.join(format!("{name}_depth.exr")),
+        r.width,
+        r.height,
+        &depth,
+    )?;
+    let finite: Vec<f32> = depth.iter().copied().filter(|d| d.is_finite()).collect();
+    let near = finite.iter().copied().fold(f32::INFINITY, f32::min);
+    let far = finite.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    if near.is_finite() && far > near {
+        output::write_depth_preview(
+            &dir.join(format!("{name}_depth.png")),
+            r.width,
+            r.height,
+            &depth,
+            Some(&r.opacity),
+            near,
+            far,
+        )?;
+    }
+    Ok(())
+}
+
+/// `n` cameras on a circle around the scene box's centre at the first
+/// frame's distance, 25 degrees above the horizon, with its intrinsics.
+pub fn orbit_cameras(dataset: &Dataset, n: usize) -> Result<Vec<Camera>> {
+    let first = dataset
+        .frames
+        .first()
+        .ok_or_else(|| Error::Invalid("orbit: the dataset has no frames".into()))?;
+    let center = dataset.aabb.center();
+    let radius = (first.camera.origin() - center).length();
+    let elevation = 25f32.to_radians();
+    Ok((0..n)
+        .map(|i| {
+            let a = i as f32 / n as f32 * std::f32::consts::TAU;
+            let eye = center
+                + radius
+                    * Vec3::new(
+                        elevation.cos() * a.cos(),
+                        elevation.cos() * a.sin(),
+                        elevation.sin(),
+                    );
+            Camera::look_at(first.camera.intrinsics, eye, center, Vec3::Z)
+        })
+        .collect())
+}
+
+/// Renders an orbit into `out/orbit.gif` (and its frames as PNG).
+pub fn render_orbit(
+    trainer: &Trainer<'_>,
+    dataset: &Dataset,
+    out: &Path,
+    n: usize,
+) -> Result<PathBuf> {
+    let mut frames = Vec::new();
+    for (i, cam) in orbit_cameras(dataset, n)?.iter().enumerate() {
+        let r = trainer.render(cam, dataset.background)?;
+        write_view(out, &format!("orbit_{i:03}"), &r)?;
+        let rgba = r
+            .rgb
+            .chunks(3)
+            .flat_map(|c| {
+                let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
+                [q(c[0]), q(c[1]), q(c[2]), 255]
+            })
+            .collect();
+        frames.push((r.width, r.height, rgba));
+    }
+    let gif = out.join("orbit.gif");
+    output::write_gif(&gif, &frames, 80)?;
+    Ok(gif)
+}
+
+/// The `metrics.json` every measuring command writes.
+pub fn metrics_json(
+    ctx: &Context,
+    report: Option<&TrainReport>,
+    summary: Option<&Summary>,
+) -> serde_json::Value {
+    json!({
+        "psnr": summary.map(|s| json_f64(s.mean_psnr)),
+        "ssim": summary.map(|s| json_f64(s.mean_ssim)),
+        "train_seconds": report.map(|r| r.train_seconds),
+        "steps": report.map(|r| r.steps),
+        "samples_per_second": report.map(|r| r.samples_per_second),
+        "rays_per_second": report.map(|r| r.rays_per_second),
+        "device": ctx.info().name,
+        "driver": ctx.info().driver,
+        "vknerf_version": env!("CARGO_PKG_VERSION"),
+        "git_commit": crate::io::GIT_COMMIT,
+        "date": crate::io::utc_now(),
+        "views": summary.map(|s| s.to_json()),
+    })
+}
