@@ -80,7 +80,25 @@ fn training_a_tiny_scene_reaches_a_psnr_floor_on_held_out_views() {
         mean > 22.0,
         "mean test PSNR {mean:.2} dB (baseline {baseline:.2} dB)"
     );
-    drop(trainer);
+    // A checkpoint saved and loaded renders the same image, bit for bit: the
+    // parameters and the grid are stored exactly (f32), the bitfield is
+    // rebuilt from the grid by the same kernel, and rendering is deterministic.
+    let ckpt = dir.join("out/checkpoint.safetensors");
+    trainer.checkpoint().unwrap().save(&ckpt).unwrap();
+    let before = trainer.render(&test.frames[0].camera, [1.0; 3]).unwrap();
+    let restored = vknerf::nerf::run::trainer_from_checkpoint(&ctx, &train, &ckpt).unwrap();
+    assert_eq!(restored.step_count(), trainer.step_count());
+    let after = restored.render(&test.frames[0].camera, [1.0; 3]).unwrap();
+    assert!(
+        before
+            .rgb
+            .iter()
+            .zip(&after.rgb)
+            .all(|(a, b)| a.to_bits() == b.to_bits()),
+        "a restored checkpoint renders differently"
+    );
+    assert_eq!(before.depth, after.depth);
+    drop((trainer, restored));
     common::finish(ctx);
     std::fs::remove_dir_all(&dir).unwrap();
 }
