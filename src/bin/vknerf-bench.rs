@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use vknerf::bench::{self, BenchOptions};
-use vknerf::vk::{Context, ContextOptions};
+use vknerf::vk::{Context, DeviceArgs};
 
 #[derive(Parser)]
 #[command(
@@ -14,12 +14,8 @@ use vknerf::vk::{Context, ContextOptions};
     about = "Benchmarks vknerf's kernels and checks them against the CPU oracles"
 )]
 struct Cli {
-    /// Device index or name substring (overrides VKNERF_DEVICE).
-    #[arg(long, global = true)]
-    device: Option<String>,
-    /// Load the Khronos validation layer (also VKNERF_VALIDATION=1); slows timings.
-    #[arg(long, global = true)]
-    validation: bool,
+    #[command(flatten)]
+    device: DeviceArgs,
     #[command(subcommand)]
     command: Command,
 }
@@ -61,12 +57,7 @@ enum Command {
 }
 
 fn open(cli: &Cli) -> vknerf::Result<Context> {
-    let mut options = ContextOptions::from_env();
-    options.validation |= cli.validation;
-    if cli.device.is_some() {
-        options.device = cli.device.clone();
-    }
-    Context::new(&options)
+    cli.device.open()
 }
 
 fn run(cli: &Cli) -> vknerf::Result<bool> {

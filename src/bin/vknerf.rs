@@ -9,7 +9,7 @@ use vknerf::data::Split;
 use vknerf::nerf::config::ModelConfig;
 use vknerf::nerf::run::{self, Budget};
 use vknerf::nerf::trainer::Trainer;
-use vknerf::vk::{Context, ContextOptions};
+use vknerf::vk::{Context, DeviceArgs};
 
 #[derive(Parser)]
 #[command(
@@ -18,12 +18,8 @@ use vknerf::vk::{Context, ContextOptions};
     about = "Neural radiance fields on Vulkan compute"
 )]
 struct Cli {
-    /// Device index or name substring (overrides VKNERF_DEVICE).
-    #[arg(long, global = true)]
-    device: Option<String>,
-    /// Load the Khronos validation layer (also VKNERF_VALIDATION=1).
-    #[arg(long, global = true)]
-    validation: bool,
+    #[command(flatten)]
+    device: DeviceArgs,
     #[command(subcommand)]
     command: Command,
 }
@@ -137,12 +133,7 @@ enum Command {
 }
 
 fn open(cli: &Cli) -> vknerf::Result<Context> {
-    let mut options = ContextOptions::from_env();
-    options.validation |= cli.validation;
-    if cli.device.is_some() {
-        options.device = cli.device.clone();
-    }
-    Context::new(&options)
+    cli.device.open()
 }
 
 fn run(cli: &Cli) -> vknerf::Result<bool> {

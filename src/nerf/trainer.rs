@@ -162,6 +162,41 @@ impl<'c> Trainer<'c> {
         })
     }
 
+    /// The marcher's outputs, as the marcher writes them.
+    fn march_buffers(&self) -> MarchBuffers<'_> {
+        let s = &self.samples;
+        MarchBuffers {
+            rays: &s.rays,
+            positions: &s.positions,
+            dirs: &s.dirs,
+            dt: &s.dt,
+            t: &s.t,
+            totals: &s.totals,
+        }
+    }
+
+    /// The compositor's per-sample inputs: the marcher's ranges and steps, the field's sigma and rgb.
+    fn sample_buffers(&self) -> SampleBuffers<'_> {
+        let (s, sc) = (&self.samples, &self.field.scratch);
+        SampleBuffers {
+            rays: &s.rays,
+            sigma: &sc.sigma,
+            rgb: &sc.rgb,
+            dt: &s.dt,
+            t: &s.t,
+        }
+    }
+
+    /// The compositor's per-ray outputs.
+    fn forward_buffers(&self) -> ForwardBuffers<'_> {
+        ForwardBuffers {
+            color: &self.fwd[0],
+            opacity: &self.fwd[1],
+            depth: &self.fwd[2],
+            samples_used: &self.fwd[3],
+        }
+    }
+
     /// Steps taken.
     pub fn step_count(&self) -> u32 {
         self.step
@@ -250,14 +285,7 @@ impl<'c> Trainer<'c> {
                 rb.origin,
                 rb.direction,
             )?;
-            let march_out = MarchBuffers {
-                rays: &s.rays,
-                positions: &s.positions,
-                dirs: &s.dirs,
-                dt: &s.dt,
-                t: &s.t,
-                totals: &s.totals,
-            };
+            let march_out = self.march_buffers();
             self.marcher.record(
                 &mut rec,
                 &self.params,
@@ -278,19 +306,8 @@ impl<'c> Trainer<'c> {
                 continue;
             }
             let n = totals[0];
-            let samples = SampleBuffers {
-                rays: &s.rays,
-                sigma: &sc.sigma,
-                rgb: &sc.rgb,
-                dt: &s.dt,
-                t: &s.t,
-            };
-            let fwd = ForwardBuffers {
-                color: &self.fwd[0],
-                opacity: &self.fwd[1],
-                depth: &self.fwd[2],
-                samples_used: &self.fwd[3],
-            };
+            let samples = self.sample_buffers();
+            let fwd = self.forward_buffers();
             let mut rec = self.ctx.recorder();
             if n > 0 {
                 self.field
@@ -386,14 +403,7 @@ impl<'c> Trainer<'c> {
         let n_rays = self.rays;
         let rb = self.batch.buffers();
         let s = &self.samples;
-        let march_out = MarchBuffers {
-            rays: &s.rays,
-            positions: &s.positions,
-            dirs: &s.dirs,
-            dt: &s.dt,
-            t: &s.t,
-            totals: &s.totals,
-        };
+        let march_out = self.march_buffers();
         let mut rec = self.ctx.recorder();
         self.raygen.record_batch(
             &mut rec,
@@ -423,19 +433,8 @@ impl<'c> Trainer<'c> {
 
         let mut rec = self.ctx.recorder();
         let sc = &self.field.scratch;
-        let samples = SampleBuffers {
-            rays: &s.rays,
-            sigma: &sc.sigma,
-            rgb: &sc.rgb,
-            dt: &s.dt,
-            t: &s.t,
-        };
-        let fwd = ForwardBuffers {
-            color: &self.fwd[0],
-            opacity: &self.fwd[1],
-            depth: &self.fwd[2],
-            samples_used: &self.fwd[3],
-        };
+        let samples = self.sample_buffers();
+        let fwd = self.forward_buffers();
         let grads = GradientBuffers {
             d_sigma: &sc.d_sigma,
             d_rgb: &sc.d_rgb,

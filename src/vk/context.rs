@@ -456,3 +456,26 @@ impl Drop for Context {
         }
     }
 }
+
+/// The device flags both command-line tools take (`--device`, `--validation`).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct DeviceArgs {
+    /// Device index or name substring (overrides VKNERF_DEVICE).
+    #[arg(long, global = true)]
+    pub device: Option<String>,
+    /// Load the Khronos validation layer (also VKNERF_VALIDATION=1).
+    #[arg(long, global = true)]
+    pub validation: bool,
+}
+
+impl DeviceArgs {
+    /// Opens a context from the environment with these flags on top.
+    pub fn open(&self) -> Result<Context> {
+        let mut options = ContextOptions::from_env();
+        options.validation |= self.validation;
+        if self.device.is_some() {
+            options.device = self.device.clone();
+        }
+        Context::new(&options)
+    }
+}

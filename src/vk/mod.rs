@@ -10,7 +10,7 @@ mod reflect;
 mod validation;
 
 pub use buffer::Buffer;
-pub use context::{cache_dir, Context, ContextOptions, ValidationReport};
+pub use context::{cache_dir, Context, ContextOptions, DeviceArgs, ValidationReport};
 pub use device::DeviceInfo;
 pub use pipeline::{Pipeline, PipelineDesc, Spec};
 pub use profiler::{ScopeTiming, MAX_SCOPES};
