@@ -209,6 +209,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 (None, None) => Budget::Seconds(120.0),
             };
             let report = run::train(&mut trainer, budget, out, 60.0, true)?;
+            print_stages(&report);
             println!(
                 "{} steps in {:.1} s, {:.0} samples/s; checkpoint {}",
                 report.steps,
@@ -310,6 +311,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             let mut trainer = Trainer::new(&ctx, &train, &cfg, 0)?;
             println!("training for {seconds} s ...");
             let report = run::train(&mut trainer, Budget::Seconds(*seconds), out, 60.0, true)?;
+            print_stages(&report);
             let views = out.join("test");
             let summary = run::evaluate(&trainer, &test, Some(&views))?;
             let gif = run::render_orbit(&trainer, &train, &out.join("orbit"), 24)?;
@@ -381,6 +383,14 @@ fn held_out(path: &std::path::Path, downscale: u32) -> Option<vknerf::data::Data
     load(path, Split::Val, downscale)
         .or_else(|_| load(path, Split::Test, downscale))
         .ok()
+}
+
+/// The mean device time of each stage of a step.
+fn print_stages(report: &run::TrainReport) {
+    println!("per step (device ms, mean):");
+    for (name, ms) in &report.stage_ms {
+        println!("  {name:<32} {ms:>9.2}");
+    }
 }
 
 fn write_metrics(out: &std::path::Path, value: &serde_json::Value) -> vknerf::Result<()> {

@@ -280,8 +280,11 @@ impl Field {
     ) -> Result<()> {
         self.check(n)?;
         let s = &self.scratch;
+        rec.begin_scope("encode (hash)")?;
         self.hash
             .record_forward(rec, positions, &self.table.values, &s.encoded, n)?;
+        rec.end_scope()?;
+        rec.begin_scope("density MLP")?;
         let dact = train.then_some(&s.density_act);
         self.density.record_forward(
             rec,
@@ -291,9 +294,13 @@ impl Field {
             dact,
             n,
         )?;
+        rec.end_scope()?;
+        rec.begin_scope("encode (SH) + glue")?;
         self.sh.record_forward(rec, dirs, &s.sh, n)?;
         self.glue
             .record_forward(rec, &s.density_out, &s.sh, &s.sigma, &s.color_in, n)?;
+        rec.end_scope()?;
+        rec.begin_scope("colour MLP")?;
         let cact = train.then_some(&s.color_act);
         self.color.record_forward(
             rec,
@@ -302,7 +309,8 @@ impl Field {
             &s.rgb,
             cact,
             n,
-        )
+        )?;
+        rec.end_scope()
     }
 
     /// Backward from `d_sigma` and `d_rgb` in the scratch into the three
@@ -318,6 +326,7 @@ impl Field {
         rec.fill(&self.color_weights.grads, 0);
         rec.fill(&self.density_weights.grads, 0);
         rec.fill(&self.table.grads, 0);
+        rec.begin_scope("colour MLP backward")?;
         self.color.record_backward(
             rec,
             &s.color_in,
@@ -329,6 +338,8 @@ impl Field {
             &self.color_weights.grads,
             n,
         )?;
+        rec.end_scope()?;
+        rec.begin_scope("density MLP backward (+ glue)")?;
         self.glue.record_backward(
             rec,
             &s.density_out,
@@ -349,8 +360,11 @@ impl Field {
             &self.density_weights.grads,
             n,
         )?;
+        rec.end_scope()?;
+        rec.begin_scope("encode backward (hash)")?;
         self.hash
-            .record_backward_table(rec, positions, &s.d_encoded, &self.table.grads, n)
+            .record_backward_table(rec, positions, &s.d_encoded, &self.table.grads, n)?;
+        rec.end_scope()
     }
 
     /// One Adam step (1-based) on every parameter group, the learning rate

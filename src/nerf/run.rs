@@ -40,6 +40,9 @@ pub struct TrainReport {
     pub last_loss: Option<f32>,
     /// Where the checkpoint went.
     pub checkpoint: PathBuf,
+    /// Mean device milliseconds per step of each stage (timestamp scopes;
+    /// the occupancy update is wall time, averaged over the steps that ran it).
+    pub stage_ms: Vec<(String, f64)>,
 }
 
 /// Trains until `budget` is spent, printing progress (step, loss, PSNR
@@ -57,6 +60,7 @@ pub fn train(
     let mut last_save = Instant::now();
     let (mut samples, mut rays, mut steps) = (0u64, 0u64, 0u32);
     let mut last_loss = None;
+    let mut stage_sum: Vec<(String, f64, u32)> = Vec::new();
     loop {
         let elapsed = start.elapsed().as_secs_f64();
         let done = match budget {
@@ -69,6 +73,15 @@ pub fn train(
         let read = steps % 25 == 24;
         let st = trainer.step(read)?;
         steps += 1;
+        for t in &st.stages {
+            match stage_sum.iter_mut().find(|(n, _, _)| *n == t.name) {
+                Some(e) => {
+                    e.1 += t.ms;
+                    e.2 += 1;
+                }
+                None => stage_sum.push((t.name.clone(), t.ms, 1)),
+            }
+        }
         samples += st.samples as u64;
         rays += st.rays as u64;
         if let Some(l) = st.loss {
@@ -109,6 +122,10 @@ pub fn train(
         rays_per_second: rays as f64 / secs.max(1e-9),
         last_loss,
         checkpoint: ckpt,
+        stage_ms: stage_sum
+            .into_iter()
+            .map(|(n, ms, k)| (n, ms / k as f64))
+            .collect(),
     })
 }
 
@@ -248,6 +265,7 @@ pub fn metrics_json(
         "steps": report.map(|r| r.steps),
         "samples_per_second": report.map(|r| r.samples_per_second),
         "rays_per_second": report.map(|r| r.rays_per_second),
+        "stage_ms": report.map(|r| r.stage_ms.iter().map(|(n, ms)| json!({"stage": n, "ms": ms})).collect::<Vec<_>>()),
         "device": ctx.info().name,
         "driver": ctx.info().driver,
         "vknerf_version": env!("CARGO_PKG_VERSION"),

@@ -39,7 +39,7 @@ pub struct Rendered {
 pub const HUBER_DELTA: f32 = 0.1;
 
 /// What one step did.
-#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+#[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct StepStats {
     /// Step number (1-based).
     pub step: u32,
@@ -49,6 +49,8 @@ pub struct StepStats {
     pub samples: u32,
     /// Mean loss per ray, when it was read back this step.
     pub loss: Option<f32>,
+    /// Device time of each stage of the step (timestamp scopes).
+    pub stages: Vec<crate::vk::ScopeTiming>,
 }
 
 /// Per-sample buffers of the marcher.
@@ -397,14 +399,22 @@ impl<'c> Trainer<'c> {
     pub fn step(&mut self, read_loss: bool) -> Result<StepStats> {
         self.step += 1;
         let sampling = self.field.config.sampling;
+        let mut stages = Vec::new();
         if self.step == 1 || self.step.is_multiple_of(sampling.update_interval.max(1)) {
+            // Several submissions: its wall time stands for its device time.
+            let start = std::time::Instant::now();
             self.update_grid()?;
+            stages.push(crate::vk::ScopeTiming {
+                name: "occupancy update (wall)".into(),
+                ms: start.elapsed().as_secs_f64() * 1e3,
+            });
         }
         let n_rays = self.rays;
         let rb = self.batch.buffers();
         let s = &self.samples;
         let march_out = self.march_buffers();
         let mut rec = self.ctx.recorder();
+        rec.begin_scope("ray batch")?;
         self.raygen.record_batch(
             &mut rec,
             &self.images,
@@ -414,6 +424,8 @@ impl<'c> Trainer<'c> {
             &rb,
             n_rays,
         )?;
+        rec.end_scope()?;
+        rec.begin_scope("march")?;
         self.marcher.record(
             &mut rec,
             &self.params,
@@ -426,7 +438,8 @@ impl<'c> Trainer<'c> {
             n_rays,
             Some(self.seed ^ self.step),
         )?;
-        self.ctx.submit(rec)?;
+        rec.end_scope()?;
+        stages.extend(self.ctx.submit(rec)?);
         let totals: Vec<u32> = self.ctx.download(&s.totals)?;
         let n = totals[0].min(self.field.scratch.capacity);
         let wanted = totals[1];
@@ -444,6 +457,7 @@ impl<'c> Trainer<'c> {
             self.field
                 .record_forward(&mut rec, &s.positions, &s.dirs, n, true)?;
         }
+        rec.begin_scope("composite + loss + backward")?;
         self.compositor
             .record_forward(&mut rec, &samples, rb.background, &fwd, n_rays)?;
         self.compositor.record_backward(
@@ -456,15 +470,18 @@ impl<'c> Trainer<'c> {
             &grads,
             n_rays,
         )?;
+        rec.end_scope()?;
         if n > 0 {
             self.field.record_backward(&mut rec, &s.positions, n)?;
+            rec.begin_scope("adam")?;
             self.field.record_adam(&mut rec, self.step)?;
+            rec.end_scope()?;
         }
         if read_loss {
             self.reduce
                 .record(&mut rec, &self.loss, n_rays, &self.loss_sum)?;
         }
-        self.ctx.submit(rec)?;
+        stages.extend(self.ctx.submit(rec)?);
         let loss = if read_loss {
             Some(self.ctx.download::<f32>(&self.loss_sum)?[0])
         } else {
@@ -480,6 +497,7 @@ impl<'c> Trainer<'c> {
             rays: n_rays,
             samples: n,
             loss,
+            stages,
         })
     }
 }
