@@ -98,6 +98,15 @@ fn training_a_tiny_scene_reaches_a_psnr_floor_on_held_out_views() {
         "a restored checkpoint renders differently"
     );
     assert_eq!(before.depth, after.depth);
+    // Resuming continues the same run: parameters, Adam moments, step and
+    // batch size come back, so one more step on each gives the same table (up
+    // to the summation order of the atomic gradient scatter).
+    let mut restored = restored;
+    trainer.step(false).unwrap();
+    restored.step(false).unwrap();
+    let a: Vec<f32> = ctx.download(&trainer.field.table.values).unwrap();
+    let b: Vec<f32> = ctx.download(&restored.field.table.values).unwrap();
+    vknerf::compare::assert_close("table after a resumed step", &b, &a, 0.0, 1e-4);
     drop((trainer, restored));
     common::finish(ctx);
     std::fs::remove_dir_all(&dir).unwrap();

@@ -99,8 +99,10 @@ pub struct ParamGroup {
     pub values: Buffer,
     /// Their gradient (zeroed before each backward).
     pub grads: Buffer,
-    m: Buffer,
-    v: Buffer,
+    /// Adam's first moment.
+    pub m: Buffer,
+    /// Adam's second moment.
+    pub v: Buffer,
     /// Number of f32 values.
     pub len: u32,
 }
@@ -231,6 +233,15 @@ impl Field {
             color_weights,
             scratch,
         })
+    }
+
+    /// The parameter groups with their checkpoint names.
+    pub fn groups(&self) -> [(&'static str, &ParamGroup); 3] {
+        [
+            ("hash_table", &self.table),
+            ("density_weights", &self.density_weights),
+            ("color_weights", &self.color_weights),
+        ]
     }
 
     fn check(&self, n: u32) -> Result<()> {

@@ -344,9 +344,12 @@ impl<'c> Trainer<'c> {
             );
             Ok(())
         };
-        put("hash_table", &self.field.table.values)?;
-        put("density_weights", &self.field.density_weights.values)?;
-        put("color_weights", &self.field.color_weights.values)?;
+        for (name, g) in self.field.groups() {
+            put(name, &g.values)?;
+            // Adam's moments, so that a resumed run continues the same optimisation.
+            put(&format!("{name}.adam_m"), &g.m)?;
+            put(&format!("{name}.adam_v"), &g.v)?;
+        }
         put("occupancy_grid", self.grid.grid())?;
         let mut metadata = BTreeMap::new();
         metadata.insert(
@@ -355,6 +358,7 @@ impl<'c> Trainer<'c> {
                 .unwrap_or_default(),
         );
         metadata.insert("seed".into(), self.seed.to_string());
+        metadata.insert("rays".into(), self.rays.to_string());
         Ok(Checkpoint {
             config: self.field.config.clone(),
             step: self.step as u64,
@@ -371,14 +375,15 @@ impl<'c> Trainer<'c> {
                 "checkpoint: its configuration differs from the trainer's".into(),
             ));
         }
-        let groups = [
-            ("hash_table", &self.field.table.values),
-            ("density_weights", &self.field.density_weights.values),
-            ("color_weights", &self.field.color_weights.values),
-            ("occupancy_grid", self.grid.grid()),
-        ];
-        for (name, buf) in groups {
-            let t = ck.tensor(name)?;
+        let mut buffers: Vec<(String, &Buffer)> = Vec::new();
+        for (name, g) in self.field.groups() {
+            buffers.push((name.to_string(), &g.values));
+            buffers.push((format!("{name}.adam_m"), &g.m));
+            buffers.push((format!("{name}.adam_v"), &g.v));
+        }
+        buffers.push(("occupancy_grid".into(), self.grid.grid()));
+        for (name, buf) in buffers {
+            let t = ck.tensor(&name)?;
             if 4 * t.data.len() as u64 != buf.size() {
                 return Err(Error::Invalid(format!(
                     "checkpoint tensor '{name}' holds {} values, the model needs {}",
@@ -392,6 +397,9 @@ impl<'c> Trainer<'c> {
         self.grid.record_bitfield(&mut rec)?;
         self.ctx.submit(rec)?;
         self.step = ck.step as u32;
+        if let Some(r) = ck.metadata.get("rays").and_then(|r| r.parse::<u32>().ok()) {
+            self.rays = r.clamp(1, self.max_rays);
+        }
         Ok(())
     }
 
