@@ -52,6 +52,31 @@ enum Command {
         #[arg(long, default_value_t = 10)]
         repeats: usize,
     },
+    /// Steady-state training profile: device milliseconds per step by stage,
+    /// samples/s and rays/s, after warm-up steps.
+    Train {
+        /// Dataset folder (or transforms.json).
+        #[arg(long)]
+        data: PathBuf,
+        /// Timed steps.
+        #[arg(long, default_value_t = 50)]
+        steps: u32,
+        /// Untimed steps first (compiles, occupancy warm-up).
+        #[arg(long, default_value_t = 20)]
+        warmup: u32,
+        /// Model preset.
+        #[arg(long, default_value = "instant_ngp")]
+        preset: String,
+        /// Average N x N pixel blocks when loading.
+        #[arg(long, default_value_t = 1)]
+        downscale: u32,
+        /// Samples per batch.
+        #[arg(long)]
+        batch_samples: Option<u32>,
+        /// Write the results as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
     /// List the Vulkan devices vknerf can use, best first.
     Devices,
 }
@@ -67,6 +92,60 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 println!("{info}");
             }
             Ok(true)
+        }
+        Command::Train {
+            data,
+            steps,
+            warmup,
+            preset,
+            downscale,
+            batch_samples,
+            json,
+        } => {
+            let ctx = open(cli)?;
+            println!("{}", ctx.info());
+            let dataset = vknerf::data::load(data, vknerf::data::Split::Train, *downscale)?;
+            let mut cfg = vknerf::nerf::config::ModelConfig::preset(preset)?;
+            if let Some(b) = batch_samples {
+                cfg.batch_samples = *b;
+            }
+            let mut trainer = vknerf::nerf::trainer::Trainer::new(&ctx, &dataset, &cfg, 0)?;
+            let scratch =
+                std::env::temp_dir().join(format!("vknerf-bench-train-{}", std::process::id()));
+            use vknerf::nerf::run::{train, Budget};
+            train(
+                &mut trainer,
+                Budget::Steps(*warmup),
+                &scratch,
+                f64::INFINITY,
+                false,
+            )?;
+            let report = train(
+                &mut trainer,
+                Budget::Steps(*steps),
+                &scratch,
+                f64::INFINITY,
+                false,
+            )?;
+            let _ = std::fs::remove_dir_all(&scratch);
+            println!("{} timed steps after {} warm-up: {:.0} samples/s, {:.0} rays/s, {:.1} ms per step (wall)",
+                steps, warmup, report.samples_per_second, report.rays_per_second,
+                report.train_seconds * 1e3 / *steps as f64);
+            println!("{:<34} {:>10}", "stage", "ms/step");
+            for (name, ms) in &report.stage_ms {
+                println!("{name:<34} {ms:>10.2}");
+            }
+            if let Some(path) = json {
+                let body = serde_json::json!({
+                    "data": data, "preset": preset, "downscale": downscale, "batch_samples": cfg.batch_samples,
+                    "warmup_steps": warmup, "steps": steps,
+                    "samples_per_second": report.samples_per_second, "rays_per_second": report.rays_per_second,
+                    "ms_per_step": report.train_seconds * 1e3 / *steps as f64,
+                    "stages": report.stage_ms.iter().map(|(n, ms)| serde_json::json!({"name": n, "ms": ms})).collect::<Vec<_>>(),
+                });
+                write_json(path, &ctx, "train", body)?;
+            }
+            Ok(ctx.validation_messages().is_empty())
         }
         Command::Roofline { json, repeats } => {
             let ctx = open(cli)?;
