@@ -84,33 +84,12 @@ pub fn load_blender(dir: &Path, split: Split, downscale: u32) -> Result<Dataset,
         Some(v) => j.vec3(v, "background")?.to_array(),
         None => [1.0; 3],
     };
-    let frames_v = j
-        .get(&root, "frames")
-        .ok_or_else(|| j.missing("frames", ""))?;
-    let frames_v = j.array(frames_v, "frames")?;
-    if frames_v.is_empty() {
-        return Err(DatasetError::EmptySplit {
-            path: path.clone(),
-            split,
-            reason: "field `frames` is an empty array".into(),
-        });
-    }
-    let mut pending = Vec::with_capacity(frames_v.len());
-    for (i, f) in frames_v.iter().enumerate() {
+    let entries = j.frames(&root, split)?;
+    let mut pending = Vec::with_capacity(entries.len());
+    for e in entries {
+        let (i, f, fp, c2w) = (e.index, e.value, e.file_path, e.c2w);
         let prefix = format!("frames[{i}]");
-        if !f.is_object() {
-            return Err(j.wrong(&prefix, "an object", f));
-        }
         let fp_field = format!("{prefix}.file_path");
-        let fp = j
-            .get(f, "file_path")
-            .ok_or_else(|| j.missing(&fp_field, ""))?;
-        let fp = j.string(fp, &fp_field)?;
-        let m_field = format!("{prefix}.transform_matrix");
-        let m = j
-            .get(f, "transform_matrix")
-            .ok_or_else(|| j.missing(&m_field, ""))?;
-        let c2w = j.matrix(m, &m_field)?;
         let image_path =
             resolve_image(dir, fp, &[".png"]).map_err(|tried| DatasetError::MissingImage {
                 json: path.clone(),

@@ -465,7 +465,60 @@ pub(crate) struct Json<'a> {
     pub path: &'a Path,
 }
 
+/// One entry of a transforms file's `frames` array: its index, the object,
+/// its `file_path` and its camera-to-world `transform_matrix`.
+pub(crate) struct FrameEntry<'v> {
+    pub index: usize,
+    pub value: &'v Value,
+    pub file_path: &'v str,
+    pub c2w: Mat4,
+}
+
 impl Json<'_> {
+    /// The `frames` array of `root`, each entry's `file_path` and
+    /// `transform_matrix` read and checked; an empty array is an error.
+    pub fn frames<'v>(
+        &self,
+        root: &'v Value,
+        split: Split,
+    ) -> Result<Vec<FrameEntry<'v>>, DatasetError> {
+        let frames_v = self
+            .get(root, "frames")
+            .ok_or_else(|| self.missing("frames", ""))?;
+        let frames_v = self.array(frames_v, "frames")?;
+        if frames_v.is_empty() {
+            return Err(DatasetError::EmptySplit {
+                path: self.path.to_path_buf(),
+                split,
+                reason: "field `frames` is an empty array".into(),
+            });
+        }
+        let mut out = Vec::with_capacity(frames_v.len());
+        for (i, f) in frames_v.iter().enumerate() {
+            let prefix = format!("frames[{i}]");
+            if !f.is_object() {
+                return Err(self.wrong(&prefix, "an object", f));
+            }
+            let fp_field = format!("{prefix}.file_path");
+            let fp = self
+                .get(f, "file_path")
+                .ok_or_else(|| self.missing(&fp_field, ""))?;
+            let file_path = self.string(fp, &fp_field)?;
+            let m_field = format!("{prefix}.transform_matrix");
+            let m = self
+                .get(f, "transform_matrix")
+                .ok_or_else(|| self.missing(&m_field, ""))?;
+            let c2w = self.matrix(m, &m_field)?;
+            out.push(FrameEntry {
+                index: i,
+                value: f,
+                file_path,
+                c2w,
+            });
+        }
+        Ok(out)
+    }
+
     pub fn wrong(&self, field: &str, expected: &str, v: &Value) -> DatasetError {
         DatasetError::WrongType {
             path: self.path.to_path_buf(),

@@ -116,33 +116,12 @@ pub fn load_ngp(path: &Path, split: Split, downscale: u32) -> Result<Dataset, Da
     check_lens(&j, &root, "")?;
 
     // Frames, sorted by file_path, those without an image skipped.
-    let frames_v = j
-        .get(&root, "frames")
-        .ok_or_else(|| j.missing("frames", ""))?;
-    let frames_v = j.array(frames_v, "frames")?;
-    if frames_v.is_empty() {
-        return Err(DatasetError::EmptySplit {
-            path: json_path.clone(),
-            split,
-            reason: "field `frames` is an empty array".into(),
-        });
-    }
-    let mut listed = Vec::with_capacity(frames_v.len());
-    for (i, f) in frames_v.iter().enumerate() {
+    let entries = j.frames(&root, split)?;
+    let n_frames = entries.len();
+    let mut listed = Vec::with_capacity(n_frames);
+    for e in entries {
+        let (i, f, fp, c2w) = (e.index, e.value, e.file_path, e.c2w);
         let prefix = format!("frames[{i}]");
-        if !f.is_object() {
-            return Err(j.wrong(&prefix, "an object", f));
-        }
-        let fp_field = format!("{prefix}.file_path");
-        let fp = j
-            .get(f, "file_path")
-            .ok_or_else(|| j.missing(&fp_field, ""))?;
-        let fp = j.string(fp, &fp_field)?;
-        let m_field = format!("{prefix}.transform_matrix");
-        let m = j
-            .get(f, "transform_matrix")
-            .ok_or_else(|| j.missing(&m_field, ""))?;
-        let c2w = j.matrix(m, &m_field)?;
         check_lens(&j, f, &format!("{prefix}."))?;
         listed.push((i, fp, f, c2w));
     }
@@ -164,7 +143,7 @@ pub fn load_ngp(path: &Path, split: Split, downscale: u32) -> Result<Dataset, Da
                 "{}: {} of {} frames have no image file and are skipped ({}{})",
                 json_path.display(),
                 missing.len(),
-                frames_v.len(),
+                n_frames,
                 shown.join(", "),
                 if missing.len() > shown.len() {
                     ", ..."
@@ -178,7 +157,7 @@ pub fn load_ngp(path: &Path, split: Split, downscale: u32) -> Result<Dataset, Da
         return Err(DatasetError::EmptySplit {
             path: json_path.clone(),
             split,
-            reason: format!("none of the {} frames has an image file", frames_v.len()),
+            reason: format!("none of the {} frames has an image file", n_frames),
         });
     }
     let n_kept = kept.len();
