@@ -74,12 +74,11 @@ fn ceiling(name: &str, rate: f64, unit: &str, timing: Timing, what: String) -> C
     }
 }
 
-/// Measures every ceiling.
-pub fn measure(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
-    let info = ctx.info();
-    let wg = info.max_workgroup_invocations.min(256);
-    let mut out = Vec::new();
-
+/// Times the straight-line multiply-add microkernel (16 accumulators x 64
+/// rounds x (mul + add) per invocation); returns the timing and the flops of
+/// one run.
+pub fn measure_fma(ctx: &Context, opts: &BenchOptions) -> Result<(Timing, f64)> {
+    let wg = ctx.info().max_workgroup_invocations.min(256);
     // Multiply-add: 16 accumulators x 64 rounds x (mul + add) per invocation.
     let invocations = (1u64 << 20) / opts.size_divisor.max(1) / wg as u64 * wg as u64;
     let invocations = invocations.max(wg as u64);
@@ -109,15 +108,26 @@ pub fn measure(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
             "roofline_fma produced non-finite values".into(),
         ));
     }
-    let flops = invocations as f64 * 16.0 * 64.0 * 2.0;
+    Ok((t, invocations as f64 * 16.0 * 64.0 * 2.0))
+}
+
+/// Measures every ceiling.
+pub fn measure(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
+    let info = ctx.info();
+    let wg = info.max_workgroup_invocations.min(256);
+    let mut out = Vec::new();
+
+    let (t, flops) = measure_fma(ctx, opts)?;
     out.push(ceiling(
         "fma",
         flops / (t.ms_median * 1e-3) * 1e-9,
         "GFLOP/s",
         t,
-        format!("{invocations} invocations x 2048 flop, straight-line"),
+        format!(
+            "{} invocations x 2048 flop, straight-line",
+            flops as u64 / 2048
+        ),
     ));
-    drop((fma, y));
 
     // Streaming: 2^24 floats in, 2^24 out (capped by the storage-buffer range).
     let max_floats = (info.max_storage_buffer_range / 4).min(1 << 24);

@@ -80,17 +80,6 @@ pub struct Compositor {
     max_groups: u32,
 }
 
-fn check_size(what: &str, buffer: &Buffer, bytes: u64) -> Result<()> {
-    if buffer.size() < bytes {
-        return Err(Error::Invalid(format!(
-            "composite: {what} buffer '{}' holds {} bytes, {bytes} needed",
-            buffer.name(),
-            buffer.size()
-        )));
-    }
-    Ok(())
-}
-
 impl Compositor {
     /// Builds both pipelines. `threshold`: rays stop once their transmittance
     /// falls below it ([`DEFAULT_THRESHOLD`] = 1e-4; 0 disables termination).
@@ -149,10 +138,12 @@ impl Compositor {
         let s = samples.sigma.size() / 4;
         let s32 = u32::try_from(s)
             .map_err(|_| Error::Limit(format!("composite: {s} samples exceed u32")))?;
-        check_size("rays", samples.rays, 8 * n_rays as u64)?;
-        check_size("rgb", samples.rgb, 12 * s)?;
-        check_size("dt", samples.dt, 4 * s)?;
-        check_size("t", samples.t, 4 * s)?;
+        samples
+            .rays
+            .require("composite", "rays", 8 * n_rays as u64)?;
+        samples.rgb.require("composite", "rgb", 12 * s)?;
+        samples.dt.require("composite", "dt", 4 * s)?;
+        samples.t.require("composite", "t", 4 * s)?;
         Ok(s32)
     }
 
@@ -171,11 +162,12 @@ impl Compositor {
         }
         let n_samples = Self::samples(samples, n_rays)?;
         let r = n_rays as u64;
-        check_size("background", background, 12 * r)?;
-        check_size("color", out.color, 12 * r)?;
-        check_size("opacity", out.opacity, 4 * r)?;
-        check_size("depth", out.depth, 4 * r)?;
-        check_size("samples_used", out.samples_used, 4 * r)?;
+        background.require("composite", "background", 12 * r)?;
+        out.color.require("composite", "color", 12 * r)?;
+        out.opacity.require("composite", "opacity", 4 * r)?;
+        out.depth.require("composite", "depth", 4 * r)?;
+        out.samples_used
+            .require("composite", "samples_used", 4 * r)?;
         let push = CompositePush {
             n_rays,
             n_samples,
@@ -224,12 +216,18 @@ impl Compositor {
         }
         let n_samples = Self::samples(samples, n_rays)?;
         let r = n_rays as u64;
-        check_size("target", target, 12 * r)?;
-        check_size("color", forward.color, 12 * r)?;
-        check_size("samples_used", forward.samples_used, 4 * r)?;
-        check_size("d_sigma", grads.d_sigma, 4 * n_samples as u64)?;
-        check_size("d_rgb", grads.d_rgb, 12 * n_samples as u64)?;
-        check_size("loss", grads.loss, 4 * r)?;
+        target.require("composite", "target", 12 * r)?;
+        forward.color.require("composite", "color", 12 * r)?;
+        forward
+            .samples_used
+            .require("composite", "samples_used", 4 * r)?;
+        grads
+            .d_sigma
+            .require("composite", "d_sigma", 4 * n_samples as u64)?;
+        grads
+            .d_rgb
+            .require("composite", "d_rgb", 12 * n_samples as u64)?;
+        grads.loss.require("composite", "loss", 4 * r)?;
         let (loss_kind, huber_delta) = match loss {
             Loss::L2 => (0, 0.0),
             Loss::Huber { delta } => {

@@ -29,17 +29,6 @@ pub struct FieldGlue {
     max_groups: u32,
 }
 
-fn check_size(what: &str, buffer: &Buffer, bytes: u64) -> Result<()> {
-    if buffer.size() < bytes {
-        return Err(Error::Invalid(format!(
-            "field_glue: {what} buffer '{}' holds {} bytes, {bytes} needed",
-            buffer.name(),
-            buffer.size()
-        )));
-    }
-    Ok(())
-}
-
 impl FieldGlue {
     /// Builds the pipelines for `cfg` (widths in `1..=MAX_WIDTH`).
     pub fn new(ctx: &Context, cfg: GlueConfig) -> Result<Self> {
@@ -121,14 +110,18 @@ impl FieldGlue {
             return Ok(());
         }
         let n64 = n as u64;
-        check_size(
+        density_out.require(
+            "field_glue",
             "density_out",
-            density_out,
             4 * n64 * self.cfg.n_density as u64,
         )?;
-        check_size("sh", sh, 4 * n64 * self.cfg.n_sh as u64)?;
-        check_size("sigma", sigma, 4 * n64)?;
-        check_size("color_in", color_in, 4 * n64 * self.cfg.n_color_in() as u64)?;
+        sh.require("field_glue", "sh", 4 * n64 * self.cfg.n_sh as u64)?;
+        sigma.require("field_glue", "sigma", 4 * n64)?;
+        color_in.require(
+            "field_glue",
+            "color_in",
+            4 * n64 * self.cfg.n_color_in() as u64,
+        )?;
         let groups = self.groups(&self.forward, n)?;
         rec.dispatch(
             &self.forward,
@@ -163,24 +156,24 @@ impl FieldGlue {
             return Ok(());
         }
         let n64 = n as u64;
-        check_size(
+        density_out.require(
+            "field_glue",
             "density_out",
-            density_out,
             4 * n64 * self.cfg.n_density as u64,
         )?;
-        check_size("d_sigma", d_sigma, 4 * n64)?;
-        check_size(
+        d_sigma.require("field_glue", "d_sigma", 4 * n64)?;
+        d_color_in.require(
+            "field_glue",
             "d_color_in",
-            d_color_in,
             4 * n64 * self.cfg.n_color_in() as u64,
         )?;
-        check_size(
+        d_density_out.require(
+            "field_glue",
             "d_density_out",
-            d_density_out,
             4 * n64 * self.cfg.n_density as u64,
         )?;
         if let Some(d_sh) = d_sh {
-            check_size("d_sh", d_sh, 4 * n64 * self.cfg.n_sh as u64)?;
+            d_sh.require("field_glue", "d_sh", 4 * n64 * self.cfg.n_sh as u64)?;
         }
         let pipeline = if d_sh.is_some() {
             &self.backward_sh

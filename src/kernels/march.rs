@@ -99,17 +99,6 @@ pub struct Marcher {
     max_groups: u32,
 }
 
-fn check_size(what: &str, buffer: &Buffer, bytes: u64) -> Result<()> {
-    if buffer.size() < bytes {
-        return Err(Error::Invalid(format!(
-            "march: {what} buffer '{}' holds {} bytes, {bytes} needed",
-            buffer.name(),
-            buffer.size()
-        )));
-    }
-    Ok(())
-}
-
 impl Marcher {
     /// Builds the pipelines and scratch space for batches of up to `max_rays`.
     pub fn new(ctx: &Context, max_rays: u32) -> Result<Self> {
@@ -195,7 +184,7 @@ impl Marcher {
                 self.max_rays as u64 + 1
             )));
         }
-        check_size("scan data", data, 4 * n as u64)?;
+        data.require("march", "scan data", 4 * n as u64)?;
         self.scan_level(rec, data, n, 0)
     }
 
@@ -247,7 +236,7 @@ impl Marcher {
         seed: Option<u32>,
     ) -> Result<()> {
         if n_rays == 0 {
-            check_size("totals", out.totals, 8)?;
+            out.totals.require("march", "totals", 8)?;
             rec.fill(out.totals, 0);
             return Ok(());
         }
@@ -264,11 +253,11 @@ impl Marcher {
             )));
         }
         let r = n_rays as u64;
-        check_size("origins", rays.origins, 12 * r)?;
-        check_size("dirs", rays.dirs, 12 * r)?;
-        check_size("bitfield", bitfield, 4 * params.layout.words() as u64)?;
-        check_size("rays", out.rays, 8 * r)?;
-        check_size("totals", out.totals, 8)?;
+        rays.origins.require("march", "origins", 12 * r)?;
+        rays.dirs.require("march", "dirs", 12 * r)?;
+        bitfield.require("march", "bitfield", 4 * params.layout.words() as u64)?;
+        out.rays.require("march", "rays", 8 * r)?;
+        out.totals.require("march", "totals", 8)?;
         let capacity = (out.positions.size() / 12)
             .min(out.dirs.size() / 12)
             .min(out.dt.size() / 4)

@@ -930,30 +930,7 @@ pub fn backward_flops(config: &MlpConfig, n: u64) -> f64 {
 /// The multiply-add ceiling (`glsl/roofline_fma.comp`, as `vknerf-bench
 /// roofline` measures it) in GFLOP/s, at the median and at the fastest run.
 pub fn fma_ceiling(ctx: &Context, opts: &BenchOptions) -> Result<(f64, f64)> {
-    use crate::bench::roofline::FmaPush;
-    let wg = ctx.info().max_workgroup_invocations.min(256);
-    let invocations = ((1u64 << 20) / wg as u64 * wg as u64).max(wg as u64);
-    let fma = ctx.create_pipeline(
-        &PipelineDesc::new("roofline_fma", crate::shaders::ROOFLINE_FMA, 1)
-            .push::<FmaPush>()
-            .local_size([wg, 1, 1]),
-    )?;
-    let y = ctx.create_buffer("roofline fma out", 4 * invocations)?;
-    let push = FmaPush {
-        m: 0.999,
-        c: 1e-3,
-        zero: 0,
-    };
-    let groups = (invocations / wg as u64) as u32;
-    let t = time_stage(ctx, opts, |rec| {
-        rec.dispatch(
-            &fma,
-            &[Bind::Write(&y)],
-            bytemuck::bytes_of(&push),
-            [groups, 1, 1],
-        )
-    })?;
-    let flops = invocations as f64 * 2048.0;
+    let (t, flops) = crate::bench::roofline::measure_fma(ctx, opts)?;
     Ok((
         flops / (t.ms_median * 1e-3) * 1e-9,
         flops / (t.ms_min * 1e-3) * 1e-9,

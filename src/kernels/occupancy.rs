@@ -93,17 +93,6 @@ pub struct OccupancyGrid {
     max_groups: u32,
 }
 
-fn check_size(what: &str, buffer: &Buffer, bytes: u64) -> Result<()> {
-    if buffer.size() < bytes {
-        return Err(Error::Invalid(format!(
-            "occupancy: {what} buffer '{}' holds {} bytes, {bytes} needed",
-            buffer.name(),
-            buffer.size()
-        )));
-    }
-    Ok(())
-}
-
 impl OccupancyGrid {
     /// A zeroed grid over `aabb` (cascade 0) with `layout`'s cascades.
     pub fn new(
@@ -229,8 +218,8 @@ impl OccupancyGrid {
             }
             CellSelection::Random { seed } => (1, 0, seed),
         };
-        check_size("positions", positions, 12 * n as u64)?;
-        check_size("indices", indices, 4 * n as u64)?;
+        positions.require("occupancy", "positions", 12 * n as u64)?;
+        indices.require("occupancy", "indices", 4 * n as u64)?;
         let push = OccupancySamplePush {
             n,
             first,
@@ -260,8 +249,8 @@ impl OccupancyGrid {
         densities: &'a Buffer,
         n: u32,
     ) -> Result<()> {
-        check_size("indices", indices, 4 * n as u64)?;
-        check_size("densities", densities, 4 * n as u64)?;
+        indices.require("occupancy", "indices", 4 * n as u64)?;
+        densities.require("occupancy", "densities", 4 * n as u64)?;
         rec.fill(&self.splat, 0);
         let mut push = OccupancyUpdatePush {
             n,

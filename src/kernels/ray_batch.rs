@@ -50,17 +50,6 @@ push_constants! {
     }
 }
 
-fn check_size(what: &str, buffer: &Buffer, bytes: u64) -> Result<()> {
-    if buffer.size() < bytes {
-        return Err(Error::Invalid(format!(
-            "ray_batch: {what} buffer '{}' holds {} bytes, {bytes} needed",
-            buffer.name(),
-            buffer.size()
-        )));
-    }
-    Ok(())
-}
-
 /// Cameras on the device: a [`CameraParams`] array, with their image sizes.
 pub struct CameraTable {
     buffer: Buffer,
@@ -395,11 +384,11 @@ impl RayGenerator {
             return Ok(());
         }
         let r = n_rays as u64;
-        check_size("origin", out.origin, 12 * r)?;
-        check_size("direction", out.direction, 12 * r)?;
-        check_size("target", out.target, 12 * r)?;
-        check_size("background", out.background, 12 * r)?;
-        check_size("pixel", out.pixel, 8 * r)?;
+        out.origin.require("ray_batch", "origin", 12 * r)?;
+        out.direction.require("ray_batch", "direction", 12 * r)?;
+        out.target.require("ray_batch", "target", 12 * r)?;
+        out.background.require("ray_batch", "background", 12 * r)?;
+        out.pixel.require("ray_batch", "pixel", 8 * r)?;
         let bg = options.fixed_background();
         let push = RayBatchPush {
             n_rays,
@@ -468,8 +457,8 @@ impl RayGenerator {
             return Ok(());
         }
         let r = n_rays as u64;
-        check_size("origin", origin, 12 * r)?;
-        check_size("direction", direction, 12 * r)?;
+        origin.require("ray_batch", "origin", 12 * r)?;
+        direction.require("ray_batch", "direction", 12 * r)?;
         let push = RenderRaysPush {
             camera,
             width,

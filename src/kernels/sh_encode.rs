@@ -33,17 +33,6 @@ fn workgroup_size(ctx: &Context) -> u32 {
         .min(256)
 }
 
-fn check_size(what: &str, buffer: &Buffer, bytes: u64) -> Result<()> {
-    if buffer.size() < bytes {
-        return Err(Error::Invalid(format!(
-            "sh_encode: {what} buffer '{}' holds {} bytes, {bytes} needed",
-            buffer.name(),
-            buffer.size()
-        )));
-    }
-    Ok(())
-}
-
 impl SphericalHarmonics {
     /// Builds the forward and backward pipelines for `degree` (1..=4).
     pub fn new(ctx: &Context, degree: u32) -> Result<Self> {
@@ -111,8 +100,12 @@ impl SphericalHarmonics {
         if n == 0 {
             return Ok(());
         }
-        check_size("dirs", dirs, 12 * n as u64)?;
-        check_size("out", out, 4 * n as u64 * self.n_coefficients() as u64)?;
+        dirs.require("sh_encode", "dirs", 12 * n as u64)?;
+        out.require(
+            "sh_encode",
+            "out",
+            4 * n as u64 * self.n_coefficients() as u64,
+        )?;
         let groups = self.groups(&self.forward, n)?;
         rec.dispatch(
             &self.forward,
@@ -138,9 +131,13 @@ impl SphericalHarmonics {
         if n == 0 {
             return Ok(());
         }
-        check_size("dirs", dirs, 12 * n as u64)?;
-        check_size("d_out", d_out, 4 * n as u64 * self.n_coefficients() as u64)?;
-        check_size("d_dir", d_dir, 12 * n as u64)?;
+        dirs.require("sh_encode", "dirs", 12 * n as u64)?;
+        d_out.require(
+            "sh_encode",
+            "d_out",
+            4 * n as u64 * self.n_coefficients() as u64,
+        )?;
+        d_dir.require("sh_encode", "d_dir", 12 * n as u64)?;
         let groups = self.groups(&self.backward, n)?;
         rec.dispatch(
             &self.backward,

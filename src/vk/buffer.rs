@@ -48,6 +48,18 @@ impl Buffer {
         self.address
     }
 
+    /// Fails unless the buffer holds at least `bytes` bytes; the message names
+    /// the kernel, the argument and the buffer.
+    pub fn require(&self, kernel: &str, what: &str, bytes: u64) -> Result<()> {
+        if self.size < bytes {
+            return Err(Error::Invalid(format!(
+                "{kernel}: {what} buffer '{}' holds {} bytes, {bytes} needed",
+                self.name, self.size
+            )));
+        }
+        Ok(())
+    }
+
     /// Whether the host reads and writes the buffer's memory directly.
     pub fn is_mapped(&self) -> bool {
         self.direct
