@@ -104,5 +104,25 @@ fn main() {
         }
         panic!("GLSL compilation failed:\n{}", failures.join("\n"));
     }
+    // The shared includes, for kernels generated and compiled at run time.
+    let mut common_files: Vec<PathBuf> = std::fs::read_dir(&common)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "glsl"))
+        .collect();
+    common_files.sort();
+    generated += "/// `glsl/common/*.glsl` by file name, for run-time `#include`s.\npub const COMMON_GLSL: &[(&str, &str)] = &[\n";
+    for p in &common_files {
+        writeln!(
+            generated,
+            "    ({:?}, include_str!({:?})),",
+            p.file_name().unwrap().to_string_lossy(),
+            p.display().to_string()
+        )
+        .unwrap();
+    }
+    generated += "];\n";
     std::fs::write(out_dir.join("shaders.rs"), generated).expect("write shaders.rs");
 }

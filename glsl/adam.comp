@@ -1,6 +1,10 @@
 #version 460
 // adam: one Adam step over a flat parameter buffer, in place.
 // Bindings: 0 params [n] f32 (read-write), 1 grads [n] f32, 2 m [n] f32 (rw), 3 v [n] f32 (rw).
+// Spec: 3 SPARSE (true: a parameter whose gradient is exactly zero is left
+//   alone, value, m and v, no L2, as tiny-cuda-nn's Adam treats its
+//   non-matrix parameters, the hash table: an entry no sample touched this
+//   step is not moved by stale momentum or by the L2 term alone).
 // Mapping: one invocation per parameter.
 // Oracle: src/oracle/adam.rs
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
@@ -24,13 +28,19 @@ layout(push_constant) uniform Push {
     float grad_scale;
 } pc;
 
+layout(constant_id = 3) const bool SPARSE = false;
+
 void main() {
     uint i = gl_GlobalInvocationID.x;
     if (i >= pc.n) {
         return;
     }
+    float raw = grads[i];
+    if (SPARSE && raw == 0.0) {
+        return;
+    }
     float p = params[i];
-    float g = grads[i] * pc.grad_scale + pc.l2 * p;
+    float g = raw * pc.grad_scale + pc.l2 * p;
     float mi = pc.beta1 * m[i] + (1.0 - pc.beta1) * g;
     float vi = pc.beta2 * v[i] + (1.0 - pc.beta2) * (g * g);
     m[i] = mi;

@@ -7,19 +7,4 @@
 // Push: see march.glsl (capacity unused here).
 // Mapping: one invocation per ray (plus one), the march of march.glsl.
 // Oracle: src/oracle/march.rs (march_ray).
-layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
-
-layout(std430, set = 0, binding = 0) readonly buffer Origins { float origins[]; };
-layout(std430, set = 0, binding = 1) readonly buffer Dirs { float dirs[]; };
-layout(std430, set = 0, binding = 2) readonly buffer Bitfield { uint bitfield[]; };
-layout(std430, set = 0, binding = 3) writeonly buffer Counts { uint counts[]; };
-
-#include "march.glsl"
-
-void main() {
-    uint ray = gl_GlobalInvocationID.x;
-    if (ray > pc.n_rays) {
-        return;
-    }
-    counts[ray] = ray < pc.n_rays ? march(ray, pc.max_samples, 0u) : 0u;
-}
+#include "march_count.glsl"

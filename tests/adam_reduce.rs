@@ -62,6 +62,74 @@ fn adam_matches_oracle_over_several_steps() {
     common::finish(ctx);
 }
 
+/// The sparse variant (the hash table's): parameters whose gradient is
+/// exactly zero keep value and moments bit for bit; the others follow the
+/// oracle as in the dense test.
+#[test]
+fn adam_sparse_skips_zero_gradients() {
+    let ctx = common::context();
+    let adam = Adam::new(&ctx).unwrap();
+    let mut rng = Rng::new(9);
+    for &n in &common::ODD_SIZES {
+        let cfg = AdamConfig {
+            l2_reg: 1e-3,
+            ..AdamConfig::default()
+        };
+        let mut params = rng.vec(n, -1.0, 1.0);
+        let (mut m, mut v) = (vec![0.0; n], vec![0.0; n]);
+        let p_buf = ctx.buffer_from("params", &params).unwrap();
+        let m_buf = ctx.create_buffer("m", 4 * n as u64).unwrap();
+        let v_buf = ctx.create_buffer("v", 4 * n as u64).unwrap();
+        let g_buf = ctx.create_buffer("grads", 4 * n as u64).unwrap();
+        for step in 1..=3 {
+            // About a third of the gradients are zero, a different third each step.
+            let grads: Vec<f32> = rng
+                .vec(n, -2.0, 2.0)
+                .into_iter()
+                .enumerate()
+                .map(|(i, g)| {
+                    if (i + step as usize).is_multiple_of(3) {
+                        0.0
+                    } else {
+                        g
+                    }
+                })
+                .collect();
+            ctx.upload(&g_buf, &grads).unwrap();
+            let before = params.clone();
+            let mut rec = ctx.recorder();
+            adam.record_sparse(
+                &mut rec, &cfg, step, 0.5, n as u32, &p_buf, &g_buf, &m_buf, &v_buf,
+            )
+            .unwrap();
+            ctx.submit(rec).unwrap();
+            adam_oracle::adam_sparse(&cfg, step, 0.5, &mut params, &grads, &mut m, &mut v);
+            for i in (0..n).filter(|&i| grads[i] == 0.0) {
+                assert_eq!(params[i].to_bits(), before[i].to_bits(), "oracle moved {i}");
+            }
+            let got = ctx.download::<f32>(&p_buf).unwrap();
+            for i in (0..n).filter(|&i| grads[i] == 0.0) {
+                assert_eq!(got[i].to_bits(), params[i].to_bits(), "kernel moved {i}");
+            }
+        }
+        for (name, buf, want) in [
+            ("params", &p_buf, &params),
+            ("m", &m_buf, &m),
+            ("v", &v_buf, &v),
+        ] {
+            assert_close(
+                &format!("adam_sparse {name}"),
+                &ctx.download::<f32>(buf).unwrap(),
+                want,
+                0.0,
+                1e-5,
+            );
+        }
+    }
+    drop(adam);
+    common::finish(ctx);
+}
+
 /// The kernel sums in f32 along a tree; the oracle sums in f64. The f32 tree
 /// sum of n values of magnitude <= 1 errs by about log2(n) ulps of the sum of
 /// magnitudes, so the tolerance is relative to the sum of |x| (1e-5 of it).

@@ -82,9 +82,21 @@ fn random_scene(rng: &mut Rng, n_rays: usize, max_count: u32, margin: f32) -> Sc
                 t.push(at + 0.5 * d);
                 at += d;
             }
-            let tie = transmittances(&sigma, &dt)
+            let trs = transmittances(&sigma, &dt);
+            let tie = trs
                 .iter()
                 .any(|&tr| (tr - DEFAULT_THRESHOLD).abs() <= margin * DEFAULT_THRESHOLD);
+            // Nor may the accumulated weight (1 - T after each sample) come
+            // within 1e-4 of 0.5, where the median depth is decided.
+            let final_t = trs.last().map_or(1.0, |&tr| {
+                tr * (1.0 - sample_alpha(sigma[count - 1], dt[count - 1]))
+            });
+            let median_tie = trs
+                .iter()
+                .skip(1)
+                .chain(std::iter::once(&final_t))
+                .any(|&tr| (0.5 - tr).abs() <= 1e-4);
+            let tie = tie || median_tie;
             if !tie {
                 break Ray {
                     sigma,
@@ -132,6 +144,7 @@ struct DeviceScene {
     opacity: Buffer,
     depth: Buffer,
     used: Buffer,
+    median: Buffer,
     d_sigma: Buffer,
     d_rgb: Buffer,
     loss: Buffer,
@@ -154,6 +167,7 @@ impl DeviceScene {
             opacity: ctx.buffer_from("opacity", &nan(n)).unwrap(),
             depth: ctx.buffer_from("depth", &nan(n)).unwrap(),
             used: ctx.buffer_from("samples_used", &vec![u32::MAX; n]).unwrap(),
+            median: ctx.buffer_from("median_depth", &nan(n)).unwrap(),
             d_sigma: ctx.buffer_from("d_sigma", &nan(ns)).unwrap(),
             d_rgb: ctx.buffer_from("d_rgb", &nan(3 * ns)).unwrap(),
             loss: ctx.buffer_from("loss", &nan(n)).unwrap(),
@@ -187,12 +201,30 @@ impl DeviceScene {
         }
     }
 
+    /// Runs the median variant of the forward over `n` rays and downloads
+    /// every output.
+    fn forward_median(&self, ctx: &Context, comp: &Compositor, n: u32) -> CompositeOutput {
+        let mut rec = ctx.recorder();
+        comp.record_forward_median(
+            &mut rec,
+            &self.samples(),
+            &self.background,
+            &self.forward(),
+            &self.median,
+            n,
+        )
+        .unwrap();
+        ctx.submit(rec).unwrap();
+        self.download_forward(ctx)
+    }
+
     fn download_forward(&self, ctx: &Context) -> CompositeOutput {
         CompositeOutput {
             color: ctx.download(&self.color).unwrap(),
             opacity: ctx.download(&self.opacity).unwrap(),
             depth: ctx.download(&self.depth).unwrap(),
             samples_used: ctx.download(&self.used).unwrap(),
+            median_depth: ctx.download(&self.median).unwrap(),
         }
     }
 
@@ -221,6 +253,9 @@ fn forward_matches_oracle() {
     for &n in &SIZES {
         let scene = random_scene(&mut rng, n, 64, 1e-3);
         let dev = DeviceScene::new(&ctx, &scene);
+        // The plain kernel first (its median buffer stays NaN), then the
+        // median variant over the same outputs: both must give the same
+        // colour, opacity, depth and sample counts, bit for bit (one body).
         let mut rec = ctx.recorder();
         comp.record_forward(
             &mut rec,
@@ -231,7 +266,13 @@ fn forward_matches_oracle() {
         )
         .unwrap();
         ctx.submit(rec).unwrap();
-        let got = dev.download_forward(&ctx);
+        let plain = dev.download_forward(&ctx);
+        assert!(plain.median_depth.iter().all(|m| m.is_nan()));
+        let got = dev.forward_median(&ctx, &comp, n as u32);
+        assert_eq!(plain.color, got.color, "n {n}: the variants differ");
+        assert_eq!(plain.depth, got.depth, "n {n}: the variants differ");
+        assert_eq!(plain.opacity, got.opacity, "n {n}: the variants differ");
+        assert_eq!(plain.samples_used, got.samples_used);
         let want = composite_forward(&scene.samples(), &scene.background, DEFAULT_THRESHOLD);
         if n >= 1000 {
             let terminated = (0..n)
@@ -254,6 +295,13 @@ fn forward_matches_oracle() {
             1e-5,
         );
         assert_close(&format!("n {n}: depth"), &got.depth, &want.depth, 0.0, 1e-5);
+        // The median is a sample's t, copied: exact once the crossing sample
+        // agrees (the scenes keep the accumulated weight 1e-4 from 0.5).
+        assert_eq!(got.median_depth, want.median_depth, "n {n}: median_depth");
+        if n >= 1000 {
+            let found = want.median_depth.iter().filter(|&&m| m > 0.0).count();
+            assert!(found > n / 10 && found < n, "{found} of {n} rays reach 0.5");
+        }
         drop(dev);
     }
     drop(comp);
@@ -387,15 +435,15 @@ fn forward_matches_closed_forms() {
         opacity: f32s(&opacity),
         depth: f32s(&depth),
         samples_used: vec![1, 2, 1, 0],
+        // Ray 0: a1 = 0.26 < 0.5; ray 1: a1 + (1 - a1) a2 = 0.48 < 0.5;
+        // ray 2: the opaque first sample; ray 3: empty.
+        median_depth: vec![0.0, 0.0, t1, 0.0],
     };
+    assert!(opacity[1] < 0.5 && opacity[0] < 0.5);
 
     let oracle = composite_forward(&scene.samples(), &scene.background, DEFAULT_THRESHOLD);
     let dev = DeviceScene::new(&ctx, &scene);
-    let mut rec = ctx.recorder();
-    comp.record_forward(&mut rec, &dev.samples(), &dev.background, &dev.forward(), 4)
-        .unwrap();
-    ctx.submit(rec).unwrap();
-    let device = dev.download_forward(&ctx);
+    let device = dev.forward_median(&ctx, &comp, 4);
     for (who, got) in [("oracle", &oracle), ("device", &device)] {
         assert_eq!(got.samples_used, want.samples_used, "{who}: samples_used");
         assert_close(&format!("{who}: color"), &got.color, &want.color, 1e-6, 0.0);
@@ -407,6 +455,7 @@ fn forward_matches_closed_forms() {
             0.0,
         );
         assert_close(&format!("{who}: depth"), &got.depth, &want.depth, 1e-6, 0.0);
+        assert_eq!(got.median_depth, want.median_depth, "{who}: median_depth");
     }
     drop((dev, comp));
     common::finish(ctx);
@@ -563,4 +612,96 @@ fn oracle_backward_matches_finite_differences() {
             "{loss:?}: no finite-difference scene terminates early"
         );
     }
+}
+
+/// Compositing in rounds (glsl/composite_round.comp, the renderer's): each
+/// ray's samples handed over in rounds of growing length give, round by
+/// round, the oracle's `composite_round`, and over all rounds exactly
+/// `composite_forward`'s colour, opacity, depth, median depth and samples
+/// used. Terminated rays end their march (t_state = -1), the others keep it.
+/// Same tolerances as the forward test: same operations in the same order,
+/// the device's exp() a few ulps off.
+#[test]
+fn compositing_in_rounds_matches_the_oracle_and_the_one_pass_forward() {
+    use vknerf::kernels::composite::{CompositeRound, ROUND_STATE};
+    use vknerf::oracle::composite::{composite_round, RayState};
+    let ctx = common::context();
+    let mut rng = Rng::new(41);
+    let scene = random_scene(&mut rng, 1000, 64, 1e-3);
+    let n = scene.rays.len();
+    let round = CompositeRound::new(&ctx, DEFAULT_THRESHOLD).unwrap();
+    let up = |name: &str, v: &[f32]| ctx.buffer_from(name, v).unwrap();
+    let (sigma, rgb, dt, t) = (
+        up("sigma", &scene.sigma),
+        up("rgb", &scene.rgb),
+        up("dt", &scene.dt),
+        up("t", &scene.t),
+    );
+    let state = up("state", &CompositeRound::initial_state(n));
+    let t_state = up("t_state", &vec![0.5f32; n]);
+    let mut want_state = CompositeRound::initial_state(n);
+    let mut want_t = vec![0.5f32; n];
+    let mut done = vec![0u32; n];
+    for k in 0..8 {
+        let len = 3u32 << k;
+        let rays: Vec<[u32; 2]> = scene
+            .rays
+            .iter()
+            .zip(&done)
+            .map(|(&[o, c], &d)| [o + d, len.min(c - d)])
+            .collect();
+        let rays_buf = ctx.buffer_from("rays", &rays).unwrap();
+        let samples = SampleBuffers {
+            rays: &rays_buf,
+            sigma: &sigma,
+            rgb: &rgb,
+            dt: &dt,
+            t: &t,
+        };
+        let mut rec = ctx.recorder();
+        round
+            .record(&mut rec, &samples, &state, &t_state, n as u32)
+            .unwrap();
+        ctx.submit(rec).unwrap();
+        let rs = RaySamples {
+            rays: &rays,
+            ..scene.samples()
+        };
+        composite_round(&rs, &mut want_state, &mut want_t, DEFAULT_THRESHOLD);
+        let got: Vec<f32> = ctx.download(&state).unwrap();
+        assert_close(&format!("round {k}: state"), &got, &want_state, 1e-5, 1e-5);
+        let got_t: Vec<f32> = ctx.download(&t_state).unwrap();
+        assert_eq!(got_t, want_t, "round {k}: t_state");
+        for (d, r) in done.iter_mut().zip(&rays) {
+            *d += r[1];
+        }
+    }
+    assert!(done.iter().zip(&scene.rays).all(|(&d, r)| d == r[1]));
+    let want = composite_forward(&scene.samples(), &scene.background, DEFAULT_THRESHOLD);
+    let got: Vec<f32> = ctx.download(&state).unwrap();
+    let got_t: Vec<f32> = ctx.download(&t_state).unwrap();
+    let mut color = Vec::new();
+    for (r, v) in got.chunks_exact(ROUND_STATE).enumerate() {
+        let st = RayState::from_floats(v);
+        for c in 0..3 {
+            color.push(st.color[c] + st.transmittance * scene.background[3 * r + c]);
+        }
+        assert_eq!(st.samples, want.samples_used[r], "ray {r}: samples used");
+        assert!((st.median - want.median_depth[r]).abs() <= 1e-5 * want.median_depth[r].abs());
+        let terminated = st.transmittance < DEFAULT_THRESHOLD;
+        assert_eq!(
+            got_t[r] == -1.0,
+            terminated,
+            "ray {r}: t_state {}",
+            got_t[r]
+        );
+    }
+    assert_close("rounds: color", &color, &want.color, 1e-5, 1e-5);
+    let terminated = want_t.iter().filter(|&&v| v == -1.0).count();
+    assert!(
+        terminated > n / 10 && terminated < n,
+        "{terminated} of {n} rays terminated"
+    );
+    drop((sigma, rgb, dt, t, state, t_state, round));
+    common::finish(ctx);
 }

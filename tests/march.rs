@@ -550,3 +550,212 @@ fn iteration_cap_with_eight_cascades() {
     drop(marcher);
     common::finish(ctx);
 }
+
+/// A march in rounds (`Marcher::record_round`, the renderer's): each round
+/// gives the oracle's round (`march_ray_from`) exactly, rays that do not fit
+/// keep their state and are retried, and the rounds together give the
+/// one-shot march's samples.
+#[test]
+fn march_in_rounds_matches_the_oracle_and_the_one_shot_march() {
+    let ctx = common::context();
+    let mut rng = Rng::new(77);
+    let aabb = scene_box();
+    let n = 700;
+    let (origins, dirs) = random_rays(&mut rng, n, &aabb);
+    for (layout, cone) in [
+        (GridLayout::new(32, 1).unwrap(), 0.0),
+        (GridLayout::new(16, 2).unwrap(), 1.0 / 128.0),
+    ] {
+        let bitfield = random_bitfield(&layout, 4, 0.5, 0.7);
+        let params = MarchParams::new(&aabb, layout, cone, 512);
+        let marcher = Marcher::new(&ctx, n as u32).unwrap();
+        // A capacity some rounds overflow, so that rays are retried.
+        let capacity = 3000u32;
+        let o = ctx.buffer_from("origins", &origins).unwrap();
+        let d = ctx.buffer_from("dirs", &dirs).unwrap();
+        let b = ctx.buffer_from("bitfield", &bitfield).unwrap();
+        let t_state = ctx.buffer_from("t_state", &vec![0f32; n]).unwrap();
+        let f = |name: &str, k: u64| ctx.create_buffer(name, 4 * k * capacity as u64).unwrap();
+        let (positions, sdirs, dt, t) = (f("positions", 3), f("dirs", 3), f("dt", 1), f("t", 1));
+        let rays = ctx.create_buffer("rays", 8 * n as u64).unwrap();
+        let totals = ctx.create_buffer("totals", 8).unwrap();
+        let out = MarchBuffers {
+            rays: &rays,
+            positions: &positions,
+            dirs: &sdirs,
+            dt: &dt,
+            t: &t,
+            totals: &totals,
+        };
+        let mut state = vec![0f32; n];
+        let mut gathered: Vec<Vec<f32>> = vec![Vec::new(); n];
+        let mut retried = 0;
+        for round in 0.. {
+            assert!(round < 200, "the rounds do not end");
+            let limit = 5 + 4 * round as u32;
+            let mut rec = ctx.recorder();
+            let rb = RayBuffers {
+                origins: &o,
+                dirs: &d,
+            };
+            marcher
+                .record_round(&mut rec, &params, &rb, &b, &out, n as u32, limit, &t_state)
+                .unwrap();
+            ctx.submit(rec).unwrap();
+            let tot: Vec<u32> = ctx.download(&totals).unwrap();
+            if tot[1] == 0 {
+                break;
+            }
+            let got_rays: Vec<[u32; 2]> = ctx.download(&rays).unwrap();
+            let got_t: Vec<f32> = ctx.download(&t).unwrap();
+            let got_state: Vec<f32> = ctx.download(&t_state).unwrap();
+            let mut offset = 0u32;
+            for r in 0..n {
+                if state[r] < 0.0 {
+                    assert_eq!(got_rays[r][1], 0, "round {round}: finished ray {r} marched");
+                    continue;
+                }
+                let o3 = [origins[3 * r], origins[3 * r + 1], origins[3 * r + 2]];
+                let d3 = [dirs[3 * r], dirs[3 * r + 1], dirs[3 * r + 2]];
+                let (want, next) =
+                    oracle::march_ray_from(&params, &bitfield, o3, d3, None, state[r], limit);
+                let count = want.len() as u32;
+                if offset + count > capacity {
+                    // Did not fit: no samples, state kept.
+                    assert_eq!(got_rays[r][1], 0, "round {round} ray {r}");
+                    assert_eq!(got_state[r], state[r], "round {round} ray {r}: state");
+                    retried += 1;
+                } else {
+                    assert_eq!(got_rays[r], [offset, count], "round {round} ray {r}");
+                    for (k, s) in want.iter().enumerate() {
+                        assert_eq!(got_t[(offset as usize) + k], s.t, "round {round} ray {r}");
+                        gathered[r].push(s.t);
+                    }
+                    assert_eq!(got_state[r], next.unwrap_or(-1.0), "round {round} ray {r}");
+                    state[r] = got_state[r];
+                }
+                offset += count;
+            }
+        }
+        assert!(
+            retried > 0,
+            "the capacity never overflowed: rays were not retried"
+        );
+        let mut total = 0;
+        for r in 0..n {
+            let o3 = [origins[3 * r], origins[3 * r + 1], origins[3 * r + 2]];
+            let d3 = [dirs[3 * r], dirs[3 * r + 1], dirs[3 * r + 2]];
+            let one_shot: Vec<f32> = oracle::march_ray(&params, &bitfield, o3, d3, None)
+                .iter()
+                .map(|s| s.t)
+                .collect();
+            assert_eq!(gathered[r], one_shot, "ray {r}: rounds vs one march");
+            total += one_shot.len();
+        }
+        assert!(total > 10 * n, "too few samples ({total}) to test anything");
+        drop((
+            o, d, b, t_state, positions, sdirs, dt, t, rays, totals, marcher,
+        ));
+    }
+    common::finish(ctx);
+}
+
+/// The limited re-march (training's compaction): after a jittered march,
+/// `record_limited` with limits below, at and down to zero of each ray's
+/// count gives, packed anew, each ray's first `limits[r]` samples of that
+/// march, bit for bit (t, dt, positions, directions), and the totals of the
+/// kept samples.
+#[test]
+fn limited_march_keeps_each_rays_first_samples() {
+    let ctx = common::context();
+    let aabb = scene_box();
+    let n = 3000;
+    let marcher = Marcher::new(&ctx, n as u32).unwrap();
+    let mut rng = Rng::new(23);
+    let layout = GridLayout::new(128, 1).unwrap();
+    let bitfield = random_bitfield(&layout, 3, 0.6, 0.7);
+    for (cone, seed) in [(0.0, Some(9)), (1.0 / 256.0, None)] {
+        let params = MarchParams::new(&aabb, layout, cone, 1024);
+        let (origins, dirs) = random_rays(&mut rng, n, &aabb);
+        let full = oracle::march(&params, &bitfield, &origins, &dirs, seed, u32::MAX);
+        let limits: Vec<u32> = full
+            .rays
+            .iter()
+            .enumerate()
+            .map(|(r, &[_, count])| match r % 3 {
+                0 => 0,
+                1 => count / 3,
+                _ => count,
+            })
+            .collect();
+        // The expected packing: each ray's first samples of the full march.
+        let mut want = MarchOutput::default();
+        for (r, &[offset, _]) in full.rays.iter().enumerate() {
+            let (o, k) = (offset as usize, limits[r] as usize);
+            want.rays.push([want.written, limits[r]]);
+            want.positions.extend(&full.positions[3 * o..3 * (o + k)]);
+            want.dirs.extend(&full.dirs[3 * o..3 * (o + k)]);
+            want.dt.extend(&full.dt[o..o + k]);
+            want.t.extend(&full.t[o..o + k]);
+            want.written += limits[r];
+        }
+        want.wanted = want.written;
+        assert!(want.written > 20_000 && want.written < full.wanted);
+        let cap = full.wanted as u64;
+        let o = ctx.buffer_from("origins", &origins).unwrap();
+        let d = ctx.buffer_from("dirs", &dirs).unwrap();
+        let b = ctx.buffer_from("bitfield", &bitfield).unwrap();
+        // One entry more than n_rays, not zero: it must be ignored.
+        let mut padded = limits.clone();
+        padded.push(12345);
+        let l = ctx.buffer_from("limits", &padded).unwrap();
+        let f = |name: &str, k: u64| ctx.create_buffer(name, 4 * k * cap).unwrap();
+        let (positions, sdirs, dt, t) = (f("positions", 3), f("dirs", 3), f("dt", 1), f("t", 1));
+        let rays = ctx.create_buffer("rays", 8 * n as u64).unwrap();
+        let totals = ctx.create_buffer("totals", 8).unwrap();
+        let out = MarchBuffers {
+            rays: &rays,
+            positions: &positions,
+            dirs: &sdirs,
+            dt: &dt,
+            t: &t,
+            totals: &totals,
+        };
+        let rb = RayBuffers {
+            origins: &o,
+            dirs: &d,
+        };
+        let mut rec = ctx.recorder();
+        marcher
+            .record(&mut rec, &params, &rb, &b, &out, n as u32, seed)
+            .unwrap();
+        marcher
+            .record_limited(&mut rec, &params, &rb, &b, &out, n as u32, seed, &l)
+            .unwrap();
+        ctx.submit(rec).unwrap();
+        let tot: Vec<u32> = ctx.download(&totals).unwrap();
+        let k = want.written as usize;
+        let take = |buf: &Buffer, w: usize| ctx.download::<f32>(buf).unwrap()[..w * k].to_vec();
+        let got = MarchOutput {
+            rays: ctx.download::<[u32; 2]>(&rays).unwrap(),
+            positions: take(&positions, 3),
+            dirs: take(&sdirs, 3),
+            dt: take(&dt, 1),
+            t: take(&t, 1),
+            written: tot[0],
+            wanted: tot[1],
+        };
+        let what = format!("limited march, cone {cone}, seed {seed:?}");
+        assert_same(&what, &got, &want);
+        for (name, g, w) in [("t", &got.t, &want.t), ("dt", &got.dt, &want.dt)] {
+            let differ = g
+                .iter()
+                .zip(w.iter())
+                .filter(|(a, b)| a.to_bits() != b.to_bits());
+            assert_eq!(differ.count(), 0, "{what}: {name} not bit for bit");
+        }
+        drop((o, d, b, l, positions, sdirs, dt, t, rays, totals));
+    }
+    drop(marcher);
+    common::finish(ctx);
+}

@@ -12,6 +12,7 @@ packages=(
   vulkan-validationlayers        # VK_LAYER_KHRONOS_validation (tests run with it)
   libshaderc-dev glslang-dev spirv-tools  # GLSL -> SPIR-V at build time
   vulkan-tools                   # vulkaninfo, for debugging
+  fonts-dejavu-core              # the font of vknerf-bench quality's charts (read at run time)
   pkg-config g++                 # shaderc-sys probes with pkg-config; links libstdc++
 )
 

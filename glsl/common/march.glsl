@@ -32,6 +32,10 @@ layout(push_constant) uniform Push {
     float dt_max;
     float cone_angle;
     float dt_to_cells;
+#ifdef MARCH_PUSH_EXTRA
+    // Members of a kernel that marches and does more (render_fused).
+    MARCH_PUSH_EXTRA
+#endif
 } pc;
 
 float calc_dt(float t) {
@@ -108,8 +112,16 @@ bool ray_domain(vec3 o_n, vec3 d_n, vec3 idir, out float t0, out float t1) {
     return hit && t0 < t1;
 }
 
-// Marches ray `ray`, at most `limit` samples; with MARCH_WRITE writes them
-// from slot `base`. Returns the number of samples.
+#ifdef MARCH_VISIT
+bool march_visit(vec3 v, vec3 d, float dt, float t);
+#endif
+
+// Marches ray `ray`, at most `limit` samples (with MARCH_RESUME from
+// t_state[ray], see below); with MARCH_WRITE writes them
+// from slot `base`; with MARCH_VISIT calls `bool march_visit(vec3 v, vec3 d,
+// float dt, float t)` on each (v in the march domain's [0,1]^3, as written),
+// and stops after the sample where it returns false. Returns the number of
+// samples.
 uint march(uint ray, uint limit, uint base) {
     vec3 o = vec3(origins[3u * ray], origins[3u * ray + 1u], origins[3u * ray + 2u]);
     vec3 d = vec3(dirs[3u * ray], dirs[3u * ray + 1u], dirs[3u * ray + 2u]);
@@ -120,6 +132,9 @@ uint march(uint ray, uint limit, uint base) {
     vec3 idir = 1.0 / d_n;
     float t0, t1;
     if (!ray_domain(o_n, d_n, idir, t0, t1)) {
+#if defined(MARCH_RESUME) && defined(MARCH_WRITE)
+        t_state[ray] = -1.0;
+#endif
         return 0u;
     }
     precise float t = t0;
@@ -127,9 +142,19 @@ uint march(uint ray, uint limit, uint base) {
         precise float offset = calc_dt(t0) * unit_float(hash3(pc.seed, ray, 0u));
         t = t0 + offset;
     }
+#ifdef MARCH_RESUME
+    // Resumable marching (march_*_resume.comp): t_state[ray] is where the
+    // ray's march goes on (0 at first), or negative once it is over (it left
+    // the domain, or the compositor saw it terminate).
+    float t_resume = t_state[ray];
+    if (t_resume < 0.0) {
+        return 0u;
+    }
+    t = max(t, t_resume);
+#endif
     float t_skip = t;
     uint n = 0u;
-#ifdef MARCH_WRITE
+#if defined(MARCH_WRITE) || defined(MARCH_VISIT)
     float domain_scale = pow2(1 - int(pc.cascades));
 #endif
     for (uint it = 0u; it < MAX_ITERATIONS && t < t1 && n < limit; ++it) {
@@ -138,10 +163,12 @@ uint march(uint ray, uint limit, uint base) {
             precise vec3 u = o_n + t * d_n;
             uint mip = mip_from_dt(dt, u);
             if (occupied(cell_at(u, mip))) {
-#ifdef MARCH_WRITE
-                uint s = base + n;
+#if defined(MARCH_WRITE) || defined(MARCH_VISIT)
                 precise vec3 v = (u - 0.5) * domain_scale + 0.5;
                 v = clamp(v, vec3(0.0), vec3(1.0));
+#endif
+#ifdef MARCH_WRITE
+                uint s = base + n;
                 positions[3u * s] = v.x;
                 positions[3u * s + 1u] = v.y;
                 positions[3u * s + 2u] = v.z;
@@ -152,6 +179,11 @@ uint march(uint ray, uint limit, uint base) {
                 sample_t[s] = t;
 #endif
                 n += 1u;
+#ifdef MARCH_VISIT
+                if (!march_visit(v, d, dt, t)) {
+                    break;
+                }
+#endif
             } else {
                 float dist = distance_to_next_voxel(u, d_n, idir, mip);
                 if (pc.cone_angle == 0.0) {
@@ -166,5 +198,10 @@ uint march(uint ray, uint limit, uint base) {
         }
         t += dt;
     }
+#if defined(MARCH_RESUME) && defined(MARCH_WRITE)
+    // Fewer samples than asked: the march is over. Otherwise it resumes at t
+    // (t_skip <= t there, so resuming with t_skip = t changes nothing).
+    t_state[ray] = n < limit ? -1.0 : t;
+#endif
     return n;
 }

@@ -514,6 +514,258 @@ pub fn mlp_generated(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageRepo
     )
 }
 
+/// The glue between the density and colour networks (truncated exp of the
+/// density, SH and density outputs packed for the colour MLP) over 2^18
+/// samples, forward and backward.
+pub fn field_glue(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
+    use crate::kernels::field_glue::{FieldGlue, GlueConfig};
+    use crate::oracle::field_glue as glue_oracle;
+    let n = hash_samples(opts);
+    let cfg = GlueConfig::default();
+    let (ns, nd, nc) = (
+        cfg.n_sh as usize,
+        cfg.n_density as usize,
+        cfg.n_color_in() as usize,
+    );
+    let mut rng = Rng::new(7);
+    let density_out = rng.vec(n * nd, -3.0, 3.0);
+    let sh = rng.vec(n * ns, -1.0, 1.0);
+    let d_sigma = rng.vec(n, -1.0, 1.0);
+    let d_color_in = rng.vec(n * nc, -1.0, 1.0);
+    let glue = FieldGlue::new(ctx, cfg)?;
+    let b = [
+        ctx.buffer_from("density_out", &density_out)?,
+        ctx.buffer_from("sh", &sh)?,
+        ctx.create_buffer("sigma", 4 * n as u64)?,
+        ctx.create_buffer("color_in", 4 * (n * nc) as u64)?,
+        ctx.buffer_from("d_sigma", &d_sigma)?,
+        ctx.buffer_from("d_color_in", &d_color_in)?,
+        ctx.create_buffer("d_density_out", 4 * (n * nd) as u64)?,
+        ctx.create_buffer("d_sh", 4 * (n * ns) as u64)?,
+    ];
+    let timing = time_stage(ctx, opts, |rec| {
+        glue.record_forward(rec, &b[0], &b[1], &b[2], &b[3], n as u32)
+    })?;
+    let (want, fwd_ms) = timed(|| glue_oracle::field_glue_forward(&cfg, &density_out, &sh));
+    let errors = [
+        compare(&ctx.download::<f32>(&b[2])?, &want.sigma),
+        compare(&ctx.download::<f32>(&b[3])?, &want.color_in),
+    ];
+    let work = Work {
+        elements: n as u64,
+        flops: None,
+        bytes: Some(4.0 * (nd + ns + 1 + nc) as f64 * n as f64),
+    };
+    let mut rows = vec![StageReport::new(
+        "field_glue_fwd",
+        "samples",
+        timing,
+        work,
+        &errors,
+        ELEMENTWISE_TOL,
+    )
+    .with_oracle_ms(fwd_ms)];
+    let timing = time_stage(ctx, opts, |rec| {
+        glue.record_backward(rec, &b[0], &b[4], &b[5], &b[6], Some(&b[7]), n as u32)
+    })?;
+    let (want, bwd_ms) =
+        timed(|| glue_oracle::field_glue_backward(&cfg, &density_out, &d_sigma, &d_color_in));
+    let errors = [
+        compare(&ctx.download::<f32>(&b[6])?, &want.d_density_out),
+        compare(&ctx.download::<f32>(&b[7])?, &want.d_sh),
+    ];
+    let work = Work {
+        elements: n as u64,
+        flops: None,
+        bytes: Some(4.0 * (2 * nd + 1 + nc + ns) as f64 * n as f64),
+    };
+    rows.push(
+        StageReport::new(
+            "field_glue_bwd",
+            "samples",
+            timing,
+            work,
+            &errors,
+            ELEMENTWISE_TOL,
+        )
+        .with_oracle_ms(bwd_ms),
+    );
+    Ok(rows)
+}
+
+/// The occupancy-grid march of 2^14 rays from outside the Blender box
+/// through a 128^3 grid with about one cell in eight occupied (count, scan and
+/// write passes), training jitter on.
+pub fn march(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
+    use crate::data::BLENDER_AABB;
+    use crate::kernels::march::{MarchBuffers, MarchParams, Marcher, RayBuffers};
+    use crate::oracle::occupancy::GridLayout;
+    let n = ((1u64 << 14) / opts.size_divisor).max(1) as usize;
+    let layout = GridLayout::new(128, 1).expect("128^3 is a valid grid");
+    let params = MarchParams::new(&BLENDER_AABB, layout, 0.0, 1024);
+    let mut rng = Rng::new(8);
+    let bitfield: Vec<u32> = (0..layout.words())
+        .map(|_| rng.below(u32::MAX) & rng.below(u32::MAX) & rng.below(u32::MAX))
+        .collect();
+    // Rays from a sphere of radius 4 towards points inside the box.
+    let eyes = rng.unit_vectors(n);
+    let targets = rng.vec(3 * n, -1.0, 1.0);
+    let mut origins = Vec::with_capacity(3 * n);
+    let mut dirs = Vec::with_capacity(3 * n);
+    for r in 0..n {
+        let o: Vec<f32> = (0..3).map(|k| 4.0 * eyes[3 * r + k]).collect();
+        let d: Vec<f32> = (0..3).map(|k| targets[3 * r + k] - o[k]).collect();
+        let len = d.iter().map(|v| v * v).sum::<f32>().sqrt();
+        origins.extend(&o);
+        dirs.extend(d.iter().map(|v| v / len));
+    }
+    let cap = (n * 256) as u64;
+    let marcher = Marcher::new(ctx, n as u32)?;
+    let b = [
+        ctx.buffer_from("origins", &origins)?,
+        ctx.buffer_from("dirs", &dirs)?,
+        ctx.buffer_from("bitfield", &bitfield)?,
+        ctx.create_buffer("rays", 8 * n as u64)?,
+        ctx.create_buffer("positions", 12 * cap)?,
+        ctx.create_buffer("sample dirs", 12 * cap)?,
+        ctx.create_buffer("dt", 4 * cap)?,
+        ctx.create_buffer("t", 4 * cap)?,
+        ctx.create_buffer("totals", 8)?,
+    ];
+    let out = MarchBuffers {
+        rays: &b[3],
+        positions: &b[4],
+        dirs: &b[5],
+        dt: &b[6],
+        t: &b[7],
+        totals: &b[8],
+    };
+    let rays = RayBuffers {
+        origins: &b[0],
+        dirs: &b[1],
+    };
+    let timing = time_stage(ctx, opts, |rec| {
+        marcher.record(rec, &params, &rays, &b[2], &out, n as u32, Some(9))
+    })?;
+    let (want, oracle_ms) =
+        timed(|| oracle::march::march(&params, &bitfield, &origins, &dirs, Some(9), cap as u32));
+    let totals: Vec<u32> = ctx.download(&b[8])?;
+    let s = want.written as usize;
+    let take = |buf: &crate::vk::Buffer, w: usize| -> Result<Vec<f32>> {
+        let mut v: Vec<f32> = ctx.download(buf)?;
+        v.truncate(w * s);
+        Ok(v)
+    };
+    let got_rays: Vec<u32> = ctx.download(&b[3])?;
+    let want_rays: Vec<u32> = want.rays.iter().flatten().copied().collect();
+    let as_f32 = |v: &[u32]| v.iter().map(|&x| x as f32).collect::<Vec<_>>();
+    let errors = if totals[0] as usize == s {
+        vec![
+            compare(&as_f32(&totals), &as_f32(&[want.written, want.wanted])),
+            compare(&as_f32(&got_rays[..2 * n]), &as_f32(&want_rays)),
+            compare(&take(&b[7], 1)?, &want.t),
+            compare(&take(&b[6], 1)?, &want.dt),
+            compare(&take(&b[4], 3)?, &want.positions),
+        ]
+    } else {
+        // Different sample counts: report the counts' difference as the error.
+        vec![compare(
+            &as_f32(&totals),
+            &as_f32(&[want.written, want.wanted]),
+        )]
+    };
+    let work = Work {
+        elements: n as u64,
+        flops: None,
+        // Each sample writes position, direction, dt and t.
+        bytes: Some(32.0 * s as f64),
+    };
+    Ok(vec![StageReport::new(
+        "march",
+        "rays",
+        timing,
+        work,
+        &errors,
+        ELEMENTWISE_TOL,
+    )
+    .with_oracle_ms(oracle_ms)
+    .with_notes(format!(
+        "{s} samples ({:.1} per ray)",
+        s as f64 / n as f64
+    ))])
+}
+
+/// Training rays: 2^16 rays drawn from 16 random 200x200 RGBA images with
+/// pinhole cameras around the origin, jittered, random backgrounds.
+pub fn ray_batch(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
+    use crate::data::{Camera, Frame, Image, Intrinsics};
+    use crate::kernels::ray_batch::{RayBatch, RayBatchOptions, RayGenerator, TrainImages};
+    use glam::Vec3;
+    let n = ((1u64 << 16) / opts.size_divisor).max(1) as u32;
+    let (w, h) = (200u32, 200u32);
+    let mut rng = Rng::new(10);
+    let frames: Vec<Frame> = (0..16)
+        .map(|i| {
+            let pixels = (0..w * h * 4).map(|_| rng.below(256) as u8).collect();
+            let dir = Vec3::from_slice(&rng.unit_vectors(1));
+            let up = if dir.z.abs() > 0.9 { Vec3::X } else { Vec3::Z };
+            Frame {
+                camera: Camera::look_at(
+                    Intrinsics::from_fov_x(w, h, 0.7),
+                    4.0 * dir,
+                    Vec3::ZERO,
+                    up,
+                ),
+                image: Image::new(w, h, 4, pixels),
+                file: format!("bench_{i}.png").into(),
+                depth_file: None,
+            }
+        })
+        .collect();
+    let images = TrainImages::new(ctx, &frames)?;
+    let gen = RayGenerator::new(ctx)?;
+    let batch = RayBatch::new(ctx, n)?;
+    let options = RayBatchOptions::default();
+    let out = batch.buffers();
+    let timing = time_stage(ctx, opts, |rec| {
+        gen.record_batch(rec, &images, 1, 2, &options, &out, n)
+    })?;
+    let got = batch.download(ctx)?;
+    let cameras: Vec<_> = frames
+        .iter()
+        .map(|f| oracle::ray_batch::CameraParams::from_camera(&f.camera))
+        .collect();
+    let packed: Vec<u32> = frames
+        .iter()
+        .flat_map(|f| oracle::ray_batch::pack_rgba8(&f.image))
+        .collect();
+    let (want, oracle_ms) =
+        timed(|| oracle::ray_batch::ray_batch(&cameras, &packed, w, h, 1, 2, &options, n));
+    let as_f32 = |v: &[u32]| v.iter().map(|&x| x as f32).collect::<Vec<_>>();
+    let errors = [
+        compare(&got.origin, &want.origin),
+        compare(&got.direction, &want.direction),
+        compare(&got.target, &want.target),
+        compare(&got.background, &want.background),
+        compare(&as_f32(&got.pixel), &as_f32(&want.pixel)),
+    ];
+    // A texel gathered, 56 bytes written per ray.
+    let work = Work {
+        elements: n as u64,
+        flops: None,
+        bytes: Some(60.0 * n as f64),
+    };
+    Ok(vec![StageReport::new(
+        "ray_batch",
+        "rays",
+        timing,
+        work,
+        &errors,
+        ELEMENTWISE_TOL,
+    )
+    .with_oracle_ms(oracle_ms)])
+}
+
 /// Every kernel's stages, in a fixed order.
 pub fn run_all(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
     run_filtered(ctx, opts, None)
@@ -532,6 +784,9 @@ pub fn run_filtered(
         ("reduce_sum", |c, o| reduce_sum(c, o).map(|r| vec![r])),
         ("hash_encode", hash_encode),
         ("sh_encode", sh_encode),
+        ("ray_batch", ray_batch),
+        ("field_glue", field_glue),
+        ("march", march),
         ("composite", composite),
         ("mlp", mlp),
         ("mlp_generated", mlp_generated),

@@ -3,8 +3,12 @@
 //! submission's wall time, which includes lavapipe's JIT compile) and checked
 //! against its CPU oracle.
 
+pub mod charts;
 pub mod kernels;
+pub mod quality;
+pub mod render;
 pub mod roofline;
+pub mod step_check;
 
 use std::time::Instant;
 
@@ -30,6 +34,41 @@ impl Default for BenchOptions {
             warmup: 2,
             repeats: 10,
             size_divisor: 1,
+        }
+    }
+}
+
+/// Median, min and max of repeated measurements.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Spread {
+    /// Median (the upper one of an even count).
+    pub median: f64,
+    /// Smallest.
+    pub min: f64,
+    /// Largest.
+    pub max: f64,
+    /// How many.
+    pub n: usize,
+}
+
+impl Spread {
+    /// Summarises `samples` (NaN for all three when empty).
+    pub fn of(samples: &[f64]) -> Self {
+        let mut v = samples.to_vec();
+        v.sort_by(|a, b| a.total_cmp(b));
+        match (v.first(), v.last()) {
+            (Some(&min), Some(&max)) => Spread {
+                median: v[v.len() / 2],
+                min,
+                max,
+                n: v.len(),
+            },
+            _ => Spread {
+                median: f64::NAN,
+                min: f64::NAN,
+                max: f64::NAN,
+                n: 0,
+            },
         }
     }
 }

@@ -4,7 +4,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
-use vknerf::bench::{self, BenchOptions};
+use vknerf::bench::step_check::{self, Perturb};
+use vknerf::bench::{self, BenchOptions, Spread};
 use vknerf::vk::{Context, DeviceArgs};
 
 #[derive(Parser)]
@@ -73,6 +74,111 @@ enum Command {
         /// Samples per batch.
         #[arg(long)]
         batch_samples: Option<u32>,
+        /// Timed runs of `steps` steps each (median, min and max are reported).
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+        /// Rays of the batch checked stage by stage against the oracles.
+        #[arg(long, default_value_t = 256)]
+        check_rays: u32,
+        /// Skip the oracle check.
+        #[arg(long)]
+        no_check: bool,
+        /// Testing the check: add an offset to one stage's device output
+        /// before it is compared (STAGE or STAGE=OFFSET).
+        #[arg(long, hide = true)]
+        perturb: Option<String>,
+        /// Write the results as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// The training step through the CPU oracles against the same step on the
+    /// device, on the same batch: samples/s of each.
+    Oracle {
+        /// Dataset folder (or transforms.json).
+        #[arg(long)]
+        data: PathBuf,
+        /// Model preset.
+        #[arg(long, default_value = "instant_ngp")]
+        preset: String,
+        /// Average N x N pixel blocks when loading.
+        #[arg(long, default_value_t = 1)]
+        downscale: u32,
+        /// Training steps first (so the occupancy grid is the trained one).
+        #[arg(long, default_value_t = 20)]
+        train_steps: u32,
+        /// Rays in the compared batch.
+        #[arg(long, default_value_t = 512)]
+        rays: u32,
+        /// Untimed device steps.
+        #[arg(long, default_value_t = 2)]
+        warmup: usize,
+        /// Timed device steps.
+        #[arg(long, default_value_t = 10)]
+        repeats: usize,
+        /// Timed oracle steps.
+        #[arg(long, default_value_t = 3)]
+        oracle_repeats: usize,
+        /// Write the results as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Milliseconds per frame of a trained model at 200x200 and 800x800.
+    Render {
+        /// Checkpoint (checkpoint.safetensors).
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// Dataset the checkpoint was trained on (cameras, box).
+        #[arg(long)]
+        data: PathBuf,
+        /// Average N x N pixel blocks when loading.
+        #[arg(long, default_value_t = 4)]
+        downscale: u32,
+        /// Frame widths (square for the synthetic scenes).
+        #[arg(long, value_delimiter = ',', default_values_t = [200u32, 800])]
+        sizes: Vec<u32>,
+        /// Untimed frames per size.
+        #[arg(long, default_value_t = 1)]
+        warmup: usize,
+        /// Timed frames per size.
+        #[arg(long, default_value_t = 3)]
+        repeats: usize,
+        /// auto (fused kernel on GPUs, staged kernels on CPU devices), fused or staged.
+        #[arg(long, default_value = "auto")]
+        render_path: String,
+        /// Write the results as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Speed against accuracy: held-out PSNR against training time per
+    /// preset and hash table size, with charts.
+    Quality {
+        /// Dataset folder (train split trained, val split scored).
+        #[arg(long)]
+        data: PathBuf,
+        /// Presets, comma-separated.
+        #[arg(long, value_delimiter = ',', default_values_t = [String::from("instant_ngp")])]
+        presets: Vec<String>,
+        /// log2 hash table sizes, comma-separated (default: each preset's).
+        #[arg(long, value_delimiter = ',')]
+        sizes: Vec<u32>,
+        /// Training seconds per run.
+        #[arg(long, default_value_t = 120.0)]
+        seconds: f64,
+        /// Average N x N pixel blocks when loading.
+        #[arg(long, default_value_t = 1)]
+        downscale: u32,
+        /// Held-out views scored at each point.
+        #[arg(long, default_value_t = 5)]
+        eval_views: usize,
+        /// Runs per configuration (seeds 0, 1, ...).
+        #[arg(long, default_value_t = 1)]
+        repeats: usize,
+        /// Samples per training batch (default: each preset's).
+        #[arg(long)]
+        batch_samples: Option<u32>,
+        /// Charts go to PREFIX_psnr_time.{png,svg} and PREFIX_stages.{png,svg}.
+        #[arg(long, default_value = "quality")]
+        charts: PathBuf,
         /// Write the results as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
@@ -100,12 +206,17 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             preset,
             downscale,
             batch_samples,
+            repeats,
+            check_rays,
+            no_check,
+            perturb,
             json,
         } => {
+            let perturb = perturb.as_deref().map(Perturb::parse).transpose()?;
             let ctx = open(cli)?;
             println!("{}", ctx.info());
             let dataset = vknerf::data::load(data, vknerf::data::Split::Train, *downscale)?;
-            let mut cfg = vknerf::nerf::config::ModelConfig::preset(preset)?;
+            let mut cfg = vknerf::nerf::config::ModelConfig::preset_for(preset, &dataset)?;
             if let Some(b) = batch_samples {
                 cfg.batch_samples = *b;
             }
@@ -120,32 +231,237 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 f64::INFINITY,
                 false,
             )?;
-            let report = train(
-                &mut trainer,
-                Budget::Steps(*steps),
-                &scratch,
-                f64::INFINITY,
-                false,
-            )?;
-            let _ = std::fs::remove_dir_all(&scratch);
-            println!("{} timed steps after {} warm-up: {:.0} samples/s, {:.0} rays/s, {:.1} ms per step (wall)",
-                steps, warmup, report.samples_per_second, report.rays_per_second,
-                report.train_seconds * 1e3 / *steps as f64);
-            println!("{:<34} {:>10}", "stage", "ms/step");
-            for (name, ms) in &report.stage_ms {
-                println!("{name:<34} {ms:>10.2}");
+            let mut reports = Vec::new();
+            for _ in 0..(*repeats).max(1) {
+                reports.push(train(
+                    &mut trainer,
+                    Budget::Steps(*steps),
+                    &scratch,
+                    f64::INFINITY,
+                    false,
+                )?);
             }
+            let _ = std::fs::remove_dir_all(&scratch);
+            let spread = |f: &dyn Fn(&vknerf::nerf::run::TrainReport) -> f64| {
+                Spread::of(&reports.iter().map(f).collect::<Vec<_>>())
+            };
+            let sps = spread(&|r| r.samples_per_second);
+            let rps = spread(&|r| r.rays_per_second);
+            let msps = spread(&|r| r.train_seconds * 1e3 / *steps as f64);
+            println!(
+                "{} runs of {} timed steps after {} warm-up: samples/s {:.0} (min {:.0}, max {:.0}), \
+                 rays/s {:.0}, {:.1} ms per step (wall; min {:.1}, max {:.1})",
+                reports.len(), steps, warmup, sps.median, sps.min, sps.max, rps.median,
+                msps.median, msps.min, msps.max
+            );
+            println!(
+                "{:<34} {:>10} {:>10} {:>10}",
+                "stage", "ms/step", "min", "max"
+            );
+            let mut stages = Vec::new();
+            for (name, _) in &reports[0].stage_ms {
+                let s = spread(&|r| {
+                    r.stage_ms
+                        .iter()
+                        .find(|(n, _)| n == name)
+                        .map_or(0.0, |x| x.1)
+                });
+                println!(
+                    "{name:<34} {:>10.2} {:>10.2} {:>10.2}",
+                    s.median, s.min, s.max
+                );
+                stages.push(serde_json::json!({"name": name, "ms": s}));
+            }
+            let checks = if *no_check {
+                Vec::new()
+            } else {
+                let c = step_check::check_trainer(
+                    &ctx,
+                    &dataset,
+                    &trainer,
+                    *check_rays,
+                    perturb.as_ref(),
+                )?;
+                println!(
+                    "\noracle check of step {} on {} rays (each stage's oracle on the device's inputs):",
+                    trainer.step_count(),
+                    check_rays
+                );
+                print!("{}", step_check::format_checks(&c));
+                c
+            };
+            let pass = checks.iter().all(|c| c.pass);
             if let Some(path) = json {
                 let body = serde_json::json!({
                     "data": data, "preset": preset, "downscale": downscale, "batch_samples": cfg.batch_samples,
-                    "warmup_steps": warmup, "steps": steps,
-                    "samples_per_second": report.samples_per_second, "rays_per_second": report.rays_per_second,
-                    "ms_per_step": report.train_seconds * 1e3 / *steps as f64,
-                    "stages": report.stage_ms.iter().map(|(n, ms)| serde_json::json!({"name": n, "ms": ms})).collect::<Vec<_>>(),
+                    "warmup_steps": warmup, "steps": steps, "repeats": repeats,
+                    "samples_per_second": sps, "rays_per_second": rps, "ms_per_step": msps,
+                    "stages": stages,
+                    "check_rays": check_rays, "check": checks, "check_pass": pass,
                 });
                 write_json(path, &ctx, "train", body)?;
             }
-            Ok(ctx.validation_messages().is_empty())
+            if !pass {
+                eprintln!("vknerf-bench: stages disagree with their oracles beyond tolerance");
+            }
+            Ok(no_messages(&ctx) && pass)
+        }
+        Command::Oracle {
+            data,
+            preset,
+            downscale,
+            train_steps,
+            rays,
+            warmup,
+            repeats,
+            oracle_repeats,
+            json,
+        } => {
+            let ctx = open(cli)?;
+            println!("{}", ctx.info());
+            let dataset = vknerf::data::load(data, vknerf::data::Split::Train, *downscale)?;
+            let cfg = vknerf::nerf::config::ModelConfig::preset_for(preset, &dataset)?;
+            let mut trainer = vknerf::nerf::trainer::Trainer::new(&ctx, &dataset, &cfg, 0)?;
+            for _ in 0..*train_steps {
+                trainer.step(false)?;
+            }
+            let r = step_check::compare_speed(
+                &ctx,
+                &dataset,
+                &trainer,
+                *rays,
+                *warmup,
+                *repeats,
+                *oracle_repeats,
+            )?;
+            println!(
+                "step {} on {} rays, {} samples ({:.1} per ray)",
+                trainer.step_count() + 1,
+                r.rays,
+                r.samples,
+                r.samples as f64 / r.rays as f64
+            );
+            println!(
+                "{:<26} {:>10} {:>10} {:>10} {:>12}",
+                "path", "ms median", "min", "max", "samples/s"
+            );
+            for (name, ms, rate) in [
+                (
+                    "vulkan (device step)",
+                    r.device_ms,
+                    r.device_samples_per_second,
+                ),
+                (
+                    "cpu oracles (1 core)",
+                    r.oracle_ms,
+                    r.oracle_samples_per_second,
+                ),
+            ] {
+                println!(
+                    "{name:<26} {:>10.1} {:>10.1} {:>10.1} {:>12.0}",
+                    ms.median, ms.min, ms.max, rate
+                );
+            }
+            println!("vulkan / oracle speed: {:.1}x", r.speedup);
+            for (name, ms) in &r.oracle_stage_ms {
+                println!("  oracle {name:<34} {ms:>10.1} ms");
+            }
+            if let Some(path) = json {
+                let body = serde_json::json!({
+                    "data": data, "preset": preset, "downscale": downscale,
+                    "train_steps": train_steps, "warmup": warmup, "repeats": repeats,
+                    "oracle_repeats": oracle_repeats, "result": r,
+                });
+                write_json(path, &ctx, "oracle", body)?;
+            }
+            Ok(no_messages(&ctx))
+        }
+        Command::Render {
+            checkpoint,
+            data,
+            downscale,
+            sizes,
+            warmup,
+            repeats,
+            render_path,
+            json,
+        } => {
+            let ctx = open(cli)?;
+            println!("{}", ctx.info());
+            let dataset = vknerf::data::load(data, vknerf::data::Split::Train, *downscale)?;
+            let trainer = vknerf::nerf::run::trainer_from_checkpoint(&ctx, &dataset, checkpoint)?;
+            use vknerf::kernels::render_fused::RenderPath;
+            trainer.set_render_path(RenderPath::parse(
+                &ctx,
+                &trainer.field.config,
+                render_path,
+            )?)?;
+            println!("render path: {:?}", trainer.render_path());
+            let rows = bench::render::run(&trainer, &dataset, sizes, *warmup, *repeats)?;
+            println!(
+                "{} (step {}), {} timed frames per size after {} warm-up:",
+                checkpoint.display(),
+                trainer.step_count(),
+                repeats,
+                warmup
+            );
+            print!("{}", bench::render::format_table(&rows));
+            if let Some(path) = json {
+                let body = serde_json::json!({
+                    "checkpoint": checkpoint, "data": data, "downscale": downscale,
+                    "step": trainer.step_count(), "warmup": warmup, "repeats": repeats,
+                    "render_path": trainer.render_path(), "sizes": rows,
+                });
+                write_json(path, &ctx, "render", body)?;
+            }
+            Ok(no_messages(&ctx))
+        }
+        Command::Quality {
+            data,
+            presets,
+            sizes,
+            seconds,
+            downscale,
+            eval_views,
+            repeats,
+            batch_samples,
+            charts,
+            json,
+        } => {
+            let ctx = open(cli)?;
+            println!("{}", ctx.info());
+            use vknerf::data::{load, Split};
+            let train = load(data, Split::Train, *downscale)?;
+            let val = load(data, Split::Val, *downscale)?;
+            let opts = bench::quality::QualityOptions {
+                presets: presets.clone(),
+                sizes: sizes.clone(),
+                seconds: *seconds,
+                fractions: vec![0.125, 0.25, 0.5, 1.0],
+                eval_views: *eval_views,
+                repeats: *repeats,
+                batch_samples: *batch_samples,
+            };
+            let runs = bench::quality::run(&ctx, &train, &val, &opts)?;
+            print!("{}", bench::quality::format_table(&runs));
+            let scene = data
+                .file_name()
+                .map(|f| f.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let title = format!("{scene} at 1/{downscale} ({})", ctx.info().name);
+            for f in bench::quality::write_charts(charts, &title, &runs)? {
+                println!("wrote {}", f.display());
+            }
+            if let Some(path) = json {
+                let body = serde_json::json!({
+                    "data": data, "downscale": downscale, "seconds": seconds,
+                    "eval_views": eval_views, "repeats": repeats, "fractions": opts.fractions,
+                    "batch_samples": batch_samples,
+                    "runs": runs,
+                });
+                write_json(path, &ctx, "quality", body)?;
+            }
+            Ok(no_messages(&ctx))
         }
         Command::Roofline { json, repeats } => {
             let ctx = open(cli)?;
@@ -218,6 +534,19 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             Ok(pass)
         }
     }
+}
+
+/// Whether the run raised no validation message (printing any).
+fn no_messages(ctx: &Context) -> bool {
+    let messages = ctx.validation_messages();
+    if !messages.is_empty() {
+        eprintln!(
+            "{} validation message(s):\n{}",
+            messages.len(),
+            messages.join("\n")
+        );
+    }
+    messages.is_empty()
 }
 
 /// Writes a suite's JSON with the fields every suite shares: device, driver,

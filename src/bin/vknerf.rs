@@ -6,6 +6,8 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use vknerf::bench::{self, BenchOptions};
 use vknerf::data::Split;
+use vknerf::geometry;
+use vknerf::kernels::render_fused::RenderPath;
 use vknerf::nerf::config::ModelConfig;
 use vknerf::nerf::run::{self, Budget};
 use vknerf::nerf::trainer::Trainer;
@@ -83,6 +85,9 @@ enum Command {
         /// Average N x N pixel blocks when loading.
         #[arg(long, default_value_t = 1)]
         downscale: u32,
+        /// auto (fused kernel on GPUs, staged kernels on CPU devices), fused or staged.
+        #[arg(long, default_value = "auto")]
+        render_path: String,
     },
     /// Evaluate a checkpoint on a split: PSNR and SSIM per view and mean, in metrics.json.
     Eval {
@@ -101,6 +106,9 @@ enum Command {
         /// Average N x N pixel blocks when loading.
         #[arg(long, default_value_t = 1)]
         downscale: u32,
+        /// auto (fused kernel on GPUs, staged kernels on CPU devices), fused or staged.
+        #[arg(long, default_value = "auto")]
+        render_path: String,
     },
     /// List the model presets.
     Presets,
@@ -125,6 +133,91 @@ enum Command {
         /// Random seed for the cameras.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+    },
+    /// Geometry out of a trained field: `depth` (EXR + preview per view into
+    /// the folder --out), `points` (PLY point cloud) or `mesh` (PLY or OBJ by
+    /// the extension of each --out).
+    Export {
+        /// depth, points or mesh.
+        what: String,
+        /// checkpoint.safetensors from `train`.
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// The dataset (for its cameras and scene box).
+        #[arg(long)]
+        data: PathBuf,
+        /// Output: a folder (depth), a .ply (points), .ply and/or .obj (mesh; repeat --out).
+        #[arg(long, required = true)]
+        out: Vec<PathBuf>,
+        /// The split whose cameras are used.
+        #[arg(long, default_value = "train")]
+        split: String,
+        /// Average N x N pixel blocks when loading.
+        #[arg(long, default_value_t = 1)]
+        downscale: u32,
+        /// Frames to use, comma-separated (default: all of the split).
+        #[arg(long, value_delimiter = ',')]
+        views: Option<Vec<usize>>,
+        /// Use every N-th frame only.
+        #[arg(long, default_value_t = 1)]
+        every: usize,
+        /// Depth to back-project: median or expected.
+        #[arg(long, default_value = "median")]
+        depth: String,
+        /// Pixels below this opacity are background.
+        #[arg(long, default_value_t = 0.95)]
+        min_opacity: f32,
+        /// Thin the cloud to one point per voxel of this side (scene units; 0: off).
+        #[arg(long, default_value_t = 0.0)]
+        voxel: f32,
+        /// Neighbours of the statistical outlier filter (0: off).
+        #[arg(long, default_value_t = 16)]
+        knn: usize,
+        /// Drop points whose mean neighbour distance exceeds mean + this * std.
+        #[arg(long, default_value_t = 2.0)]
+        std_ratio: f32,
+        /// Mesh: lattice points along the box's longest side.
+        #[arg(long, default_value_t = 128)]
+        resolution: u32,
+        /// Mesh: isosurface density (sigma per scene unit).
+        #[arg(long, default_value_t = vknerf::geometry::DEFAULT_DENSITY_THRESHOLD)]
+        threshold: f32,
+        /// Write PLY as ASCII (default binary little-endian).
+        #[arg(long)]
+        ascii: bool,
+        /// Mesh: also rasterize it from the first selected view into this PNG.
+        #[arg(long)]
+        preview: Option<PathBuf>,
+        /// Width of the --preview image in pixels.
+        #[arg(long, default_value_t = 320)]
+        preview_width: u32,
+    },
+    /// Geometric accuracy on the built-in generated scene (`vknerf generate`
+    /// or `vknerf demo`): held-out depth errors, Chamfer and F-score of the
+    /// point cloud and the mesh; writes points.ply, mesh.ply, mesh.obj,
+    /// mesh.png and metrics.json into --out.
+    GeometryEval {
+        /// checkpoint.safetensors from `train`.
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// The generated dataset (with its exact depth files).
+        #[arg(long)]
+        data: PathBuf,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Back-project every N-th training frame.
+        #[arg(long, default_value_t = 1)]
+        every: usize,
+        /// Mesh: lattice points along the box's longest side.
+        #[arg(long, default_value_t = 128)]
+        resolution: u32,
+        /// Mesh: isosurface density (sigma per scene unit).
+        #[arg(long, default_value_t = vknerf::geometry::DEFAULT_DENSITY_THRESHOLD)]
+        threshold: f32,
+        /// F-score threshold as a share of the true surfaces' box diagonal.
+        #[arg(long, default_value_t = 0.01)]
+        tau: f64,
     },
     /// Print the chosen device and its limits.
     Info,
@@ -193,7 +286,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             let ctx = open(cli)?;
             println!("{}", ctx.info().name);
             let train = load(data, Split::Train, *downscale)?;
-            let mut cfg = ModelConfig::preset(preset)?;
+            let mut cfg = ModelConfig::preset_for(preset, &train)?;
             if let Some(b) = batch_samples {
                 cfg.batch_samples = *b;
             }
@@ -238,6 +331,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             split,
             out,
             downscale,
+            render_path,
         } => {
             let ctx = open(cli)?;
             let (dataset, orbit) = match split.as_str() {
@@ -252,15 +346,30 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 ),
             };
             let trainer = run::trainer_from_checkpoint(&ctx, &dataset, checkpoint)?;
+            trainer.set_render_path(RenderPath::parse(
+                &ctx,
+                &trainer.field.config,
+                render_path,
+            )?)?;
             if orbit {
                 let gif = run::render_orbit(&trainer, &dataset, out, 36)?;
                 println!("wrote {}", gif.display());
             } else {
+                let mut seconds = 0.0;
                 for (i, frame) in dataset.frames.iter().enumerate() {
+                    let start = std::time::Instant::now();
                     let r = trainer.render(&frame.camera, dataset.background)?;
+                    seconds += start.elapsed().as_secs_f64();
                     run::write_view(out, &format!("{i:03}"), &r)?;
                 }
-                println!("wrote {} views to {}", dataset.frames.len(), out.display());
+                println!(
+                    "wrote {} views to {} ({:?} path, {:.0} ms per view, the first one's kernel \
+                     compiles included)",
+                    dataset.frames.len(),
+                    out.display(),
+                    trainer.render_path(),
+                    1e3 * seconds / dataset.frames.len().max(1) as f64
+                );
             }
             Ok(true)
         }
@@ -270,6 +379,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             split,
             out,
             downscale,
+            render_path,
         } => {
             let ctx = open(cli)?;
             let dataset = load(
@@ -278,6 +388,11 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 *downscale,
             )?;
             let trainer = run::trainer_from_checkpoint(&ctx, &dataset, checkpoint)?;
+            trainer.set_render_path(RenderPath::parse(
+                &ctx,
+                &trainer.field.config,
+                render_path,
+            )?)?;
             let summary = run::evaluate(&trainer, &dataset, Some(out))?;
             for v in &summary.views {
                 println!(
@@ -333,6 +448,140 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             );
             Ok(true)
         }
+        Command::Export {
+            what,
+            checkpoint,
+            data,
+            out,
+            split,
+            downscale,
+            views,
+            every,
+            depth,
+            min_opacity,
+            voxel,
+            knn,
+            std_ratio,
+            resolution,
+            threshold,
+            ascii,
+            preview,
+            preview_width,
+        } => {
+            let ctx = open(cli)?;
+            let dataset = load_named(data, split, *downscale)?;
+            let trainer = run::trainer_from_checkpoint(&ctx, &dataset, checkpoint)?;
+            let chosen = export_views(&dataset, views.as_deref(), *every)?;
+            let format = if *ascii {
+                geometry::files::PlyFormat::Ascii
+            } else {
+                geometry::files::PlyFormat::Binary
+            };
+            let one_out = || -> vknerf::Result<&PathBuf> {
+                match out.as_slice() {
+                    [one] => Ok(one),
+                    _ => Err(vknerf::Error::Invalid(format!(
+                        "export {what}: give exactly one --out"
+                    ))),
+                }
+            };
+            let start = std::time::Instant::now();
+            match what.as_str() {
+                "depth" => {
+                    let dir = one_out()?;
+                    for &i in &chosen {
+                        let r = trainer.render(&dataset.frames[i].camera, dataset.background)?;
+                        run::write_view(dir, &format!("{i:03}"), &r)?;
+                    }
+                    println!(
+                        "wrote depth (expected and median EXR, preview PNG) of {} views to {}",
+                        chosen.len(),
+                        dir.display()
+                    );
+                }
+                "points" => {
+                    let path = one_out()?;
+                    let opts = geometry::PointOptions {
+                        views: Some(chosen),
+                        kind: depth.parse().map_err(vknerf::Error::Invalid)?,
+                        min_opacity: *min_opacity,
+                        voxel: (*voxel > 0.0).then_some(*voxel),
+                        knn: *knn,
+                        std_ratio: *std_ratio,
+                    };
+                    let cloud = geometry::point_cloud(&trainer, &dataset, &opts)?;
+                    geometry::write_points(path, &cloud, format)?;
+                    println!(
+                        "wrote {} points to {} ({:.1} s)",
+                        cloud.positions.len(),
+                        path.display(),
+                        start.elapsed().as_secs_f64()
+                    );
+                }
+                "mesh" => {
+                    let opts = geometry::MeshOptions {
+                        resolution: *resolution,
+                        threshold: *threshold,
+                    };
+                    let mesh = geometry::mesh(&ctx, &trainer, &opts)?;
+                    for path in out {
+                        geometry::write_mesh(path, &mesh, format)?;
+                        println!(
+                            "wrote {} vertices, {} triangles to {} ({:.1} s)",
+                            mesh.vertices.len(),
+                            mesh.triangles.len(),
+                            path.display(),
+                            start.elapsed().as_secs_f64()
+                        );
+                    }
+                    if let Some(png) = preview {
+                        let cam = &dataset.frames[chosen.first().copied().unwrap_or(0)].camera;
+                        geometry::write_mesh_preview(png, &mesh, cam, Some(*preview_width))?;
+                        println!("wrote {}", png.display());
+                    }
+                }
+                other => {
+                    return Err(vknerf::Error::Invalid(format!(
+                        "export '{other}': use depth, points or mesh"
+                    )))
+                }
+            }
+            Ok(true)
+        }
+        Command::GeometryEval {
+            checkpoint,
+            data,
+            out,
+            every,
+            resolution,
+            threshold,
+            tau,
+        } => {
+            let ctx = open(cli)?;
+            let train = load(data, Split::Train, 1)?;
+            let test = load(data, Split::Test, 1)?;
+            let trainer = run::trainer_from_checkpoint(&ctx, &train, checkpoint)?;
+            let opts = geometry::GeometryEvalOptions {
+                views: export_views(&train, None, *every)?,
+                mesh: geometry::MeshOptions {
+                    resolution: *resolution,
+                    threshold: *threshold,
+                },
+                tau_share: *tau,
+            };
+            let start = std::time::Instant::now();
+            let report = geometry::geometry_eval(&ctx, &trainer, &train, &test, &opts, out)?;
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&report).unwrap_or_default()
+            );
+            let mut metrics = run::metrics_json(&ctx, None, None);
+            metrics["geometry"] = serde_json::to_value(&report).unwrap_or_default();
+            metrics["geometry_seconds"] = start.elapsed().as_secs_f64().into();
+            metrics["checkpoint"] = checkpoint.display().to_string().into();
+            write_metrics(out, &metrics)?;
+            Ok(true)
+        }
         Command::Info => {
             println!("{}", open(cli)?.info());
             Ok(true)
@@ -376,6 +625,29 @@ fn load(
     downscale: u32,
 ) -> vknerf::Result<vknerf::data::Dataset> {
     Ok(vknerf::data::load(path, split, downscale)?)
+}
+
+/// `load` with the split given by name (train, val or test).
+fn load_named(
+    path: &std::path::Path,
+    split: &str,
+    downscale: u32,
+) -> vknerf::Result<vknerf::data::Dataset> {
+    load(
+        path,
+        split.parse().map_err(vknerf::Error::Invalid)?,
+        downscale,
+    )
+}
+
+/// The frames an export uses: `views` (or all), then every `every`-th.
+fn export_views(
+    dataset: &vknerf::data::Dataset,
+    views: Option<&[usize]>,
+    every: usize,
+) -> vknerf::Result<Vec<usize>> {
+    let all = geometry::select_views(dataset, views)?;
+    Ok(all.into_iter().step_by(every.max(1)).collect())
 }
 
 /// The split to report held-out figures on: val if present, else test.

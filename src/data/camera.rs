@@ -108,6 +108,22 @@ pub struct Intrinsics {
 }
 
 impl Intrinsics {
+    /// The same camera rendering `width` pixels across: height, focal lengths
+    /// and principal point scaled alike (distortion is in normalised
+    /// coordinates and stays).
+    pub fn scaled_to_width(&self, width: u32) -> Self {
+        let s = width as f32 / self.width as f32;
+        Intrinsics {
+            width,
+            height: ((self.height as f32 * s).round() as u32).max(1),
+            fx: self.fx * s,
+            fy: self.fy * s,
+            cx: self.cx * s,
+            cy: self.cy * s,
+            distortion: self.distortion,
+        }
+    }
+
     /// A centred pinhole from the horizontal field of view (radians), as the
     /// NeRF `camera_angle_x`: `fx = fy = 0.5 W / tan(0.5 angle)`.
     pub fn from_fov_x(width: u32, height: u32, camera_angle_x: f32) -> Self {

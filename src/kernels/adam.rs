@@ -4,7 +4,7 @@ use crate::error::Result;
 use crate::oracle::adam::{bias_corrections, AdamConfig};
 use crate::push_constants;
 use crate::shaders;
-use crate::vk::{Bind, Buffer, Context, Pipeline, PipelineDesc, Recorder};
+use crate::vk::{Bind, Buffer, Context, Pipeline, PipelineDesc, Recorder, Spec};
 
 push_constants! {
     /// Mirrors `Push` in `glsl/adam.comp`.
@@ -24,18 +24,23 @@ push_constants! {
 /// The Adam optimiser kernel.
 pub struct Adam {
     pipeline: Pipeline,
+    /// The same with SPARSE.
+    sparse: Pipeline,
 }
 
 impl Adam {
-    /// Builds the pipeline (256-wide workgroups, or the device's maximum if lower).
+    /// Builds the pipelines (256-wide workgroups, or the device's maximum if lower).
     pub fn new(ctx: &Context) -> Result<Self> {
         let wg = ctx.info().max_workgroup_invocations.min(256);
-        let pipeline = ctx.create_pipeline(
-            &PipelineDesc::new("adam", shaders::ADAM, 4)
+        let desc = |spec| {
+            PipelineDesc::new("adam", shaders::ADAM, 4)
                 .push::<AdamPush>()
-                .local_size([wg, 1, 1]),
-        )?;
-        Ok(Adam { pipeline })
+                .local_size([wg, 1, 1])
+                .spec(spec)
+        };
+        let pipeline = ctx.create_pipeline(&desc(&[(3, Spec::Bool(false))]))?;
+        let sparse = ctx.create_pipeline(&desc(&[(3, Spec::Bool(true))]))?;
+        Ok(Adam { pipeline, sparse })
     }
 
     /// Records one step (`step` is 1-based) over `n` parameters.
@@ -47,6 +52,42 @@ impl Adam {
         cfg: &AdamConfig,
         step: u32,
         grad_scale: f32,
+        n: u32,
+        params: &'a Buffer,
+        grads: &'a Buffer,
+        m: &'a Buffer,
+        v: &'a Buffer,
+    ) -> Result<()> {
+        self.record_step(rec, cfg, step, grad_scale, false, n, params, grads, m, v)
+    }
+
+    /// [`Self::record`] for sparse gradients (oracle: `adam_sparse`): a
+    /// parameter whose gradient is exactly zero keeps its value and moments,
+    /// as tiny-cuda-nn treats the hash table.
+    #[allow(clippy::too_many_arguments)]
+    pub fn record_sparse<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        cfg: &AdamConfig,
+        step: u32,
+        grad_scale: f32,
+        n: u32,
+        params: &'a Buffer,
+        grads: &'a Buffer,
+        m: &'a Buffer,
+        v: &'a Buffer,
+    ) -> Result<()> {
+        self.record_step(rec, cfg, step, grad_scale, true, n, params, grads, m, v)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn record_step<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        cfg: &AdamConfig,
+        step: u32,
+        grad_scale: f32,
+        sparse: bool,
         n: u32,
         params: &'a Buffer,
         grads: &'a Buffer,
@@ -65,8 +106,9 @@ impl Adam {
             bias2,
             grad_scale,
         };
+        let pipeline = if sparse { &self.sparse } else { &self.pipeline };
         rec.dispatch(
-            &self.pipeline,
+            pipeline,
             &[
                 Bind::ReadWrite(params),
                 Bind::Read(grads),
@@ -74,7 +116,7 @@ impl Adam {
                 Bind::ReadWrite(v),
             ],
             bytemuck::bytes_of(&push),
-            [self.pipeline.groups_for(n as u64), 1, 1],
+            [pipeline.groups_for(n as u64), 1, 1],
         )
     }
 }

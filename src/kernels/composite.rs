@@ -74,6 +74,8 @@ pub struct GradientBuffers<'a> {
 /// its fused loss + backward. One invocation per ray.
 pub struct Compositor {
     forward: Pipeline,
+    /// `glsl/composite_median.comp`: the forward plus the median depth.
+    forward_median: Pipeline,
     backward: Pipeline,
     threshold: f32,
     /// `maxComputeWorkGroupCount[0]` of the device.
@@ -101,6 +103,11 @@ impl Compositor {
                 .push::<CompositePush>()
                 .local_size([wg, 1, 1]),
         )?;
+        let forward_median = ctx.create_pipeline(
+            &PipelineDesc::new("composite_median", shaders::COMPOSITE_MEDIAN, 11)
+                .push::<CompositePush>()
+                .local_size([wg, 1, 1]),
+        )?;
         let backward = ctx.create_pipeline(
             &PipelineDesc::new("composite_backward", shaders::COMPOSITE_BACKWARD, 10)
                 .push::<CompositeBackwardPush>()
@@ -108,6 +115,7 @@ impl Compositor {
         )?;
         Ok(Compositor {
             forward,
+            forward_median,
             backward,
             threshold,
             max_groups: info.max_workgroup_count[0],
@@ -157,6 +165,34 @@ impl Compositor {
         out: &ForwardBuffers<'a>,
         n_rays: u32,
     ) -> Result<()> {
+        self.record_forward_impl(rec, samples, background, out, None, n_rays)
+    }
+
+    /// As [`Compositor::record_forward`], and also the median depth
+    /// (`glsl/composite_median.comp`): `median_depth` [n_rays] f32 gets the
+    /// `t` of the first sample at which the accumulated weight reaches 0.5,
+    /// 0 where the ray's opacity stays below 0.5.
+    pub fn record_forward_median<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        samples: &SampleBuffers<'a>,
+        background: &'a Buffer,
+        out: &ForwardBuffers<'a>,
+        median_depth: &'a Buffer,
+        n_rays: u32,
+    ) -> Result<()> {
+        self.record_forward_impl(rec, samples, background, out, Some(median_depth), n_rays)
+    }
+
+    fn record_forward_impl<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        samples: &SampleBuffers<'a>,
+        background: &'a Buffer,
+        out: &ForwardBuffers<'a>,
+        median_depth: Option<&'a Buffer>,
+        n_rays: u32,
+    ) -> Result<()> {
         if n_rays == 0 {
             return Ok(());
         }
@@ -168,29 +204,34 @@ impl Compositor {
         out.depth.require("composite", "depth", 4 * r)?;
         out.samples_used
             .require("composite", "samples_used", 4 * r)?;
+        if let Some(m) = median_depth {
+            m.require("composite", "median_depth", 4 * r)?;
+        }
         let push = CompositePush {
             n_rays,
             n_samples,
             threshold: self.threshold,
         };
-        let groups = self.groups(&self.forward, n_rays)?;
-        rec.dispatch(
-            &self.forward,
-            &[
-                Bind::Read(samples.rays),
-                Bind::Read(samples.sigma),
-                Bind::Read(samples.rgb),
-                Bind::Read(samples.dt),
-                Bind::Read(samples.t),
-                Bind::Read(background),
-                Bind::Write(out.color),
-                Bind::Write(out.opacity),
-                Bind::Write(out.depth),
-                Bind::Write(out.samples_used),
-            ],
-            bytemuck::bytes_of(&push),
-            [groups, 1, 1],
-        )
+        let pipeline = if median_depth.is_some() {
+            &self.forward_median
+        } else {
+            &self.forward
+        };
+        let groups = self.groups(pipeline, n_rays)?;
+        let mut binds = vec![
+            Bind::Read(samples.rays),
+            Bind::Read(samples.sigma),
+            Bind::Read(samples.rgb),
+            Bind::Read(samples.dt),
+            Bind::Read(samples.t),
+            Bind::Read(background),
+            Bind::Write(out.color),
+            Bind::Write(out.opacity),
+            Bind::Write(out.depth),
+            Bind::Write(out.samples_used),
+        ];
+        binds.extend(median_depth.map(Bind::Write));
+        rec.dispatch(pipeline, &binds, bytemuck::bytes_of(&push), [groups, 1, 1])
     }
 
     /// Records the fused loss and backward pass over `n_rays` rays.
@@ -263,6 +304,98 @@ impl Compositor {
             ],
             bytemuck::bytes_of(&push),
             [groups, 1, 1],
+        )
+    }
+}
+
+/// Floats of per-ray state [`CompositeRound`] keeps: T, r, g, b, depth,
+/// opacity, median depth, samples composited.
+pub const ROUND_STATE: usize = 8;
+
+/// `glsl/composite_round.comp`: compositing in rounds, for the renderer's
+/// march in rounds ([`crate::kernels::march::Marcher::record_round`]): each
+/// round composites the rays' new samples onto their state `[n_rays, 8]`
+/// ([`ROUND_STATE`]; T = 1, the rest 0 before the first round) and ends the
+/// march (`t_state[ray] = -1`) of a ray whose transmittance falls below the
+/// threshold. Over all rounds a ray gets exactly [`Compositor`]'s forward
+/// result. Oracle: [`crate::oracle::composite::composite_round`].
+pub struct CompositeRound {
+    pipeline: Pipeline,
+    threshold: f32,
+}
+
+impl CompositeRound {
+    /// The kernel, with early termination at transmittance `threshold`.
+    pub fn new(ctx: &Context, threshold: f32) -> Result<Self> {
+        if threshold.is_nan() || threshold < 0.0 {
+            return Err(Error::Invalid(format!(
+                "composite_round: transmittance threshold {threshold} must be >= 0"
+            )));
+        }
+        let info = ctx.info();
+        let wg = info
+            .max_workgroup_invocations
+            .min(info.max_workgroup_size[0])
+            .min(128);
+        let pipeline = ctx.create_pipeline(
+            &PipelineDesc::new("composite_round", shaders::COMPOSITE_ROUND, 7)
+                .push::<CompositePush>()
+                .local_size([wg, 1, 1]),
+        )?;
+        Ok(CompositeRound {
+            pipeline,
+            threshold,
+        })
+    }
+
+    /// The state a ray starts with.
+    pub fn initial_state(n_rays: usize) -> Vec<f32> {
+        let mut s = vec![0.0f32; ROUND_STATE * n_rays];
+        for r in 0..n_rays {
+            s[ROUND_STATE * r] = 1.0;
+        }
+        s
+    }
+
+    /// Records one round over `n_rays` rays.
+    pub fn record<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        samples: &SampleBuffers<'a>,
+        state: &'a Buffer,
+        t_state: &'a Buffer,
+        n_rays: u32,
+    ) -> Result<()> {
+        if n_rays == 0 {
+            return Ok(());
+        }
+        let r = n_rays as u64;
+        let k = "composite_round";
+        samples.rays.require(k, "rays", 8 * r)?;
+        state.require(k, "state", 4 * ROUND_STATE as u64 * r)?;
+        t_state.require(k, "t_state", 4 * r)?;
+        let n_samples = (samples.sigma.size() / 4).min(u32::MAX as u64) as u32;
+        samples.rgb.require(k, "rgb", 12 * n_samples as u64)?;
+        samples.dt.require(k, "dt", 4 * n_samples as u64)?;
+        samples.t.require(k, "t", 4 * n_samples as u64)?;
+        let push = CompositePush {
+            n_rays,
+            n_samples,
+            threshold: self.threshold,
+        };
+        rec.dispatch(
+            &self.pipeline,
+            &[
+                Bind::Read(samples.rays),
+                Bind::Read(samples.sigma),
+                Bind::Read(samples.rgb),
+                Bind::Read(samples.dt),
+                Bind::Read(samples.t),
+                Bind::ReadWrite(state),
+                Bind::ReadWrite(t_state),
+            ],
+            bytemuck::bytes_of(&push),
+            [self.pipeline.groups_for(r), 1, 1],
         )
     }
 }

@@ -67,7 +67,7 @@ fn lane_block(_info: &crate::vk::DeviceInfo) -> u32 {
 /// Specialization constants of one lane-per-sample level block (see
 /// glsl/common/hash_grid_lane.glsl): slot k's scale, resolution, size, offset
 /// and dense flag at ids 16 + 5k.
-fn lane_spec(block: &[LevelInfo], base: u32, total: u32) -> Vec<(u32, Spec)> {
+pub(crate) fn lane_spec(block: &[LevelInfo], base: u32, total: u32) -> Vec<(u32, Spec)> {
     let mut spec = vec![
         (4, Spec::U32(block.len() as u32)),
         (5, Spec::U32(base)),
@@ -97,7 +97,7 @@ impl Mapping {
         }
     }
 
-    fn lane_supports(config: &HashGridConfig) -> bool {
+    pub(crate) fn lane_supports(config: &HashGridConfig) -> bool {
         config.n_features_per_level == 2 && config.n_levels <= LANE_MAX_LEVELS
     }
 }

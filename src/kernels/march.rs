@@ -48,6 +48,32 @@ push_constants! {
     }
 }
 
+impl MarchPush {
+    /// The push constants for `n_rays` rays marched with `params` into
+    /// `capacity` sample slots, the first samples jittered from `seed`.
+    pub fn new(params: &MarchParams, n_rays: u32, capacity: u32, seed: Option<u32>) -> Self {
+        MarchPush {
+            n_rays,
+            capacity,
+            max_samples: params.max_samples,
+            res: params.layout.res,
+            cascades: params.layout.cascades,
+            jitter: seed.is_some() as u32,
+            seed: seed.unwrap_or(0),
+            box_min_x: params.box_min[0],
+            box_min_y: params.box_min[1],
+            box_min_z: params.box_min[2],
+            inv_size_x: params.inv_size[0],
+            inv_size_y: params.inv_size[1],
+            inv_size_z: params.inv_size[2],
+            dt_min: params.dt_min,
+            dt_max: params.dt_max,
+            cone_angle: params.cone_angle,
+            dt_to_cells: params.dt_to_cells,
+        }
+    }
+}
+
 push_constants! {
     /// Mirrors `Push` in `glsl/march_scan.comp`.
     pub struct ScanPush {
@@ -90,6 +116,8 @@ pub struct MarchBuffers<'a> {
 pub struct Marcher {
     count: Pipeline,
     write: Pipeline,
+    count_resume: Pipeline,
+    write_resume: Pipeline,
     scan: Pipeline,
     /// `[max_rays + 1]` u32: counts, then offsets.
     offsets: Buffer,
@@ -115,6 +143,16 @@ impl Marcher {
         )?;
         let write = ctx.create_pipeline(
             &PipelineDesc::new("march_write", shaders::MARCH_WRITE, 10)
+                .push::<MarchPush>()
+                .local_size([wg, 1, 1]),
+        )?;
+        let count_resume = ctx.create_pipeline(
+            &PipelineDesc::new("march_count_resume", shaders::MARCH_COUNT_RESUME, 5)
+                .push::<MarchPush>()
+                .local_size([wg, 1, 1]),
+        )?;
+        let write_resume = ctx.create_pipeline(
+            &PipelineDesc::new("march_write_resume", shaders::MARCH_WRITE_RESUME, 11)
                 .push::<MarchPush>()
                 .local_size([wg, 1, 1]),
         )?;
@@ -151,6 +189,8 @@ impl Marcher {
         Ok(Marcher {
             count,
             write,
+            count_resume,
+            write_resume,
             scan,
             offsets: ctx.create_buffer("march offsets", 4 * (max_rays as u64 + 1))?,
             levels,
@@ -235,6 +275,126 @@ impl Marcher {
         n_rays: u32,
         seed: Option<u32>,
     ) -> Result<()> {
+        self.record_passes(rec, params, rays, bitfield, out, n_rays, seed, None)
+    }
+
+    /// Records one round of a march in rounds (the renderer's, which stops
+    /// marching rays that have terminated): each ray goes on from
+    /// `t_state[ray]` (`[n_rays]` f32, 0 before the first round) for at most
+    /// `limit` samples, and those that fit leave in `t_state` where the next
+    /// round goes on (negative once their march is over; the compositor sets
+    /// it too when a ray terminates). Rays that do not fit keep theirs and
+    /// are retried. Oracle: [`crate::oracle::march::march_ray_from`].
+    #[allow(clippy::too_many_arguments)]
+    pub fn record_round<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        params: &MarchParams,
+        rays: &RayBuffers<'a>,
+        bitfield: &'a Buffer,
+        out: &MarchBuffers<'a>,
+        n_rays: u32,
+        limit: u32,
+        t_state: &'a Buffer,
+    ) -> Result<()> {
+        t_state.require("march", "t_state", 4 * n_rays as u64)?;
+        let round = MarchParams {
+            max_samples: limit,
+            ..*params
+        };
+        self.record_passes(
+            rec,
+            &round,
+            rays,
+            bitfield,
+            out,
+            n_rays,
+            None,
+            Some(t_state),
+        )
+    }
+
+    /// Re-marches the rays of an earlier [`Marcher::record`] (same rays,
+    /// bitfield, parameters and `seed`) keeping ray `r`'s first `limits[r]`
+    /// samples (`limits`: `[n_rays]` u32 or longer, entries past `n_rays`
+    /// ignored; each at most the ray's count there), packed anew: bit for
+    /// bit the earlier march's first samples, since the march only stops
+    /// sooner. Training passes the compositor's `samples_used` to drop the
+    /// samples behind each ray's termination before the network's
+    /// backward, as instant-ngp compacts its samples. No count pass: the
+    /// limits are the counts (`march_write` marches each ray for
+    /// `offsets[r + 1] - offsets[r]` samples), scanned in place.
+    #[allow(clippy::too_many_arguments)]
+    pub fn record_limited<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        params: &MarchParams,
+        rays: &RayBuffers<'a>,
+        bitfield: &'a Buffer,
+        out: &MarchBuffers<'a>,
+        n_rays: u32,
+        seed: Option<u32>,
+        limits: &'a Buffer,
+    ) -> Result<()> {
+        if n_rays == 0 {
+            out.totals.require("march", "totals", 8)?;
+            rec.fill(out.totals, 0);
+            return Ok(());
+        }
+        if n_rays > self.max_rays {
+            return Err(Error::Invalid(format!(
+                "march: {n_rays} rays, built for at most {}",
+                self.max_rays
+            )));
+        }
+        let r = n_rays as u64;
+        limits.require("march", "limits", 4 * r)?;
+        rays.origins.require("march", "origins", 12 * r)?;
+        rays.dirs.require("march", "dirs", 12 * r)?;
+        bitfield.require("march", "bitfield", 4 * params.layout.words() as u64)?;
+        out.rays.require("march", "rays", 8 * r)?;
+        out.totals.require("march", "totals", 8)?;
+        let capacity = (out.positions.size() / 12)
+            .min(out.dirs.size() / 12)
+            .min(out.dt.size() / 4)
+            .min(out.t.size() / 4)
+            .min(u32::MAX as u64) as u32;
+        let push = MarchPush::new(params, n_rays, capacity, seed);
+        // The copy may bring entries past n_rays along; the exclusive scan
+        // of n_rays + 1 elements never reads the last one's value.
+        rec.copy(limits, &self.offsets);
+        self.record_scan(rec, &self.offsets, n_rays + 1)?;
+        rec.dispatch(
+            &self.write,
+            &[
+                Bind::Read(rays.origins),
+                Bind::Read(rays.dirs),
+                Bind::Read(bitfield),
+                Bind::Read(&self.offsets),
+                Bind::Write(out.rays),
+                Bind::Write(out.positions),
+                Bind::Write(out.dirs),
+                Bind::Write(out.dt),
+                Bind::Write(out.t),
+                Bind::Write(out.totals),
+            ],
+            bytemuck::bytes_of(&push),
+            [self.write.groups_for(r), 1, 1],
+        )
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn record_passes<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        params: &MarchParams,
+        rays: &RayBuffers<'a>,
+        bitfield: &'a Buffer,
+        out: &MarchBuffers<'a>,
+        n_rays: u32,
+        seed: Option<u32>,
+        t_state: Option<&'a Buffer>,
+    ) -> Result<()> {
         if n_rays == 0 {
             out.totals.require("march", "totals", 8)?;
             rec.fill(out.totals, 0);
@@ -263,55 +423,49 @@ impl Marcher {
             .min(out.dt.size() / 4)
             .min(out.t.size() / 4)
             .min(u32::MAX as u64) as u32;
-        let push = MarchPush {
-            n_rays,
-            capacity,
-            max_samples: params.max_samples,
-            res: params.layout.res,
-            cascades: params.layout.cascades,
-            jitter: seed.is_some() as u32,
-            seed: seed.unwrap_or(0),
-            box_min_x: params.box_min[0],
-            box_min_y: params.box_min[1],
-            box_min_z: params.box_min[2],
-            inv_size_x: params.inv_size[0],
-            inv_size_y: params.inv_size[1],
-            inv_size_z: params.inv_size[2],
-            dt_min: params.dt_min,
-            dt_max: params.dt_max,
-            cone_angle: params.cone_angle,
-            dt_to_cells: params.dt_to_cells,
-        };
+        let push = MarchPush::new(params, n_rays, capacity, seed);
         let groups = self.count.groups_for(r + 1);
         debug_assert!(groups <= self.max_groups);
+        let mut count_binds = vec![
+            Bind::Read(rays.origins),
+            Bind::Read(rays.dirs),
+            Bind::Read(bitfield),
+            Bind::Write(&self.offsets),
+        ];
+        let (count, write) = match t_state {
+            Some(ts) => {
+                count_binds.push(Bind::Read(ts));
+                (&self.count_resume, &self.write_resume)
+            }
+            None => (&self.count, &self.write),
+        };
         rec.dispatch(
-            &self.count,
-            &[
-                Bind::Read(rays.origins),
-                Bind::Read(rays.dirs),
-                Bind::Read(bitfield),
-                Bind::Write(&self.offsets),
-            ],
+            count,
+            &count_binds,
             bytemuck::bytes_of(&push),
             [groups, 1, 1],
         )?;
         self.record_scan(rec, &self.offsets, n_rays + 1)?;
+        let mut write_binds = vec![
+            Bind::Read(rays.origins),
+            Bind::Read(rays.dirs),
+            Bind::Read(bitfield),
+            Bind::Read(&self.offsets),
+            Bind::Write(out.rays),
+            Bind::Write(out.positions),
+            Bind::Write(out.dirs),
+            Bind::Write(out.dt),
+            Bind::Write(out.t),
+            Bind::Write(out.totals),
+        ];
+        if let Some(ts) = t_state {
+            write_binds.push(Bind::ReadWrite(ts));
+        }
         rec.dispatch(
-            &self.write,
-            &[
-                Bind::Read(rays.origins),
-                Bind::Read(rays.dirs),
-                Bind::Read(bitfield),
-                Bind::Read(&self.offsets),
-                Bind::Write(out.rays),
-                Bind::Write(out.positions),
-                Bind::Write(out.dirs),
-                Bind::Write(out.dt),
-                Bind::Write(out.t),
-                Bind::Write(out.totals),
-            ],
+            write,
+            &write_binds,
             bytemuck::bytes_of(&push),
-            [self.write.groups_for(r), 1, 1],
+            [write.groups_for(r), 1, 1],
         )
     }
 }

@@ -407,6 +407,71 @@ fn emit_matvec_w(
     }
 }
 
+/// Called by [`emit_network`] after each hidden layer: `(source, layer,
+/// rows, name of activation k)`.
+pub type AfterHidden<'a> = &'a mut dyn FnMut(&mut String, usize, usize, &dyn Fn(usize) -> String);
+
+/// The network's forward pass as straight-line code over named scalars:
+/// inputs `inp(k)`, weight `i` of the flat layout read as `weight(i)`, hidden
+/// activations `{prefix}h{l}_{k}` (after the ReLU), outputs `{prefix}o_{k}`
+/// (after the output activation). `after_hidden(s, l, rows, name)` runs after
+/// hidden layer `l` (to store its activations). Used by [`generate_forward`]
+/// and by kernels that evaluate a network inside a larger body
+/// (`crate::kernels::render_fused`).
+pub fn emit_network(
+    s: &mut String,
+    shape: &Shape,
+    prefix: &str,
+    inp: &dyn Fn(usize) -> String,
+    weight: &dyn Fn(usize) -> String,
+    after_hidden: AfterHidden<'_>,
+) {
+    let last = shape.n_layers() - 1;
+    let mut prev: Box<dyn Fn(usize) -> String + '_> = Box::new(inp);
+    for l in 0..shape.n_hidden_layers as usize {
+        let (rows, cols) = shape.layer_shape(l);
+        let _ = writeln!(s, "    // layer {l}: [{rows}, {cols}]");
+        let p = prefix.to_string();
+        let name = move |k: usize| format!("{p}h{l}_{k}");
+        emit_matvec_w(
+            s,
+            shape.layer_offset(l),
+            rows,
+            cols,
+            false,
+            &*prev,
+            &name,
+            weight,
+        );
+        for k in 0..rows {
+            let _ = writeln!(s, "    {} = max({}, 0.0);", name(k), name(k));
+        }
+        after_hidden(s, l, rows, &name);
+        prev = Box::new(name);
+    }
+    let (rows, cols) = shape.layer_shape(last);
+    let _ = writeln!(s, "    // output layer {last}: [{rows}, {cols}]");
+    let out = |k: usize| format!("{prefix}o_{k}");
+    emit_matvec_w(
+        s,
+        shape.layer_offset(last),
+        rows,
+        cols,
+        false,
+        &*prev,
+        &out,
+        weight,
+    );
+    for k in 0..rows {
+        let e = match shape.output_activation {
+            OutputAct::None => continue,
+            OutputAct::Sigmoid => format!("1.0 / (1.0 + exp(-{}))", out(k)),
+            OutputAct::Exponential => format!("exp({})", out(k)),
+        };
+        let _ = writeln!(s, "    {} = {e};", out(k));
+    }
+}
+
 /// Forward pass. Bindings: 0 input `[n, in]`, 1 weights (unused: read through
 /// the address `w`), 2 output `[n, out]` (after the output activation), 3 hidden
 /// activations `[n_hidden_layers, n, H]` (after each ReLU; only when
@@ -419,7 +484,6 @@ pub fn generate_forward(shape: &Shape) -> String {
         shape.n_neurons as usize,
         shape.n_output as usize,
     );
-    let last = shape.n_layers() - 1;
     let mut s = String::new();
     let _ = writeln!(
         s,
@@ -436,48 +500,20 @@ pub fn generate_forward(shape: &Shape) -> String {
     s += "layout(push_constant) uniform Push { uint64_t w; uint n; uint zero; } pc;\n";
     s += "void main() {\n    uint s = min(gl_GlobalInvocationID.x, pc.n - 1u);\n    F w = F(pc.w);\n";
     emit_load_row(&mut s, "bx", "s", n_in, &|k| format!("x_{k}"));
-    let mut prev: Box<dyn Fn(usize) -> String> = Box::new(|k| format!("x_{k}"));
-    for l in 0..shape.n_hidden_layers as usize {
-        let (rows, cols) = shape.layer_shape(l);
-        let _ = writeln!(s, "    // layer {l}: [{rows}, {cols}]");
-        let name = move |k: usize| format!("h{l}_{k}");
-        emit_matvec(
-            &mut s,
-            shape.layer_offset(l),
-            rows,
-            cols,
-            false,
-            &*prev,
-            &name,
-        );
-        for k in 0..rows {
-            let _ = writeln!(s, "    {} = max({}, 0.0);", name(k), name(k));
-        }
-        if shape.save_activations {
-            let row = format!("{l}u * pc.n + s");
-            emit_store_row(&mut s, "bact", &row, rows, &name);
-        }
-        prev = Box::new(name);
-    }
-    let (rows, cols) = shape.layer_shape(last);
-    let _ = writeln!(s, "    // output layer {last}: [{rows}, {cols}]");
-    emit_matvec(
+    let save = shape.save_activations;
+    emit_network(
         &mut s,
-        shape.layer_offset(last),
-        rows,
-        cols,
-        false,
-        &*prev,
-        &|k| format!("o_{k}"),
+        shape,
+        "",
+        &|k| format!("x_{k}"),
+        &|i| format!("w.v[{i}]"),
+        &mut |s, l, rows, name| {
+            if save {
+                let row = format!("{l}u * pc.n + s");
+                emit_store_row(s, "bact", &row, rows, name);
+            }
+        },
     );
-    for k in 0..n_out {
-        let e = match shape.output_activation {
-            OutputAct::None => continue,
-            OutputAct::Sigmoid => format!("1.0 / (1.0 + exp(-o_{k}))"),
-            OutputAct::Exponential => format!("exp(o_{k})"),
-        };
-        let _ = writeln!(s, "    o_{k} = {e};");
-    }
     emit_store_row(&mut s, "by", "s", n_out, &|k| format!("o_{k}"));
     s += "}\n";
     s

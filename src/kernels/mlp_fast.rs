@@ -64,7 +64,6 @@ push_constants! {
 
 /// Bumped whenever the compile options change, so stale cache files are ignored.
 const CACHE_VERSION: &str = "vknerf-mlp-fast-spirv-1";
-const OPAQUE_GLSL: &str = include_str!("../../glsl/common/opaque.glsl");
 
 /// How one kernel's SPIR-V was obtained.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -117,7 +116,10 @@ fn is_spirv(bytes: &[u8]) -> bool {
 /// Compiles `source` (a compute shader) to SPIR-V, through the memory and disk caches.
 /// Returns the SPIR-V, where it came from and shaderc's time in ms.
 pub fn compile_glsl(name: &str, source: &str) -> Result<(Arc<Vec<u8>>, &'static str, f64)> {
-    let key = fnv1a64(&[CACHE_VERSION, OPAQUE_GLSL, source]);
+    // The key covers every include a source could use.
+    let mut parts = vec![CACHE_VERSION, source];
+    parts.extend(crate::shaders::COMMON_GLSL.iter().map(|(_, text)| *text));
+    let key = fnv1a64(&parts);
     if let Some(s) = memory_cache()
         .lock()
         .unwrap_or_else(|e| e.into_inner())
@@ -149,12 +151,15 @@ pub fn compile_glsl(name: &str, source: &str) -> Result<(Arc<Vec<u8>>, &'static 
     // LLVM optimises the straight-line code anyway; spirv-opt on tens of
     // thousands of lines only costs compile time.
     options.set_optimization_level(shaderc::OptimizationLevel::Zero);
-    options.set_include_callback(|requested, _ty, requester, _depth| match requested {
-        "opaque.glsl" => Ok(shaderc::ResolvedInclude {
-            resolved_name: "glsl/common/opaque.glsl".into(),
-            content: OPAQUE_GLSL.into(),
-        }),
-        other => Err(format!("{requester}: cannot include {other}")),
+    options.set_include_callback(|requested, _ty, requester, _depth| {
+        crate::shaders::COMMON_GLSL
+            .iter()
+            .find(|(file, _)| *file == requested)
+            .map(|(file, text)| shaderc::ResolvedInclude {
+                resolved_name: format!("glsl/common/{file}"),
+                content: (*text).into(),
+            })
+            .ok_or_else(|| format!("{requester}: cannot include {requested} (not in glsl/common)"))
     });
     let artifact = compiler
         .compile_into_spirv(
@@ -268,7 +273,7 @@ impl std::fmt::Debug for GeneratedMlp {
     }
 }
 
-fn shape_of(config: &MlpConfig, save_activations: bool) -> Shape {
+pub(crate) fn shape_of(config: &MlpConfig, save_activations: bool) -> Shape {
     Shape {
         n_input: config.n_input,
         n_neurons: config.n_neurons,

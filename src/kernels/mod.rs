@@ -4,7 +4,9 @@
 
 pub mod adam;
 pub mod composite;
+pub mod density_grid;
 pub mod field_glue;
+pub mod fourier_encode;
 pub mod hash_encode;
 pub mod march;
 pub mod mlp;
@@ -13,4 +15,5 @@ pub mod mlp_fast;
 pub mod occupancy;
 pub mod ray_batch;
 pub mod reduce;
+pub mod render_fused;
 pub mod sh_encode;

@@ -58,6 +58,18 @@ pub struct SamplingConfig {
     pub max_samples_per_ray: u32,
     /// Transmittance below which compositing stops.
     pub transmittance_threshold: f32,
+    /// Train only on the samples in front of each ray's termination, as
+    /// instant-ngp does: the network first evaluates every marched sample
+    /// (inference), the compositor finds where each ray's transmittance
+    /// ends, and the rays are re-marched keeping those samples; then
+    /// `batch_samples` counts the kept samples. Off (older checkpoints):
+    /// every marched sample is trained on, those behind the termination with
+    /// zero gradient (about 45% of them on lego after 300 steps). The
+    /// trainer turns it off where the marcher's capacity, at most
+    /// `trainer::COMPACT_HEADROOM` x `batch_samples` and limited by the
+    /// device's storage-buffer range, is under twice `batch_samples`.
+    #[serde(default)]
+    pub compact_samples: bool,
 }
 
 /// The whole model: what `vknerf train --preset` selects and a checkpoint stores.
@@ -89,7 +101,8 @@ impl ModelConfig {
     /// colour MLP 64 x 2 -> 3 sigmoid; Adam lr 1e-2, betas 0.9 / 0.99,
     /// epsilon 1e-15, L2 1e-6; exponential decay 0.33 every 10k steps from 20k;
     /// a 128^3 occupancy grid, decay 0.95, threshold 0.01, updated every 16
-    /// steps (all cells for the first 256); 2^18 samples per batch.
+    /// steps (all cells for the first 256); 2^18 samples per batch, counted
+    /// after compaction (samples behind each ray's termination dropped).
     /// `max_resolution` is N_max, which depends on the scene's scale (2048 for
     /// the unit-cube synthetic scenes).
     pub fn instant_ngp(max_resolution: u32) -> Self {
@@ -132,6 +145,7 @@ impl ModelConfig {
                 cone_angle: 0.0,
                 max_samples_per_ray: 1024,
                 transmittance_threshold: 1e-4,
+                compact_samples: true,
             },
             batch_samples: 1 << 18,
         }
@@ -151,6 +165,30 @@ impl ModelConfig {
     }
 
     /// The named preset (`vknerf presets` lists them).
+    /// The glue between the density and the colour network: SH width
+    /// `degree^2`, the density network's output width, the default column
+    /// order (SH first) and density activation (truncated exp).
+    pub fn glue(&self) -> crate::oracle::field_glue::GlueConfig {
+        crate::oracle::field_glue::GlueConfig {
+            n_sh: self.dir_encoding.degree.pow(2),
+            n_density: self.network.n_output,
+            ..Default::default()
+        }
+    }
+
+    /// [`ModelConfig::preset`] sized to a dataset's images: `instant_ngp`'s
+    /// finest hash-grid resolution N_max follows [`n_max_for_image`].
+    pub fn preset_for(name: &str, dataset: &crate::data::Dataset) -> Result<Self> {
+        match name {
+            "instant_ngp" => Ok(Self::instant_ngp(n_max_for_image(
+                dataset.width.max(dataset.height),
+            ))),
+            other => Self::preset(other),
+        }
+    }
+
+    /// The named preset at its nominal size (`instant_ngp` with N_max = 2048,
+    /// Instant-NGP's value for the 800-pixel synthetic scenes).
     pub fn preset(name: &str) -> Result<Self> {
         match name {
             "instant_ngp" => Ok(Self::instant_ngp(2048)),
@@ -200,5 +238,33 @@ impl ModelConfig {
             return Err(Error::Invalid("batch_samples must be at least 1".into()));
         }
         Ok(())
+    }
+}
+
+/// N_max for images of `side` pixels (the longer side): 2048 at 800 pixels,
+/// Instant-NGP's value for the synthetic scenes, in proportion below that,
+/// rounded up to a power of two, from 64 to 2048. Levels finer than the
+/// images resolve only add hash collisions: on lego at 200 pixels, 300 steps
+/// reached 26.52 dB (val) with N_max = 512 against 25.91 dB with 2048.
+pub fn n_max_for_image(side: u32) -> u32 {
+    ((2048 * side as u64).div_ceil(800) as u32)
+        .next_power_of_two()
+        .clamp(64, 2048)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::n_max_for_image;
+
+    #[test]
+    fn n_max_follows_the_image_size() {
+        assert_eq!(n_max_for_image(800), 2048);
+        assert_eq!(n_max_for_image(400), 1024);
+        assert_eq!(n_max_for_image(200), 512);
+        assert_eq!(n_max_for_image(100), 256);
+        // The demo's 128-pixel scene: 327.7 rounds up to 512, its preset's value.
+        assert_eq!(n_max_for_image(128), 512);
+        assert_eq!(n_max_for_image(1920), 2048);
+        assert_eq!(n_max_for_image(8), 64);
     }
 }

@@ -6,12 +6,13 @@
 
 use crate::error::{Error, Result};
 use crate::kernels::adam::Adam;
-use crate::kernels::field_glue::{FieldGlue, GlueConfig};
+use crate::kernels::field_glue::FieldGlue;
 use crate::kernels::hash_encode::HashEncoding;
 use crate::kernels::mlp::FusedMlp;
 use crate::kernels::mlp_fast::GeneratedMlp;
 use crate::kernels::sh_encode::SphericalHarmonics;
 use crate::nerf::config::ModelConfig;
+use crate::oracle::adam::AdamConfig;
 use crate::oracle::mlp::MlpConfig;
 use crate::rng::Rng;
 use crate::vk::{Buffer, Context, Recorder};
@@ -177,14 +178,7 @@ impl Field {
         let color = Network::new(ctx, &config.rgb_network, capacity)?;
         let sh = SphericalHarmonics::new(ctx, config.dir_encoding.degree)?;
         let n_sh = config.dir_encoding.degree.pow(2);
-        let glue = FieldGlue::new(
-            ctx,
-            GlueConfig {
-                n_sh,
-                n_density: config.network.n_output,
-                ..GlueConfig::default()
-            },
-        )?;
+        let glue = FieldGlue::new(ctx, config.glue())?;
         let mut rng = Rng::new(seed);
         let table = ParamGroup::new(ctx, "hash table", &hash.init_params(&mut rng))?;
         let density_weights = ParamGroup::new(
@@ -379,11 +373,20 @@ impl Field {
     }
 
     /// One Adam step (1-based) on every parameter group, the learning rate
-    /// scaled by the schedule.
+    /// scaled by the schedule. As tiny-cuda-nn's Adam: the MLP weights get
+    /// the L2 term; the hash table gets none, and its entries with a zero
+    /// gradient (no sample touched them this step) are left alone, value and
+    /// moments, instead of being moved by stale momentum or pulled to zero by
+    /// the L2 term alone.
     pub fn record_adam<'a>(&'a self, rec: &mut Recorder<'a>, step: u32) -> Result<()> {
         let mut cfg = self.config.optimizer;
         cfg.learning_rate *= self.config.schedule.factor(step.saturating_sub(1));
-        for g in [&self.table, &self.density_weights, &self.color_weights] {
+        let table_cfg = AdamConfig { l2_reg: 0.0, ..cfg };
+        let t = &self.table;
+        self.adam.record_sparse(
+            rec, &table_cfg, step, 1.0, t.len, &t.values, &t.grads, &t.m, &t.v,
+        )?;
+        for g in [&self.density_weights, &self.color_weights] {
             self.adam
                 .record(rec, &cfg, step, 1.0, g.len, &g.values, &g.grads, &g.m, &g.v)?;
         }

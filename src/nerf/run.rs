@@ -95,8 +95,13 @@ pub fn train(
                 // Below the Huber threshold the loss is half the squared error
                 // summed over 3 channels: MSE ~ 2 loss / 3.
                 let psnr_est = -10.0 * (2.0 * l as f64 / 3.0).max(1e-12).log10();
+                let filled = (frac.clamp(0.0, 1.0) * 20.0).round() as usize;
                 eprint!(
-                    "\rstep {:>6}  loss {:.5}  ~PSNR {:5.2} dB  {:>9.0} samples/s  ETA {:>5.0} s   ",
+                    "\r[{}{}] {:>3.0}%  step {:>6}  loss {:.5}  ~PSNR {:5.2} dB  {:>9.0} samples/s  \
+                     ETA {:>5.0} s   ",
+                    "#".repeat(filled),
+                    ".".repeat(20 - filled),
+                    100.0 * frac.clamp(0.0, 1.0),
                     st.step,
                     l,
                     psnr_est,
@@ -136,14 +141,23 @@ pub fn trainer_from_checkpoint<'c>(
     dataset: &Dataset,
     path: &Path,
 ) -> Result<Trainer<'c>> {
-    let ck = Checkpoint::load(path)?;
+    trainer_from(ctx, dataset, &Checkpoint::load(path)?)
+}
+
+/// A trainer rebuilt from a loaded checkpoint (its configuration, seed,
+/// parameters, grid and step), over `dataset`'s frames.
+pub fn trainer_from<'c>(
+    ctx: &'c Context,
+    dataset: &Dataset,
+    ck: &Checkpoint,
+) -> Result<Trainer<'c>> {
     let seed = ck
         .metadata
         .get("seed")
         .and_then(|s| s.parse().ok())
         .unwrap_or(0);
     let mut t = Trainer::new(ctx, dataset, &ck.config, seed)?;
-    t.restore(&ck)?;
+    t.restore(ck)?;
     Ok(t)
 }
 
@@ -168,7 +182,8 @@ pub fn evaluate(trainer: &Trainer<'_>, dataset: &Dataset, out: Option<&Path>) ->
     Ok(Summary::from_views(views))
 }
 
-/// Writes a rendered view as `NAME.png`, `NAME_depth.exr` and `NAME_depth.png`.
+/// Writes a rendered view as `NAME.png`, `NAME_depth.exr` (expected depth),
+/// `NAME_median_depth.exr` and `NAME_depth.png` (a preview of the expected depth).
 pub fn write_view(dir: &Path, name: &str, r: &Rendered) -> Result<()> {
     output::write_png_rgb(&dir.join(format!("{name}.png")), r.width, r.height, &r.rgb)?;
     // Expected depth is opacity-weighted; divide it out where the ray hit.
@@ -183,6 +198,16 @@ pub fn write_view(dir: &Path, name: &str, r: &Rendered) -> Result<()> {
         r.width,
         r.height,
         &depth,
+    )?;
+    // Median depth (where the accumulated weight reaches 0.5), +inf where
+    // the ray's opacity stays below 0.5.
+    let median =
+        crate::geometry::points::ray_depth(r, crate::geometry::points::DepthKind::Median, 0.5);
+    output::write_depth_exr(
+        &dir.join(format!("{name}_median_depth.exr")),
+        r.width,
+        r.height,
+        &median,
     )?;
     let finite: Vec<f32> = depth.iter().copied().filter(|d| d.is_finite()).collect();
     let near = finite.iter().copied().fold(f32::INFINITY, f32::min);

@@ -8,15 +8,21 @@ use std::collections::BTreeMap;
 use crate::data::camera::Camera;
 use crate::data::{Aabb, Dataset};
 use crate::error::{Error, Result};
-use crate::kernels::composite::{Compositor, ForwardBuffers, GradientBuffers, Loss, SampleBuffers};
+use crate::kernels::composite::{
+    CompositeRound, Compositor, ForwardBuffers, GradientBuffers, Loss, SampleBuffers, ROUND_STATE,
+};
 use crate::kernels::march::{MarchBuffers, MarchParams, Marcher, RayBuffers as MarchRays};
 use crate::kernels::occupancy::{CellSelection, GridLayout, OccupancyConfig, OccupancyGrid};
 use crate::kernels::ray_batch::CameraTable;
 use crate::kernels::ray_batch::{RayBatch, RayBatchOptions, RayGenerator, TrainImages};
 use crate::kernels::reduce::ReduceSum;
+use crate::kernels::render_fused::{
+    check_supported, FieldBuffers, FusedRenderer, RenderBuffers, RenderPath,
+};
 use crate::nerf::checkpoint::{Checkpoint, Tensor};
 use crate::nerf::config::ModelConfig;
 use crate::nerf::field::Field;
+use crate::oracle::composite::RayState;
 use crate::vk::{Buffer, Context};
 
 /// A rendered view: linear RGB composited on the background, expected depth
@@ -33,10 +39,38 @@ pub struct Rendered {
     pub depth: Vec<f32>,
     /// [h, w] f32.
     pub opacity: Vec<f32>,
+    /// [h, w] f32, median distance along the ray: where the accumulated
+    /// weight reaches 0.5 (0 where the opacity stays below 0.5).
+    pub median_depth: Vec<f32>,
+    /// Samples composited over all pixels (those after early termination
+    /// not counted).
+    pub samples: u64,
+    /// Samples the field evaluated (the staged path's last round of a ray
+    /// marches past where it terminates; the fused path evaluates only what
+    /// it composites).
+    pub samples_evaluated: u64,
+    /// Device milliseconds by stage, summed over the view (timestamp scopes).
+    pub stage_ms: Vec<(String, f64)>,
+}
+
+impl Rendered {
+    fn add_stages(&mut self, stages: Vec<crate::vk::ScopeTiming>) {
+        for st in stages {
+            match self.stage_ms.iter_mut().find(|(n, _)| *n == st.name) {
+                Some(e) => e.1 += st.ms,
+                None => self.stage_ms.push((st.name, st.ms)),
+            }
+        }
+    }
 }
 
 /// Huber loss threshold on colour residuals.
 pub const HUBER_DELTA: f32 = 0.1;
+
+/// With `sampling.compact_samples`: marched samples per step at most, in
+/// units of `batch_samples` (the trained ones), where the device's storage
+/// buffers allow it.
+pub const COMPACT_HEADROOM: u32 = 4;
 
 /// What one step did.
 #[derive(Debug, Clone, Default, serde::Serialize)]
@@ -45,8 +79,10 @@ pub struct StepStats {
     pub step: u32,
     /// Rays in the batch.
     pub rays: u32,
-    /// Samples marched (and evaluated).
+    /// Samples trained on (those marched, or with compaction those kept).
     pub samples: u32,
+    /// Samples marched (with compaction, evaluated by the inference pass).
+    pub marched: u32,
     /// Mean loss per ray, when it was read back this step.
     pub loss: Option<f32>,
     /// Device time of each stage of the step (timestamp scopes).
@@ -88,6 +124,11 @@ pub struct Trainer<'c> {
     rays: u32,
     step: u32,
     seed: u32,
+    /// Compaction is on (configured, and the marcher's capacity has room).
+    compact: bool,
+    render_path: std::cell::Cell<RenderPath>,
+    fused: std::sync::OnceLock<FusedRenderer>,
+    round: std::sync::OnceLock<CompositeRound>,
 }
 
 impl<'c> Trainer<'c> {
@@ -103,7 +144,27 @@ impl<'c> Trainer<'c> {
             return Err(Error::Invalid("trainer: the dataset has no frames".into()));
         }
         let capacity = config.batch_samples;
-        let field = Field::new(ctx, config, capacity, seed)?;
+        // With compaction the marcher and the network's inference pass see
+        // every marched sample, several times the trained ones, as far as
+        // the widest per-sample scratch buffer fits a storage buffer.
+        let widest = [
+            config.encoding.n_output_dims() as u64,
+            config.network.n_neurons as u64 * config.network.n_hidden_layers as u64,
+            config.rgb_network.n_neurons as u64 * config.rgb_network.n_hidden_layers as u64,
+            config.rgb_network.n_input as u64,
+        ]
+        .into_iter()
+        .max()
+        .unwrap_or(1)
+        .max(1);
+        let fits = (ctx.info().max_storage_buffer_range / (4 * widest)).min(u32::MAX as u64) as u32;
+        let march_capacity = capacity
+            .saturating_mul(COMPACT_HEADROOM)
+            .min(fits)
+            .max(capacity);
+        let compact = config.sampling.compact_samples && march_capacity >= 2 * capacity;
+        let march_capacity = if compact { march_capacity } else { capacity };
+        let field = Field::new(ctx, config, march_capacity, seed)?;
         let s = &config.sampling;
         let layout = GridLayout::new(s.grid_resolution, 1).ok_or_else(|| {
             Error::Invalid(format!(
@@ -122,7 +183,7 @@ impl<'c> Trainer<'c> {
         )?;
         let params = MarchParams::new(&dataset.aabb, layout, s.cone_angle, s.max_samples_per_ray);
         let max_rays = (capacity / 4).max(1024);
-        let c = capacity as u64;
+        let c = march_capacity as u64;
         let samples = Samples {
             rays: ctx.create_buffer("march rays", 8 * max_rays as u64)?,
             positions: ctx.create_buffer("march positions", 12 * c)?,
@@ -149,8 +210,8 @@ impl<'c> Trainer<'c> {
             reduce: ReduceSum::new(ctx, max_rays as u64)?,
             loss: ctx.create_buffer("ray loss", 4 * r)?,
             loss_sum: ctx.create_buffer("loss sum", 8)?,
-            cells_positions: ctx.create_buffer("cell positions", 12 * c)?,
-            cells_indices: ctx.create_buffer("cell indices", 4 * c)?,
+            cells_positions: ctx.create_buffer("cell positions", 12 * capacity as u64)?,
+            cells_indices: ctx.create_buffer("cell indices", 4 * capacity as u64)?,
             field,
             aabb: dataset.aabb,
             grid,
@@ -161,6 +222,10 @@ impl<'c> Trainer<'c> {
             rays: 4096.min(max_rays),
             step: 0,
             seed: seed as u32,
+            compact,
+            render_path: std::cell::Cell::new(RenderPath::for_model(ctx, config)),
+            fused: std::sync::OnceLock::new(),
+            round: std::sync::OnceLock::new(),
         })
     }
 
@@ -220,7 +285,11 @@ impl<'c> Trainer<'c> {
         let cells = self.grid.layout().cells();
         let warm = self.step <= self.field.config.sampling.warmup_steps;
         let todo = if warm { cells } else { (cells / 4).max(1) };
-        let chunk = self.field.scratch.capacity;
+        let chunk = self
+            .field
+            .scratch
+            .capacity
+            .min(self.cells_indices.size() as u32 / 4);
         let mut done = 0;
         while done < todo {
             let n = chunk.min(todo - done);
@@ -254,30 +323,67 @@ impl<'c> Trainer<'c> {
         Ok(())
     }
 
-    /// Renders `camera` over `background` with the current field (no jitter).
+    /// How [`Trainer::render`] renders (by default [`RenderPath::for_device`]).
+    pub fn render_path(&self) -> RenderPath {
+        self.render_path.get()
+    }
+
+    /// Chooses how [`Trainer::render`] renders. [`RenderPath::Fused`] needs a
+    /// model the fused kernel supports (`render_fused::check_supported`).
+    pub fn set_render_path(&self, path: RenderPath) -> Result<()> {
+        if path == RenderPath::Fused {
+            check_supported(&self.field.config).map_err(Error::Invalid)?;
+        }
+        self.render_path.set(path);
+        Ok(())
+    }
+
+    /// The fused renderer, generated and compiled at its first use.
+    fn fused_renderer(&self) -> Result<&FusedRenderer> {
+        if let Some(r) = self.fused.get() {
+            return Ok(r);
+        }
+        let r = FusedRenderer::new(self.ctx, &self.field.config)?;
+        Ok(self.fused.get_or_init(|| r))
+    }
+
+    /// Renders `camera` over `background` with the current field (no jitter),
+    /// in chunks of rays, by [`Trainer::render_path`]: the staged path
+    /// (marching in rounds, each round's samples through the field's batched
+    /// kernels and composited onto per-ray state) or the fused per-ray kernel.
     pub fn render(&self, camera: &Camera, background: [f32; 3]) -> Result<Rendered> {
         let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
         let pixels = w * h;
         let table = CameraTable::new(self.ctx, std::slice::from_ref(camera))?;
-        let bg = self.ctx.buffer_from(
-            "render background",
-            &background.repeat(self.max_rays as usize),
-        )?;
+        let path = self.render_path.get();
+        let fused = match path {
+            RenderPath::Fused => Some(self.fused_renderer()?),
+            RenderPath::Staged => None,
+        };
         let rb = self.batch.buffers();
-        let s = &self.samples;
-        let sc = &self.field.scratch;
         let mut out = Rendered {
             width: w,
             height: h,
             rgb: Vec::with_capacity(3 * pixels as usize),
             depth: Vec::with_capacity(pixels as usize),
             opacity: Vec::with_capacity(pixels as usize),
+            median_depth: Vec::with_capacity(pixels as usize),
+            samples: 0,
+            samples_evaluated: 0,
+            stage_ms: Vec::new(),
+        };
+        let median = self
+            .ctx
+            .create_buffer("render median depth", 4 * self.max_rays as u64)?;
+        let rays = MarchRays {
+            origins: rb.origin,
+            dirs: rb.direction,
         };
         let mut first = 0;
-        let mut chunk = self.max_rays.min(8192);
         while first < pixels {
-            let n_rays = chunk.min(pixels - first);
+            let n_rays = self.max_rays.min(pixels - first);
             let mut rec = self.ctx.recorder();
+            rec.begin_scope("ray generation")?;
             self.raygen.record_render(
                 &mut rec,
                 &table,
@@ -287,47 +393,134 @@ impl<'c> Trainer<'c> {
                 rb.origin,
                 rb.direction,
             )?;
-            let march_out = self.march_buffers();
-            self.marcher.record(
-                &mut rec,
-                &self.params,
-                &MarchRays {
-                    origins: rb.origin,
-                    dirs: rb.direction,
-                },
-                self.grid.bitfield(),
-                &march_out,
-                n_rays,
-                None,
-            )?;
-            self.ctx.submit(rec)?;
-            let totals: Vec<u32> = self.ctx.download(&s.totals)?;
-            if totals[1] > sc.capacity && n_rays > 1 {
-                // Some rays did not fit: retry this part in smaller pieces.
-                chunk = (n_rays / 2).max(1);
-                continue;
-            }
-            let n = totals[0];
-            let samples = self.sample_buffers();
+            rec.end_scope()?;
             let fwd = self.forward_buffers();
-            let mut rec = self.ctx.recorder();
-            if n > 0 {
-                self.field
-                    .record_forward(&mut rec, &s.positions, &s.dirs, n, false)?;
+            if let Some(fused) = fused {
+                let f = &self.field;
+                rec.begin_scope("fused render")?;
+                fused.record(
+                    &mut rec,
+                    &self.params,
+                    &rays,
+                    self.grid.bitfield(),
+                    &FieldBuffers {
+                        table: &f.table.values,
+                        density: &f.density_weights.values,
+                        color: &f.color_weights.values,
+                    },
+                    &RenderBuffers {
+                        color: fwd.color,
+                        opacity: fwd.opacity,
+                        depth: fwd.depth,
+                        median_depth: &median,
+                        samples_used: fwd.samples_used,
+                    },
+                    n_rays,
+                    background,
+                    self.compositor.threshold(),
+                )?;
+                rec.end_scope()?;
+                out.add_stages(self.ctx.submit(rec)?);
+                let k = n_rays as usize;
+                out.rgb
+                    .extend_from_slice(&self.ctx.download::<f32>(&self.fwd[0])?[..3 * k]);
+                out.opacity
+                    .extend_from_slice(&self.ctx.download::<f32>(&self.fwd[1])?[..k]);
+                out.depth
+                    .extend_from_slice(&self.ctx.download::<f32>(&self.fwd[2])?[..k]);
+                out.median_depth
+                    .extend_from_slice(&self.ctx.download::<f32>(&median)?[..k]);
+                let used = self.ctx.download::<u32>(&self.fwd[3])?[..k]
+                    .iter()
+                    .map(|&u| u as u64)
+                    .sum::<u64>();
+                out.samples += used;
+                out.samples_evaluated += used;
+            } else {
+                out.add_stages(self.ctx.submit(rec)?);
+                self.render_rounds(&rays, n_rays, background, &mut out)?;
             }
-            self.compositor
-                .record_forward(&mut rec, &samples, &bg, &fwd, n_rays)?;
-            self.ctx.submit(rec)?;
-            let k = n_rays as usize;
-            out.rgb
-                .extend_from_slice(&self.ctx.download::<f32>(&self.fwd[0])?[..3 * k]);
-            out.opacity
-                .extend_from_slice(&self.ctx.download::<f32>(&self.fwd[1])?[..k]);
-            out.depth
-                .extend_from_slice(&self.ctx.download::<f32>(&self.fwd[2])?[..k]);
             first += n_rays;
         }
         Ok(out)
+    }
+
+    /// The staged path for `n_rays` rays whose origins and directions are in
+    /// `rays`: marching in rounds of growing length (8, 16, 32, ... samples per
+    /// ray), each round's samples through the field's batched kernels and
+    /// composited onto per-ray state, so that rays stop being marched, and
+    /// their samples evaluated, once they terminate. Appends to `out`.
+    fn render_rounds(
+        &self,
+        rays: &MarchRays<'_>,
+        n_rays: u32,
+        background: [f32; 3],
+        out: &mut Rendered,
+    ) -> Result<()> {
+        let round = match self.round.get() {
+            Some(r) => r,
+            None => {
+                let r = CompositeRound::new(self.ctx, self.compositor.threshold())?;
+                self.round.get_or_init(|| r)
+            }
+        };
+        let k = n_rays as usize;
+        let state = self
+            .ctx
+            .buffer_from("render ray state", &CompositeRound::initial_state(k))?;
+        let t_state = self.ctx.buffer_from("render march state", &vec![0f32; k])?;
+        let s = &self.samples;
+        let max = self.params.max_samples;
+        let mut limit = 8.min(max);
+        loop {
+            let mut rec = self.ctx.recorder();
+            let march_out = self.march_buffers();
+            rec.begin_scope("march (rounds)")?;
+            self.marcher.record_round(
+                &mut rec,
+                &self.params,
+                rays,
+                self.grid.bitfield(),
+                &march_out,
+                n_rays,
+                limit,
+                &t_state,
+            )?;
+            rec.end_scope()?;
+            out.add_stages(self.ctx.submit(rec)?);
+            let totals: Vec<u32> = self.ctx.download(&s.totals)?;
+            let (n, wanted) = (totals[0], totals[1]);
+            if wanted == 0 {
+                break;
+            }
+            if n == 0 {
+                return Err(Error::Limit(format!(
+                    "render: the first ray's {limit} samples do not fit the field's {} slots",
+                    self.field.scratch.capacity
+                )));
+            }
+            out.samples_evaluated += n as u64;
+            let mut rec = self.ctx.recorder();
+            self.field
+                .record_forward(&mut rec, &s.positions, &s.dirs, n, false)?;
+            rec.begin_scope("composite (rounds)")?;
+            round.record(&mut rec, &self.sample_buffers(), &state, &t_state, n_rays)?;
+            rec.end_scope()?;
+            out.add_stages(self.ctx.submit(rec)?);
+            limit = (2 * limit).min(max);
+        }
+        let st: Vec<f32> = self.ctx.download(&state)?;
+        for v in st.chunks_exact(ROUND_STATE) {
+            let ray = RayState::from_floats(v);
+            for (c, bg) in ray.color.iter().zip(background) {
+                out.rgb.push(c + ray.transmittance * bg);
+            }
+            out.opacity.push(ray.opacity);
+            out.depth.push(ray.depth);
+            out.median_depth.push(ray.median);
+            out.samples += ray.samples as u64;
+        }
+        Ok(())
     }
 
     /// The parameters, the occupancy grid and the configuration as a checkpoint.
@@ -376,10 +569,19 @@ impl<'c> Trainer<'c> {
             ));
         }
         let mut buffers: Vec<(String, &Buffer)> = Vec::new();
+        // Adam's moments are optional: a checkpoint without them (written for
+        // inference, or by an older vknerf) restores with zero moments, which
+        // only matters if training resumes.
+        let has_moments = ck.tensor("hash_table.adam_m").is_ok();
         for (name, g) in self.field.groups() {
             buffers.push((name.to_string(), &g.values));
-            buffers.push((format!("{name}.adam_m"), &g.m));
-            buffers.push((format!("{name}.adam_v"), &g.v));
+            if has_moments {
+                buffers.push((format!("{name}.adam_m"), &g.m));
+                buffers.push((format!("{name}.adam_v"), &g.v));
+            } else {
+                self.ctx.upload(&g.m, &vec![0f32; g.len as usize])?;
+                self.ctx.upload(&g.v, &vec![0f32; g.len as usize])?;
+            }
         }
         buffers.push(("occupancy_grid".into(), self.grid.grid()));
         for (name, buf) in buffers {
@@ -449,13 +651,40 @@ impl<'c> Trainer<'c> {
         rec.end_scope()?;
         stages.extend(self.ctx.submit(rec)?);
         let totals: Vec<u32> = self.ctx.download(&s.totals)?;
-        let n = totals[0].min(self.field.scratch.capacity);
+        let marched = totals[0].min(self.field.scratch.capacity);
         let wanted = totals[1];
+        let samples = self.sample_buffers();
+        let fwd = self.forward_buffers();
+        let mut n = marched;
+        if self.compact && marched > 0 {
+            // Inference over every marched sample, composite to find where
+            // each ray terminates, re-march keeping the samples in front.
+            let mut rec = self.ctx.recorder();
+            rec.begin_scope("compaction (inference + composite + re-march)")?;
+            self.field
+                .record_forward(&mut rec, &s.positions, &s.dirs, marched, false)?;
+            self.compositor
+                .record_forward(&mut rec, &samples, rb.background, &fwd, n_rays)?;
+            self.marcher.record_limited(
+                &mut rec,
+                &self.params,
+                &MarchRays {
+                    origins: rb.origin,
+                    dirs: rb.direction,
+                },
+                self.grid.bitfield(),
+                &march_out,
+                n_rays,
+                Some(self.seed ^ self.step),
+                fwd.samples_used,
+            )?;
+            rec.end_scope()?;
+            stages.extend(self.ctx.submit(rec)?);
+            n = self.ctx.download::<u32>(&s.totals)?[0].min(marched);
+        }
 
         let mut rec = self.ctx.recorder();
         let sc = &self.field.scratch;
-        let samples = self.sample_buffers();
-        let fwd = self.forward_buffers();
         let grads = GradientBuffers {
             d_sigma: &sc.d_sigma,
             d_rgb: &sc.d_rgb,
@@ -496,14 +725,22 @@ impl<'c> Trainer<'c> {
             None
         };
         // Aim the next batch at the target sample count (instant-ngp adapts
-        // its ray count the same way).
-        let per_ray = (wanted as f32 / n_rays as f32).max(1.0);
-        let target = self.field.config.batch_samples as f32 / per_ray;
+        // its ray count the same way), within the marcher's capacity.
+        let per_ray = |k: f32| (k / n_rays as f32).max(1.0);
+        let batch = self.field.config.batch_samples as f32;
+        let mut target = batch / per_ray(wanted as f32);
+        if self.compact {
+            // Rays that did not fit count as the mean of those that did.
+            let kept = n as f32 * (wanted as f32 / marched.max(1) as f32).max(1.0);
+            let fits = self.field.scratch.capacity as f32 / per_ray(wanted as f32);
+            target = (batch / per_ray(kept)).min(fits);
+        }
         self.rays = (target as u32).clamp(256, self.max_rays);
         Ok(StepStats {
             step: self.step,
             rays: n_rays,
             samples: n,
+            marched,
             loss,
             stages,
         })

@@ -48,8 +48,40 @@ pub fn adam(
     m: &mut [f32],
     v: &mut [f32],
 ) {
+    adam_step(cfg, step, grad_scale, false, params, grads, m, v);
+}
+
+/// [`adam`] for sparse gradients (the kernel with `SPARSE`): a parameter
+/// whose gradient is exactly zero keeps its value, `m` and `v` (tiny-cuda-nn
+/// skips its non-matrix parameters, the hash table, the same way).
+pub fn adam_sparse(
+    cfg: &AdamConfig,
+    step: u32,
+    grad_scale: f32,
+    params: &mut [f32],
+    grads: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+) {
+    adam_step(cfg, step, grad_scale, true, params, grads, m, v);
+}
+
+#[allow(clippy::too_many_arguments)]
+fn adam_step(
+    cfg: &AdamConfig,
+    step: u32,
+    grad_scale: f32,
+    sparse: bool,
+    params: &mut [f32],
+    grads: &[f32],
+    m: &mut [f32],
+    v: &mut [f32],
+) {
     let (bias1, bias2) = bias_corrections(cfg, step);
     for i in 0..params.len() {
+        if sparse && grads[i] == 0.0 {
+            continue;
+        }
         let p = params[i];
         let g = grads[i] * grad_scale + cfg.l2_reg * p;
         m[i] = cfg.beta1 * m[i] + (1.0 - cfg.beta1) * g;

@@ -4,7 +4,9 @@
 //!
 //! Forward, per ray: `T = 1`; for each sample, stop if `T < threshold`;
 //! `alpha = 1 - exp(-sigma dt)`, `w = T alpha`, `C += w c`, `depth += w t`,
-//! `opacity += w`, `T *= 1 - alpha`; finally `C += T background`.
+//! `opacity += w`, `T *= 1 - alpha`; finally `C += T background`. The median
+//! depth is the `t` of the first sample at which the accumulated weight
+//! reaches 0.5 (0 where the ray's opacity stays below it).
 //!
 //! Backward, with `A_i = sum_{j <= i} w_j c_j` and `T_{i+1} = T_i (1 - alpha_i)`:
 //! `C = sum_j w_j c_j + T_final bg`, and since `dT_j / dsigma_i = -dt_i T_j` for
@@ -59,6 +61,17 @@ pub fn sample_alpha(sigma: f32, dt: f32) -> f32 {
     1.0 - (-(sigma * dt)).exp()
 }
 
+/// One step of the median depth: the accumulated weight went from
+/// `acc_before` to `acc` over a sample at `t`; the first sample where it
+/// reaches 0.5 sets the median (it can happen once: weights are >= 0).
+pub fn median_step(median: f32, acc_before: f32, acc: f32, t: f32) -> f32 {
+    if acc_before < 0.5 && acc >= 0.5 {
+        t
+    } else {
+        median
+    }
+}
+
 /// The per-sample inputs, flattened as the kernels read them.
 #[derive(Debug, Clone, Copy)]
 pub struct RaySamples<'a> {
@@ -85,6 +98,9 @@ pub struct CompositeOutput {
     pub depth: Vec<f32>,
     /// `[n_rays]` samples composited before early termination.
     pub samples_used: Vec<u32>,
+    /// `[n_rays]` median depth: `t` of the first sample at which the
+    /// accumulated weight reaches 0.5, 0 where it never does.
+    pub median_depth: Vec<f32>,
 }
 
 /// What the backward pass produces.
@@ -110,35 +126,144 @@ pub fn composite_forward(
         opacity: vec![0.0; n_rays],
         depth: vec![0.0; n_rays],
         samples_used: vec![0; n_rays],
+        median_depth: vec![0.0; n_rays],
     };
     for (ray, &[offset, count]) in samples.rays.iter().enumerate() {
-        let mut transmittance = 1.0f32;
-        let mut c = [0.0f32; 3];
-        let mut depth = 0.0f32;
-        let mut opacity = 0.0f32;
-        let mut used = 0;
-        for s in offset as usize..(offset + count) as usize {
-            if transmittance < threshold {
-                break;
-            }
-            let alpha = sample_alpha(samples.sigma[s], samples.dt[s]);
-            let w = transmittance * alpha;
-            for (ck, &rgb) in c.iter_mut().zip(&samples.rgb[3 * s..3 * s + 3]) {
-                *ck += w * rgb;
-            }
-            depth += w * samples.t[s];
-            opacity += w;
-            transmittance *= 1.0 - alpha;
-            used += 1;
-        }
+        let mut st = RayState::default();
+        let used = st.composite(samples, offset..offset + count, threshold);
         for k in 0..3 {
-            out.color[3 * ray + k] = c[k] + transmittance * background[3 * ray + k];
+            out.color[3 * ray + k] = st.color[k] + st.transmittance * background[3 * ray + k];
         }
-        out.opacity[ray] = opacity;
-        out.depth[ray] = depth;
+        out.opacity[ray] = st.opacity;
+        out.depth[ray] = st.depth;
         out.samples_used[ray] = used;
+        out.median_depth[ray] = st.median;
     }
     out
+}
+
+/// A ray's compositing state between samples (`composite_sample` in
+/// `glsl/common/composite.glsl`; `composite_round.comp` keeps it in memory
+/// between rounds in this order: T, r, g, b, depth, opacity, median,
+/// samples composited).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RayState {
+    /// Transmittance T.
+    pub transmittance: f32,
+    /// Colour so far, `sum w c`.
+    pub color: [f32; 3],
+    /// `sum w t`.
+    pub depth: f32,
+    /// `sum w`.
+    pub opacity: f32,
+    /// Median depth so far (0 until the opacity reaches 0.5).
+    pub median: f32,
+    /// Samples composited so far.
+    pub samples: u32,
+}
+
+impl Default for RayState {
+    fn default() -> Self {
+        RayState {
+            transmittance: 1.0,
+            color: [0.0; 3],
+            depth: 0.0,
+            opacity: 0.0,
+            median: 0.0,
+            samples: 0,
+        }
+    }
+}
+
+impl RayState {
+    /// Composites one sample: `alpha = 1 - exp(-sigma dt)`, `w = T alpha`,
+    /// colour, depth, opacity and median updated, `T *= 1 - alpha`.
+    pub fn composite_sample(&mut self, sigma: f32, rgb: &[f32], dt: f32, t: f32) {
+        let alpha = sample_alpha(sigma, dt);
+        let w = self.transmittance * alpha;
+        for (ck, &c) in self.color.iter_mut().zip(rgb) {
+            *ck += w * c;
+        }
+        self.depth += w * t;
+        let before = self.opacity;
+        self.opacity += w;
+        self.median = median_step(self.median, before, self.opacity, t);
+        self.transmittance *= 1.0 - alpha;
+    }
+
+    /// Composites samples `range` in order while `T >= threshold`; returns
+    /// how many it composited.
+    pub fn composite(
+        &mut self,
+        samples: &RaySamples,
+        range: std::ops::Range<u32>,
+        threshold: f32,
+    ) -> u32 {
+        let mut used = 0;
+        for s in range.start as usize..range.end as usize {
+            if self.transmittance < threshold {
+                break;
+            }
+            let rgb = &samples.rgb[3 * s..3 * s + 3];
+            self.composite_sample(samples.sigma[s], rgb, samples.dt[s], samples.t[s]);
+            used += 1;
+        }
+        self.samples += used;
+        used
+    }
+
+    /// The state as `composite_round.comp` stores it (8 floats; the sample
+    /// count as a float, exact below 2^24).
+    pub fn to_floats(&self) -> [f32; 8] {
+        let c = self.color;
+        let n = self.samples as f32;
+        [
+            self.transmittance,
+            c[0],
+            c[1],
+            c[2],
+            self.depth,
+            self.opacity,
+            self.median,
+            n,
+        ]
+    }
+
+    /// The state from its 8 stored floats.
+    pub fn from_floats(v: &[f32]) -> Self {
+        RayState {
+            transmittance: v[0],
+            color: [v[1], v[2], v[3]],
+            depth: v[4],
+            opacity: v[5],
+            median: v[6],
+            samples: v[7] as u32,
+        }
+    }
+}
+
+/// One round of `composite_round`: each ray with samples composites them
+/// onto its state (`[n_rays, 8]`, see [`RayState::to_floats`]) while
+/// `T >= threshold`; where T ends below it, the ray's march ends
+/// (`t_state[ray] = -1`).
+pub fn composite_round(
+    samples: &RaySamples,
+    state: &mut [f32],
+    t_state: &mut [f32],
+    threshold: f32,
+) {
+    for (ray, &[offset, count]) in samples.rays.iter().enumerate() {
+        if count == 0 {
+            continue;
+        }
+        let v = &mut state[8 * ray..8 * ray + 8];
+        let mut st = RayState::from_floats(v);
+        st.composite(samples, offset..offset + count, threshold);
+        v.copy_from_slice(&st.to_floats());
+        if st.transmittance < threshold {
+            t_state[ray] = -1.0;
+        }
+    }
 }
 
 /// Fused loss and backward pass. `forward` is the forward's output for the

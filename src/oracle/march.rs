@@ -220,20 +220,39 @@ pub fn march_ray(
     dir: [f32; 3],
     jitter: Option<f32>,
 ) -> Vec<Sample> {
+    march_ray_from(p, bitfield, origin, dir, jitter, 0.0, p.max_samples).0
+}
+
+/// One round of a march in rounds (`march_*_resume.comp`): marches one ray
+/// on from `t_resume` (0 at first; the march starts at `max(t0, t_resume)`)
+/// for at most `limit` samples. Returns the samples and where the next round
+/// goes on: `None` when the march is over (fewer than `limit` samples). The
+/// rounds together give [`march_ray`]'s samples (up to the iteration budget,
+/// which each round has afresh).
+pub fn march_ray_from(
+    p: &MarchParams,
+    bitfield: &[u32],
+    origin: [f32; 3],
+    dir: [f32; 3],
+    jitter: Option<f32>,
+    t_resume: f32,
+    limit: u32,
+) -> (Vec<Sample>, Option<f32>) {
     let o_n = p.normalise(origin);
     let d_n: [f32; 3] = std::array::from_fn(|k| dir[k] * p.inv_size[k]);
     let idir: [f32; 3] = std::array::from_fn(|k| 1.0 / d_n[k]);
     let mut samples = Vec::new();
     let Some((t0, t1)) = ray_domain(p, o_n, d_n, idir) else {
-        return samples;
+        return (samples, None);
     };
     let mut t = t0;
     if let Some(j) = jitter {
         t += p.calc_dt(t) * j;
     }
+    t = t.max(t_resume);
     let mut t_skip = t;
     let mut iterations = 0;
-    while t < t1 && (samples.len() as u32) < p.max_samples && iterations < MAX_ITERATIONS {
+    while t < t1 && (samples.len() as u32) < limit && iterations < MAX_ITERATIONS {
         iterations += 1;
         let dt = p.calc_dt(t);
         if t >= t_skip {
@@ -257,7 +276,8 @@ pub fn march_ray(
         }
         t += dt;
     }
-    samples
+    let next = ((samples.len() as u32) >= limit).then_some(t);
+    (samples, next)
 }
 
 /// Exclusive prefix sum: `[n + 1]`, the last element the total.

@@ -3,7 +3,9 @@
 
 pub mod adam;
 pub mod composite;
+pub mod density_grid;
 pub mod field_glue;
+pub mod fourier_encode;
 pub mod gradcheck;
 pub mod hash_encode;
 pub mod march;
@@ -11,4 +13,5 @@ pub mod mlp;
 pub mod occupancy;
 pub mod ray_batch;
 pub mod reduce;
+pub mod render_fused;
 pub mod sh_encode;

@@ -1,0 +1,310 @@
+//! The charts of `vknerf-bench quality`, drawn with plotters into memory and
+//! written atomically as PNG and SVG: held-out PSNR against training time
+//! (one line per run) and a stacked bar chart of device time per step by stage.
+//!
+//! Text is rasterised with ab_glyph from a TrueType font read at run time
+//! (DejaVu Sans from Debian's fonts-dejavu-core, which tools/setup.sh
+//! installs; `VKNERF_FONT` names another), so no font-kit / fontconfig
+//! libraries are linked.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use crate::error::{Error, Result};
+
+/// Where the chart font is looked for, after `VKNERF_FONT`.
+pub const FONT_PATHS: &[&str] = &[
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+];
+
+/// Registers the font once as plotters' "sans-serif".
+fn ensure_font() -> Result<()> {
+    static FONT: OnceLock<std::result::Result<(), String>> = OnceLock::new();
+    FONT.get_or_init(|| {
+        let candidates: Vec<PathBuf> = std::env::var_os("VKNERF_FONT")
+            .map(PathBuf::from)
+            .into_iter()
+            .chain(FONT_PATHS.iter().map(PathBuf::from))
+            .collect();
+        let path = candidates.iter().find(|p| p.is_file()).ok_or_else(|| {
+            format!(
+                "no chart font: none of {} exists; install fonts-dejavu-core (tools/setup.sh) \
+                 or set VKNERF_FONT to a .ttf file",
+                candidates
+                    .iter()
+                    .map(|p| p.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        })?;
+        let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+        plotters::style::register_font("sans-serif", FontStyle::Normal, bytes)
+            .map_err(|_| format!("{}: not a TrueType font", path.display()))
+    })
+    .clone()
+    .map_err(Error::Invalid)
+}
+
+/// One line of the PSNR chart: (seconds, PSNR dB) points.
+#[derive(Debug, Clone)]
+pub struct Line {
+    /// Legend label.
+    pub label: String,
+    /// (x, y) points in order.
+    pub points: Vec<(f64, f64)>,
+}
+
+/// One bar of the stage chart: stage name and milliseconds per step.
+#[derive(Debug, Clone)]
+pub struct Bar {
+    /// Axis label.
+    pub label: String,
+    /// (stage, ms) segments, bottom first.
+    pub segments: Vec<(String, f64)>,
+}
+
+fn chart_err(path: &Path, e: impl std::fmt::Display) -> Error {
+    Error::Invalid(format!("chart {}: {e}", path.display()))
+}
+
+/// A chart that draws on any plotters backend.
+trait Draw {
+    fn draw<DB: DrawingBackend>(
+        &self,
+        root: &DrawingArea<DB, Shift>,
+    ) -> std::result::Result<(), String>;
+}
+
+/// Draws `chart` into a PNG at `png` and an SVG at `svg`, both `size` pixels.
+fn render_both(png: &Path, svg: &Path, size: (u32, u32), chart: &impl Draw) -> Result<()> {
+    ensure_font()?;
+    let mut pixels = vec![0u8; 3 * size.0 as usize * size.1 as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut pixels, size).into_drawing_area();
+        chart.draw(&root).map_err(|e| chart_err(png, e))?;
+        root.present().map_err(|e| chart_err(png, e))?;
+    }
+    let img = image::RgbImage::from_raw(size.0, size.1, pixels)
+        .ok_or_else(|| chart_err(png, "pixel buffer size"))?;
+    let mut encoded = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut encoded, image::ImageFormat::Png)
+        .map_err(|e| chart_err(png, e))?;
+    crate::io::write_atomic(png, encoded.get_ref())?;
+    let mut text = String::new();
+    {
+        let root = SVGBackend::with_string(&mut text, size).into_drawing_area();
+        chart.draw(&root).map_err(|e| chart_err(svg, e))?;
+        root.present().map_err(|e| chart_err(svg, e))?;
+    }
+    crate::io::write_atomic(svg, text.as_bytes())
+}
+
+struct PsnrChart<'a> {
+    title: &'a str,
+    lines: &'a [Line],
+}
+
+impl Draw for PsnrChart<'_> {
+    fn draw<DB: DrawingBackend>(
+        &self,
+        root: &DrawingArea<DB, Shift>,
+    ) -> std::result::Result<(), String> {
+        psnr_draw(root, self.title, self.lines)
+    }
+}
+
+struct StageChart<'a> {
+    title: &'a str,
+    bars: &'a [Bar],
+}
+
+impl Draw for StageChart<'_> {
+    fn draw<DB: DrawingBackend>(
+        &self,
+        root: &DrawingArea<DB, Shift>,
+    ) -> std::result::Result<(), String> {
+        stages_draw(root, self.title, self.bars)
+    }
+}
+
+/// A palette that stays apart in print and on screen.
+fn color(i: usize) -> RGBColor {
+    const P: [RGBColor; 14] = [
+        RGBColor(31, 119, 180),
+        RGBColor(255, 127, 14),
+        RGBColor(44, 160, 44),
+        RGBColor(214, 39, 40),
+        RGBColor(148, 103, 189),
+        RGBColor(140, 86, 75),
+        RGBColor(227, 119, 194),
+        RGBColor(127, 127, 127),
+        RGBColor(188, 189, 34),
+        RGBColor(23, 190, 207),
+        RGBColor(0, 0, 128),
+        RGBColor(128, 0, 0),
+        RGBColor(0, 100, 60),
+        RGBColor(60, 60, 60),
+    ];
+    P[i % P.len()]
+}
+
+/// Generic over the backend (plotters' error types differ per backend).
+fn psnr_draw<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    title: &str,
+    lines: &[Line],
+) -> std::result::Result<(), String> {
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    let pts = lines.iter().flat_map(|l| l.points.iter());
+    let x_max = pts.clone().map(|p| p.0).fold(1.0f64, f64::max) * 1.05;
+    let y_min = pts.clone().map(|p| p.1).fold(f64::INFINITY, f64::min);
+    let y_max = pts.map(|p| p.1).fold(f64::NEG_INFINITY, f64::max);
+    let (y_min, y_max) = if y_min.is_finite() {
+        ((y_min - 1.0).floor(), (y_max + 1.0).ceil())
+    } else {
+        (0.0, 40.0)
+    };
+    let mut chart = ChartBuilder::on(root)
+        .caption(title, ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(44)
+        .y_label_area_size(72)
+        .build_cartesian_2d(0.0..x_max, y_min..y_max)
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc("training time (s, evaluation excluded)")
+        .y_desc("held-out PSNR (dB)")
+        .label_style(("sans-serif", 15))
+        .axis_desc_style(("sans-serif", 16))
+        .draw()
+        .map_err(e)?;
+    for (i, l) in lines.iter().enumerate() {
+        let c = color(i);
+        chart
+            .draw_series(LineSeries::new(l.points.iter().copied(), c.stroke_width(2)))
+            .map_err(e)?
+            .label(l.label.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        chart
+            .draw_series(l.points.iter().map(|&p| Circle::new(p, 4, c.filled())))
+            .map_err(e)?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::LowerRight)
+        .label_font(("sans-serif", 15))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(e)?;
+    Ok(())
+}
+
+fn stages_draw<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    title: &str,
+    bars: &[Bar],
+) -> std::result::Result<(), String> {
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    // Stage names in first-seen order, one colour each.
+    let mut stages: Vec<String> = Vec::new();
+    for b in bars {
+        for (s, _) in &b.segments {
+            if !stages.contains(s) {
+                stages.push(s.clone());
+            }
+        }
+    }
+    let y_max = bars
+        .iter()
+        .map(|b| b.segments.iter().map(|s| s.1).sum::<f64>())
+        .fold(1.0f64, f64::max)
+        * 1.1;
+    let n = bars.len().max(1);
+    let mut chart = ChartBuilder::on(root)
+        .caption(title, ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(44)
+        .y_label_area_size(72)
+        .right_y_label_area_size(0)
+        .build_cartesian_2d(0.0..(n as f64 + 1.8), 0.0..y_max)
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_label_formatter(&|_| String::new())
+        .y_desc("device ms per training step")
+        .label_style(("sans-serif", 15))
+        .axis_desc_style(("sans-serif", 16))
+        .draw()
+        .map_err(e)?;
+    for (k, stage) in stages.iter().enumerate() {
+        let c = color(k);
+        let rects: Vec<Rectangle<(f64, f64)>> = bars
+            .iter()
+            .enumerate()
+            .filter_map(|(i, b)| {
+                let below: f64 = b
+                    .segments
+                    .iter()
+                    .take_while(|s| &s.0 != stage)
+                    .map(|s| s.1)
+                    .sum();
+                let ms = b.segments.iter().find(|s| &s.0 == stage)?.1;
+                let x = i as f64 + 0.5;
+                Some(Rectangle::new(
+                    [(x - 0.3, below), (x + 0.3, below + ms)],
+                    c.filled(),
+                ))
+            })
+            .collect();
+        chart
+            .draw_series(rects)
+            .map_err(e)?
+            .label(stage.clone())
+            .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 14, y + 6)], c.filled()));
+    }
+    // Each bar's label above it, with its total.
+    chart
+        .draw_series(bars.iter().enumerate().map(|(i, b)| {
+            let total: f64 = b.segments.iter().map(|s| s.1).sum();
+            Text::new(
+                format!("{} ({total:.0} ms)", b.label),
+                (i as f64 + 0.2, total + 0.02 * y_max),
+                ("sans-serif", 14),
+            )
+        }))
+        .map_err(e)?;
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .label_font(("sans-serif", 14))
+        .background_style(WHITE.mix(0.9))
+        .border_style(BLACK)
+        .draw()
+        .map_err(e)?;
+    Ok(())
+}
+
+/// PSNR against training time, one line per run, as `stem.png` and `stem.svg`.
+pub fn psnr_chart(stem: &Path, title: &str, lines: &[Line]) -> Result<(PathBuf, PathBuf)> {
+    let (png, svg) = (stem.with_extension("png"), stem.with_extension("svg"));
+    render_both(&png, &svg, (900, 560), &PsnrChart { title, lines })?;
+    Ok((png, svg))
+}
+
+/// Device time per step by stage, one stacked bar per run, as `stem.png` and `stem.svg`.
+pub fn stage_chart(stem: &Path, title: &str, bars: &[Bar]) -> Result<(PathBuf, PathBuf)> {
+    let (png, svg) = (stem.with_extension("png"), stem.with_extension("svg"));
+    render_both(&png, &svg, (900, 560), &StageChart { title, bars })?;
+    Ok((png, svg))
+}

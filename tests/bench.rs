@@ -1,0 +1,163 @@
+//! The stage-by-stage oracle check of `vknerf-bench train`: it passes on an
+//! honest step, fails on a stage whose device output is perturbed (library,
+//! under validation), and the binary exits non-zero when a stage disagrees.
+
+mod common;
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use vknerf::bench::step_check::{self, Perturb, STAGES};
+use vknerf::data::{load_blender, Split};
+use vknerf::nerf::config::ModelConfig;
+use vknerf::nerf::trainer::Trainer;
+use vknerf::oracle::hash_encode::HashGridConfig;
+use vknerf::scene::generator::{generate, GenerateOptions};
+
+/// A small generated scene, made once per test binary.
+fn scene() -> PathBuf {
+    static DIR: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = std::env::temp_dir().join(format!("vknerf-bench-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        generate(
+            &dir,
+            &GenerateOptions {
+                views: 12,
+                size: 24,
+                seed: 5,
+            },
+        )
+        .unwrap();
+        dir
+    })
+    .clone()
+}
+
+/// A small model, so the test builds its kernels in seconds on lavapipe.
+fn tiny_config() -> ModelConfig {
+    let mut cfg = ModelConfig::instant_ngp(128);
+    cfg.encoding = HashGridConfig::from_max_resolution(4, 2, 12, 8, 128);
+    cfg.network.n_input = cfg.encoding.n_output_dims() as u32;
+    cfg.batch_samples = 1 << 13;
+    cfg.sampling.grid_resolution = 16;
+    cfg.sampling.warmup_steps = 4;
+    cfg
+}
+
+#[test]
+fn the_step_check_passes_and_fails_on_each_perturbed_stage() {
+    let train = load_blender(&scene(), Split::Train, 1).unwrap();
+    let ctx = common::context();
+    {
+        let mut trainer = Trainer::new(&ctx, &train, &tiny_config(), 3).unwrap();
+        for _ in 0..3 {
+            trainer.step(false).unwrap();
+        }
+        // One device step and oracle scene for every run: each run is the
+        // same batch from the state the previous run's Adam left.
+        let (dev, scene) = step_check::prepare(&ctx, &train, &trainer, 64).unwrap();
+        let check = |p: Option<&Perturb>| {
+            step_check::check_step(
+                &ctx,
+                &dev,
+                &trainer.field,
+                trainer.march_params(),
+                trainer.grid().bitfield(),
+                &scene,
+                step_check::CHECK_SEED,
+                trainer.step_count() + 1,
+                p,
+            )
+            .unwrap()
+        };
+        let checks = check(None);
+        eprint!("{}", step_check::format_checks(&checks));
+        assert_eq!(checks.len(), STAGES.len());
+        for c in &checks {
+            assert!(c.pass, "unperturbed {}: {}", c.stage, c.detail);
+            assert!(c.elements > 0, "{}: nothing compared", c.stage);
+        }
+        // An offset of 1 is far beyond every tolerance.
+        for stage in STAGES {
+            let p = Perturb::parse(&format!("{stage}=1")).unwrap();
+            let checks = check(Some(&p));
+            let c = checks.iter().find(|c| c.stage == *stage).unwrap();
+            assert!(!c.pass, "perturbed {stage} passed: {}", c.detail);
+            assert!(c.detail.contains("[perturbed]"), "{stage}: {}", c.detail);
+            // The others still pass: the check feeds each oracle the device's inputs.
+            for o in checks.iter().filter(|c| c.stage != *stage) {
+                assert!(
+                    o.pass,
+                    "perturbing {stage} failed {}: {}",
+                    o.stage, o.detail
+                );
+            }
+        }
+        drop((dev, scene));
+    }
+    common::finish(ctx);
+}
+
+#[test]
+fn perturb_names_an_unknown_stage() {
+    let e = Perturb::parse("marchh=1").unwrap_err().to_string();
+    assert!(
+        e.contains("unknown stage 'marchh'") && e.contains("hash_encode"),
+        "{e}"
+    );
+    let e = Perturb::parse("march=x").unwrap_err().to_string();
+    assert!(e.contains("'x' is not a number"), "{e}");
+}
+
+/// Runs `vknerf-bench train` on the scene with the demo preset.
+fn bench_train(extra: &[&str]) -> (Option<i32>, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_vknerf-bench"))
+        .args(["train", "--data"])
+        .arg(scene())
+        .args([
+            "--preset",
+            "demo",
+            "--batch-samples",
+            "8192",
+            "--warmup",
+            "1",
+            "--steps",
+            "1",
+            "--repeats",
+            "1",
+            "--check-rays",
+            "32",
+        ])
+        .args(extra)
+        .output()
+        .unwrap();
+    let text =
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    (out.status.code(), text)
+}
+
+#[test]
+fn the_binary_exits_non_zero_when_a_stage_disagrees() {
+    let (code, text) = bench_train(&["--perturb", "composite_bwd_loss=0.5"]);
+    assert_eq!(code, Some(1), "perturbed run:\n{text}");
+    let line = text
+        .lines()
+        .find(|l| l.starts_with("composite_bwd_loss "))
+        .unwrap_or_else(|| panic!("no check line:\n{text}"));
+    assert!(line.contains("FAIL"), "{line}");
+    assert!(text.contains("disagree with their oracles"), "{text}");
+
+    let (code, text) = bench_train(&[]);
+    assert_eq!(code, Some(0), "honest run:\n{text}");
+    let (_, check) = text
+        .split_once("oracle check of step")
+        .unwrap_or_else(|| panic!("no check table:\n{text}"));
+    for stage in STAGES {
+        let line = check
+            .lines()
+            .find(|l| l.split_whitespace().next() == Some(stage))
+            .unwrap_or_else(|| panic!("no line for {stage}:\n{text}"));
+        assert!(line.contains("pass"), "{line}");
+    }
+}
