@@ -236,7 +236,8 @@ fn stages_draw<DB: DrawingBackend>(
         .x_label_area_size(44)
         .y_label_area_size(72)
         .right_y_label_area_size(0)
-        .build_cartesian_2d(0.0..(n as f64 + 1.8), 0.0..y_max)
+        // Room on the right for the legend (about as wide as two bars and a half).
+        .build_cartesian_2d(0.0..(2.5 * n as f64 + 1.0), 0.0..y_max)
         .map_err(e)?;
     chart
         .configure_mesh()

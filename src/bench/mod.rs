@@ -39,7 +39,7 @@ impl Default for BenchOptions {
 }
 
 /// Median, min and max of repeated measurements.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Spread {
     /// Median (the upper one of an even count).
     pub median: f64,

@@ -35,7 +35,7 @@ pub struct QualityOptions {
 }
 
 /// One evaluation point of one configuration, over its repeats.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct QualityPoint {
     /// Fraction of the budget.
     pub fraction: f64,
@@ -48,7 +48,7 @@ pub struct QualityPoint {
 }
 
 /// One configuration's curve and profile.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct QualityRun {
     /// Legend label, e.g. `instant_ngp T=2^17`.
     pub label: String,

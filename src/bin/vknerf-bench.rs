@@ -183,6 +183,15 @@ enum Command {
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Redraw the charts of a `quality --json` file without training again.
+    Charts {
+        /// The JSON `quality` wrote.
+        #[arg(long)]
+        from: PathBuf,
+        /// Charts go to PREFIX_psnr_time.{png,svg} and PREFIX_stages.{png,svg}.
+        #[arg(long, default_value = "quality")]
+        charts: PathBuf,
+    },
     /// List the Vulkan devices vknerf can use, best first.
     Devices,
 }
@@ -415,6 +424,35 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 write_json(path, &ctx, "render", body)?;
             }
             Ok(no_messages(&ctx))
+        }
+        Command::Charts { from, charts } => {
+            let text = std::fs::read_to_string(from).map_err(|e| {
+                vknerf::Error::Invalid(format!("{}: cannot read: {e}", from.display()))
+            })?;
+            let doc: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
+                vknerf::Error::Invalid(format!("{}: not JSON: {e}", from.display()))
+            })?;
+            let runs: Vec<bench::quality::QualityRun> =
+                serde_json::from_value(doc["runs"].clone()).map_err(|e| {
+                    vknerf::Error::Invalid(format!(
+                        "{}: field 'runs' is not a quality run list: {e}",
+                        from.display()
+                    ))
+                })?;
+            let scene = doc["data"]
+                .as_str()
+                .and_then(|d| std::path::Path::new(d).file_name())
+                .map(|f| f.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let title = format!(
+                "{scene} at 1/{} ({})",
+                doc["downscale"].as_u64().unwrap_or(1),
+                doc["device"].as_str().unwrap_or("?")
+            );
+            for f in bench::quality::write_charts(charts, &title, &runs)? {
+                println!("wrote {}", f.display());
+            }
+            Ok(true)
         }
         Command::Quality {
             data,
