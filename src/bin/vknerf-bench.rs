@@ -432,8 +432,8 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             let doc: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
                 vknerf::Error::Invalid(format!("{}: not JSON: {e}", from.display()))
             })?;
-            let runs: Vec<bench::quality::QualityRun> =
-                serde_json::from_value(doc["runs"].clone()).map_err(|e| {
+            let runs: Vec<bench::quality::QualityRun> = serde_json::from_value(doc["runs"].clone())
+                .map_err(|e| {
                     vknerf::Error::Invalid(format!(
                         "{}: field 'runs' is not a quality run list: {e}",
                         from.display()
