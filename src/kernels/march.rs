@@ -336,55 +336,26 @@ impl Marcher {
         seed: Option<u32>,
         limits: &'a Buffer,
     ) -> Result<()> {
-        if n_rays == 0 {
-            out.totals.require("march", "totals", 8)?;
-            rec.fill(out.totals, 0);
+        let Some(push) = self.prepare(rec, params, rays, bitfield, out, n_rays, seed)? else {
             return Ok(());
-        }
-        if n_rays > self.max_rays {
-            return Err(Error::Invalid(format!(
-                "march: {n_rays} rays, built for at most {}",
-                self.max_rays
-            )));
-        }
-        let r = n_rays as u64;
-        limits.require("march", "limits", 4 * r)?;
-        rays.origins.require("march", "origins", 12 * r)?;
-        rays.dirs.require("march", "dirs", 12 * r)?;
-        bitfield.require("march", "bitfield", 4 * params.layout.words() as u64)?;
-        out.rays.require("march", "rays", 8 * r)?;
-        out.totals.require("march", "totals", 8)?;
-        let capacity = (out.positions.size() / 12)
-            .min(out.dirs.size() / 12)
-            .min(out.dt.size() / 4)
-            .min(out.t.size() / 4)
-            .min(u32::MAX as u64) as u32;
-        let push = MarchPush::new(params, n_rays, capacity, seed);
+        };
+        limits.require("march", "limits", 4 * n_rays as u64)?;
         // The copy may bring entries past n_rays along; the exclusive scan
         // of n_rays + 1 elements never reads the last one's value.
         rec.copy(limits, &self.offsets);
         self.record_scan(rec, &self.offsets, n_rays + 1)?;
         rec.dispatch(
             &self.write,
-            &[
-                Bind::Read(rays.origins),
-                Bind::Read(rays.dirs),
-                Bind::Read(bitfield),
-                Bind::Read(&self.offsets),
-                Bind::Write(out.rays),
-                Bind::Write(out.positions),
-                Bind::Write(out.dirs),
-                Bind::Write(out.dt),
-                Bind::Write(out.t),
-                Bind::Write(out.totals),
-            ],
+            &self.write_binds(rays, bitfield, out),
             bytemuck::bytes_of(&push),
-            [self.write.groups_for(r), 1, 1],
+            [self.write.groups_for(n_rays as u64), 1, 1],
         )
     }
 
+    /// Checks a march's arguments and returns its push constants; `None`
+    /// (with `totals` zeroed) for zero rays.
     #[allow(clippy::too_many_arguments)]
-    fn record_passes<'a>(
+    fn prepare<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
         params: &MarchParams,
@@ -393,12 +364,11 @@ impl Marcher {
         out: &MarchBuffers<'a>,
         n_rays: u32,
         seed: Option<u32>,
-        t_state: Option<&'a Buffer>,
-    ) -> Result<()> {
+    ) -> Result<Option<MarchPush>> {
         if n_rays == 0 {
             out.totals.require("march", "totals", 8)?;
             rec.fill(out.totals, 0);
-            return Ok(());
+            return Ok(None);
         }
         if n_rays > self.max_rays {
             return Err(Error::Invalid(format!(
@@ -423,7 +393,46 @@ impl Marcher {
             .min(out.dt.size() / 4)
             .min(out.t.size() / 4)
             .min(u32::MAX as u64) as u32;
-        let push = MarchPush::new(params, n_rays, capacity, seed);
+        Ok(Some(MarchPush::new(params, n_rays, capacity, seed)))
+    }
+
+    /// The write pass's bindings (`glsl/common/march_write.glsl`, 0 to 9).
+    fn write_binds<'a>(
+        &'a self,
+        rays: &RayBuffers<'a>,
+        bitfield: &'a Buffer,
+        out: &MarchBuffers<'a>,
+    ) -> Vec<Bind<'a>> {
+        vec![
+            Bind::Read(rays.origins),
+            Bind::Read(rays.dirs),
+            Bind::Read(bitfield),
+            Bind::Read(&self.offsets),
+            Bind::Write(out.rays),
+            Bind::Write(out.positions),
+            Bind::Write(out.dirs),
+            Bind::Write(out.dt),
+            Bind::Write(out.t),
+            Bind::Write(out.totals),
+        ]
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn record_passes<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        params: &MarchParams,
+        rays: &RayBuffers<'a>,
+        bitfield: &'a Buffer,
+        out: &MarchBuffers<'a>,
+        n_rays: u32,
+        seed: Option<u32>,
+        t_state: Option<&'a Buffer>,
+    ) -> Result<()> {
+        let Some(push) = self.prepare(rec, params, rays, bitfield, out, n_rays, seed)? else {
+            return Ok(());
+        };
+        let r = n_rays as u64;
         let groups = self.count.groups_for(r + 1);
         debug_assert!(groups <= self.max_groups);
         let mut count_binds = vec![
@@ -446,18 +455,7 @@ impl Marcher {
             [groups, 1, 1],
         )?;
         self.record_scan(rec, &self.offsets, n_rays + 1)?;
-        let mut write_binds = vec![
-            Bind::Read(rays.origins),
-            Bind::Read(rays.dirs),
-            Bind::Read(bitfield),
-            Bind::Read(&self.offsets),
-            Bind::Write(out.rays),
-            Bind::Write(out.positions),
-            Bind::Write(out.dirs),
-            Bind::Write(out.dt),
-            Bind::Write(out.t),
-            Bind::Write(out.totals),
-        ];
+        let mut write_binds = self.write_binds(rays, bitfield, out);
         if let Some(ts) = t_state {
             write_binds.push(Bind::ReadWrite(ts));
         }
