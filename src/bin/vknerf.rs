@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use vknerf::bench::{self, BenchOptions};
-use vknerf::data::Split;
+use vknerf::data::{Dataset, Split};
 use vknerf::geometry;
 use vknerf::kernels::render_fused::RenderPath;
 use vknerf::nerf::config::ModelConfig;
@@ -24,6 +24,39 @@ struct Cli {
     device: DeviceArgs,
     #[command(subcommand)]
     command: Command,
+}
+
+/// What `render` and `eval` take.
+#[derive(clap::Args)]
+struct ViewArgs {
+    /// checkpoint.safetensors from `train`.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// The dataset (its cameras, and the ground truth for `eval`).
+    #[arg(long)]
+    data: PathBuf,
+    /// test or val (and, for `render`, orbit).
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Average N x N pixel blocks when loading.
+    #[arg(long, default_value_t = 1)]
+    downscale: u32,
+    /// auto (fused kernel on GPUs, staged kernels on CPU devices), fused or staged.
+    #[arg(long, default_value = "auto")]
+    render_path: String,
+}
+
+impl ViewArgs {
+    /// The trainer of `checkpoint` over `dataset`, rendering by `render_path`.
+    fn trainer<'c>(&self, ctx: &'c Context, dataset: &Dataset) -> vknerf::Result<Trainer<'c>> {
+        let trainer = run::trainer_from_checkpoint(ctx, dataset, &self.checkpoint)?;
+        let path = RenderPath::parse(ctx, &trainer.field.config, &self.render_path)?;
+        trainer.set_render_path(path)?;
+        Ok(trainer)
+    }
 }
 
 #[derive(Subcommand)]
@@ -69,47 +102,9 @@ enum Command {
         seed: u64,
     },
     /// Render a split (PNG, depth EXR and preview per view) or an orbit (GIF).
-    Render {
-        /// checkpoint.safetensors from `train`.
-        #[arg(long)]
-        checkpoint: PathBuf,
-        /// The dataset (for its cameras).
-        #[arg(long)]
-        data: PathBuf,
-        /// test, val or orbit.
-        #[arg(long, default_value = "test")]
-        split: String,
-        /// Output folder.
-        #[arg(long)]
-        out: PathBuf,
-        /// Average N x N pixel blocks when loading.
-        #[arg(long, default_value_t = 1)]
-        downscale: u32,
-        /// auto (fused kernel on GPUs, staged kernels on CPU devices), fused or staged.
-        #[arg(long, default_value = "auto")]
-        render_path: String,
-    },
+    Render(ViewArgs),
     /// Evaluate a checkpoint on a split: PSNR and SSIM per view and mean, in metrics.json.
-    Eval {
-        /// checkpoint.safetensors from `train`.
-        #[arg(long)]
-        checkpoint: PathBuf,
-        /// The dataset.
-        #[arg(long)]
-        data: PathBuf,
-        /// test or val.
-        #[arg(long, default_value = "test")]
-        split: String,
-        /// Output folder.
-        #[arg(long)]
-        out: PathBuf,
-        /// Average N x N pixel blocks when loading.
-        #[arg(long, default_value_t = 1)]
-        downscale: u32,
-        /// auto (fused kernel on GPUs, staged kernels on CPU devices), fused or staged.
-        #[arg(long, default_value = "auto")]
-        render_path: String,
-    },
+    Eval(ViewArgs),
     /// List the model presets.
     Presets,
     /// Every kernel against its CPU oracle on the selected device (reduced sizes).
@@ -325,14 +320,14 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             )?;
             Ok(true)
         }
-        Command::Render {
-            checkpoint,
-            data,
-            split,
-            out,
-            downscale,
-            render_path,
-        } => {
+        Command::Render(args) => {
+            let ViewArgs {
+                data,
+                split,
+                out,
+                downscale,
+                ..
+            } = args;
             let ctx = open(cli)?;
             let (dataset, orbit) = match split.as_str() {
                 "orbit" => (load(data, Split::Train, *downscale)?, true),
@@ -345,12 +340,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     false,
                 ),
             };
-            let trainer = run::trainer_from_checkpoint(&ctx, &dataset, checkpoint)?;
-            trainer.set_render_path(RenderPath::parse(
-                &ctx,
-                &trainer.field.config,
-                render_path,
-            )?)?;
+            let trainer = args.trainer(&ctx, &dataset)?;
             if orbit {
                 let gif = run::render_orbit(&trainer, &dataset, out, 36)?;
                 println!("wrote {}", gif.display());
@@ -373,26 +363,21 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             }
             Ok(true)
         }
-        Command::Eval {
-            checkpoint,
-            data,
-            split,
-            out,
-            downscale,
-            render_path,
-        } => {
+        Command::Eval(args) => {
+            let ViewArgs {
+                data,
+                split,
+                out,
+                downscale,
+                ..
+            } = args;
             let ctx = open(cli)?;
             let dataset = load(
                 data,
                 split.parse().map_err(vknerf::Error::Invalid)?,
                 *downscale,
             )?;
-            let trainer = run::trainer_from_checkpoint(&ctx, &dataset, checkpoint)?;
-            trainer.set_render_path(RenderPath::parse(
-                &ctx,
-                &trainer.field.config,
-                render_path,
-            )?)?;
+            let trainer = args.trainer(&ctx, &dataset)?;
             let summary = run::evaluate(&trainer, &dataset, Some(out))?;
             for v in &summary.views {
                 println!(

@@ -136,26 +136,17 @@ impl Marcher {
             .max_workgroup_invocations
             .min(info.max_workgroup_size[0])
             .min(128);
-        let count = ctx.create_pipeline(
-            &PipelineDesc::new("march_count", shaders::MARCH_COUNT, 4)
-                .push::<MarchPush>()
-                .local_size([wg, 1, 1]),
-        )?;
-        let write = ctx.create_pipeline(
-            &PipelineDesc::new("march_write", shaders::MARCH_WRITE, 10)
-                .push::<MarchPush>()
-                .local_size([wg, 1, 1]),
-        )?;
-        let count_resume = ctx.create_pipeline(
-            &PipelineDesc::new("march_count_resume", shaders::MARCH_COUNT_RESUME, 5)
-                .push::<MarchPush>()
-                .local_size([wg, 1, 1]),
-        )?;
-        let write_resume = ctx.create_pipeline(
-            &PipelineDesc::new("march_write_resume", shaders::MARCH_WRITE_RESUME, 11)
-                .push::<MarchPush>()
-                .local_size([wg, 1, 1]),
-        )?;
+        let march = |name: &str, spirv: &[u8], bindings: u32| {
+            ctx.create_pipeline(
+                &PipelineDesc::new(name, spirv, bindings)
+                    .push::<MarchPush>()
+                    .local_size([wg, 1, 1]),
+            )
+        };
+        let count = march("march_count", shaders::MARCH_COUNT, 4)?;
+        let write = march("march_write", shaders::MARCH_WRITE, 10)?;
+        let count_resume = march("march_count_resume", shaders::MARCH_COUNT_RESUME, 5)?;
+        let write_resume = march("march_write_resume", shaders::MARCH_WRITE_RESUME, 11)?;
         let scan_wg = info
             .max_workgroup_invocations
             .min(info.max_workgroup_size[0])

@@ -356,8 +356,14 @@ impl<'c> Trainer<'c> {
         let pixels = w * h;
         let table = CameraTable::new(self.ctx, std::slice::from_ref(camera))?;
         let path = self.render_path.get();
+        // The fused kernel and its median-depth output (the staged path keeps
+        // the median in its per-ray state).
         let fused = match path {
-            RenderPath::Fused => Some(self.fused_renderer()?),
+            RenderPath::Fused => Some((
+                self.fused_renderer()?,
+                self.ctx
+                    .create_buffer("render median depth", 4 * self.max_rays as u64)?,
+            )),
             RenderPath::Staged => None,
         };
         let rb = self.batch.buffers();
@@ -372,9 +378,6 @@ impl<'c> Trainer<'c> {
             samples_evaluated: 0,
             stage_ms: Vec::new(),
         };
-        let median = self
-            .ctx
-            .create_buffer("render median depth", 4 * self.max_rays as u64)?;
         let rays = MarchRays {
             origins: rb.origin,
             dirs: rb.direction,
@@ -395,7 +398,7 @@ impl<'c> Trainer<'c> {
             )?;
             rec.end_scope()?;
             let fwd = self.forward_buffers();
-            if let Some(fused) = fused {
+            if let Some((fused, median)) = &fused {
                 let f = &self.field;
                 rec.begin_scope("fused render")?;
                 fused.record(
@@ -412,7 +415,7 @@ impl<'c> Trainer<'c> {
                         color: fwd.color,
                         opacity: fwd.opacity,
                         depth: fwd.depth,
-                        median_depth: &median,
+                        median_depth: median,
                         samples_used: fwd.samples_used,
                     },
                     n_rays,
@@ -429,7 +432,7 @@ impl<'c> Trainer<'c> {
                 out.depth
                     .extend_from_slice(&self.ctx.download::<f32>(&self.fwd[2])?[..k]);
                 out.median_depth
-                    .extend_from_slice(&self.ctx.download::<f32>(&median)?[..k]);
+                    .extend_from_slice(&self.ctx.download::<f32>(median)?[..k]);
                 let used = self.ctx.download::<u32>(&self.fwd[3])?[..k]
                     .iter()
                     .map(|&u| u as u64)
