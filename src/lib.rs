@@ -10,6 +10,7 @@ pub mod compare;
 pub mod data;
 pub mod error;
 pub mod eval;
+pub mod fit_image;
 pub mod geometry;
 pub mod io;
 pub mod kernels;

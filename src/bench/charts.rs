@@ -133,8 +133,8 @@ impl Draw for StageChart<'_> {
     }
 }
 
-/// A palette that stays apart in print and on screen.
-fn color(i: usize) -> RGBColor {
+/// A palette that stays apart in print and on screen (also `fit_image`'s).
+pub(crate) fn color(i: usize) -> RGBColor {
     const P: [RGBColor; 14] = [
         RGBColor(31, 119, 180),
         RGBColor(255, 127, 14),

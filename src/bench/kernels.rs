@@ -790,12 +790,122 @@ pub fn run_filtered(
         ("composite", composite),
         ("mlp", mlp),
         ("mlp_generated", mlp_generated),
+        ("dense", dense),
     ];
     let mut rows = Vec::new();
     for (name, stage) in stages {
         if filter.is_none_or(|f| name.contains(f)) {
             rows.extend(stage(ctx, opts)?);
         }
+    }
+    Ok(rows)
+}
+
+/// The dense MLP (src/kernels/dense.rs) at the NeRF family's shapes: NeRF's
+/// 8 x 256 trunk with its skip and its colour network, a SIREN 3 x 256, over
+/// 2^14 samples (divided by the size divisor). Forward checked against the
+/// oracle on the first 64 samples and the last; forward + backward timed
+/// together (input and parameter gradients: three times the forward's
+/// multiply-adds), its parameter gradient checked on a separate batch of 256.
+pub fn dense(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
+    use crate::kernels::dense::{forward_flops, DenseMlp};
+    use crate::oracle::dense::{dense_backward, dense_forward, DenseActivation, DenseConfig};
+    let n = ((1u64 << 14) / opts.size_divisor).max(1) as u32;
+    let mut trunk = DenseConfig::relu(63, 256, 8, 257, DenseActivation::None);
+    trunk.layers[5].skip = true;
+    let nets = [
+        ("nerf trunk 63-256x8-257", trunk),
+        (
+            "nerf colour 283-128-3",
+            DenseConfig::relu(283, 128, 1, 3, DenseActivation::Sigmoid),
+        ),
+        (
+            "siren 2-256x3-3",
+            DenseConfig::siren(2, 256, 3, 3, 30.0, DenseActivation::None),
+        ),
+    ];
+    let mut rows = Vec::new();
+    for (name, cfg) in nets {
+        let start = std::time::Instant::now();
+        let mut mlp = DenseMlp::new(ctx, &cfg)?;
+        mlp.reserve(ctx, n)?;
+        let build_ms = start.elapsed().as_secs_f64() * 1e3;
+        let mut rng = Rng::new(3);
+        let params = cfg.init_params(&mut rng);
+        let (ni, no) = (cfg.n_input as usize, cfg.n_output() as usize);
+        let x = rng.vec(n as usize * ni, -1.0, 1.0);
+        let dy = rng.vec(n as usize * no, -1.0, 1.0);
+        let p = ctx.buffer_from("dense params", &params)?;
+        let xb = ctx.buffer_from("dense input", &x)?;
+        let dyb = ctx.buffer_from("dense d_output", &dy)?;
+        let y = ctx.create_buffer("dense output", 4 * n as u64 * no as u64)?;
+        let dp = ctx.create_buffer("dense d_params", 4 * params.len() as u64)?;
+        let fwd = time_stage(ctx, opts, |rec| mlp.record_forward(rec, &xb, &p, &y, n))?;
+        let m = 64.min(n as usize);
+        let mut idx: Vec<usize> = (0..m).collect();
+        idx.push(n as usize - 1);
+        let sub: Vec<f32> = idx
+            .iter()
+            .flat_map(|&s| x[s * ni..(s + 1) * ni].to_vec())
+            .collect();
+        let (want, oracle_ms) = timed(|| dense_forward(&cfg, &params, &sub, idx.len()));
+        let got: Vec<f32> = ctx.download(&y)?;
+        let got: Vec<f32> = idx
+            .iter()
+            .flat_map(|&s| got[s * no..(s + 1) * no].to_vec())
+            .collect();
+        let flops = forward_flops(&cfg, n as u64);
+        let notes = format!(
+            "{} pipelines built in {build_ms:.0} ms; first forward (lavapipe compiles at the first dispatch) {:.0} ms",
+            mlp.pipeline_count(),
+            fwd.ms_first
+        );
+        rows.push(
+            StageReport::new(
+                &format!("dense {name} forward"),
+                "samples",
+                fwd,
+                Work {
+                    elements: n as u64,
+                    flops: Some(flops),
+                    bytes: None,
+                },
+                &[compare(&got, want.output())],
+                1e-4,
+            )
+            .with_oracle_ms(oracle_ms * n as f64 / idx.len() as f64)
+            .with_notes(notes),
+        );
+        let both = time_stage(ctx, opts, |rec| {
+            rec.fill(&dp, 0);
+            mlp.record_forward(rec, &xb, &p, &y, n)?;
+            mlp.record_backward(rec, &xb, &p, &y, &dyb, None, &dp, n)
+        })?;
+        // The parameter gradient on 256 samples against the oracle's.
+        let k = 256.min(n) as usize;
+        let saved = dense_forward(&cfg, &params, &x[..k * ni], k);
+        let (_, want_dp) = dense_backward(&cfg, &params, &x[..k * ni], &saved, &dy[..k * no], k);
+        let mut rec = ctx.recorder();
+        rec.fill(&dp, 0);
+        mlp.record_forward(&mut rec, &xb, &p, &y, k as u32)?;
+        mlp.record_backward(&mut rec, &xb, &p, &y, &dyb, None, &dp, k as u32)?;
+        ctx.submit(rec)?;
+        let got_dp: Vec<f32> = ctx.download(&dp)?;
+        rows.push(
+            StageReport::new(
+                &format!("dense {name} forward+backward"),
+                "samples",
+                both,
+                Work {
+                    elements: n as u64,
+                    flops: Some(3.0 * flops),
+                    bytes: None,
+                },
+                &[compare(&got_dp, &want_dp)],
+                1e-3,
+            )
+            .with_notes(format!("first run {:.0} ms", both.ms_first)),
+        );
     }
     Ok(rows)
 }

@@ -236,7 +236,7 @@ pub fn annotate_roofline(rows: &mut [StageReport], roof: &roofline::Roofline) {
     for r in rows.iter_mut().filter(|r| r.roofline_kind.is_none()) {
         let (kind, ceiling) = if r.gathers_per_second.is_some() {
             ("gather_ssbo", roof.rate("gather_ssbo").map(|g| g * 1e9))
-        } else if r.name.starts_with("mlp") {
+        } else if r.name.starts_with("mlp") || r.name.starts_with("dense") {
             ("fma", roof.rate("fma"))
         } else {
             ("stream", roof.rate("stream"))

@@ -7,8 +7,8 @@ use clap::{Parser, Subcommand};
 use vknerf::bench::{self, BenchOptions};
 use vknerf::data::{Dataset, Split};
 use vknerf::geometry;
-use vknerf::kernels::render_fused::RenderPath;
 use vknerf::nerf::config::ModelConfig;
+use vknerf::nerf::model::{self, Model};
 use vknerf::nerf::run::{self, Budget};
 use vknerf::nerf::trainer::Trainer;
 use vknerf::vk::{Context, DeviceArgs};
@@ -47,15 +47,21 @@ struct ViewArgs {
     /// auto (fused kernel on GPUs, staged kernels on CPU devices), fused or staged.
     #[arg(long, default_value = "auto")]
     render_path: String,
+    /// Use every N-th view of the split only.
+    #[arg(long, default_value_t = 1)]
+    every: usize,
 }
 
 impl ViewArgs {
-    /// The trainer of `checkpoint` over `dataset`, rendering by `render_path`.
-    fn trainer<'c>(&self, ctx: &'c Context, dataset: &Dataset) -> vknerf::Result<Trainer<'c>> {
-        let trainer = run::trainer_from_checkpoint(ctx, dataset, &self.checkpoint)?;
-        let path = RenderPath::parse(ctx, &trainer.field.config, &self.render_path)?;
-        trainer.set_render_path(path)?;
-        Ok(trainer)
+    /// The model of `checkpoint` over `dataset`, rendering by `render_path`.
+    fn model<'c>(
+        &self,
+        ctx: &'c Context,
+        dataset: &Dataset,
+    ) -> vknerf::Result<Box<dyn Model + 'c>> {
+        let m = model::model_from_checkpoint(ctx, dataset, &self.checkpoint)?;
+        m.set_render_path(ctx, &self.render_path)?;
+        Ok(m)
     }
 }
 
@@ -100,13 +106,29 @@ enum Command {
         /// Seed for initialisation and sampling.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Score every N-th held-out view after training (0: none).
+        #[arg(long, default_value_t = 1)]
+        eval_every: usize,
+        /// Dense presets: stratified (coarse) samples per ray.
+        #[arg(long)]
+        coarse_samples: Option<u32>,
+        /// Dense presets: importance (fine) samples per ray; 0 trains the coarse network alone.
+        #[arg(long)]
+        fine_samples: Option<u32>,
+        /// Dense presets: rays per training batch.
+        #[arg(long)]
+        rays_per_batch: Option<u32>,
     },
     /// Render a split (PNG, depth EXR and preview per view) or an orbit (GIF).
     Render(ViewArgs),
     /// Evaluate a checkpoint on a split: PSNR and SSIM per view and mean, in metrics.json.
     Eval(ViewArgs),
-    /// List the model presets.
-    Presets,
+    /// List the model presets (`--json`: each one's full configuration).
+    Presets {
+        /// Print each preset's configuration as JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Every kernel against its CPU oracle on the selected device (reduced sizes).
     Check {
         /// Where to write the results.
@@ -214,6 +236,8 @@ enum Command {
         #[arg(long, default_value_t = 0.01)]
         tau: f64,
     },
+    /// Fit one image (pixel -> RGB) with relu, pe, fourier, siren or hash; PSNR per step.
+    FitImage(vknerf::fit_image::FitImageArgs),
     /// Print the chosen device and its limits.
     Info,
     /// List the Vulkan devices vknerf can use, best first.
@@ -257,13 +281,17 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             );
             Ok(true)
         }
-        Command::Presets => {
-            for name in ModelConfig::PRESETS {
-                let cfg = ModelConfig::preset(name)?;
-                println!(
-                    "{name}: {}",
-                    serde_json::to_string(&cfg).expect("plain data")
-                );
+        Command::Presets { json } => {
+            for (name, about) in ModelConfig::describe_presets() {
+                if *json {
+                    let cfg = ModelConfig::preset(name)?;
+                    println!(
+                        "{name}: {}",
+                        serde_json::to_string(&cfg).expect("plain data")
+                    );
+                } else {
+                    println!("{name:<12} {about}");
+                }
             }
             Ok(true)
         }
@@ -277,6 +305,10 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             batch_samples,
             resume,
             seed,
+            eval_every,
+            coarse_samples,
+            fine_samples,
+            rays_per_batch,
         } => {
             let ctx = open(cli)?;
             println!("{}", ctx.info().name);
@@ -285,18 +317,35 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             if let Some(b) = batch_samples {
                 cfg.batch_samples = *b;
             }
+            let dense_flags = [coarse_samples, fine_samples, rays_per_batch];
+            match cfg.dense.as_mut() {
+                Some(d) => {
+                    d.coarse_samples = coarse_samples.unwrap_or(d.coarse_samples);
+                    d.fine_samples = fine_samples.unwrap_or(d.fine_samples);
+                    d.rays_per_batch = rays_per_batch.unwrap_or(d.rays_per_batch);
+                    cfg.batch_samples = d.rays_per_batch * d.fine_samples_per_ray();
+                }
+                None if dense_flags.iter().any(|f| f.is_some()) => {
+                    return Err(vknerf::Error::Invalid(format!(
+                        "--coarse-samples, --fine-samples and --rays-per-batch apply to the dense \
+                         presets (nerf, siren, fourier), not to '{preset}'"
+                    )));
+                }
+                None => {}
+            }
             let ckpt = out.join("checkpoint.safetensors");
             let mut trainer = if *resume {
-                run::trainer_from_checkpoint(&ctx, &train, &ckpt)?
+                model::model_from_checkpoint(&ctx, &train, &ckpt)?
             } else {
-                Trainer::new(&ctx, &train, &cfg, *seed)?
+                model::new_model(&ctx, &train, &cfg, *seed)?
             };
+            println!("preset {}", trainer.config().preset);
             let budget = match (seconds, steps) {
                 (_, Some(n)) => Budget::Steps(*n),
                 (Some(s), None) => Budget::Seconds(*s),
                 (None, None) => Budget::Seconds(120.0),
             };
-            let report = run::train(&mut trainer, budget, out, 60.0, true)?;
+            let report = run::train(trainer.as_mut(), budget, out, 60.0, true)?;
             print_stages(&report);
             println!(
                 "{} steps in {:.1} s, {:.0} samples/s; checkpoint {}",
@@ -305,9 +354,15 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 report.samples_per_second,
                 report.checkpoint.display()
             );
-            let summary = held_out(data, *downscale)
-                .map(|d| run::evaluate(&trainer, &d, None))
-                .transpose()?;
+            let summary = match *eval_every {
+                0 => None,
+                every => held_out(data, *downscale)
+                    .map(|mut d| {
+                        d.frames = d.frames.into_iter().step_by(every).collect();
+                        run::evaluate(trainer.as_ref(), &d, None)
+                    })
+                    .transpose()?,
+            };
             if let Some(s) = &summary {
                 println!(
                     "held-out PSNR {:.2} dB, SSIM {:.4}",
@@ -340,9 +395,9 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     false,
                 ),
             };
-            let trainer = args.trainer(&ctx, &dataset)?;
+            let trainer = args.model(&ctx, &dataset)?;
             if orbit {
-                let gif = run::render_orbit(&trainer, &dataset, out, 36)?;
+                let gif = run::render_orbit(trainer.as_ref(), &dataset, out, 36)?;
                 println!("wrote {}", gif.display());
             } else {
                 let mut seconds = 0.0;
@@ -353,11 +408,11 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     run::write_view(out, &format!("{i:03}"), &r)?;
                 }
                 println!(
-                    "wrote {} views to {} ({:?} path, {:.0} ms per view, the first one's kernel \
+                    "wrote {} views to {} ({} path, {:.0} ms per view, the first one's kernel \
                      compiles included)",
                     dataset.frames.len(),
                     out.display(),
-                    trainer.render_path(),
+                    trainer.render_path_name(),
                     1e3 * seconds / dataset.frames.len().max(1) as f64
                 );
             }
@@ -372,13 +427,18 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 ..
             } = args;
             let ctx = open(cli)?;
-            let dataset = load(
+            let mut dataset = load(
                 data,
                 split.parse().map_err(vknerf::Error::Invalid)?,
                 *downscale,
             )?;
-            let trainer = args.trainer(&ctx, &dataset)?;
-            let summary = run::evaluate(&trainer, &dataset, Some(out))?;
+            dataset.frames = dataset
+                .frames
+                .into_iter()
+                .step_by(args.every.max(1))
+                .collect();
+            let trainer = args.model(&ctx, &dataset)?;
+            let summary = run::evaluate(trainer.as_ref(), &dataset, Some(out))?;
             for v in &summary.views {
                 println!(
                     "{:>4}  {:6.2} dB  SSIM {:.4}  {}",
@@ -567,6 +627,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             write_metrics(out, &metrics)?;
             Ok(true)
         }
+        Command::FitImage(args) => vknerf::fit_image::run_cli(args, &cli.device),
         Command::Info => {
             println!("{}", open(cli)?.info());
             Ok(true)

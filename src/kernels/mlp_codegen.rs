@@ -183,14 +183,15 @@ impl Shape {
     }
 }
 
-const HEADER: &str = "#version 460
+pub(crate) const HEADER: &str = "#version 460
 #extension GL_EXT_buffer_reference : require
 #extension GL_EXT_shader_explicit_arithmetic_types_int64 : require
 #extension GL_KHR_shader_subgroup_basic : require
 #extension GL_KHR_shader_subgroup_shuffle : require
 ";
 
-const REFS: &str = "layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
+pub(crate) const REFS: &str =
+    "layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
 layout(buffer_reference, std430, buffer_reference_align = 4) buffer F { float v[]; };
 layout(buffer_reference, std430, buffer_reference_align = 16) buffer F4 { vec4 v[]; };
 ";
@@ -199,7 +200,7 @@ layout(buffer_reference, std430, buffer_reference_align = 16) buffer F4 { vec4 v
 /// of a lane-dependent address into a loop over the 8 lanes *per component*, so
 /// a vec4 costs four such loops; 64-bit components move two floats per loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum RowForm {
+pub(crate) enum RowForm {
     /// `u64vec2` (4 floats, 2 lane loops): rows of a multiple of 4 floats.
     Quad64,
     /// `vec4` (4 floats, 4 lane loops).
@@ -216,11 +217,11 @@ thread_local! {
     static WIDE_ROWS: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
 }
 
-fn set_wide_rows(wide: bool) {
+pub(crate) fn set_wide_rows(wide: bool) {
     WIDE_ROWS.with(|w| w.set(wide));
 }
 
-fn row_form(row_floats: usize, store: bool) -> RowForm {
+pub(crate) fn row_form(row_floats: usize, store: bool) -> RowForm {
     let mode = std::env::var("VKNERF_MLP_FAST_MEM").unwrap_or_default();
     let wide = match mode.as_str() {
         "f32" => false,
@@ -238,7 +239,13 @@ fn row_form(row_floats: usize, store: bool) -> RowForm {
 
 /// Declares storage buffer `binding` as block instance `name`, viewed in the
 /// [`RowForm`] of rows of `row_floats` floats.
-fn emit_ssbo(s: &mut String, binding: usize, name: &str, row_floats: usize, access: &str) {
+pub(crate) fn emit_ssbo(
+    s: &mut String,
+    binding: usize,
+    name: &str,
+    row_floats: usize,
+    access: &str,
+) {
     let ty = match row_form(row_floats, access.contains("writeonly")) {
         RowForm::Quad64 => "u64vec2",
         RowForm::Vec4 => "vec4",
@@ -253,7 +260,7 @@ fn emit_ssbo(s: &mut String, binding: usize, name: &str, row_floats: usize, acce
 /// Emits loads of floats `k0..k1` of row `row` (a GLSL expression) of a buffer
 /// of rows of `count` floats into named scalars `name(k)`, each multiplied by
 /// `scale` if given (`k0`, `k1` multiples of 4 for 4-float forms).
-fn emit_load_part(
+pub(crate) fn emit_load_part(
     s: &mut String,
     buf: &str,
     row: &str,
@@ -295,7 +302,7 @@ fn emit_load_part(
 }
 
 /// Emits loads of a whole row of `count` floats into named scalars `name(k)`.
-fn emit_load_row(
+pub(crate) fn emit_load_row(
     s: &mut String,
     buf: &str,
     row: &str,
@@ -307,7 +314,7 @@ fn emit_load_row(
 
 /// Emits stores of named scalars `name(k)` as row `row` of `count` floats,
 /// each through `opaque_store_value`.
-fn emit_store_row(
+pub(crate) fn emit_store_row(
     s: &mut String,
     buf: &str,
     row: &str,
@@ -814,6 +821,34 @@ pub fn generate_backward_fused(shape: &Shape, variant: GradVariant) -> String {
     s
 }
 
+/// Emits `float {r}`: lane `k`'s sum over the 8 lanes of the named scalar
+/// `p[k]` (8 names), in 3 butterfly stages of select + shuffle + add (the
+/// variables `b4, b2, b1` and `l4, l2, l1`, the lane's bits and partners,
+/// must be in scope). Lane `k` ends holding the subgroup's sum of `p[k]`.
+pub(crate) fn emit_transpose_reduce(s: &mut String, r: &str, p: &[String]) {
+    assert_eq!(p.len(), 8, "the transpose-reduce works on 8 lanes");
+    // Stage 1: lanes with bit 2 keep values 4..8.
+    for k in 0..4 {
+        let _ = writeln!(
+            s,
+            "    float {r}_1_{k} = (b4 ? {hi} : {lo}) + subgroupShuffle(b4 ? {lo} : {hi}, l4);",
+            hi = p[k + 4],
+            lo = p[k]
+        );
+    }
+    for k in 0..2 {
+        let _ = writeln!(
+            s,
+            "    float {r}_2_{k} = (b2 ? {r}_1_{hi} : {r}_1_{k}) + subgroupShuffle(b2 ? {r}_1_{k} : {r}_1_{hi}, l2);",
+            hi = k + 2
+        );
+    }
+    let _ = writeln!(
+        s,
+        "    float {r} = (b1 ? {r}_2_1 : {r}_2_0) + subgroupShuffle(b1 ? {r}_2_0 : {r}_2_1, l1);"
+    );
+}
+
 /// After the sample loop: transpose-reduce each group of 8 consecutive weights
 /// of `blocks` (accumulators `q{layer}_{o}_{i}`) over the 8 lanes, then one
 /// atomic add or partials store per weight (lane `k` holds weight `group + k`).
@@ -844,26 +879,7 @@ fn emit_lane_reduce(s: &mut String, shape: &Shape, blocks: &[GradBlock], variant
                 })
                 .collect();
             let r = format!("r{group}");
-            // Stage 1: lanes with bit 2 keep weights 4..8.
-            for k in 0..4 {
-                let _ = writeln!(
-                    s,
-                    "    float {r}_1_{k} = (b4 ? {hi} : {lo}) + subgroupShuffle(b4 ? {lo} : {hi}, l4);",
-                    hi = p[k + 4],
-                    lo = p[k]
-                );
-            }
-            for k in 0..2 {
-                let _ = writeln!(
-                    s,
-                    "    float {r}_2_{k} = (b2 ? {r}_1_{hi} : {r}_1_{k}) + subgroupShuffle(b2 ? {r}_1_{k} : {r}_1_{hi}, l2);",
-                    hi = k + 2
-                );
-            }
-            let _ = writeln!(
-                s,
-                "    float {r} = (b1 ? {r}_2_1 : {r}_2_0) + subgroupShuffle(b1 ? {r}_2_0 : {r}_2_1, l1);"
-            );
+            emit_transpose_reduce(s, &r, &p);
             match variant {
                 GradVariant::Atomic => {
                     let _ = writeln!(

@@ -4,10 +4,14 @@
 
 pub mod adam;
 pub mod composite;
+pub mod dense;
+pub mod dense_codegen;
+pub mod dense_field_glue;
 pub mod density_grid;
 pub mod field_glue;
 pub mod fourier_encode;
 pub mod hash_encode;
+pub mod hierarchical;
 pub mod march;
 pub mod mlp;
 pub mod mlp_codegen;

@@ -6,8 +6,160 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::oracle::adam::AdamConfig;
+use crate::oracle::dense::{DenseActivation, DenseConfig};
+use crate::oracle::dense_field_glue::{DenseGlueConfig, SigmaActivation};
+use crate::oracle::fourier_encode::FourierConfig;
 use crate::oracle::hash_encode::HashGridConfig;
 use crate::oracle::mlp::{MlpConfig, OutputActivation};
+
+/// How a dense field encodes its input position (in the box's `[0, 1]^3`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum PositionEncoding {
+    /// The position itself (SIREN: its sines do the encoding).
+    Identity,
+    /// A Fourier-feature encoding: NeRF's frequencies or Gaussian features.
+    Fourier(FourierConfig),
+}
+
+impl PositionEncoding {
+    /// Output width.
+    pub fn n_output_dims(&self) -> u32 {
+        match self {
+            PositionEncoding::Identity => 3,
+            PositionEncoding::Fourier(f) => f.n_output_dims() as u32,
+        }
+    }
+}
+
+/// The size of a dense preset: trunk width and depth, colour-network width,
+/// samples per ray and rays per batch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DenseShape {
+    /// Trunk width (and feature width).
+    pub width: u32,
+    /// Trunk hidden layers.
+    pub depth: u32,
+    /// Colour network's hidden width.
+    pub color_width: u32,
+    /// Stratified samples per ray.
+    pub coarse_samples: u32,
+    /// Importance samples per ray (0: coarse only).
+    pub fine_samples: u32,
+    /// Rays per training batch.
+    pub rays_per_batch: u32,
+}
+
+impl DenseShape {
+    fn model(
+        &self,
+        position_encoding: PositionEncoding,
+        direction_encoding: FourierConfig,
+        trunk: DenseConfig,
+        color: DenseConfig,
+    ) -> DenseModelConfig {
+        DenseModelConfig {
+            position_encoding,
+            direction_encoding,
+            trunk,
+            color,
+            sigma_activation: SigmaActivation::Softplus,
+            coarse_samples: self.coarse_samples,
+            fine_samples: self.fine_samples,
+            rays_per_batch: self.rays_per_batch,
+        }
+    }
+}
+
+/// A NeRF-family model on dense networks (presets `nerf`, `siren`,
+/// `fourier`): encoded position -> trunk -> `[raw density | feature]`;
+/// `[feature | encoded direction]` -> colour network -> RGB. Samples are
+/// stratified between the ray's entry and exit of the scene box, then, with
+/// `fine_samples > 0`, drawn again from the coarse network's weights for a
+/// second (fine) network of the same shape, both trained on the image loss
+/// (NeRF's hierarchical sampling).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DenseModelConfig {
+    /// Position encoding.
+    pub position_encoding: PositionEncoding,
+    /// Direction encoding (NeRF: frequencies, L = 4, with the direction).
+    pub direction_encoding: FourierConfig,
+    /// Trunk: encoded position -> `1 + feature` (its last layer linear).
+    pub trunk: DenseConfig,
+    /// Colour network: `[feature | encoded direction]` -> 3 (sigmoid).
+    pub color: DenseConfig,
+    /// How the raw density becomes a density.
+    pub sigma_activation: SigmaActivation,
+    /// Stratified (coarse) samples per ray.
+    pub coarse_samples: u32,
+    /// Importance (fine) samples per ray; 0 trains the coarse network alone.
+    pub fine_samples: u32,
+    /// Rays per training batch.
+    pub rays_per_batch: u32,
+}
+
+impl DenseModelConfig {
+    /// Feature width between trunk and colour network.
+    pub fn n_feature(&self) -> u32 {
+        self.trunk.n_output().saturating_sub(1)
+    }
+
+    /// The glue's widths.
+    pub fn glue(&self) -> DenseGlueConfig {
+        DenseGlueConfig {
+            n_feature: self.n_feature(),
+            n_dir: self.direction_encoding.n_output_dims() as u32,
+            activation: self.sigma_activation,
+        }
+    }
+
+    /// Samples the fine network sees per ray (coarse and fine, merged).
+    pub fn fine_samples_per_ray(&self) -> u32 {
+        self.coarse_samples + self.fine_samples
+    }
+
+    /// Checks that the pieces fit together; the message says what to change.
+    pub fn validate(&self) -> Result<()> {
+        self.trunk.validate()?;
+        self.color.validate()?;
+        if let PositionEncoding::Fourier(f) = &self.position_encoding {
+            f.validate().map_err(Error::Invalid)?;
+        }
+        self.direction_encoding.validate().map_err(Error::Invalid)?;
+        if self.direction_encoding.n_dims != 3 {
+            return Err(Error::Invalid(
+                "dense.direction_encoding.n_dims must be 3".into(),
+            ));
+        }
+        let pos = self.position_encoding.n_output_dims();
+        if self.trunk.n_input != pos {
+            return Err(Error::Invalid(format!(
+                "dense.trunk.n_input is {} but the position encoding outputs {pos}",
+                self.trunk.n_input
+            )));
+        }
+        if self.trunk.n_output() < 2 {
+            return Err(Error::Invalid(
+                "dense.trunk must output the raw density and at least one feature".into(),
+            ));
+        }
+        let want = self.n_feature() + self.direction_encoding.n_output_dims() as u32;
+        if self.color.n_input != want {
+            return Err(Error::Invalid(format!(
+                "dense.color.n_input is {} but feature + direction encoding is {want}",
+                self.color.n_input
+            )));
+        }
+        if self.color.n_output() != 3 {
+            return Err(Error::Invalid("dense.color must output RGB (3)".into()));
+        }
+        if self.coarse_samples < 2 || self.rays_per_batch == 0 {
+            return Err(Error::Invalid(
+                "dense: coarse_samples must be at least 2 and rays_per_batch at least 1".into(),
+            ));
+        }
+        Ok(())
+    }
+}
 
 /// The view-direction encoding (`{"otype": "SphericalHarmonics", "degree": 4}`).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -93,6 +245,11 @@ pub struct ModelConfig {
     pub sampling: SamplingConfig,
     /// Samples per training batch (the ray count adapts to reach it).
     pub batch_samples: u32,
+    /// A dense NeRF-family model (presets `nerf`, `siren`, `fourier`).
+    /// When set, it is the model: the hash grid, the two fused MLPs and the
+    /// occupancy grid above are not built; `optimizer` and `schedule` apply.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dense: Option<DenseModelConfig>,
 }
 
 impl ModelConfig {
@@ -148,7 +305,167 @@ impl ModelConfig {
                 compact_samples: true,
             },
             batch_samples: 1 << 18,
+            dense: None,
         }
+    }
+
+    /// A dense model: `dense` with NeRF's optimiser (Adam lr 5e-4, betas
+    /// 0.9 / 0.999, epsilon 1e-7, decayed 10x over 250k steps).
+    fn dense_preset(name: &str, dense: DenseModelConfig) -> Self {
+        let mut cfg = Self::instant_ngp(2048);
+        cfg.preset = name.into();
+        cfg.optimizer = AdamConfig {
+            learning_rate: 5e-4,
+            beta1: 0.9,
+            beta2: 0.999,
+            epsilon: 1e-7,
+            l2_reg: 0.0,
+        };
+        cfg.schedule = ScheduleConfig {
+            decay_start: 25_000,
+            decay_interval: 25_000,
+            decay_base: 0.794,
+        };
+        cfg.batch_samples = dense.rays_per_batch * dense.fine_samples_per_ray();
+        cfg.dense = Some(dense);
+        cfg
+    }
+
+    /// The original NeRF (Mildenhall et al. 2020): positional encoding L = 10
+    /// (position, with p) and L = 4 (direction); 8 ReLU layers of 256 with the
+    /// input concatenated again before the sixth; a linear layer to the density
+    /// and a 256-wide feature; `[feature | direction]` -> 128 (ReLU) -> RGB
+    /// (sigmoid); 64 stratified + 128 importance samples per ray. Density
+    /// activation softplus (Mip-NeRF's; NeRF's ReLU can leave rays with no
+    /// density and no gradient at the start). 256 rays per batch (NeRF: 4096;
+    /// lavapipe's 128 MiB buffers hold 512 rays of 256-wide activations).
+    pub fn nerf() -> Self {
+        Self::nerf_with(DenseShape {
+            width: 256,
+            depth: 8,
+            color_width: 128,
+            coarse_samples: 64,
+            fine_samples: 128,
+            rays_per_batch: 256,
+        })
+    }
+
+    /// [`ModelConfig::nerf`] with another shape (the skip moves to layer
+    /// `5 depth / 8`), e.g. for tests and quick runs.
+    pub fn nerf_with(shape: DenseShape) -> Self {
+        let pos = FourierConfig::positional(3, 10, true);
+        let dir = FourierConfig::positional(3, 4, true);
+        let w = shape.width;
+        let mut trunk = DenseConfig::relu(
+            pos.n_output_dims() as u32,
+            w,
+            shape.depth,
+            w + 1,
+            DenseActivation::None,
+        );
+        let skip = (5 * shape.depth as usize).div_ceil(8);
+        if shape.depth >= 2 && skip < shape.depth as usize {
+            trunk.layers[skip].skip = true;
+        }
+        let color = DenseConfig::relu(
+            w + dir.n_output_dims() as u32,
+            shape.color_width,
+            1,
+            3,
+            DenseActivation::Sigmoid,
+        );
+        Self::dense_preset(
+            "nerf",
+            shape.model(PositionEncoding::Fourier(pos), dir, trunk, color),
+        )
+    }
+
+    /// A SIREN field (Sitzmann et al. 2020): the raw position through 5 sine
+    /// layers of 256 (w0 = 30, the paper's initialisation), a linear layer to
+    /// the density and a 256-wide feature, NeRF's direction encoding and
+    /// colour network; 64 + 128 samples as `nerf`. Adam lr 1e-4 (the paper's).
+    pub fn siren() -> Self {
+        Self::siren_with(DenseShape {
+            width: 256,
+            depth: 5,
+            color_width: 128,
+            coarse_samples: 64,
+            fine_samples: 128,
+            rays_per_batch: 256,
+        })
+    }
+
+    /// [`ModelConfig::siren`] with another shape.
+    pub fn siren_with(shape: DenseShape) -> Self {
+        let dir = FourierConfig::positional(3, 4, true);
+        let w = shape.width;
+        let trunk = DenseConfig::siren(3, w, shape.depth, w + 1, 30.0, DenseActivation::None);
+        let color = DenseConfig::relu(
+            w + dir.n_output_dims() as u32,
+            shape.color_width,
+            1,
+            3,
+            DenseActivation::Sigmoid,
+        );
+        let mut cfg = Self::dense_preset(
+            "siren",
+            shape.model(PositionEncoding::Identity, dir, trunk, color),
+        );
+        cfg.optimizer.learning_rate = 1e-4;
+        cfg
+    }
+
+    /// A Fourier-feature field (Tancik et al. 2020): 128 Gaussian random
+    /// features of the position (`sin, cos(2 pi B p)`, `B ~ N(0, 4^2)` on the
+    /// box's unit cube, seeded), with the position itself, through 4 ReLU layers of 256, a linear layer to the density
+    /// and a 256-wide feature, NeRF's direction encoding and colour network;
+    /// 64 + 128 samples as `nerf`.
+    pub fn fourier() -> Self {
+        Self::fourier_with(DenseShape {
+            width: 256,
+            depth: 4,
+            color_width: 128,
+            coarse_samples: 64,
+            fine_samples: 128,
+            rays_per_batch: 256,
+        })
+    }
+
+    /// [`ModelConfig::fourier`] with another shape.
+    pub fn fourier_with(shape: DenseShape) -> Self {
+        let mut pos = FourierConfig::gaussian(3, 128, 4.0, 1);
+        pos.include_identity = true;
+        let dir = FourierConfig::positional(3, 4, true);
+        let w = shape.width;
+        let trunk = DenseConfig::relu(
+            pos.n_output_dims() as u32,
+            w,
+            shape.depth,
+            w + 1,
+            DenseActivation::None,
+        );
+        let color = DenseConfig::relu(
+            w + dir.n_output_dims() as u32,
+            shape.color_width,
+            1,
+            3,
+            DenseActivation::Sigmoid,
+        );
+        Self::dense_preset(
+            "fourier",
+            shape.model(PositionEncoding::Fourier(pos), dir, trunk, color),
+        )
+    }
+
+    /// One line per preset, for `vknerf presets`.
+    pub fn describe_presets() -> Vec<(&'static str, &'static str)> {
+        vec![
+            ("instant_ngp", "Instant-NGP: hash grid (16 levels, T = 2^19, N_max sized to the images), 64-wide fused MLPs, SH directions, occupancy grid (default)"),
+            ("demo", "Instant-NGP sized to the built-in 128-pixel scene (T = 2^17, N_max 512, 64^3 grid)"),
+            ("nerf", "NeRF: positional encoding L=10/4, 8x256 ReLU with a skip at layer 5, 256-d feature -> 128 -> RGB, 64 coarse + 128 fine samples"),
+            ("siren", "SIREN field: 5 sine layers of 256 (w0 = 30, the paper's init), NeRF's colour network, 64 + 128 samples"),
+            ("fourier", "Fourier features: 128 Gaussian features (sigma 4) and the position, 4x256 ReLU, NeRF's colour network, 64 + 128 samples"),
+        ]
     }
 
     /// The demo's model, sized to the built-in 128-pixel scene and to a CPU
@@ -193,6 +510,9 @@ impl ModelConfig {
         match name {
             "instant_ngp" => Ok(Self::instant_ngp(2048)),
             "demo" => Ok(Self::demo()),
+            "nerf" => Ok(Self::nerf()),
+            "siren" => Ok(Self::siren()),
+            "fourier" => Ok(Self::fourier()),
             other => Err(Error::Invalid(format!(
                 "unknown preset '{other}'; available: {}",
                 Self::PRESETS.join(", ")
@@ -201,10 +521,20 @@ impl ModelConfig {
     }
 
     /// Names of the presets.
-    pub const PRESETS: &'static [&'static str] = &["instant_ngp", "demo"];
+    pub const PRESETS: &'static [&'static str] =
+        &["instant_ngp", "demo", "nerf", "siren", "fourier"];
 
     /// Checks that the pieces fit together; the message says what to change.
     pub fn validate(&self) -> Result<()> {
+        if let Some(d) = &self.dense {
+            d.validate()?;
+            if self.schedule.decay_interval == 0 && self.schedule.decay_start > 0 {
+                return Err(Error::Invalid(
+                    "schedule.decay_interval must be positive".into(),
+                ));
+            }
+            return Ok(());
+        }
         self.encoding.validate()?;
         self.network.validate()?;
         self.rgb_network.validate()?;

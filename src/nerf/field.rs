@@ -109,7 +109,7 @@ pub struct ParamGroup {
 }
 
 impl ParamGroup {
-    fn new(ctx: &Context, name: &str, init: &[f32]) -> Result<Self> {
+    pub(crate) fn new(ctx: &Context, name: &str, init: &[f32]) -> Result<Self> {
         let bytes = 4 * init.len() as u64;
         Ok(ParamGroup {
             values: ctx.buffer_from(name, init)?,

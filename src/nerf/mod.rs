@@ -3,6 +3,9 @@
 
 pub mod checkpoint;
 pub mod config;
+pub mod dense_field;
+pub mod dense_trainer;
 pub mod field;
+pub mod model;
 pub mod run;
 pub mod trainer;

@@ -13,6 +13,7 @@ use crate::error::{Error, Result};
 use crate::eval::metrics::{json_f64, psnr, ssim, PerView, Summary};
 use crate::eval::output;
 use crate::nerf::checkpoint::Checkpoint;
+use crate::nerf::model::Model;
 use crate::nerf::trainer::{Rendered, Trainer};
 use crate::vk::Context;
 
@@ -49,7 +50,7 @@ pub struct TrainReport {
 /// estimate, samples/s, ETA) when `progress`, and writes
 /// `out/checkpoint.safetensors` every `checkpoint_every` seconds and at the end.
 pub fn train(
-    trainer: &mut Trainer<'_>,
+    trainer: &mut dyn Model,
     budget: Budget,
     out: &Path,
     checkpoint_every: f64,
@@ -156,6 +157,14 @@ pub fn trainer_from<'c>(
         .get("seed")
         .and_then(|s| s.parse().ok())
         .unwrap_or(0);
+    if ck.config.dense.is_some() {
+        return Err(Error::Invalid(format!(
+            "this needs an Instant-NGP model; the checkpoint holds a '{}' (dense) model, \
+             which trains, renders and evaluates (vknerf train, render, eval) but has no \
+             occupancy grid or fused kernels",
+            ck.config.preset
+        )));
+    }
     let mut t = Trainer::new(ctx, dataset, &ck.config, seed)?;
     t.restore(ck)?;
     Ok(t)
@@ -164,7 +173,7 @@ pub fn trainer_from<'c>(
 /// Renders every frame of `dataset`, scores it against its image composited
 /// on the dataset's background, writes `out/NNN.png`, `out/NNN_depth.exr`
 /// and a depth preview when `out` is given, and returns the summary.
-pub fn evaluate(trainer: &Trainer<'_>, dataset: &Dataset, out: Option<&Path>) -> Result<Summary> {
+pub fn evaluate(trainer: &dyn Model, dataset: &Dataset, out: Option<&Path>) -> Result<Summary> {
     let mut views = Vec::new();
     for (i, frame) in dataset.frames.iter().enumerate() {
         let r = trainer.render(&frame.camera, dataset.background)?;
@@ -253,7 +262,7 @@ pub fn orbit_cameras(dataset: &Dataset, n: usize) -> Result<Vec<Camera>> {
 
 /// Renders an orbit into `out/orbit.gif` (and its frames as PNG).
 pub fn render_orbit(
-    trainer: &Trainer<'_>,
+    trainer: &dyn Model,
     dataset: &Dataset,
     out: &Path,
     n: usize,

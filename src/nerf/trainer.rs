@@ -54,7 +54,24 @@ pub struct Rendered {
 }
 
 impl Rendered {
-    fn add_stages(&mut self, stages: Vec<crate::vk::ScopeTiming>) {
+    /// An empty view of `width x height` pixels, to be filled chunk by chunk.
+    pub(crate) fn empty(width: u32, height: u32) -> Self {
+        let pixels = width as usize * height as usize;
+        Rendered {
+            width,
+            height,
+            rgb: Vec::with_capacity(3 * pixels),
+            depth: Vec::with_capacity(pixels),
+            opacity: Vec::with_capacity(pixels),
+            median_depth: Vec::with_capacity(pixels),
+            samples: 0,
+            samples_evaluated: 0,
+            stage_ms: Vec::new(),
+        }
+    }
+
+    /// Adds each stage's device time to the view's totals.
+    pub(crate) fn add_stages(&mut self, stages: Vec<crate::vk::ScopeTiming>) {
         for st in stages {
             match self.stage_ms.iter_mut().find(|(n, _)| *n == st.name) {
                 Some(e) => e.1 += st.ms,
@@ -140,6 +157,12 @@ impl<'c> Trainer<'c> {
         seed: u64,
     ) -> Result<Self> {
         config.validate()?;
+        if config.dense.is_some() {
+            return Err(Error::Invalid(format!(
+                "trainer: preset '{}' is a dense model; build it with nerf::model::new_model",
+                config.preset
+            )));
+        }
         if dataset.frames.is_empty() {
             return Err(Error::Invalid("trainer: the dataset has no frames".into()));
         }
@@ -367,17 +390,7 @@ impl<'c> Trainer<'c> {
             RenderPath::Staged => None,
         };
         let rb = self.batch.buffers();
-        let mut out = Rendered {
-            width: w,
-            height: h,
-            rgb: Vec::with_capacity(3 * pixels as usize),
-            depth: Vec::with_capacity(pixels as usize),
-            opacity: Vec::with_capacity(pixels as usize),
-            median_depth: Vec::with_capacity(pixels as usize),
-            samples: 0,
-            samples_evaluated: 0,
-            stage_ms: Vec::new(),
-        };
+        let mut out = Rendered::empty(w, h);
         let rays = MarchRays {
             origins: rb.origin,
             dirs: rb.direction,

@@ -3,11 +3,14 @@
 
 pub mod adam;
 pub mod composite;
+pub mod dense;
+pub mod dense_field_glue;
 pub mod density_grid;
 pub mod field_glue;
 pub mod fourier_encode;
 pub mod gradcheck;
 pub mod hash_encode;
+pub mod hierarchical;
 pub mod march;
 pub mod mlp;
 pub mod occupancy;

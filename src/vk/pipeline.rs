@@ -123,6 +123,17 @@ impl Pipeline {
     pub fn groups_for(&self, n: u64) -> u32 {
         n.div_ceil(self.local_size[0] as u64).max(1) as u32
     }
+
+    /// A grid covering `n` invocations for a kernel that numbers them
+    /// `(group.y * groups.x + group.x) * size.x + local.x`: one row of
+    /// workgroups while it fits `max_groups` (the device's
+    /// `maxComputeWorkGroupCount`, x and y), else rows of `max_groups[0]`.
+    pub fn grid_for(&self, n: u64, max_groups: [u32; 2]) -> Option<[u32; 3]> {
+        let g = n.div_ceil(self.local_size[0] as u64).max(1);
+        let gx = g.min(max_groups[0].max(1) as u64);
+        let gy = g.div_ceil(gx);
+        (gy <= max_groups[1] as u64).then_some([gx as u32, gy as u32, 1])
+    }
 }
 
 impl std::fmt::Debug for Pipeline {

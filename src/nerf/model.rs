@@ -1,0 +1,140 @@
+//! One interface over every model family, for the jobs in [`super::run`] and
+//! the CLI: Instant-NGP's [`Trainer`] and the dense NeRF family's
+//! [`DenseTrainer`], chosen by the configuration (`ModelConfig::dense`).
+
+use crate::data::camera::Camera;
+use crate::data::Dataset;
+use crate::error::Result;
+use crate::kernels::render_fused::RenderPath;
+use crate::nerf::checkpoint::Checkpoint;
+use crate::nerf::config::ModelConfig;
+use crate::nerf::dense_trainer::DenseTrainer;
+use crate::nerf::trainer::{Rendered, StepStats, Trainer};
+use crate::vk::Context;
+
+/// A trainable, renderable radiance field.
+pub trait Model {
+    /// Its configuration (as stored in checkpoints).
+    fn config(&self) -> &ModelConfig;
+    /// One training step; reads the loss back when `read_loss`.
+    fn step(&mut self, read_loss: bool) -> Result<StepStats>;
+    /// Steps taken.
+    fn step_count(&self) -> u32;
+    /// Renders `camera` over `background`.
+    fn render(&self, camera: &Camera, background: [f32; 3]) -> Result<Rendered>;
+    /// Parameters, optimiser state and configuration.
+    fn checkpoint(&self) -> Result<Checkpoint>;
+    /// Restores from a checkpoint of the same configuration.
+    fn restore(&mut self, ck: &Checkpoint) -> Result<()>;
+    /// How `render` renders, in words.
+    fn render_path_name(&self) -> String;
+    /// Chooses the render path from `auto|fused|staged` (Instant-NGP models;
+    /// dense models render one way and accept `auto` and `staged`).
+    fn set_render_path(&self, ctx: &Context, name: &str) -> Result<()>;
+}
+
+impl Model for Trainer<'_> {
+    fn config(&self) -> &ModelConfig {
+        &self.field.config
+    }
+    fn step(&mut self, read_loss: bool) -> Result<StepStats> {
+        Trainer::step(self, read_loss)
+    }
+    fn step_count(&self) -> u32 {
+        Trainer::step_count(self)
+    }
+    fn render(&self, camera: &Camera, background: [f32; 3]) -> Result<Rendered> {
+        Trainer::render(self, camera, background)
+    }
+    fn checkpoint(&self) -> Result<Checkpoint> {
+        Trainer::checkpoint(self)
+    }
+    fn restore(&mut self, ck: &Checkpoint) -> Result<()> {
+        Trainer::restore(self, ck)
+    }
+    fn render_path_name(&self) -> String {
+        format!("{:?}", self.render_path())
+    }
+    fn set_render_path(&self, ctx: &Context, name: &str) -> Result<()> {
+        let path = RenderPath::parse(ctx, &self.field.config, name)?;
+        Trainer::set_render_path(self, path)
+    }
+}
+
+impl Model for DenseTrainer<'_> {
+    fn config(&self) -> &ModelConfig {
+        DenseTrainer::config(self)
+    }
+    fn step(&mut self, read_loss: bool) -> Result<StepStats> {
+        DenseTrainer::step(self, read_loss)
+    }
+    fn step_count(&self) -> u32 {
+        DenseTrainer::step_count(self)
+    }
+    fn render(&self, camera: &Camera, background: [f32; 3]) -> Result<Rendered> {
+        DenseTrainer::render(self, camera, background)
+    }
+    fn checkpoint(&self) -> Result<Checkpoint> {
+        DenseTrainer::checkpoint(self)
+    }
+    fn restore(&mut self, ck: &Checkpoint) -> Result<()> {
+        DenseTrainer::restore(self, ck)
+    }
+    fn render_path_name(&self) -> String {
+        if self.fine.is_some() {
+            "hierarchical (coarse + fine)".into()
+        } else {
+            "stratified (coarse only)".into()
+        }
+    }
+    fn set_render_path(&self, _ctx: &Context, name: &str) -> Result<()> {
+        match name {
+            "auto" | "staged" => Ok(()),
+            other => Err(crate::Error::Invalid(format!(
+                "--render-path {other}: the '{}' preset renders with its own sampler; use auto",
+                self.config().preset
+            ))),
+        }
+    }
+}
+
+/// A new model for `config`: a [`DenseTrainer`] when `config.dense` is set,
+/// else Instant-NGP's [`Trainer`].
+pub fn new_model<'c>(
+    ctx: &'c Context,
+    dataset: &Dataset,
+    config: &ModelConfig,
+    seed: u64,
+) -> Result<Box<dyn Model + 'c>> {
+    Ok(if config.dense.is_some() {
+        Box::new(DenseTrainer::new(ctx, dataset, config, seed)?)
+    } else {
+        Box::new(Trainer::new(ctx, dataset, config, seed)?)
+    })
+}
+
+/// A model rebuilt from a loaded checkpoint (configuration, seed,
+/// parameters, step), over `dataset`'s frames.
+pub fn model_from<'c>(
+    ctx: &'c Context,
+    dataset: &Dataset,
+    ck: &Checkpoint,
+) -> Result<Box<dyn Model + 'c>> {
+    let seed = ck
+        .metadata
+        .get("seed")
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    let mut m = new_model(ctx, dataset, &ck.config, seed)?;
+    m.restore(ck)?;
+    Ok(m)
+}
+
+/// [`model_from`] a checkpoint file.
+pub fn model_from_checkpoint<'c>(
+    ctx: &'c Context,
+    dataset: &Dataset,
+    path: &std::path::Path,
+) -> Result<Box<dyn Model + 'c>> {
+    model_from(ctx, dataset, &Checkpoint::load(path)?)
+}

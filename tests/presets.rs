@@ -1,0 +1,176 @@
+//! End to end, one test per dense preset (`nerf`, `siren`, `fourier`; the
+//! `instant_ngp` preset has its own in tests/train.rs): each preset's model,
+//! at a reduced width so that it compiles and trains in seconds on
+//! lavapipe, trains on a tiny generated scene through `nerf::model` (the
+//! CLI's path) and must reach a PSNR floor on held-out views, under
+//! validation. The full-size presets are checked for the papers' shapes.
+//!
+//! The floor: predicting the white background everywhere scores about 13 dB
+//! on this scene (asserted below 16 dB, so a changed scene is noticed). Each
+//! model must beat that by 4 dB, which it cannot do without placing the
+//! object's silhouette and its colours: a model that learned nothing, or
+//! only the mean colour, stays near the baseline. Measured on lavapipe at
+//! these seeds (baseline 13.18 dB): nerf 21.10, nerf coarse-only 20.74,
+//! siren 21.22, fourier 21.07 dB, so the floor leaves about 3.5 dB for
+//! run-to-run differences (atomic summation order on other devices).
+
+mod common;
+
+use vknerf::data::{load_blender, Split};
+use vknerf::eval::metrics::psnr;
+use vknerf::nerf::config::{DenseShape, ModelConfig, PositionEncoding};
+use vknerf::nerf::model::{model_from, new_model};
+use vknerf::oracle::dense::DenseActivation;
+use vknerf::scene::generator::{generate, GenerateOptions};
+
+const SMALL: DenseShape = DenseShape {
+    width: 64,
+    depth: 3,
+    color_width: 32,
+    coarse_samples: 24,
+    fine_samples: 24,
+    rays_per_batch: 256,
+};
+
+fn scene(tag: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("vknerf-preset-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    generate(
+        &dir,
+        &GenerateOptions {
+            views: 40,
+            size: 32,
+            seed: 3,
+        },
+    )
+    .unwrap();
+    dir
+}
+
+/// Trains `cfg` for `steps` and returns (mean test PSNR, white baseline).
+fn train_and_score(tag: &str, mut cfg: ModelConfig, steps: u32) -> (f64, f64) {
+    let dir = scene(tag);
+    let train = load_blender(&dir, Split::Train, 1).unwrap();
+    let test = load_blender(&dir, Split::Test, 1).unwrap();
+    let ctx = common::context();
+    cfg.optimizer.learning_rate *= 5.0;
+    let mut model = new_model(&ctx, &train, &cfg, 7).unwrap();
+    for i in 0..steps {
+        let st = model.step(i % 50 == 49).unwrap();
+        if let Some(l) = st.loss {
+            assert!(l.is_finite(), "{tag}: loss {l} at step {}", st.step);
+            eprintln!("{tag} step {} loss {l:.5}", st.step);
+        }
+    }
+    let (mut sum, mut base) = (0.0, 0.0);
+    let views: Vec<usize> = (0..test.frames.len()).step_by(2).collect();
+    for &i in &views {
+        let r = model.render(&test.frames[i].camera, [1.0; 3]).unwrap();
+        let truth = test.rgb_f32(i);
+        sum += psnr(&r.rgb, &truth);
+        base += psnr(&vec![1.0f32; truth.len()], &truth);
+    }
+    let n = views.len() as f64;
+    // The checkpoint stores the preset and restores to the same renders.
+    let ck = model.checkpoint().unwrap();
+    assert_eq!(ck.config.preset, cfg.preset);
+    let restored = model_from(&ctx, &train, &ck).unwrap();
+    assert_eq!(restored.step_count(), steps);
+    let a = model.render(&test.frames[0].camera, [1.0; 3]).unwrap();
+    let b = restored.render(&test.frames[0].camera, [1.0; 3]).unwrap();
+    assert!(
+        a.rgb
+            .iter()
+            .zip(&b.rgb)
+            .all(|(x, y)| x.to_bits() == y.to_bits()),
+        "{tag}: a restored checkpoint renders differently"
+    );
+    drop((model, restored));
+    common::finish(ctx);
+    let _ = std::fs::remove_dir_all(&dir);
+    (sum / n, base / n)
+}
+
+fn assert_floor(tag: &str, (mean, baseline): (f64, f64)) {
+    eprintln!("{tag}: mean test PSNR {mean:.2} dB, white baseline {baseline:.2} dB");
+    assert!(
+        baseline < 16.0,
+        "baseline {baseline}: the test scene changed"
+    );
+    assert!(
+        mean > baseline + 4.0,
+        "{tag}: mean test PSNR {mean:.2} dB, white baseline {baseline:.2} dB"
+    );
+}
+
+#[test]
+fn full_size_presets_have_the_papers_shapes() {
+    let nerf = ModelConfig::preset("nerf").unwrap();
+    let d = nerf.dense.as_ref().unwrap();
+    assert_eq!(d.trunk.n_input, 63);
+    assert_eq!(d.trunk.layers.len(), 9);
+    assert!(d.trunk.layers[..8].iter().all(|l| l.n_out == 256));
+    assert_eq!(
+        d.trunk.layers.iter().position(|l| l.skip),
+        Some(5),
+        "NeRF concatenates the input before its sixth layer"
+    );
+    assert_eq!(d.color.n_input, 256 + 27);
+    assert_eq!(d.color.layers[0].n_out, 128);
+    assert_eq!((d.coarse_samples, d.fine_samples), (64, 128));
+    let siren = ModelConfig::preset("siren").unwrap();
+    let s = siren.dense.as_ref().unwrap();
+    assert_eq!(s.position_encoding, PositionEncoding::Identity);
+    assert!(s.trunk.layers[..5]
+        .iter()
+        .all(|l| l.activation == DenseActivation::Sine { w0: 30.0 }));
+    let fourier = ModelConfig::preset("fourier").unwrap();
+    assert!(matches!(
+        fourier.dense.as_ref().unwrap().position_encoding,
+        PositionEncoding::Fourier(_)
+    ));
+    for cfg in [&nerf, &siren, &fourier] {
+        cfg.validate().unwrap();
+        // The preset survives the checkpoint's JSON.
+        let json = serde_json::to_string(cfg).unwrap();
+        let back: ModelConfig = serde_json::from_str(&json).unwrap();
+        assert_eq!(&back, cfg);
+    }
+}
+
+#[test]
+fn nerf_preset_trains_on_a_tiny_scene() {
+    assert_floor(
+        "nerf",
+        train_and_score("nerf", ModelConfig::nerf_with(SMALL), 200),
+    );
+}
+
+#[test]
+fn nerf_preset_coarse_only_trains_on_a_tiny_scene() {
+    let shape = DenseShape {
+        fine_samples: 0,
+        coarse_samples: 48,
+        ..SMALL
+    };
+    assert_floor(
+        "nerf coarse-only",
+        train_and_score("coarse", ModelConfig::nerf_with(shape), 200),
+    );
+}
+
+#[test]
+fn siren_preset_trains_on_a_tiny_scene() {
+    assert_floor(
+        "siren",
+        train_and_score("siren", ModelConfig::siren_with(SMALL), 200),
+    );
+}
+
+#[test]
+fn fourier_preset_trains_on_a_tiny_scene() {
+    assert_floor(
+        "fourier",
+        train_and_score("fourier", ModelConfig::fourier_with(SMALL), 200),
+    );
+}
