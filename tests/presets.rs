@@ -77,6 +77,16 @@ fn train_and_score(tag: &str, mut cfg: ModelConfig, steps: u32) -> (f64, f64) {
     let restored = model_from(&ctx, &train, &ck).unwrap();
     assert_eq!(restored.step_count(), steps);
     let a = model.render(&test.frames[0].camera, [1.0; 3]).unwrap();
+    // The median depth is where a ray's weight reaches 0.5: positive on
+    // opaque pixels, 0 where the opacity stays below 0.5.
+    assert_eq!(a.median_depth.len(), a.opacity.len());
+    for (&m, &o) in a.median_depth.iter().zip(&a.opacity) {
+        assert!(m.is_finite() && m >= 0.0, "{tag}: median depth {m}");
+        assert!(
+            (o >= 0.5) == (m > 0.0) || (o - 0.5).abs() < 1e-3,
+            "{tag}: median {m} at opacity {o}"
+        );
+    }
     let b = restored.render(&test.frames[0].camera, [1.0; 3]).unwrap();
     assert!(
         a.rgb

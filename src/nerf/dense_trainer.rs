@@ -38,6 +38,7 @@ struct Pass {
     opacity: Buffer,
     depth: Buffer,
     used: Buffer,
+    median: Buffer,
     loss: Buffer,
 }
 
@@ -57,6 +58,7 @@ impl Pass {
             opacity: b("opacity", 4 * r)?,
             depth: b("depth", 4 * r)?,
             used: b("samples used", 4 * r)?,
+            median: b("median depth", 4 * r)?,
             loss: b("loss", 4 * r)?,
         })
     }
@@ -260,13 +262,25 @@ impl<'c> DenseTrainer<'c> {
             }
             field.record_forward(rec, &pass.positions, &pass.dirs, n)?;
             rec.begin_scope("composite")?;
-            self.compositor.record_forward(
-                rec,
-                &pass.samples(field),
-                background,
-                &pass.forward(),
-                n_rays,
-            )?;
+            if target.is_none() {
+                // Rendering: the median depth too (the last pass's is read back).
+                self.compositor.record_forward_median(
+                    rec,
+                    &pass.samples(field),
+                    background,
+                    &pass.forward(),
+                    &pass.median,
+                    n_rays,
+                )?;
+            } else {
+                self.compositor.record_forward(
+                    rec,
+                    &pass.samples(field),
+                    background,
+                    &pass.forward(),
+                    n_rays,
+                )?;
+            }
             if let Some(target) = target {
                 self.compositor.record_backward(
                     rec,
@@ -388,6 +402,8 @@ impl<'c> DenseTrainer<'c> {
                 .extend_from_slice(&self.ctx.download::<f32>(&last.opacity)?[..k]);
             out.depth
                 .extend_from_slice(&self.ctx.download::<f32>(&last.depth)?[..k]);
+            out.median_depth
+                .extend_from_slice(&self.ctx.download::<f32>(&last.median)?[..k]);
             out.samples += self.ctx.download::<u32>(&last.used)?[..k]
                 .iter()
                 .map(|&u| u as u64)
@@ -397,15 +413,7 @@ impl<'c> DenseTrainer<'c> {
                     as u64;
             first += n_rays;
         }
-        // Median depth: where the accumulated weight reaches 0.5 is not
-        // tracked by this path; the expected depth stands in (documented
-        // in `Rendered`).
-        out.median_depth = out
-            .depth
-            .iter()
-            .zip(&out.opacity)
-            .map(|(&d, &o)| if o >= 0.5 { d / o } else { 0.0 })
-            .collect();
+
         Ok(out)
     }
 
