@@ -100,7 +100,7 @@ pub struct DenseTrainer<'c> {
     dense: DenseModelConfig,
     /// The scene box.
     pub aabb: Aabb,
-    images: Option<TrainImages>,
+    images: TrainImages,
     raygen: RayGenerator,
     batch: RayBatch,
     sampler: HierarchicalSampler,
@@ -177,7 +177,7 @@ impl<'c> DenseTrainer<'c> {
             ctx,
             config: config.clone(),
             aabb: dataset.aabb,
-            images: Some(TrainImages::from_dataset(ctx, dataset)?),
+            images: TrainImages::from_dataset(ctx, dataset)?,
             raygen: RayGenerator::new(ctx)?,
             batch: RayBatch::new(ctx, max_rays)?,
             sampler: HierarchicalSampler::new(ctx)?,
@@ -307,11 +307,6 @@ impl<'c> DenseTrainer<'c> {
 
     /// One training step; reads the (fine, else coarse) loss back when `read_loss`.
     pub fn step(&mut self, read_loss: bool) -> Result<StepStats> {
-        let images = self.images.as_ref().ok_or_else(|| {
-            Error::Invalid(
-                "dense trainer: built for rendering only, it has no training images".into(),
-            )
-        })?;
         self.step += 1;
         let n_rays = self.dense.rays_per_batch.min(self.max_rays);
         let rb = self.batch.buffers();
@@ -319,7 +314,7 @@ impl<'c> DenseTrainer<'c> {
         rec.begin_scope("ray batch")?;
         self.raygen.record_batch(
             &mut rec,
-            images,
+            &self.images,
             self.seed,
             self.step,
             &RayBatchOptions::default(),
