@@ -2,7 +2,7 @@
 // hash_encode_fwd_lane: hash encoding forward, one invocation per sample over
 // all levels in straight-line code (glsl/common/hash_grid_lane.glsl), F = 2.
 // The mapping for CPU drivers (lavapipe); GPUs use hash_encode_fwd.comp.
-// Bindings: 0 positions [n, 3] f32, 1 table [entries] vec2, 2 encoded [n, L] vec2.
+// Bindings (texel buffers: 0 R32_SFLOAT, 1 and 2 R32G32_SFLOAT): 0 positions [n, 3] f32, 1 table [entries] vec2, 2 encoded [n, L] vec2.
 // Mapping: sample = min(base + gl_GlobalInvocationID.x, n - 1): surplus lanes
 // redo the last sample and store the same values (no branch).
 // Oracle: src/oracle/hash_encode.rs, hash_encode_forward.
@@ -10,8 +10,11 @@
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
 #include "hash_grid_lane.glsl"
 
-layout(std430, set = 0, binding = 0) readonly buffer Positions { float positions[]; };
-layout(std430, set = 0, binding = 1) readonly buffer Table { vec2 table[]; };
+// Read-only inputs are texel buffers: on lavapipe a texelFetch at lane-dependent
+// coordinates is one vector gather, a storage-buffer load a loop over the lanes
+// with a bounds check each (the roofline's gather_texel against gather_ssbo).
+layout(set = 0, binding = 0) uniform samplerBuffer positions; // R32_SFLOAT
+layout(set = 0, binding = 1) uniform samplerBuffer table; // R32G32_SFLOAT
 layout(std430, set = 0, binding = 2) writeonly buffer Encoded { vec2 encoded[]; };
 
 layout(push_constant) uniform Push {
@@ -20,7 +23,7 @@ layout(push_constant) uniform Push {
     uint zero; // 0 at run time: the opaque shuffle's index offset
 } pc;
 
-#define GATHER_CORNER(k, cx, cy, cz) acc += CORNER_WEIGHT(k, cx, cy, cz) * table[CORNER_ENTRY(k, cx, cy, cz)];
+#define GATHER_CORNER(k, cx, cy, cz) acc += CORNER_WEIGHT(k, cx, cy, cz) * texelFetch(table, int(CORNER_ENTRY(k, cx, cy, cz))).xy;
 #define FORWARD_LEVEL(k) { \
     LEVEL_CELL(k) \
     vec2 acc = vec2(0.0); \
@@ -29,6 +32,7 @@ layout(push_constant) uniform Push {
 
 void main() {
     uint i = min(pc.base + gl_GlobalInvocationID.x, pc.n - 1);
-    vec3 p = vec3(positions[3 * i], positions[3 * i + 1], positions[3 * i + 2]);
+    vec3 p = vec3(texelFetch(positions, int(3 * i)).x, texelFetch(positions, int(3 * i + 1)).x,
+                  texelFetch(positions, int(3 * i + 2)).x);
     FOR_LEVELS(FORWARD_LEVEL)
 }

@@ -54,6 +54,16 @@ fn upload(ctx: &Context, name: &str, data: &[f32]) -> Buffer {
     ctx.buffer_from(name, data).unwrap()
 }
 
+/// The `d_table` a backward test starts from: non-zero for n = 37, so the
+/// kernels are seen to accumulate; zero otherwise.
+fn start_table(rng: &mut Rng, n: usize, n_params: usize) -> Vec<f32> {
+    if n == 37 {
+        rng.vec(n_params, -1.0, 1.0)
+    } else {
+        vec![0.0; n_params]
+    }
+}
+
 #[test]
 fn levels_follow_tiny_cuda_nn() {
     let cfg = test_config(2);
@@ -271,6 +281,39 @@ fn forward_matches_oracle() {
     common::finish(ctx);
 }
 
+/// Checks a table gradient accumulated onto `start` against the oracle: each
+/// entry within 1e-5 of its own sum of |terms| (see
+/// `backward_table_matches_oracle_both_variants`).
+fn check_table_gradient(
+    what: &str,
+    cfg: &HashGridConfig,
+    pos: &[f32],
+    d_out: &[f32],
+    start: &[f32],
+    got: &[f32],
+) {
+    let mut want = start.to_vec();
+    hash_encode_backward_table(cfg, pos, d_out, &mut want);
+    let abs_d_out: Vec<f32> = d_out.iter().map(|v| v.abs()).collect();
+    let mut abs_sum: Vec<f32> = start.iter().map(|v| v.abs()).collect();
+    hash_encode_backward_table(cfg, pos, &abs_d_out, &mut abs_sum);
+    let mut worst = 0f64;
+    for (i, ((&g, &w), &s)) in got.iter().zip(&want).zip(&abs_sum).enumerate() {
+        let d = (g as f64 - w as f64).abs();
+        assert!(
+            d <= 1e-5 * s as f64,
+            "{what}: [{i}] got {g}, want {w}, |diff| {d:.3e} > 1e-5 * {s}"
+        );
+        if s > 0.0 {
+            worst = worst.max(d / s as f64);
+        }
+    }
+    eprintln!(
+        "{what}: {}; worst |diff| / sum|terms| {worst:.2e}",
+        compare(got, &want)
+    );
+}
+
 /// Both table-gradient kernels add with atomics, so the order of each entry's
 /// additions differs from the oracle's sample order and varies from run to
 /// run. Two f32 sums of the same k terms in different orders differ by at most
@@ -294,12 +337,7 @@ fn backward_table_matches_oracle_both_variants() {
                 for &n in &common::ODD_SIZES {
                     let pos = positions(&mut rng, n);
                     let d_out = rng.vec(n * enc.n_output_dims(), -1.0, 1.0);
-                    // n = 37 starts from a non-zero d_table: the kernels accumulate.
-                    let start = if n == 37 {
-                        rng.vec(enc.n_params(), -1.0, 1.0)
-                    } else {
-                        vec![0.0; enc.n_params()]
-                    };
+                    let start = start_table(&mut rng, n, enc.n_params());
                     let pos_buf = upload(&ctx, "positions", &pos);
                     let d_out_buf = upload(&ctx, "d_encoded", &d_out);
                     let d_table = if n == 37 {
@@ -318,35 +356,163 @@ fn backward_table_matches_oracle_both_variants() {
                         .unwrap();
                     ctx.submit(rec).unwrap();
                     let got = ctx.download::<f32>(&d_table).unwrap();
-                    let mut want = start.clone();
-                    hash_encode_backward_table(&cfg, &pos, &d_out, &mut want);
-                    let abs_d_out: Vec<f32> = d_out.iter().map(|v| v.abs()).collect();
-                    let mut abs_sum: Vec<f32> = start.iter().map(|v| v.abs()).collect();
-                    hash_encode_backward_table(&cfg, &pos, &abs_d_out, &mut abs_sum);
                     let what = format!(
                         "d_table {variant:?} {:?}/{} F={features} n={n}",
                         enc.mapping(),
                         enc.lane_block()
                     );
-                    let mut worst = 0f64;
-                    for (i, ((&g, &w), &s)) in got.iter().zip(&want).zip(&abs_sum).enumerate() {
-                        let d = (g as f64 - w as f64).abs();
-                        assert!(
-                            d <= 1e-5 * s as f64,
-                            "{what}: [{i}] got {g}, want {w}, |diff| {d:.3e} > 1e-5 * {s}"
-                        );
-                        if s > 0.0 {
-                            worst = worst.max(d / s as f64);
-                        }
-                    }
-                    eprintln!(
-                        "{what}: {}; worst |diff| / sum|terms| {worst:.2e}",
-                        compare(&got, &want)
-                    );
+                    check_table_gradient(&what, &cfg, &pos, &d_out, &start, &got);
                 }
             }
         }
     }
+    common::finish(ctx);
+}
+
+/// Runs `enc`'s backward pass to the table over `pos` and `d_out` onto a
+/// d_table holding `start` and returns it.
+fn backward_table(
+    ctx: &Context,
+    enc: &HashEncoding,
+    pos: &[f32],
+    d_out: &[f32],
+    start: &[f32],
+) -> Vec<f32> {
+    let pos_buf = upload(ctx, "positions", pos);
+    let d_out_buf = upload(ctx, "d_encoded", d_out);
+    let d_table = upload(ctx, "d_table", start);
+    let n = (pos.len() / 3) as u32;
+    let mut rec = ctx.recorder();
+    enc.record_backward_table(&mut rec, &pos_buf, &d_out_buf, &d_table, n)
+        .unwrap();
+    ctx.submit(rec).unwrap();
+    ctx.download::<f32>(&d_table).unwrap()
+}
+
+/// The non-atomic variant ([`TableGradVariant::Partials`]) against the oracle
+/// with the atomic variants' tolerance (its per-entry order differs from the
+/// oracle's too: chunk by chunk, then the copies in order), over level blocks
+/// of 1, 3 and all levels and several partial-copy counts, including one copy
+/// and more copies than a small n has subgroups. Its result must not change
+/// from run to run (a fixed order everywhere), and a second run must see the
+/// partial copies zeroed again.
+#[test]
+fn backward_table_partials_matches_oracle() {
+    let ctx = common::context();
+    let mut rng = Rng::new(42);
+    let cfg = test_config(2);
+    for (block, groups) in [(1, 4), (3, 1), (3, 7), (cfg.n_levels, 64)] {
+        let enc = HashEncoding::with_partial_groups(&ctx, &cfg, block, groups).unwrap();
+        assert_eq!(
+            (enc.variant(), enc.mapping(), enc.lane_block()),
+            (TableGradVariant::Partials, Mapping::LanePerSample, block)
+        );
+        assert_eq!(enc.partial_groups(), Some((groups, groups)));
+        for &n in &common::ODD_SIZES {
+            let pos = positions(&mut rng, n);
+            let d_out = rng.vec(n * enc.n_output_dims(), -1.0, 1.0);
+            let start = start_table(&mut rng, n, enc.n_params());
+            let got = backward_table(&ctx, &enc, &pos, &d_out, &start);
+            let what = format!("d_table Partials {block} levels x {groups} copies n={n}");
+            check_table_gradient(&what, &cfg, &pos, &d_out, &start, &got);
+            let again = backward_table(&ctx, &enc, &pos, &d_out, &start);
+            assert!(
+                got.iter()
+                    .zip(&again)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "{what}: a second run differs"
+            );
+        }
+    }
+    common::finish(ctx);
+}
+
+/// Lanes of one subgroup that hit the same entry at the same time must be
+/// merged before the read-modify-write, or all but one lose their term. Here
+/// everything collides: a grid whose finest levels hash into 16 entries (so
+/// corners of one sample collide too), samples packed into one coarse cell,
+/// samples alternating between two points (half the lanes agree), and
+/// identical samples (every lane agrees at every level); n = 4099 and 70001
+/// are no multiple of the subgroup or of the chunk.
+#[test]
+fn backward_table_partials_merges_collisions() {
+    let ctx = common::context();
+    let mut rng = Rng::new(43);
+    // Levels of resolution 2 to 32, all but the coarsest hashed into 16 entries.
+    let tiny = HashGridConfig::from_max_resolution(4, 2, 4, 2, 32);
+    let cfg = test_config(2);
+    for (cfg, block, groups) in [(tiny, 1, 3), (tiny, 4, 8), (cfg, 1, 5), (cfg, 3, 2)] {
+        let enc = HashEncoding::with_partial_groups(&ctx, &cfg, block, groups).unwrap();
+        for (case, n) in [
+            ("one cell", 4099),
+            ("two points", 4099),
+            ("one point", 70_001),
+        ] {
+            let pos: Vec<f32> = match case {
+                "one cell" => rng.vec(3 * n, 0.40, 0.41),
+                "two points" => (0..n)
+                    .flat_map(|i| {
+                        if i % 2 == 0 {
+                            [0.3, 0.6, 0.2]
+                        } else {
+                            [0.7, 0.1, 0.9]
+                        }
+                    })
+                    .collect(),
+                _ => [0.123f32, 0.456, 0.789].repeat(n),
+            };
+            // Positive gradients: a lost term cannot cancel against another.
+            let d_out = rng.vec(n * enc.n_output_dims(), 0.5, 1.0);
+            let start = vec![0.0; enc.n_params()];
+            let got = backward_table(&ctx, &enc, &pos, &d_out, &start);
+            let what = format!(
+                "d_table Partials {case} L={} T=2^{} {block} levels x {groups} copies n={n}",
+                cfg.n_levels, cfg.log2_hashmap_size
+            );
+            // Where samples repeat, the oracle's running f32 sum of thousands
+            // of equal terms drifts by up to k u of the sum (about 1e-4 here),
+            // which is the reference's error, not the kernel's: the oracle then
+            // runs on each distinct point once with its d_out summed in f64,
+            // the same gradient by linearity, rounded a few times only.
+            let (pos, d_out) = match case {
+                "one cell" => (pos, d_out),
+                _ => {
+                    let distinct = if case == "one point" { 1 } else { 2 };
+                    let dims = enc.n_output_dims();
+                    let mut sum = vec![0f64; distinct * dims];
+                    for (i, row) in d_out.chunks(dims).enumerate() {
+                        for (s, &v) in sum[(i % distinct) * dims..].iter_mut().zip(row) {
+                            *s += v as f64;
+                        }
+                    }
+                    let sum: Vec<f32> = sum.iter().map(|&v| v as f32).collect();
+                    (pos[..3 * distinct].to_vec(), sum)
+                }
+            };
+            check_table_gradient(&what, &cfg, &pos, &d_out, &start, &got);
+        }
+    }
+    common::finish(ctx);
+}
+
+/// The partials variant exists for the lane-per-sample mapping only; other
+/// combinations fail with an explanation instead of building something wrong.
+#[test]
+fn partials_need_the_lane_mapping() {
+    let ctx = common::context();
+    let cfg = test_config(2);
+    let err = HashEncoding::with_options(
+        &ctx,
+        &cfg,
+        TableGradVariant::Partials,
+        Mapping::LevelPerInvocation,
+    )
+    .err()
+    .expect("Partials on LevelPerInvocation must be refused");
+    assert!(err.to_string().contains("LanePerSample"), "{err}");
+    // F = 4 cannot use the lane mapping at all.
+    assert!(HashEncoding::with_partial_groups(&ctx, &test_config(4), 1, 4).is_err());
+    assert!(HashEncoding::with_partial_groups(&ctx, &cfg, 1, 0).is_err());
     common::finish(ctx);
 }
 
@@ -400,57 +566,66 @@ fn chunked_dispatches_match_oracle() {
     let ctx = common::context();
     let mut rng = Rng::new(61);
     let cfg = test_config(2);
-    let mut enc = HashEncoding::new(&ctx, &cfg).unwrap();
-    enc.limit_groups_for_test(3);
-    let n = 5001;
-    let pos = positions(&mut rng, n);
-    let table = rng.vec(enc.n_params(), -1.0, 1.0);
-    let pos_buf = upload(&ctx, "positions", &pos);
-    let table_buf = upload(&ctx, "table", &table);
-    let out = ctx
-        .create_buffer("encoded", 4 * (n * enc.n_output_dims()) as u64)
-        .unwrap();
-    let d_table = ctx
-        .create_buffer("d_table", 4 * enc.n_params() as u64)
-        .unwrap();
-    let d_pos = ctx.create_buffer("d_pos", 4 * 3 * n as u64).unwrap();
-    // The encoding itself serves as d_out: a loss of 0.5 |encoded|^2.
-    let mut rec = ctx.recorder();
-    enc.record_forward(&mut rec, &pos_buf, &table_buf, &out, n as u32)
-        .unwrap();
-    rec.fill(&d_table, 0);
-    enc.record_backward_table(&mut rec, &pos_buf, &out, &d_table, n as u32)
-        .unwrap();
-    enc.record_backward_position(&mut rec, &pos_buf, &table_buf, &out, &d_pos, n as u32)
-        .unwrap();
-    ctx.submit(rec).unwrap();
-    let encoded = hash_encode_forward(&cfg, &pos, &table);
-    assert_close(
-        "chunked forward",
-        &ctx.download::<f32>(&out).unwrap(),
-        &encoded,
-        0.0,
-        1e-5,
-    );
-    let mut want = vec![0.0; enc.n_params()];
-    hash_encode_backward_table(&cfg, &pos, &encoded, &mut want);
-    // Few additions per entry here (n = 5001), so a relative 1e-5 of the magnitude holds.
-    assert_close(
-        "chunked d_table",
-        &ctx.download::<f32>(&d_table).unwrap(),
-        &want,
-        0.0,
-        1e-5,
-    );
-    let want = hash_encode_backward_position(&cfg, &pos, &table, &encoded);
-    assert_close(
-        "chunked d_pos",
-        &ctx.download::<f32>(&d_pos).unwrap(),
-        &want,
-        0.0,
-        1e-5,
-    );
-    drop((enc, pos_buf, table_buf, out, d_table, d_pos));
+    // The device's variant, and the partials variant (whose sum kernel is
+    // chunked over the entries and whose scatter gets at most 3 copies here).
+    for partials in [false, true] {
+        let mut enc = if partials {
+            HashEncoding::with_partial_groups(&ctx, &cfg, 1, 8).unwrap()
+        } else {
+            HashEncoding::new(&ctx, &cfg).unwrap()
+        };
+        enc.limit_groups_for_test(3);
+        let n = 5001;
+        let pos = positions(&mut rng, n);
+        let table = rng.vec(enc.n_params(), -1.0, 1.0);
+        let pos_buf = upload(&ctx, "positions", &pos);
+        let table_buf = upload(&ctx, "table", &table);
+        let out = ctx
+            .create_buffer("encoded", 4 * (n * enc.n_output_dims()) as u64)
+            .unwrap();
+        let d_table = ctx
+            .create_buffer("d_table", 4 * enc.n_params() as u64)
+            .unwrap();
+        let d_pos = ctx.create_buffer("d_pos", 4 * 3 * n as u64).unwrap();
+        // The encoding itself serves as d_out: a loss of 0.5 |encoded|^2.
+        let mut rec = ctx.recorder();
+        enc.record_forward(&mut rec, &pos_buf, &table_buf, &out, n as u32)
+            .unwrap();
+        rec.fill(&d_table, 0);
+        enc.record_backward_table(&mut rec, &pos_buf, &out, &d_table, n as u32)
+            .unwrap();
+        enc.record_backward_position(&mut rec, &pos_buf, &table_buf, &out, &d_pos, n as u32)
+            .unwrap();
+        ctx.submit(rec).unwrap();
+        let what = format!("chunked {:?}", enc.variant());
+        let encoded = hash_encode_forward(&cfg, &pos, &table);
+        assert_close(
+            &format!("{what} forward"),
+            &ctx.download::<f32>(&out).unwrap(),
+            &encoded,
+            0.0,
+            1e-5,
+        );
+        let mut want = vec![0.0; enc.n_params()];
+        hash_encode_backward_table(&cfg, &pos, &encoded, &mut want);
+        // Few additions per entry here (n = 5001), so a relative 1e-5 of the magnitude holds.
+        assert_close(
+            &format!("{what} d_table"),
+            &ctx.download::<f32>(&d_table).unwrap(),
+            &want,
+            0.0,
+            1e-5,
+        );
+        let want = hash_encode_backward_position(&cfg, &pos, &table, &encoded);
+        assert_close(
+            &format!("{what} d_pos"),
+            &ctx.download::<f32>(&d_pos).unwrap(),
+            &want,
+            0.0,
+            1e-5,
+        );
+        drop((enc, pos_buf, table_buf, out, d_table, d_pos));
+    }
     common::finish(ctx);
 }
 

@@ -1,13 +1,15 @@
 //! The Vulkan layer itself: validation catches a missing barrier, the recorder's
 //! barriers satisfy synchronization validation, push-constant layouts are
-//! checked against the SPIR-V, the profiler times scopes, teardown is clean.
+//! checked against the SPIR-V, the profiler times scopes, teardown is clean,
+//! uniform and uniform texel buffers bind, read and synchronize.
 
 mod common;
 
+use ash::vk::{DescriptorType, Format};
 use vknerf::kernels::{adam::Adam, reduce::ReduceSum};
 use vknerf::oracle::adam::AdamConfig;
 use vknerf::push_constants;
-use vknerf::vk::{reflect, PipelineDesc};
+use vknerf::vk::{reflect, Bind, Descriptor, PipelineDesc, Spec};
 
 /// Adam writes `params`, then the reduction reads them: a read-after-write
 /// hazard that only the recorder's barrier prevents.
@@ -108,6 +110,184 @@ fn reflection_reads_bindings_and_push_offsets() {
     assert_eq!(r.bindings, vec![0, 1, 2, 3]);
     assert_eq!(r.push_offsets, (0..9).map(|i| 4 * i).collect::<Vec<u32>>());
     assert_eq!(r.push_bytes, 36);
+    assert_eq!(r.descriptor_types, vec![DescriptorType::STORAGE_BUFFER; 4]);
+    let words = ash::util::read_spv(&mut std::io::Cursor::new(
+        vknerf::shaders::VK_UNIFORM_TEXEL_READ,
+    ))
+    .unwrap();
+    let r = reflect(&words).unwrap();
+    assert_eq!(r.bindings, vec![0, 1, 2]);
+    assert_eq!(
+        r.descriptor_types,
+        vec![
+            DescriptorType::UNIFORM_BUFFER,
+            DescriptorType::UNIFORM_TEXEL_BUFFER,
+            DescriptorType::STORAGE_BUFFER
+        ]
+    );
+}
+
+push_constants! {
+    /// Mirrors `Push` in `glsl/vk_uniform_texel_read.comp`.
+    struct CountPush { n: u32 }
+}
+
+/// `glsl/vk_uniform_texel_read.comp` on the CPU: `out[i] = (u[i % m].xy + t[i],
+/// 2 u[i % m].zw)` for `m` uniform entries.
+fn uniform_texel_oracle(u: &[[f32; 4]], t: &[[f32; 2]], m: usize) -> Vec<[f32; 4]> {
+    t.iter()
+        .enumerate()
+        .map(|(i, t)| {
+            let a = u[i % m];
+            [a[0] + t[0], a[1] + t[1], 2.0 * a[2], 2.0 * a[3]]
+        })
+        .collect()
+}
+
+/// A kernel reads a uniform buffer and a uniform texel buffer (R32G32_SFLOAT
+/// view) and gets the right values; the declarations are checked against the
+/// SPIR-V; the recorder's barriers into uniform and sampled reads (after a
+/// transfer write, after a storage write already made visible to storage
+/// reads, and a write after a uniform read) satisfy synchronization
+/// validation; uniform bindings refuse writes and buffers past the range.
+#[test]
+fn uniform_and_uniform_texel_buffers_read_with_clean_barriers() {
+    const M: usize = 64;
+    let ctx = common::context();
+    let n = 200u32;
+    let spec = [(3, Spec::U32(M as u32))];
+    let desc = PipelineDesc::new(
+        "vk_uniform_texel_read",
+        vknerf::shaders::VK_UNIFORM_TEXEL_READ,
+        3,
+    )
+    .push::<CountPush>()
+    .spec(&spec);
+    // Each binding's kind must match the kernel's.
+    let err = ctx
+        .create_pipeline(&desc.clone().uniform(0))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("binding 1 is a uniform texel buffer in the kernel"),
+        "{err}"
+    );
+    let err = ctx
+        .create_pipeline(&desc.clone().uniform_texel(1, Format::R32G32_SFLOAT))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("binding 0 is a uniform buffer"), "{err}");
+    let pipe = ctx
+        .create_pipeline(
+            &desc
+                .clone()
+                .uniform(0)
+                .uniform_texel(1, Format::R32G32_SFLOAT),
+        )
+        .unwrap();
+    assert_eq!(pipe.descriptor(0), Some(Descriptor::Uniform));
+    assert_eq!(
+        pipe.descriptor(1),
+        Some(Descriptor::UniformTexel(Format::R32G32_SFLOAT))
+    );
+    assert_eq!(pipe.descriptor(2), Some(Descriptor::Storage));
+    let reduce = ReduceSum::new(&ctx, 4 * n as u64).unwrap();
+
+    let u: Vec<[f32; 4]> = (0..M)
+        .map(|i| [i as f32, 0.5 * i as f32, 1.0 - i as f32, 0.25])
+        .collect();
+    let t: Vec<[f32; 2]> = (0..n)
+        .map(|i| [(i as f32 * 0.3).sin(), 100.0 + i as f32])
+        .collect();
+    let u_buf = ctx.buffer_from("uniform u", &u).unwrap();
+    let t_src = ctx.buffer_from("texels source", &t).unwrap();
+    let t_buf = ctx.create_buffer("texels", 8 * n as u64).unwrap();
+    let out1 = ctx.create_buffer("out1", 16 * n as u64).unwrap();
+    let out2 = ctx.create_buffer("out2", 16 * n as u64).unwrap();
+    let out3 = ctx.create_buffer("out3", 16 * n as u64).unwrap();
+    let sum = ctx.create_buffer("sum", 8).unwrap();
+    let push = CountPush { n };
+    let groups = [pipe.groups_for(n as u64), 1, 1];
+    let mut rec = ctx.recorder();
+    // Transfer write, then a sampled read of the texels.
+    rec.copy(&t_src, &t_buf);
+    rec.dispatch(
+        &pipe,
+        &[Bind::Read(&u_buf), Bind::Read(&t_buf), Bind::Write(&out1)],
+        bytemuck::bytes_of(&push),
+        groups,
+    )
+    .unwrap();
+    // out1: a storage read, then a uniform read of the same write.
+    reduce.record(&mut rec, &out1, 4 * n, &sum).unwrap();
+    rec.dispatch(
+        &pipe,
+        &[Bind::Read(&out1), Bind::Read(&t_buf), Bind::Write(&out2)],
+        bytemuck::bytes_of(&push),
+        groups,
+    )
+    .unwrap();
+    // A transfer write after the uniform read, then a uniform read of it.
+    rec.fill(&u_buf, 0);
+    rec.dispatch(
+        &pipe,
+        &[Bind::Read(&u_buf), Bind::Read(&t_buf), Bind::Write(&out3)],
+        bytemuck::bytes_of(&push),
+        groups,
+    )
+    .unwrap();
+    // t_buf (copy -> sampled), out1 (-> storage read, -> uniform read), u_buf
+    // (uniform read -> fill -> uniform read).
+    assert!(
+        rec.barrier_count() >= 5,
+        "expected at least 5 barriers, recorded {}",
+        rec.barrier_count()
+    );
+    ctx.submit(rec).unwrap();
+
+    let want1 = uniform_texel_oracle(&u, &t, M);
+    let want2 = uniform_texel_oracle(&want1, &t, M);
+    let want3 = uniform_texel_oracle(&[[0.0; 4]; M], &t, M);
+    assert_eq!(ctx.download::<[f32; 4]>(&out1).unwrap(), want1);
+    assert_eq!(ctx.download::<[f32; 4]>(&out2).unwrap(), want2);
+    assert_eq!(ctx.download::<[f32; 4]>(&out3).unwrap(), want3);
+    let want_sum: f64 = want1.iter().flatten().map(|&v| v as f64).sum();
+    let got_sum = ctx.download::<f32>(&sum).unwrap()[0] as f64;
+    assert!(
+        (got_sum - want_sum).abs() <= 1e-4 * want_sum.abs(),
+        "{got_sum} vs {want_sum}"
+    );
+
+    // Uniform bindings are read-only, and bounded by the uniform range.
+    let mut rec = ctx.recorder();
+    let err = rec
+        .dispatch(
+            &pipe,
+            &[Bind::Write(&u_buf), Bind::Read(&t_buf), Bind::Write(&out1)],
+            bytemuck::bytes_of(&push),
+            groups,
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("read-only"), "{err}");
+    let big = ctx
+        .create_buffer("too big", ctx.info().max_uniform_buffer_range + 16)
+        .unwrap();
+    let err = rec
+        .dispatch(
+            &pipe,
+            &[Bind::Read(&big), Bind::Read(&t_buf), Bind::Write(&out1)],
+            bytemuck::bytes_of(&push),
+            groups,
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("uniform-buffer range"), "{err}");
+    drop(rec);
+    drop((
+        pipe, reduce, u_buf, t_src, t_buf, out1, out2, out3, sum, big,
+    ));
+    common::finish(ctx);
 }
 
 #[test]

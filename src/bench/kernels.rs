@@ -142,7 +142,12 @@ pub fn hash_encode(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport
             .with_variant(format!("{mapping:?}"))
             .with_gathers(gathers),
         );
-        for &variant in &variants {
+        // The non-atomic partial-tables variant exists for the lane mapping only.
+        let mut mapping_variants = variants.clone();
+        if mapping == Mapping::LanePerSample {
+            mapping_variants.push(TableGradVariant::Partials);
+        }
+        for &variant in &mapping_variants {
             let enc_v = HashEncoding::with_options(ctx, &cfg, variant, mapping)?;
             let timing = time_stage(ctx, opts, |rec| {
                 rec.fill(&d_table_buf, 0);

@@ -235,7 +235,13 @@ impl StageReport {
 pub fn annotate_roofline(rows: &mut [StageReport], roof: &roofline::Roofline) {
     for r in rows.iter_mut().filter(|r| r.roofline_kind.is_none()) {
         let (kind, ceiling) = if r.gathers_per_second.is_some() {
-            ("gather_ssbo", roof.rate("gather_ssbo").map(|g| g * 1e9))
+            // Each against the access form its gathers use: the lane-per-sample
+            // forward and position kernels read the table through a texel
+            // buffer, the others through a storage buffer.
+            let texel = r.variant.as_deref() == Some("LanePerSample")
+                && (r.name == "hash_encode_fwd" || r.name == "hash_encode_bwd_pos");
+            let kind = if texel { "gather_texel" } else { "gather_ssbo" };
+            (kind, roof.rate(kind).map(|g| g * 1e9))
         } else if r.name.starts_with("mlp") || r.name.starts_with("dense") {
             ("fma", roof.rate("fma"))
         } else {

@@ -3,14 +3,21 @@
 //! - multiply-add rate: straight-line, branch-free multiply-add chains;
 //! - streaming bandwidth: `y = a x` over storage buffers;
 //! - random 8-byte gathers from a table the size of one hash-grid level
-//!   (2^19 entries x 2 f32) through a storage buffer and through a buffer
-//!   device address, and from shared memory (a table that fits in it).
+//!   (2^19 entries x 2 f32) through a storage buffer, a buffer device address
+//!   and a uniform texel buffer (R32G32_SFLOAT; capped at
+//!   `maxTexelBufferElements`), and from tables that fit a uniform buffer
+//!   (`maxUniformBufferRange`) and shared memory.
+//!
+//! Every gather kernel sums 16 entries at pseudo-random indices per
+//! invocation, straight-line; the sums are checked against the same sums on
+//! the CPU.
 
 use super::{time_stage, BenchOptions, Timing};
 use crate::error::{Error, Result};
 use crate::push_constants;
 use crate::shaders;
-use crate::vk::{Bind, Context, PipelineDesc, Spec};
+use crate::vk::{Bind, Context, Pipeline, PipelineDesc, Spec};
+use ash::vk::Format;
 
 push_constants! {
     /// Mirrors `Push` in `glsl/roofline_fma.comp`.
@@ -21,7 +28,7 @@ push_constants! {
     pub struct StreamPush { pub a: f32 }
 }
 push_constants! {
-    /// Mirrors `Push` in `glsl/roofline_gather_{ssbo,shared}.comp`.
+    /// Mirrors `Push` in `glsl/roofline_gather_{ssbo,texel,ubo,shared}.comp`.
     pub struct GatherPush { pub zero: u32 }
 }
 push_constants! {
@@ -35,7 +42,8 @@ pub const LEVEL_ENTRIES: u32 = 1 << 19;
 /// One measured ceiling.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Ceiling {
-    /// `fma`, `stream`, `gather_ssbo`, `gather_bda`, `gather_shared`.
+    /// `fma`, `stream`, `gather_ssbo`, `gather_bda`, `gather_texel`,
+    /// `gather_ubo`, `gather_shared`.
     pub name: String,
     /// The rate at the median time.
     pub rate: f64,
@@ -74,19 +82,79 @@ fn ceiling(name: &str, rate: f64, unit: &str, timing: Timing, what: String) -> C
     }
 }
 
-/// Times the straight-line multiply-add microkernel (16 accumulators x 64
-/// rounds x (mul + add) per invocation); returns the timing and the flops of
-/// one run.
+/// The multiply-add microkernels: (name, SPIR-V, accumulators, rounds). How
+/// many independent accumulators reach the peak depends on the CPU's vector
+/// registers (16 accumulators spill on a 16-register AVX2 core), so all are
+/// timed and the best is the ceiling.
+const FMA_VARIANTS: [(&str, &[u8], u32, u32); 3] = [
+    ("roofline_fma8", shaders::ROOFLINE_FMA8, 8, 128),
+    ("roofline_fma12", shaders::ROOFLINE_FMA12, 12, 85),
+    ("roofline_fma", shaders::ROOFLINE_FMA, 16, 64),
+];
+
+/// Entry `j` of the gather table (as uploaded: float `i` is `(i % 97) / 100`).
+fn table_entry(j: u32) -> [f32; 2] {
+    let f = |i: u32| (i % 97) as f32 * 0.01;
+    [f(2 * j), f(2 * j + 1)]
+}
+
+/// `roofline_hash` of `glsl/common/roofline.glsl`.
+fn roofline_hash(mut x: u32) -> u32 {
+    x ^= x >> 16;
+    x = x.wrapping_mul(0x7feb_352d);
+    x ^= x >> 15;
+    x = x.wrapping_mul(0x846c_a68b);
+    x ^= x >> 16;
+    x
+}
+
+/// Checks a gather kernel's output: invocation `i` wrote the sum of the 16
+/// entries `glsl/common/roofline_gather.glsl` picks from a table of `entries`.
+fn check_gathers(ctx: &Context, name: &str, y: &crate::vk::Buffer, entries: u32) -> Result<()> {
+    let got = ctx.download::<[f32; 2]>(y)?;
+    for (i, g) in got.iter().enumerate() {
+        let mut h = roofline_hash(i as u32);
+        let mut acc = [0f32; 2];
+        for _ in 0..16 {
+            h = h.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            let e = table_entry((h >> 7) & (entries - 1));
+            acc = [acc[0] + e[0], acc[1] + e[1]];
+        }
+        if (0..2).any(|k| (g[k] - acc[k]).abs() > 1e-5 * acc[k].abs().max(1.0)) {
+            return Err(Error::Invalid(format!(
+                "{name} computed a wrong sum at invocation {i}: {g:?}, expected {acc:?}"
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// The largest power of two not above `n` (0 for 0).
+fn pow2_floor(n: u64) -> u64 {
+    if n == 0 {
+        0
+    } else {
+        1 << (63 - n.leading_zeros())
+    }
+}
+
+/// Times the straight-line multiply-add microkernels (8, 12 and 16
+/// independent accumulators, each about 2048 flop per invocation) and returns
+/// the fastest: its timing, the flops of one run and its accumulator count.
 pub fn measure_fma(ctx: &Context, opts: &BenchOptions) -> Result<(Timing, f64)> {
+    measure_fma_variants(ctx, opts).map(|(t, f, _)| (t, f))
+}
+
+/// The fastest multiply-add variant's timing and flops per run, and every
+/// variant's rate in GFLOP/s by accumulator count.
+pub type FmaVariants = (Timing, f64, Vec<(u32, f64)>);
+
+/// [`measure_fma`], also returning every variant's rate in GFLOP/s, by
+/// accumulator count.
+pub fn measure_fma_variants(ctx: &Context, opts: &BenchOptions) -> Result<FmaVariants> {
     let wg = ctx.info().max_workgroup_invocations.min(256);
-    // Multiply-add: 16 accumulators x 64 rounds x (mul + add) per invocation.
     let invocations = (1u64 << 20) / opts.size_divisor.max(1) / wg as u64 * wg as u64;
     let invocations = invocations.max(wg as u64);
-    let fma = ctx.create_pipeline(
-        &PipelineDesc::new("roofline_fma", shaders::ROOFLINE_FMA, 1)
-            .push::<FmaPush>()
-            .local_size([wg, 1, 1]),
-    )?;
     let y = ctx.create_buffer("roofline fma out", 4 * invocations)?;
     let push = FmaPush {
         m: 0.999,
@@ -94,21 +162,62 @@ pub fn measure_fma(ctx: &Context, opts: &BenchOptions) -> Result<(Timing, f64)> 
         zero: 0,
     };
     let groups = (invocations / wg as u64) as u32;
-    let t = time_stage(ctx, opts, |rec| {
-        rec.dispatch(
-            &fma,
-            &[Bind::Write(&y)],
-            bytemuck::bytes_of(&push),
-            [groups, 1, 1],
-        )
-    })?;
-    let check = ctx.download::<f32>(&y)?;
-    if check.iter().any(|v| !v.is_finite()) {
-        return Err(Error::Invalid(
-            "roofline_fma produced non-finite values".into(),
-        ));
+    let mut best: Option<(Timing, f64)> = None;
+    let mut rates = Vec::new();
+    for (name, spirv, acc, rounds) in FMA_VARIANTS {
+        let fma = ctx.create_pipeline(
+            &PipelineDesc::new(name, spirv, 1)
+                .push::<FmaPush>()
+                .local_size([wg, 1, 1]),
+        )?;
+        let t = time_stage(ctx, opts, |rec| {
+            rec.dispatch(
+                &fma,
+                &[Bind::Write(&y)],
+                bytemuck::bytes_of(&push),
+                [groups, 1, 1],
+            )
+        })?;
+        let check = ctx.download::<f32>(&y)?;
+        if check.iter().any(|v| !v.is_finite()) {
+            return Err(Error::Invalid(format!("{name} produced non-finite values")));
+        }
+        let flops = invocations as f64 * (acc * rounds * 2) as f64;
+        let rate = flops / t.ms_median;
+        rates.push((acc, rate * 1e-6));
+        if best
+            .as_ref()
+            .is_none_or(|(bt, bf)| rate > bf / bt.ms_median)
+        {
+            best = Some((t, flops));
+        }
     }
-    Ok((t, invocations as f64 * 16.0 * 64.0 * 2.0))
+    let (t, flops) = best.expect("at least one variant");
+    Ok((t, flops, rates))
+}
+
+/// Times one gather microkernel (`pipeline` with `binds` and `push`, over
+/// `groups` workgroups), checks its output `y` (a table of `entries`), and
+/// returns its rate as the ceiling `name`.
+fn gather_ceiling<'a>(
+    ctx: &'a Context,
+    opts: &BenchOptions,
+    name: &str,
+    (pipeline, binds, push, groups): (&'a Pipeline, &[Bind<'a>], &[u8], u32),
+    (y, entries, gathers): (&crate::vk::Buffer, u32, f64),
+    what: String,
+) -> Result<Ceiling> {
+    let t = time_stage(ctx, opts, |rec| {
+        rec.dispatch(pipeline, binds, push, [groups, 1, 1])
+    })?;
+    check_gathers(ctx, &format!("roofline_{name}"), y, entries)?;
+    Ok(ceiling(
+        name,
+        gathers / (t.ms_median * 1e-3) * 1e-9,
+        "Ggather/s",
+        t,
+        what,
+    ))
 }
 
 /// Measures every ceiling.
@@ -117,15 +226,20 @@ pub fn measure(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
     let wg = info.max_workgroup_invocations.min(256);
     let mut out = Vec::new();
 
-    let (t, flops) = measure_fma(ctx, opts)?;
+    let (t, flops, rates) = measure_fma_variants(ctx, opts)?;
+    let rates = rates
+        .iter()
+        .map(|(acc, r)| format!("{acc}: {r:.1}"))
+        .collect::<Vec<_>>()
+        .join(", ");
     out.push(ceiling(
         "fma",
         flops / (t.ms_median * 1e-3) * 1e-9,
         "GFLOP/s",
         t,
         format!(
-            "{} invocations x 2048 flop, straight-line",
-            flops as u64 / 2048
+            "{:.0} Mflop, straight-line, best of (accumulators: GFLOP/s) {rates}",
+            flops * 1e-6
         ),
     ));
 
@@ -169,10 +283,8 @@ pub fn measure(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
         ((1u64 << 20) / opts.size_divisor.max(1) / wg as u64 * wg as u64).max(wg as u64);
     let groups = (invocations / wg as u64) as u32;
     let gathers = invocations as f64 * 16.0;
-    let table: Vec<f32> = (0..2 * LEVEL_ENTRIES)
-        .map(|i| (i % 97) as f32 * 0.01)
-        .collect();
-    let table = ctx.buffer_from("roofline gather table", &table)?;
+    let table_data: Vec<[f32; 2]> = (0..LEVEL_ENTRIES).map(table_entry).collect();
+    let table = ctx.buffer_from("roofline gather table", &table_data)?;
     let y = ctx.create_buffer("roofline gather out", 8 * invocations)?;
     let spec = [(3, Spec::U32(LEVEL_ENTRIES))];
     let gpush = GatherPush { zero: 0 };
@@ -182,21 +294,19 @@ pub fn measure(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
             .local_size([wg, 1, 1])
             .spec(&spec),
     )?;
-    let t = time_stage(ctx, opts, |rec| {
-        rec.dispatch(
+    out.push(gather_ceiling(
+        ctx,
+        opts,
+        "gather_ssbo",
+        (
             &ssbo,
             &[Bind::Read(&table), Bind::Write(&y)],
             bytemuck::bytes_of(&gpush),
-            [groups, 1, 1],
-        )
-    })?;
-    out.push(ceiling(
-        "gather_ssbo",
-        gathers / (t.ms_median * 1e-3) * 1e-9,
-        "Ggather/s",
-        t,
+            groups,
+        ),
+        (&y, LEVEL_ENTRIES, gathers),
         format!("{gathers} random vec2 gathers, table 2^19 x 8 B, storage buffer"),
-    ));
+    )?);
     let bda = ctx.create_pipeline(
         &PipelineDesc::new("roofline_gather_bda", shaders::ROOFLINE_GATHER_BDA, 1)
             .push::<GatherBdaPush>()
@@ -208,23 +318,86 @@ pub fn measure(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
         zero: 0,
         pad: 0,
     };
-    let t = time_stage(ctx, opts, |rec| {
-        // The table is read through its address: declare nothing for it but keep
-        // it alive; it is never written in this recording.
-        rec.dispatch(
-            &bda,
-            &[Bind::Write(&y)],
-            bytemuck::bytes_of(&push),
-            [groups, 1, 1],
-        )
-    })?;
-    out.push(ceiling(
+    // The table is read through its address: declare nothing for it but keep
+    // it alive; it is never written in this recording.
+    out.push(gather_ceiling(
+        ctx,
+        opts,
         "gather_bda",
-        gathers / (t.ms_median * 1e-3) * 1e-9,
-        "Ggather/s",
-        t,
+        (&bda, &[Bind::Write(&y)], bytemuck::bytes_of(&push), groups),
+        (&y, LEVEL_ENTRIES, gathers),
         format!("{gathers} random vec2 gathers, table 2^19 x 8 B, buffer device address"),
-    ));
+    )?);
+
+    // Uniform texel buffer: the level's table through an R32G32_SFLOAT view,
+    // capped at the device's texel-buffer size.
+    let texel_entries = pow2_floor(info.max_texel_buffer_elements.min(LEVEL_ENTRIES as u64)) as u32;
+    let capped = texel_entries < LEVEL_ENTRIES;
+    let texel_table = if capped {
+        Some(ctx.buffer_from(
+            "roofline gather texel table",
+            &table_data[..texel_entries as usize],
+        )?)
+    } else {
+        None
+    };
+    let spec_texel = [(3, Spec::U32(texel_entries))];
+    let texel = ctx.create_pipeline(
+        &PipelineDesc::new("roofline_gather_texel", shaders::ROOFLINE_GATHER_TEXEL, 2)
+            .uniform_texel(0, Format::R32G32_SFLOAT)
+            .push::<GatherPush>()
+            .local_size([wg, 1, 1])
+            .spec(&spec_texel),
+    )?;
+    let size = if capped {
+        format!(
+            "table {texel_entries} x 8 B (capped: maxTexelBufferElements is {})",
+            info.max_texel_buffer_elements
+        )
+    } else {
+        "table 2^19 x 8 B".to_string()
+    };
+    out.push(gather_ceiling(
+        ctx,
+        opts,
+        "gather_texel",
+        (&texel, &[
+                Bind::Read(texel_table.as_ref().unwrap_or(&table)),
+                Bind::Write(&y),
+            ], bytemuck::bytes_of(&gpush), groups),
+        (&y, texel_entries, gathers),
+        format!("{gathers} random vec2 gathers, {size}, uniform texel buffer (R32G32_SFLOAT, texelFetch)"),
+    )?);
+    drop((texel, texel_table));
+
+    // Uniform buffer: the largest power-of-two table that fits its range.
+    let ubo_entries =
+        pow2_floor((info.max_uniform_buffer_range / 8).min(LEVEL_ENTRIES as u64)) as u32;
+    let ubo_table = ctx.buffer_from(
+        "roofline gather uniform table",
+        &table_data[..ubo_entries as usize],
+    )?;
+    let spec_ubo = [(3, Spec::U32(ubo_entries))];
+    let ubo = ctx.create_pipeline(
+        &PipelineDesc::new("roofline_gather_ubo", shaders::ROOFLINE_GATHER_UBO, 2)
+            .uniform(0)
+            .push::<GatherPush>()
+            .local_size([wg, 1, 1])
+            .spec(&spec_ubo),
+    )?;
+    out.push(gather_ceiling(
+        ctx,
+        opts,
+        "gather_ubo",
+        (&ubo, &[Bind::Read(&ubo_table), Bind::Write(&y)], bytemuck::bytes_of(&gpush), groups),
+        (&y, ubo_entries, gathers),
+        format!(
+            "{gathers} random vec2 gathers, table {ubo_entries} x 8 B in a uniform buffer (maxUniformBufferRange {} B)",
+            info.max_uniform_buffer_range
+        ),
+    )?);
+    drop((ubo, ubo_table));
+
     // Shared memory: the largest power-of-two table that fits in half of it.
     let half = (info.max_shared_memory / 2 / 8).max(1);
     let shared_entries = if half.is_power_of_two() {
@@ -240,21 +413,14 @@ pub fn measure(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
             .local_size([wg, 1, 1])
             .spec(&spec_shared),
     )?;
-    let t = time_stage(ctx, opts, |rec| {
-        rec.dispatch(
-            &shared,
-            &[Bind::Read(&table), Bind::Write(&y)],
-            bytemuck::bytes_of(&gpush),
-            [groups, 1, 1],
-        )
-    })?;
-    out.push(ceiling(
+    out.push(gather_ceiling(
+        ctx,
+        opts,
         "gather_shared",
-        gathers / (t.ms_median * 1e-3) * 1e-9,
-        "Ggather/s",
-        t,
+        (&shared, &[Bind::Read(&table), Bind::Write(&y)], bytemuck::bytes_of(&gpush), groups),
+        (&y, shared_entries, gathers),
         format!("{gathers} random vec2 gathers, table {shared_entries} x 8 B in shared memory (fill included)"),
-    ));
+    )?);
     Ok(Roofline { ceilings: out })
 }
 

@@ -193,6 +193,7 @@ impl DenseMlp {
             }
             let (spirv, _, _) = compile_glsl(name, &src)?;
             let mut desc = PipelineDesc::new(name, &spirv, bindings).local_size([wg, 1, 1]);
+            desc = super::mlp_codegen::declare_texel_bindings(desc, &src);
             desc.push_constant_bytes = push.0;
             desc.push_offsets = push.1;
             if wg == GRAD_LANES && info.subgroup_size < wg {

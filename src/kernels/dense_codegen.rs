@@ -24,8 +24,8 @@
 use std::fmt::Write as _;
 
 use super::mlp_codegen::{
-    emit_load_row, emit_ssbo, emit_transpose_reduce, row_form, set_wide_rows, RowForm, CHUNK,
-    HEADER, REFS,
+    emit_load_row, emit_ssbo, emit_transpose_reduce, is_texel, row_form, set_wide_rows, RowForm,
+    CHUNK, HEADER, REFS,
 };
 use crate::oracle::dense::DenseActivation;
 
@@ -180,6 +180,21 @@ fn emit_load_cols(
     name: &dyn Fn(usize) -> String,
 ) {
     let sc = scale.map(|m| format!(" * {m}")).unwrap_or_default();
+    if is_texel(buf) {
+        assert!(n.is_multiple_of(4), "4-float loads of {n} floats");
+        let q = width / 4;
+        for k in 0..n / 4 {
+            let t = format!("{}_v", name(4 * k));
+            let _ = writeln!(
+                s,
+                "    vec4 {t} = texelFetch({buf}, int({sv} * {q}u + {off} + {k}u)){sc};"
+            );
+            for (c, comp) in ["x", "y", "z", "w"].iter().enumerate() {
+                let _ = writeln!(s, "    float {} = {t}.{comp};", name(4 * k + c));
+            }
+        }
+        return;
+    }
     match row_form(width, false) {
         form @ (RowForm::Quad64 | RowForm::Vec4) => {
             assert!(n.is_multiple_of(4), "4-float loads of {n} floats");

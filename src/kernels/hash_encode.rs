@@ -1,6 +1,8 @@
 //! Host side of the multiresolution hash encoding (Instant-NGP):
 //! `glsl/hash_encode_fwd.comp` (forward), `glsl/hash_encode_bwd_atomic.comp` or
-//! `glsl/hash_encode_bwd_cas.comp` (backward to the table) and
+//! `glsl/hash_encode_bwd_cas.comp` (backward to the table; without atomics,
+//! `glsl/hash_encode_bwd_partials_lane.comp` then
+//! `glsl/hash_encode_bwd_partials_sum.comp`) and
 //! `glsl/hash_encode_bwd_pos.comp` (backward to the positions).
 //! Oracle: [`crate::oracle::hash_encode`], which also owns the level math.
 
@@ -33,6 +35,36 @@ push_constants! {
         pub n: u32,
         /// 0 at run time: the opaque shuffle's index offset (glsl/common/opaque.glsl).
         pub zero: u32,
+    }
+}
+
+push_constants! {
+    /// Mirrors `Push` in `glsl/hash_encode_bwd_partials_lane.comp`.
+    pub struct HashEncodePartialsPush {
+        /// Samples in total.
+        pub n: u32,
+        /// Samples per workgroup (a multiple of the subgroup size).
+        pub chunk: u32,
+        /// vec2 per partial copy: the block's entries, then one dummy slot per lane.
+        pub stride: u32,
+        /// 0 at run time: the opaque shuffle's index offset (glsl/common/opaque.glsl).
+        pub zero: u32,
+    }
+}
+
+push_constants! {
+    /// Mirrors `Push` in `glsl/hash_encode_bwd_partials_sum.comp`.
+    pub struct HashEncodePartialsSumPush {
+        /// First entry of the dispatch, within the block.
+        pub base: u32,
+        /// Entries in the block.
+        pub count: u32,
+        /// vec2 per partial copy.
+        pub stride: u32,
+        /// Partial copies to add (at least 1).
+        pub n_partials: u32,
+        /// The block's first entry in `d_table`.
+        pub offset: u32,
     }
 }
 
@@ -111,10 +143,84 @@ pub enum TableGradVariant {
     /// A compare-and-swap loop on the float's bits, for devices without float
     /// atomics: `glsl/hash_encode_bwd_cas.comp`.
     CompareSwap,
+    /// No atomics: G workgroups of one subgroup each walk a chunk of the
+    /// samples and add into their own partial copy of the level block's
+    /// gradient with plain loads and stores, lanes hitting the same entry
+    /// merged by shuffles first (`glsl/hash_encode_bwd_partials_lane.comp`);
+    /// a second kernel adds the copies into `d_table` in a fixed order
+    /// (`glsl/hash_encode_bwd_partials_sum.comp`), so the result is the same
+    /// from run to run. [`Mapping::LanePerSample`] only. G is a tuning knob
+    /// ([`HashEncoding::with_partial_groups`], `VKNERF_HASH_PARTIALS`).
+    Partials,
+}
+
+/// Most partial copies (workgroups) per level block of [`TableGradVariant::Partials`].
+pub const PARTIALS_MAX_GROUPS: u32 = 64;
+
+/// Most bytes of partial copies [`TableGradVariant::Partials`] allocates
+/// (also capped by the device's storage-buffer range): a block whose copies
+/// would exceed it gets fewer copies, down to one.
+pub const PARTIALS_MAX_BYTES: u64 = 128 << 20;
+
+/// Partial copies per level block for [`TableGradVariant::Partials`]:
+/// `VKNERF_HASH_PARTIALS` if set (1 to [`PARTIALS_MAX_GROUPS`]), else on a CPU
+/// device one per thread (lavapipe's `LP_NUM_THREADS`, else the core count),
+/// elsewhere the maximum. Measured on lavapipe (2 threads, quiet machine,
+/// Instant-NGP's grid, 2^18 samples, whole backward pass): G = 1 686 ms,
+/// 2 446 ms, 3 557 ms, 4 506 ms, 8 652 ms. Each copy of a 2^19-entry level
+/// costs the sum kernel about 4.5 ms to read and zero, and more copies than
+/// threads buy no parallelism, only imbalance (G = 3) or sum traffic.
+fn default_partial_groups(info: &crate::vk::DeviceInfo) -> u32 {
+    if let Some(g) = std::env::var("VKNERF_HASH_PARTIALS")
+        .ok()
+        .and_then(|v| v.parse::<u32>().ok())
+        .filter(|&g| (1..=PARTIALS_MAX_GROUPS).contains(&g))
+    {
+        return g;
+    }
+    if info.device_type != "CPU" {
+        return PARTIALS_MAX_GROUPS;
+    }
+    let threads = std::env::var("LP_NUM_THREADS")
+        .ok()
+        .and_then(|v| v.parse::<u32>().ok())
+        .filter(|&t| t > 0)
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |t| t.get() as u32));
+    threads.clamp(1, PARTIALS_MAX_GROUPS)
+}
+
+/// One lane-per-sample level block of [`TableGradVariant::Partials`].
+#[derive(Debug, Clone, Copy)]
+struct PartialBlock {
+    /// The block's first entry in the table.
+    offset: u32,
+    /// Entries of the block's levels.
+    entries: u32,
+    /// Partial copies (workgroups) it may use.
+    groups: u32,
+}
+
+/// What [`TableGradVariant::Partials`] adds to the encoding.
+struct PartialTables {
+    /// `[copies, stride]` vec2 per block, reused by every block; all zero
+    /// between uses (zeroed once at creation, then by the sum kernel).
+    buffer: Buffer,
+    sum: Pipeline,
+    blocks: Vec<PartialBlock>,
+    /// Lanes per workgroup of the scatter kernel (one subgroup).
+    subgroup: u32,
+    /// The requested copies per block, before the memory cap.
+    groups: u32,
 }
 
 impl TableGradVariant {
-    /// The variant a device supports best.
+    /// The variant a device supports best: float atomics where it has them,
+    /// else the compare-and-swap loop. [`TableGradVariant::Partials`] is not
+    /// chosen: on lavapipe (2 threads, Instant-NGP's grid, 2^18 samples,
+    /// interleaved runs) it took 385-430 ms against FloatAtomic's 337-360 ms
+    /// when the atomics ran at their best, though FloatAtomic also spent whole
+    /// runs at 625-700 ms where Partials stayed at 400-500 ms; CompareSwap
+    /// took 810-1000 ms.
     pub fn for_device(ctx: &Context) -> Self {
         if ctx.info().float_atomic_add {
             TableGradVariant::FloatAtomic
@@ -138,6 +244,8 @@ pub struct HashEncoding {
     backward_position: Vec<Pipeline>,
     /// Most workgroups along x in one dispatch (the device's limit).
     max_groups: u32,
+    /// [`TableGradVariant::Partials`] only.
+    partials: Option<PartialTables>,
 }
 
 impl HashEncoding {
@@ -165,7 +273,15 @@ impl HashEncoding {
         variant: TableGradVariant,
         mapping: Mapping,
     ) -> Result<Self> {
-        Self::build(ctx, config, variant, mapping, lane_block(ctx.info()))
+        let info = ctx.info();
+        Self::build(
+            ctx,
+            config,
+            variant,
+            mapping,
+            lane_block(info),
+            default_partial_groups(info),
+        )
     }
 
     /// The lane-per-sample mapping with `block` levels per pipeline (the
@@ -181,7 +297,39 @@ impl HashEncoding {
                 "hash encoding: a lane block of {block} levels; use 1 to {LANE_MAX_LEVELS}"
             )));
         }
-        Self::build(ctx, config, variant, Mapping::LanePerSample, block)
+        Self::build(
+            ctx,
+            config,
+            variant,
+            Mapping::LanePerSample,
+            block,
+            default_partial_groups(ctx.info()),
+        )
+    }
+
+    /// [`TableGradVariant::Partials`] on the lane-per-sample mapping with
+    /// `block` levels per pipeline and at most `groups` partial copies
+    /// (workgroups) per block: the tuning knobs the device otherwise chooses.
+    pub fn with_partial_groups(
+        ctx: &Context,
+        config: &HashGridConfig,
+        block: u32,
+        groups: u32,
+    ) -> Result<Self> {
+        if !(1..=LANE_MAX_LEVELS).contains(&block) || !(1..=PARTIALS_MAX_GROUPS).contains(&groups) {
+            return Err(Error::Invalid(format!(
+                "hash encoding: a lane block of {block} levels and {groups} partial copies; use \
+                 1 to {LANE_MAX_LEVELS} and 1 to {PARTIALS_MAX_GROUPS}"
+            )));
+        }
+        Self::build(
+            ctx,
+            config,
+            TableGradVariant::Partials,
+            Mapping::LanePerSample,
+            block,
+            groups,
+        )
     }
 
     fn build(
@@ -190,6 +338,7 @@ impl HashEncoding {
         variant: TableGradVariant,
         mapping: Mapping,
         lane_block: u32,
+        partial_groups: u32,
     ) -> Result<Self> {
         config.validate()?;
         if mapping == Mapping::LanePerSample && !Mapping::lane_supports(config) {
@@ -213,6 +362,27 @@ impl HashEncoding {
                 config.n_levels, info.max_workgroup_count[1]
             )));
         }
+        let partial_lanes = info.subgroup_size;
+        if variant == TableGradVariant::Partials {
+            if mapping != Mapping::LanePerSample {
+                return Err(Error::Invalid(
+                    "hash encoding: TableGradVariant::Partials runs on the lane-per-sample \
+                     mapping only; use Mapping::LanePerSample (or FloatAtomic / CompareSwap)"
+                        .into(),
+                ));
+            }
+            if !info.subgroup_shuffle
+                || !partial_lanes.is_power_of_two()
+                || partial_lanes > info.max_workgroup_size[0].min(info.max_workgroup_invocations)
+            {
+                return Err(Error::Limit(format!(
+                    "hash encoding: TableGradVariant::Partials needs subgroup shuffles and a \
+                     power-of-two subgroup size that fits one workgroup; {} has shuffles: {}, \
+                     subgroup size {}",
+                    info.name, info.subgroup_shuffle, partial_lanes
+                )));
+            }
+        }
         let levels = levels(config);
         let level_buffer = ctx.buffer_from("hash_encode levels", &levels)?;
         let wg = info
@@ -228,7 +398,7 @@ impl HashEncoding {
                     .spec(&spec),
             )
         };
-        let (forward, backward_table, backward_position) = match mapping {
+        let (forward, backward_table, backward_position, partial_blocks) = match mapping {
             Mapping::LevelPerInvocation => (
                 vec![pipeline("hash_encode_fwd", shaders::HASH_ENCODE_FWD, 4)?],
                 vec![match variant {
@@ -238,33 +408,47 @@ impl HashEncoding {
                     TableGradVariant::CompareSwap => {
                         pipeline("hash_encode_bwd_cas", shaders::HASH_ENCODE_BWD_CAS, 4)?
                     }
+                    TableGradVariant::Partials => unreachable!("rejected above"),
                 }],
                 vec![pipeline(
                     "hash_encode_bwd_pos",
                     shaders::HASH_ENCODE_BWD_POS,
                     5,
                 )?],
+                Vec::new(),
             ),
             Mapping::LanePerSample => {
                 let block = lane_block.min(config.n_levels);
                 let mut fwd = Vec::new();
                 let mut bwd = Vec::new();
+                let mut partial_blocks = Vec::new();
                 for base in (0..config.n_levels).step_by(block as usize) {
                     let count = block.min(config.n_levels - base);
                     let blk = &levels[base as usize..(base + count) as usize];
+                    let spec = lane_spec(blk, base, config.n_levels);
                     let lane = |name: &str, spirv: &[u8], bindings: u32| {
                         ctx.create_pipeline(
                             &PipelineDesc::new(name, spirv, bindings)
                                 .push::<HashEncodeLanePush>()
                                 .local_size([wg, 1, 1])
-                                .spec(&lane_spec(blk, base, config.n_levels)),
+                                .spec(&spec),
                         )
                     };
-                    fwd.push(lane(
-                        "hash_encode_fwd_lane",
-                        shaders::HASH_ENCODE_FWD_LANE,
-                        3,
-                    )?);
+                    // Positions and table through texel buffers (see the kernel).
+                    fwd.push(
+                        ctx.create_pipeline(
+                            &PipelineDesc::new(
+                                "hash_encode_fwd_lane",
+                                shaders::HASH_ENCODE_FWD_LANE,
+                                3,
+                            )
+                            .uniform_texel(0, ash::vk::Format::R32_SFLOAT)
+                            .uniform_texel(1, ash::vk::Format::R32G32_SFLOAT)
+                            .push::<HashEncodeLanePush>()
+                            .local_size([wg, 1, 1])
+                            .spec(&spec),
+                        )?,
+                    );
                     bwd.push(match variant {
                         TableGradVariant::FloatAtomic => lane(
                             "hash_encode_bwd_atomic_lane",
@@ -276,6 +460,31 @@ impl HashEncoding {
                             shaders::HASH_ENCODE_BWD_CAS_LANE,
                             3,
                         )?,
+                        TableGradVariant::Partials => {
+                            // One subgroup per workgroup: the kernel merges
+                            // colliding lanes with shuffles, so the whole
+                            // workgroup must be one subgroup.
+                            let mut desc = PipelineDesc::new(
+                                "hash_encode_bwd_partials_lane",
+                                shaders::HASH_ENCODE_BWD_PARTIALS_LANE,
+                                3,
+                            )
+                            .push::<HashEncodePartialsPush>()
+                            .local_size([partial_lanes, 1, 1])
+                            .spec(&spec);
+                            if info.min_subgroup_size != info.max_subgroup_size {
+                                desc.subgroup_size = Some(partial_lanes);
+                            }
+                            let entries: u32 = blk.iter().map(|l| l.size).sum();
+                            let copy_bytes = 8 * (entries + partial_lanes) as u64;
+                            let cap = PARTIALS_MAX_BYTES.min(info.max_storage_buffer_range);
+                            partial_blocks.push(PartialBlock {
+                                offset: blk[0].offset,
+                                entries,
+                                groups: partial_groups.min((cap / copy_bytes) as u32).max(1),
+                            });
+                            ctx.create_pipeline(&desc)?
+                        }
                     });
                 }
                 // The position pass sums over all levels per sample, so it runs as
@@ -287,12 +496,45 @@ impl HashEncoding {
                         shaders::HASH_ENCODE_BWD_POS_LANE,
                         4,
                     )
+                    .uniform_texel(0, ash::vk::Format::R32_SFLOAT)
+                    .uniform_texel(1, ash::vk::Format::R32G32_SFLOAT)
+                    .uniform_texel(2, ash::vk::Format::R32G32_SFLOAT)
                     .push::<HashEncodeLanePush>()
                     .local_size([wg, 1, 1])
                     .spec(&lane_spec(&levels, 0, config.n_levels)),
                 )?;
-                (fwd, bwd, vec![pos])
+                (fwd, bwd, vec![pos], partial_blocks)
             }
+        };
+        let partials = if variant == TableGradVariant::Partials {
+            let bytes = partial_blocks
+                .iter()
+                .map(|b| b.groups as u64 * 8 * (b.entries + partial_lanes) as u64)
+                .max()
+                .unwrap_or(8);
+            let buffer = ctx.create_buffer("hash_encode partials", bytes)?;
+            // Zero once; the sum kernel zeroes what it consumes.
+            let mut rec = ctx.recorder();
+            rec.fill(&buffer, 0);
+            ctx.submit(rec)?;
+            let sum = ctx.create_pipeline(
+                &PipelineDesc::new(
+                    "hash_encode_bwd_partials_sum",
+                    shaders::HASH_ENCODE_BWD_PARTIALS_SUM,
+                    2,
+                )
+                .push::<HashEncodePartialsSumPush>()
+                .local_size([wg, 1, 1]),
+            )?;
+            Some(PartialTables {
+                buffer,
+                sum,
+                blocks: partial_blocks,
+                subgroup: partial_lanes,
+                groups: partial_groups,
+            })
+        } else {
+            None
         };
         Ok(HashEncoding {
             config: *config,
@@ -305,6 +547,7 @@ impl HashEncoding {
             backward_table,
             backward_position,
             max_groups: info.max_workgroup_count[0],
+            partials,
         })
     }
 
@@ -338,6 +581,20 @@ impl HashEncoding {
     /// Which backward-to-table kernel runs.
     pub fn variant(&self) -> TableGradVariant {
         self.variant
+    }
+
+    /// [`TableGradVariant::Partials`]: the partial copies per level block
+    /// requested, and the fewest a block got under [`PARTIALS_MAX_BYTES`].
+    pub fn partial_groups(&self) -> Option<(u32, u32)> {
+        self.partials.as_ref().map(|p| {
+            let fewest = p.blocks.iter().map(|b| b.groups).min().unwrap_or(p.groups);
+            (p.groups, fewest)
+        })
+    }
+
+    /// Bytes of partial copies [`TableGradVariant::Partials`] holds (0 otherwise).
+    pub fn partial_bytes(&self) -> u64 {
+        self.partials.as_ref().map_or(0, |p| p.buffer.size())
     }
 
     /// Floats in the table: entries times F.
@@ -417,17 +674,81 @@ impl HashEncoding {
                     Bind::ReadWrite(d_table),
                 ],
             ),
-            Mapping::LanePerSample => self.dispatch_chunks(
-                rec,
-                &self.backward_table,
+            Mapping::LanePerSample => match &self.partials {
+                Some(partials) => self.record_partials(rec, partials, positions, d_out, d_table, n),
+                None => self.dispatch_chunks(
+                    rec,
+                    &self.backward_table,
+                    n,
+                    &[
+                        Bind::Read(positions),
+                        Bind::Read(d_out),
+                        Bind::ReadWrite(d_table),
+                    ],
+                ),
+            },
+        }
+    }
+
+    /// [`TableGradVariant::Partials`]: per level block, the scatter into the
+    /// partial copies, then their sum into `d_table` (which zeroes them again).
+    fn record_partials<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        partials: &'a PartialTables,
+        positions: &'a Buffer,
+        d_out: &'a Buffer,
+        d_table: &'a Buffer,
+        n: u32,
+    ) -> Result<()> {
+        if n == 0 {
+            return Ok(());
+        }
+        let lanes = partials.subgroup as u64;
+        for (pipeline, block) in self.backward_table.iter().zip(&partials.blocks) {
+            let stride = block.entries + partials.subgroup;
+            // Contiguous chunks of whole subgroup steps; no workgroup without samples.
+            let groups = (block.groups.min(self.max_groups) as u64).min((n as u64).div_ceil(lanes));
+            let chunk = (n as u64).div_ceil(groups).next_multiple_of(lanes);
+            let groups = (n as u64).div_ceil(chunk) as u32;
+            let push = HashEncodePartialsPush {
                 n,
+                chunk: chunk as u32,
+                stride,
+                zero: 0,
+            };
+            rec.dispatch(
+                pipeline,
                 &[
                     Bind::Read(positions),
                     Bind::Read(d_out),
-                    Bind::ReadWrite(d_table),
+                    Bind::ReadWrite(&partials.buffer),
                 ],
-            ),
+                bytemuck::bytes_of(&push),
+                [groups, 1, 1],
+            )?;
+            let wg = partials.sum.local_size()[0] as u64;
+            let per_dispatch = wg * self.max_groups as u64;
+            let mut base = 0u64;
+            while base < block.entries as u64 {
+                let count = (block.entries as u64 - base).min(per_dispatch);
+                let push = HashEncodePartialsSumPush {
+                    base: base as u32,
+                    count: block.entries,
+                    stride,
+                    n_partials: groups,
+                    offset: block.offset,
+                };
+                rec.dispatch(
+                    &partials.sum,
+                    &[Bind::ReadWrite(&partials.buffer), Bind::ReadWrite(d_table)],
+                    bytemuck::bytes_of(&push),
+                    [count.div_ceil(wg) as u32, 1, 1],
+                )?;
+                base += count;
+            }
         }
+        Ok(())
     }
 
     /// Records the backward pass to the positions over `n` samples.

@@ -8,13 +8,16 @@
 //!
 //! Memory: weights are read through a `buffer_reference` pointer passed in push
 //! constants, each at a literal offset (one scalar load and a broadcast, no
-//! bounds-check branch). Per-sample rows (inputs, activations, gradients) go
-//! through storage buffers (on lavapipe a lane-dependent address is a loop over
-//! the 8 lanes per component either way, and measured 6x slower through a
-//! buffer device address), as `vec4` where a row holds a multiple of 4 floats;
-//! inside the weight-gradient kernels' sample loops as `u64vec2` (two floats
-//! per lane loop instead of one: up to 2.5x faster there, but ~1.5x slower in
-//! the straight-line forward). `VKNERF_MLP_FAST_MEM=f32` generates `vec4` everywhere.
+//! bounds-check branch). Per-sample rows (inputs, activations, gradients) that
+//! a kernel only reads, in rows of a multiple of 4 floats, are fetched from
+//! uniform texel buffers (`texelFetch` of `R32G32B32A32_SFLOAT`: one vector
+//! gather on lavapipe, 1.4-2.5x faster kernels than storage-buffer loads;
+//! `VKNERF_MLP_FAST_TEXEL=0` turns it off). Stores, and other rows, go through
+//! storage buffers (on lavapipe a lane-dependent address is a loop over the 8
+//! lanes per component, measured 6x slower through a buffer device address), as
+//! `vec4` where a row holds a multiple of 4 floats; inside the weight-gradient
+//! kernels' sample loops as `u64vec2` (two floats per lane loop instead of one).
+//! `VKNERF_MLP_FAST_MEM=f32` generates `vec4` everywhere, `=u64` `u64vec2` everywhere.
 //!
 //! - [`generate_forward`]: lane = sample. Straight-line code, no loop, no array,
 //!   no `if`: the sample index is clamped to `n - 1` (surplus lanes redo the last
@@ -209,12 +212,59 @@ pub(crate) enum RowForm {
     Scalar,
 }
 
+/// Whether read-only rows of a multiple of 4 floats are fetched through
+/// uniform texel buffers of `R32G32B32A32_SFLOAT` with `texelFetch`. On
+/// lavapipe a texel fetch at lane-dependent coordinates is one vector gather,
+/// where a storage-buffer load is a loop over the lanes with a bounds check per
+/// lane: it measured 1.5-2x faster for the whole forward pass. (Stores stay in
+/// storage buffers: `imageStore` to a storage texel buffer measured slower.)
+/// `VKNERF_MLP_FAST_TEXEL=0` turns it off.
+fn texel_loads() -> bool {
+    std::env::var("VKNERF_MLP_FAST_TEXEL").map_or(true, |v| v != "0")
+}
+
+/// Whether [`emit_ssbo`] declared `buf` of the kernel being generated as a
+/// uniform texel buffer of 4-float texels.
+pub(crate) fn is_texel(buf: &str) -> bool {
+    TEXEL_BUFS.with(|t| t.borrow().contains(buf))
+}
+
+/// The bindings a generated kernel declares as uniform texel buffers (read
+/// from its source, as [`emit_ssbo`] writes them).
+pub fn texel_bindings(src: &str) -> Vec<u32> {
+    src.lines()
+        .filter(|l| l.contains("uniform samplerBuffer"))
+        .filter_map(|l| {
+            let rest = &l[l.find("binding = ")? + "binding = ".len()..];
+            rest[..rest.find(')')?].trim().parse().ok()
+        })
+        .collect()
+}
+
+/// Declares the texel bindings of generated kernel `src` on `desc`.
+pub fn declare_texel_bindings<'a>(
+    mut desc: crate::vk::PipelineDesc<'a>,
+    src: &str,
+) -> crate::vk::PipelineDesc<'a> {
+    for b in texel_bindings(src) {
+        desc = desc.uniform_texel(b, ash::vk::Format::R32G32B32A32_SFLOAT);
+    }
+    desc
+}
+
 thread_local! {
     /// Whether the kernel being generated moves rows in 64-bit components: yes
     /// inside the sample loops of the weight-gradient kernels (where it measured
     /// up to 2.5x faster), no in the straight-line kernels (where the packing
     /// made the forward ~1.5x slower).
     static WIDE_ROWS: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+thread_local! {
+    /// The buffers of the kernel being generated that [`emit_ssbo`] declared
+    /// as uniform texel buffers.
+    static TEXEL_BUFS: std::cell::RefCell<std::collections::HashSet<String>> =
+        std::cell::RefCell::new(std::collections::HashSet::new());
 }
 
 pub(crate) fn set_wide_rows(wide: bool) {
@@ -226,6 +276,7 @@ pub(crate) fn row_form(row_floats: usize, store: bool) -> RowForm {
     let wide = match mode.as_str() {
         "f32" => false,
         "loads" => !store || WIDE_ROWS.with(|w| w.get()),
+        "u64" => true,
         _ => WIDE_ROWS.with(|w| w.get()),
     };
     if !row_floats.is_multiple_of(4) {
@@ -246,6 +297,22 @@ pub(crate) fn emit_ssbo(
     row_floats: usize,
     access: &str,
 ) {
+    let texel = access == "readonly" && row_floats.is_multiple_of(4) && texel_loads();
+    TEXEL_BUFS.with(|t| {
+        let mut t = t.borrow_mut();
+        if texel {
+            t.insert(name.to_string());
+        } else {
+            t.remove(name);
+        }
+    });
+    if texel {
+        let _ = writeln!(
+            s,
+            "layout(set = 0, binding = {binding}) uniform samplerBuffer {name};"
+        );
+        return;
+    }
     let ty = match row_form(row_floats, access.contains("writeonly")) {
         RowForm::Quad64 => "u64vec2",
         RowForm::Vec4 => "vec4",
@@ -270,6 +337,20 @@ pub(crate) fn emit_load_part(
     name: &dyn Fn(usize) -> String,
 ) {
     let sc = scale.map(|m| format!(" * {m}")).unwrap_or_default();
+    if is_texel(buf) {
+        let q = count / 4;
+        for k in k0 / 4..k1 / 4 {
+            let t = format!("{}_v", name(4 * k));
+            let _ = writeln!(
+                s,
+                "    vec4 {t} = texelFetch({buf}, int(({row}) * {q}u + {k}u)){sc};"
+            );
+            for (c, comp) in ["x", "y", "z", "w"].iter().enumerate() {
+                let _ = writeln!(s, "    float {} = {t}.{comp};", name(4 * k + c));
+            }
+        }
+        return;
+    }
     match row_form(count, false) {
         RowForm::Quad64 | RowForm::Vec4 => {
             let q = count / 4;

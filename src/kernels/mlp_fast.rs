@@ -220,8 +220,10 @@ impl Default for GradTuning {
 impl GradTuning {
     /// The default for `ctx`'s device: on a GPU (thousands of lanes) many more,
     /// shorter workgroups. Only correctness is tested there.
+    /// `VKNERF_MLP_GRAD_WEIGHTS`, `VKNERF_MLP_GRAD_UNROLL` and
+    /// `VKNERF_MLP_GRAD_FUSED` (0 or 1) override the defaults (for tuning runs).
     pub fn for_device(ctx: &Context) -> Self {
-        if ctx.info().device_type == "CPU" {
+        let base = if ctx.info().device_type == "CPU" {
             GradTuning::default()
         } else {
             GradTuning {
@@ -229,6 +231,21 @@ impl GradTuning {
                 max_groups: 1024,
                 ..GradTuning::default()
             }
+        };
+        let env = |name: &str| {
+            std::env::var(name)
+                .ok()
+                .and_then(|v| v.parse::<usize>().ok())
+        };
+        GradTuning {
+            max_weights_per_kernel: env("VKNERF_MLP_GRAD_WEIGHTS")
+                .filter(|&v| v > 0)
+                .unwrap_or(base.max_weights_per_kernel),
+            unroll: env("VKNERF_MLP_GRAD_UNROLL")
+                .filter(|&v| v > 0)
+                .unwrap_or(base.unroll),
+            fused: env("VKNERF_MLP_GRAD_FUSED").map_or(base.fused, |v| v == 1),
+            ..base
         }
     }
 }
@@ -330,6 +347,7 @@ impl GeneratedMlp {
             let (spirv, source, shaderc_ms) = compile_glsl(name, &src)?;
             let start = Instant::now();
             let mut desc = PipelineDesc::new(name, &spirv, bindings).local_size([wg, 1, 1]);
+            desc = mlp_codegen::declare_texel_bindings(desc, &src);
             desc.push_constant_bytes = push.0;
             desc.push_offsets = push.1;
             if wg == mlp_codegen::GRAD_LANES && info.subgroup_size < wg {
@@ -932,7 +950,7 @@ pub fn backward_flops(config: &MlpConfig, n: u64) -> f64 {
     2.0 * forward_flops(config, n)
 }
 
-/// The multiply-add ceiling (`glsl/roofline_fma.comp`, as `vknerf-bench
+/// The multiply-add ceiling (the best of `glsl/roofline_fma*.comp`, as `vknerf-bench
 /// roofline` measures it) in GFLOP/s, at the median and at the fastest run.
 pub fn fma_ceiling(ctx: &Context, opts: &BenchOptions) -> Result<(f64, f64)> {
     let (t, flops) = crate::bench::roofline::measure_fma(ctx, opts)?;
@@ -1048,7 +1066,11 @@ pub fn bench_generated_mlp(ctx: &Context, opts: &MlpBenchOptions) -> Result<Vec<
                 .iter()
                 .flat_map(|&s| dy[s * no..(s + 1) * no].to_vec())
                 .collect();
-            let (want_y, want_a) = oracle::mlp_forward(cfg, &weights, &sub_x, idx.len());
+            let ((want_y, want_a), oracle_fwd_ms) =
+                crate::bench::timed(|| oracle::mlp_forward(cfg, &weights, &sub_x, idx.len()));
+            // The oracle runs on the checked subset; its time is scaled to the
+            // whole batch (it is linear in the samples).
+            let scale = n as f64 / idx.len() as f64;
             let got_y = ctx.download::<f32>(&y_buf)?;
             let got_y: Vec<f32> = idx
                 .iter()
@@ -1069,6 +1091,7 @@ pub fn bench_generated_mlp(ctx: &Context, opts: &MlpBenchOptions) -> Result<Vec<
                     1e-5,
                 )
                 .with_roofline("fma", ceiling.0)
+                .with_oracle_ms(oracle_fwd_ms * scale)
                 .with_notes(format!("{fwd_pct}; {}", compile.join(", "))),
             );
             // Inference (no activations stored): the same arithmetic, fewer stores.
@@ -1096,11 +1119,13 @@ pub fn bench_generated_mlp(ctx: &Context, opts: &MlpBenchOptions) -> Result<Vec<
                     1e-5,
                 )
                 .with_roofline("fma", ceiling.0)
+                .with_oracle_ms(oracle_fwd_ms * scale)
                 .with_notes(pct(&t, forward_flops(cfg, n as u64), ceiling)),
             );
             drop(yi_buf);
-            let (want_dx, _) =
-                oracle::mlp_backward(cfg, &weights, &sub_x, &want_a, &want_y, &sub_dy, idx.len());
+            let ((want_dx, _), oracle_bwd_ms) = crate::bench::timed(|| {
+                oracle::mlp_backward(cfg, &weights, &sub_x, &want_a, &want_y, &sub_dy, idx.len())
+            });
             for &variant in &opts.variants {
                 if mlp.set_grad_variant(variant).is_err() {
                     continue;
@@ -1157,6 +1182,7 @@ pub fn bench_generated_mlp(ctx: &Context, opts: &MlpBenchOptions) -> Result<Vec<
                     )
                     .with_variant(format!("{variant:?}"))
                     .with_roofline("fma", ceiling.0)
+                    .with_oracle_ms(oracle_bwd_ms * scale)
                     .with_notes(format!(
                         "{} dW kernels, {groups} groups x {tiles} samples/lane; {bwd_pct}",
                         mlp.grads.len()

@@ -1,6 +1,9 @@
-//! Storage buffers through gpu-allocator, each with a debug name.
+//! Buffers through gpu-allocator, each with a debug name.
 //!
-//! Every buffer is device-local storage. Where its memory type is also host
+//! Every buffer is device-local and may be bound as a storage buffer, a uniform
+//! buffer or a uniform texel buffer, and read through its device address: the
+//! usage flags only permit those bindings (their size limits apply to what a
+//! dispatch binds, checked by the recorder, not to the buffer). Where its memory type is also host
 //! visible (lavapipe, integrated GPUs, resizable BAR) it is mapped and read or
 //! written directly; elsewhere uploads and downloads go through a staging buffer.
 
@@ -13,7 +16,7 @@ use gpu_allocator::MemoryLocation;
 use super::context::{Context, Inner};
 use crate::error::{Error, Result, VkCall};
 
-/// A storage buffer on the device.
+/// A buffer on the device.
 pub struct Buffer {
     pub(crate) raw: vk::Buffer,
     allocation: Option<Allocation>,
@@ -133,6 +136,8 @@ impl Context {
             .size(size)
             .usage(
                 vk::BufferUsageFlags::STORAGE_BUFFER
+                    | vk::BufferUsageFlags::UNIFORM_BUFFER
+                    | vk::BufferUsageFlags::UNIFORM_TEXEL_BUFFER
                     | vk::BufferUsageFlags::TRANSFER_SRC
                     | vk::BufferUsageFlags::TRANSFER_DST
                     | vk::BufferUsageFlags::SHADER_DEVICE_ADDRESS,

@@ -66,6 +66,8 @@ fn pipeline_cache_path(info: &DeviceInfo) -> Option<std::path::PathBuf> {
 pub(crate) struct Inner {
     _entry: ash::Entry,
     pub instance: ash::Instance,
+    /// The chosen physical device (format queries).
+    pub physical: vk::PhysicalDevice,
     debug: Option<(ash::ext::debug_utils::Instance, vk::DebugUtilsMessengerEXT)>,
     pub device: ash::Device,
     pub allocator: ManuallyDrop<Mutex<Allocator>>,
@@ -357,6 +359,7 @@ impl Context {
         let inner = Arc::new(Inner {
             _entry: entry,
             instance,
+            physical: chosen.physical,
             debug,
             device,
             allocator: ManuallyDrop::new(Mutex::new(allocator)),

@@ -36,6 +36,10 @@ pub struct DeviceInfo {
     pub max_workgroup_count: [u32; 3],
     /// `maxStorageBufferRange` in bytes.
     pub max_storage_buffer_range: u64,
+    /// `maxUniformBufferRange` in bytes.
+    pub max_uniform_buffer_range: u64,
+    /// `maxTexelBufferElements`.
+    pub max_texel_buffer_elements: u64,
     /// `maxPushConstantsSize` in bytes.
     pub max_push_constants: u32,
     /// Nanoseconds per timestamp tick.
@@ -75,8 +79,10 @@ impl std::fmt::Display for DeviceInfo {
         )?;
         writeln!(
             f,
-            "  storage buffer range {} MiB, push constants {} B, timestamp period {} ns",
+            "  storage buffer range {} MiB, uniform buffer range {} KiB, texel buffer {} elements, push constants {} B, timestamp period {} ns",
             self.max_storage_buffer_range >> 20,
+            self.max_uniform_buffer_range >> 10,
+            self.max_texel_buffer_elements,
             self.max_push_constants,
             self.timestamp_period_ns
         )?;
@@ -196,6 +202,8 @@ pub(crate) fn candidates(instance: &ash::Instance) -> Result<Vec<Candidate>> {
             max_workgroup_size: limits.max_compute_work_group_size,
             max_workgroup_count: limits.max_compute_work_group_count,
             max_storage_buffer_range: limits.max_storage_buffer_range as u64,
+            max_uniform_buffer_range: limits.max_uniform_buffer_range as u64,
+            max_texel_buffer_elements: limits.max_texel_buffer_elements as u64,
             max_push_constants: limits.max_push_constants_size,
             timestamp_period_ns: limits.timestamp_period,
             timestamps: fam.timestamp_valid_bits > 0,

@@ -12,7 +12,7 @@ mod validation;
 pub use buffer::Buffer;
 pub use context::{cache_dir, Context, ContextOptions, DeviceArgs, ValidationReport};
 pub use device::DeviceInfo;
-pub use pipeline::{Pipeline, PipelineDesc, Spec};
+pub use pipeline::{Descriptor, Pipeline, PipelineDesc, Spec};
 pub use profiler::{ScopeTiming, MAX_SCOPES};
 pub use recorder::{Bind, Recorder};
 pub use reflect::{reflect, PushConstants, Reflection};

@@ -1,9 +1,10 @@
 //! Compute pipelines from embedded SPIR-V.
 //!
-//! Every kernel binds its storage buffers at set 0, bindings 0..n, takes one
-//! push-constant block, and reads its workgroup size from specialization
-//! constants 0 (x), 1 (y), 2 (z) via `local_size_x_id`; kernel-specific knobs
-//! use constant ids from 3 up.
+//! Every kernel binds its buffers at set 0, bindings 0..n (storage buffers
+//! unless [`PipelineDesc::uniform`] or [`PipelineDesc::uniform_texel`] says
+//! otherwise), takes one push-constant block, and reads its workgroup size from
+//! specialization constants 0 (x), 1 (y), 2 (z) via `local_size_x_id`;
+//! kernel-specific knobs use constant ids from 3 up.
 
 use std::sync::Arc;
 
@@ -37,6 +38,71 @@ impl Spec {
     }
 }
 
+/// What kind of descriptor one binding of set 0 is. Every kind binds a whole
+/// [`super::Buffer`]; only storage buffers may be written.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Descriptor {
+    /// A `buffer` block (the default for every binding).
+    Storage,
+    /// A `uniform` block: read-only, the buffer at most `maxUniformBufferRange`
+    /// bytes.
+    Uniform,
+    /// A `samplerBuffer` / `textureBuffer` read with `texelFetch`, through a
+    /// buffer view of this format over the whole buffer: read-only, at most
+    /// `maxTexelBufferElements` texels.
+    UniformTexel(vk::Format),
+}
+
+impl Descriptor {
+    /// The Vulkan descriptor type.
+    pub fn descriptor_type(self) -> vk::DescriptorType {
+        match self {
+            Descriptor::Storage => vk::DescriptorType::STORAGE_BUFFER,
+            Descriptor::Uniform => vk::DescriptorType::UNIFORM_BUFFER,
+            Descriptor::UniformTexel(_) => vk::DescriptorType::UNIFORM_TEXEL_BUFFER,
+        }
+    }
+
+    /// The shader access a read through this descriptor is (for barriers).
+    pub(crate) fn read_access(self) -> vk::AccessFlags2 {
+        match self {
+            Descriptor::Storage => vk::AccessFlags2::SHADER_STORAGE_READ,
+            Descriptor::Uniform => vk::AccessFlags2::UNIFORM_READ,
+            Descriptor::UniformTexel(_) => vk::AccessFlags2::SHADER_SAMPLED_READ,
+        }
+    }
+}
+
+/// Bytes per texel of the formats a uniform texel buffer may use here (32-bit
+/// and 16-bit float, 32-bit integer, 8-bit normalised channels).
+pub(crate) fn texel_bytes(format: vk::Format) -> Option<u64> {
+    use vk::Format as F;
+    Some(match format {
+        F::R32_SFLOAT | F::R32_UINT | F::R32_SINT => 4,
+        F::R32G32_SFLOAT | F::R32G32_UINT | F::R32G32_SINT => 8,
+        F::R32G32B32A32_SFLOAT | F::R32G32B32A32_UINT | F::R32G32B32A32_SINT => 16,
+        F::R16_SFLOAT => 2,
+        F::R16G16_SFLOAT => 4,
+        F::R16G16B16A16_SFLOAT => 8,
+        F::R8G8B8A8_UNORM | F::R8G8B8A8_SNORM => 4,
+        _ => return None,
+    })
+}
+
+fn type_name(ty: vk::DescriptorType) -> &'static str {
+    match ty {
+        vk::DescriptorType::STORAGE_BUFFER => "a storage buffer",
+        vk::DescriptorType::UNIFORM_BUFFER => "a uniform buffer",
+        vk::DescriptorType::UNIFORM_TEXEL_BUFFER => "a uniform texel buffer",
+        vk::DescriptorType::STORAGE_TEXEL_BUFFER => "a storage texel buffer",
+        vk::DescriptorType::SAMPLED_IMAGE => "a sampled image",
+        vk::DescriptorType::STORAGE_IMAGE => "a storage image",
+        vk::DescriptorType::COMBINED_IMAGE_SAMPLER => "a combined image sampler",
+        vk::DescriptorType::SAMPLER => "a sampler",
+        _ => "another descriptor type",
+    }
+}
+
 /// What a compute pipeline is made of.
 #[derive(Debug, Clone)]
 pub struct PipelineDesc<'a> {
@@ -44,8 +110,10 @@ pub struct PipelineDesc<'a> {
     pub name: &'a str,
     /// SPIR-V words as bytes (from [`crate::shaders`]).
     pub spirv: &'a [u8],
-    /// Number of storage buffers at set 0, bindings `0..bindings`.
+    /// Number of buffers at set 0, bindings `0..bindings`.
     pub bindings: u32,
+    /// Bindings that are not storage buffers, as `(binding, kind)`.
+    pub descriptors: Vec<(u32, Descriptor)>,
     /// Size of the push-constant block in bytes (0 for none).
     pub push_constant_bytes: u32,
     /// Field offsets of the Rust push-constant struct
@@ -68,6 +136,7 @@ impl<'a> PipelineDesc<'a> {
             name,
             spirv,
             bindings,
+            descriptors: Vec::new(),
             push_constant_bytes: 0,
             push_offsets: &[],
             local_size: [64, 1, 1],
@@ -94,6 +163,39 @@ impl<'a> PipelineDesc<'a> {
         self.spec = spec;
         self
     }
+
+    /// Declares `binding` a uniform buffer (a `uniform` block).
+    pub fn uniform(self, binding: u32) -> Self {
+        self.descriptor(binding, Descriptor::Uniform)
+    }
+
+    /// Declares `binding` a uniform texel buffer read through a view of
+    /// `format` (a `samplerBuffer` or `textureBuffer`).
+    pub fn uniform_texel(self, binding: u32, format: vk::Format) -> Self {
+        self.descriptor(binding, Descriptor::UniformTexel(format))
+    }
+
+    /// Declares the kind of `binding` (replacing an earlier declaration).
+    pub fn descriptor(mut self, binding: u32, kind: Descriptor) -> Self {
+        self.descriptors.retain(|&(b, _)| b != binding);
+        self.descriptors.push((binding, kind));
+        self
+    }
+
+    /// The kind of every binding `0..bindings`.
+    fn kinds(&self) -> Result<Vec<Descriptor>> {
+        let mut kinds = vec![Descriptor::Storage; self.bindings as usize];
+        for &(b, kind) in &self.descriptors {
+            let slot = kinds.get_mut(b as usize).ok_or_else(|| {
+                Error::Invalid(format!(
+                    "{}: binding {b} declared {kind:?}, the kernel has {} bindings",
+                    self.name, self.bindings
+                ))
+            })?;
+            *slot = kind;
+        }
+        Ok(kinds)
+    }
 }
 
 /// A compute pipeline with its layouts.
@@ -102,6 +204,8 @@ pub struct Pipeline {
     pub(crate) layout: vk::PipelineLayout,
     pub(crate) set_layout: vk::DescriptorSetLayout,
     pub(crate) bindings: u32,
+    /// The kind of every binding.
+    pub(crate) descriptors: Vec<Descriptor>,
     pub(crate) push_constant_bytes: u32,
     local_size: [u32; 3],
     name: String,
@@ -112,6 +216,11 @@ impl Pipeline {
     /// The debug name.
     pub fn name(&self) -> &str {
         &self.name
+    }
+
+    /// The kind of descriptor `binding` is.
+    pub fn descriptor(&self, binding: u32) -> Option<Descriptor> {
+        self.descriptors.get(binding as usize).copied()
     }
 
     /// Workgroup size it was built with.
@@ -192,6 +301,39 @@ impl Context {
                 desc.name, desc.bindings
             )));
         }
+        let kinds = desc.kinds()?;
+        for (&b, &ty) in refl.bindings.iter().zip(&refl.descriptor_types) {
+            let declared = kinds[b as usize];
+            if declared.descriptor_type() != ty {
+                return Err(Error::Invalid(format!(
+                    "{}: binding {b} is {} in the kernel, the wrapper declares {}",
+                    desc.name,
+                    type_name(ty),
+                    type_name(declared.descriptor_type())
+                )));
+            }
+        }
+        for (b, kind) in kinds.iter().enumerate() {
+            let Descriptor::UniformTexel(format) = *kind else {
+                continue;
+            };
+            let supported = texel_bytes(format).is_some() && {
+                let props = unsafe {
+                    self.inner
+                        .instance
+                        .get_physical_device_format_properties(self.inner.physical, format)
+                };
+                props
+                    .buffer_features
+                    .contains(vk::FormatFeatureFlags::UNIFORM_TEXEL_BUFFER)
+            };
+            if !supported {
+                return Err(Error::Limit(format!(
+                    "{}: binding {b}: the device cannot read {format:?} through a uniform texel buffer",
+                    desc.name
+                )));
+            }
+        }
         if refl.push_bytes != desc.push_constant_bytes || refl.push_offsets != desc.push_offsets {
             return Err(Error::Invalid(format!(
                 "{}: push-constant block mismatch: GLSL has offsets {:?} ({} bytes), Rust has {:?} ({} bytes)",
@@ -204,11 +346,13 @@ impl Context {
         }
         .call("vkCreateShaderModule")?;
 
-        let bindings: Vec<_> = (0..desc.bindings)
-            .map(|i| {
+        let bindings: Vec<_> = kinds
+            .iter()
+            .enumerate()
+            .map(|(i, kind)| {
                 vk::DescriptorSetLayoutBinding::default()
-                    .binding(i)
-                    .descriptor_type(vk::DescriptorType::STORAGE_BUFFER)
+                    .binding(i as u32)
+                    .descriptor_type(kind.descriptor_type())
                     .descriptor_count(1)
                     .stage_flags(vk::ShaderStageFlags::COMPUTE)
             })
@@ -298,6 +442,7 @@ impl Context {
             layout,
             set_layout,
             bindings: desc.bindings,
+            descriptors: kinds,
             push_constant_bytes: desc.push_constant_bytes,
             local_size: desc.local_size,
             name: desc.name.to_string(),

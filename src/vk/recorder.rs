@@ -9,12 +9,14 @@ use ash::vk;
 
 use super::buffer::Buffer;
 use super::context::Context;
-use super::pipeline::Pipeline;
+use super::pipeline::{texel_bytes, Descriptor, Pipeline};
 use super::profiler::{ScopeTiming, MAX_SCOPES};
 use crate::error::{Error, Result, VkCall};
 
 /// How a dispatch uses one of its buffers. The position in the slice passed to
-/// [`Recorder::dispatch`] is the binding number.
+/// [`Recorder::dispatch`] is the binding number; the pipeline's
+/// [`Descriptor`] kind for it decides the access flags of its barriers
+/// (uniform and uniform texel bindings only take [`Bind::Read`]).
 #[derive(Debug, Clone, Copy)]
 pub enum Bind<'a> {
     /// Only read.
@@ -52,7 +54,7 @@ enum Cmd<'a> {
     Barriers(Vec<BarrierOp>),
     Dispatch {
         pipeline: &'a Pipeline,
-        buffers: Vec<&'a Buffer>,
+        buffers: Vec<(&'a Buffer, Descriptor)>,
         push: Vec<u8>,
         groups: [u32; 3],
     },
@@ -75,6 +77,9 @@ struct BufState {
     write: Option<(vk::PipelineStageFlags2, vk::AccessFlags2)>,
     /// Stages the last write has already been made visible to.
     visible_to: vk::PipelineStageFlags2,
+    /// Accesses it has been made visible to (a shader stage's storage, uniform
+    /// and sampled reads each need their own).
+    visible_access: vk::AccessFlags2,
     /// Stages that read the buffer since the last write.
     reads: vk::PipelineStageFlags2,
 }
@@ -132,7 +137,7 @@ impl<'a> Recorder<'a> {
         let mut dst_access = vk::AccessFlags2::NONE;
         if let (Some(r), Some((ws, wa))) = (read, state.write) {
             // Read after write: make the write available and visible here.
-            if !state.visible_to.contains(stage) {
+            if !state.visible_to.contains(stage) || !state.visible_access.contains(r) {
                 src_stage |= ws;
                 src_access |= wa;
                 dst_access |= r;
@@ -154,10 +159,12 @@ impl<'a> Recorder<'a> {
         if let Some(w) = write {
             state.write = Some((stage, w));
             state.visible_to = vk::PipelineStageFlags2::NONE;
+            state.visible_access = vk::AccessFlags2::NONE;
             state.reads = vk::PipelineStageFlags2::NONE;
-        } else if read.is_some() {
+        } else if let Some(r) = read {
             state.reads |= stage;
             state.visible_to |= stage;
+            state.visible_access |= r;
         }
         (!src_stage.is_empty()).then_some(BarrierOp {
             buffer: buffer.raw,
@@ -215,39 +222,87 @@ impl<'a> Recorder<'a> {
                 info.max_workgroup_count
             )));
         }
-        for b in binds {
+        for (i, (b, &kind)) in binds.iter().zip(&pipeline.descriptors).enumerate() {
             let buf = b.buffer();
-            if buf.size() > info.max_storage_buffer_range {
-                return Err(Error::Limit(format!(
-                    "{}: buffer '{}' ({} MiB) exceeds the device's storage-buffer range ({} MiB); chunk it",
+            let bad = |what: &str| {
+                Err(Error::Limit(format!(
+                    "{}: binding {i}: buffer '{}' ({} bytes) {what}",
                     pipeline.name(),
                     buf.name(),
-                    buf.size() >> 20,
-                    info.max_storage_buffer_range >> 20
-                )));
+                    buf.size()
+                )))
+            };
+            match kind {
+                Descriptor::Storage if buf.size() > info.max_storage_buffer_range => {
+                    return Err(Error::Limit(format!(
+                        "{}: buffer '{}' ({} MiB) exceeds the device's storage-buffer range ({} MiB); chunk it",
+                        pipeline.name(),
+                        buf.name(),
+                        buf.size() >> 20,
+                        info.max_storage_buffer_range >> 20
+                    )));
+                }
+                Descriptor::Storage => {}
+                _ if b.writes() => {
+                    return Err(Error::Invalid(format!(
+                        "{}: binding {i} is {kind:?}, read-only, but buffer '{}' is bound for writing",
+                        pipeline.name(),
+                        buf.name()
+                    )));
+                }
+                Descriptor::Uniform if buf.size() > info.max_uniform_buffer_range => {
+                    return bad(&format!(
+                        "exceeds the device's uniform-buffer range ({} bytes)",
+                        info.max_uniform_buffer_range
+                    ));
+                }
+                Descriptor::Uniform => {}
+                Descriptor::UniformTexel(format) => {
+                    let texels = buf.size() / texel_bytes(format).unwrap_or(u64::MAX);
+                    if texels == 0 || texels > info.max_texel_buffer_elements {
+                        return bad(&format!(
+                            "holds {texels} {format:?} texels, the device's texel buffers hold 1..={}",
+                            info.max_texel_buffer_elements
+                        ));
+                    }
+                }
             }
         }
         // Merge the accesses of a buffer bound more than once.
-        let mut merged: Vec<(&'a Buffer, bool, bool)> = Vec::new();
-        for b in binds {
+        let mut merged: Vec<(&'a Buffer, vk::AccessFlags2, vk::AccessFlags2)> = Vec::new();
+        for (b, &kind) in binds.iter().zip(&pipeline.descriptors) {
+            let read = if b.reads() {
+                kind.read_access()
+            } else {
+                vk::AccessFlags2::NONE
+            };
+            let write = if b.writes() {
+                vk::AccessFlags2::SHADER_STORAGE_WRITE
+            } else {
+                vk::AccessFlags2::NONE
+            };
             match merged.iter_mut().find(|(m, _, _)| m.raw == b.buffer().raw) {
                 Some(m) => {
-                    m.1 |= b.reads();
-                    m.2 |= b.writes();
+                    m.1 |= read;
+                    m.2 |= write;
                 }
-                None => merged.push((b.buffer(), b.reads(), b.writes())),
+                None => merged.push((b.buffer(), read, write)),
             }
         }
         let mut ops = Vec::new();
         for (buf, r, w) in merged {
-            let read = r.then_some(vk::AccessFlags2::SHADER_STORAGE_READ);
-            let write = w.then_some(vk::AccessFlags2::SHADER_STORAGE_WRITE);
+            let read = (!r.is_empty()).then_some(r);
+            let write = (!w.is_empty()).then_some(w);
             ops.extend(self.access(buf, COMPUTE, read, write));
         }
         self.push_barriers(ops);
         self.cmds.push(Cmd::Dispatch {
             pipeline,
-            buffers: binds.iter().map(|b| b.buffer()).collect(),
+            buffers: binds
+                .iter()
+                .zip(&pipeline.descriptors)
+                .map(|(b, &kind)| (b.buffer(), kind))
+                .collect(),
             push: push.to_vec(),
             groups,
         });
@@ -330,18 +385,30 @@ impl Context {
             .iter()
             .filter(|c| matches!(c, Cmd::Dispatch { .. }))
             .count() as u32;
-        let n_descriptors: u32 = rec
-            .cmds
-            .iter()
-            .map(|c| match c {
-                Cmd::Dispatch { buffers, .. } => buffers.len() as u32,
-                _ => 0,
-            })
-            .sum();
-        let pool_sizes = [vk::DescriptorPoolSize {
-            ty: vk::DescriptorType::STORAGE_BUFFER,
-            descriptor_count: n_descriptors.max(1),
-        }];
+        let mut counts: Vec<vk::DescriptorPoolSize> = Vec::new();
+        for c in &rec.cmds {
+            let Cmd::Dispatch { buffers, .. } = c else {
+                continue;
+            };
+            for (_, kind) in buffers {
+                let ty = kind.descriptor_type();
+                match counts.iter_mut().find(|p| p.ty == ty) {
+                    Some(p) => p.descriptor_count += 1,
+                    None => counts.push(vk::DescriptorPoolSize {
+                        ty,
+                        descriptor_count: 1,
+                    }),
+                }
+            }
+        }
+        let pool_sizes = if counts.is_empty() {
+            vec![vk::DescriptorPoolSize {
+                ty: vk::DescriptorType::STORAGE_BUFFER,
+                descriptor_count: 1,
+            }]
+        } else {
+            counts
+        };
         let desc_pool = unsafe {
             device.create_descriptor_pool(
                 &vk::DescriptorPoolCreateInfo::default()
@@ -351,9 +418,15 @@ impl Context {
             )
         }
         .call("vkCreateDescriptorPool")?;
-        let cleanup = |cmd: Option<vk::CommandBuffer>| unsafe {
+        // Buffer views of the uniform texel bindings, made per dispatch and
+        // destroyed once the submission has completed (or failed).
+        let mut views: Vec<vk::BufferView> = Vec::new();
+        let cleanup = |cmd: Option<vk::CommandBuffer>, views: &[vk::BufferView]| unsafe {
             if let Some(cmd) = cmd {
                 device.free_command_buffers(sub.pool, &[cmd]);
+            }
+            for &view in views {
+                device.destroy_buffer_view(view, None);
             }
             device.destroy_descriptor_pool(desc_pool, None);
         };
@@ -365,7 +438,7 @@ impl Context {
         let cmd = match unsafe { device.allocate_command_buffers(&alloc) } {
             Ok(c) => c[0],
             Err(result) => {
-                cleanup(None);
+                cleanup(None, &[]);
                 return Err(Error::Vulkan {
                     call: "vkAllocateCommandBuffers",
                     result,
@@ -426,24 +499,53 @@ impl Context {
                                         .set_layouts(&layouts),
                                 )
                                 .call("vkAllocateDescriptorSets")?[0];
-                            let infos: Vec<[vk::DescriptorBufferInfo; 1]> = buffers
-                                .iter()
-                                .map(|b| {
-                                    [vk::DescriptorBufferInfo::default()
-                                        .buffer(b.raw)
-                                        .offset(0)
-                                        .range(vk::WHOLE_SIZE)]
-                                })
-                                .collect();
-                            let writes: Vec<_> = infos
+                            let mut infos: Vec<[vk::DescriptorBufferInfo; 1]> =
+                                Vec::with_capacity(buffers.len());
+                            let mut texels: Vec<[vk::BufferView; 1]> =
+                                Vec::with_capacity(buffers.len());
+                            for &(b, kind) in buffers {
+                                // Uniform ranges must name their size (at most
+                                // maxUniformBufferRange, checked when recorded).
+                                let range = match kind {
+                                    Descriptor::Uniform => b.size(),
+                                    _ => vk::WHOLE_SIZE,
+                                };
+                                infos.push([vk::DescriptorBufferInfo::default()
+                                    .buffer(b.raw)
+                                    .offset(0)
+                                    .range(range)]);
+                                if let Descriptor::UniformTexel(format) = kind {
+                                    let texel = texel_bytes(format).unwrap_or(1);
+                                    let view = device
+                                        .create_buffer_view(
+                                            &vk::BufferViewCreateInfo::default()
+                                                .buffer(b.raw)
+                                                .format(format)
+                                                .offset(0)
+                                                .range(b.size() / texel * texel),
+                                            None,
+                                        )
+                                        .call("vkCreateBufferView")?;
+                                    views.push(view);
+                                    texels.push([view]);
+                                } else {
+                                    texels.push([vk::BufferView::null()]);
+                                }
+                            }
+                            let writes: Vec<_> = buffers
                                 .iter()
                                 .enumerate()
-                                .map(|(i, info)| {
-                                    vk::WriteDescriptorSet::default()
+                                .map(|(i, &(_, kind))| {
+                                    let write = vk::WriteDescriptorSet::default()
                                         .dst_set(set)
                                         .dst_binding(i as u32)
-                                        .descriptor_type(vk::DescriptorType::STORAGE_BUFFER)
-                                        .buffer_info(info)
+                                        .descriptor_type(kind.descriptor_type());
+                                    match kind {
+                                        Descriptor::UniformTexel(_) => {
+                                            write.texel_buffer_view(&texels[i])
+                                        }
+                                        _ => write.buffer_info(&infos[i]),
+                                    }
                                 })
                                 .collect();
                             device.update_descriptor_sets(&writes, &[]);
@@ -517,7 +619,7 @@ impl Context {
                 waited
             }
         })();
-        cleanup(Some(cmd));
+        cleanup(Some(cmd), &views);
         result?;
         if timestamps {
             self.profiler.read(device, &rec.scope_names)
