@@ -24,8 +24,8 @@
 use std::fmt::Write as _;
 
 use super::mlp_codegen::{
-    emit_load_row, emit_ssbo, emit_transpose_reduce, is_texel, row_form, set_wide_rows, RowForm,
-    CHUNK, HEADER, REFS,
+    emit_load_row, emit_ssbo, emit_texel_loads, emit_transpose_reduce, is_texel, row_form,
+    set_wide_rows, RowForm, CHUNK, HEADER, REFS,
 };
 use crate::oracle::dense::DenseActivation;
 
@@ -182,17 +182,8 @@ fn emit_load_cols(
     let sc = scale.map(|m| format!(" * {m}")).unwrap_or_default();
     if is_texel(buf) {
         assert!(n.is_multiple_of(4), "4-float loads of {n} floats");
-        let q = width / 4;
-        for k in 0..n / 4 {
-            let t = format!("{}_v", name(4 * k));
-            let _ = writeln!(
-                s,
-                "    vec4 {t} = texelFetch({buf}, int({sv} * {q}u + {off} + {k}u)){sc};"
-            );
-            for (c, comp) in ["x", "y", "z", "w"].iter().enumerate() {
-                let _ = writeln!(s, "    float {} = {t}.{comp};", name(4 * k + c));
-            }
-        }
+        let base = format!("{sv} * {}u + {off}", width / 4);
+        emit_texel_loads(s, buf, &base, (0, n / 4), &sc, name);
         return;
     }
     match row_form(width, false) {

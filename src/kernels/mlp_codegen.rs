@@ -229,6 +229,29 @@ pub(crate) fn is_texel(buf: &str) -> bool {
     TEXEL_BUFS.with(|t| t.borrow().contains(buf))
 }
 
+/// Emits `texelFetch`es of texels `k0..k1` after texel `base` (a GLSL
+/// expression) of texel buffer `buf` into named scalars `name(4 k + c)`, each
+/// texel times `sc` (`""` or `" * m"`).
+pub(crate) fn emit_texel_loads(
+    s: &mut String,
+    buf: &str,
+    base: &str,
+    (k0, k1): (usize, usize),
+    sc: &str,
+    name: &dyn Fn(usize) -> String,
+) {
+    for k in k0..k1 {
+        let t = format!("{}_v", name(4 * k));
+        let _ = writeln!(
+            s,
+            "    vec4 {t} = texelFetch({buf}, int({base} + {k}u)){sc};"
+        );
+        for (c, comp) in ["x", "y", "z", "w"].iter().enumerate() {
+            let _ = writeln!(s, "    float {} = {t}.{comp};", name(4 * k + c));
+        }
+    }
+}
+
 /// The bindings a generated kernel declares as uniform texel buffers (read
 /// from its source, as [`emit_ssbo`] writes them).
 pub fn texel_bindings(src: &str) -> Vec<u32> {
@@ -338,17 +361,8 @@ pub(crate) fn emit_load_part(
 ) {
     let sc = scale.map(|m| format!(" * {m}")).unwrap_or_default();
     if is_texel(buf) {
-        let q = count / 4;
-        for k in k0 / 4..k1 / 4 {
-            let t = format!("{}_v", name(4 * k));
-            let _ = writeln!(
-                s,
-                "    vec4 {t} = texelFetch({buf}, int(({row}) * {q}u + {k}u)){sc};"
-            );
-            for (c, comp) in ["x", "y", "z", "w"].iter().enumerate() {
-                let _ = writeln!(s, "    float {} = {t}.{comp};", name(4 * k + c));
-            }
-        }
+        let base = format!("({row}) * {}u", count / 4);
+        emit_texel_loads(s, buf, &base, (k0 / 4, k1 / 4), &sc, name);
         return;
     }
     match row_form(count, false) {
