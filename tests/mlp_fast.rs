@@ -6,7 +6,7 @@
 mod common;
 
 use vknerf::compare::compare;
-use vknerf::kernels::mlp_codegen::GradVariant;
+use vknerf::kernels::mlp_codegen::{GradVariant, Layout};
 use vknerf::kernels::mlp_fast::{compile_glsl, GeneratedMlp, GradTuning};
 use vknerf::oracle::mlp::{self as oracle, MlpConfig, OutputActivation};
 use vknerf::rng::Rng;
@@ -28,10 +28,18 @@ const DX_TOL: f64 = 1e-5;
 const DW_TOL: f64 = 1e-4;
 
 fn check_shape(cfg: MlpConfig, seed: u64, fused: bool) {
+    check_shape_with(cfg, seed, fused, None);
+}
+
+/// [`check_shape`] with the forward kernels generated in `layout` (`None`:
+/// the device's default).
+fn check_shape_with(cfg: MlpConfig, seed: u64, fused: bool, layout: Option<Layout>) {
     let ctx = common::context();
+    let base = GradTuning::for_device(&ctx);
     let tuning = GradTuning {
         fused,
-        ..GradTuning::for_device(&ctx)
+        layout: layout.unwrap_or(base.layout),
+        ..base
     };
     let mut mlp = GeneratedMlp::with_tuning(&ctx, &cfg, tuning).unwrap();
     mlp.reserve(&ctx, *BATCHES.iter().max().unwrap() as u32)
@@ -137,6 +145,25 @@ fn exponential_4_16x1_3() {
     );
 }
 
+/// Every forward layout computes the same sums in the same order: the plain
+/// one (GPUs), and three samples per lane with 5 outputs per chunk (remainder
+/// chunks, batches that are not a multiple of the samples per lane) with and
+/// without based weights (the lavapipe default, one sample per lane with
+/// based weights, is what the tests above use on lavapipe).
+#[test]
+fn layouts_sigmoid_8_16x2_4() {
+    let cfg = MlpConfig::new(8, 16, 2, 4, OutputActivation::Sigmoid);
+    check_shape_with(cfg, 7, false, Some(Layout::PLAIN));
+    for based_weights in [false, true] {
+        let layout = Layout {
+            samples_per_lane: 3,
+            chunk: 5,
+            based_weights,
+        };
+        check_shape_with(cfg, 8, false, Some(layout));
+    }
+}
+
 /// The fused backward (one kernel: data and weight gradients, weights preloaded
 /// before the sample loop), the alternative to the default split one.
 #[test]
@@ -169,6 +196,7 @@ fn split_blocks_3_16x1_1() {
         max_groups: 16,
         unroll: 2,
         fused: false,
+        layout: GradTuning::for_device(&ctx).layout,
     };
     let mut mlp = GeneratedMlp::with_tuning(&ctx, &cfg, tuning).unwrap();
     mlp.reserve(&ctx, 1000).unwrap();

@@ -15,3 +15,4 @@ uint roofline_hash(uint x) {
 #define REP4(X) X X X X
 #define REP16(X) REP4(X) REP4(X) REP4(X) REP4(X)
 #define REP64(X) REP16(X) REP16(X) REP16(X) REP16(X)
+#define REP256(X) REP64(X) REP64(X) REP64(X) REP64(X)

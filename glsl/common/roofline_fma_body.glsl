@@ -1,7 +1,10 @@
 // roofline_fma_body.glsl: body of the multiply-add ceiling microkernels
 // (glsl/roofline_fma*.comp). The including file defines ACC (8, 12 or 16
-// independent accumulators) and ROUNDS(X) (X repeated 1024 / ACC times), so
-// every variant does 2048 flop per invocation. How many accumulators keep the
+// independent accumulators) and ROUNDS(X) (X repeated 4096 / ACC times), so
+// every variant does 8192 flop per invocation: enough that the fixed cost of
+// an invocation (index, final sum, the store's lane loop, lavapipe's loop over
+// the workgroup) stays under 5% of its time; at 2048 flop it was ~20% and the
+// ceiling read 148 instead of ~180 GFLOP/s on a Zen 2. How many accumulators keep the
 // multiply and add units busy without spilling depends on the CPU's vector
 // registers (16 ymm on AVX2, 32 with AVX-512), so the roofline times them all
 // and reports the best.

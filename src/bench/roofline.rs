@@ -1,6 +1,9 @@
 //! `vknerf-bench roofline`: ceilings measured on the selected device, so every
 //! stage can report its fraction of a ceiling measured in the same run.
-//! - multiply-add rate: straight-line, branch-free multiply-add chains;
+//! - multiply-add rate: straight-line, branch-free multiply-add chains; and
+//!   the same with one weight load per multiply-add (`fma_bcast`,
+//!   `fma_bcast_based`: the form of the generated MLPs' hot loops, where every
+//!   weight is a broadcast load at a literal offset);
 //! - streaming bandwidth: `y = a x` over storage buffers;
 //! - random 8-byte gathers from a table the size of one hash-grid level
 //!   (2^19 entries x 2 f32) through a storage buffer, a buffer device address
@@ -24,6 +27,10 @@ push_constants! {
     pub struct FmaPush { pub m: f32, pub c: f32, pub zero: u32 }
 }
 push_constants! {
+    /// Mirrors `Push` of [`fma_bcast_source`].
+    pub struct FmaBcastPush { pub w: u64, pub zero: u32, pub pad: u32 }
+}
+push_constants! {
     /// Mirrors `Push` in `glsl/roofline_stream.comp`.
     pub struct StreamPush { pub a: f32 }
 }
@@ -42,7 +49,7 @@ pub const LEVEL_ENTRIES: u32 = 1 << 19;
 /// One measured ceiling.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Ceiling {
-    /// `fma`, `stream`, `gather_ssbo`, `gather_bda`, `gather_texel`,
+    /// `fma`, `fma_bcast`, `fma_bcast_based`, `stream`, `gather_ssbo`, `gather_bda`, `gather_texel`,
     /// `gather_ubo`, `gather_shared`.
     pub name: String,
     /// The rate at the median time.
@@ -87,9 +94,9 @@ fn ceiling(name: &str, rate: f64, unit: &str, timing: Timing, what: String) -> C
 /// registers (16 accumulators spill on a 16-register AVX2 core), so all are
 /// timed and the best is the ceiling.
 const FMA_VARIANTS: [(&str, &[u8], u32, u32); 3] = [
-    ("roofline_fma8", shaders::ROOFLINE_FMA8, 8, 128),
-    ("roofline_fma12", shaders::ROOFLINE_FMA12, 12, 85),
-    ("roofline_fma", shaders::ROOFLINE_FMA, 16, 64),
+    ("roofline_fma8", shaders::ROOFLINE_FMA8, 8, 512),
+    ("roofline_fma12", shaders::ROOFLINE_FMA12, 12, 341),
+    ("roofline_fma", shaders::ROOFLINE_FMA, 16, 256),
 ];
 
 /// Entry `j` of the gather table (as uploaded: float `i` is `(i % 97) / 100`).
@@ -139,7 +146,7 @@ fn pow2_floor(n: u64) -> u64 {
 }
 
 /// Times the straight-line multiply-add microkernels (8, 12 and 16
-/// independent accumulators, each about 2048 flop per invocation) and returns
+/// independent accumulators, each about 8192 flop per invocation) and returns
 /// the fastest: its timing, the flops of one run and its accumulator count.
 pub fn measure_fma(ctx: &Context, opts: &BenchOptions) -> Result<(Timing, f64)> {
     measure_fma_variants(ctx, opts).map(|(t, f, _)| (t, f))
@@ -153,7 +160,7 @@ pub type FmaVariants = (Timing, f64, Vec<(u32, f64)>);
 /// accumulator count.
 pub fn measure_fma_variants(ctx: &Context, opts: &BenchOptions) -> Result<FmaVariants> {
     let wg = ctx.info().max_workgroup_invocations.min(256);
-    let invocations = (1u64 << 20) / opts.size_divisor.max(1) / wg as u64 * wg as u64;
+    let invocations = (1u64 << 18) / opts.size_divisor.max(1) / wg as u64 * wg as u64;
     let invocations = invocations.max(wg as u64);
     let y = ctx.create_buffer("roofline fma out", 4 * invocations)?;
     let push = FmaPush {
@@ -194,6 +201,127 @@ pub fn measure_fma_variants(ctx: &Context, opts: &BenchOptions) -> Result<FmaVar
     }
     let (t, flops) = best.expect("at least one variant");
     Ok((t, flops, rates))
+}
+
+/// Accumulators and rounds of [`fma_bcast_source`]: 12 x 341 weights (16 KiB,
+/// in L1), 8184 flop per invocation like the `fma` kernels.
+const BCAST_ACC: usize = 12;
+const BCAST_ROUNDS: usize = 341;
+
+/// GLSL of the broadcast-weight multiply-add microkernel: `a_k += w[j] * x_r`
+/// over [`BCAST_ACC`] accumulators, every `w[j]` a distinct weight read
+/// through a buffer reference at a literal offset (on lavapipe a scalar load
+/// and a broadcast), straight-line. With `based`, through one base pointer per
+/// `mlp_codegen::BASE_SPAN` weights (`mlp_codegen::based_weights`), as the
+/// generated MLPs do on CPU devices. Bindings: 0 out `[invocations]` f32,
+/// 1 the weights (read by address). Generated rather than written out: 4092
+/// distinct offsets.
+pub fn fma_bcast_source(based: bool) -> String {
+    use crate::kernels::mlp_codegen::{HEADER, REFS};
+    use std::fmt::Write as _;
+    let mut s = format!("{HEADER}#include \"opaque.glsl\"\n{REFS}");
+    s.push_str(
+        "layout(std430, set = 0, binding = 0) writeonly buffer Out { float y[]; };
+layout(std430, set = 0, binding = 1) readonly buffer W { float unused_w[]; };
+layout(push_constant) uniform Push { uint64_t w; uint zero; uint pad; } pc;
+void main() {
+    uint i = gl_GlobalInvocationID.x;
+    F w = F(pc.w);
+",
+    );
+    for r in 0..4 {
+        let _ = writeln!(s, "    float x{r} = float((i + {r}u) & 1023u) * 1e-3;");
+    }
+    for k in 0..BCAST_ACC {
+        let _ = writeln!(s, "    float a{k} = x{} + {k}.0;", k % 4);
+    }
+    let mut weight = crate::kernels::mlp_codegen::pointer_weights(based);
+    for r in 0..BCAST_ROUNDS {
+        for k in 0..BCAST_ACC {
+            let j = r * BCAST_ACC + k;
+            let w = weight(&mut s, j);
+            let _ = writeln!(s, "    a{k} += {w} * x{};", r % 4);
+        }
+    }
+    let sum: Vec<String> = (0..BCAST_ACC).map(|k| format!("a{k}")).collect();
+    let _ = writeln!(
+        s,
+        "    y[i] = opaque_store_value({}, pc.zero);\n}}",
+        sum.join(" + ")
+    );
+    s
+}
+
+/// Times the broadcast-weight multiply-add microkernel ([`fma_bcast_source`])
+/// and checks a few invocations' results against the same sums on the CPU.
+fn measure_fma_bcast(ctx: &Context, opts: &BenchOptions, based: bool) -> Result<Ceiling> {
+    let name = if based {
+        "fma_bcast_based"
+    } else {
+        "fma_bcast"
+    };
+    let (spirv, _, _) = crate::kernels::mlp_fast::compile_glsl(name, &fma_bcast_source(based))?;
+    let wg = ctx.info().max_workgroup_invocations.min(256);
+    let invocations =
+        ((1u64 << 18) / opts.size_divisor.max(1) / wg as u64 * wg as u64).max(wg as u64);
+    let pipeline = ctx.create_pipeline(
+        &PipelineDesc::new(name, &spirv, 2)
+            .push::<FmaBcastPush>()
+            .local_size([wg, 1, 1]),
+    )?;
+    let n_w = BCAST_ACC * BCAST_ROUNDS;
+    let weights: Vec<f32> = (0..n_w).map(|j| ((j * 37) % 101) as f32 * 1e-4).collect();
+    let w = ctx.buffer_from("roofline fma_bcast weights", &weights)?;
+    let y = ctx.create_buffer("roofline fma_bcast out", 4 * invocations)?;
+    let push = FmaBcastPush {
+        w: w.device_address(),
+        zero: 0,
+        pad: 0,
+    };
+    let t = time_stage(ctx, opts, |rec| {
+        rec.dispatch(
+            &pipeline,
+            &[Bind::Write(&y), Bind::Read(&w)],
+            bytemuck::bytes_of(&push),
+            [(invocations / wg as u64) as u32, 1, 1],
+        )
+    })?;
+    let got = ctx.download::<f32>(&y)?;
+    for i in [0usize, 1, 1000, invocations as usize - 1] {
+        let x: Vec<f32> = (0..4)
+            .map(|r| ((i as u32 + r) & 1023) as f32 * 1e-3)
+            .collect();
+        let mut a: Vec<f32> = (0..BCAST_ACC).map(|k| x[k % 4] + k as f32).collect();
+        for r in 0..BCAST_ROUNDS {
+            for (k, acc) in a.iter_mut().enumerate() {
+                *acc += weights[r * BCAST_ACC + k] * x[r % 4];
+            }
+        }
+        let want = a.iter().fold(0.0f32, |s, v| s + v);
+        if (got[i] - want).abs() > 1e-4 * want.abs().max(1.0) {
+            return Err(Error::Invalid(format!(
+                "roofline_{name} computed {} at invocation {i}, expected {want}",
+                got[i]
+            )));
+        }
+    }
+    let flops = invocations as f64 * (2 * n_w) as f64;
+    Ok(ceiling(
+        name,
+        flops / (t.ms_median * 1e-3) * 1e-9,
+        "GFLOP/s",
+        t,
+        format!(
+            "{:.0} Mflop, straight-line, {BCAST_ACC} accumulators, one weight broadcast load per \
+             multiply-add ({})",
+            flops * 1e-6,
+            if based {
+                "a base pointer per 32 weights: 1-byte displacements"
+            } else {
+                "one weight pointer: 4-byte displacements"
+            }
+        ),
+    ))
 }
 
 /// Times one gather microkernel (`pipeline` with `binds` and `push`, over
@@ -242,6 +370,10 @@ pub fn measure(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
             flops * 1e-6
         ),
     ));
+
+    for based in [false, true] {
+        out.push(measure_fma_bcast(ctx, opts, based)?);
+    }
 
     // Streaming: 2^24 floats in, 2^24 out (capped by the storage-buffer range).
     let max_floats = (info.max_storage_buffer_range / 4).min(1 << 24);

@@ -1,8 +1,9 @@
 //! GLSL generated per layer of a dense MLP (`crate::oracle::dense`): biases,
 //! any width, ReLU / sine / sigmoid / identity, skip inputs. The mapping is
 //! `mlp_codegen`'s (lane = sample, straight-line code over named scalars,
-//! weights read through a `buffer_reference` pointer at literal offsets, see
-//! `shared/LAVAPIPE.md`), but one layer per kernel and a block of the
+//! weights read through `buffer_reference` pointers at literal offsets, one
+//! pointer per 32 weights (`mlp_codegen::based_weights`: shorter code, see
+//! `shared/LAVAPIPE.md` and the README), but one layer per kernel and a block of the
 //! layer's rows (or columns) per dispatch, so that a 256 x 256 layer is
 //! several kernels of a few thousand multiply-adds each instead of one
 //! straight-line network too big for lavapipe's compiler. The block's first
@@ -24,8 +25,8 @@
 use std::fmt::Write as _;
 
 use super::mlp_codegen::{
-    emit_load_row, emit_ssbo, emit_texel_loads, emit_transpose_reduce, is_texel, row_form,
-    set_wide_rows, RowForm, CHUNK, HEADER, REFS,
+    based_weights, emit_load_row, emit_ssbo, emit_texel_loads, emit_transpose_reduce, is_texel,
+    row_form, set_wide_rows, RowForm, CHUNK, HEADER, REFS,
 };
 use crate::oracle::dense::DenseActivation;
 
@@ -91,6 +92,7 @@ pub fn generate_forward(
     s += "void main() {\n    uint s = min(gl_GlobalInvocationID.x, pc.n - 1u);\n";
     s += "    F w = F(pc.w);\n    F bias = F(pc.bias);\n";
     emit_inputs(&mut s, a, b, "s");
+    let mut weight = based_weights("wb", "pc.w", "pc.zero");
     let mut r0 = 0;
     while r0 < rows {
         let r1 = (r0 + CHUNK).min(rows);
@@ -99,7 +101,8 @@ pub fn generate_forward(
         }
         for c in 0..cols {
             for r in r0..r1 {
-                let _ = writeln!(s, "    z_{r} += w.v[{}] * x_{c};", r * cols + c);
+                let w = weight(&mut s, r * cols + c);
+                let _ = writeln!(s, "    z_{r} += {w} * x_{c};");
             }
         }
         for r in r0..r1 {
@@ -140,15 +143,18 @@ pub fn generate_backward_data(out: usize, in_cols: usize, cols: usize) -> String
     s += "layout(push_constant) uniform Push { uint64_t w; uint n; uint dx_stride; uint col0; uint zero; } pc;\n";
     s += "void main() {\n    uint s = min(gl_GlobalInvocationID.x, pc.n - 1u);\n    F w = F(pc.w);\n";
     emit_load_row(&mut s, "bd", "s", out, &|k| format!("d_{k}"));
+    let mut weight = based_weights("wb", "pc.w", "pc.zero");
     let mut c0 = 0;
     while c0 < cols {
         let c1 = (c0 + CHUNK).min(cols);
         for c in c0..c1 {
-            let _ = writeln!(s, "    float g_{c} = w.v[{c}] * d_0;");
+            let w = weight(&mut s, c);
+            let _ = writeln!(s, "    float g_{c} = {w} * d_0;");
         }
         for o in 1..out {
             for c in c0..c1 {
-                let _ = writeln!(s, "    g_{c} += w.v[{}] * d_{o};", o * in_cols + c);
+                let w = weight(&mut s, o * in_cols + c);
+                let _ = writeln!(s, "    g_{c} += {w} * d_{o};");
             }
         }
         for c in c0..c1 {

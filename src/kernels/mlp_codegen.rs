@@ -25,6 +25,9 @@
 //!   activations are named scalars, each layer is computed 8 outputs at a time
 //!   ([`CHUNK`] named accumulators, then one multiply-add per output for each
 //!   input in order), and every stored value goes through `opaque_store_value`.
+//!   The shape's [`Layout`] can give each invocation several samples (each
+//!   weight load then serves one multiply-add per sample), another chunk size,
+//!   and per-32 base pointers for the weights ([`based_weights`], the CPU default).
 //! - [`generate_backward`]: the same mapping for the data gradient: from the
 //!   output, `d_output` and the saved activations it computes each layer's
 //!   pre-activation gradient `delta_l` (stored for the weight gradient) and
@@ -81,6 +84,41 @@ pub struct Shape {
     pub output_activation: OutputAct,
     /// Whether the forward pass stores the hidden activations `[n_hidden_layers, n, H]`.
     pub save_activations: bool,
+    /// Lane mapping and weight reads of the forward kernels.
+    pub layout: Layout,
+}
+
+/// How the forward kernels map samples to lanes and read weights. Every
+/// layout computes the same sums in the same order (bit-identical results).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct Layout {
+    /// Samples per invocation: each weight load is shared by this many
+    /// multiply-adds (invocation `g` takes samples `g * spl .. g * spl + spl`,
+    /// clamped to `n - 1`).
+    pub samples_per_lane: u32,
+    /// Outputs of a layer computed together, as named accumulators per sample.
+    pub chunk: u32,
+    /// Weights through one base pointer per [`BASE_SPAN`] ([`based_weights`]).
+    pub based_weights: bool,
+}
+
+impl Layout {
+    /// One sample per lane, [`CHUNK`] outputs at a time, one weight pointer:
+    /// the plain mapping (GPUs, where code size does not bound the kernel).
+    pub const PLAIN: Layout = Layout {
+        samples_per_lane: 1,
+        chunk: CHUNK as u32,
+        based_weights: false,
+    };
+    /// For lavapipe: the plain mapping with based weights (shorter code:
+    /// 1.15-1.3x on the 64-wide networks on a Zen 2). Two samples per lane
+    /// with chunks of 6 (12 accumulators) measured 1.05x faster again on the
+    /// density network but 0.55x on the colour network, so it is not the default.
+    pub const CPU: Layout = Layout {
+        samples_per_lane: 1,
+        chunk: CHUNK as u32,
+        based_weights: true,
+    };
 }
 
 /// How the weight-gradient kernel adds its workgroups' sums together.
@@ -452,24 +490,9 @@ pub(crate) fn emit_store_row(
 }
 
 /// `out[r] = sum_c w[off + r * cols + c] * inp[c]` (in order of c), computed
-/// [`CHUNK`] outputs at a time; `transpose` reads `w[off + c * rows + r]`
-/// instead (the backward's `W^T delta`, `rows` = the matrix's cols).
-#[allow(clippy::too_many_arguments)]
-fn emit_matvec(
-    s: &mut String,
-    off: usize,
-    rows: usize,
-    cols: usize,
-    transpose: bool,
-    inp: &dyn Fn(usize) -> String,
-    out: &dyn Fn(usize) -> String,
-) {
-    emit_matvec_w(s, off, rows, cols, transpose, inp, out, &|i| {
-        format!("w.v[{i}]")
-    });
-}
-
-/// [`emit_matvec`] with weight `i` of the flat buffer written as `weight(i)`.
+/// [`CHUNK`] outputs at a time, weight `i` of the flat buffer written as
+/// `weight(i)`; `transpose` reads `w[off + c * rows + r]` instead (the
+/// backward's `W^T delta`, `rows` = the matrix's cols).
 #[allow(clippy::too_many_arguments)]
 fn emit_matvec_w(
     s: &mut String,
@@ -481,6 +504,83 @@ fn emit_matvec_w(
     out: &dyn Fn(usize) -> String,
     weight: &dyn Fn(usize) -> String,
 ) {
+    emit_matvec_multi(
+        s,
+        off,
+        (rows, cols),
+        transpose,
+        (1, CHUNK),
+        &|_, c| inp(c),
+        &|_, r| out(r),
+        &mut |_, i| weight(i),
+    );
+}
+
+/// Emits weight `i`'s GLSL expression, first writing any declaration it
+/// needs (a base pointer) to the source.
+pub type WeightSrc<'a> = &'a mut dyn FnMut(&mut String, usize) -> String;
+
+/// An owned weight emitter (see [`WeightSrc`]).
+pub type WeightFn = Box<dyn FnMut(&mut String, usize) -> String>;
+
+/// Weights read through base pointers, one per [`BASE_SPAN`] weights, each
+/// weight at a small literal offset from its base: `{tag}{b}.v[i % BASE_SPAN]`
+/// with `F {tag}{b} = F(ptr + b * BASE_SPAN * 4 * (zero + 1))`, declared at the
+/// first use. The `zero + 1` (`zero` a push constant that is 0 at run time)
+/// keeps the compiler from folding every base into one: on lavapipe each
+/// weight is a broadcast load, and with its own base its x86 encoding takes a
+/// one-byte instead of a four-byte displacement (6 instead of 9 bytes of
+/// code). Measured 1.1-1.16x faster on the generated forward kernels of the
+/// 64-wide networks on a Zen 2 (paired runs, `BENCHMARKS.md`).
+pub fn based_weights<'a>(
+    tag: &'a str,
+    ptr: &'a str,
+    zero: &'a str,
+) -> impl FnMut(&mut String, usize) -> String + 'a {
+    let mut declared = std::collections::HashSet::new();
+    move |s: &mut String, i: usize| {
+        let b = i / BASE_SPAN;
+        if declared.insert(b) {
+            let _ = writeln!(
+                s,
+                "    F {tag}{b} = F({ptr} + uint64_t({}u * ({zero} + 1u)));",
+                b * BASE_SPAN * 4
+            );
+        }
+        format!("{tag}{b}.v[{}]", i % BASE_SPAN)
+    }
+}
+
+/// The weights of a kernel that has their address in push constant `pc.w`
+/// (and `pc.zero`): through [`based_weights`], or all as `w.v[i]` from the
+/// pointer `w` (which the kernel declares).
+pub fn pointer_weights(based: bool) -> WeightFn {
+    if based {
+        Box::new(based_weights("wb", "pc.w", "pc.zero"))
+    } else {
+        Box::new(|_: &mut String, i: usize| format!("w.v[{i}]"))
+    }
+}
+
+/// Weights per base pointer of [`based_weights`]: 32 floats span offsets 0 to
+/// 124 bytes, the reach of a signed one-byte displacement.
+pub const BASE_SPAN: usize = 32;
+
+/// [`emit_matvec_w`] for `samples` samples per invocation, `chunk` outputs
+/// at a time: each weight is loaded once into a named scalar and multiplied
+/// into every sample's accumulator (`inp(j, c)`, `out(j, r)` for sample `j`),
+/// so on lavapipe one broadcast load serves `samples` multiply-adds.
+#[allow(clippy::too_many_arguments)]
+fn emit_matvec_multi(
+    s: &mut String,
+    off: usize,
+    (rows, cols): (usize, usize),
+    transpose: bool,
+    (samples, chunk): (usize, usize),
+    inp: &dyn Fn(usize, usize) -> String,
+    out: &dyn Fn(usize, usize) -> String,
+    weight: WeightSrc<'_>,
+) {
     let widx = |r: usize, c: usize| {
         if transpose {
             off + c * rows + r
@@ -490,19 +590,22 @@ fn emit_matvec_w(
     };
     let mut r0 = 0;
     while r0 < rows {
-        let r1 = (r0 + CHUNK).min(rows);
-        for r in r0..r1 {
-            let _ = writeln!(
-                s,
-                "    float {} = {} * {};",
-                out(r),
-                weight(widx(r, 0)),
-                inp(0)
-            );
-        }
-        for c in 1..cols {
+        let r1 = (r0 + chunk).min(rows);
+        for c in 0..cols {
             for r in r0..r1 {
-                let _ = writeln!(s, "    {} += {} * {};", out(r), weight(widx(r, c)), inp(c));
+                let w = weight(s, widx(r, c));
+                let w = if samples == 1 {
+                    w
+                } else {
+                    let t = format!("wt{}", widx(r, c));
+                    let _ = writeln!(s, "    float {t} = {w};");
+                    t
+                };
+                for j in 0..samples {
+                    let op = if c == 0 { "float " } else { "" };
+                    let eq = if c == 0 { "=" } else { "+=" };
+                    let _ = writeln!(s, "    {op}{} {eq} {w} * {};", out(j, r), inp(j, c));
+                }
             }
         }
         r0 = r1;
@@ -528,49 +631,82 @@ pub fn emit_network(
     weight: &dyn Fn(usize) -> String,
     after_hidden: AfterHidden<'_>,
 ) {
+    emit_network_multi(
+        s,
+        shape,
+        (1, CHUNK),
+        &|_| prefix.to_string(),
+        &|_, k| inp(k),
+        &mut |_, i| weight(i),
+        &mut |s, _, l, rows, name| after_hidden(s, l, rows, name),
+    );
+}
+
+/// Called by [`emit_network_multi`] after each hidden layer: `(source,
+/// sample, layer, rows, name of activation k)`.
+pub type AfterHiddenMulti<'a> =
+    &'a mut dyn FnMut(&mut String, usize, usize, usize, &dyn Fn(usize) -> String);
+
+/// [`emit_network`] for `samples` samples per invocation sharing each weight
+/// load, layers computed `chunk` outputs at a time: sample `j` reads inputs
+/// `inp(j, k)` and names its values with prefix `prefix(j)`.
+pub fn emit_network_multi(
+    s: &mut String,
+    shape: &Shape,
+    (samples, chunk): (usize, usize),
+    prefix: &dyn Fn(usize) -> String,
+    inp: &dyn Fn(usize, usize) -> String,
+    weight: WeightSrc<'_>,
+    after_hidden: AfterHiddenMulti<'_>,
+) {
     let last = shape.n_layers() - 1;
-    let mut prev: Box<dyn Fn(usize) -> String + '_> = Box::new(inp);
+    let mut prev: Box<dyn Fn(usize, usize) -> String + '_> = Box::new(inp);
     for l in 0..shape.n_hidden_layers as usize {
         let (rows, cols) = shape.layer_shape(l);
         let _ = writeln!(s, "    // layer {l}: [{rows}, {cols}]");
-        let p = prefix.to_string();
-        let name = move |k: usize| format!("{p}h{l}_{k}");
-        emit_matvec_w(
+        let name = move |j: usize, k: usize| format!("{}h{l}_{k}", prefix(j));
+        emit_matvec_multi(
             s,
             shape.layer_offset(l),
-            rows,
-            cols,
+            (rows, cols),
             false,
+            (samples, chunk),
             &*prev,
             &name,
-            weight,
+            &mut *weight,
         );
-        for k in 0..rows {
-            let _ = writeln!(s, "    {} = max({}, 0.0);", name(k), name(k));
+        for j in 0..samples {
+            for k in 0..rows {
+                let _ = writeln!(s, "    {} = max({}, 0.0);", name(j, k), name(j, k));
+            }
         }
-        after_hidden(s, l, rows, &name);
+        for j in 0..samples {
+            after_hidden(s, j, l, rows, &|k| name(j, k));
+        }
         prev = Box::new(name);
     }
     let (rows, cols) = shape.layer_shape(last);
     let _ = writeln!(s, "    // output layer {last}: [{rows}, {cols}]");
-    let out = |k: usize| format!("{prefix}o_{k}");
-    emit_matvec_w(
+    let out = |j: usize, k: usize| format!("{}o_{k}", prefix(j));
+    emit_matvec_multi(
         s,
         shape.layer_offset(last),
-        rows,
-        cols,
+        (rows, cols),
         false,
+        (samples, chunk),
         &*prev,
         &out,
         weight,
     );
-    for k in 0..rows {
-        let e = match shape.output_activation {
-            OutputAct::None => continue,
-            OutputAct::Sigmoid => format!("1.0 / (1.0 + exp(-{}))", out(k)),
-            OutputAct::Exponential => format!("exp({})", out(k)),
-        };
-        let _ = writeln!(s, "    {} = {e};", out(k));
+    for j in 0..samples {
+        for k in 0..rows {
+            let e = match shape.output_activation {
+                OutputAct::None => continue,
+                OutputAct::Sigmoid => format!("1.0 / (1.0 + exp(-{}))", out(j, k)),
+                OutputAct::Exponential => format!("exp({})", out(j, k)),
+            };
+            let _ = writeln!(s, "    {} = {e};", out(j, k));
+        }
     }
 }
 
@@ -600,23 +736,52 @@ pub fn generate_forward(shape: &Shape) -> String {
         emit_ssbo(&mut s, 3, "bact", h, "writeonly");
     }
     s += "layout(push_constant) uniform Push { uint64_t w; uint n; uint zero; } pc;\n";
-    s += "void main() {\n    uint s = min(gl_GlobalInvocationID.x, pc.n - 1u);\n    F w = F(pc.w);\n";
-    emit_load_row(&mut s, "bx", "s", n_in, &|k| format!("x_{k}"));
+    let (spl, chunk) = (
+        shape.layout.samples_per_lane.max(1) as usize,
+        shape.layout.chunk.max(1) as usize,
+    );
+    s += "void main() {\n    F w = F(pc.w);\n";
+    let pre = |j: usize| {
+        if spl == 1 {
+            String::new()
+        } else {
+            format!("q{j}_")
+        }
+    };
+    let mut weights = pointer_weights(shape.layout.based_weights);
+    let weights: WeightSrc<'_> = &mut *weights;
+    for j in 0..spl {
+        let _ = writeln!(
+            s,
+            "    uint {p}s = min(gl_GlobalInvocationID.x * {spl}u + {j}u, pc.n - 1u);",
+            p = pre(j)
+        );
+        let p = pre(j);
+        emit_load_row(&mut s, "bx", &format!("{p}s"), n_in, &|k| {
+            format!("{p}x_{k}")
+        });
+    }
     let save = shape.save_activations;
-    emit_network(
+    emit_network_multi(
         &mut s,
         shape,
-        "",
-        &|k| format!("x_{k}"),
-        &|i| format!("w.v[{i}]"),
-        &mut |s, l, rows, name| {
+        (spl, chunk),
+        &pre,
+        &|j, k| format!("{}x_{k}", pre(j)),
+        weights,
+        &mut |s, j, l, rows, name| {
             if save {
-                let row = format!("{l}u * pc.n + s");
+                let row = format!("{l}u * pc.n + {}s", pre(j));
                 emit_store_row(s, "bact", &row, rows, name);
             }
         },
     );
-    emit_store_row(&mut s, "by", "s", n_out, &|k| format!("o_{k}"));
+    for j in 0..spl {
+        let p = pre(j);
+        emit_store_row(&mut s, "by", &format!("{p}s"), n_out, &|k| {
+            format!("{p}o_{k}")
+        });
+    }
     s += "}\n";
     s
 }
@@ -659,6 +824,8 @@ pub fn generate_backward(shape: &Shape) -> String {
     s += "void main() {\n    uint s = min(gl_GlobalInvocationID.x, pc.n - 1u);\n    F w = F(pc.w);\n";
     emit_load_row(&mut s, "by", "s", n_out, &|k| format!("y_{k}"));
     emit_load_row(&mut s, "bdy", "s", n_out, &|k| format!("dy_{k}"));
+    let mut weights = pointer_weights(shape.layout.based_weights);
+    let weights: WeightSrc<'_> = &mut *weights;
     for k in 0..n_out {
         let e = match shape.output_activation {
             OutputAct::None => format!("dy_{k}"),
@@ -673,7 +840,16 @@ pub fn generate_backward(shape: &Shape) -> String {
         let _ = writeln!(s, "    // layer {l}: [{rows}, {cols}]");
         emit_store_row(&mut s, &format!("bd{l}"), "s", rows, &g);
         let b = move |k: usize| format!("b{l}_{k}");
-        emit_matvec(&mut s, shape.layer_offset(l), cols, rows, true, &g, &b);
+        emit_matvec_multi(
+            &mut s,
+            shape.layer_offset(l),
+            (cols, rows),
+            true,
+            (1, CHUNK),
+            &|_, k| g(k),
+            &|_, k| b(k),
+            &mut *weights,
+        );
         if l == 0 {
             emit_store_row(&mut s, "bdx", "s", cols, &b);
         } else {
@@ -1029,6 +1205,7 @@ mod tests {
             n_output: 3,
             output_activation: OutputAct::Sigmoid,
             save_activations: true,
+            layout: Layout::PLAIN,
         }
     }
 

@@ -32,7 +32,7 @@ use std::time::Instant;
 // Links Debian's static glslang archives that the run-time shaderc needs.
 use glslang_link as _;
 
-use super::mlp_codegen::{self, GradBlock, GradVariant, OutputAct, Shape};
+use super::mlp_codegen::{self, GradBlock, GradVariant, Layout, OutputAct, Shape};
 use crate::bench::{time_stage, BenchOptions, StageReport, Work};
 use crate::compare::compare;
 use crate::error::{Error, Result};
@@ -183,9 +183,12 @@ pub fn compile_glsl(name: &str, source: &str) -> Result<(Arc<Vec<u8>>, &'static 
     Ok((bytes, "shaderc", ms))
 }
 
-/// Tuning of the weight-gradient kernels.
+/// Tuning of the generated kernels: the forward kernels' [`Layout`] and the
+/// weight-gradient kernels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct GradTuning {
+    /// Lane mapping and weight reads of the forward kernels.
+    pub layout: Layout,
     /// Most weights (lane-local accumulators) per weight-gradient kernel.
     pub max_weights_per_kernel: usize,
     /// Samples each lane accumulates at least before the cross-lane reduction
@@ -208,6 +211,7 @@ impl Default for GradTuning {
     /// the per-workgroup weight preload and reduction are amortised over many samples.
     fn default() -> Self {
         GradTuning {
+            layout: Layout::CPU,
             max_weights_per_kernel: 1024,
             min_samples_per_lane: 512,
             max_groups: 256,
@@ -221,12 +225,15 @@ impl GradTuning {
     /// The default for `ctx`'s device: on a GPU (thousands of lanes) many more,
     /// shorter workgroups. Only correctness is tested there.
     /// `VKNERF_MLP_GRAD_WEIGHTS`, `VKNERF_MLP_GRAD_UNROLL` and
-    /// `VKNERF_MLP_GRAD_FUSED` (0 or 1) override the defaults (for tuning runs).
+    /// `VKNERF_MLP_GRAD_FUSED` (0 or 1), and for the forward layout
+    /// `VKNERF_MLP_SPL`, `VKNERF_MLP_CHUNK` and `VKNERF_MLP_BASED` (0 or 1),
+    /// override the defaults (for tuning runs).
     pub fn for_device(ctx: &Context) -> Self {
         let base = if ctx.info().device_type == "CPU" {
             GradTuning::default()
         } else {
             GradTuning {
+                layout: Layout::PLAIN,
                 min_samples_per_lane: 16,
                 max_groups: 1024,
                 ..GradTuning::default()
@@ -238,6 +245,16 @@ impl GradTuning {
                 .and_then(|v| v.parse::<usize>().ok())
         };
         GradTuning {
+            layout: Layout {
+                samples_per_lane: env("VKNERF_MLP_SPL")
+                    .filter(|&v| v > 0)
+                    .map_or(base.layout.samples_per_lane, |v| v as u32),
+                chunk: env("VKNERF_MLP_CHUNK")
+                    .filter(|&v| v > 0)
+                    .map_or(base.layout.chunk, |v| v as u32),
+                based_weights: env("VKNERF_MLP_BASED")
+                    .map_or(base.layout.based_weights, |v| v == 1),
+            },
             max_weights_per_kernel: env("VKNERF_MLP_GRAD_WEIGHTS")
                 .filter(|&v| v > 0)
                 .unwrap_or(base.max_weights_per_kernel),
@@ -302,6 +319,7 @@ pub(crate) fn shape_of(config: &MlpConfig, save_activations: bool) -> Shape {
             OutputActivation::Exponential => OutputAct::Exponential,
         },
         save_activations,
+        layout: mlp_codegen::Layout::PLAIN,
     }
 }
 
@@ -316,7 +334,10 @@ impl GeneratedMlp {
 
     /// [`GeneratedMlp::new`] with explicit weight-gradient tuning.
     pub fn with_tuning(ctx: &Context, config: &MlpConfig, tuning: GradTuning) -> Result<Self> {
-        let shape = shape_of(config, true);
+        let shape = Shape {
+            layout: tuning.layout,
+            ..shape_of(config, true)
+        };
         shape.check().map_err(Error::Invalid)?;
         let info = ctx.info();
         if !info.subgroup_shuffle {
@@ -378,7 +399,10 @@ impl GeneratedMlp {
         )?;
         let inference = build(
             "mlp_fast_inference",
-            mlp_codegen::generate_forward(&shape_of(config, false)),
+            mlp_codegen::generate_forward(&Shape {
+                save_activations: false,
+                ..shape
+            }),
             3,
             fwd_push,
             workgroup,
@@ -518,7 +542,10 @@ impl GeneratedMlp {
             ("forward".into(), mlp_codegen::generate_forward(&self.shape)),
             (
                 "inference".into(),
-                mlp_codegen::generate_forward(&shape_of(&self.config, false)),
+                mlp_codegen::generate_forward(&Shape {
+                    save_activations: false,
+                    ..self.shape
+                }),
             ),
             (
                 "backward".into(),
@@ -633,7 +660,8 @@ impl GeneratedMlp {
             n,
             zero: 0,
         };
-        let groups = [self.groups(n), 1, 1];
+        let spl = self.shape.layout.samples_per_lane.max(1);
+        let groups = [self.groups(n.div_ceil(spl)), 1, 1];
         match activations {
             Some(a) => rec.dispatch(
                 &self.forward,
