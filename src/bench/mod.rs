@@ -233,6 +233,25 @@ impl StageReport {
 /// by, from a roofline measured in the same run: gathers for gather-bound
 /// stages, multiply-adds for the networks, streaming bandwidth for the rest.
 pub fn annotate_roofline(rows: &mut [StageReport], roof: &roofline::Roofline) {
+    // Networks also against the ceiling of their form: every multiply-add
+    // loading its weight (`fma_bcast`).
+    if let Some(bcast) = roof.rate("fma_bcast") {
+        for r in rows
+            .iter_mut()
+            .filter(|r| r.name.starts_with("mlp") || r.name.starts_with("dense"))
+        {
+            if let Some(g) = r.gflops {
+                let note = format!(
+                    "{:.0}% of fma_bcast ({bcast:.1} GFLOP/s)",
+                    g / bcast * 100.0
+                );
+                r.notes = Some(match r.notes.take() {
+                    Some(n) => format!("{note}; {n}"),
+                    None => note,
+                });
+            }
+        }
+    }
     for r in rows.iter_mut().filter(|r| r.roofline_kind.is_none()) {
         let (kind, ceiling) = if r.gathers_per_second.is_some() {
             // Each against the access form its gathers use: the lane-per-sample
