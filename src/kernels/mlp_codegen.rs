@@ -110,10 +110,11 @@ impl Layout {
         chunk: CHUNK as u32,
         based_weights: false,
     };
-    /// For lavapipe: the plain mapping with based weights (shorter code:
-    /// 1.15-1.3x on the 64-wide networks on a Zen 2). Two samples per lane
-    /// with chunks of 6 (12 accumulators) measured 1.05x faster again on the
-    /// density network but 0.55x on the colour network, so it is not the default.
+    /// For lavapipe: the plain mapping with based weights (1.02-1.15x on the
+    /// forward kernels of the 64-wide networks on a Zen 2, in paired runs).
+    /// Two samples per lane with chunks of 6 (12 accumulators) measured 1.05x
+    /// faster again on the density network but about 0.5x on the colour
+    /// network (32 -> 64 x 2 -> 3, sigmoid), so it is not the default.
     pub const CPU: Layout = Layout {
         samples_per_lane: 1,
         chunk: CHUNK as u32,
@@ -530,7 +531,7 @@ pub type WeightFn = Box<dyn FnMut(&mut String, usize) -> String>;
 /// keeps the compiler from folding every base into one: on lavapipe each
 /// weight is a broadcast load, and with its own base its x86 encoding takes a
 /// one-byte instead of a four-byte displacement (6 instead of 9 bytes of
-/// code). Measured 1.1-1.16x faster on the generated forward kernels of the
+/// code). Measured 1.02-1.15x faster on the generated forward kernels of the
 /// 64-wide networks on a Zen 2 (paired runs, `BENCHMARKS.md`).
 pub fn based_weights<'a>(
     tag: &'a str,
