@@ -160,8 +160,7 @@ pub type FmaVariants = (Timing, f64, Vec<(u32, f64)>);
 /// accumulator count.
 pub fn measure_fma_variants(ctx: &Context, opts: &BenchOptions) -> Result<FmaVariants> {
     let wg = ctx.info().max_workgroup_invocations.min(256);
-    let invocations = (1u64 << 18) / opts.size_divisor.max(1) / wg as u64 * wg as u64;
-    let invocations = invocations.max(wg as u64);
+    let invocations = invocations(1 << 18, opts, wg);
     let y = ctx.create_buffer("roofline fma out", 4 * invocations)?;
     let push = FmaPush {
         m: 0.999,
@@ -201,6 +200,12 @@ pub fn measure_fma_variants(ctx: &Context, opts: &BenchOptions) -> Result<FmaVar
     }
     let (t, flops) = best.expect("at least one variant");
     Ok((t, flops, rates))
+}
+
+/// `base` invocations divided by the options' size divisor, a whole number of
+/// workgroups of `wg` (at least one).
+fn invocations(base: u64, opts: &BenchOptions, wg: u32) -> u64 {
+    (base / opts.size_divisor.max(1) / wg as u64 * wg as u64).max(wg as u64)
 }
 
 /// Accumulators and rounds of [`fma_bcast_source`]: 12 x 341 weights (16 KiB,
@@ -262,8 +267,7 @@ fn measure_fma_bcast(ctx: &Context, opts: &BenchOptions, based: bool) -> Result<
     };
     let (spirv, _, _) = crate::kernels::mlp_fast::compile_glsl(name, &fma_bcast_source(based))?;
     let wg = ctx.info().max_workgroup_invocations.min(256);
-    let invocations =
-        ((1u64 << 18) / opts.size_divisor.max(1) / wg as u64 * wg as u64).max(wg as u64);
+    let invocations = invocations(1 << 18, opts, wg);
     let pipeline = ctx.create_pipeline(
         &PipelineDesc::new(name, &spirv, 2)
             .push::<FmaBcastPush>()
@@ -316,9 +320,12 @@ fn measure_fma_bcast(ctx: &Context, opts: &BenchOptions, based: bool) -> Result<
              multiply-add ({})",
             flops * 1e-6,
             if based {
-                "a base pointer per 32 weights: 1-byte displacements"
+                format!(
+                    "a base pointer per {} weights: 1-byte displacements",
+                    crate::kernels::mlp_codegen::BASE_SPAN
+                )
             } else {
-                "one weight pointer: 4-byte displacements"
+                "one weight pointer: 4-byte displacements".to_string()
             }
         ),
     ))
@@ -411,8 +418,7 @@ pub fn measure(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
     drop((stream, x, y));
 
     // Random gathers: 16 per invocation.
-    let invocations =
-        ((1u64 << 20) / opts.size_divisor.max(1) / wg as u64 * wg as u64).max(wg as u64);
+    let invocations = invocations(1 << 20, opts, wg);
     let groups = (invocations / wg as u64) as u32;
     let gathers = invocations as f64 * 16.0;
     let table_data: Vec<[f32; 2]> = (0..LEVEL_ENTRIES).map(table_entry).collect();

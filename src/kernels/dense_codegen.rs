@@ -90,7 +90,7 @@ pub fn generate_forward(
     }
     s += "layout(push_constant) uniform Push { uint64_t w; uint64_t bias; uint n; uint out_stride; uint row0; uint zero; } pc;\n";
     s += "void main() {\n    uint s = min(gl_GlobalInvocationID.x, pc.n - 1u);\n";
-    s += "    F w = F(pc.w);\n    F bias = F(pc.bias);\n";
+    s += "    F bias = F(pc.bias);\n";
     emit_inputs(&mut s, a, b, "s");
     let mut weight = based_weights("wb", "pc.w", "pc.zero");
     let mut r0 = 0;
@@ -141,7 +141,7 @@ pub fn generate_backward_data(out: usize, in_cols: usize, cols: usize) -> String
     emit_ssbo(&mut s, 0, "bd", out, "readonly");
     emit_ssbo(&mut s, 1, "bdx", 1, "writeonly");
     s += "layout(push_constant) uniform Push { uint64_t w; uint n; uint dx_stride; uint col0; uint zero; } pc;\n";
-    s += "void main() {\n    uint s = min(gl_GlobalInvocationID.x, pc.n - 1u);\n    F w = F(pc.w);\n";
+    s += "void main() {\n    uint s = min(gl_GlobalInvocationID.x, pc.n - 1u);\n";
     emit_load_row(&mut s, "bd", "s", out, &|k| format!("d_{k}"));
     let mut weight = based_weights("wb", "pc.w", "pc.zero");
     let mut c0 = 0;

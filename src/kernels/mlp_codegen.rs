@@ -104,7 +104,7 @@ pub struct Layout {
 
 impl Layout {
     /// One sample per lane, [`CHUNK`] outputs at a time, one weight pointer:
-    /// the plain mapping (GPUs, where code size does not bound the kernel).
+    /// the plain mapping, for GPUs (only its correctness is tested: on lavapipe).
     pub const PLAIN: Layout = Layout {
         samples_per_lane: 1,
         chunk: CHUNK as u32,
@@ -195,6 +195,12 @@ impl Shape {
         }
         if self.n_input == 0 || self.n_output == 0 {
             return Err("generated MLP: n_input and n_output must be positive".into());
+        }
+        if self.layout.samples_per_lane == 0 || self.layout.chunk == 0 {
+            return Err(format!(
+                "generated MLP: samples_per_lane = {} and chunk = {} must be positive",
+                self.layout.samples_per_lane, self.layout.chunk
+            ));
         }
         Ok(())
     }
@@ -738,8 +744,8 @@ pub fn generate_forward(shape: &Shape) -> String {
     }
     s += "layout(push_constant) uniform Push { uint64_t w; uint n; uint zero; } pc;\n";
     let (spl, chunk) = (
-        shape.layout.samples_per_lane.max(1) as usize,
-        shape.layout.chunk.max(1) as usize,
+        shape.layout.samples_per_lane as usize,
+        shape.layout.chunk as usize,
     );
     s += "void main() {\n    F w = F(pc.w);\n";
     let pre = |j: usize| {

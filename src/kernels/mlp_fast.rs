@@ -660,7 +660,7 @@ impl GeneratedMlp {
             n,
             zero: 0,
         };
-        let spl = self.shape.layout.samples_per_lane.max(1);
+        let spl = self.shape.layout.samples_per_lane;
         let groups = [self.groups(n.div_ceil(spl)), 1, 1];
         match activations {
             Some(a) => rec.dispatch(
