@@ -2,7 +2,8 @@
 // hash_encode_fwd: multiresolution hash encoding (Instant-NGP), forward.
 // Bindings: 0 levels [L] Level {offset, size, res, scale} (glsl/common/hash_grid.glsl),
 //           1 positions [n, 3] f32 in [0, 1], 2 table [entries, F] f32,
-//           3 encoded [n, L * F] f32 (written).
+//           3 encoded [n, L * F] f32 (written), in rows or, with
+//           ENCODED_QUADS, in quads (glsl/common/batch_layout.glsl).
 // Mapping: one invocation per (sample, level): sample = pc.base + gl_GlobalInvocationID.x,
 // level = gl_GlobalInvocationID.y (the host dispatches L workgroups along y and
 // chunks samples along x by maxComputeWorkGroupCount). Each invocation gathers
@@ -13,7 +14,10 @@
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
 // Features per level F: 1, 2, 4 or 8.
 layout(constant_id = 3) const uint N_FEATURES = 2;
+// Output layout: BatchLayout::Quads if true, else Rows.
+layout(constant_id = 7) const bool ENCODED_QUADS = false;
 
+#include "batch_layout.glsl"
 #include "hash_grid.glsl"
 
 layout(std430, set = 0, binding = 0) readonly buffer Levels { Level levels[]; };
@@ -54,8 +58,8 @@ void main() {
             acc[f] += weight * table[row + f];
         }
     }
-    uint out_base = (i * pc.n_levels + l) * N_FEATURES;
+    uint width = pc.n_levels * N_FEATURES;
     for (uint f = 0; f < N_FEATURES; ++f) {
-        encoded[out_base + f] = acc[f];
+        encoded[batch_index(ENCODED_QUADS, i, l * N_FEATURES + f, pc.n, width)] = acc[f];
     }
 }

@@ -6,6 +6,7 @@ mod common;
 
 use vknerf::compare::{assert_close, compare};
 use vknerf::kernels::hash_encode::{HashEncoding, HashGridConfig, Mapping, TableGradVariant};
+use vknerf::kernels::BatchLayout;
 use vknerf::oracle::gradcheck::{assert_gradients, central_difference, weighted_sum};
 use vknerf::oracle::hash_encode::{
     self as oracle, grid_hash, hash_encode_backward_position, hash_encode_backward_table,
@@ -30,24 +31,40 @@ fn positions(rng: &mut Rng, n: usize) -> Vec<f32> {
     p
 }
 
-/// Every mapping the configuration supports, each with `variant`: level per
-/// invocation always, lane per sample (several level blocks) where F = 2; all
-/// run on lavapipe.
-fn encodings(ctx: &Context, cfg: &HashGridConfig, variant: TableGradVariant) -> Vec<HashEncoding> {
-    let mut out =
-        vec![HashEncoding::with_options(ctx, cfg, variant, Mapping::LevelPerInvocation).unwrap()];
+/// Every mapping the configuration supports, each with `variant`, the forward
+/// writing in `output` layout: level per invocation always, lane per sample
+/// (several level blocks) where F = 2; all run on lavapipe.
+fn encodings_with(
+    ctx: &Context,
+    cfg: &HashGridConfig,
+    variant: TableGradVariant,
+    output: BatchLayout,
+) -> Vec<HashEncoding> {
+    let mut out = vec![HashEncoding::with_output_layout(
+        ctx,
+        cfg,
+        variant,
+        Mapping::LevelPerInvocation,
+        output,
+    )
+    .unwrap()];
     if cfg.n_features_per_level == 2 {
         // Blocks of 1 level, of 3 (the last block short), and all levels in one.
         for block in [1, 3, cfg.n_levels] {
-            let enc = HashEncoding::with_lane_block(ctx, cfg, variant, block).unwrap();
+            let enc = HashEncoding::with_lane_block(ctx, cfg, variant, block, output).unwrap();
             assert_eq!(
-                (enc.mapping(), enc.lane_block()),
-                (Mapping::LanePerSample, block)
+                (enc.mapping(), enc.lane_block(), enc.output_layout()),
+                (Mapping::LanePerSample, block, output)
             );
             out.push(enc);
         }
     }
     out
+}
+
+/// [`encodings_with`] in rows (the backward passes read `d_out` in rows).
+fn encodings(ctx: &Context, cfg: &HashGridConfig, variant: TableGradVariant) -> Vec<HashEncoding> {
+    encodings_with(ctx, cfg, variant, BatchLayout::Rows)
 }
 
 fn upload(ctx: &Context, name: &str, data: &[f32]) -> Buffer {
@@ -252,7 +269,12 @@ fn forward_matches_oracle() {
         (8, &[1000][..]),
     ] {
         let cfg = test_config(features);
-        for enc in encodings(&ctx, &cfg, TableGradVariant::for_device(&ctx)) {
+        let variant = TableGradVariant::for_device(&ctx);
+        let layouts = [BatchLayout::Rows, BatchLayout::Quads];
+        for enc in layouts
+            .iter()
+            .flat_map(|&l| encodings_with(&ctx, &cfg, variant, l))
+        {
             assert_eq!(enc.n_params(), cfg.n_params());
             let table = rng.vec(enc.n_params(), -1.0, 1.0);
             let table_buf = upload(&ctx, "table", &table);
@@ -267,11 +289,14 @@ fn forward_matches_oracle() {
                     .unwrap();
                 ctx.submit(rec).unwrap();
                 let want = hash_encode_forward(&cfg, &pos, &table);
+                let width = enc.n_output_dims();
                 let got = ctx.download::<f32>(&out).unwrap();
+                let got = enc.output_layout().to_rows(&got[..n * width], n, width);
                 let what = format!(
-                    "forward {:?}/{} F={features} n={n}",
+                    "forward {:?}/{} {:?} F={features} n={n}",
                     enc.mapping(),
-                    enc.lane_block()
+                    enc.lane_block(),
+                    enc.output_layout()
                 );
                 eprintln!("{what}: {}", compare(&got, &want));
                 assert_close(&what, &got, &want, 0.0, 1e-5);

@@ -8,6 +8,7 @@ mod common;
 use vknerf::compare::compare;
 use vknerf::kernels::mlp_codegen::{GradVariant, Layout};
 use vknerf::kernels::mlp_fast::{compile_glsl, GeneratedMlp, GradTuning};
+use vknerf::kernels::BatchLayout;
 use vknerf::oracle::mlp::{self as oracle, MlpConfig, OutputActivation};
 use vknerf::rng::Rng;
 
@@ -34,6 +35,17 @@ fn check_shape(cfg: MlpConfig, seed: u64, fused: bool) {
 /// [`check_shape`] with the forward kernels generated in `layout` (`None`:
 /// the device's default).
 fn check_shape_with(cfg: MlpConfig, seed: u64, fused: bool, layout: Option<Layout>) {
+    check_shape_input(cfg, seed, fused, layout, BatchLayout::Rows);
+}
+
+/// [`check_shape_with`], the kernels reading the input in `input` layout.
+fn check_shape_input(
+    cfg: MlpConfig,
+    seed: u64,
+    fused: bool,
+    layout: Option<Layout>,
+    input: BatchLayout,
+) {
     let ctx = common::context();
     let base = GradTuning::for_device(&ctx);
     let tuning = GradTuning {
@@ -41,7 +53,8 @@ fn check_shape_with(cfg: MlpConfig, seed: u64, fused: bool, layout: Option<Layou
         layout: layout.unwrap_or(base.layout),
         ..base
     };
-    let mut mlp = GeneratedMlp::with_tuning(&ctx, &cfg, tuning).unwrap();
+    let mut mlp = GeneratedMlp::with_input_layout(&ctx, &cfg, tuning, input).unwrap();
+    assert_eq!(mlp.input_layout(), input);
     mlp.reserve(&ctx, *BATCHES.iter().max().unwrap() as u32)
         .unwrap();
     let mut variants = vec![GradVariant::Partials];
@@ -59,7 +72,9 @@ fn check_shape_with(cfg: MlpConfig, seed: u64, fused: bool, layout: Option<Layou
         let dy = rng.vec(n * no, -1.0, 1.0);
         let (want_y, want_a) = oracle::mlp_forward(&cfg, &weights, &x, n);
         let (want_dx, want_dw) = oracle::mlp_backward(&cfg, &weights, &x, &want_a, &want_y, &dy, n);
-        let x_buf = ctx.buffer_from("input", &x).unwrap();
+        let x_buf = ctx
+            .buffer_from("input", &input.from_rows(&x, n, ni))
+            .unwrap();
         let dy_buf = ctx.buffer_from("d_output", &dy).unwrap();
         let y_buf = ctx.create_buffer("output", (n * no * 4) as u64).unwrap();
         let y2_buf = ctx
@@ -146,14 +161,18 @@ fn exponential_4_16x1_3() {
 }
 
 /// Every forward layout computes the same sums in the same order: the plain
-/// one (GPUs), and three samples per lane with 5 outputs per chunk (remainder
-/// chunks, batches that are not a multiple of the samples per lane) with and
-/// without based weights (the lavapipe default, one sample per lane with
-/// based weights, is what the tests above use on lavapipe).
+/// one (GPUs), lavapipe's default for deep networks (two samples per lane,
+/// the output activations tied across samples), and three samples per lane
+/// with 5 outputs per chunk (remainder chunks, batches that are not a
+/// multiple of the samples per lane) with and without based weights (the
+/// lavapipe default for one hidden layer, one sample per lane with based
+/// weights, is what the tests above use on lavapipe).
 #[test]
 fn layouts_sigmoid_8_16x2_4() {
     let cfg = MlpConfig::new(8, 16, 2, 4, OutputActivation::Sigmoid);
     check_shape_with(cfg, 7, false, Some(Layout::PLAIN));
+    // The lavapipe default for networks of 2+ hidden layers (tied sigmoid outputs).
+    check_shape_with(cfg, 11, false, Some(Layout::CPU_DEEP));
     for based_weights in [false, true] {
         let layout = Layout {
             samples_per_lane: 3,
@@ -162,6 +181,35 @@ fn layouts_sigmoid_8_16x2_4() {
         };
         check_shape_with(cfg, 8, false, Some(layout));
     }
+}
+
+/// The input in quads (what the lane-per-sample hash encoding writes for the
+/// density network): forward, inference, split and fused backward read it so.
+#[test]
+fn quads_input_sigmoid_8_16x2_4() {
+    let cfg = MlpConfig::new(8, 16, 2, 4, OutputActivation::Sigmoid);
+    for fused in [false, true] {
+        check_shape_input(cfg, 9, fused, None, BatchLayout::Quads);
+    }
+    // Three samples per lane: each sample's row expression in the quad index.
+    let layout = Layout {
+        samples_per_lane: 3,
+        chunk: 5,
+        based_weights: true,
+    };
+    check_shape_input(cfg, 10, false, Some(layout), BatchLayout::Quads);
+    // An input width that is not a multiple of 4 cannot be in quads.
+    let ctx = common::context();
+    let odd = MlpConfig::new(3, 16, 1, 1, OutputActivation::None);
+    let err = GeneratedMlp::with_input_layout(
+        &ctx,
+        &odd,
+        GradTuning::for_device(&ctx),
+        BatchLayout::Quads,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("multiple of 4"), "{err}");
+    common::finish(ctx);
 }
 
 /// The fused backward (one kernel: data and weight gradients, weights preloaded

@@ -10,6 +10,7 @@
 #ifndef HASH_GRID_LANE_GLSL
 #define HASH_GRID_LANE_GLSL
 
+#include "batch_layout.glsl"
 #include "hash_grid.glsl"
 #include "opaque.glsl"
 
@@ -23,6 +24,12 @@ layout(constant_id = 5) const uint LEVEL_BASE = 0;
 layout(constant_id = 6) const uint N_LEVELS_TOTAL = 16;
 // Row of (sample i, slot k) in the [n, L] vec2 encoding.
 #define ENCODED_ROW(i, k) ((i) * N_LEVELS_TOTAL + LEVEL_BASE + (k))
+// Whether the forward writes its encoding in quads (BatchLayout::Quads: two
+// levels' features per 4-float quad) rather than rows.
+layout(constant_id = 7) const bool ENCODED_QUADS = false;
+// vec2 index of (sample i of n, slot k) in the forward's output layout.
+#define ENCODED_OUT(i, k, n) \
+    (batch_index(ENCODED_QUADS, i, 2u * (LEVEL_BASE + (k)), n, 2u * N_LEVELS_TOTAL) >> 1)
 
 #define LEVEL_SPEC(k, base) \
     layout(constant_id = base + 0) const float SCALE_##k = 1.0; \

@@ -89,6 +89,7 @@ fn hash_samples(opts: &BenchOptions) -> usize {
 /// (every variant the device supports), backward to the positions.
 pub fn hash_encode(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
     use crate::kernels::hash_encode::{HashEncoding, Mapping, TableGradVariant};
+    use crate::kernels::BatchLayout;
     use crate::oracle::hash_encode as hash_oracle;
     let n = hash_samples(opts);
     let cfg = hash_oracle::HashGridConfig::default();
@@ -125,23 +126,34 @@ pub fn hash_encode(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport
     // Both mappings run on every device, so each one's speed is on record.
     for mapping in [Mapping::LevelPerInvocation, Mapping::LanePerSample] {
         let enc = HashEncoding::with_options(ctx, &cfg, variants[0], mapping)?;
-        let timing = time_stage(ctx, opts, |rec| {
-            enc.record_forward(rec, &pos_buf, &table_buf, &out_buf, n as u32)
-        })?;
-        let errors = [compare(&ctx.download::<f32>(&out_buf)?, &want_fwd)];
-        rows.push(
-            StageReport::new(
-                "hash_encode_fwd",
-                "samples",
-                timing,
-                work,
-                &errors,
-                ELEMENTWISE_TOL,
-            )
-            .with_oracle_ms(fwd_ms)
-            .with_variant(format!("{mapping:?}"))
-            .with_gathers(gathers),
-        );
+        // The forward in both output layouts: rows, and the quads the field
+        // uses where the density network is the generated MLP (on CPUs).
+        for layout in [BatchLayout::Rows, BatchLayout::Quads] {
+            let enc_l = HashEncoding::with_output_layout(ctx, &cfg, variants[0], mapping, layout)?;
+            let timing = time_stage(ctx, opts, |rec| {
+                enc_l.record_forward(rec, &pos_buf, &table_buf, &out_buf, n as u32)
+            })?;
+            let got = ctx.download::<f32>(&out_buf)?;
+            let got = layout.to_rows(&got[..outputs], n, cfg.n_output_dims());
+            let errors = [compare(&got, &want_fwd)];
+            let variant = match layout {
+                BatchLayout::Rows => format!("{mapping:?}"),
+                BatchLayout::Quads => format!("{mapping:?}, Quads"),
+            };
+            rows.push(
+                StageReport::new(
+                    "hash_encode_fwd",
+                    "samples",
+                    timing,
+                    work,
+                    &errors,
+                    ELEMENTWISE_TOL,
+                )
+                .with_oracle_ms(fwd_ms)
+                .with_variant(variant)
+                .with_gathers(gathers),
+            );
+        }
         // The non-atomic partial-tables variant exists for the lane mapping only.
         let mut mapping_variants = variants.clone();
         if mapping == Mapping::LanePerSample {

@@ -257,8 +257,11 @@ pub fn annotate_roofline(rows: &mut [StageReport], roof: &roofline::Roofline) {
             // Each against the access form its gathers use: the lane-per-sample
             // forward and position kernels read the table through a texel
             // buffer, the others through a storage buffer.
-            let texel = r.variant.as_deref() == Some("LanePerSample")
-                && (r.name == "hash_encode_fwd" || r.name == "hash_encode_bwd_pos");
+            let lane = r
+                .variant
+                .as_deref()
+                .is_some_and(|v| v == "LanePerSample" || v.starts_with("LanePerSample, Quads"));
+            let texel = lane && (r.name == "hash_encode_fwd" || r.name == "hash_encode_bwd_pos");
             let kind = if texel { "gather_texel" } else { "gather_ssbo" };
             (kind, roof.rate(kind).map(|g| g * 1e9))
         } else if r.name.starts_with("mlp") || r.name.starts_with("dense") {

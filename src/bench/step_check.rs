@@ -877,7 +877,11 @@ pub fn check_step(
                 let n_sh = scene.glue.n_sh as usize;
                 let col_w = cfg.rgb_network.n_input as usize;
                 let p = HostParams::download(ctx, field)?;
-                let encoded = dl(&sc.encoded, n * enc_w)?;
+                // As rows (the oracles' layout), whatever layout the field writes.
+                let encoded =
+                    field
+                        .encoded_layout()
+                        .to_rows(&dl(&sc.encoded, n * enc_w)?, n, enc_w);
                 let density_out = dl(&sc.density_out, n * dens_w)?;
                 let sh = dl(&sc.sh, n * n_sh)?;
                 let sigma = dl(&sc.sigma, n)?;

@@ -6,6 +6,7 @@
 //! `glsl/hash_encode_bwd_pos.comp` (backward to the positions).
 //! Oracle: [`crate::oracle::hash_encode`], which also owns the level math.
 
+use super::BatchLayout;
 use crate::error::{Error, Result};
 use crate::oracle::hash_encode::{levels, total_entries};
 pub use crate::oracle::hash_encode::{HashGridConfig, LevelInfo};
@@ -238,6 +239,8 @@ pub struct HashEncoding {
     variant: TableGradVariant,
     mapping: Mapping,
     lane_block: u32,
+    /// Layout of the forward's output.
+    output: BatchLayout,
     /// One pipeline per level block (one block for the level-per-invocation mapping).
     forward: Vec<Pipeline>,
     backward_table: Vec<Pipeline>,
@@ -273,24 +276,39 @@ impl HashEncoding {
         variant: TableGradVariant,
         mapping: Mapping,
     ) -> Result<Self> {
+        Self::with_output_layout(ctx, config, variant, mapping, BatchLayout::Rows)
+    }
+
+    /// [`HashEncoding::with_options`] with the forward writing its `[n, L * F]`
+    /// encoding in `output` layout ([`BatchLayout::Quads`] needs L * F a
+    /// multiple of 4). The backward passes read `d_out` in rows either way.
+    pub fn with_output_layout(
+        ctx: &Context,
+        config: &HashGridConfig,
+        variant: TableGradVariant,
+        mapping: Mapping,
+        output: BatchLayout,
+    ) -> Result<Self> {
         let info = ctx.info();
         Self::build(
             ctx,
             config,
             variant,
             mapping,
-            lane_block(info),
-            default_partial_groups(info),
+            (lane_block(info), default_partial_groups(info)),
+            output,
         )
     }
 
     /// The lane-per-sample mapping with `block` levels per pipeline (the
-    /// tuning knob [`Mapping::LanePerSample`] otherwise takes from the device).
+    /// tuning knob [`Mapping::LanePerSample`] otherwise takes from the device),
+    /// the forward writing in `output` layout.
     pub fn with_lane_block(
         ctx: &Context,
         config: &HashGridConfig,
         variant: TableGradVariant,
         block: u32,
+        output: BatchLayout,
     ) -> Result<Self> {
         if !(1..=LANE_MAX_LEVELS).contains(&block) {
             return Err(Error::Invalid(format!(
@@ -302,8 +320,8 @@ impl HashEncoding {
             config,
             variant,
             Mapping::LanePerSample,
-            block,
-            default_partial_groups(ctx.info()),
+            (block, default_partial_groups(ctx.info())),
+            output,
         )
     }
 
@@ -327,8 +345,8 @@ impl HashEncoding {
             config,
             TableGradVariant::Partials,
             Mapping::LanePerSample,
-            block,
-            groups,
+            (block, groups),
+            BatchLayout::Rows,
         )
     }
 
@@ -337,10 +355,18 @@ impl HashEncoding {
         config: &HashGridConfig,
         variant: TableGradVariant,
         mapping: Mapping,
-        lane_block: u32,
-        partial_groups: u32,
+        (lane_block, partial_groups): (u32, u32),
+        output: BatchLayout,
     ) -> Result<Self> {
         config.validate()?;
+        if !output.supports(config.n_output_dims()) {
+            return Err(Error::Invalid(format!(
+                "hash encoding: {output:?} output needs n_levels * n_features_per_level a \
+                 multiple of 4 (got {})",
+                config.n_output_dims()
+            )));
+        }
+        let quads = (7, Spec::Bool(output == BatchLayout::Quads));
         if mapping == Mapping::LanePerSample && !Mapping::lane_supports(config) {
             return Err(Error::Invalid(format!(
                 "hash encoding: the lane-per-sample mapping needs n_features_per_level = 2 and \
@@ -400,7 +426,12 @@ impl HashEncoding {
         };
         let (forward, backward_table, backward_position, partial_blocks) = match mapping {
             Mapping::LevelPerInvocation => (
-                vec![pipeline("hash_encode_fwd", shaders::HASH_ENCODE_FWD, 4)?],
+                vec![ctx.create_pipeline(
+                    &PipelineDesc::new("hash_encode_fwd", shaders::HASH_ENCODE_FWD, 4)
+                        .push::<HashEncodePush>()
+                        .local_size([wg, 1, 1])
+                        .spec(&[spec[0], quads]),
+                )?],
                 vec![match variant {
                     TableGradVariant::FloatAtomic => {
                         pipeline("hash_encode_bwd_atomic", shaders::HASH_ENCODE_BWD_ATOMIC, 4)?
@@ -442,11 +473,11 @@ impl HashEncoding {
                                 shaders::HASH_ENCODE_FWD_LANE,
                                 3,
                             )
-                            .uniform_texel(0, ash::vk::Format::R32_SFLOAT)
+                            .uniform_texel(0, ash::vk::Format::R32G32_SFLOAT)
                             .uniform_texel(1, ash::vk::Format::R32G32_SFLOAT)
                             .push::<HashEncodeLanePush>()
                             .local_size([wg, 1, 1])
-                            .spec(&spec),
+                            .spec(&[spec.as_slice(), &[quads]].concat()),
                         )?,
                     );
                     bwd.push(match variant {
@@ -543,6 +574,7 @@ impl HashEncoding {
             variant,
             mapping,
             lane_block,
+            output,
             forward,
             backward_table,
             backward_position,
@@ -576,6 +608,11 @@ impl HashEncoding {
     /// Levels per pipeline of the lane-per-sample mapping.
     pub fn lane_block(&self) -> u32 {
         self.lane_block
+    }
+
+    /// Layout of the forward's output.
+    pub fn output_layout(&self) -> BatchLayout {
+        self.output
     }
 
     /// Which backward-to-table kernel runs.

@@ -1,5 +1,5 @@
 //! GLSL generated for one MLP shape, laid out for lavapipe's execution model
-//! (see `shared/LAVAPIPE.md`); plain `std`, no other dependency.
+//! (see `shared/LAVAPIPE.md`); plain `std` and [`BatchLayout`], no other dependency.
 //!
 //! Network: tiny-cuda-nn's fully fused MLP (no biases, ReLU after every hidden
 //! layer, an optional output activation), weights in the flat layout of
@@ -48,6 +48,7 @@
 //!   fewer memory operations, but a compile time that grows steeply with the
 //!   network (see `mlp_fast::GradTuning::fused`).
 
+use super::BatchLayout;
 use std::fmt::Write as _;
 
 /// Outputs computed together as named accumulators.
@@ -86,6 +87,10 @@ pub struct Shape {
     pub save_activations: bool,
     /// Lane mapping and weight reads of the forward kernels.
     pub layout: Layout,
+    /// Layout of the input `[n, n_input]` the forward and weight-gradient
+    /// kernels read ([`BatchLayout::Quads`] needs `n_input` a multiple of 4).
+    /// The other per-sample buffers are rows.
+    pub input_layout: BatchLayout,
 }
 
 /// How the forward kernels map samples to lanes and read weights. Every
@@ -112,12 +117,21 @@ impl Layout {
     };
     /// For lavapipe: the plain mapping with based weights (1.02-1.15x on the
     /// forward kernels of the 64-wide networks on a Zen 2, in paired runs).
-    /// Two samples per lane with chunks of 6 (12 accumulators) measured 1.05x
-    /// faster again on the density network but about 0.5x on the colour
-    /// network (32 -> 64 x 2 -> 3, sigmoid), so it is not the default.
+    /// Two samples per lane measured no faster on the density network
+    /// (32 -> 64 -> 16).
     pub const CPU: Layout = Layout {
         samples_per_lane: 1,
         chunk: CHUNK as u32,
+        based_weights: true,
+    };
+    /// For lavapipe, networks of two or more hidden layers: two samples per
+    /// lane, chunks of 6 (12 accumulators, 2 inputs and a weight in the 16
+    /// vector registers), based weights. The colour network's inference
+    /// (32 -> 64 x 2 -> 3, sigmoid) measured 1.1x faster than with [`Layout::CPU`]
+    /// (once the output activations were tied, see [`emit_network_multi`]).
+    pub const CPU_DEEP: Layout = Layout {
+        samples_per_lane: 2,
+        chunk: 6,
         based_weights: true,
     };
 }
@@ -195,6 +209,12 @@ impl Shape {
         }
         if self.n_input == 0 || self.n_output == 0 {
             return Err("generated MLP: n_input and n_output must be positive".into());
+        }
+        if !self.input_layout.supports(self.n_input as usize) {
+            return Err(format!(
+                "generated MLP: a {:?} input needs n_input = {} a multiple of 4",
+                self.input_layout, self.n_input
+            ));
         }
         if self.layout.samples_per_lane == 0 || self.layout.chunk == 0 {
             return Err(format!(
@@ -329,6 +349,10 @@ thread_local! {
 }
 
 thread_local! {
+    /// The buffers of the kernel being generated laid out in
+    /// [`BatchLayout::Quads`] (set by [`emit_input_ssbo`]).
+    static QUAD_BUFS: std::cell::RefCell<std::collections::HashSet<String>> =
+        std::cell::RefCell::new(std::collections::HashSet::new());
     /// The buffers of the kernel being generated that [`emit_ssbo`] declared
     /// as uniform texel buffers.
     static TEXEL_BUFS: std::cell::RefCell<std::collections::HashSet<String>> =
@@ -392,6 +416,19 @@ pub(crate) fn emit_ssbo(
     );
 }
 
+/// Declares the network input `bx` at `binding`, in `shape.input_layout`.
+fn emit_input_ssbo(s: &mut String, binding: usize, shape: &Shape) {
+    emit_ssbo(s, binding, "bx", shape.n_input as usize, "readonly");
+    QUAD_BUFS.with(|q| {
+        let mut q = q.borrow_mut();
+        if shape.input_layout == BatchLayout::Quads {
+            q.insert("bx".to_string());
+        } else {
+            q.remove("bx");
+        }
+    });
+}
+
 /// Emits loads of floats `k0..k1` of row `row` (a GLSL expression) of a buffer
 /// of rows of `count` floats into named scalars `name(k)`, each multiplied by
 /// `scale` if given (`k0`, `k1` multiples of 4 for 4-float forms).
@@ -405,6 +442,26 @@ pub(crate) fn emit_load_part(
     name: &dyn Fn(usize) -> String,
 ) {
     let sc = scale.map(|m| format!(" * {m}")).unwrap_or_default();
+    if QUAD_BUFS.with(|q| q.borrow().contains(buf)) {
+        // Quad k of sample `row` is 4-float group k * n + row (BatchLayout::Quads).
+        for k in k0 / 4..k1 / 4 {
+            let t = format!("{}_v", name(4 * k));
+            let at = format!("{k}u * pc.n + ({row})");
+            let load = if is_texel(buf) {
+                format!("texelFetch({buf}, int({at}))")
+            } else if row_form(count, false) == RowForm::Quad64 {
+                let _ = writeln!(s, "    u64vec2 {t}_u = {buf}.v[{at}];");
+                format!("uintBitsToFloat(uvec4(unpackUint2x32({t}_u.x), unpackUint2x32({t}_u.y)))")
+            } else {
+                format!("{buf}.v[{at}]")
+            };
+            let _ = writeln!(s, "    vec4 {t} = {load}{sc};");
+            for (c, comp) in ["x", "y", "z", "w"].iter().enumerate() {
+                let _ = writeln!(s, "    float {} = {t}.{comp};", name(4 * k + c));
+            }
+        }
+        return;
+    }
     if is_texel(buf) {
         let base = format!("({row}) * {}u", count / 4);
         emit_texel_loads(s, buf, &base, (k0 / 4, k1 / 4), &sc, name);
@@ -705,14 +762,39 @@ pub fn emit_network_multi(
         &out,
         weight,
     );
+    // With several samples, each sample's activation first takes a select
+    // on a condition false at run time (`pc.zero` is 0) between its own and
+    // the next sample's output: no sample's activation can then start before
+    // every sample's last layer is done. Without it LLVM scheduled one
+    // sample's whole network and activation (exp) before the others', and
+    // spilled every shared weight until their turn (measured 2x slower on
+    // the colour network at 2 samples per lane).
+    let tie = samples > 1
+        && shape.output_activation != OutputAct::None
+        && std::env::var("VKNERF_MLP_TIE").map_or(true, |v| v != "0");
+    if tie {
+        s.push_str("    bool tie_ = pc.zero == 0xffffffffu;\n");
+    }
     for j in 0..samples {
         for k in 0..rows {
+            let v = if tie {
+                format!("(tie_ ? {} : {})", out((j + 1) % samples, k), out(j, k))
+            } else {
+                out(j, k)
+            };
             let e = match shape.output_activation {
                 OutputAct::None => continue,
-                OutputAct::Sigmoid => format!("1.0 / (1.0 + exp(-{}))", out(j, k)),
-                OutputAct::Exponential => format!("exp({})", out(j, k)),
+                OutputAct::Sigmoid => format!("1.0 / (1.0 + exp(-{v}))"),
+                OutputAct::Exponential => format!("exp({v})"),
             };
-            let _ = writeln!(s, "    {} = {e};", out(j, k));
+            let _ = writeln!(s, "    float {}a = {e};", out(j, k));
+        }
+    }
+    for j in 0..samples {
+        for k in 0..rows {
+            if shape.output_activation != OutputAct::None {
+                let _ = writeln!(s, "    {} = {}a;", out(j, k), out(j, k));
+            }
         }
     }
 }
@@ -737,7 +819,7 @@ pub fn generate_forward(shape: &Shape) -> String {
     );
     s += "#include \"opaque.glsl\"\n";
     s += REFS;
-    emit_ssbo(&mut s, 0, "bx", n_in, "readonly");
+    emit_input_ssbo(&mut s, 0, shape);
     emit_ssbo(&mut s, 2, "by", n_out, "writeonly");
     if shape.save_activations {
         emit_ssbo(&mut s, 3, "bact", h, "writeonly");
@@ -907,7 +989,7 @@ pub fn generate_weight_grad(
     s += "#include \"opaque.glsl\"\n";
     s += REFS;
     let last = shape.n_layers() - 1;
-    emit_ssbo(&mut s, 0, "bx", shape.n_input as usize, "readonly");
+    emit_input_ssbo(&mut s, 0, shape);
     emit_ssbo(&mut s, 1, "bact", shape.n_neurons as usize, "readonly");
     for l in 0..=last {
         emit_ssbo(
@@ -1008,7 +1090,7 @@ pub fn generate_backward_fused(shape: &Shape, variant: GradVariant) -> String {
     }
     s += "#include \"opaque.glsl\"\n";
     s += REFS;
-    emit_ssbo(&mut s, 0, "bx", n_in, "readonly");
+    emit_input_ssbo(&mut s, 0, shape);
     emit_ssbo(&mut s, 2, "bact", h, "readonly");
     emit_ssbo(&mut s, 3, "by", n_out, "readonly");
     emit_ssbo(&mut s, 4, "bdy", n_out, "readonly");
@@ -1213,6 +1295,7 @@ mod tests {
             output_activation: OutputAct::Sigmoid,
             save_activations: true,
             layout: Layout::PLAIN,
+            input_layout: BatchLayout::Rows,
         }
     }
 

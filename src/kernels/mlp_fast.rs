@@ -33,6 +33,7 @@ use std::time::Instant;
 use glslang_link as _;
 
 use super::mlp_codegen::{self, GradBlock, GradVariant, Layout, OutputAct, Shape};
+use super::BatchLayout;
 use crate::bench::{time_stage, BenchOptions, StageReport, Work};
 use crate::compare::compare;
 use crate::error::{Error, Result};
@@ -229,8 +230,22 @@ impl GradTuning {
     /// `VKNERF_MLP_SPL`, `VKNERF_MLP_CHUNK` and `VKNERF_MLP_BASED` (0 or 1),
     /// override the defaults (for tuning runs).
     pub fn for_device(ctx: &Context) -> Self {
-        let base = if ctx.info().device_type == "CPU" {
-            GradTuning::default()
+        Self::for_network(ctx, None)
+    }
+
+    /// [`GradTuning::for_device`] for `config`'s network. On CPU devices a
+    /// network of two or more hidden layers gets two samples per lane, 6
+    /// outputs per chunk ([`Layout::CPU_DEEP`]): the colour network's
+    /// inference ran 1.1x faster so on lavapipe, the density network's (one
+    /// hidden layer) was no faster (BENCHMARKS.md).
+    pub fn for_network(ctx: &Context, config: Option<&MlpConfig>) -> Self {
+        let cpu = ctx.info().device_type == "CPU";
+        let base = if cpu {
+            let deep = config.is_some_and(|c| c.n_hidden_layers >= 2);
+            GradTuning {
+                layout: if deep { Layout::CPU_DEEP } else { Layout::CPU },
+                ..GradTuning::default()
+            }
         } else {
             GradTuning {
                 layout: Layout::PLAIN,
@@ -320,22 +335,37 @@ pub(crate) fn shape_of(config: &MlpConfig, save_activations: bool) -> Shape {
         },
         save_activations,
         layout: mlp_codegen::Layout::PLAIN,
+        input_layout: BatchLayout::Rows,
     }
 }
 
 impl GeneratedMlp {
     /// Generates, compiles and builds every kernel for `config` with the default
-    /// [`GradTuning`]. The weight-gradient variant is [`GradVariant::Atomic`]
+    /// [`GradTuning::for_network`]. The weight-gradient variant is [`GradVariant::Atomic`]
     /// where the device has f32 buffer atomic add, else [`GradVariant::Partials`].
     /// Call [`GeneratedMlp::reserve`] before recording a backward pass.
     pub fn new(ctx: &Context, config: &MlpConfig) -> Result<Self> {
-        Self::with_tuning(ctx, config, GradTuning::for_device(ctx))
+        Self::with_tuning(ctx, config, GradTuning::for_network(ctx, Some(config)))
     }
 
     /// [`GeneratedMlp::new`] with explicit weight-gradient tuning.
     pub fn with_tuning(ctx: &Context, config: &MlpConfig, tuning: GradTuning) -> Result<Self> {
+        Self::with_input_layout(ctx, config, tuning, BatchLayout::Rows)
+    }
+
+    /// [`GeneratedMlp::with_tuning`] reading the input `[n, n_input]` in
+    /// `input` layout ([`BatchLayout::Quads`]: what the lane-per-sample hash
+    /// encoding writes fastest; needs `n_input` a multiple of 4). `d_input`
+    /// and the other per-sample buffers stay rows.
+    pub fn with_input_layout(
+        ctx: &Context,
+        config: &MlpConfig,
+        tuning: GradTuning,
+        input: BatchLayout,
+    ) -> Result<Self> {
         let shape = Shape {
             layout: tuning.layout,
+            input_layout: input,
             ..shape_of(config, true)
         };
         shape.check().map_err(Error::Invalid)?;
@@ -585,6 +615,11 @@ impl GeneratedMlp {
         }
         self.variant = variant;
         Ok(())
+    }
+
+    /// Layout of the input the kernels read.
+    pub fn input_layout(&self) -> BatchLayout {
+        self.shape.input_layout
     }
 
     /// The weight-gradient tuning in use.
@@ -1001,7 +1036,7 @@ pub struct MlpBenchOptions {
     pub check_samples: u32,
     /// Which weight-gradient variants to time (a device without float atomics skips `Atomic`).
     pub variants: Vec<GradVariant>,
-    /// Weight-gradient tuning (`None`: [`GradTuning::for_device`]).
+    /// Weight-gradient tuning (`None`: [`GradTuning::for_network`]).
     pub tuning: Option<GradTuning>,
 }
 
@@ -1036,7 +1071,9 @@ impl Default for MlpBenchOptions {
 pub fn bench_generated_mlp(ctx: &Context, opts: &MlpBenchOptions) -> Result<Vec<StageReport>> {
     let mut rows = Vec::new();
     for (net, cfg) in &opts.configs {
-        let tuning = opts.tuning.unwrap_or_else(|| GradTuning::for_device(ctx));
+        let tuning = opts
+            .tuning
+            .unwrap_or_else(|| GradTuning::for_network(ctx, Some(cfg)));
         let mut mlp = GeneratedMlp::with_tuning(ctx, cfg, tuning)?;
         let max_n = opts.batches.iter().copied().max().unwrap_or(1);
         mlp.reserve(ctx, max_n)?;

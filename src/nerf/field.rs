@@ -7,10 +7,11 @@
 use crate::error::{Error, Result};
 use crate::kernels::adam::Adam;
 use crate::kernels::field_glue::FieldGlue;
-use crate::kernels::hash_encode::HashEncoding;
+use crate::kernels::hash_encode::{HashEncoding, Mapping, TableGradVariant};
 use crate::kernels::mlp::FusedMlp;
-use crate::kernels::mlp_fast::GeneratedMlp;
+use crate::kernels::mlp_fast::{GeneratedMlp, GradTuning};
 use crate::kernels::sh_encode::SphericalHarmonics;
+use crate::kernels::BatchLayout;
 use crate::nerf::config::ModelConfig;
 use crate::oracle::adam::AdamConfig;
 use crate::oracle::mlp::MlpConfig;
@@ -27,13 +28,25 @@ pub enum Network {
 }
 
 impl Network {
-    fn new(ctx: &Context, cfg: &MlpConfig, capacity: u32) -> Result<Self> {
-        if ctx.info().device_type == "CPU" {
-            let mut m = GeneratedMlp::new(ctx, cfg)?;
+    /// Whether [`Network::new`] builds the generated kernels on `ctx`'s device.
+    fn generated_on(ctx: &Context) -> bool {
+        ctx.info().device_type == "CPU"
+    }
+
+    /// `input`: the layout of the input it reads ([`BatchLayout::Quads`] only
+    /// for the generated kernels).
+    fn new(ctx: &Context, cfg: &MlpConfig, capacity: u32, input: BatchLayout) -> Result<Self> {
+        if Self::generated_on(ctx) {
+            let tuning = GradTuning::for_network(ctx, Some(cfg));
+            let mut m = GeneratedMlp::with_input_layout(ctx, cfg, tuning, input)?;
             m.reserve(ctx, capacity)?;
             Ok(Network::Generated(Box::new(m)))
-        } else {
+        } else if input == BatchLayout::Rows {
             Ok(Network::Fused(Box::new(FusedMlp::new(ctx, cfg)?)))
+        } else {
+            Err(Error::Invalid(format!(
+                "field: the fused MLP reads its input in rows, not {input:?}"
+            )))
         }
     }
 
@@ -123,7 +136,7 @@ impl ParamGroup {
 
 /// Per-sample buffers for up to `capacity` samples.
 pub struct FieldScratch {
-    /// Hash encoding [S, L*F].
+    /// Hash encoding [S, L*F], in [`Field::encoded_layout`].
     pub encoded: Buffer,
     /// Density MLP output [S, 16].
     pub density_out: Buffer,
@@ -173,9 +186,27 @@ impl Field {
     /// allocates scratch for `capacity` samples.
     pub fn new(ctx: &Context, config: &ModelConfig, capacity: u32, seed: u64) -> Result<Self> {
         config.validate()?;
-        let hash = HashEncoding::new(ctx, &config.encoding)?;
-        let density = Network::new(ctx, &config.network, capacity)?;
-        let color = Network::new(ctx, &config.rgb_network, capacity)?;
+        // The encoding goes only to the density network: in quads where the
+        // lane-per-sample hash forward writes it and a generated MLP reads it
+        // (BatchLayout::Quads: 1.3-1.5x on the hash forward on lavapipe).
+        let mapping = Mapping::for_device(ctx, &config.encoding);
+        let encoded_layout = if Network::generated_on(ctx)
+            && mapping == Mapping::LanePerSample
+            && BatchLayout::Quads.supports(config.encoding.n_output_dims())
+        {
+            BatchLayout::Quads
+        } else {
+            BatchLayout::Rows
+        };
+        let hash = HashEncoding::with_output_layout(
+            ctx,
+            &config.encoding,
+            TableGradVariant::for_device(ctx),
+            mapping,
+            encoded_layout,
+        )?;
+        let density = Network::new(ctx, &config.network, capacity, encoded_layout)?;
+        let color = Network::new(ctx, &config.rgb_network, capacity, BatchLayout::Rows)?;
         let sh = SphericalHarmonics::new(ctx, config.dir_encoding.degree)?;
         let n_sh = config.dir_encoding.degree.pow(2);
         let glue = FieldGlue::new(ctx, config.glue())?;
@@ -227,6 +258,11 @@ impl Field {
             color_weights,
             scratch,
         })
+    }
+
+    /// Layout of `scratch.encoded` (the gradient `d_encoded` is always rows).
+    pub fn encoded_layout(&self) -> BatchLayout {
+        self.hash.output_layout()
     }
 
     /// The parameter groups with their checkpoint names.

@@ -16,11 +16,19 @@ use gpu_allocator::MemoryLocation;
 use super::context::{Context, Inner};
 use crate::error::{Error, Result, VkCall};
 
+/// Every buffer's `VkBuffer` spans a whole number of these bytes (one 4-float
+/// texel): a kernel may fetch the last texel of a texel view that a buffer of
+/// `3 n` floats only partly fills (`hash_encode_fwd_lane` reads positions as
+/// 2-float texels) and stay in bounds.
+pub const BUFFER_PAD: u64 = 16;
+
 /// A buffer on the device.
 pub struct Buffer {
     pub(crate) raw: vk::Buffer,
     allocation: Option<Allocation>,
     size: u64,
+    /// The `VkBuffer`'s size: `size` rounded up to [`BUFFER_PAD`] bytes.
+    padded: u64,
     name: String,
     address: vk::DeviceAddress,
     /// Whether the host reads and writes it through its mapping (false for
@@ -39,6 +47,13 @@ impl Buffer {
     /// Size in bytes, as requested.
     pub fn size(&self) -> u64 {
         self.size
+    }
+
+    /// Bytes the `VkBuffer` spans: [`Buffer::size`] rounded up to
+    /// [`BUFFER_PAD`] (at least 4). Texel-buffer views span this, so a view of
+    /// 2- or 4-float texels covers the texel a trailing float starts.
+    pub fn padded_size(&self) -> u64 {
+        self.padded
     }
 
     /// The debug name.
@@ -130,7 +145,7 @@ impl Drop for Buffer {
 
 impl Context {
     fn make_buffer(&self, name: &str, bytes: u64, location: MemoryLocation) -> Result<Buffer> {
-        let size = bytes.max(4);
+        let size = bytes.max(4).next_multiple_of(BUFFER_PAD);
         let device = &self.inner.device;
         let info = vk::BufferCreateInfo::default()
             .size(size)
@@ -172,6 +187,7 @@ impl Context {
             raw,
             allocation: None,
             size: bytes,
+            padded: size,
             name: name.to_string(),
             address: 0,
             direct: location != MemoryLocation::GpuOnly || !self.force_staging,

@@ -9,7 +9,7 @@ mod recorder;
 mod reflect;
 mod validation;
 
-pub use buffer::Buffer;
+pub use buffer::{Buffer, BUFFER_PAD};
 pub use context::{cache_dir, Context, ContextOptions, DeviceArgs, ValidationReport};
 pub use device::DeviceInfo;
 pub use pipeline::{Descriptor, Pipeline, PipelineDesc, Spec};

@@ -258,7 +258,7 @@ impl<'a> Recorder<'a> {
                 }
                 Descriptor::Uniform => {}
                 Descriptor::UniformTexel(format) => {
-                    let texels = buf.size() / texel_bytes(format).unwrap_or(u64::MAX);
+                    let texels = buf.padded_size() / texel_bytes(format).unwrap_or(u64::MAX);
                     if texels == 0 || texels > info.max_texel_buffer_elements {
                         return bad(&format!(
                             "holds {texels} {format:?} texels, the device's texel buffers hold 1..={}",
@@ -522,7 +522,7 @@ impl Context {
                                                 .buffer(b.raw)
                                                 .format(format)
                                                 .offset(0)
-                                                .range(b.size() / texel * texel),
+                                                .range(b.padded_size() / texel * texel),
                                             None,
                                         )
                                         .call("vkCreateBufferView")?;
