@@ -5,7 +5,8 @@
 //   alone, value, m and v, no L2, as tiny-cuda-nn's Adam treats its
 //   non-matrix parameters, the hash table: an entry no sample touched this
 //   step is not moved by stale momentum or by the L2 term alone).
-// Mapping: one invocation per parameter.
+// Mapping: one invocation per parameter, from parameter `first` (the GPU
+// mapping, and the tail of adam_lane.comp's on CPU drivers).
 // Oracle: src/oracle/adam.rs
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
 
@@ -15,7 +16,9 @@ layout(std430, set = 0, binding = 2) buffer FirstMoment { float m[]; };
 layout(std430, set = 0, binding = 3) buffer SecondMoment { float v[]; };
 
 layout(push_constant) uniform Push {
-    uint n;
+    uint n;     // parameters in total
+    uint first; // first parameter of this dispatch
+    uint zero;  // 0 (adam_lane.comp's shuffle offset; unused here)
     float lr;
     float beta1;
     float beta2;
@@ -30,8 +33,11 @@ layout(push_constant) uniform Push {
 
 layout(constant_id = 3) const bool SPARSE = false;
 
+#extension GL_GOOGLE_include_directive : require
+#include "adam_step.glsl"
+
 void main() {
-    uint i = gl_GlobalInvocationID.x;
+    uint i = pc.first + gl_GlobalInvocationID.x;
     if (i >= pc.n) {
         return;
     }
@@ -40,12 +46,10 @@ void main() {
         return;
     }
     float p = params[i];
-    float g = raw * pc.grad_scale + pc.l2 * p;
-    float mi = pc.beta1 * m[i] + (1.0 - pc.beta1) * g;
-    float vi = pc.beta2 * v[i] + (1.0 - pc.beta2) * (g * g);
+    float mi = m[i];
+    float vi = v[i];
+    adam_step(raw, p, mi, vi);
     m[i] = mi;
     v[i] = vi;
-    float m_hat = mi / pc.bias1;
-    float v_hat = vi / pc.bias2;
-    params[i] = p - pc.lr * m_hat / (sqrt(v_hat) + pc.epsilon);
+    params[i] = p;
 }

@@ -3,7 +3,7 @@
 // all levels in straight-line code (glsl/common/hash_grid_lane.glsl), F = 2.
 // The mapping for CPU drivers (lavapipe); GPUs use hash_encode_fwd.comp.
 // Bindings (texel buffers of R32G32_SFLOAT): 0 positions [n, 3] f32 (read as
-// 2-float texels: see main), 1 table [entries] vec2, 2 encoded [n, L * 2] f32
+// 2-float texels: lane_position in hash_grid_lane.glsl), 1 table [entries] vec2, 2 encoded [n, L * 2] f32
 // in rows or, with ENCODED_QUADS, in quads (glsl/common/batch_layout.glsl).
 // Mapping: sample = min(base + gl_GlobalInvocationID.x, n - 1): surplus lanes
 // redo the last sample and store the same values (no branch).
@@ -34,15 +34,6 @@ layout(push_constant) uniform Push {
 
 void main() {
     uint i = min(pc.base + gl_GlobalInvocationID.x, pc.n - 1);
-    // Position i is floats 3i..3i+3: two 2-float texels from texel 3i / 2, the
-    // first float of the pair chosen by the parity of 3i. A 1-float texel view
-    // would cost 3 fetches, each an 8-lane hardware gather on lavapipe (slow on
-    // x86); 2-float fetches are 8 plain loads. The second texel of the last
-    // sample may start past 3n floats: it stays inside the buffer, whose size
-    // is padded to 16 bytes (src/vk/buffer.rs BUFFER_PAD).
-    uint w = 3 * i;
-    vec2 t0 = texelFetch(positions, int(w >> 1)).xy;
-    vec2 t1 = texelFetch(positions, int((w >> 1) + 1)).xy;
-    vec3 p = mix(vec3(t0.x, t0.y, t1.x), vec3(t0.y, t1.x, t1.y), bvec3((w & 1u) != 0u));
+    vec3 p = lane_position(positions, i);
     FOR_LEVELS(FORWARD_LEVEL)
 }

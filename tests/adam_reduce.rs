@@ -3,62 +3,83 @@
 mod common;
 
 use vknerf::compare::assert_close;
-use vknerf::kernels::{adam::Adam, reduce::ReduceSum};
+use vknerf::kernels::adam::{Adam, AdamMapping};
+use vknerf::kernels::reduce::ReduceSum;
 use vknerf::oracle::{adam as adam_oracle, adam::AdamConfig, reduce as reduce_oracle};
 use vknerf::rng::Rng;
+
+/// Sizes for Adam: the odd sizes (70,001 is 68 whole workgroups of quads for
+/// the lane mapping and a tail of 369 per parameter), and 4,096 (whole
+/// workgroups only, no tail).
+const ADAM_SIZES: [usize; 5] = [1, 37, 1000, 4096, 70_001];
+
+/// Both mappings (every variant runs on lavapipe).
+fn adams(ctx: &vknerf::vk::Context) -> Vec<Adam> {
+    [AdamMapping::PerParameter, AdamMapping::LanePerQuad]
+        .into_iter()
+        .map(|m| {
+            let adam = Adam::with_mapping(ctx, m).unwrap();
+            assert_eq!(adam.mapping(), m);
+            adam
+        })
+        .collect()
+}
+
+/// Device buffers params (holding `params`), grads, m and v (zero).
+fn device_state(ctx: &vknerf::vk::Context, params: &[f32]) -> [vknerf::vk::Buffer; 4] {
+    let bytes = 4 * params.len() as u64;
+    let zero = |name: &str| ctx.create_buffer(name, bytes).unwrap();
+    [
+        ctx.buffer_from("params", params).unwrap(),
+        zero("grads"),
+        zero("m"),
+        zero("v"),
+    ]
+}
+
+/// Checks params, m and v on the device against the oracle's, each within
+/// relative 1e-5 of its magnitude.
+fn check_state(
+    ctx: &vknerf::vk::Context,
+    what: &str,
+    state: [(&vknerf::vk::Buffer, &Vec<f32>); 3],
+) {
+    for ((buf, want), name) in state.into_iter().zip(["params", "m", "v"]) {
+        let got = ctx.download::<f32>(buf).unwrap();
+        assert_close(&format!("{what} {name}"), &got, want, 0.0, 1e-5);
+    }
+}
 
 /// Adam is elementwise: a handful of f32 operations per element, so the kernel
 /// agrees with the oracle to a few ulps (relative 1e-5 of the magnitude).
 #[test]
 fn adam_matches_oracle_over_several_steps() {
     let ctx = common::context();
-    let adam = Adam::new(&ctx).unwrap();
-    let mut rng = Rng::new(7);
-    for &n in &common::ODD_SIZES {
-        let cfg = AdamConfig {
-            l2_reg: if n % 2 == 0 { 1e-3 } else { 0.0 },
-            ..AdamConfig::default()
-        };
-        let mut params = rng.vec(n, -1.0, 1.0);
-        let (mut m, mut v) = (vec![0.0; n], vec![0.0; n]);
-        let p_buf = ctx.buffer_from("params", &params).unwrap();
-        let m_buf = ctx.create_buffer("m", 4 * n as u64).unwrap();
-        let v_buf = ctx.create_buffer("v", 4 * n as u64).unwrap();
-        let g_buf = ctx.create_buffer("grads", 4 * n as u64).unwrap();
-        for step in 1..=3 {
-            let grads = rng.vec(n, -2.0, 2.0);
-            ctx.upload(&g_buf, &grads).unwrap();
-            let mut rec = ctx.recorder();
-            adam.record(
-                &mut rec, &cfg, step, 0.5, n as u32, &p_buf, &g_buf, &m_buf, &v_buf,
-            )
-            .unwrap();
-            ctx.submit(rec).unwrap();
-            adam_oracle::adam(&cfg, step, 0.5, &mut params, &grads, &mut m, &mut v);
+    for adam in adams(&ctx) {
+        let mut rng = Rng::new(7);
+        for &n in &ADAM_SIZES {
+            let cfg = AdamConfig {
+                l2_reg: if n % 2 == 0 { 1e-3 } else { 0.0 },
+                ..AdamConfig::default()
+            };
+            let mut params = rng.vec(n, -1.0, 1.0);
+            let (mut m, mut v) = (vec![0.0; n], vec![0.0; n]);
+            let [p_buf, g_buf, m_buf, v_buf] = device_state(&ctx, &params);
+            for step in 1..=3 {
+                let grads = rng.vec(n, -2.0, 2.0);
+                ctx.upload(&g_buf, &grads).unwrap();
+                let mut rec = ctx.recorder();
+                adam.record(
+                    &mut rec, &cfg, step, 0.5, n as u32, &p_buf, &g_buf, &m_buf, &v_buf,
+                )
+                .unwrap();
+                ctx.submit(rec).unwrap();
+                adam_oracle::adam(&cfg, step, 0.5, &mut params, &grads, &mut m, &mut v);
+            }
+            let what = format!("adam {:?} n={n}", adam.mapping());
+            check_state(&ctx, &what, [(&p_buf, &params), (&m_buf, &m), (&v_buf, &v)]);
         }
-        assert_close(
-            "adam params",
-            &ctx.download::<f32>(&p_buf).unwrap(),
-            &params,
-            0.0,
-            1e-5,
-        );
-        assert_close(
-            "adam m",
-            &ctx.download::<f32>(&m_buf).unwrap(),
-            &m,
-            0.0,
-            1e-5,
-        );
-        assert_close(
-            "adam v",
-            &ctx.download::<f32>(&v_buf).unwrap(),
-            &v,
-            0.0,
-            1e-5,
-        );
     }
-    drop(adam);
     common::finish(ctx);
 }
 
@@ -68,65 +89,56 @@ fn adam_matches_oracle_over_several_steps() {
 #[test]
 fn adam_sparse_skips_zero_gradients() {
     let ctx = common::context();
-    let adam = Adam::new(&ctx).unwrap();
-    let mut rng = Rng::new(9);
-    for &n in &common::ODD_SIZES {
-        let cfg = AdamConfig {
-            l2_reg: 1e-3,
-            ..AdamConfig::default()
-        };
-        let mut params = rng.vec(n, -1.0, 1.0);
-        let (mut m, mut v) = (vec![0.0; n], vec![0.0; n]);
-        let p_buf = ctx.buffer_from("params", &params).unwrap();
-        let m_buf = ctx.create_buffer("m", 4 * n as u64).unwrap();
-        let v_buf = ctx.create_buffer("v", 4 * n as u64).unwrap();
-        let g_buf = ctx.create_buffer("grads", 4 * n as u64).unwrap();
-        for step in 1..=3 {
-            // About a third of the gradients are zero, a different third each step.
-            let grads: Vec<f32> = rng
-                .vec(n, -2.0, 2.0)
-                .into_iter()
-                .enumerate()
-                .map(|(i, g)| {
-                    if (i + step as usize).is_multiple_of(3) {
-                        0.0
-                    } else {
-                        g
-                    }
-                })
-                .collect();
-            ctx.upload(&g_buf, &grads).unwrap();
-            let before = params.clone();
-            let mut rec = ctx.recorder();
-            adam.record_sparse(
-                &mut rec, &cfg, step, 0.5, n as u32, &p_buf, &g_buf, &m_buf, &v_buf,
-            )
-            .unwrap();
-            ctx.submit(rec).unwrap();
-            adam_oracle::adam_sparse(&cfg, step, 0.5, &mut params, &grads, &mut m, &mut v);
-            for i in (0..n).filter(|&i| grads[i] == 0.0) {
-                assert_eq!(params[i].to_bits(), before[i].to_bits(), "oracle moved {i}");
+    for adam in adams(&ctx) {
+        let mut rng = Rng::new(9);
+        for &n in &ADAM_SIZES {
+            let cfg = AdamConfig {
+                l2_reg: 1e-3,
+                ..AdamConfig::default()
+            };
+            let mut params = rng.vec(n, -1.0, 1.0);
+            let (mut m, mut v) = (vec![0.0; n], vec![0.0; n]);
+            let [p_buf, g_buf, m_buf, v_buf] = device_state(&ctx, &params);
+            for step in 1..=3 {
+                // About a third of the gradients are zero, a different third each step.
+                let grads: Vec<f32> = rng
+                    .vec(n, -2.0, 2.0)
+                    .into_iter()
+                    .enumerate()
+                    .map(|(i, g)| {
+                        if (i + step as usize).is_multiple_of(3) {
+                            0.0
+                        } else {
+                            g
+                        }
+                    })
+                    .collect();
+                ctx.upload(&g_buf, &grads).unwrap();
+                let before = params.clone();
+                let mut rec = ctx.recorder();
+                adam.record_sparse(
+                    &mut rec, &cfg, step, 0.5, n as u32, &p_buf, &g_buf, &m_buf, &v_buf,
+                )
+                .unwrap();
+                ctx.submit(rec).unwrap();
+                adam_oracle::adam_sparse(&cfg, step, 0.5, &mut params, &grads, &mut m, &mut v);
+                for i in (0..n).filter(|&i| grads[i] == 0.0) {
+                    assert_eq!(params[i].to_bits(), before[i].to_bits(), "oracle moved {i}");
+                }
+                let got = ctx.download::<f32>(&p_buf).unwrap();
+                for i in (0..n).filter(|&i| grads[i] == 0.0) {
+                    assert_eq!(
+                        got[i].to_bits(),
+                        params[i].to_bits(),
+                        "{:?} moved {i}",
+                        adam.mapping()
+                    );
+                }
             }
-            let got = ctx.download::<f32>(&p_buf).unwrap();
-            for i in (0..n).filter(|&i| grads[i] == 0.0) {
-                assert_eq!(got[i].to_bits(), params[i].to_bits(), "kernel moved {i}");
-            }
-        }
-        for (name, buf, want) in [
-            ("params", &p_buf, &params),
-            ("m", &m_buf, &m),
-            ("v", &v_buf, &v),
-        ] {
-            assert_close(
-                &format!("adam_sparse {name}"),
-                &ctx.download::<f32>(buf).unwrap(),
-                want,
-                0.0,
-                1e-5,
-            );
+            let what = format!("adam_sparse {:?} n={n}", adam.mapping());
+            check_state(&ctx, &what, [(&p_buf, &params), (&m_buf, &m), (&v_buf, &v)]);
         }
     }
-    drop(adam);
     common::finish(ctx);
 }
 

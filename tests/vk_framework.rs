@@ -108,8 +108,8 @@ fn reflection_reads_bindings_and_push_offsets() {
     let words = ash::util::read_spv(&mut std::io::Cursor::new(vknerf::shaders::ADAM)).unwrap();
     let r = reflect(&words).unwrap();
     assert_eq!(r.bindings, vec![0, 1, 2, 3]);
-    assert_eq!(r.push_offsets, (0..9).map(|i| 4 * i).collect::<Vec<u32>>());
-    assert_eq!(r.push_bytes, 36);
+    assert_eq!(r.push_offsets, (0..11).map(|i| 4 * i).collect::<Vec<u32>>());
+    assert_eq!(r.push_bytes, 44);
     assert_eq!(r.descriptor_types, vec![DescriptorType::STORAGE_BUFFER; 4]);
     let words = ash::util::read_spv(&mut std::io::Cursor::new(
         vknerf::shaders::VK_UNIFORM_TEXEL_READ,

@@ -47,6 +47,20 @@ LEVEL_SPEC(4, 36) LEVEL_SPEC(5, 41) LEVEL_SPEC(6, 46) LEVEL_SPEC(7, 51)
 LEVEL_SPEC(8, 56) LEVEL_SPEC(9, 61) LEVEL_SPEC(10, 66) LEVEL_SPEC(11, 71)
 LEVEL_SPEC(12, 76) LEVEL_SPEC(13, 81) LEVEL_SPEC(14, 86) LEVEL_SPEC(15, 91)
 
+// Position i of a [n, 3] f32 buffer read through an R32G32_SFLOAT texel view:
+// floats 3i..3i+3 are two 2-float texels from texel 3i / 2, the first float
+// chosen by the parity of 3i. A 1-float view costs 3 fetches, each an 8-lane
+// hardware gather on lavapipe (slow on x86); 2-float fetches are 8 plain
+// loads each. The second texel of the last sample may start past 3n floats:
+// it stays inside the buffer, whose size is padded to 16 bytes
+// (src/vk/buffer.rs BUFFER_PAD).
+vec3 lane_position(samplerBuffer positions, uint i) {
+    uint w = 3u * i;
+    vec2 t0 = texelFetch(positions, int(w >> 1)).xy;
+    vec2 t1 = texelFetch(positions, int((w >> 1) + 1u)).xy;
+    return mix(vec3(t0.x, t0.y, t1.x), vec3(t0.y, t1.x, t1.y), bvec3((w & 1u) != 0u));
+}
+
 // Cell of level k: grid vertex g##k, fraction f##k and its complement w##k
 // (pos_fract of hash_grid.glsl, with the same `precise` multiply-add).
 #define LEVEL_CELL(k) \

@@ -14,46 +14,57 @@ use crate::vk::Context;
 /// oracle's operation for operation (a few f32 ulps).
 pub const ELEMENTWISE_TOL: f64 = 1e-5;
 
-/// Adam over 2^20 parameters (one step; the oracle runs the same step).
-pub fn adam(ctx: &Context, opts: &BenchOptions) -> Result<StageReport> {
+/// Adam over 2^20 parameters (one step; the oracle runs the same step), in
+/// both mappings.
+pub fn adam(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
+    use crate::kernels::adam::AdamMapping;
     let n = ((1u64 << 20) / opts.size_divisor).max(1) as usize;
     let mut rng = Rng::new(1);
     let params = rng.vec(n, -1.0, 1.0);
     let grads = rng.vec(n, -1.0, 1.0);
     let cfg = AdamConfig::default();
-    let kernel = Adam::new(ctx)?;
     let p = ctx.buffer_from("params", &params)?;
     let g = ctx.buffer_from("grads", &grads)?;
     let m = ctx.create_buffer("m", 4 * n as u64)?;
     let v = ctx.create_buffer("v", 4 * n as u64)?;
-    let timing = time_stage(ctx, opts, |rec| {
-        kernel.record(rec, &cfg, 1, 1.0, n as u32, &p, &g, &m, &v)
-    })?;
-    // Check one step from a fresh state.
-    ctx.upload(&p, &params)?;
-    let mut rec = ctx.recorder();
-    rec.fill(&m, 0);
-    rec.fill(&v, 0);
-    kernel.record(&mut rec, &cfg, 1, 1.0, n as u32, &p, &g, &m, &v)?;
-    ctx.submit(rec)?;
     let (mut want, mut wm, mut wv) = (params.clone(), vec![0.0; n], vec![0.0; n]);
     let ((), oracle_ms) =
         timed(|| oracle::adam::adam(&cfg, 1, 1.0, &mut want, &grads, &mut wm, &mut wv));
-    let errors = [
-        compare(&ctx.download::<f32>(&p)?, &want),
-        compare(&ctx.download::<f32>(&m)?, &wm),
-        compare(&ctx.download::<f32>(&v)?, &wv),
-    ];
     // Reads params, grads, m, v; writes params, m, v.
     let work = Work {
         elements: n as u64,
         flops: Some(14.0 * n as f64),
         bytes: Some(28.0 * n as f64),
     };
-    Ok(
-        StageReport::new("adam", "params", timing, work, &errors, ELEMENTWISE_TOL)
-            .with_oracle_ms(oracle_ms),
-    )
+    let mut rows = Vec::new();
+    let mut mappings = vec![AdamMapping::PerParameter];
+    if ctx.info().subgroup_shuffle {
+        mappings.push(AdamMapping::LanePerQuad);
+    }
+    for mapping in mappings {
+        let kernel = Adam::with_mapping(ctx, mapping)?;
+        let timing = time_stage(ctx, opts, |rec| {
+            kernel.record(rec, &cfg, 1, 1.0, n as u32, &p, &g, &m, &v)
+        })?;
+        // Check one step from a fresh state.
+        ctx.upload(&p, &params)?;
+        let mut rec = ctx.recorder();
+        rec.fill(&m, 0);
+        rec.fill(&v, 0);
+        kernel.record(&mut rec, &cfg, 1, 1.0, n as u32, &p, &g, &m, &v)?;
+        ctx.submit(rec)?;
+        let errors = [
+            compare(&ctx.download::<f32>(&p)?, &want),
+            compare(&ctx.download::<f32>(&m)?, &wm),
+            compare(&ctx.download::<f32>(&v)?, &wv),
+        ];
+        rows.push(
+            StageReport::new("adam", "params", timing, work, &errors, ELEMENTWISE_TOL)
+                .with_oracle_ms(oracle_ms)
+                .with_variant(format!("{mapping:?}")),
+        );
+    }
+    Ok(rows)
 }
 
 /// Sum and mean of 2^22 floats.
@@ -797,7 +808,7 @@ pub fn run_filtered(
     filter: Option<&str>,
 ) -> Result<Vec<StageReport>> {
     let stages: Vec<(&str, Stage)> = vec![
-        ("adam", |c, o| adam(c, o).map(|r| vec![r])),
+        ("adam", adam),
         ("reduce_sum", |c, o| reduce_sum(c, o).map(|r| vec![r])),
         ("hash_encode", hash_encode),
         ("sh_encode", sh_encode),

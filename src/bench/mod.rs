@@ -206,7 +206,7 @@ impl StageReport {
     pub fn with_roofline(mut self, kind: &str, ceiling: f64) -> Self {
         let own = match kind {
             "fma" => self.gflops,
-            "stream" => self.gbps,
+            "stream" | "stream_texel" => self.gbps,
             _ => self.gathers_per_second,
         };
         if let Some(own) = own.filter(|_| ceiling > 0.0) {
@@ -266,6 +266,9 @@ pub fn annotate_roofline(rows: &mut [StageReport], roof: &roofline::Roofline) {
             (kind, roof.rate(kind).map(|g| g * 1e9))
         } else if r.name.starts_with("mlp") || r.name.starts_with("dense") {
             ("fma", roof.rate("fma"))
+        } else if r.variant.as_deref() == Some("LanePerQuad") {
+            // Texel reads and opaque vec4 stores, as roofline_stream_texel.
+            ("stream_texel", roof.rate("stream_texel"))
         } else {
             ("stream", roof.rate("stream"))
         };

@@ -4,7 +4,9 @@
 //!   the same with one weight load per multiply-add (`fma_bcast`,
 //!   `fma_bcast_based`: the form of the generated MLPs' hot loops, where every
 //!   weight is a broadcast load at a literal offset);
-//! - streaming bandwidth: `y = a x` over storage buffers;
+//! - streaming bandwidth: `y = a x` over storage buffers (`stream`), and with
+//!   `x` read as 4-float texels and `y` stored through the opaque shuffle
+//!   (`stream_texel`: the form of the lane kernels for CPU drivers);
 //! - random 8-byte gathers from a table the size of one hash-grid level
 //!   (2^19 entries x 2 f32) through a storage buffer, a buffer device address
 //!   and a uniform texel buffer (R32G32_SFLOAT; capped at
@@ -35,6 +37,10 @@ push_constants! {
     pub struct StreamPush { pub a: f32 }
 }
 push_constants! {
+    /// Mirrors `Push` in `glsl/roofline_stream_texel.comp`.
+    pub struct StreamTexelPush { pub a: f32, pub zero: u32 }
+}
+push_constants! {
     /// Mirrors `Push` in `glsl/roofline_gather_{ssbo,texel,ubo,shared}.comp`.
     pub struct GatherPush { pub zero: u32 }
 }
@@ -49,7 +55,7 @@ pub const LEVEL_ENTRIES: u32 = 1 << 19;
 /// One measured ceiling.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Ceiling {
-    /// `fma`, `fma_bcast`, `fma_bcast_based`, `stream`, `gather_ssbo`, `gather_bda`, `gather_texel`,
+    /// `fma`, `fma_bcast`, `fma_bcast_based`, `stream`, `stream_texel`, `gather_ssbo`, `gather_bda`, `gather_texel`,
     /// `gather_ubo`, `gather_shared`.
     pub name: String,
     /// The rate at the median time.
@@ -386,36 +392,56 @@ pub fn measure(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
     let max_floats = (info.max_storage_buffer_range / 4).min(1 << 24);
     let n = (max_floats / opts.size_divisor.max(1)) / (4 * wg as u64) * (4 * wg as u64);
     let n = n.max(4 * wg as u64);
-    let stream = ctx.create_pipeline(
+    let x = ctx.buffer_from("roofline stream x", &vec![1.5f32; n as usize])?;
+    let y = ctx.create_buffer("roofline stream y", 4 * n)?;
+    let groups = (n / 4 / wg as u64) as u32;
+    // Times `y = a x` (x = 1.5) through `pipeline` and checks y.
+    let mut stream = |name: &str, pipeline: &Pipeline, push: &[u8], a: f32, what: String| {
+        let t = time_stage(ctx, opts, |rec| {
+            rec.dispatch(
+                pipeline,
+                &[Bind::Read(&x), Bind::Write(&y)],
+                push,
+                [groups, 1, 1],
+            )
+        })?;
+        if ctx.download::<f32>(&y)?.iter().any(|&v| v != 1.5 * a) {
+            return Err(Error::Invalid(format!(
+                "roofline {name} computed a wrong result"
+            )));
+        }
+        let rate = 8.0 * n as f64 / (t.ms_median * 1e-3) * 1e-9;
+        out.push(ceiling(name, rate, "GB/s", t, what));
+        Ok(())
+    };
+    let plain = ctx.create_pipeline(
         &PipelineDesc::new("roofline_stream", shaders::ROOFLINE_STREAM, 2)
             .push::<StreamPush>()
             .local_size([wg, 1, 1]),
     )?;
-    let x = ctx.buffer_from("roofline stream x", &vec![1.5f32; n as usize])?;
-    let y = ctx.create_buffer("roofline stream y", 4 * n)?;
-    let push = StreamPush { a: 2.0 };
-    let groups = (n / 4 / wg as u64) as u32;
-    let t = time_stage(ctx, opts, |rec| {
-        rec.dispatch(
-            &stream,
-            &[Bind::Read(&x), Bind::Write(&y)],
-            bytemuck::bytes_of(&push),
-            [groups, 1, 1],
-        )
-    })?;
-    if ctx.download::<f32>(&y)?.iter().any(|&v| v != 3.0) {
-        return Err(Error::Invalid(
-            "roofline_stream computed a wrong result".into(),
-        ));
-    }
-    out.push(ceiling(
+    stream(
         "stream",
-        8.0 * n as f64 / (t.ms_median * 1e-3) * 1e-9,
-        "GB/s",
-        t,
+        &plain,
+        bytemuck::bytes_of(&StreamPush { a: 2.0 }),
+        2.0,
         format!("y = a x over {n} f32 (read + write)"),
-    ));
-    drop((stream, x, y));
+    )?;
+    if n <= info.max_texel_buffer_elements.saturating_mul(4) {
+        let texel = ctx.create_pipeline(
+            &PipelineDesc::new("roofline_stream_texel", shaders::ROOFLINE_STREAM_TEXEL, 2)
+                .push::<StreamTexelPush>()
+                .local_size([wg, 1, 1])
+                .uniform_texel(0, Format::R32G32B32A32_SFLOAT),
+        )?;
+        stream(
+            "stream_texel",
+            &texel,
+            bytemuck::bytes_of(&StreamTexelPush { a: 4.0, zero: 0 }),
+            4.0,
+            format!("y = a x over {n} f32, x as 4-float texels, y through the opaque shuffle"),
+        )?;
+    }
+    drop((x, y));
 
     // Random gathers: 16 per invocation.
     let invocations = invocations(1 << 20, opts, wg);

@@ -457,9 +457,13 @@ impl HashEncoding {
                     let count = block.min(config.n_levels - base);
                     let blk = &levels[base as usize..(base + count) as usize];
                     let spec = lane_spec(blk, base, config.n_levels);
+                    // The atomic and compare-swap scatters read positions and
+                    // d_encoded through texel buffers (see the kernel).
                     let lane = |name: &str, spirv: &[u8], bindings: u32| {
                         ctx.create_pipeline(
                             &PipelineDesc::new(name, spirv, bindings)
+                                .uniform_texel(0, ash::vk::Format::R32G32_SFLOAT)
+                                .uniform_texel(1, ash::vk::Format::R32G32_SFLOAT)
                                 .push::<HashEncodeLanePush>()
                                 .local_size([wg, 1, 1])
                                 .spec(&spec),
@@ -527,6 +531,9 @@ impl HashEncoding {
                         shaders::HASH_ENCODE_BWD_POS_LANE,
                         4,
                     )
+                    // Positions as 1-float texels here: reading them as
+                    // 2-float texels (lane_position) measured 1.07-1.15x
+                    // slower in this kernel, which reads them once per sample.
                     .uniform_texel(0, ash::vk::Format::R32_SFLOAT)
                     .uniform_texel(1, ash::vk::Format::R32G32_SFLOAT)
                     .uniform_texel(2, ash::vk::Format::R32G32_SFLOAT)
