@@ -683,3 +683,29 @@ fn small_buffers_are_rejected() {
     drop((enc, pos, table, short));
     common::finish(ctx);
 }
+
+/// Quads need L * F to be a multiple of 4: 3 levels of 1 feature are refused
+/// with an error naming the rule, 3 levels of 4 features are taken.
+#[test]
+fn quads_need_a_width_of_a_multiple_of_4() {
+    let ctx = common::context();
+    let variant = TableGradVariant::for_device(&ctx);
+    for (features, ok) in [(1, false), (4, true)] {
+        let cfg = HashGridConfig::from_max_resolution(3, features, 12, 4, 32);
+        let got = HashEncoding::with_output_layout(
+            &ctx,
+            &cfg,
+            variant,
+            Mapping::LevelPerInvocation,
+            BatchLayout::Quads,
+        );
+        match got {
+            Ok(_) => assert!(ok, "3 x {features} accepted"),
+            Err(e) => {
+                assert!(!ok, "3 x {features}: {e}");
+                assert!(e.to_string().contains("multiple of 4"), "{e}");
+            }
+        }
+    }
+    common::finish(ctx);
+}

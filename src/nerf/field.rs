@@ -188,7 +188,7 @@ impl Field {
         config.validate()?;
         // The encoding goes only to the density network: in quads where the
         // lane-per-sample hash forward writes it and a generated MLP reads it
-        // (BatchLayout::Quads: 1.3-1.5x on the hash forward on lavapipe).
+        // (BatchLayout::Quads: 1.2-1.3x on the hash forward on lavapipe).
         let mapping = Mapping::for_device(ctx, &config.encoding);
         let encoded_layout = if Network::generated_on(ctx)
             && mapping == Mapping::LanePerSample
