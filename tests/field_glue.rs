@@ -27,6 +27,30 @@ fn configs() -> [GlueConfig; 2] {
     ]
 }
 
+/// Every config with the per-sample forward, and those the lane forward takes
+/// (widths of multiples of 4: the default, and it density-first with the
+/// clamped exp) with it too; the lane forward refuses the others.
+fn glues(ctx: &Context) -> Vec<FieldGlue> {
+    let lane_first = GlueConfig {
+        layout: ColorInputLayout::DensityFirst,
+        activation: DensityActivation::ClampedExp,
+        ..GlueConfig::default()
+    };
+    let mut out = Vec::new();
+    for cfg in configs().into_iter().chain([lane_first]) {
+        for lane in [false, true] {
+            if lane && !FieldGlue::lane_supported(ctx, &cfg) {
+                assert!(FieldGlue::with_lane_forward(ctx, cfg, true).is_err());
+                continue;
+            }
+            let glue = FieldGlue::with_lane_forward(ctx, cfg, lane).unwrap();
+            assert_eq!(glue.lane_forward(), lane);
+            out.push(glue);
+        }
+    }
+    out
+}
+
 /// `[n, nd]` density outputs: column 0 (the density logit) in [-20, 20], so
 /// both sides of the clamp are exercised; the others in [-2, 2].
 fn density_outputs(rng: &mut Rng, n: usize, nd: usize) -> Vec<f32> {
@@ -65,8 +89,8 @@ fn nan_buffer(ctx: &Context, name: &str, n: usize) -> vknerf::vk::Buffer {
 fn forward_matches_oracle() {
     let ctx = common::context();
     let mut rng = Rng::new(101);
-    for cfg in configs() {
-        let glue = FieldGlue::new(&ctx, cfg).unwrap();
+    for glue in glues(&ctx) {
+        let cfg = *glue.config();
         let (ns, nd, nc) = (
             cfg.n_sh as usize,
             cfg.n_density as usize,
@@ -93,7 +117,7 @@ fn forward_matches_oracle() {
             ctx.submit(rec).unwrap();
             let sigma = ctx.download::<f32>(&sigma_buf).unwrap();
             let color_in = ctx.download::<f32>(&color_buf).unwrap();
-            let what = format!("{cfg:?} n {n}");
+            let what = format!("{cfg:?} lane {} n {n}", glue.lane_forward());
             assert_eq!(
                 bytemuck::cast_slice::<f32, u32>(&color_in),
                 bytemuck::cast_slice::<f32, u32>(&want.color_in),
@@ -119,8 +143,8 @@ fn forward_matches_oracle() {
 fn backward_matches_oracle() {
     let ctx = common::context();
     let mut rng = Rng::new(102);
-    for cfg in configs() {
-        let glue = FieldGlue::new(&ctx, cfg).unwrap();
+    for glue in glues(&ctx) {
+        let cfg = *glue.config();
         let (ns, nd, nc) = (
             cfg.n_sh as usize,
             cfg.n_density as usize,

@@ -584,7 +584,7 @@ pub fn field_glue(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>
         flops: None,
         bytes: Some(4.0 * (nd + ns + 1 + nc) as f64 * n as f64),
     };
-    let mut rows = vec![StageReport::new(
+    let mut fwd = StageReport::new(
         "field_glue_fwd",
         "samples",
         timing,
@@ -592,7 +592,11 @@ pub fn field_glue(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>
         &errors,
         ELEMENTWISE_TOL,
     )
-    .with_oracle_ms(fwd_ms)];
+    .with_oracle_ms(fwd_ms);
+    if glue.lane_forward() {
+        fwd = fwd.with_variant("LanePerSample");
+    }
+    let mut rows = vec![fwd];
     let timing = time_stage(ctx, opts, |rec| {
         glue.record_backward(rec, &b[0], &b[4], &b[5], &b[6], Some(&b[7]), n as u32)
     })?;

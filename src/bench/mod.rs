@@ -266,7 +266,7 @@ pub fn annotate_roofline(rows: &mut [StageReport], roof: &roofline::Roofline) {
             (kind, roof.rate(kind).map(|g| g * 1e9))
         } else if r.name.starts_with("mlp") || r.name.starts_with("dense") {
             ("fma", roof.rate("fma"))
-        } else if r.variant.as_deref() == Some("LanePerQuad") {
+        } else if matches!(r.variant.as_deref(), Some("LanePerQuad" | "LanePerSample")) {
             // Texel reads and opaque vec4 stores, as roofline_stream_texel.
             ("stream_texel", roof.rate("stream_texel"))
         } else {

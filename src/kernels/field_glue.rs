@@ -11,6 +11,14 @@ use crate::shaders;
 use crate::vk::{Bind, Buffer, Context, Pipeline, PipelineDesc, Recorder, Spec};
 
 push_constants! {
+    /// Mirrors `Push` in `glsl/field_glue_lane.comp`.
+    pub struct FieldGlueLanePush {
+        pub n: u32,
+        pub zero: u32,
+    }
+}
+
+push_constants! {
     /// Mirrors `Push` in `glsl/field_glue.comp` and `glsl/field_glue_backward.comp`.
     pub struct FieldGluePush {
         pub n: u32,
@@ -24,6 +32,8 @@ push_constants! {
 pub struct FieldGlue {
     cfg: GlueConfig,
     forward: Pipeline,
+    /// `glsl/field_glue_lane.comp`, where chosen ([`FieldGlue::lane_supported`]).
+    forward_lane: Option<Pipeline>,
     backward: Pipeline,
     backward_sh: Pipeline,
     max_groups: u32,
@@ -32,7 +42,30 @@ pub struct FieldGlue {
 impl FieldGlue {
     /// Builds the pipelines for `cfg` (widths in `1..=MAX_WIDTH`).
     pub fn new(ctx: &Context, cfg: GlueConfig) -> Result<Self> {
+        let lane = ctx.info().device_type == "CPU" && Self::lane_supported(ctx, &cfg);
+        Self::with_lane_forward(ctx, cfg, lane)
+    }
+
+    /// Whether `glsl/field_glue_lane.comp` can run `cfg` on `ctx`'s device:
+    /// widths that are multiples of 4, at most 32, and subgroup shuffles.
+    pub fn lane_supported(ctx: &Context, cfg: &GlueConfig) -> bool {
+        let fits = |w: u32| w.is_multiple_of(4) && w <= 32;
+        ctx.info().subgroup_shuffle && fits(cfg.n_sh) && fits(cfg.n_density)
+    }
+
+    /// [`FieldGlue::new`] with the forward chosen: `lane` runs
+    /// `glsl/field_glue_lane.comp` (the CPU default where
+    /// [`FieldGlue::lane_supported`]; 4-float texel reads and `vec4` stores),
+    /// else `glsl/field_glue.comp`.
+    pub fn with_lane_forward(ctx: &Context, cfg: GlueConfig, lane: bool) -> Result<Self> {
         cfg.validate().map_err(Error::Invalid)?;
+        if lane && !Self::lane_supported(ctx, &cfg) {
+            return Err(Error::Invalid(format!(
+                "field_glue: the lane forward needs n_sh and n_density multiples of 4, at most \
+                 32, and subgroup shuffles (got {} and {})",
+                cfg.n_sh, cfg.n_density
+            )));
+        }
         let info = ctx.info();
         let wg = info
             .max_workgroup_invocations
@@ -51,6 +84,18 @@ impl FieldGlue {
                 .local_size([wg, 1, 1])
                 .spec(&base),
         )?;
+        let forward_lane = if lane {
+            let mut d = PipelineDesc::new("field_glue_lane", shaders::FIELD_GLUE_LANE, 4)
+                .push::<FieldGlueLanePush>()
+                .local_size([wg, 1, 1])
+                .spec(&base);
+            for b in 0..2 {
+                d = d.uniform_texel(b, ash::vk::Format::R32G32B32A32_SFLOAT);
+            }
+            Some(ctx.create_pipeline(&d)?)
+        } else {
+            None
+        };
         let mut spec = base.to_vec();
         spec.push((7, Spec::Bool(false)));
         let backward = ctx.create_pipeline(
@@ -69,10 +114,16 @@ impl FieldGlue {
         Ok(FieldGlue {
             cfg,
             forward,
+            forward_lane,
             backward,
             backward_sh,
             max_groups: info.max_workgroup_count[0],
         })
+    }
+
+    /// Whether the forward runs `glsl/field_glue_lane.comp`.
+    pub fn lane_forward(&self) -> bool {
+        self.forward_lane.is_some()
     }
 
     /// The configuration it was built for.
@@ -122,6 +173,20 @@ impl FieldGlue {
             "color_in",
             4 * n64 * self.cfg.n_color_in() as u64,
         )?;
+        if let Some(lane) = &self.forward_lane {
+            let groups = self.groups(lane, n)?;
+            return rec.dispatch(
+                lane,
+                &[
+                    Bind::Read(density_out),
+                    Bind::Read(sh),
+                    Bind::Write(sigma),
+                    Bind::Write(color_in),
+                ],
+                bytemuck::bytes_of(&FieldGlueLanePush { n, zero: 0 }),
+                [groups, 1, 1],
+            );
+        }
         let groups = self.groups(&self.forward, n)?;
         rec.dispatch(
             &self.forward,
