@@ -40,11 +40,11 @@ fn glues(ctx: &Context) -> Vec<FieldGlue> {
     for cfg in configs().into_iter().chain([lane_first]) {
         for lane in [false, true] {
             if lane && !FieldGlue::lane_supported(ctx, &cfg) {
-                assert!(FieldGlue::with_lane_forward(ctx, cfg, true).is_err());
+                assert!(FieldGlue::with_lane_kernels(ctx, cfg, true).is_err());
                 continue;
             }
-            let glue = FieldGlue::with_lane_forward(ctx, cfg, lane).unwrap();
-            assert_eq!(glue.lane_forward(), lane);
+            let glue = FieldGlue::with_lane_kernels(ctx, cfg, lane).unwrap();
+            assert_eq!(glue.lane_kernels(), lane);
             out.push(glue);
         }
     }
@@ -117,7 +117,7 @@ fn forward_matches_oracle() {
             ctx.submit(rec).unwrap();
             let sigma = ctx.download::<f32>(&sigma_buf).unwrap();
             let color_in = ctx.download::<f32>(&color_buf).unwrap();
-            let what = format!("{cfg:?} lane {} n {n}", glue.lane_forward());
+            let what = format!("{cfg:?} lane {} n {n}", glue.lane_kernels());
             assert_eq!(
                 bytemuck::cast_slice::<f32, u32>(&color_in),
                 bytemuck::cast_slice::<f32, u32>(&want.color_in),

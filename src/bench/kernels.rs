@@ -593,7 +593,7 @@ pub fn field_glue(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>
         ELEMENTWISE_TOL,
     )
     .with_oracle_ms(fwd_ms);
-    if glue.lane_forward() {
+    if glue.lane_kernels() {
         fwd = fwd.with_variant("LanePerSample");
     }
     let mut rows = vec![fwd];
@@ -611,17 +611,19 @@ pub fn field_glue(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>
         flops: None,
         bytes: Some(4.0 * (2 * nd + 1 + nc + ns) as f64 * n as f64),
     };
-    rows.push(
-        StageReport::new(
-            "field_glue_bwd",
-            "samples",
-            timing,
-            work,
-            &errors,
-            ELEMENTWISE_TOL,
-        )
-        .with_oracle_ms(bwd_ms),
-    );
+    let mut bwd = StageReport::new(
+        "field_glue_bwd",
+        "samples",
+        timing,
+        work,
+        &errors,
+        ELEMENTWISE_TOL,
+    )
+    .with_oracle_ms(bwd_ms);
+    if glue.lane_kernels() {
+        bwd = bwd.with_variant("LanePerSample");
+    }
+    rows.push(bwd);
     Ok(rows)
 }
 

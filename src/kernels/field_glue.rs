@@ -34,6 +34,8 @@ pub struct FieldGlue {
     forward: Pipeline,
     /// `glsl/field_glue_lane.comp`, where chosen ([`FieldGlue::lane_supported`]).
     forward_lane: Option<Pipeline>,
+    /// `glsl/field_glue_backward_lane.comp` without and with `d_sh`, where chosen.
+    backward_lane: Option<(Pipeline, Pipeline)>,
     backward: Pipeline,
     backward_sh: Pipeline,
     max_groups: u32,
@@ -43,7 +45,7 @@ impl FieldGlue {
     /// Builds the pipelines for `cfg` (widths in `1..=MAX_WIDTH`).
     pub fn new(ctx: &Context, cfg: GlueConfig) -> Result<Self> {
         let lane = ctx.info().device_type == "CPU" && Self::lane_supported(ctx, &cfg);
-        Self::with_lane_forward(ctx, cfg, lane)
+        Self::with_lane_kernels(ctx, cfg, lane)
     }
 
     /// Whether `glsl/field_glue_lane.comp` can run `cfg` on `ctx`'s device:
@@ -53,15 +55,16 @@ impl FieldGlue {
         ctx.info().subgroup_shuffle && fits(cfg.n_sh) && fits(cfg.n_density)
     }
 
-    /// [`FieldGlue::new`] with the forward chosen: `lane` runs
-    /// `glsl/field_glue_lane.comp` (the CPU default where
-    /// [`FieldGlue::lane_supported`]; 4-float texel reads and `vec4` stores),
-    /// else `glsl/field_glue.comp`.
-    pub fn with_lane_forward(ctx: &Context, cfg: GlueConfig, lane: bool) -> Result<Self> {
+    /// [`FieldGlue::new`] with the kernels chosen: `lane` runs
+    /// `glsl/field_glue_lane.comp` and `glsl/field_glue_backward_lane.comp`
+    /// (the CPU default where [`FieldGlue::lane_supported`]; 4-float texel
+    /// reads and `vec4` stores), else `glsl/field_glue.comp` and
+    /// `glsl/field_glue_backward.comp`.
+    pub fn with_lane_kernels(ctx: &Context, cfg: GlueConfig, lane: bool) -> Result<Self> {
         cfg.validate().map_err(Error::Invalid)?;
         if lane && !Self::lane_supported(ctx, &cfg) {
             return Err(Error::Invalid(format!(
-                "field_glue: the lane forward needs n_sh and n_density multiples of 4, at most \
+                "field_glue: the lane kernels need n_sh and n_density multiples of 4, at most \
                  32, and subgroup shuffles (got {} and {})",
                 cfg.n_sh, cfg.n_density
             )));
@@ -111,18 +114,43 @@ impl FieldGlue {
                 .local_size([wg, 1, 1])
                 .spec(&spec),
         )?;
+        let backward_lane = if lane {
+            let lane_bwd = |write_sh: bool| {
+                let mut spec = base.to_vec();
+                spec.push((7, Spec::Bool(write_sh)));
+                let name = if write_sh {
+                    "field_glue_backward_lane_sh"
+                } else {
+                    "field_glue_backward_lane"
+                };
+                ctx.create_pipeline(
+                    &PipelineDesc::new(name, shaders::FIELD_GLUE_BACKWARD_LANE, 5)
+                        .push::<FieldGlueLanePush>()
+                        .local_size([wg, 1, 1])
+                        .spec(&spec)
+                        .uniform_texel(0, ash::vk::Format::R32G32B32A32_SFLOAT)
+                        .uniform_texel(1, ash::vk::Format::R32_SFLOAT)
+                        .uniform_texel(2, ash::vk::Format::R32G32B32A32_SFLOAT),
+                )
+            };
+            Some((lane_bwd(false)?, lane_bwd(true)?))
+        } else {
+            None
+        };
         Ok(FieldGlue {
             cfg,
             forward,
             forward_lane,
+            backward_lane,
             backward,
             backward_sh,
             max_groups: info.max_workgroup_count[0],
         })
     }
 
-    /// Whether the forward runs `glsl/field_glue_lane.comp`.
-    pub fn lane_forward(&self) -> bool {
+    /// Whether the lane kernels run (`glsl/field_glue_lane.comp`,
+    /// `glsl/field_glue_backward_lane.comp`).
+    pub fn lane_kernels(&self) -> bool {
         self.forward_lane.is_some()
     }
 
@@ -240,6 +268,19 @@ impl FieldGlue {
         if let Some(d_sh) = d_sh {
             d_sh.require("field_glue", "d_sh", 4 * n64 * self.cfg.n_sh as u64)?;
         }
+        let binds = [
+            Bind::Read(density_out),
+            Bind::Read(d_sigma),
+            Bind::Read(d_color_in),
+            Bind::Write(d_density_out),
+            Bind::Write(d_sh.unwrap_or(d_density_out)),
+        ];
+        if let Some((plain, with_sh)) = &self.backward_lane {
+            let pipeline = if d_sh.is_some() { with_sh } else { plain };
+            let groups = self.groups(pipeline, n)?;
+            let push = FieldGlueLanePush { n, zero: 0 };
+            return rec.dispatch(pipeline, &binds, bytemuck::bytes_of(&push), [groups, 1, 1]);
+        }
         let pipeline = if d_sh.is_some() {
             &self.backward_sh
         } else {
@@ -249,13 +290,7 @@ impl FieldGlue {
         // Without d_sh, binding 4 is never accessed: bind d_density_out there.
         rec.dispatch(
             pipeline,
-            &[
-                Bind::Read(density_out),
-                Bind::Read(d_sigma),
-                Bind::Read(d_color_in),
-                Bind::Write(d_density_out),
-                Bind::Write(d_sh.unwrap_or(d_density_out)),
-            ],
+            &binds,
             bytemuck::bytes_of(&FieldGluePush { n }),
             [groups, 1, 1],
         )
