@@ -30,7 +30,7 @@ pub enum AdamMapping {
     PerParameter,
     /// One invocation per 4 parameters, straight-line, over whole workgroups
     /// (`glsl/adam_lane.comp`), the rest per parameter: for CPU drivers
-    /// (lavapipe), where it measured 3-4x faster (BENCHMARKS.md).
+    /// (lavapipe), where it measured 8.3-8.7x faster (BENCHMARKS.md).
     LanePerQuad,
 }
 
@@ -118,6 +118,8 @@ impl Adam {
         }
     }
 
+    /// Records one step (`step` is 1-based) over `n` parameters.
+    /// `params`, `m`, `v`: [n] f32, updated in place; `grads`: [n] f32.
     #[allow(clippy::too_many_arguments)]
     pub fn record<'a>(
         &'a self,
@@ -168,7 +170,7 @@ impl Adam {
         v: &'a Buffer,
     ) -> Result<()> {
         let (bias1, bias2) = bias_corrections(cfg, step);
-        let push = AdamPush {
+        let mut push = AdamPush {
             n,
             first: 0,
             zero: 0,
@@ -181,7 +183,6 @@ impl Adam {
             bias2,
             grad_scale,
         };
-        let mut push = push;
         let mut first = 0u32;
         if let Some((dense_q, sparse_q)) = &self.lane {
             // Whole workgroups of quads through the lane kernel, in dispatches
@@ -211,13 +212,10 @@ impl Adam {
             }
             first = groups * wg * 4;
         }
-        if first >= n && n > 0 {
-            return Ok(());
-        }
         let pipeline = if sparse { &self.sparse } else { &self.pipeline };
         let wg = pipeline.local_size()[0];
         let mut start = first;
-        loop {
+        while start < n {
             let count = (n - start).min(self.max_groups * wg);
             push.first = start;
             rec.dispatch(
@@ -232,9 +230,7 @@ impl Adam {
                 [pipeline.groups_for(count as u64), 1, 1],
             )?;
             start += count;
-            if start >= n {
-                return Ok(());
-            }
         }
+        Ok(())
     }
 }

@@ -32,13 +32,19 @@ push_constants! {
 pub struct FieldGlue {
     cfg: GlueConfig,
     forward: Pipeline,
-    /// `glsl/field_glue_lane.comp`, where chosen ([`FieldGlue::lane_supported`]).
-    forward_lane: Option<Pipeline>,
-    /// `glsl/field_glue_backward_lane.comp` without and with `d_sh`, where chosen.
-    backward_lane: Option<(Pipeline, Pipeline)>,
+    /// The lane kernels, where chosen ([`FieldGlue::lane_supported`]).
+    lane: Option<LaneKernels>,
     backward: Pipeline,
     backward_sh: Pipeline,
     max_groups: u32,
+}
+
+/// `glsl/field_glue_lane.comp` and `glsl/field_glue_backward_lane.comp`
+/// (without and with `d_sh`).
+struct LaneKernels {
+    forward: Pipeline,
+    backward: Pipeline,
+    backward_sh: Pipeline,
 }
 
 impl FieldGlue {
@@ -87,18 +93,6 @@ impl FieldGlue {
                 .local_size([wg, 1, 1])
                 .spec(&base),
         )?;
-        let forward_lane = if lane {
-            let mut d = PipelineDesc::new("field_glue_lane", shaders::FIELD_GLUE_LANE, 4)
-                .push::<FieldGlueLanePush>()
-                .local_size([wg, 1, 1])
-                .spec(&base);
-            for b in 0..2 {
-                d = d.uniform_texel(b, ash::vk::Format::R32G32B32A32_SFLOAT);
-            }
-            Some(ctx.create_pipeline(&d)?)
-        } else {
-            None
-        };
         let mut spec = base.to_vec();
         spec.push((7, Spec::Bool(false)));
         let backward = ctx.create_pipeline(
@@ -114,7 +108,14 @@ impl FieldGlue {
                 .local_size([wg, 1, 1])
                 .spec(&spec),
         )?;
-        let backward_lane = if lane {
+        let lane = if lane {
+            let mut d = PipelineDesc::new("field_glue_lane", shaders::FIELD_GLUE_LANE, 4)
+                .push::<FieldGlueLanePush>()
+                .local_size([wg, 1, 1])
+                .spec(&base);
+            for b in 0..2 {
+                d = d.uniform_texel(b, ash::vk::Format::R32G32B32A32_SFLOAT);
+            }
             let lane_bwd = |write_sh: bool| {
                 let mut spec = base.to_vec();
                 spec.push((7, Spec::Bool(write_sh)));
@@ -133,15 +134,18 @@ impl FieldGlue {
                         .uniform_texel(2, ash::vk::Format::R32G32B32A32_SFLOAT),
                 )
             };
-            Some((lane_bwd(false)?, lane_bwd(true)?))
+            Some(LaneKernels {
+                forward: ctx.create_pipeline(&d)?,
+                backward: lane_bwd(false)?,
+                backward_sh: lane_bwd(true)?,
+            })
         } else {
             None
         };
         Ok(FieldGlue {
             cfg,
             forward,
-            forward_lane,
-            backward_lane,
+            lane,
             backward,
             backward_sh,
             max_groups: info.max_workgroup_count[0],
@@ -151,7 +155,7 @@ impl FieldGlue {
     /// Whether the lane kernels run (`glsl/field_glue_lane.comp`,
     /// `glsl/field_glue_backward_lane.comp`).
     pub fn lane_kernels(&self) -> bool {
-        self.forward_lane.is_some()
+        self.lane.is_some()
     }
 
     /// The configuration it was built for.
@@ -201,30 +205,22 @@ impl FieldGlue {
             "color_in",
             4 * n64 * self.cfg.n_color_in() as u64,
         )?;
-        if let Some(lane) = &self.forward_lane {
-            let groups = self.groups(lane, n)?;
-            return rec.dispatch(
-                lane,
-                &[
-                    Bind::Read(density_out),
-                    Bind::Read(sh),
-                    Bind::Write(sigma),
-                    Bind::Write(color_in),
-                ],
-                bytemuck::bytes_of(&FieldGlueLanePush { n, zero: 0 }),
-                [groups, 1, 1],
-            );
-        }
-        let groups = self.groups(&self.forward, n)?;
+        let lane_push = FieldGlueLanePush { n, zero: 0 };
+        let push = FieldGluePush { n };
+        let (pipeline, push) = match &self.lane {
+            Some(lane) => (&lane.forward, bytemuck::bytes_of(&lane_push)),
+            None => (&self.forward, bytemuck::bytes_of(&push)),
+        };
+        let groups = self.groups(pipeline, n)?;
         rec.dispatch(
-            &self.forward,
+            pipeline,
             &[
                 Bind::Read(density_out),
                 Bind::Read(sh),
                 Bind::Write(sigma),
                 Bind::Write(color_in),
             ],
-            bytemuck::bytes_of(&FieldGluePush { n }),
+            push,
             [groups, 1, 1],
         )
     }
@@ -268,30 +264,26 @@ impl FieldGlue {
         if let Some(d_sh) = d_sh {
             d_sh.require("field_glue", "d_sh", 4 * n64 * self.cfg.n_sh as u64)?;
         }
-        let binds = [
-            Bind::Read(density_out),
-            Bind::Read(d_sigma),
-            Bind::Read(d_color_in),
-            Bind::Write(d_density_out),
-            Bind::Write(d_sh.unwrap_or(d_density_out)),
-        ];
-        if let Some((plain, with_sh)) = &self.backward_lane {
-            let pipeline = if d_sh.is_some() { with_sh } else { plain };
-            let groups = self.groups(pipeline, n)?;
-            let push = FieldGlueLanePush { n, zero: 0 };
-            return rec.dispatch(pipeline, &binds, bytemuck::bytes_of(&push), [groups, 1, 1]);
-        }
-        let pipeline = if d_sh.is_some() {
-            &self.backward_sh
-        } else {
-            &self.backward
+        let lane_push = FieldGlueLanePush { n, zero: 0 };
+        let push = FieldGluePush { n };
+        let (pipeline, push) = match (&self.lane, d_sh.is_some()) {
+            (Some(lane), false) => (&lane.backward, bytemuck::bytes_of(&lane_push)),
+            (Some(lane), true) => (&lane.backward_sh, bytemuck::bytes_of(&lane_push)),
+            (None, false) => (&self.backward, bytemuck::bytes_of(&push)),
+            (None, true) => (&self.backward_sh, bytemuck::bytes_of(&push)),
         };
         let groups = self.groups(pipeline, n)?;
         // Without d_sh, binding 4 is never accessed: bind d_density_out there.
         rec.dispatch(
             pipeline,
-            &binds,
-            bytemuck::bytes_of(&FieldGluePush { n }),
+            &[
+                Bind::Read(density_out),
+                Bind::Read(d_sigma),
+                Bind::Read(d_color_in),
+                Bind::Write(d_density_out),
+                Bind::Write(d_sh.unwrap_or(d_density_out)),
+            ],
+            push,
             [groups, 1, 1],
         )
     }

@@ -18,8 +18,8 @@ use crate::error::{Error, Result, VkCall};
 
 /// Every buffer's `VkBuffer` spans a whole number of these bytes (one 4-float
 /// texel): a kernel may fetch the last texel of a texel view that a buffer of
-/// `3 n` floats only partly fills (`hash_encode_fwd_lane` reads positions as
-/// 2-float texels) and stay in bounds.
+/// `3 n` floats only partly fills (the lane-per-sample hash forward and table
+/// backward read positions as 2-float texels) and stay in bounds.
 pub const BUFFER_PAD: u64 = 16;
 
 /// A buffer on the device.
@@ -50,7 +50,7 @@ impl Buffer {
     }
 
     /// Bytes the `VkBuffer` spans: [`Buffer::size`] rounded up to
-    /// [`BUFFER_PAD`] (at least 4). Texel-buffer views span this, so a view of
+    /// [`BUFFER_PAD`] (at least 16). Texel-buffer views span this, so a view of
     /// 2- or 4-float texels covers the texel a trailing float starts.
     pub fn padded_size(&self) -> u64 {
         self.padded
