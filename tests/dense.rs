@@ -150,26 +150,30 @@ fn relu_and_siren_networks_match_the_oracle() {
 /// NeRF-wide layers (63 -> 256 -> 256 with a skip -> 4) with small blocks,
 /// so that every block boundary and last partial block is exercised: forward
 /// blocks of 8 and 5 rows, weight-gradient blocks of 1 to 3 rows, data
-/// blocks of 16 columns.
+/// blocks of 16 columns; the weight gradient with 1 sample per lane per loop
+/// iteration (the GPU default) and with 3 (not the lavapipe default's 4).
 #[test]
 fn wide_layers_split_into_blocks_match_the_oracle() {
     let ctx = common::context();
     let mut cfg = DenseConfig::relu(63, 256, 2, 4, DenseActivation::None);
     cfg.layers[1].skip = true;
-    let tuning = DenseTuning {
-        macs_per_kernel: 2048,
-        max_grad_weights: 700,
-        ..DenseTuning::for_device(&ctx)
-    };
-    check(
-        &ctx,
-        "wide 63 -> 256 x2 (skip) -> 4",
-        &cfg,
-        Some(tuning),
-        false,
-        &[1, 333, 4099],
-        (1e-5, 1e-4),
-    );
+    for grad_unroll in [1, 3] {
+        let tuning = DenseTuning {
+            macs_per_kernel: 2048,
+            max_grad_weights: 700,
+            grad_unroll,
+            ..DenseTuning::for_device(&ctx)
+        };
+        check(
+            &ctx,
+            &format!("wide 63 -> 256 x2 (skip) -> 4, grad unroll {grad_unroll}"),
+            &cfg,
+            Some(tuning),
+            false,
+            &[1, 333, 4099],
+            (1e-5, 1e-4),
+        );
+    }
     // Misuse is an error, not a wrong result: no scratch reserved, or an
     // input gradient asked of a network with skips.
     let mut mlp = DenseMlp::new(&ctx, &skip_net()).unwrap();

@@ -233,16 +233,24 @@ fn fused_exponential_4_16x1_3() {
 }
 
 /// Odd widths (input 3, output 1: scalar loads and stores) and weight blocks
-/// split by rows across several weight-gradient kernels.
+/// split by rows across several weight-gradient kernels, with 1 sample per
+/// loop iteration of the weight gradient (the GPU default) and 3 (not a
+/// divisor of the lavapipe default's 4, nor of the batch).
 #[test]
 fn split_blocks_3_16x1_1() {
+    for unroll in [1, 3] {
+        split_blocks_case(unroll);
+    }
+}
+
+fn split_blocks_case(unroll: usize) {
     let cfg = MlpConfig::new(3, 16, 1, 1, OutputActivation::None);
     let ctx = common::context();
     let tuning = GradTuning {
         max_weights_per_kernel: 64,
         min_samples_per_lane: 4,
         max_groups: 16,
-        unroll: 2,
+        unroll,
         fused: false,
         layout: GradTuning::for_device(&ctx).layout,
     };
@@ -281,7 +289,7 @@ fn split_blocks_3_16x1_1() {
     let e = compare(&ctx.download::<f32>(dx).unwrap(), &want_dx);
     assert!(e.within(0.0, DX_TOL), "d_input: {e}");
     let e = compare(&ctx.download::<f32>(dw).unwrap(), &want_dw);
-    assert!(e.within(0.0, DW_TOL), "d_weights: {e}");
+    assert!(e.within(0.0, DW_TOL), "d_weights (unroll {unroll}): {e}");
     drop((mlp, bufs));
     common::finish(ctx);
 }

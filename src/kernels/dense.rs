@@ -56,12 +56,15 @@ pub struct DenseTuning {
     pub min_samples_per_lane: u32,
     /// Most workgroups of a weight-gradient dispatch.
     pub max_groups: u32,
+    /// Samples per lane per loop iteration of the weight-gradient kernels
+    /// (each lane-local sum written once per iteration).
+    pub grad_unroll: usize,
 }
 
 impl DenseTuning {
     /// Lavapipe: few long-running workgroups; GPUs: many short ones.
-    /// `VKNERF_DENSE_MACS` and `VKNERF_DENSE_GRAD_WEIGHTS` override the
-    /// block sizes (for tuning runs).
+    /// `VKNERF_DENSE_MACS`, `VKNERF_DENSE_GRAD_WEIGHTS` and
+    /// `VKNERF_DENSE_GRAD_UNROLL` override the block sizes (for tuning runs).
     pub fn for_device(ctx: &Context) -> Self {
         let cpu = ctx.info().device_type == "CPU";
         let env = |name: &str, default: usize| {
@@ -76,6 +79,7 @@ impl DenseTuning {
             max_grad_weights: env("VKNERF_DENSE_GRAD_WEIGHTS", 1024),
             min_samples_per_lane: if cpu { 512 } else { 16 },
             max_groups: if cpu { 256 } else { 1024 },
+            grad_unroll: env("VKNERF_DENSE_GRAD_UNROLL", if cpu { 4 } else { 1 }),
         }
     }
 }
@@ -278,6 +282,7 @@ impl DenseMlp {
                                 rlen as usize,
                                 clen as usize,
                                 bias,
+                                tuning.grad_unroll,
                             ),
                             3,
                             grad_push,
@@ -509,7 +514,8 @@ impl DenseMlp {
         let grad_groups = n
             .div_ceil(per_group)
             .clamp(1, self.tuning.max_groups.max(1));
-        let tiles = n.div_ceil(grad_groups * GRAD_LANES).max(1);
+        let unroll = self.tuning.grad_unroll.max(1) as u32;
+        let tiles = n.div_ceil(grad_groups * GRAD_LANES).div_ceil(unroll).max(1) * unroll;
         let mut dy: &Buffer = d_output;
         for l in (0..=last).rev() {
             let kernels = &self.layers[l];

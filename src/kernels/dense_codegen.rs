@@ -26,7 +26,7 @@ use std::fmt::Write as _;
 
 use super::mlp_codegen::{
     based_weights, emit_load_row, emit_ssbo, emit_texel_loads, emit_transpose_reduce, is_texel,
-    row_form, set_wide_rows, RowForm, CHUNK, HEADER, REFS,
+    pairwise_sum, row_form, set_wide_rows, RowForm, CHUNK, HEADER, REFS,
 };
 use crate::oracle::dense::DenseActivation;
 
@@ -243,7 +243,9 @@ pub fn grad_quads(width: usize) -> bool {
 /// and `cols` inputs per sample into `rows x cols` lane-local sums (blocking
 /// both ways keeps the loads, lavapipe's cost, at `rows + cols` per
 /// `rows x cols` multiply-adds), then 8-lane transpose-reduces and one atomic
-/// per parameter. Bindings: 0 the input part `[n, part_width]`, 1 `delta
+/// per parameter. Each loop iteration takes `unroll` samples per lane and
+/// writes each sum once (as [`super::mlp_codegen::generate_weight_grad`]);
+/// `tiles` must be a multiple of `unroll`. Bindings: 0 the input part `[n, part_width]`, 1 `delta
 /// [n, out]`, 2 `d_params` (read-write). Push constants (`DenseGradPush`):
 /// `n`, `tiles` (workgroup `g` takes samples `[g * tiles * 8, (g + 1) *
 /// tiles * 8)`), `row0` and `col0` (in the views' units, see
@@ -257,7 +259,9 @@ pub fn generate_weight_grad(
     rows: usize,
     cols: usize,
     bias: bool,
+    unroll: usize,
 ) -> String {
+    let unroll = unroll.max(1);
     set_wide_rows(true);
     let mut s = String::new();
     let _ = writeln!(
@@ -281,20 +285,32 @@ pub fn generate_weight_grad(
             let _ = writeln!(s, "    float qb_{o} = 0.0;");
         }
     }
-    s += "    for (uint t = 0u; t < pc.tiles; ++t) {\n";
-    s += "    uint s0 = first + t * 8u;\n    float m = s0 < pc.n ? 1.0 : 0.0;\n    uint s = min(s0, pc.n - 1u);\n";
-    emit_load_cols(&mut s, "bx", "s", part_width, "pc.col0", cols, None, &|k| {
-        format!("x_{k}")
-    });
-    emit_load_cols(&mut s, "bd", "s", out, "pc.row0", rows, Some("m"), &|k| {
-        format!("e_{k}")
-    });
+    let _ = writeln!(s, "    for (uint t = 0u; t < pc.tiles; t += {unroll}u) {{");
+    for u in 0..unroll {
+        let _ = writeln!(
+            s,
+            "    uint s0_{u} = first + (t + {u}u) * 8u;\n    float m_{u} = s0_{u} < pc.n ? 1.0 : 0.0;\n    uint s_{u} = min(s0_{u}, pc.n - 1u);"
+        );
+        let (sv, mv) = (format!("s_{u}"), format!("m_{u}"));
+        emit_load_cols(&mut s, "bx", &sv, part_width, "pc.col0", cols, None, &|k| {
+            format!("x_{k}_{u}")
+        });
+        emit_load_cols(&mut s, "bd", &sv, out, "pc.row0", rows, Some(&mv), &|k| {
+            format!("e_{k}_{u}")
+        });
+    }
+    let sum =
+        |term: &dyn Fn(usize) -> String| pairwise_sum(&(0..unroll).map(term).collect::<Vec<_>>());
     for o in 0..rows {
         if bias {
-            let _ = writeln!(s, "    qb_{o} += e_{o};");
+            let _ = writeln!(s, "    qb_{o} += {};", sum(&|u| format!("e_{o}_{u}")));
         }
         for i in 0..cols {
-            let _ = writeln!(s, "    q_{o}_{i} += e_{o} * x_{i};");
+            let _ = writeln!(
+                s,
+                "    q_{o}_{i} += {};",
+                sum(&|u| format!("e_{o}_{u} * x_{i}_{u}"))
+            );
         }
     }
     s += "    }\n";
@@ -373,8 +389,13 @@ mod tests {
         assert!(f.contains("sin(30.0 * z_9)"));
         let d = generate_backward_data(10, 15, 12);
         assert!(!d.contains("if (") && !d.contains("for ("));
-        let g = generate_weight_grad(13, 10, 15, 3, 5, true);
+        let g = generate_weight_grad(13, 10, 15, 3, 5, true, 3);
         assert_eq!(g.matches("for (").count(), 1);
+        // Each of the 15 sums and 3 bias sums written once per iteration (3
+        // samples), and the loop's `t += 3u`.
+        assert_eq!(g.matches(" += ").count(), 18 + 1);
+        assert!(g.contains("t += 3u"));
+        assert!(g.contains("q_2_4 += ((e_2_0 * x_4_0 + e_2_1 * x_4_1) + e_2_2 * x_4_2);"));
         // 3 rows of 5 weights: one partial group each; 3 biases: one partial group.
         assert_eq!(g.matches("atomicAdd").count(), 4);
     }

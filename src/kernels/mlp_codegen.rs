@@ -960,6 +960,18 @@ pub fn generate_backward(shape: &Shape) -> String {
     s
 }
 
+/// `terms` summed as a balanced tree: `(t0 + t1) + (t2 + t3)`.
+pub(crate) fn pairwise_sum(terms: &[String]) -> String {
+    match terms {
+        [] => "0.0".into(),
+        [t] => t.clone(),
+        _ => {
+            let (a, b) = terms.split_at(terms.len().div_ceil(2));
+            format!("({} + {})", pairwise_sum(a), pairwise_sum(b))
+        }
+    }
+}
+
 /// Weight gradient of `blocks` (all of one kernel), accumulated over samples.
 /// Bindings: 0 input `[n, in]`, 1 saved activations, `2 + l` `delta_l` from
 /// [`generate_backward`], `3 + n_hidden_layers` the output (`d_weights` for
@@ -1047,10 +1059,22 @@ pub fn generate_weight_grad(
                 Some(&mv),
                 &e,
             );
-            for o in r0..r1 {
-                for i in 0..cols {
-                    let _ = writeln!(s, "    {} += {} * {};", acc(l, o, i), e(o), a(i));
-                }
+        }
+    }
+    // Each accumulator once per iteration: `q += (e_0 a_0 + e_1 a_1) + ...`
+    // over the iteration's samples, one output row at a time (its deltas stay in
+    // registers while the row's inputs stream from the stack). gallivm blends
+    // every write of a loop-carried variable with the loop's mask, so one
+    // write per `unroll` samples instead of one per sample.
+    for b in blocks {
+        let l = b.layer;
+        let (_, cols) = shape.layer_shape(l);
+        for o in b.rows.0..b.rows.1 {
+            for i in 0..cols {
+                let terms: Vec<String> = (0..unroll)
+                    .map(|u| format!("e{l}_{o}_{u} * a{l}_{i}_{u}"))
+                    .collect();
+                let _ = writeln!(s, "    {0} += {1};", acc(l, o, i), pairwise_sum(&terms));
             }
         }
     }
@@ -1313,6 +1337,21 @@ mod tests {
                 assert!(hits.is_empty(), "{bad}: {hits:?}");
             }
         }
+    }
+
+    #[test]
+    fn weight_grad_writes_each_sum_once_per_iteration() {
+        let sh = shape();
+        let blocks = sh.grad_blocks(64);
+        let g = generate_weight_grad(&sh, &blocks[..1], GradVariant::Partials, 4);
+        let (rows, cols) = sh.layer_shape(blocks[0].layer);
+        let per_sum = (blocks[0].rows.1 - blocks[0].rows.0) * cols;
+        assert!(rows >= blocks[0].rows.1 && per_sum > 0);
+        // One write per accumulator, plus the loop's `t += 4u`.
+        assert_eq!(g.matches(" += ").count(), per_sum + 1);
+        assert!(g.contains(
+            "q0_0_2 += ((e0_0_0 * a0_2_0 + e0_0_1 * a0_2_1) + (e0_0_2 * a0_2_2 + e0_0_3 * a0_2_3));"
+        ));
     }
 
     #[test]

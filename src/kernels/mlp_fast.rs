@@ -197,7 +197,9 @@ pub struct GradTuning {
     pub min_samples_per_lane: u32,
     /// Most workgroups (rows of the partials buffer).
     pub max_groups: u32,
-    /// Samples per lane per loop iteration of the split weight-gradient kernels.
+    /// Samples per lane per loop iteration of the split weight-gradient kernels:
+    /// each accumulator is written once per iteration (see
+    /// [`mlp_codegen::generate_weight_grad`]).
     pub unroll: usize,
     /// One fused backward kernel ([`mlp_codegen::generate_backward_fused`])
     /// instead of the data-gradient kernel plus weight-gradient kernels. Off by
@@ -209,14 +211,18 @@ pub struct GradTuning {
 
 impl Default for GradTuning {
     /// Tuned on lavapipe (2 threads): few long-running 8-lane workgroups, so
-    /// the per-workgroup weight preload and reduction are amortised over many samples.
+    /// the per-workgroup weight preload and reduction are amortised over many
+    /// samples; 2048 accumulators per kernel and 4 samples per lane per
+    /// iteration measured 1.7x faster than 1024 and 1 on the Instant-NGP
+    /// networks' weight gradients (2048 and 4 compile in at most 6.3 s cold,
+    /// 4096 took 21 s; BENCHMARKS.md).
     fn default() -> Self {
         GradTuning {
             layout: Layout::CPU,
-            max_weights_per_kernel: 1024,
+            max_weights_per_kernel: 2048,
             min_samples_per_lane: 512,
             max_groups: 256,
-            unroll: 1,
+            unroll: 4,
             fused: false,
         }
     }
@@ -249,8 +255,10 @@ impl GradTuning {
         } else {
             GradTuning {
                 layout: Layout::PLAIN,
+                max_weights_per_kernel: 1024,
                 min_samples_per_lane: 16,
                 max_groups: 1024,
+                unroll: 1,
                 ..GradTuning::default()
             }
         };
