@@ -453,71 +453,126 @@ fn backward_table_partials_matches_oracle() {
 }
 
 /// Lanes of one subgroup that hit the same entry at the same time must be
-/// merged before the read-modify-write, or all but one lose their term. Here
-/// everything collides: a grid whose finest levels hash into 16 entries (so
-/// corners of one sample collide too), samples packed into one coarse cell,
-/// samples alternating between two points (half the lanes agree), and
-/// identical samples (every lane agrees at every level); n = 4099 and 70001
-/// are no multiple of the subgroup or of the chunk.
+/// merged before the read-modify-write, or all but one lose their term (the
+/// Partials variant), and lanes whose samples share a cell merge before their
+/// atomics (`MERGE_STEP` in glsl/common/hash_encode_bwd_table_lane.glsl), where
+/// a term must not be counted twice. Here everything collides: a grid whose
+/// finest levels hash into 16 entries (so corners of one sample collide too),
+/// samples packed into one coarse cell, samples alternating between two points
+/// (half the lanes agree), identical samples (every lane agrees at every
+/// level), and samples marching along rays (runs of consecutive lanes in one
+/// coarse cell, each lane its own cell at the fine levels); n = 4099 and 70001
+/// are no multiple of the subgroup or of the chunk. With one point every term
+/// of an entry lands in one f32 accumulator for the atomic variants, whose
+/// running sum of k terms drifts by up to k u of itself (u = 2^-24): at k =
+/// 70001 that measured about 9e-5 with or without the merge, beyond the 1e-5
+/// check, so they take k = 4099 there.
 #[test]
-fn backward_table_partials_merges_collisions() {
+fn backward_table_lane_kernels_merge_collisions() {
     let ctx = common::context();
     let mut rng = Rng::new(43);
     // Levels of resolution 2 to 32, all but the coarsest hashed into 16 entries.
     let tiny = HashGridConfig::from_max_resolution(4, 2, 4, 2, 32);
     let cfg = test_config(2);
+    let mut cases = Vec::new();
     for (cfg, block, groups) in [(tiny, 1, 3), (tiny, 4, 8), (cfg, 1, 5), (cfg, 3, 2)] {
         let enc = HashEncoding::with_partial_groups(&ctx, &cfg, block, groups).unwrap();
-        for (case, n) in [
-            ("one cell", 4099),
-            ("two points", 4099),
-            ("one point", 70_001),
-        ] {
-            let pos: Vec<f32> = match case {
-                "one cell" => rng.vec(3 * n, 0.40, 0.41),
-                "two points" => (0..n)
-                    .flat_map(|i| {
-                        if i % 2 == 0 {
-                            [0.3, 0.6, 0.2]
-                        } else {
-                            [0.7, 0.1, 0.9]
-                        }
-                    })
-                    .collect(),
-                _ => [0.123f32, 0.456, 0.789].repeat(n),
-            };
-            // Positive gradients: a lost term cannot cancel against another.
-            let d_out = rng.vec(n * enc.n_output_dims(), 0.5, 1.0);
-            let start = vec![0.0; enc.n_params()];
-            let got = backward_table(&ctx, &enc, &pos, &d_out, &start);
-            let what = format!(
-                "d_table Partials {case} L={} T=2^{} {block} levels x {groups} copies n={n}",
-                cfg.n_levels, cfg.log2_hashmap_size
-            );
-            // Where samples repeat, the oracle's running f32 sum of thousands
-            // of equal terms drifts by up to k u of the sum (about 1e-4 here),
-            // which is the reference's error, not the kernel's: the oracle then
-            // runs on each distinct point once with its d_out summed in f64,
-            // the same gradient by linearity, rounded a few times only.
-            let (pos, d_out) = match case {
-                "one cell" => (pos, d_out),
-                _ => {
-                    let distinct = if case == "one point" { 1 } else { 2 };
-                    let dims = enc.n_output_dims();
-                    let mut sum = vec![0f64; distinct * dims];
-                    for (i, row) in d_out.chunks(dims).enumerate() {
-                        for (s, &v) in sum[(i % distinct) * dims..].iter_mut().zip(row) {
-                            *s += v as f64;
-                        }
-                    }
-                    let sum: Vec<f32> = sum.iter().map(|&v| v as f32).collect();
-                    (pos[..3 * distinct].to_vec(), sum)
-                }
-            };
-            check_table_gradient(&what, &cfg, &pos, &d_out, &start, &got);
+        cases.push((
+            cfg,
+            enc,
+            format!("Partials {block} levels x {groups} copies"),
+            70_001,
+        ));
+    }
+    for variant in [TableGradVariant::FloatAtomic, TableGradVariant::CompareSwap] {
+        for (cfg, block) in [(tiny, 1), (tiny, 4), (cfg, 1), (cfg, 3)] {
+            let enc = HashEncoding::with_lane_block(&ctx, &cfg, variant, block, BatchLayout::Rows)
+                .unwrap();
+            cases.push((cfg, enc, format!("{variant:?} {block} levels"), 4099));
         }
     }
+    for (cfg, enc, what, one_point_n) in &cases {
+        check_collisions(&ctx, enc, cfg, what, *one_point_n, &mut rng);
+    }
+    drop(cases);
     common::finish(ctx);
+}
+
+/// `enc`'s table gradient against the oracle where lanes collide (see
+/// `backward_table_lane_kernels_merge_collisions`); `one_point_n` samples in
+/// the one-point case.
+fn check_collisions(
+    ctx: &Context,
+    enc: &HashEncoding,
+    cfg: &HashGridConfig,
+    label: &str,
+    one_point_n: usize,
+    rng: &mut Rng,
+) {
+    for (case, n) in [
+        ("one cell", 4099),
+        ("two points", 4099),
+        ("one point", one_point_n),
+        ("rays", 4099),
+    ] {
+        let pos: Vec<f32> = match case {
+            "one cell" => rng.vec(3 * n, 0.40, 0.41),
+            "two points" => (0..n)
+                .flat_map(|i| {
+                    if i % 2 == 0 {
+                        [0.3, 0.6, 0.2]
+                    } else {
+                        [0.7, 0.1, 0.9]
+                    }
+                })
+                .collect(),
+            // Rays of 37 samples 0.004 apart from random starts.
+            "rays" => {
+                let mut out = Vec::with_capacity(3 * n);
+                let (mut o, mut dir) = ([0f32; 3], [0f32; 3]);
+                for i in 0..n {
+                    if i % 37 == 0 {
+                        let r = rng.vec(6, 0.0, 1.0);
+                        o = [0.2 + 0.6 * r[0], 0.2 + 0.6 * r[1], 0.2 + 0.6 * r[2]];
+                        dir = [r[3] - 0.5, r[4] - 0.5, r[5] - 0.5];
+                    }
+                    let t = 0.004 * (i % 37) as f32;
+                    out.extend((0..3).map(|d| (o[d] + t * dir[d]).clamp(0.0, 1.0)));
+                }
+                out
+            }
+            _ => [0.123f32, 0.456, 0.789].repeat(n),
+        };
+        // Positive gradients: a lost term cannot cancel against another.
+        let d_out = rng.vec(n * enc.n_output_dims(), 0.5, 1.0);
+        let start = vec![0.0; enc.n_params()];
+        let got = backward_table(ctx, enc, &pos, &d_out, &start);
+        let what = format!(
+            "d_table {label} {case} L={} T=2^{} n={n}",
+            cfg.n_levels, cfg.log2_hashmap_size
+        );
+        // Where samples repeat, the oracle's running f32 sum of thousands
+        // of equal terms drifts by up to k u of the sum (about 1e-4 here),
+        // which is the reference's error, not the kernel's: the oracle then
+        // runs on each distinct point once with its d_out summed in f64,
+        // the same gradient by linearity, rounded a few times only.
+        let (pos, d_out) = match case {
+            "one cell" | "rays" => (pos, d_out),
+            _ => {
+                let distinct = if case == "one point" { 1 } else { 2 };
+                let dims = enc.n_output_dims();
+                let mut sum = vec![0f64; distinct * dims];
+                for (i, row) in d_out.chunks(dims).enumerate() {
+                    for (s, &v) in sum[(i % distinct) * dims..].iter_mut().zip(row) {
+                        *s += v as f64;
+                    }
+                }
+                let sum: Vec<f32> = sum.iter().map(|&v| v as f32).collect();
+                (pos[..3 * distinct].to_vec(), sum)
+            }
+        };
+        check_table_gradient(&what, cfg, &pos, &d_out, &start, &got);
+    }
 }
 
 /// The partials variant exists for the lane-per-sample mapping only; other

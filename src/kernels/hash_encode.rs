@@ -221,9 +221,17 @@ impl TableGradVariant {
     /// interleaved runs) it took 385-430 ms against FloatAtomic's 337-360 ms
     /// when the atomics ran at their best, though FloatAtomic also spent whole
     /// runs at 625-700 ms where Partials stayed at 400-500 ms; CompareSwap
-    /// took 810-1000 ms.
+    /// took 810-1000 ms. `VKNERF_HASH_GRAD=atomic|cas|partials` overrides it
+    /// (for tuning runs; `atomic` only where the device has float atomics).
     pub fn for_device(ctx: &Context) -> Self {
-        if ctx.info().float_atomic_add {
+        let atomic = ctx.info().float_atomic_add;
+        match std::env::var("VKNERF_HASH_GRAD").as_deref() {
+            Ok("atomic") if atomic => return TableGradVariant::FloatAtomic,
+            Ok("cas") => return TableGradVariant::CompareSwap,
+            Ok("partials") => return TableGradVariant::Partials,
+            _ => {}
+        }
+        if atomic {
             TableGradVariant::FloatAtomic
         } else {
             TableGradVariant::CompareSwap
