@@ -161,3 +161,82 @@ fn the_binary_exits_non_zero_when_a_stage_disagrees() {
         assert!(line.contains("pass"), "{line}");
     }
 }
+
+/// `vknerf-bench kernels` holds each stage against ceilings re-measured after
+/// every one of its timed runs: the probe's three rates come back for every
+/// run, positive and finite, their medians land in the stage's timing, and
+/// the stage's fraction is taken against them rather than the ceiling it is
+/// given (under validation, at reduced sizes).
+#[test]
+fn the_probe_measures_its_ceilings_beside_every_timed_run() {
+    use vknerf::bench::roofline::{Beside, Probe};
+    use vknerf::bench::{time_stage, BenchOptions, StageReport, Work};
+
+    let ctx = common::context();
+    let small = BenchOptions {
+        warmup: 0,
+        repeats: 3,
+        size_divisor: 64,
+        probe: None,
+    };
+    let probe = Probe::new(&ctx, &small).unwrap();
+    let one = probe.run(&ctx).unwrap();
+    for (name, rate) in [
+        ("fma", one.fma),
+        ("gather_texel", one.gather_texel),
+        ("stream_texel", one.stream_texel),
+    ] {
+        assert!(rate.is_finite() && rate > 0.0, "{name}: {rate}");
+    }
+    let buf = ctx.create_buffer("probe test", 1 << 20).unwrap();
+    let opts = BenchOptions {
+        probe: Some(&probe),
+        ..small
+    };
+    let t = time_stage(&ctx, &opts, |rec| {
+        rec.fill(&buf, 0);
+        Ok(())
+    })
+    .unwrap();
+    let beside = t.beside.expect("a probe run after every timed run");
+    assert_eq!(beside.runs, 3);
+    assert!(beside.fma > 0.0 && beside.gather_texel > 0.0);
+    assert!(time_stage(&ctx, &small, |rec| {
+        rec.fill(&buf, 0);
+        Ok(())
+    })
+    .unwrap()
+    .beside
+    .is_none());
+
+    // The fraction is against the probe's rate, not the one passed in.
+    let work = Work {
+        elements: 1,
+        flops: Some(beside.fma * 1e9 * t.ms_median * 1e-3 / 2.0),
+        bytes: Some(1e6),
+    };
+    let row = StageReport::new("probe test", "items", t, work, &[], 0.0).with_roofline("fma", 1e6);
+    assert!(row.roofline_beside);
+    assert_eq!(row.roofline_ceiling, Some(beside.fma));
+    assert!((row.roofline_fraction.unwrap() - 0.5).abs() < 1e-9);
+    // A ceiling the probe does not measure keeps the one given.
+    let row = row.with_roofline("stream", 2.0);
+    assert!(!row.roofline_beside);
+    assert_eq!(row.roofline_ceiling, Some(2.0));
+
+    // Medians per ceiling (the upper one of an even count).
+    let b = |f: f64, g: f64, s: f64| Beside {
+        fma: f,
+        gather_texel: g,
+        stream_texel: s,
+        runs: 1,
+    };
+    let m = Beside::median(&[b(3.0, 1.0, 9.0), b(1.0, 2.0, 7.0), b(2.0, 3.0, 8.0)]).unwrap();
+    assert_eq!(
+        (m.fma, m.gather_texel, m.stream_texel, m.runs),
+        (2.0, 2.0, 8.0, 3)
+    );
+    assert!(Beside::median(&[]).is_none());
+    drop((probe, buf));
+    common::finish(ctx);
+}

@@ -18,7 +18,7 @@ use crate::vk::{Context, Recorder};
 
 /// How many times to run each stage.
 #[derive(Debug, Clone, Copy)]
-pub struct BenchOptions {
+pub struct BenchOptions<'p> {
     /// Untimed runs after the first.
     pub warmup: usize,
     /// Timed runs; the report gives their median, min and max.
@@ -26,14 +26,19 @@ pub struct BenchOptions {
     /// Problem sizes are divided by this (1 = the stated sizes; the demo's
     /// quick check uses a larger divisor).
     pub size_divisor: u64,
+    /// Ceilings to re-measure after every timed run of a stage
+    /// ([`roofline::Probe`]), so each stage is held against ceilings measured
+    /// in the same minutes as itself ([`Timing::beside`]).
+    pub probe: Option<&'p roofline::Probe>,
 }
 
-impl Default for BenchOptions {
+impl Default for BenchOptions<'_> {
     fn default() -> Self {
         BenchOptions {
             warmup: 2,
             repeats: 10,
             size_divisor: 1,
+            probe: None,
         }
     }
 }
@@ -85,6 +90,9 @@ pub struct Timing {
     pub ms_min: f64,
     /// Slowest timed run.
     pub ms_max: f64,
+    /// The probe's ceilings, each the median of one run after every timed
+    /// run of the stage (with [`BenchOptions::probe`]).
+    pub beside: Option<roofline::Beside>,
 }
 
 /// One row of `vknerf-bench kernels`.
@@ -132,6 +140,13 @@ pub struct StageReport {
     pub roofline_kind: Option<String>,
     /// The stage's rate as a fraction of that ceiling, measured in the same run.
     pub roofline_fraction: Option<f64>,
+    /// The ceiling's rate the fraction is taken against.
+    pub roofline_ceiling: Option<f64>,
+    /// Whether that ceiling was measured beside the stage's own runs
+    /// ([`Timing::beside`]) rather than once before every stage.
+    pub roofline_beside: bool,
+    /// See [`Timing::beside`].
+    pub beside: Option<roofline::Beside>,
     /// Free-form details (compile times, tuning).
     pub notes: Option<String>,
 }
@@ -183,6 +198,9 @@ impl StageReport {
             speedup_vs_oracle: None,
             roofline_kind: None,
             roofline_fraction: None,
+            roofline_ceiling: None,
+            roofline_beside: false,
+            beside: timing.beside,
             notes: None,
         }
     }
@@ -202,16 +220,21 @@ impl StageReport {
 
     /// Holds the stage against a ceiling: `rate` is the ceiling in the unit
     /// of the stage's matching figure (GFLOP/s for `fma`, GB/s for `stream`,
-    /// gathers/s for gathers).
+    /// gathers/s for gathers). Where the probe measured the same ceiling
+    /// beside the stage's runs ([`Timing::beside`]), that one is used instead.
     pub fn with_roofline(mut self, kind: &str, ceiling: f64) -> Self {
-        let own = match kind {
-            "fma" => self.gflops,
-            "stream" | "stream_texel" => self.gbps,
-            _ => self.gathers_per_second,
+        let (own, unit) = match kind {
+            "fma" => (self.gflops, 1.0),
+            "stream" | "stream_texel" => (self.gbps, 1.0),
+            _ => (self.gathers_per_second, 1e9),
         };
+        let beside = self.beside.and_then(|b| b.rate(kind)).map(|c| c * unit);
+        let ceiling = beside.unwrap_or(ceiling);
         if let Some(own) = own.filter(|_| ceiling > 0.0) {
             self.roofline_kind = Some(kind.to_string());
             self.roofline_fraction = Some(own / ceiling);
+            self.roofline_ceiling = Some(ceiling);
+            self.roofline_beside = beside.is_some();
         }
         self
     }
@@ -304,6 +327,7 @@ pub fn time_stage<'a>(
         ctx.submit(rec)?;
     }
     let mut samples = Vec::with_capacity(opts.repeats);
+    let mut probed = Vec::new();
     for _ in 0..opts.repeats.max(1) {
         let mut rec = ctx.recorder();
         rec.begin_scope("stage")?;
@@ -312,6 +336,9 @@ pub fn time_stage<'a>(
         let t = ctx.submit(rec)?;
         // Without device timestamps, fall back to nothing rather than guess.
         samples.push(t.first().map(|s| s.ms).unwrap_or(f64::NAN));
+        if let Some(p) = opts.probe {
+            probed.push(p.run(ctx)?);
+        }
     }
     samples.sort_by(|a, b| a.total_cmp(b));
     Ok(Timing {
@@ -319,6 +346,7 @@ pub fn time_stage<'a>(
         ms_median: samples[samples.len() / 2],
         ms_min: samples[0],
         ms_max: samples[samples.len() - 1],
+        beside: roofline::Beside::median(&probed),
     })
 }
 
@@ -361,13 +389,23 @@ pub fn format_table(rows: &[StageReport]) -> String {
             r.max_rel_err,
             if r.pass { "pass" } else { "FAIL" },
             r.oracle_ms.map(|m| format!("{m:.1}")).unwrap_or_else(|| "-".into()),
-            match (&r.roofline_kind, r.roofline_fraction) {
-                (Some(k), Some(f)) => format!("{:.0}% {k}", f * 100.0),
-                _ => "-".into(),
-            }
+            roof_cell(r)
         );
     }
     s
+}
+
+/// The table's `roof` cell: the fraction and its ceiling, `*` where that
+/// ceiling was measured beside the stage ([`Timing::beside`]).
+fn roof_cell(r: &StageReport) -> String {
+    match (&r.roofline_kind, r.roofline_fraction) {
+        (Some(k), Some(f)) => format!(
+            "{:.0}% {k}{}",
+            f * 100.0,
+            if r.roofline_beside { "*" } else { "" }
+        ),
+        _ => "-".into(),
+    }
 }
 
 /// The stage reports as a Markdown table (for BENCHMARKS.md).
@@ -398,9 +436,13 @@ pub fn format_markdown(rows: &[StageReport]) -> String {
             if r.pass { "yes" } else { "**no**" },
             opt(r.oracle_ms, 1),
             opt(r.speedup_vs_oracle, 1) + "x",
-            match (&r.roofline_kind, r.roofline_fraction) {
-                (Some(k), Some(f)) => format!("{:.0}% {k}", f * 100.0),
-                _ => "-".into(),
+            match (r.roofline_ceiling, r.roofline_beside) {
+                (Some(c), true) => {
+                    let gather = r.roofline_kind.as_deref().is_some_and(|k| k.starts_with("gather"));
+                    let c = if gather { c * 1e-9 } else { c };
+                    format!("{} (ceiling beside: {c:.3})", roof_cell(r))
+                }
+                _ => roof_cell(r),
             },
         );
     }

@@ -21,7 +21,7 @@ use super::{time_stage, BenchOptions, Timing};
 use crate::error::{Error, Result};
 use crate::push_constants;
 use crate::shaders;
-use crate::vk::{Bind, Context, Pipeline, PipelineDesc, Spec};
+use crate::vk::{Bind, Buffer, Context, Pipeline, PipelineDesc, Spec};
 use ash::vk::Format;
 
 push_constants! {
@@ -168,29 +168,43 @@ pub fn measure_fma_variants(ctx: &Context, opts: &BenchOptions) -> Result<FmaVar
     let wg = ctx.info().max_workgroup_invocations.min(256);
     let invocations = invocations(1 << 18, opts, wg);
     let y = ctx.create_buffer("roofline fma out", 4 * invocations)?;
-    let push = FmaPush {
-        m: 0.999,
-        c: 1e-3,
-        zero: 0,
-    };
+    let best = fastest_fma(ctx, opts, &y)?;
+    Ok((best.timing, best.flops, best.rates))
+}
+
+/// The fastest multiply-add variant, ready to run again.
+struct FastestFma {
+    pipeline: Pipeline,
+    groups: u32,
+    timing: Timing,
+    flops: f64,
+    rates: Vec<(u32, f64)>,
+}
+
+/// Times every multiply-add variant writing to `y` (one f32 per invocation,
+/// a whole number of workgroups), checks each one's output is finite and
+/// keeps the fastest.
+fn fastest_fma(ctx: &Context, opts: &BenchOptions, y: &Buffer) -> Result<FastestFma> {
+    let wg = ctx.info().max_workgroup_invocations.min(256);
+    let invocations = y.size() / 4;
     let groups = (invocations / wg as u64) as u32;
-    let mut best: Option<(Timing, f64)> = None;
+    let mut best: Option<FastestFma> = None;
     let mut rates = Vec::new();
     for (name, spirv, acc, rounds) in FMA_VARIANTS {
-        let fma = ctx.create_pipeline(
+        let pipeline = ctx.create_pipeline(
             &PipelineDesc::new(name, spirv, 1)
                 .push::<FmaPush>()
                 .local_size([wg, 1, 1]),
         )?;
         let t = time_stage(ctx, opts, |rec| {
             rec.dispatch(
-                &fma,
-                &[Bind::Write(&y)],
-                bytemuck::bytes_of(&push),
+                &pipeline,
+                &[Bind::Write(y)],
+                bytemuck::bytes_of(&FMA_PUSH),
                 [groups, 1, 1],
             )
         })?;
-        let check = ctx.download::<f32>(&y)?;
+        let check = ctx.download::<f32>(y)?;
         if check.iter().any(|v| !v.is_finite()) {
             return Err(Error::Invalid(format!("{name} produced non-finite values")));
         }
@@ -199,13 +213,20 @@ pub fn measure_fma_variants(ctx: &Context, opts: &BenchOptions) -> Result<FmaVar
         rates.push((acc, rate * 1e-6));
         if best
             .as_ref()
-            .is_none_or(|(bt, bf)| rate > bf / bt.ms_median)
+            .is_none_or(|b| rate > b.flops / b.timing.ms_median)
         {
-            best = Some((t, flops));
+            best = Some(FastestFma {
+                pipeline,
+                groups,
+                timing: t,
+                flops,
+                rates: Vec::new(),
+            });
         }
     }
-    let (t, flops) = best.expect("at least one variant");
-    Ok((t, flops, rates))
+    let mut best = best.expect("at least one variant");
+    best.rates = rates;
+    Ok(best)
 }
 
 /// `base` invocations divided by the options' size divisor, a whole number of
@@ -361,6 +382,36 @@ fn gather_ceiling<'a>(
     ))
 }
 
+/// Floats the streaming ceilings move each way: 2^24, capped by the
+/// storage-buffer range, divided by the size divisor, a multiple of four
+/// workgroups of `wg`.
+fn stream_floats(ctx: &Context, opts: &BenchOptions, wg: u32) -> u64 {
+    let max_floats = (ctx.info().max_storage_buffer_range / 4).min(1 << 24);
+    let n = (max_floats / opts.size_divisor.max(1)) / (4 * wg as u64) * (4 * wg as u64);
+    n.max(4 * wg as u64)
+}
+
+/// The `stream_texel` ceiling's pipeline.
+fn stream_texel_pipeline(ctx: &Context, wg: u32) -> Result<Pipeline> {
+    ctx.create_pipeline(
+        &PipelineDesc::new("roofline_stream_texel", shaders::ROOFLINE_STREAM_TEXEL, 2)
+            .push::<StreamTexelPush>()
+            .local_size([wg, 1, 1])
+            .uniform_texel(0, Format::R32G32B32A32_SFLOAT),
+    )
+}
+
+/// The `gather_texel` ceiling's pipeline over a table of `entries`.
+fn gather_texel_pipeline(ctx: &Context, wg: u32, entries: u32) -> Result<Pipeline> {
+    ctx.create_pipeline(
+        &PipelineDesc::new("roofline_gather_texel", shaders::ROOFLINE_GATHER_TEXEL, 2)
+            .uniform_texel(0, Format::R32G32_SFLOAT)
+            .push::<GatherPush>()
+            .local_size([wg, 1, 1])
+            .spec(&[(3, Spec::U32(entries))]),
+    )
+}
+
 /// Measures every ceiling.
 pub fn measure(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
     let info = ctx.info();
@@ -389,9 +440,7 @@ pub fn measure(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
     }
 
     // Streaming: 2^24 floats in, 2^24 out (capped by the storage-buffer range).
-    let max_floats = (info.max_storage_buffer_range / 4).min(1 << 24);
-    let n = (max_floats / opts.size_divisor.max(1)) / (4 * wg as u64) * (4 * wg as u64);
-    let n = n.max(4 * wg as u64);
+    let n = stream_floats(ctx, opts, wg);
     let x = ctx.buffer_from("roofline stream x", &vec![1.5f32; n as usize])?;
     let y = ctx.create_buffer("roofline stream y", 4 * n)?;
     let groups = (n / 4 / wg as u64) as u32;
@@ -427,12 +476,7 @@ pub fn measure(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
         format!("y = a x over {n} f32 (read + write)"),
     )?;
     if n <= info.max_texel_buffer_elements.saturating_mul(4) {
-        let texel = ctx.create_pipeline(
-            &PipelineDesc::new("roofline_stream_texel", shaders::ROOFLINE_STREAM_TEXEL, 2)
-                .push::<StreamTexelPush>()
-                .local_size([wg, 1, 1])
-                .uniform_texel(0, Format::R32G32B32A32_SFLOAT),
-        )?;
+        let texel = stream_texel_pipeline(ctx, wg)?;
         stream(
             "stream_texel",
             &texel,
@@ -505,14 +549,7 @@ pub fn measure(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
     } else {
         None
     };
-    let spec_texel = [(3, Spec::U32(texel_entries))];
-    let texel = ctx.create_pipeline(
-        &PipelineDesc::new("roofline_gather_texel", shaders::ROOFLINE_GATHER_TEXEL, 2)
-            .uniform_texel(0, Format::R32G32_SFLOAT)
-            .push::<GatherPush>()
-            .local_size([wg, 1, 1])
-            .spec(&spec_texel),
-    )?;
+    let texel = gather_texel_pipeline(ctx, wg, texel_entries)?;
     let size = if capped {
         format!(
             "table {texel_entries} x 8 B (capped: maxTexelBufferElements is {})",
@@ -587,6 +624,174 @@ pub fn measure(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
     )?);
     Ok(Roofline { ceilings: out })
 }
+
+/// The ceilings [`Probe`] re-measures, each in the unit of [`Roofline`]'s.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Beside {
+    /// `fma`, GFLOP/s.
+    pub fma: f64,
+    /// `gather_texel`, Ggather/s.
+    pub gather_texel: f64,
+    /// `stream_texel`, GB/s.
+    pub stream_texel: f64,
+    /// Probe runs the medians are over.
+    pub runs: usize,
+}
+
+impl Beside {
+    /// Each ceiling's median over `runs` (none for no runs).
+    pub fn median(runs: &[Beside]) -> Option<Beside> {
+        if runs.is_empty() {
+            return None;
+        }
+        let med = |f: fn(&Beside) -> f64| {
+            super::Spread::of(&runs.iter().map(f).collect::<Vec<_>>()).median
+        };
+        Some(Beside {
+            fma: med(|b| b.fma),
+            gather_texel: med(|b| b.gather_texel),
+            stream_texel: med(|b| b.stream_texel),
+            runs: runs.len(),
+        })
+    }
+
+    /// The named ceiling, if the probe measures it.
+    pub fn rate(&self, name: &str) -> Option<f64> {
+        match name {
+            "fma" => Some(self.fma),
+            "gather_texel" => Some(self.gather_texel),
+            "stream_texel" => Some(self.stream_texel),
+            _ => None,
+        }
+    }
+}
+
+/// Three ceilings, ready to re-measure in one submission: the fastest `fma`
+/// variant, `gather_texel` and `stream_texel` at the sizes [`measure`] uses
+/// (about 70 ms a run on lavapipe). `vknerf-bench kernels` runs it after every
+/// timed run of every stage ([`BenchOptions::probe`]): on a shared or
+/// throttling machine the rates drift by a factor of two within minutes, and
+/// a fraction of a ceiling measured once at the start says more about the
+/// drift than about the kernel.
+pub struct Probe {
+    fma: Pipeline,
+    fma_out: Buffer,
+    fma_groups: u32,
+    fma_flops: f64,
+    gather: Pipeline,
+    table: Buffer,
+    gather_out: Buffer,
+    gather_groups: u32,
+    gathers: f64,
+    stream: Option<(Pipeline, Buffer, Buffer, u32, f64)>,
+}
+
+impl std::fmt::Debug for Probe {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Probe")
+            .field("fma_flops", &self.fma_flops)
+            .field("gathers", &self.gathers)
+            .field("stream", &self.stream.is_some())
+            .finish()
+    }
+}
+
+impl Probe {
+    /// Builds the probe's pipelines and buffers; picks the `fma` variant
+    /// that is fastest over two runs each.
+    pub fn new(ctx: &Context, opts: &BenchOptions) -> Result<Probe> {
+        let info = ctx.info();
+        let wg = info.max_workgroup_invocations.min(256);
+        let quick = BenchOptions {
+            warmup: 1,
+            repeats: 2,
+            probe: None,
+            ..*opts
+        };
+        let inv = invocations(1 << 18, opts, wg);
+        let fma_out = ctx.create_buffer("probe fma out", 4 * inv)?;
+        let fma = fastest_fma(ctx, &quick, &fma_out)?;
+
+        let inv = invocations(1 << 20, opts, wg);
+        let entries = pow2_floor(info.max_texel_buffer_elements.min(LEVEL_ENTRIES as u64)) as u32;
+        let table_data: Vec<[f32; 2]> = (0..entries).map(table_entry).collect();
+        let table = ctx.buffer_from("probe gather table", &table_data)?;
+        let gather_out = ctx.create_buffer("probe gather out", 8 * inv)?;
+        let gather = gather_texel_pipeline(ctx, wg, entries)?;
+        let n = stream_floats(ctx, opts, wg);
+        let stream = if n <= info.max_texel_buffer_elements.saturating_mul(4) {
+            let p = stream_texel_pipeline(ctx, wg)?;
+            let x = ctx.buffer_from("probe stream x", &vec![1.5f32; n as usize])?;
+            let y = ctx.create_buffer("probe stream y", 4 * n)?;
+            Some((p, x, y, (n / 4 / wg as u64) as u32, 8.0 * n as f64))
+        } else {
+            None
+        };
+        Ok(Probe {
+            fma: fma.pipeline,
+            fma_out,
+            fma_groups: fma.groups,
+            fma_flops: fma.flops,
+            gather,
+            table,
+            gather_out,
+            gather_groups: (inv / wg as u64) as u32,
+            gathers: inv as f64 * 16.0,
+            stream,
+        })
+    }
+
+    /// One run of each ceiling, in one submission (NaN for a ceiling the
+    /// device could not time, and `stream_texel` where the device's texel
+    /// buffers are too small for it).
+    pub fn run(&self, ctx: &Context) -> Result<Beside> {
+        let mut rec = ctx.recorder();
+        rec.begin_scope("probe fma")?;
+        rec.dispatch(
+            &self.fma,
+            &[Bind::Write(&self.fma_out)],
+            bytemuck::bytes_of(&FMA_PUSH),
+            [self.fma_groups, 1, 1],
+        )?;
+        rec.end_scope()?;
+        rec.begin_scope("probe gather_texel")?;
+        rec.dispatch(
+            &self.gather,
+            &[Bind::Read(&self.table), Bind::Write(&self.gather_out)],
+            bytemuck::bytes_of(&GatherPush { zero: 0 }),
+            [self.gather_groups, 1, 1],
+        )?;
+        rec.end_scope()?;
+        if let Some((p, x, y, groups, _)) = &self.stream {
+            rec.begin_scope("probe stream_texel")?;
+            rec.dispatch(
+                p,
+                &[Bind::Read(x), Bind::Write(y)],
+                bytemuck::bytes_of(&StreamTexelPush { a: 4.0, zero: 0 }),
+                [*groups, 1, 1],
+            )?;
+            rec.end_scope()?;
+        }
+        let t = ctx.submit(rec)?;
+        let ms = |i: usize| t.get(i).map_or(f64::NAN, |s| s.ms * 1e-3);
+        Ok(Beside {
+            fma: self.fma_flops / ms(0) * 1e-9,
+            gather_texel: self.gathers / ms(1) * 1e-9,
+            stream_texel: self
+                .stream
+                .as_ref()
+                .map_or(f64::NAN, |(.., bytes)| bytes / ms(2) * 1e-9),
+            runs: 1,
+        })
+    }
+}
+
+/// The push constants of every `fma` run.
+const FMA_PUSH: FmaPush = FmaPush {
+    m: 0.999,
+    c: 1e-3,
+    zero: 0,
+};
 
 /// A human-readable table of the ceilings.
 pub fn format_table(r: &Roofline) -> String {

@@ -508,6 +508,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 warmup: 2,
                 repeats: *repeats,
                 size_divisor: 1,
+                probe: None,
             };
             let roof = bench::roofline::measure(&ctx, &opts)?;
             print!("{}", bench::roofline::format_table(&roof));
@@ -535,6 +536,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 warmup: *warmup,
                 repeats: *repeats,
                 size_divisor: 1,
+                probe: None,
             };
             let roof = if *no_roofline {
                 None
@@ -542,6 +544,16 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 let r = bench::roofline::measure(&ctx, &BenchOptions { repeats: 5, ..opts })?;
                 print!("{}", bench::roofline::format_table(&r));
                 Some(r)
+            };
+            // With the roofline, its fma, gather_texel and stream_texel
+            // ceilings again after every timed run of every stage.
+            let probe = match &roof {
+                Some(_) => Some(bench::roofline::Probe::new(&ctx, &opts)?),
+                None => None,
+            };
+            let opts = BenchOptions {
+                probe: probe.as_ref(),
+                ..opts
             };
             let mut rows = bench::kernels::run_filtered(&ctx, &opts, filter.as_deref())?;
             if let Some(r) = &roof {

@@ -640,6 +640,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 warmup: 1,
                 repeats: 3,
                 size_divisor: 16,
+                probe: None,
             };
             let rows = bench::kernels::run_all(&ctx, &opts)?;
             print!("{}", bench::format_table(&rows));

@@ -1033,9 +1033,9 @@ pub fn fma_ceiling(ctx: &Context, opts: &BenchOptions) -> Result<(f64, f64)> {
 
 /// Options of [`bench_generated_mlp`].
 #[derive(Debug, Clone)]
-pub struct MlpBenchOptions {
+pub struct MlpBenchOptions<'p> {
     /// Repeats and warm-up.
-    pub bench: BenchOptions,
+    pub bench: BenchOptions<'p>,
     /// Batch sizes (samples).
     pub batches: Vec<u32>,
     /// Networks to measure, with a name each.
@@ -1048,7 +1048,7 @@ pub struct MlpBenchOptions {
     pub tuning: Option<GradTuning>,
 }
 
-impl Default for MlpBenchOptions {
+impl Default for MlpBenchOptions<'_> {
     fn default() -> Self {
         MlpBenchOptions {
             bench: BenchOptions::default(),
