@@ -130,22 +130,89 @@ fn update_matches_oracle_over_several_steps() {
             let mut rec = ctx.recorder();
             grid.record_update(&mut rec, &idx_buf, &d_buf, n).unwrap();
             ctx.submit(rec).unwrap();
-            oracle::update(
-                &layout,
+            check_one_update(
+                &ctx,
+                &grid,
                 &mut want,
-                &idx,
-                &densities,
-                oracle::DEFAULT_DECAY,
-                dt_min,
+                (&idx, &densities),
+                &format!("{layout:?} step {step}"),
             );
-            let got = ctx.download::<f32>(grid.grid()).unwrap();
-            assert_eq!(bits(&got), bits(&want), "{layout:?} step {step}: grid");
         }
         // The rule itself, on one cell: max(old * 0.95, sigma dt_min 2^c).
         let (c, _) = layout.cell_coords(layout.cells() - 1);
         let v = oracle::thickness(3.0, c, dt_min);
         assert_eq!(v, 3.0 * dt_min * (1u32 << c) as f32);
         drop(grid);
+    }
+    common::finish(ctx);
+}
+
+/// Applies one oracle update of `cells` (indices, densities) to `want`, the
+/// grid before the device's update, and checks the device's grid against it
+/// bit for bit.
+fn check_one_update(
+    ctx: &Context,
+    grid: &OccupancyGrid,
+    want: &mut [f32],
+    (idx, densities): (&[u32], &[f32]),
+    label: &str,
+) {
+    oracle::update(
+        &grid.layout(),
+        want,
+        idx,
+        densities,
+        oracle::DEFAULT_DECAY,
+        grid.dt_min(),
+    );
+    let got = ctx.download::<f32>(grid.grid()).unwrap();
+    assert_eq!(bits(&got), bits(want), "{label}: grid");
+}
+
+/// An update whose cells come in batches (as the trainer evaluates them: a
+/// batch per scratch-full of cells, each its own submission) is one oracle
+/// update over all of them: the splat keeps each cell's maximum across
+/// batches, and the grid decays once, not once per batch.
+#[test]
+fn an_update_in_batches_is_one_update() {
+    let ctx = common::context();
+    let mut rng = Rng::new(9);
+    for layout in layouts() {
+        let grid =
+            OccupancyGrid::new(&ctx, &scene_box(), layout, OccupancyConfig::default()).unwrap();
+        let mut want = rng.vec(layout.cells() as usize, 0.0, 0.05);
+        ctx.upload(grid.grid(), &want).unwrap();
+        // Repeated cells, within and across batches.
+        let n = 3000u32;
+        let (_, idx) = oracle::sample_cells(&layout, CellSelection::Random { seed: 77 }, n, None);
+        let densities = rng.vec(n as usize, -5.0, 20.0);
+        let mut rec = ctx.recorder();
+        grid.record_update_begin(&mut rec);
+        ctx.submit(rec).unwrap();
+        let mut bufs = Vec::new();
+        for (a, b) in [(0usize, 1000usize), (1000, 1001), (1001, 3000)] {
+            bufs.push((
+                ctx.buffer_from("indices", &idx[a..b]).unwrap(),
+                ctx.buffer_from("densities", &densities[a..b]).unwrap(),
+                (b - a) as u32,
+            ));
+        }
+        for (i, d, m) in &bufs {
+            let mut rec = ctx.recorder();
+            grid.record_update_splat(&mut rec, i, d, *m).unwrap();
+            ctx.submit(rec).unwrap();
+        }
+        let mut rec = ctx.recorder();
+        grid.record_update_finish(&mut rec).unwrap();
+        ctx.submit(rec).unwrap();
+        check_one_update(
+            &ctx,
+            &grid,
+            &mut want,
+            (&idx, &densities),
+            &format!("{layout:?}, three batches"),
+        );
+        drop((bufs, grid));
     }
     common::finish(ctx);
 }

@@ -6,7 +6,9 @@
 //! One training step's grid update: [`OccupancyGrid::record_sample`] produces
 //! positions (normalised to the march domain) and cell indices; the caller
 //! evaluates the density network there; [`OccupancyGrid::record_update`]
-//! folds the densities in; [`OccupancyGrid::record_bitfield`] rebuilds the
+//! folds the densities in (or, for cells evaluated in several batches,
+//! `record_update_begin`, one `record_update_splat` per batch and
+//! `record_update_finish`: the grid decays once per update); [`OccupancyGrid::record_bitfield`] rebuilds the
 //! bits the marcher reads ([`crate::kernels::march`]). The grid starts at 0
 //! (nothing occupied); upload values or fill the bitfield to start otherwise.
 
@@ -238,11 +240,36 @@ impl OccupancyGrid {
         )
     }
 
-    /// Records one update from `n` evaluated cells: `indices` (`[n]` u32, as
-    /// [`OccupancyGrid::record_sample`] wrote them) and `densities` (`[n]`
-    /// f32, the network's activated density): a zero fill of the splat grid,
-    /// the splat, and the EMA over every cell.
+    /// Records one update of the grid (the oracle's `update`) from `n`
+    /// evaluated cells: `indices` (`[n]` u32, as [`OccupancyGrid::record_sample`]
+    /// wrote them) and `densities` (`[n]` f32, the network's activated
+    /// density):
+    /// [`OccupancyGrid::record_update_begin`], one
+    /// [`OccupancyGrid::record_update_splat`] and
+    /// [`OccupancyGrid::record_update_finish`].
     pub fn record_update<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        indices: &'a Buffer,
+        densities: &'a Buffer,
+        n: u32,
+    ) -> Result<()> {
+        self.record_update_begin(rec);
+        self.record_update_splat(rec, indices, densities, n)?;
+        self.record_update_finish(rec)
+    }
+
+    /// Starts an update whose cells come in several batches: clears the
+    /// splat (every cell's maximum new value).
+    pub fn record_update_begin<'a>(&'a self, rec: &mut Recorder<'a>) {
+        rec.fill(&self.splat, 0);
+    }
+
+    /// Folds one batch of an update into the splat: cell `indices[i]` keeps
+    /// the largest optical thickness of `densities[i]` over every batch since
+    /// [`OccupancyGrid::record_update_begin`]. Batches may repeat cells and
+    /// come in any order.
+    pub fn record_update_splat<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
         indices: &'a Buffer,
@@ -251,41 +278,53 @@ impl OccupancyGrid {
     ) -> Result<()> {
         indices.require("occupancy", "indices", 4 * n as u64)?;
         densities.require("occupancy", "densities", 4 * n as u64)?;
-        rec.fill(&self.splat, 0);
-        let mut push = OccupancyUpdatePush {
-            n,
-            phase: 0,
-            res: self.layout.res,
-            cascades: self.layout.cascades,
-            decay: self.config.decay,
-            dt_min: self.dt_min,
-        };
-        if n > 0 {
-            rec.dispatch(
-                &self.update,
-                &[
-                    Bind::Read(indices),
-                    Bind::Read(densities),
-                    Bind::ReadWrite(&self.splat),
-                    Bind::Read(&self.grid),
-                ],
-                bytemuck::bytes_of(&push),
-                [self.groups(&self.update, n), 1, 1],
-            )?;
+        if n == 0 {
+            return Ok(());
         }
-        push.phase = 1;
-        push.n = self.layout.cells();
+        let push = self.update_push(n, 0);
         rec.dispatch(
             &self.update,
             &[
                 Bind::Read(indices),
                 Bind::Read(densities),
+                Bind::ReadWrite(&self.splat),
+                Bind::Read(&self.grid),
+            ],
+            bytemuck::bytes_of(&push),
+            [self.groups(&self.update, n), 1, 1],
+        )
+    }
+
+    /// Ends an update: `grid = max(grid * decay, splat)` over every cell,
+    /// once, whatever the number of batches (a cell no batch evaluated
+    /// decays).
+    pub fn record_update_finish<'a>(&'a self, rec: &mut Recorder<'a>) -> Result<()> {
+        let cells = self.layout.cells();
+        let push = self.update_push(cells, 1);
+        // Phase 1 reads neither indices nor densities: bind the splat in
+        // their slots (read only, as this dispatch reads it anyway).
+        rec.dispatch(
+            &self.update,
+            &[
+                Bind::Read(&self.splat),
+                Bind::Read(&self.splat),
                 Bind::Read(&self.splat),
                 Bind::ReadWrite(&self.grid),
             ],
             bytemuck::bytes_of(&push),
-            [self.groups(&self.update, push.n), 1, 1],
+            [self.groups(&self.update, cells), 1, 1],
         )
+    }
+
+    fn update_push(&self, n: u32, phase: u32) -> OccupancyUpdatePush {
+        OccupancyUpdatePush {
+            n,
+            phase,
+            res: self.layout.res,
+            cascades: self.layout.cascades,
+            decay: self.config.decay,
+            dt_min: self.dt_min,
+        }
     }
 
     /// Records the mean of cascade 0 (into [`OccupancyGrid::mean`], with

@@ -303,7 +303,8 @@ impl<'c> Trainer<'c> {
     }
 
     /// Refreshes the occupancy grid: every cell during warm-up, then a random
-    /// quarter of them, in batches the field's scratch holds.
+    /// quarter of them, in batches the field's scratch holds, folded into one
+    /// update (the grid decays once per refresh).
     fn update_grid(&self) -> Result<()> {
         let cells = self.grid.layout().cells();
         let warm = self.step <= self.field.config.sampling.warmup_steps;
@@ -313,6 +314,11 @@ impl<'c> Trainer<'c> {
             .scratch
             .capacity
             .min(self.cells_indices.size() as u32 / 4);
+        // One update over every batch: the splat is cleared once and the
+        // grid decays once (`record_update_finish`), as in Instant-NGP.
+        let mut rec = self.ctx.recorder();
+        self.grid.record_update_begin(&mut rec);
+        self.ctx.submit(rec)?;
         let mut done = 0;
         while done < todo {
             let n = chunk.min(todo - done);
@@ -335,12 +341,17 @@ impl<'c> Trainer<'c> {
             )?;
             self.field
                 .record_density(&mut rec, &self.cells_positions, n)?;
-            self.grid
-                .record_update(&mut rec, &self.cells_indices, &self.field.scratch.sigma, n)?;
+            self.grid.record_update_splat(
+                &mut rec,
+                &self.cells_indices,
+                &self.field.scratch.sigma,
+                n,
+            )?;
             self.ctx.submit(rec)?;
             done += n;
         }
         let mut rec = self.ctx.recorder();
+        self.grid.record_update_finish(&mut rec)?;
         self.grid.record_bitfield(&mut rec)?;
         self.ctx.submit(rec)?;
         Ok(())
