@@ -223,12 +223,15 @@ impl StageReport {
     /// gathers/s for gathers). Where the probe measured the same ceiling
     /// beside the stage's runs ([`Timing::beside`]), that one is used instead.
     pub fn with_roofline(mut self, kind: &str, ceiling: f64) -> Self {
-        let (own, unit) = match kind {
-            "fma" => (self.gflops, 1.0),
-            "stream" | "stream_texel" => (self.gbps, 1.0),
-            _ => (self.gathers_per_second, 1e9),
+        let own = match kind {
+            "fma" => self.gflops,
+            "stream" | "stream_texel" => self.gbps,
+            _ => self.gathers_per_second,
         };
-        let beside = self.beside.and_then(|b| b.rate(kind)).map(|c| c * unit);
+        let beside = self
+            .beside
+            .and_then(|b| b.rate(kind))
+            .map(|c| c * roofline_unit(kind));
         let ceiling = beside.unwrap_or(ceiling);
         if let Some(own) = own.filter(|_| ceiling > 0.0) {
             self.roofline_kind = Some(kind.to_string());
@@ -286,7 +289,7 @@ pub fn annotate_roofline(rows: &mut [StageReport], roof: &roofline::Roofline) {
                 .is_some_and(|v| v == "LanePerSample" || v.starts_with("LanePerSample, Quads"));
             let texel = lane && (r.name == "hash_encode_fwd" || r.name == "hash_encode_bwd_pos");
             let kind = if texel { "gather_texel" } else { "gather_ssbo" };
-            (kind, roof.rate(kind).map(|g| g * 1e9))
+            (kind, roof.rate(kind).map(|g| g * roofline_unit(kind)))
         } else if r.name.starts_with("mlp") || r.name.starts_with("dense") {
             ("fma", roof.rate("fma"))
         } else if matches!(r.variant.as_deref(), Some("LanePerQuad" | "LanePerSample")) {
@@ -395,6 +398,16 @@ pub fn format_table(rows: &[StageReport]) -> String {
     s
 }
 
+/// A ceiling's rate in a stage's unit per the roofline's unit for `kind`:
+/// gathers per second per Ggather/s for gather ceilings, 1 for GFLOP/s and
+/// GB/s.
+fn roofline_unit(kind: &str) -> f64 {
+    match kind {
+        "fma" | "stream" | "stream_texel" => 1.0,
+        _ => 1e9,
+    }
+}
+
 /// The table's `roof` cell: the fraction and its ceiling, `*` where that
 /// ceiling was measured beside the stage ([`Timing::beside`]).
 fn roof_cell(r: &StageReport) -> String {
@@ -438,9 +451,8 @@ pub fn format_markdown(rows: &[StageReport]) -> String {
             opt(r.speedup_vs_oracle, 1) + "x",
             match (r.roofline_ceiling, r.roofline_beside) {
                 (Some(c), true) => {
-                    let gather = r.roofline_kind.as_deref().is_some_and(|k| k.starts_with("gather"));
-                    let c = if gather { c * 1e-9 } else { c };
-                    format!("{} (ceiling beside: {c:.3})", roof_cell(r))
+                    let unit = roofline_unit(r.roofline_kind.as_deref().unwrap_or_default());
+                    format!("{} (ceiling beside: {:.3})", roof_cell(r), c / unit)
                 }
                 _ => roof_cell(r),
             },

@@ -185,6 +185,11 @@ struct FastestFma {
 /// a whole number of workgroups), checks each one's output is finite and
 /// keeps the fastest.
 fn fastest_fma(ctx: &Context, opts: &BenchOptions, y: &Buffer) -> Result<FastestFma> {
+    // A ceiling's own runs need no probe beside them.
+    let opts = &BenchOptions {
+        probe: None,
+        ..*opts
+    };
     let wg = ctx.info().max_workgroup_invocations.min(256);
     let invocations = y.size() / 4;
     let groups = (invocations / wg as u64) as u32;
@@ -705,7 +710,6 @@ impl Probe {
         let quick = BenchOptions {
             warmup: 1,
             repeats: 2,
-            probe: None,
             ..*opts
         };
         let inv = invocations(1 << 18, opts, wg);

@@ -8,8 +8,8 @@
 //! evaluates the density network there; [`OccupancyGrid::record_update`]
 //! folds the densities in (or, for cells evaluated in several batches,
 //! `record_update_begin`, one `record_update_splat` per batch and
-//! `record_update_finish`: the grid decays once per update); [`OccupancyGrid::record_bitfield`] rebuilds the
-//! bits the marcher reads ([`crate::kernels::march`]). The grid starts at 0
+//! `record_update_finish`: the grid decays once per update);
+//! [`OccupancyGrid::record_bitfield`] rebuilds the bits the marcher reads ([`crate::kernels::march`]). The grid starts at 0
 //! (nothing occupied); upload values or fill the bitfield to start otherwise.
 
 use crate::data::Aabb;
