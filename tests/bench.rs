@@ -165,11 +165,12 @@ fn the_binary_exits_non_zero_when_a_stage_disagrees() {
 /// `vknerf-bench kernels` holds each stage against ceilings re-measured after
 /// every one of its timed runs: the probe's three rates come back for every
 /// run, positive and finite, their medians land in the stage's timing, and
-/// the stage's fraction is taken against them rather than the ceiling it is
-/// given (under validation, at reduced sizes).
+/// the stage's fraction is the median of its runs' fractions, each against
+/// the probe run after it, rather than against the ceiling it is given
+/// (under validation, at reduced sizes).
 #[test]
 fn the_probe_measures_its_ceilings_beside_every_timed_run() {
-    use vknerf::bench::roofline::{Beside, Probe};
+    use vknerf::bench::roofline::{Beside, Probe, RunByRun};
     use vknerf::bench::{time_stage, BenchOptions, StageReport, Work};
 
     let ctx = common::context();
@@ -209,16 +210,27 @@ fn the_probe_measures_its_ceilings_beside_every_timed_run() {
     .beside
     .is_none());
 
-    // The fraction is against the probe's rate, not the one passed in.
+    // The fraction is the median of the run-by-run fractions against the
+    // probe, not against the rate passed in; the ceiling shown is the
+    // probe's median rate.
+    let run_by_run = t
+        .run_by_run
+        .expect("each timed run paired with its probe run");
+    assert_eq!(run_by_run.runs, 3);
+    let flops = beside.fma * 1e9 * t.ms_median * 1e-3 / 2.0;
     let work = Work {
         elements: 1,
-        flops: Some(beside.fma * 1e9 * t.ms_median * 1e-3 / 2.0),
+        flops: Some(flops),
         bytes: Some(1e6),
     };
     let row = StageReport::new("probe test", "items", t, work, &[], 0.0).with_roofline("fma", 1e6);
     assert!(row.roofline_beside);
     assert_eq!(row.roofline_ceiling, Some(beside.fma));
-    assert!((row.roofline_fraction.unwrap() - 0.5).abs() < 1e-9);
+    let want = flops * 1e-9 * run_by_run.fma;
+    assert!(
+        (row.roofline_fraction.unwrap() - want).abs() < 1e-9 * want,
+        "{row:?}"
+    );
     // A ceiling the probe does not measure keeps the one given.
     let row = row.with_roofline("stream", 2.0);
     assert!(!row.roofline_beside);
@@ -237,6 +249,23 @@ fn the_probe_measures_its_ceilings_beside_every_timed_run() {
         (2.0, 2.0, 8.0, 3)
     );
     assert!(Beside::median(&[]).is_none());
+
+    // Run by run: each run's time against the probe run after it. Here the
+    // medians (500 ms, 2 GFLOP/s) would make 1 Gflop a run 100% of fma;
+    // the runs themselves reached 50%, 200% and 50%.
+    let runs = [
+        (1000.0, b(2.0, 4.0, 1.0)),
+        (500.0, b(1.0, 1.0, 1.0)),
+        (250.0, b(8.0, 2.0, 1.0)),
+    ];
+    let r = RunByRun::of(&runs).unwrap();
+    assert_eq!(
+        (r.fma, r.gather_texel, r.stream_texel, r.runs),
+        (0.5, 2.0, 2.0, 3)
+    );
+    assert_eq!(r.per_unit("gather_texel"), Some(2.0));
+    assert_eq!(r.per_unit("stream"), None);
+    assert!(RunByRun::of(&[]).is_none());
     drop((probe, buf));
     common::finish(ctx);
 }

@@ -93,6 +93,9 @@ pub struct Timing {
     /// The probe's ceilings, each the median of one run after every timed
     /// run of the stage (with [`BenchOptions::probe`]).
     pub beside: Option<roofline::Beside>,
+    /// The same probe runs, each paired with the timed run before it: what
+    /// fractions of the probe's ceilings are taken from.
+    pub run_by_run: Option<roofline::RunByRun>,
 }
 
 /// One row of `vknerf-bench kernels`.
@@ -147,6 +150,8 @@ pub struct StageReport {
     pub roofline_beside: bool,
     /// See [`Timing::beside`].
     pub beside: Option<roofline::Beside>,
+    /// See [`Timing::run_by_run`].
+    pub run_by_run: Option<roofline::RunByRun>,
     /// Free-form details (compile times, tuning).
     pub notes: Option<String>,
 }
@@ -201,6 +206,7 @@ impl StageReport {
             roofline_ceiling: None,
             roofline_beside: false,
             beside: timing.beside,
+            run_by_run: timing.run_by_run,
             notes: None,
         }
     }
@@ -221,22 +227,30 @@ impl StageReport {
     /// Holds the stage against a ceiling: `rate` is the ceiling in the unit
     /// of the stage's matching figure (GFLOP/s for `fma`, GB/s for `stream`,
     /// gathers/s for gathers). Where the probe measured the same ceiling
-    /// beside the stage's runs ([`Timing::beside`]), that one is used instead.
+    /// beside the stage's runs, that one is used instead: the fraction is the
+    /// median of the run-by-run fractions ([`Timing::run_by_run`]), and the
+    /// ceiling shown the median of the probe's rates ([`Timing::beside`]).
     pub fn with_roofline(mut self, kind: &str, ceiling: f64) -> Self {
         let own = match kind {
             "fma" => self.gflops,
             "stream" | "stream_texel" => self.gbps,
             _ => self.gathers_per_second,
         };
-        let beside = self
-            .beside
-            .and_then(|b| b.rate(kind))
-            .map(|c| c * roofline_unit(kind));
-        let ceiling = beside.unwrap_or(ceiling);
-        if let Some(own) = own.filter(|_| ceiling > 0.0) {
+        let unit = roofline_unit(kind);
+        let beside = self.beside.and_then(|b| b.rate(kind)).map(|c| c * unit);
+        let per_unit = self.run_by_run.and_then(|r| r.per_unit(kind));
+        let Some(own) = own else {
+            return self;
+        };
+        let fraction = match (beside, per_unit) {
+            // The stage's work per run, in the ceiling's units.
+            (Some(_), Some(p)) => Some(own * (self.ms_median * 1e-3) / unit * p),
+            _ => (ceiling > 0.0).then(|| own / ceiling),
+        };
+        if let Some(f) = fraction.filter(|f| f.is_finite()) {
             self.roofline_kind = Some(kind.to_string());
-            self.roofline_fraction = Some(own / ceiling);
-            self.roofline_ceiling = Some(ceiling);
+            self.roofline_fraction = Some(f);
+            self.roofline_ceiling = Some(beside.unwrap_or(ceiling));
             self.roofline_beside = beside.is_some();
         }
         self
@@ -340,7 +354,7 @@ pub fn time_stage<'a>(
         // Without device timestamps, fall back to nothing rather than guess.
         samples.push(t.first().map(|s| s.ms).unwrap_or(f64::NAN));
         if let Some(p) = opts.probe {
-            probed.push(p.run(ctx)?);
+            probed.push((samples[samples.len() - 1], p.run(ctx)?));
         }
     }
     samples.sort_by(|a, b| a.total_cmp(b));
@@ -349,7 +363,8 @@ pub fn time_stage<'a>(
         ms_median: samples[samples.len() / 2],
         ms_min: samples[0],
         ms_max: samples[samples.len() - 1],
-        beside: roofline::Beside::median(&probed),
+        beside: roofline::Beside::median(&probed.iter().map(|(_, b)| *b).collect::<Vec<_>>()),
+        run_by_run: roofline::RunByRun::of(&probed),
     })
 }
 

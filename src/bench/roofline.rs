@@ -671,6 +671,60 @@ impl Beside {
     }
 }
 
+/// A stage's timed runs held one by one against the probe run that follows
+/// each: for each ceiling [`Probe`] measures, the median over the runs of
+/// `1 / (seconds of the run x the probe's rate after it)`. A stage doing `W`
+/// units of a ceiling's work per run (Gflop for `fma`, Ggather for
+/// `gather_texel`, GB for `stream_texel`) then reached `W` times this of that
+/// ceiling: the median of its run-by-run fractions. On a machine whose speed
+/// drifts within seconds, this pairs each run with the ceiling of its own
+/// moment, where a ratio of the two medians can pair a fast run with a slow
+/// probe.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct RunByRun {
+    /// Per Gflop of `fma` work.
+    pub fma: f64,
+    /// Per Ggather of `gather_texel` work.
+    pub gather_texel: f64,
+    /// Per GB of `stream_texel` work.
+    pub stream_texel: f64,
+    /// Runs the medians are over.
+    pub runs: usize,
+}
+
+impl RunByRun {
+    /// From each timed run's milliseconds and the probe run after it (none
+    /// for no runs).
+    pub fn of(runs: &[(f64, Beside)]) -> Option<RunByRun> {
+        if runs.is_empty() {
+            return None;
+        }
+        let med = |f: fn(&Beside) -> f64| {
+            let per_unit: Vec<f64> = runs
+                .iter()
+                .map(|(ms, b)| 1.0 / (ms * 1e-3 * f(b)))
+                .collect();
+            super::Spread::of(&per_unit).median
+        };
+        Some(RunByRun {
+            fma: med(|b| b.fma),
+            gather_texel: med(|b| b.gather_texel),
+            stream_texel: med(|b| b.stream_texel),
+            runs: runs.len(),
+        })
+    }
+
+    /// The named ceiling's figure, if the probe measures it.
+    pub fn per_unit(&self, name: &str) -> Option<f64> {
+        match name {
+            "fma" => Some(self.fma),
+            "gather_texel" => Some(self.gather_texel),
+            "stream_texel" => Some(self.stream_texel),
+            _ => None,
+        }
+    }
+}
+
 /// Three ceilings, ready to re-measure in one submission: the fastest `fma`
 /// variant, `gather_texel` and `stream_texel` at the sizes [`measure`] uses
 /// (about 70 ms a run on lavapipe). `vknerf-bench kernels` runs it after every
