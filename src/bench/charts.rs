@@ -12,6 +12,7 @@ use std::sync::OnceLock;
 
 use plotters::coord::Shift;
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use crate::error::{Error, Result};
 
@@ -133,7 +134,12 @@ impl Draw for StageChart<'_> {
     }
 }
 
-/// A palette that stays apart in print and on screen (also `fit_image`'s).
+/// A palette that stays apart in print and on screen (also `fit_image`'s):
+/// series `i`'s colour, as (r, g, b).
+pub fn series_rgb(i: usize) -> (u8, u8, u8) {
+    color(i).rgb()
+}
+
 pub(crate) fn color(i: usize) -> RGBColor {
     const P: [RGBColor; 14] = [
         RGBColor(31, 119, 180),
@@ -224,11 +230,12 @@ fn stages_draw<DB: DrawingBackend>(
             }
         }
     }
+    // Headroom above the tallest bar for its label's three lines.
     let y_max = bars
         .iter()
         .map(|b| b.segments.iter().map(|s| s.1).sum::<f64>())
         .fold(1.0f64, f64::max)
-        * 1.1;
+        * 1.2;
     let n = bars.len().max(1);
     let mut chart = ChartBuilder::on(root)
         .caption(title, ("sans-serif", 18))
@@ -274,15 +281,24 @@ fn stages_draw<DB: DrawingBackend>(
             .label(stage.clone())
             .legend(move |(x, y)| Rectangle::new([(x, y - 6), (x + 14, y + 6)], c.filled()));
     }
-    // Each bar's label above it, with its total.
+    // Each bar's label centred above it, a word a line (a label on one line
+    // is wider than a bar's spacing), then its total.
+    let label_style = ("sans-serif", 14)
+        .into_font()
+        .into_text_style(root)
+        .pos(Pos::new(HPos::Center, VPos::Bottom));
+    let line = 0.035 * y_max;
     chart
-        .draw_series(bars.iter().enumerate().map(|(i, b)| {
+        .draw_series(bars.iter().enumerate().flat_map(|(i, b)| {
             let total: f64 = b.segments.iter().map(|s| s.1).sum();
-            Text::new(
-                format!("{} ({total:.0} ms)", b.label),
-                (i as f64 + 0.2, total + 0.02 * y_max),
-                ("sans-serif", 14),
-            )
+            let mut lines: Vec<String> = b.label.split_whitespace().map(String::from).collect();
+            lines.push(format!("{total:.0} ms"));
+            let n_lines = lines.len();
+            let style = label_style.clone();
+            lines.into_iter().enumerate().map(move |(k, text)| {
+                let y = total + 0.01 * y_max + (n_lines - 1 - k) as f64 * line;
+                Text::new(text, (i as f64 + 0.5, y), style.clone())
+            })
         }))
         .map_err(e)?;
     chart
