@@ -242,10 +242,10 @@ impl StageReport {
         let Some(own) = own else {
             return self;
         };
-        let fraction = match (beside, per_unit) {
+        let fraction = match per_unit {
             // The stage's work per run, in the ceiling's units.
-            (Some(_), Some(p)) => Some(own * (self.ms_median * 1e-3) / unit * p),
-            _ => (ceiling > 0.0).then(|| own / ceiling),
+            Some(p) => Some(own * (self.ms_median * 1e-3) / unit * p),
+            None => (ceiling > 0.0).then(|| own / ceiling),
         };
         if let Some(f) = fraction.filter(|f| f.is_finite()) {
             self.roofline_kind = Some(kind.to_string());
@@ -354,7 +354,7 @@ pub fn time_stage<'a>(
         // Without device timestamps, fall back to nothing rather than guess.
         samples.push(t.first().map(|s| s.ms).unwrap_or(f64::NAN));
         if let Some(p) = opts.probe {
-            probed.push((samples[samples.len() - 1], p.run(ctx)?));
+            probed.push((*samples.last().expect("just pushed"), p.run(ctx)?));
         }
     }
     samples.sort_by(|a, b| a.total_cmp(b));
