@@ -68,6 +68,7 @@ fn frames(rng: &mut Rng, n: usize, w: u32, h: u32, alpha: bool, distorted: bool)
                 image,
                 file: format!("synthetic_{i}.png").into(),
                 depth_file: None,
+                bounds: None,
             }
         })
         .collect()

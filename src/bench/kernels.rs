@@ -753,6 +753,7 @@ pub fn ray_batch(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>>
                 image: Image::new(w, h, 4, pixels),
                 file: format!("bench_{i}.png").into(),
                 depth_file: None,
+                bounds: None,
             }
         })
         .collect();

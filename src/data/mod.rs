@@ -17,6 +17,7 @@ pub mod blender;
 pub mod camera;
 pub mod images;
 pub mod ngp;
+pub mod normalize;
 
 use std::path::{Path, PathBuf};
 
@@ -27,6 +28,7 @@ pub use blender::{load_blender, BLENDER_AABB};
 pub use camera::{Camera, Distortion, Intrinsics};
 pub use images::Image;
 pub use ngp::{load_ngp, NGP_DEFAULT_OFFSET, NGP_DEFAULT_SCALE, NGP_HOLDOUT_EVERY};
+pub use normalize::{Ndc, Normalization, SceneKind, SceneTransform, SparsePoint};
 
 /// Which part of a dataset.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -114,6 +116,10 @@ pub enum Format {
     Blender,
     /// Instant-NGP / nerfstudio: one `transforms.json`.
     Ngp,
+    /// A COLMAP sparse model (`cameras`, `images`, `points3D`, text or binary).
+    Colmap,
+    /// LLFF: `poses_bounds.npy` beside `images*/`.
+    Llff,
 }
 
 /// One posed view.
@@ -128,6 +134,9 @@ pub struct Frame {
     /// The frame's depth map (vknerf's generated scenes: `depth_file_path`,
     /// an EXR of depth along the camera -Z axis), when the JSON names one.
     pub depth_file: Option<PathBuf>,
+    /// Near and far scene depth of this view (world units, along the
+    /// camera's -Z axis), when the format gives them (LLFF's bounds).
+    pub bounds: Option<[f32; 2]>,
 }
 
 /// One split of a dataset, loaded.
@@ -139,16 +148,34 @@ pub struct Dataset {
     pub split: Split,
     /// The JSON file it was read from.
     pub source: PathBuf,
-    /// The frames, all of one size.
+    /// The frames. Each keeps its own size and intrinsics (COLMAP's
+    /// undistorted images differ by a few pixels).
     pub frames: Vec<Frame>,
-    /// The scene box (world space), where the radiance field lives.
+    /// The scene box (world space): the innermost cascade of the occupancy
+    /// grid, where the subject lives. With `cascades > 1` the field spans the
+    /// box scaled by `2^(cascades - 1)` about its centre (Instant-NGP's
+    /// `aabb_scale`).
     pub aabb: Aabb,
+    /// Occupancy-grid cascades, 1 to 8: 1 for objects, more for unbounded
+    /// scenes (`log2(aabb_scale) + 1`).
+    pub cascades: u32,
+    /// What kind of capture this is (object, forward-facing, unbounded),
+    /// which decides how rays are sampled.
+    pub kind: SceneKind,
+    /// From the capture's own coordinates to this dataset's world
+    /// (identity for Blender and Instant-NGP, whose files already are in it).
+    pub transform: SceneTransform,
+    /// Sparse points in world coordinates (COLMAP's `points3D`), if any.
+    pub points: Vec<SparsePoint>,
+    /// Normalised device coordinates, for forward-facing scenes
+    /// (`kind == Forward`): rays are sampled in NDC, and `aabb` is the NDC box.
+    pub ndc: Option<Ndc>,
     /// Background colour for compositing (white by default, the standard
     /// NeRF protocol).
     pub background: [f32; 3],
-    /// Image width after downscaling.
+    /// Image width after downscaling (the widest frame's, when they differ).
     pub width: u32,
-    /// Image height after downscaling.
+    /// Image height after downscaling (the tallest frame's, when they differ).
     pub height: u32,
     /// The downscale factor applied.
     pub downscale: u32,

@@ -208,6 +208,7 @@ pub fn load_ngp(path: &Path, split: Split, downscale: u32) -> Result<Dataset, Da
                 image,
                 file: p.image_path,
                 depth_file: None,
+                bounds: None,
             }
         })
         .collect();
@@ -218,6 +219,11 @@ pub fn load_ngp(path: &Path, split: Split, downscale: u32) -> Result<Dataset, Da
         source: json_path,
         frames,
         aabb,
+        cascades: 1,
+        kind: super::SceneKind::Object,
+        transform: super::SceneTransform::IDENTITY,
+        points: Vec::new(),
+        ndc: None,
         background: [1.0; 3],
         width,
         height,
