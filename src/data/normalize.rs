@@ -331,7 +331,7 @@ fn focus_point(origins: &[DVec3], forwards: &[DVec3]) -> Option<DVec3> {
     }
     let det = a.determinant();
     let scale = (origins.len() as f64).powi(3);
-    if !(det.abs() > 1e-6 * scale) {
+    if det.is_nan() || det.abs() <= 1e-6 * scale {
         return None;
     }
     let x = a.inverse() * b;
