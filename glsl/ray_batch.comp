@@ -1,19 +1,22 @@
 #version 460
-// ray_batch: a batch of training rays drawn uniformly over every pixel of
-// every training image, with their target colours.
+// ray_batch: a batch of training rays drawn over the training images (an
+// image uniformly, then a pixel of it uniformly; images may differ in size),
+// with their target colours.
 // Bindings: 0 cameras [n_images] CameraParams (glsl/common/camera.glsl, read),
 //           1..4 images: chunks of whole images, 8-bit RGBA packed one u32 per
-//             pixel (r | g << 8 | b << 16 | a << 24), [images_per_chunk, h, w]
-//             each; image i lives in chunk i / images_per_chunk (unused
-//             chunk bindings alias chunk 0 and are never read),
+//             pixel (r | g << 8 | b << 16 | a << 24), rows top to bottom;
+//             image i is cameras[i].image = (w, h, chunk, first word): its
+//             w h words start at that word of that chunk (unused chunk
+//             bindings alias chunk 0 and are never read),
 //           5 origin [R, 3] f32, 6 direction [R, 3] f32 (unit, world space),
 //           7 target [R, 3] f32 (rgb a + bg (1 - a)), 8 background [R, 3] f32,
 //           9 pixel [R, 2] u32 (image index, y * w + x) (all written).
-// Push: n_rays, seed, step, n_images, width, height, images_per_chunk, flags
-//       (bit 0: jitter, bit 1: random background), bg (fixed background).
+// Push: n_rays, seed, step, n_images, flags (bit 0: jitter, bit 1: random
+//       background), bg (fixed background).
 // Random numbers: key = H(H(H(seed) ^ step) ^ ray), draw k = H(key + k *
 //   0x9E3779B9) with H the PCG hash (PCG-RXS-M-XS 32, Jarzynski & Olano
-//   2020). Draw 0: image = mulhi(draw, n_images); 1: pixel = mulhi(draw, w h),
+//   2020). Draw 0: image = mulhi(draw, n_images); 1: pixel = mulhi(draw, w h)
+//   with that image's w and h,
 //   x = pixel % w, y = pixel / w; 2, 3: jitter (draw >> 8) / 2^24 in [0, 1)
 //   (0.5 without jitter); 4, 5, 6: background r, g, b likewise.
 // Mapping: one invocation per ray. Oracle: src/oracle/ray_batch.rs (ray_batch).
@@ -37,9 +40,6 @@ layout(push_constant) uniform Push {
     uint seed;
     uint step;
     uint n_images;
-    uint width;
-    uint height;
-    uint images_per_chunk;
     uint flags;
     float bg_r;
     float bg_g;
@@ -73,10 +73,12 @@ void main() {
     }
     uint key = pcg_hash(pcg_hash(pcg_hash(pc.seed) ^ pc.step) ^ ray);
     uint image = below(draw(key, 0u), pc.n_images);
-    uint npix = pc.width * pc.height;
+    CameraParams cam = cameras[image];
+    uint width = cam.image.x;
+    uint npix = width * cam.image.y;
     uint p = below(draw(key, 1u), npix);
-    uint x = p % pc.width;
-    uint y = p / pc.width;
+    uint x = p % width;
+    uint y = p / width;
     bool jitter = (pc.flags & 1u) != 0u;
     float jx = jitter ? unit_float(draw(key, 2u)) : 0.5;
     float jy = jitter ? unit_float(draw(key, 3u)) : 0.5;
@@ -88,8 +90,8 @@ void main() {
         bg = vec3(pc.bg_r, pc.bg_g, pc.bg_b);
     }
 
-    uint chunk = image / pc.images_per_chunk;
-    uint word = (image - chunk * pc.images_per_chunk) * npix + p;
+    uint chunk = cam.image.z;
+    uint word = cam.image.w + p;
     uint rgba;
     if (chunk == 0u) {
         rgba = image0[word];
@@ -107,7 +109,7 @@ void main() {
 
     vec3 o;
     vec3 d;
-    camera_ray(cameras[image], float(x) + jx, float(y) + jy, o, d);
+    camera_ray(cam, float(x) + jx, float(y) + jy, o, d);
 
     uint o3 = 3u * ray;
     origin[o3 + 0u] = o.x;

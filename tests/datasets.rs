@@ -470,15 +470,23 @@ fn check_fox_like(dir: &Path, listed: usize, present: usize, size: (u32, u32), d
                 w[0]
             );
         }
+        // aabb_scale 4: the unit cube and two cascades out to side 4.
         assert_eq!(d.aabb.center(), Vec3::splat(0.5));
-        assert_eq!(d.aabb.size(), Vec3::splat(4.0));
+        assert_eq!(d.aabb.size(), Vec3::ONE);
+        assert_eq!(d.cascades, 3);
+        assert_eq!(d.kind, vknerf::data::SceneKind::Unbounded);
+        assert_eq!(d.domain().size(), Vec3::splat(4.0));
         for f in &d.frames {
             let k = f.camera.intrinsics;
             assert!(k.distortion.is_some());
             assert_eq!((k.width, k.height), (d.width, d.height));
             // Every camera sits in the scene box and its central ray passes
             // near the box centre (all views look at the object).
-            assert!(d.aabb.contains(f.camera.origin()), "{}", f.camera.origin());
+            assert!(
+                d.domain().contains(f.camera.origin()),
+                "{}",
+                f.camera.origin()
+            );
             let (o, dir) = f.camera.ray(k.cx, k.cy);
             let c = Vec3::splat(0.5) - o;
             let miss = (c - dir * c.dot(dir)).length();

@@ -81,13 +81,15 @@ fn oracle_batch(
     options: &RayBatchOptions,
     n: u32,
 ) -> RayBatchOutput {
-    let cams: Vec<CameraParams> = frames
+    let images: Vec<Vec<u32>> = frames.iter().map(|f| pack_rgba8(&f.image)).collect();
+    ray_batch(&params(frames), &images, seed, step, options, n)
+}
+
+fn params(frames: &[Frame]) -> Vec<CameraParams> {
+    frames
         .iter()
         .map(|f| CameraParams::from_camera(&f.camera))
-        .collect();
-    let images: Vec<u32> = frames.iter().flat_map(|f| pack_rgba8(&f.image)).collect();
-    let (w, h) = (frames[0].image.width, frames[0].image.height);
-    ray_batch(&cams, &images, w, h, seed, step, options, n)
+        .collect()
 }
 
 fn device_batch(
@@ -154,7 +156,6 @@ fn batch_matches_oracle() {
     assert_eq!(whole.chunks().len(), 1);
     let chunked = TrainImages::with_buffer_limit(&ctx, &frames, 2 * 13 * 7 * 4 + 5).unwrap();
     assert_eq!(chunked.chunks().len(), 3);
-    assert_eq!(chunked.images_per_chunk(), 2);
     let options = [
         RayBatchOptions::default(),
         RayBatchOptions {
@@ -209,7 +210,7 @@ fn chunk_limits() {
             Ok(_) => panic!("limit {limit}: 7 images fit"),
         }
     }
-    // Mismatched sizes are refused.
+    // An image that contradicts its camera's size is refused.
     let mut bad = frames.clone();
     bad[3].image = Image::new(9, 4, 3, vec![0; 9 * 4 * 3]);
     assert!(matches!(
@@ -249,9 +250,10 @@ fn rays_and_targets_match_camera_and_images() {
         ] {
             let n = 3001;
             let got = device_batch(&ctx, &gen, &images, 11, 5, &opt, n);
+            let cams = params(&frames);
             let mut worst = 0f32;
             for r in 0..n as usize {
-                let c = choose_ray(11, 5, r as u32, 4, 31, 17, &opt);
+                let c = choose_ray(11, 5, r as u32, &cams, &opt);
                 assert_eq!(got.pixel[2 * r], c.image);
                 assert_eq!(got.pixel[2 * r + 1], c.y * 31 + c.x);
                 let frame = &frames[c.image as usize];
@@ -357,8 +359,9 @@ fn draw_is_uniform() {
     );
     assert!(stat <= bound, "images: chi2 {stat:.1} > {bound:.1}");
     let mut sum = [0f64; 2];
+    let cams = params(&frames);
     for r in 0..n {
-        let c = choose_ray(99, 0, r, n_images as u32, w, h, &opt);
+        let c = choose_ray(99, 0, r, &cams, &opt);
         for (acc, &j) in sum.iter_mut().zip(&c.jitter) {
             assert!((0.0..1.0).contains(&j));
             *acc += j as f64;
@@ -463,5 +466,136 @@ fn render_rays_match_oracle_and_camera() {
         .is_err());
     drop(rec);
     drop((origin, direction, slice_o, slice_d, table, gen));
+    common::finish(ctx);
+}
+
+/// Images of different sizes (COLMAP's undistorted images differ by a few
+/// rows), packed whole into chunks at their own offsets: the kernel draws
+/// each image's own pixels, as the oracle does, from one buffer and from
+/// several, and every pixel index stays inside its image.
+#[test]
+fn images_of_different_sizes_match_oracle() {
+    let ctx = common::context();
+    let gen = RayGenerator::new(&ctx).unwrap();
+    let mut rng = Rng::new(207);
+    let sizes = [(13, 7), (13, 8), (12, 7), (17, 5), (13, 9)];
+    let frames: Vec<Frame> = sizes
+        .iter()
+        .map(|&(w, h)| frames(&mut rng, 1, w, h, true, true).remove(0))
+        .collect();
+    let whole = TrainImages::new(&ctx, &frames).unwrap();
+    assert_eq!(whole.chunks().len(), 1);
+    assert_eq!((whole.width(), whole.height()), (17, 9));
+    // 2 of the largest images per buffer: the five need three.
+    let chunked = TrainImages::with_buffer_limit(&ctx, &frames, 2 * 13 * 9 * 4).unwrap();
+    assert_eq!(chunked.chunks().len(), 3);
+    let placed: Vec<[u32; 4]> = chunked.cameras().params().iter().map(|p| p.image).collect();
+    assert_eq!(placed[0], [13, 7, 0, 0]);
+    assert_eq!(placed[1], [13, 8, 0, 13 * 7]);
+    assert_eq!(placed[2][2], 1);
+    for opt in [
+        RayBatchOptions::default(),
+        RayBatchOptions {
+            jitter: false,
+            background: Background::Fixed([0.0, 0.5, 1.0]),
+        },
+    ] {
+        let n = 4001;
+        let want = oracle_batch(&frames, 3, 9, &opt, n);
+        for (what, images) in [("one buffer", &whole), ("three buffers", &chunked)] {
+            let got = device_batch(&ctx, &gen, images, 3, 9, &opt, n);
+            assert_batch_eq(&format!("{what} {opt:?}"), &got, &want);
+        }
+        let mut seen = [false; 5];
+        for p in want.pixel.chunks_exact(2) {
+            let (w, h) = sizes[p[0] as usize];
+            assert!(p[1] < w * h, "pixel {} of a {w}x{h} image", p[1]);
+            seen[p[0] as usize] = true;
+        }
+        assert!(seen.iter().all(|&s| s));
+    }
+    drop((whole, chunked, gen));
+    common::finish(ctx);
+}
+
+/// Rays in normalised device coordinates (forward-facing scenes): the kernel
+/// against the oracle, and the oracle against the NDC map of points: every
+/// world point `o + s d` (s > 0, in front of the near plane) maps to a point
+/// on the NDC ray, `(-fx x / z, -fy y / z, 1 + 2 near / z)`, and the NDC
+/// origin lies on the near plane (z' = -1).
+#[test]
+fn ndc_rays_match_oracle_and_the_ndc_map() {
+    let ctx = common::context();
+    let gen = RayGenerator::new(&ctx).unwrap();
+    let (w, h) = (41u32, 29u32);
+    let k = Intrinsics::from_fov_x(w, h, 1.1);
+    let ndc = vknerf::data::Ndc {
+        near: 1.0,
+        fx_ndc: k.fx / (0.5 * w as f32),
+        fy_ndc: k.fy / (0.5 * h as f32),
+    };
+    // Cameras near the origin looking roughly down -Z (a forward-facing rig).
+    let cams: Vec<Camera> = (0..3)
+        .map(|i| {
+            let eye = Vec3::new(0.1 * i as f32 - 0.1, 0.05 * i as f32, 0.02 * i as f32);
+            Camera::look_at(
+                k,
+                eye,
+                eye + Vec3::new(0.1 - 0.1 * i as f32, 0.05, -1.0),
+                Vec3::Y,
+            )
+        })
+        .collect();
+    let table = CameraTable::with_ndc(&ctx, &cams, Some(ndc)).unwrap();
+    let n = w * h;
+    let origin = ctx.create_buffer("origin", 12 * n as u64).unwrap();
+    let direction = ctx.create_buffer("direction", 12 * n as u64).unwrap();
+    let map = |p: Vec3| {
+        Vec3::new(
+            -ndc.fx_ndc * p.x / p.z,
+            -ndc.fy_ndc * p.y / p.z,
+            1.0 + 2.0 * ndc.near / p.z,
+        )
+    };
+    for cam in 0..3u32 {
+        let mut rec = ctx.recorder();
+        gen.record_render(&mut rec, &table, cam, 0, n, &origin, &direction)
+            .unwrap();
+        ctx.submit(rec).unwrap();
+        let o = ctx.download::<f32>(&origin).unwrap();
+        let d = ctx.download::<f32>(&direction).unwrap();
+        let (want_o, want_d) = render_rays(&table.params()[cam as usize], w, 0, n);
+        assert_close(
+            &format!("ndc camera {cam}: origin"),
+            &o,
+            &want_o,
+            1e-5,
+            1e-5,
+        );
+        assert_close(
+            &format!("ndc camera {cam}: direction"),
+            &d,
+            &want_d,
+            1e-5,
+            0.0,
+        );
+        let camera = &cams[cam as usize];
+        for p in (0..n).step_by(5) {
+            let (x, y) = (p % w, p / w);
+            let (wo, wd) = camera.ray(x as f32 + 0.5, y as f32 + 0.5);
+            let no = Vec3::from_slice(&want_o[3 * p as usize..]);
+            let nd = Vec3::from_slice(&want_d[3 * p as usize..]);
+            assert!((no.z + 1.0).abs() < 1e-5, "origin on the near plane: {no}");
+            assert!((nd.length() - 1.0).abs() < 1e-5);
+            for s in [2.0f32, 5.0, 40.0] {
+                let q = map(wo + s * wd);
+                // q - no must be parallel to nd.
+                let off = q - no;
+                let perp = off - off.dot(nd) * nd;
+                assert!(off.dot(nd) > 0.0 && perp.length() < 1e-4, "{q} {no} {nd}");
+            }
+        }
+    }
+    drop((origin, direction, table, gen));
     common::finish(ctx);
 }

@@ -1,10 +1,14 @@
 // camera.glsl: the per-image camera of the ray kernels and its pixel-to-ray
 // math, mirroring src/data/camera.rs (Camera::ray) in f32.
-// Struct (std430, 80 bytes; built on the host by CameraParams::from_camera in
+// Struct (std430, 112 bytes; built on the host by CameraParams::from_camera in
 // src/oracle/ray_batch.rs):
 //   row0, row1, row2: the first three rows of c2w (rotation | translation),
 //   intr: (fx, fy, cx, cy) in pixels,
-//   dist: (k1, k2, p1, p2), OpenCV radial-tangential; all zero = pinhole.
+//   dist: (k1, k2, p1, p2), OpenCV radial-tangential; all zero = pinhole,
+//   image: (width, height, chunk, first word): the image's size, and where
+//     its packed pixels start among the training images (ray_batch.comp),
+//   ndc: (near, fx_ndc, fy_ndc, unused): near > 0 turns every ray into
+//     normalised device coordinates (forward-facing scenes; see camera_ray).
 // Conventions (camera.rs): OpenGL camera looking down -Z; pixel (i, j) covers
 // [i, i+1) x [j, j+1); u = (x - cx) / fx, v = (y - cy) / fy with v down;
 // camera-space direction (u, -v, -1) after undistortion.
@@ -16,6 +20,8 @@ struct CameraParams {
     vec4 row2;
     vec4 intr;
     vec4 dist;
+    uvec4 image;
+    vec4 ndc;
 };
 
 // Distortion::distort: r2 = u^2 + v^2, radial = k1 r2 + k2 r2^2,
@@ -61,8 +67,31 @@ vec2 camera_undistort(vec4 k, float ud, float vd) {
     return vec2(u, v);
 }
 
+// NeRF's ndc_rays (oracle: ndc_ray): the ray moved to the near plane
+// z = -near, then o' = (-fx_ndc ox / oz, -fy_ndc oy / oz, 1 + 2 near / oz),
+// d' = (-fx_ndc (dx / dz - ox / oz), -fy_ndc (dy / dz - oy / oz),
+// -2 near / oz), and d' normalised (so steps along it are NDC lengths). A
+// direction with dz > -1e-6 (not looking down -Z) counts as dz = -1e-6.
+void ndc_ray(vec4 ndc, inout vec3 o, inout vec3 d) {
+    float near = ndc.x;
+    float dz = min(d.z, -1e-6);
+    float t = -(near + o.z) / dz;
+    float ox = o.x + t * d.x;
+    float oy = o.y + t * d.y;
+    float oz = -near;
+    float rx = ox / oz;
+    float ry = oy / oz;
+    float ex = -ndc.y * (d.x / dz - rx);
+    float ey = -ndc.z * (d.y / dz - ry);
+    float ez = -2.0 * near / oz;
+    o = vec3(-ndc.y * rx, -ndc.z * ry, 1.0 + 2.0 * near / oz);
+    float len = sqrt(ex * ex + ey * ey + ez * ez);
+    d = vec3(ex / len, ey / len, ez / len);
+}
+
 // Camera::ray at the continuous pixel position (x, y): origin = c2w
-// translation, direction = normalize(R (u, -v, -1)).
+// translation, direction = normalize(R (u, -v, -1)); then NDC when the
+// camera carries it.
 void camera_ray(CameraParams c, float x, float y, out vec3 origin, out vec3 dir) {
     float u = (x - c.intr.z) / c.intr.x;
     float v = (y - c.intr.w) / c.intr.y;
@@ -80,4 +109,7 @@ void camera_ray(CameraParams c, float x, float y, out vec3 origin, out vec3 dir)
     float len = sqrt(wx * wx + wy * wy + wz * wz);
     origin = vec3(c.row0.w, c.row1.w, c.row2.w);
     dir = vec3(wx / len, wy / len, wz / len);
+    if (c.ndc.x > 0.0) {
+        ndc_ray(c.ndc, origin, dir);
+    }
 }

@@ -770,12 +770,12 @@ pub fn ray_batch(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>>
         .iter()
         .map(|f| oracle::ray_batch::CameraParams::from_camera(&f.camera))
         .collect();
-    let packed: Vec<u32> = frames
+    let packed: Vec<Vec<u32>> = frames
         .iter()
-        .flat_map(|f| oracle::ray_batch::pack_rgba8(&f.image))
+        .map(|f| oracle::ray_batch::pack_rgba8(&f.image))
         .collect();
     let (want, oracle_ms) =
-        timed(|| oracle::ray_batch::ray_batch(&cameras, &packed, w, h, 1, 2, &options, n));
+        timed(|| oracle::ray_batch::ray_batch(&cameras, &packed, 1, 2, &options, n));
     let as_f32 = |v: &[u32]| v.iter().map(|&x| x as f32).collect::<Vec<_>>();
     let errors = [
         compare(&got.origin, &want.origin),

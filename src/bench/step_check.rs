@@ -275,12 +275,8 @@ pub struct OracleScene {
     pub glue: GlueConfig,
     /// One camera per training image.
     pub cameras: Vec<CameraParams>,
-    /// Every image packed as the kernel reads it, `[n_images, h, w]`.
-    pub images: Vec<u32>,
-    /// Image width.
-    pub width: u32,
-    /// Image height.
-    pub height: u32,
+    /// Every image packed as the kernel reads it, `[h, w]` each.
+    pub images: Vec<Vec<u32>>,
     /// March parameters.
     pub params: MarchParams,
     /// The occupancy bitfield.
@@ -300,12 +296,12 @@ impl OracleScene {
         let cameras = dataset
             .frames
             .iter()
-            .map(|f| CameraParams::from_camera(&f.camera))
+            .map(|f| CameraParams::from_camera(&f.camera).with_ndc(dataset.ndc))
             .collect();
         let images = dataset
             .frames
             .iter()
-            .flat_map(|f| oracle::ray_batch::pack_rgba8(&f.image))
+            .map(|f| oracle::ray_batch::pack_rgba8(&f.image))
             .collect();
         let n_sh = config.dir_encoding.degree.pow(2);
         Ok(OracleScene {
@@ -317,8 +313,6 @@ impl OracleScene {
             },
             cameras,
             images,
-            width: dataset.width,
-            height: dataset.height,
             params: *params,
             bitfield: ctx.download(bitfield)?,
         })
@@ -329,8 +323,6 @@ impl OracleScene {
         oracle::ray_batch::ray_batch(
             &self.cameras,
             &self.images,
-            self.width,
-            self.height,
             seed,
             step,
             &RayBatchOptions::default(),

@@ -109,6 +109,15 @@ impl Aabb {
     }
 }
 
+/// The outermost cascade of a grid over `aabb` with `cascades` cascades:
+/// `aabb` scaled by `2^(cascades - 1)` about its centre.
+pub fn domain_of(aabb: &Aabb, cascades: u32) -> Aabb {
+    let s = (1u32 << (cascades.clamp(1, 8) - 1)) as f32;
+    let c = aabb.center();
+    let h = 0.5 * aabb.size() * s;
+    Aabb::new(c - h, c + h)
+}
+
 /// Which format a dataset was read from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Format {
@@ -192,6 +201,12 @@ impl Dataset {
     /// True when there are no frames (loaders never return such a dataset).
     pub fn is_empty(&self) -> bool {
         self.frames.is_empty()
+    }
+
+    /// The box the field spans: the scene box scaled by `2^(cascades - 1)`
+    /// about its centre (the occupancy grid's outermost cascade).
+    pub fn domain(&self) -> Aabb {
+        domain_of(&self.aabb, self.cascades)
     }
 
     /// The same dataset with another scene box.

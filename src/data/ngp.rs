@@ -27,9 +27,13 @@
 //! NeRF world axes, so it does only (2): the rotation part is kept as is and
 //! `t' = t * scale + offset`. vknerf's world is thus instant-ngp's with the
 //! axis cycle undone (a rotation), and the same scene lands in the same
-//! place. The scene box is instant-ngp's: the cube of side `aabb_scale`
-//! centred on `(0.5, 0.5, 0.5)` (which is the offset with default
-//! settings), `[0.5 - aabb_scale / 2, 0.5 + aabb_scale / 2]^3`.
+//! place. The scene box is instant-ngp's unit cube `[0, 1]^3` (centred on
+//! the default offset), the occupancy grid's innermost cascade; `aabb_scale
+//! = 2^k` adds `k` cascades of twice the side each, as instant-ngp's grid
+//! has, so the field spans `[0.5 - aabb_scale / 2, 0.5 + aabb_scale / 2]^3`
+//! ([`Dataset::domain`]). `aabb_scale > 1` makes the scene
+//! [`SceneKind::Unbounded`] (steps grow with distance there), else it is an
+//! object.
 //!
 //! Frames. As instant-ngp does, frames are sorted by `file_path`. `file_path`
 //! is relative to the JSON's folder, tried as given, then with `.png`,
@@ -52,7 +56,7 @@ use serde_json::Value;
 use super::camera::focal_from_fov;
 use super::{
     check_sizes_and_downscale, decode_all, read_json, resolve_image, warn, Aabb, Camera, Dataset,
-    DatasetError, Distortion, Format, Frame, Intrinsics, Json, PendingFrame, Split,
+    DatasetError, Distortion, Format, Frame, Intrinsics, Json, PendingFrame, SceneKind, Split,
 };
 
 /// instant-ngp's default `scale` (its `NERF_SCALE`).
@@ -112,7 +116,13 @@ pub fn load_ngp(path: &Path, split: Split, downscale: u32) -> Result<Dataset, Da
             format!("{aabb_scale} is not a power of two from 1 to 128 (instant-ngp's rule)"),
         ));
     }
-    let aabb = Aabb::cube(Vec3::splat(0.5), aabb_scale as f32);
+    let aabb = Aabb::cube(Vec3::splat(0.5), 1.0);
+    let cascades = (aabb_scale as u32).trailing_zeros() + 1;
+    let kind = if cascades > 1 {
+        SceneKind::Unbounded
+    } else {
+        SceneKind::Object
+    };
     check_lens(&j, &root, "")?;
 
     // Frames, sorted by file_path, those without an image skipped.
@@ -219,8 +229,8 @@ pub fn load_ngp(path: &Path, split: Split, downscale: u32) -> Result<Dataset, Da
         source: json_path,
         frames,
         aabb,
-        cascades: 1,
-        kind: super::SceneKind::Object,
+        cascades,
+        kind,
         transform: super::SceneTransform::IDENTITY,
         points: Vec::new(),
         ndc: None,

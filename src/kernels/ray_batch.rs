@@ -4,13 +4,15 @@
 //! the hash, the jitter and the background.
 //!
 //! Training images live on the device as 8-bit RGBA packed one u32 per pixel,
-//! `[n_images, h, w]`. A storage buffer may not exceed the device's
+//! each image's rows one after the other; images may differ in size (COLMAP's
+//! undistorted images do). A storage buffer may not exceed the device's
 //! `maxStorageBufferRange` (128 MiB on lavapipe: 52 images of 800 x 800), so
-//! [`TrainImages`] splits them into up to [`MAX_IMAGE_CHUNKS`] buffers of whole
-//! images, `images_per_chunk = floor(range / image bytes)` each; image `i` is
-//! in chunk `i / images_per_chunk`. What does not fit is an [`Error::Limit`].
+//! [`TrainImages`] packs whole images, in order, into up to
+//! [`MAX_IMAGE_CHUNKS`] buffers, starting a new one when the next image would
+//! not fit; each camera's `CameraParams::image` says which buffer and word its
+//! image starts at. What does not fit is an [`Error::Limit`].
 
-use crate::data::{Camera, Dataset, Frame};
+use crate::data::{Camera, Dataset, Frame, Ndc};
 use crate::error::{Error, Result};
 pub use crate::oracle::ray_batch::{
     pack_rgba8, Background, CameraParams, RayBatchOptions, RayBatchOutput,
@@ -29,9 +31,6 @@ push_constants! {
         pub seed: u32,
         pub step: u32,
         pub n_images: u32,
-        pub width: u32,
-        pub height: u32,
-        pub images_per_chunk: u32,
         /// Bit 0: jitter; bit 1: random background.
         pub flags: u32,
         pub bg_r: f32,
@@ -58,16 +57,29 @@ pub struct CameraTable {
 }
 
 impl CameraTable {
-    /// Uploads `cameras` (at least one).
+    /// Uploads `cameras` (at least one), with world-space rays.
     pub fn new(ctx: &Context, cameras: &[Camera]) -> Result<Self> {
-        if cameras.is_empty() {
+        Self::with_ndc(ctx, cameras, None)
+    }
+
+    /// Uploads `cameras` (at least one), their rays in normalised device
+    /// coordinates when `ndc` is given (forward-facing scenes).
+    pub fn with_ndc(ctx: &Context, cameras: &[Camera], ndc: Option<Ndc>) -> Result<Self> {
+        Self::from_params(
+            ctx,
+            cameras
+                .iter()
+                .map(|c| CameraParams::from_camera(c).with_ndc(ndc))
+                .collect(),
+        )
+    }
+
+    /// Uploads cameras as the kernels read them (at least one).
+    pub fn from_params(ctx: &Context, params: Vec<CameraParams>) -> Result<Self> {
+        if params.is_empty() {
             return Err(Error::Invalid("ray_batch: no cameras".into()));
         }
-        let params: Vec<CameraParams> = cameras.iter().map(CameraParams::from_camera).collect();
-        let sizes = cameras
-            .iter()
-            .map(|c| (c.intrinsics.width, c.intrinsics.height))
-            .collect();
+        let sizes = params.iter().map(|p| (p.image[0], p.image[1])).collect();
         let buffer = ctx.buffer_from("ray_batch cameras", &params)?;
         Ok(CameraTable {
             buffer,
@@ -109,21 +121,21 @@ pub struct TrainImages {
     cameras: CameraTable,
     width: u32,
     height: u32,
-    images_per_chunk: u32,
     has_alpha: bool,
 }
 
 impl TrainImages {
     /// Uploads a dataset's frames (load it with `Split::Train` for training),
-    /// with buffers up to the device's `maxStorageBufferRange`.
+    /// with buffers up to the device's `maxStorageBufferRange`, rays in NDC
+    /// where the dataset is forward-facing.
     pub fn from_dataset(ctx: &Context, dataset: &Dataset) -> Result<Self> {
-        Self::new(ctx, &dataset.frames)
+        Self::build(ctx, &dataset.frames, u64::MAX, dataset.ndc)
     }
 
     /// Uploads every frame (for a training dataset: `&dataset.frames`), with
     /// buffers up to the device's `maxStorageBufferRange`.
     pub fn new(ctx: &Context, frames: &[Frame]) -> Result<Self> {
-        Self::with_buffer_limit(ctx, frames, u64::MAX)
+        Self::build(ctx, frames, u64::MAX, None)
     }
 
     /// As [`TrainImages::new`], with image buffers of at most
@@ -134,83 +146,109 @@ impl TrainImages {
         frames: &[Frame],
         max_buffer_bytes: u64,
     ) -> Result<Self> {
-        let first = frames
-            .first()
-            .ok_or_else(|| Error::Invalid("ray_batch: no training frames".into()))?;
-        let (width, height) = (first.image.width, first.image.height);
-        if width == 0 || height == 0 {
-            return Err(Error::Invalid("ray_batch: empty images".into()));
+        Self::build(ctx, frames, max_buffer_bytes, None)
+    }
+
+    fn build(
+        ctx: &Context,
+        frames: &[Frame],
+        max_buffer_bytes: u64,
+        ndc: Option<Ndc>,
+    ) -> Result<Self> {
+        if frames.is_empty() {
+            return Err(Error::Invalid("ray_batch: no training frames".into()));
+        }
+        if frames.len() > u32::MAX as usize {
+            return Err(Error::Limit(format!(
+                "ray_batch: {} images exceed the kernel's 32-bit indices",
+                frames.len()
+            )));
         }
         for (i, f) in frames.iter().enumerate() {
             let k = &f.camera.intrinsics;
-            if (f.image.width, f.image.height) != (width, height)
-                || (k.width, k.height) != (width, height)
-            {
+            let (w, h) = (f.image.width, f.image.height);
+            if w == 0 || h == 0 || (k.width, k.height) != (w, h) {
                 return Err(Error::Invalid(format!(
-                    "ray_batch: frame {i} ({}) has a {}x{} image and a {}x{} camera; every \
-                     training image must be {width}x{height}",
+                    "ray_batch: frame {i} ({}) has a {w}x{h} image and a {}x{} camera; \
+                     each training image must match its camera",
                     f.file.display(),
-                    f.image.width,
-                    f.image.height,
                     k.width,
                     k.height
                 )));
             }
+            if w as u64 * h as u64 > u32::MAX as u64 {
+                return Err(Error::Limit(format!(
+                    "ray_batch: frame {i} ({}) is {w}x{h}, more pixels than the kernel's \
+                     32-bit indices; downscale the images",
+                    f.file.display()
+                )));
+            }
         }
-        let n_images = frames.len() as u64;
-        let pixels = width as u64 * height as u64;
-        if pixels > u32::MAX as u64 || n_images > u32::MAX as u64 {
-            return Err(Error::Limit(format!(
-                "ray_batch: {n_images} images of {width}x{height} exceed the kernel's 32-bit indices"
-            )));
-        }
-        let image_bytes = 4 * pixels;
         let device_range = ctx.info().max_storage_buffer_range;
         let limit = device_range.min(max_buffer_bytes);
-        let per_chunk = limit / image_bytes;
-        if per_chunk == 0 {
+        let limited = || {
+            if limit < device_range {
+                format!(", limited to {limit}")
+            } else {
+                String::new()
+            }
+        };
+        // Whole images in order, a new chunk when the next would not fit.
+        let mut params = Vec::with_capacity(frames.len());
+        let mut groups: Vec<Vec<&Frame>> = vec![Vec::new()];
+        let mut used = 0u64;
+        for f in frames {
+            let bytes = 4 * f.image.width as u64 * f.image.height as u64;
+            if bytes > limit {
+                return Err(Error::Limit(format!(
+                    "ray_batch: one {}x{} RGBA8 image takes {bytes} bytes, more than a storage \
+                     buffer may span (maxStorageBufferRange {device_range} bytes{}); downscale \
+                     the images (--downscale)",
+                    f.image.width,
+                    f.image.height,
+                    limited()
+                )));
+            }
+            if used + bytes > limit {
+                groups.push(Vec::new());
+                used = 0;
+            }
+            let chunk = groups.len() as u32 - 1;
+            let mut p = CameraParams::from_camera(&f.camera).with_ndc(ndc);
+            p.image[2] = chunk;
+            p.image[3] = (used / 4) as u32;
+            params.push(p);
+            groups.last_mut().expect("one group at least").push(f);
+            used += bytes;
+        }
+        if groups.len() > MAX_IMAGE_CHUNKS {
+            let total: u64 = frames
+                .iter()
+                .map(|f| 4 * f.image.width as u64 * f.image.height as u64)
+                .sum();
             return Err(Error::Limit(format!(
-                "ray_batch: one {width}x{height} RGBA8 image takes {image_bytes} bytes, more than \
-                 a storage buffer may span (maxStorageBufferRange {device_range} bytes{}); \
-                 downscale the images",
-                if limit < device_range {
-                    format!(", limited to {limit}")
-                } else {
-                    String::new()
-                }
+                "ray_batch: {} RGBA8 images ({} MiB) need {} buffers of at most \
+                 maxStorageBufferRange {device_range} bytes{} each, the kernel reads at most \
+                 {MAX_IMAGE_CHUNKS}; downscale the images (--downscale) or train on fewer",
+                frames.len(),
+                total >> 20,
+                groups.len(),
+                limited()
             )));
         }
-        let per_chunk = per_chunk.min(n_images);
-        let n_chunks = n_images.div_ceil(per_chunk);
-        if n_chunks > MAX_IMAGE_CHUNKS as u64 {
-            return Err(Error::Limit(format!(
-                "ray_batch: {n_images} RGBA8 images of {width}x{height} ({} MiB) need {n_chunks} \
-                 buffers of at most {per_chunk} images each (maxStorageBufferRange {device_range} \
-                 bytes{}), the kernel reads at most {MAX_IMAGE_CHUNKS}; downscale the images or \
-                 train on fewer",
-                (n_images * image_bytes) >> 20,
-                if limit < device_range {
-                    format!(", limited to {limit}")
-                } else {
-                    String::new()
-                }
-            )));
-        }
-        let mut chunks = Vec::with_capacity(n_chunks as usize);
-        for (c, group) in frames.chunks(per_chunk as usize).enumerate() {
-            let mut packed = Vec::with_capacity(group.len() * pixels as usize);
+        let mut chunks = Vec::with_capacity(groups.len());
+        for (c, group) in groups.iter().enumerate() {
+            let mut packed = Vec::new();
             for f in group {
                 packed.extend(pack_rgba8(&f.image));
             }
             chunks.push(ctx.buffer_from(&format!("ray_batch images {c}"), &packed)?);
         }
-        let cameras: Vec<Camera> = frames.iter().map(|f| f.camera).collect();
         Ok(TrainImages {
             chunks,
-            cameras: CameraTable::new(ctx, &cameras)?,
-            width,
-            height,
-            images_per_chunk: per_chunk as u32,
+            cameras: CameraTable::from_params(ctx, params)?,
+            width: frames.iter().map(|f| f.image.width).max().unwrap_or(0),
+            height: frames.iter().map(|f| f.image.height).max().unwrap_or(0),
             has_alpha: frames.iter().any(|f| f.image.has_alpha()),
         })
     }
@@ -220,12 +258,12 @@ impl TrainImages {
         self.cameras.len() as u32
     }
 
-    /// Image width.
+    /// The widest image's width.
     pub fn width(&self) -> u32 {
         self.width
     }
 
-    /// Image height.
+    /// The tallest image's height.
     pub fn height(&self) -> u32 {
         self.height
     }
@@ -235,17 +273,12 @@ impl TrainImages {
         self.has_alpha
     }
 
-    /// Images per buffer.
-    pub fn images_per_chunk(&self) -> u32 {
-        self.images_per_chunk
-    }
-
     /// The image buffers, in order.
     pub fn chunks(&self) -> &[Buffer] {
         &self.chunks
     }
 
-    /// The cameras, one per image.
+    /// The cameras, one per image, as uploaded (with where each image lives).
     pub fn cameras(&self) -> &CameraTable {
         &self.cameras
     }
@@ -395,9 +428,6 @@ impl RayGenerator {
             seed,
             step,
             n_images: images.n_images(),
-            width: images.width,
-            height: images.height,
-            images_per_chunk: images.images_per_chunk,
             flags: options.flags(),
             bg_r: bg[0],
             bg_g: bg[1],

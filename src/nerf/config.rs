@@ -194,8 +194,13 @@ impl ScheduleConfig {
 /// Occupancy-grid sampling (Instant-NGP).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct SamplingConfig {
-    /// Grid resolution per axis.
+    /// Grid resolution per axis (per cascade).
     pub grid_resolution: u32,
+    /// Cascades of the grid, 1 to 8: the scene box, then boxes of twice the
+    /// side each (Instant-NGP's `aabb_scale = 2^(cascades - 1)`), for
+    /// unbounded scenes. The field spans the outermost one.
+    #[serde(default = "one")]
+    pub cascades: u32,
     /// EMA decay of the cell densities.
     pub density_decay: f32,
     /// Occupancy threshold (on optical thickness; capped by the grid mean).
@@ -223,6 +228,15 @@ pub struct SamplingConfig {
     #[serde(default)]
     pub compact_samples: bool,
 }
+
+fn one() -> u32 {
+    1
+}
+
+/// Instant-NGP's cone angle for scenes larger than the unit box
+/// (`aabb_scale > 1`): steps grow as `t / 256`, so a ray's samples spread
+/// evenly in log-distance through the outer cascades.
+pub const UNBOUNDED_CONE_ANGLE: f32 = 1.0 / 256.0;
 
 /// The whole model: what `vknerf train --preset` selects and a checkpoint stores.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -295,6 +309,7 @@ impl ModelConfig {
             },
             sampling: SamplingConfig {
                 grid_resolution: 128,
+                cascades: 1,
                 density_decay: 0.95,
                 density_threshold: 0.01,
                 update_interval: 16,
@@ -493,15 +508,25 @@ impl ModelConfig {
         }
     }
 
-    /// [`ModelConfig::preset`] sized to a dataset's images: `instant_ngp`'s
-    /// finest hash-grid resolution N_max follows [`n_max_for_image`].
+    /// [`ModelConfig::preset`] sized to a dataset: `instant_ngp`'s finest
+    /// hash-grid resolution N_max follows [`n_max_for_image`] over the scene
+    /// box, times `2^(cascades - 1)` where the field spans outer cascades (as
+    /// instant-ngp scales its `desired_resolution` by `aabb_scale`); the
+    /// occupancy grid gets the dataset's cascades, and steps grow with
+    /// distance ([`UNBOUNDED_CONE_ANGLE`]) where there are several.
     pub fn preset_for(name: &str, dataset: &crate::data::Dataset) -> Result<Self> {
-        match name {
-            "instant_ngp" => Ok(Self::instant_ngp(n_max_for_image(
-                dataset.width.max(dataset.height),
-            ))),
-            other => Self::preset(other),
+        let mut cfg = match name {
+            "instant_ngp" => {
+                let reach = 1u32 << (dataset.cascades.clamp(1, 8) - 1);
+                Self::instant_ngp(n_max_for_image(dataset.width.max(dataset.height)) * reach)
+            }
+            other => Self::preset(other)?,
+        };
+        cfg.sampling.cascades = dataset.cascades;
+        if dataset.cascades > 1 {
+            cfg.sampling.cone_angle = UNBOUNDED_CONE_ANGLE;
         }
+        Ok(cfg)
     }
 
     /// The named preset at its nominal size (`instant_ngp` with N_max = 2048,

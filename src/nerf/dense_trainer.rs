@@ -98,8 +98,11 @@ pub struct DenseTrainer<'c> {
     ctx: &'c Context,
     config: ModelConfig,
     dense: DenseModelConfig,
-    /// The scene box.
+    /// The box the samples span (the dataset's domain: its scene box, scaled
+    /// by its outer cascades for unbounded scenes).
     pub aabb: Aabb,
+    /// The scene (kind, NDC, transform), stored in checkpoints.
+    pub scene: crate::nerf::trainer::SceneInfo,
     images: TrainImages,
     raygen: RayGenerator,
     batch: RayBatch,
@@ -176,12 +179,13 @@ impl<'c> DenseTrainer<'c> {
         Ok(DenseTrainer {
             ctx,
             config: config.clone(),
-            aabb: dataset.aabb,
+            aabb: dataset.domain(),
+            scene: crate::nerf::trainer::SceneInfo::of(dataset),
             images: TrainImages::from_dataset(ctx, dataset)?,
             raygen: RayGenerator::new(ctx)?,
             batch: RayBatch::new(ctx, max_rays)?,
             sampler: HierarchicalSampler::new(ctx)?,
-            params: SamplerParams::new(&dataset.aabb, 0.0),
+            params: SamplerParams::new(&dataset.domain(), 0.0),
             coarse,
             fine,
             coarse_pass: Pass::new(ctx, "coarse", max_rays, dense.coarse_samples)?,
@@ -368,7 +372,7 @@ impl<'c> DenseTrainer<'c> {
     pub fn render(&self, camera: &Camera, background: [f32; 3]) -> Result<Rendered> {
         let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
         let pixels = w * h;
-        let table = CameraTable::new(self.ctx, std::slice::from_ref(camera))?;
+        let table = CameraTable::with_ndc(self.ctx, std::slice::from_ref(camera), self.scene.ndc)?;
         let bg: Vec<f32> = (0..self.max_rays).flat_map(|_| background).collect();
         let bg = self.ctx.buffer_from("render background", &bg)?;
         let mut out = Rendered::empty(w, h);
@@ -446,6 +450,7 @@ impl<'c> DenseTrainer<'c> {
                 .unwrap_or_default(),
         );
         metadata.insert("seed".into(), self.seed.to_string());
+        metadata.insert("scene".into(), self.scene.to_json());
         Ok(Checkpoint {
             config: self.config.clone(),
             step: self.step as u64,

@@ -6,7 +6,7 @@
 use std::collections::BTreeMap;
 
 use crate::data::camera::Camera;
-use crate::data::{Aabb, Dataset};
+use crate::data::{Aabb, Dataset, Ndc, SceneKind, SceneTransform};
 use crate::error::{Error, Result};
 use crate::kernels::composite::{
     CompositeRound, Compositor, ForwardBuffers, GradientBuffers, Loss, SampleBuffers, ROUND_STATE,
@@ -106,6 +106,54 @@ pub struct StepStats {
     pub stages: Vec<crate::vk::ScopeTiming>,
 }
 
+/// What a model needs to know of its scene beyond the box, stored in every
+/// checkpoint (`__metadata__.scene`): its kind, the NDC map of a
+/// forward-facing scene, the capture-to-world transform and the cascades.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SceneInfo {
+    /// The kind of scene.
+    pub kind: SceneKind,
+    /// The scene box.
+    pub aabb: [[f32; 3]; 2],
+    /// Occupancy cascades.
+    pub cascades: u32,
+    /// NDC, for forward-facing scenes.
+    pub ndc: Option<Ndc>,
+    /// Capture -> world.
+    pub transform: SceneTransform,
+}
+
+impl SceneInfo {
+    /// A dataset's.
+    pub fn of(dataset: &Dataset) -> Self {
+        SceneInfo {
+            kind: dataset.kind,
+            aabb: [dataset.aabb.min.to_array(), dataset.aabb.max.to_array()],
+            cascades: dataset.cascades,
+            ndc: dataset.ndc,
+            transform: dataset.transform,
+        }
+    }
+
+    /// As JSON text.
+    pub fn to_json(&self) -> String {
+        serde_json::to_string(self).expect("plain data")
+    }
+
+    /// From a checkpoint's metadata (`None` for checkpoints written before
+    /// scenes were stored: an object scene).
+    pub fn from_metadata(
+        metadata: &BTreeMap<String, String>,
+    ) -> std::result::Result<Option<Self>, String> {
+        match metadata.get("scene") {
+            None => Ok(None),
+            Some(text) => serde_json::from_str(text)
+                .map(Some)
+                .map_err(|e| format!("field __metadata__.scene: {e}")),
+        }
+    }
+}
+
 /// Per-sample buffers of the marcher.
 struct Samples {
     rays: Buffer,
@@ -121,8 +169,10 @@ pub struct Trainer<'c> {
     ctx: &'c Context,
     /// The field being trained.
     pub field: Field,
-    /// The scene box.
+    /// The scene box (the occupancy grid's innermost cascade).
     pub aabb: Aabb,
+    /// The scene: its kind, NDC and capture transform (stored in checkpoints).
+    pub scene: SceneInfo,
     images: TrainImages,
     raygen: RayGenerator,
     batch: RayBatch,
@@ -189,12 +239,20 @@ impl<'c> Trainer<'c> {
         let march_capacity = if compact { march_capacity } else { capacity };
         let field = Field::new(ctx, config, march_capacity, seed)?;
         let s = &config.sampling;
-        let layout = GridLayout::new(s.grid_resolution, 1).ok_or_else(|| {
+        let layout = GridLayout::new(s.grid_resolution, s.cascades).ok_or_else(|| {
             Error::Invalid(format!(
-                "sampling.grid_resolution {} must be a power of two from 4 to 512",
-                s.grid_resolution
+                "sampling.grid_resolution {} must be a power of two from 4 to 512 and \
+                 sampling.cascades {} from 1 to 8",
+                s.grid_resolution, s.cascades
             ))
         })?;
+        if s.cascades != dataset.cascades {
+            return Err(Error::Invalid(format!(
+                "trainer: the model has {} occupancy cascade(s), the dataset {} ({} scene); \
+                 build the configuration with ModelConfig::preset_for",
+                s.cascades, dataset.cascades, dataset.kind
+            )));
+        }
         let grid = OccupancyGrid::new(
             ctx,
             &dataset.aabb,
@@ -237,6 +295,7 @@ impl<'c> Trainer<'c> {
             cells_indices: ctx.create_buffer("cell indices", 4 * capacity as u64)?,
             field,
             aabb: dataset.aabb,
+            scene: SceneInfo::of(dataset),
             grid,
             params,
             samples,
@@ -388,7 +447,7 @@ impl<'c> Trainer<'c> {
     pub fn render(&self, camera: &Camera, background: [f32; 3]) -> Result<Rendered> {
         let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
         let pixels = w * h;
-        let table = CameraTable::new(self.ctx, std::slice::from_ref(camera))?;
+        let table = CameraTable::with_ndc(self.ctx, std::slice::from_ref(camera), self.scene.ndc)?;
         let path = self.render_path.get();
         // The fused kernel and its median-depth output (the staged path keeps
         // the median in its per-ray state).
@@ -579,6 +638,7 @@ impl<'c> Trainer<'c> {
         );
         metadata.insert("seed".into(), self.seed.to_string());
         metadata.insert("rays".into(), self.rays.to_string());
+        metadata.insert("scene".into(), self.scene.to_json());
         Ok(Checkpoint {
             config: self.field.config.clone(),
             step: self.step as u64,

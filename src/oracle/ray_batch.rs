@@ -7,12 +7,16 @@
 //! ray `r` of the batch `(seed, step)` has the key
 //! `H(H(H(seed) ^ step) ^ r)` and its `k`-th draw is `H(key + k 0x9E3779B9)`.
 //! Draw 0 picks the image, `floor(draw n_images / 2^32)`; draw 1 the pixel
-//! `p = floor(draw w h / 2^32)`, `x = p % w`, `y = p / w` (so every pixel of
-//! every image, all of one size, is equally likely); draws 2 and 3 the
+//! `p = floor(draw w h / 2^32)` with that image's `w` and `h`, `x = p % w`,
+//! `y = p / w` (every image equally likely, then every pixel of it: where
+//! images differ in size by a few rows, as COLMAP's undistorted ones do,
+//! pixels of the smaller ones are a little more likely); draws 2 and 3 the
 //! sub-pixel jitter, `(draw >> 8) / 2^24` in `[0, 1)` (0.5, the pixel centre,
 //! without jitter); draws 4, 5, 6 the random background colour likewise.
 //! The ray goes through the continuous pixel position `(x + jx, y + jy)`,
-//! computed as [`crate::data::Camera::ray`] does, in f32.
+//! computed as [`crate::data::Camera::ray`] does, in f32, and for
+//! forward-facing scenes turned into normalised device coordinates
+//! ([`ndc_ray`]).
 
 use crate::data::{Camera, Image};
 
@@ -129,19 +133,18 @@ impl RayChoice {
     }
 }
 
-/// What ray `ray` of batch `(seed, step)` picks, over `n_images` images of
-/// `width x height`.
+/// What ray `ray` of batch `(seed, step)` picks, over the images of
+/// `cameras` (each of its own size, `CameraParams::image`).
 pub fn choose_ray(
     seed: u32,
     step: u32,
     ray: u32,
-    n_images: u32,
-    width: u32,
-    height: u32,
+    cameras: &[CameraParams],
     options: &RayBatchOptions,
 ) -> RayChoice {
     let key = ray_key(seed, step, ray);
-    let image = below(draw(key, draws::IMAGE), n_images);
+    let image = below(draw(key, draws::IMAGE), cameras.len() as u32);
+    let [width, height, _, _] = cameras[image as usize].image;
     let p = below(draw(key, draws::PIXEL), width * height);
     let jitter = if options.jitter {
         [
@@ -168,10 +171,13 @@ pub fn choose_ray(
     }
 }
 
-/// The per-image camera as the kernels read it (std430, 80 bytes):
+/// The per-image camera as the kernels read it (std430, 112 bytes):
 /// `row0..row2` are the first three rows of `c2w` (rotation | translation),
 /// `intr` is `(fx, fy, cx, cy)` in pixels, `dist` is `(k1, k2, p1, p2)`
-/// (all zero: no distortion).
+/// (all zero: no distortion), `image` is `(width, height, chunk, first
+/// word)` (the image's size, and where [`crate::kernels::ray_batch::TrainImages`]
+/// put its pixels), `ndc` is `(near, fx_ndc, fy_ndc, 0)` (`near > 0`: rays
+/// in normalised device coordinates, [`ndc_ray`]).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, bytemuck::Pod, bytemuck::Zeroable)]
 pub struct CameraParams {
@@ -185,10 +191,24 @@ pub struct CameraParams {
     pub intr: [f32; 4],
     /// `(k1, k2, p1, p2)`.
     pub dist: [f32; 4],
+    /// `(width, height, chunk, first word)`.
+    pub image: [u32; 4],
+    /// `(near, fx_ndc, fy_ndc, 0)`; all zero: world-space rays.
+    pub ndc: [f32; 4],
 }
 
 impl CameraParams {
-    /// From a [`Camera`] (its width and height travel separately).
+    /// The same camera with rays in normalised device coordinates (`None`:
+    /// world space).
+    pub fn with_ndc(mut self, ndc: Option<crate::data::Ndc>) -> Self {
+        self.ndc = match ndc {
+            Some(n) => [n.near, n.fx_ndc, n.fy_ndc, 0.0],
+            None => [0.0; 4],
+        };
+        self
+    }
+
+    /// From a [`Camera`], its image at chunk 0, word 0, world-space rays.
     pub fn from_camera(camera: &Camera) -> Self {
         let m = camera.c2w;
         let row = |i: usize| [m.x_axis[i], m.y_axis[i], m.z_axis[i], m.w_axis[i]];
@@ -200,8 +220,35 @@ impl CameraParams {
             row2: row(2),
             intr: [k.fx, k.fy, k.cx, k.cy],
             dist: [d.k1, d.k2, d.p1, d.p2],
+            image: [k.width, k.height, 0, 0],
+            ndc: [0.0; 4],
         }
     }
+}
+
+/// NeRF's `ndc_rays` for one ray (as `glsl/common/camera.glsl`, in its
+/// order): the origin moved along the ray to the near plane `z = -near`,
+/// then `o' = (-fx_ndc ox / oz, -fy_ndc oy / oz, 1 + 2 near / oz)` and
+/// `d' = (-fx_ndc (dx / dz - ox / oz), -fy_ndc (dy / dz - oy / oz),
+/// -2 near / oz)`, normalised. A direction with `dz > -1e-6` counts as
+/// `dz = -1e-6`.
+pub fn ndc_ray(ndc: [f32; 4], o: [f32; 3], d: [f32; 3]) -> ([f32; 3], [f32; 3]) {
+    let [near, fx, fy, _] = ndc;
+    let dz = d[2].min(-1e-6);
+    let t = -(near + o[2]) / dz;
+    let ox = o[0] + t * d[0];
+    let oy = o[1] + t * d[1];
+    let oz = -near;
+    let rx = ox / oz;
+    let ry = oy / oz;
+    let ex = -fx * (d[0] / dz - rx);
+    let ey = -fy * (d[1] / dz - ry);
+    let ez = -2.0 * near / oz;
+    let len = (ex * ex + ey * ey + ez * ez).sqrt();
+    (
+        [-fx * rx, -fy * ry, 1.0 + 2.0 * near / oz],
+        [ex / len, ey / len, ez / len],
+    )
 }
 
 /// `Distortion::distort` in f32, in the kernel's order of operations.
@@ -259,10 +306,13 @@ pub fn camera_ray(c: &CameraParams, x: f32, y: f32) -> ([f32; 3], [f32; 3]) {
     let dot = |r: [f32; 4]| r[0] * dx + r[1] * dy + r[2] * dz;
     let (wx, wy, wz) = (dot(c.row0), dot(c.row1), dot(c.row2));
     let len = (wx * wx + wy * wy + wz * wz).sqrt();
-    (
-        [c.row0[3], c.row1[3], c.row2[3]],
-        [wx / len, wy / len, wz / len],
-    )
+    let o = [c.row0[3], c.row1[3], c.row2[3]];
+    let d = [wx / len, wy / len, wz / len];
+    if c.ndc[0] > 0.0 {
+        ndc_ray(c.ndc, o, d)
+    } else {
+        (o, d)
+    }
 }
 
 /// An image as the kernels read it: one u32 per pixel, `r | g << 8 | b << 16
@@ -305,27 +355,21 @@ pub struct RayBatchOutput {
     pub pixel: Vec<u32>,
 }
 
-/// Draws `n_rays` training rays. `images`: every image packed by
-/// [`pack_rgba8`], concatenated `[n_images, height, width]`; `cameras`: one
+/// Draws `n_rays` training rays. `images`: each image packed by
+/// [`pack_rgba8`] (`[h, w]` of its camera's `image` size); `cameras`: one
 /// per image.
-#[allow(clippy::too_many_arguments)]
 pub fn ray_batch(
     cameras: &[CameraParams],
-    images: &[u32],
-    width: u32,
-    height: u32,
+    images: &[Vec<u32>],
     seed: u32,
     step: u32,
     options: &RayBatchOptions,
     n_rays: u32,
 ) -> RayBatchOutput {
-    let n_images = cameras.len() as u32;
-    let npix = width as usize * height as usize;
-    assert_eq!(
-        images.len(),
-        n_images as usize * npix,
-        "images must be [n_images, h, w]"
-    );
+    assert_eq!(images.len(), cameras.len(), "one image per camera");
+    for (c, img) in cameras.iter().zip(images) {
+        assert_eq!(img.len(), (c.image[0] * c.image[1]) as usize, "image size");
+    }
     let n = n_rays as usize;
     let mut out = RayBatchOutput {
         origin: Vec::with_capacity(3 * n),
@@ -335,9 +379,9 @@ pub fn ray_batch(
         pixel: Vec::with_capacity(2 * n),
     };
     for ray in 0..n_rays {
-        let c = choose_ray(seed, step, ray, n_images, width, height, options);
-        let p = c.y * width + c.x;
-        let [r, g, b, a] = unpack_rgba8(images[c.image as usize * npix + p as usize]);
+        let c = choose_ray(seed, step, ray, cameras, options);
+        let p = c.y * cameras[c.image as usize].image[0] + c.x;
+        let [r, g, b, a] = unpack_rgba8(images[c.image as usize][p as usize]);
         let (x, y) = c.position();
         let (o, d) = camera_ray(&cameras[c.image as usize], x, y);
         let bg = c.background;
