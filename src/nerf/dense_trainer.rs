@@ -102,7 +102,7 @@ pub struct DenseTrainer<'c> {
     /// by its outer cascades for unbounded scenes).
     pub aabb: Aabb,
     /// The scene (kind, NDC, transform), stored in checkpoints.
-    pub scene: crate::nerf::trainer::SceneInfo,
+    pub scene: crate::nerf::scene::SceneInfo,
     images: TrainImages,
     raygen: RayGenerator,
     batch: RayBatch,
@@ -180,7 +180,7 @@ impl<'c> DenseTrainer<'c> {
             ctx,
             config: config.clone(),
             aabb: dataset.domain(),
-            scene: crate::nerf::trainer::SceneInfo::of(dataset),
+            scene: crate::nerf::scene::SceneInfo::of(dataset),
             images: TrainImages::from_dataset(ctx, dataset)?,
             raygen: RayGenerator::new(ctx)?,
             batch: RayBatch::new(ctx, max_rays)?,
@@ -413,6 +413,9 @@ impl<'c> DenseTrainer<'c> {
             first += n_rays;
         }
 
+        if let Some(ndc) = &self.scene.ndc {
+            crate::nerf::scene::ndc_depth_to_world(ndc, camera, &mut out);
+        }
         Ok(out)
     }
 

@@ -8,4 +8,5 @@ pub mod dense_trainer;
 pub mod field;
 pub mod model;
 pub mod run;
+pub mod scene;
 pub mod trainer;

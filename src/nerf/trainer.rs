@@ -6,7 +6,7 @@
 use std::collections::BTreeMap;
 
 use crate::data::camera::Camera;
-use crate::data::{Aabb, Dataset, Ndc, SceneKind, SceneTransform};
+use crate::data::{Aabb, Dataset};
 use crate::error::{Error, Result};
 use crate::kernels::composite::{
     CompositeRound, Compositor, ForwardBuffers, GradientBuffers, Loss, SampleBuffers, ROUND_STATE,
@@ -22,6 +22,7 @@ use crate::kernels::render_fused::{
 use crate::nerf::checkpoint::{Checkpoint, Tensor};
 use crate::nerf::config::ModelConfig;
 use crate::nerf::field::Field;
+pub use crate::nerf::scene::SceneInfo;
 use crate::oracle::composite::RayState;
 use crate::vk::{Buffer, Context};
 
@@ -104,54 +105,6 @@ pub struct StepStats {
     pub loss: Option<f32>,
     /// Device time of each stage of the step (timestamp scopes).
     pub stages: Vec<crate::vk::ScopeTiming>,
-}
-
-/// What a model needs to know of its scene beyond the box, stored in every
-/// checkpoint (`__metadata__.scene`): its kind, the NDC map of a
-/// forward-facing scene, the capture-to-world transform and the cascades.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct SceneInfo {
-    /// The kind of scene.
-    pub kind: SceneKind,
-    /// The scene box.
-    pub aabb: [[f32; 3]; 2],
-    /// Occupancy cascades.
-    pub cascades: u32,
-    /// NDC, for forward-facing scenes.
-    pub ndc: Option<Ndc>,
-    /// Capture -> world.
-    pub transform: SceneTransform,
-}
-
-impl SceneInfo {
-    /// A dataset's.
-    pub fn of(dataset: &Dataset) -> Self {
-        SceneInfo {
-            kind: dataset.kind,
-            aabb: [dataset.aabb.min.to_array(), dataset.aabb.max.to_array()],
-            cascades: dataset.cascades,
-            ndc: dataset.ndc,
-            transform: dataset.transform,
-        }
-    }
-
-    /// As JSON text.
-    pub fn to_json(&self) -> String {
-        serde_json::to_string(self).expect("plain data")
-    }
-
-    /// From a checkpoint's metadata (`None` for checkpoints written before
-    /// scenes were stored: an object scene).
-    pub fn from_metadata(
-        metadata: &BTreeMap<String, String>,
-    ) -> std::result::Result<Option<Self>, String> {
-        match metadata.get("scene") {
-            None => Ok(None),
-            Some(text) => serde_json::from_str(text)
-                .map(Some)
-                .map_err(|e| format!("field __metadata__.scene: {e}")),
-        }
-    }
 }
 
 /// Per-sample buffers of the marcher.
@@ -445,9 +398,24 @@ impl<'c> Trainer<'c> {
     /// (marching in rounds, each round's samples through the field's batched
     /// kernels and composited onto per-ray state) or the fused per-ray kernel.
     pub fn render(&self, camera: &Camera, background: [f32; 3]) -> Result<Rendered> {
+        let table = CameraTable::with_ndc(self.ctx, std::slice::from_ref(camera), self.scene.ndc)?;
+        let mut out = self.render_table(&table, camera, background)?;
+        if let Some(ndc) = &self.scene.ndc {
+            crate::nerf::scene::ndc_depth_to_world(ndc, camera, &mut out);
+        }
+        Ok(out)
+    }
+
+    /// [`Trainer::render`] of camera 0 of `table` (`camera`), depths along the
+    /// rays the table makes (NDC rays for forward-facing scenes).
+    fn render_table(
+        &self,
+        table: &CameraTable,
+        camera: &Camera,
+        background: [f32; 3],
+    ) -> Result<Rendered> {
         let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
         let pixels = w * h;
-        let table = CameraTable::with_ndc(self.ctx, std::slice::from_ref(camera), self.scene.ndc)?;
         let path = self.render_path.get();
         // The fused kernel and its median-depth output (the staged path keeps
         // the median in its per-ray state).
@@ -472,7 +440,7 @@ impl<'c> Trainer<'c> {
             rec.begin_scope("ray generation")?;
             self.raygen.record_render(
                 &mut rec,
-                &table,
+                table,
                 0,
                 first,
                 n_rays,
