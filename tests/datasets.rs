@@ -6,9 +6,10 @@ use std::path::{Path, PathBuf};
 
 use glam::{Mat4, Vec3};
 use serde_json::{json, Value};
+use vknerf::data::normalize::{MIN_UNBOUNDED_CASCADES, NDC_AABB};
 use vknerf::data::{
     load, load_blender, load_ngp, Camera, Dataset, DatasetError, Distortion, Format, Image,
-    Intrinsics, Split, BLENDER_AABB, NGP_DEFAULT_SCALE,
+    Intrinsics, SceneKind, Split, BLENDER_AABB, NGP_DEFAULT_SCALE,
 };
 use vknerf::scene::generator::render_view;
 use vknerf::scene::{generate, GenerateOptions, Ray, Scene};
@@ -268,6 +269,95 @@ fn nan_in_matrix() {
             .replacen("0.6911112070083618", "-Infinity", 1);
     write(&train_json(&dir), text.as_bytes());
     expect_error(&dir, &["camera_angle_x", "-Infinity", "finite"]);
+}
+
+#[test]
+fn blender_layout_keys_load() {
+    let (dir, mut doc) = blender_folder("layout", 2);
+    // Without the keys: an object scene.
+    let d = load_blender(dir.path(), Split::Train, 1).unwrap();
+    assert_eq!((d.kind, d.cascades, d.ndc), (SceneKind::Object, 1, None));
+    assert!(d.frames.iter().all(|f| f.bounds.is_none()));
+    doc["scene_kind"] = json!("unbounded");
+    doc["cascades"] = json!(6);
+    doc["frames"][1]["bounds"] = json!([0.5, 30.0]);
+    write_json(&train_json(&dir), &doc);
+    let d = load_blender(dir.path(), Split::Train, 1).unwrap();
+    assert_eq!((d.kind, d.cascades, d.ndc), (SceneKind::Unbounded, 6, None));
+    assert_eq!(d.aabb, BLENDER_AABB);
+    assert_eq!(d.frames[0].bounds, None);
+    assert_eq!(d.frames[1].bounds, Some([0.5, 30.0]));
+    // An unbounded scene without `cascades` gets the fewest normalize gives.
+    doc.as_object_mut().unwrap().remove("cascades");
+    write_json(&train_json(&dir), &doc);
+    let d = load_blender(dir.path(), Split::Train, 1).unwrap();
+    assert_eq!(d.cascades, MIN_UNBOUNDED_CASCADES);
+    // Forward: `ndc` as written, else from camera_angle_x; the NDC box.
+    doc["scene_kind"] = json!("forward");
+    doc["ndc"] = json!({"near": 1.0, "fx_ndc": 2.5, "fy_ndc": 3.25});
+    write_json(&train_json(&dir), &doc);
+    let d = load_blender(dir.path(), Split::Train, 2).unwrap();
+    assert_eq!((d.kind, d.cascades), (SceneKind::Forward, 1));
+    let ndc = d.ndc.unwrap();
+    assert_eq!((ndc.near, ndc.fx_ndc, ndc.fy_ndc), (1.0, 2.5, 3.25));
+    assert_eq!(d.aabb, NDC_AABB);
+    doc.as_object_mut().unwrap().remove("ndc");
+    write_json(&train_json(&dir), &doc);
+    let d = load_blender(dir.path(), Split::Train, 2).unwrap();
+    let ndc = d.ndc.unwrap();
+    let fx = 1.0 / (0.5f64 * 0.6911112070083618).tan();
+    assert_eq!(ndc.near, 1.0);
+    // 8x6 images: fy = fx in pixels, so fy_ndc = fx_ndc * 8 / 6.
+    assert!((ndc.fx_ndc as f64 - fx).abs() < 1e-5, "{ndc:?}");
+    assert!((ndc.fy_ndc as f64 - fx * 8.0 / 6.0).abs() < 1e-5, "{ndc:?}");
+}
+
+#[test]
+fn blender_bad_layout_keys_name_the_field() {
+    let (dir, doc) = blender_folder("badlayout", 2);
+    let forward = |edit: &dyn Fn(&mut Value)| {
+        let mut d = doc.clone();
+        d["scene_kind"] = json!("forward");
+        d["ndc"] = json!({"near": 1.0, "fx_ndc": 2.0, "fy_ndc": 2.0});
+        edit(&mut d);
+        write_json(&train_json(&dir), &d);
+    };
+    forward(&|d| d["scene_kind"] = json!("sideways"));
+    expect_error(
+        &dir,
+        &["`scene_kind`", "sideways", "object, forward or unbounded"],
+    );
+    forward(&|d| d["scene_kind"] = json!(3));
+    expect_error(&dir, &["`scene_kind`", "a string"]);
+    for bad in [json!(0), json!(9), json!(2.5), json!(-1)] {
+        forward(&|d| d["cascades"] = bad.clone());
+        expect_error(&dir, &["`cascades`", "1 to 8"]);
+    }
+    forward(&|d| d["ndc"]["near"] = json!(-1.0));
+    expect_error(&dir, &["`ndc.near`", "positive"]);
+    forward(&|d| d["ndc"]["fx_ndc"] = json!(0.0));
+    expect_error(&dir, &["`ndc.fx_ndc`", "positive"]);
+    forward(&|d| {
+        d["ndc"].as_object_mut().unwrap().remove("fy_ndc");
+    });
+    expect_error(&dir, &["missing field `ndc.fy_ndc`"]);
+    forward(&|d| d["ndc"] = json!([1.0, 2.0, 2.0]));
+    expect_error(&dir, &["`ndc`", "an object"]);
+    forward(&|d| d["scene_kind"] = json!("unbounded"));
+    expect_error(&dir, &["`ndc`", "forward", "unbounded"]);
+    for bad in [
+        json!([2.0, 1.0]),
+        json!([0.0, 1.0]),
+        json!([-1.0, 1.0]),
+        json!([1.0, 1.0]),
+    ] {
+        forward(&|d| d["frames"][1]["bounds"] = bad.clone());
+        expect_error(&dir, &["`frames[1].bounds`", "0 < near < far"]);
+    }
+    forward(&|d| d["frames"][0]["bounds"] = json!([1.0]));
+    expect_error(&dir, &["`frames[0].bounds`", "[near, far]"]);
+    forward(&|d| d["frames"][0]["bounds"] = json!([1.0, "far"]));
+    expect_error(&dir, &["`frames[0].bounds[1]`", "a number"]);
 }
 
 #[test]

@@ -18,14 +18,31 @@
 //! (the generator writes it). The background is white (the standard
 //! evaluation protocol); an optional vknerf key `background: [r, g, b]`
 //! overrides it. A frame may name a depth map with `depth_file_path`.
+//!
+//! Scene layout, vknerf's extension keys (the generator writes them for its
+//! forward and unbounded layouts; an original Blender file has none, and is
+//! an object scene with 1 cascade):
+//! - `scene_kind`: `"object"`, `"forward"` or `"unbounded"` ([`SceneKind`];
+//!   absent: object);
+//! - `cascades`: occupancy-grid cascades, a whole number from 1 to 8 (the
+//!   field spans `scene_aabb` scaled by `2^(cascades - 1)`; absent: 1, or
+//!   [`MIN_UNBOUNDED_CASCADES`] for an unbounded scene);
+//! - `ndc: {near, fx_ndc, fy_ndc}`, all positive, forward scenes only
+//!   (absent for a forward scene: near 1 and the focal lengths of
+//!   `camera_angle_x`, `fx / (W / 2)` and `fy / (H / 2)`); a forward scene's
+//!   `scene_aabb` defaults to the NDC box [`NDC_AABB`];
+//! - per frame `bounds: [near, far]`, the view's near and far z-depth (world
+//!   units), with `0 < near < far`.
 
 use std::path::Path;
 
 use glam::Vec3;
+use serde_json::Value;
 
+use super::normalize::{Ndc, MIN_UNBOUNDED_CASCADES, NDC_AABB};
 use super::{
     check_sizes_and_downscale, decode_all, read_json, resolve_image, Aabb, Camera, Dataset,
-    DatasetError, Format, Frame, Intrinsics, Json, PendingFrame, Split,
+    DatasetError, Format, Frame, Intrinsics, Json, PendingFrame, SceneKind, Split,
 };
 
 /// The scene box of the NeRF-synthetic scenes: `[-1.5, 1.5]^3`.
@@ -76,8 +93,37 @@ pub fn load_blender(dir: &Path, split: Split, downscale: u32) -> Result<Dataset,
             format!("{angle} is not a field of view in (0, pi) radians"),
         ));
     }
+    let kind = match j.get(&root, "scene_kind") {
+        Some(v) => j
+            .string(v, "scene_kind")?
+            .parse::<SceneKind>()
+            .map_err(|e| j.invalid("scene_kind", e))?,
+        None => SceneKind::Object,
+    };
+    let cascades = match j.get(&root, "cascades") {
+        Some(v) => {
+            let c = j.number(v, "cascades")?;
+            if !((1.0..=8.0).contains(&c) && c.fract() == 0.0) {
+                return Err(j.invalid(
+                    "cascades",
+                    format!(
+                        "{c} is not a whole number from 1 to 8 (the field spans scene_aabb \
+                         scaled by 2^(cascades - 1))"
+                    ),
+                ));
+            }
+            c as u32
+        }
+        None if kind == SceneKind::Unbounded => MIN_UNBOUNDED_CASCADES,
+        None => 1,
+    };
+    let ndc = match j.get(&root, "ndc") {
+        Some(v) => Some(read_ndc(&j, v, kind)?),
+        None => None,
+    };
     let aabb = match j.get(&root, "scene_aabb") {
         Some(v) => j.aabb(v, "scene_aabb")?,
+        None if kind == SceneKind::Forward => NDC_AABB,
         None => BLENDER_AABB,
     };
     let background = match j.get(&root, "background") {
@@ -86,6 +132,7 @@ pub fn load_blender(dir: &Path, split: Split, downscale: u32) -> Result<Dataset,
     };
     let entries = j.frames(&root, split)?;
     let mut pending = Vec::with_capacity(entries.len());
+    let mut bounds = Vec::with_capacity(entries.len());
     for e in entries {
         let (i, f, fp, c2w) = (e.index, e.value, e.file_path, e.c2w);
         let prefix = format!("frames[{i}]");
@@ -101,6 +148,10 @@ pub fn load_blender(dir: &Path, split: Split, downscale: u32) -> Result<Dataset,
             Some(v) => Some(dir.join(j.string(v, &format!("{prefix}.depth_file_path"))?)),
             None => None,
         };
+        bounds.push(match j.get(f, "bounds") {
+            Some(v) => Some(read_bounds(&j, v, &format!("{prefix}.bounds"))?),
+            None => None,
+        });
         pending.push(PendingFrame {
             image_path,
             field: fp_field,
@@ -112,16 +163,25 @@ pub fn load_blender(dir: &Path, split: Split, downscale: u32) -> Result<Dataset,
     let (w0, h0) = (images[0].width, images[0].height);
     let mut warnings = Vec::new();
     let images = check_sizes_and_downscale(&path, &pending, images, downscale, &mut warnings)?;
-    let intrinsics = Intrinsics::from_fov_x(w0, h0, angle as f32).downscaled(downscale);
+    let full = Intrinsics::from_fov_x(w0, h0, angle as f32);
+    let intrinsics = full.downscaled(downscale);
+    let ndc = ndc.or_else(|| {
+        (kind == SceneKind::Forward).then(|| Ndc {
+            near: 1.0,
+            fx_ndc: full.fx / (0.5 * w0 as f32),
+            fy_ndc: full.fy / (0.5 * h0 as f32),
+        })
+    });
     let frames = pending
         .into_iter()
         .zip(images)
-        .map(|(p, image)| Frame {
+        .zip(bounds)
+        .map(|((p, image), bounds)| Frame {
             camera: Camera::new(intrinsics, p.c2w),
             image,
             file: p.image_path,
             depth_file: p.depth_file,
-            bounds: None,
+            bounds,
         })
         .collect();
     Ok(Dataset {
@@ -130,15 +190,66 @@ pub fn load_blender(dir: &Path, split: Split, downscale: u32) -> Result<Dataset,
         source: path,
         frames,
         aabb,
-        cascades: 1,
-        kind: super::SceneKind::Object,
+        cascades,
+        kind,
         transform: super::SceneTransform::IDENTITY,
         points: Vec::new(),
-        ndc: None,
+        ndc,
         background,
         width: intrinsics.width,
         height: intrinsics.height,
         downscale,
         warnings,
     })
+}
+
+/// The `ndc` object: `near`, `fx_ndc`, `fy_ndc`, each finite and positive,
+/// in a forward scene.
+fn read_ndc(j: &Json<'_>, v: &Value, kind: SceneKind) -> Result<Ndc, DatasetError> {
+    if kind != SceneKind::Forward {
+        return Err(j.invalid(
+            "ndc",
+            format!(
+                "only forward-facing scenes (scene_kind \"forward\") use NDC; this file's \
+                 scene_kind is {kind}"
+            ),
+        ));
+    }
+    if !v.is_object() {
+        return Err(j.wrong("ndc", "an object {near, fx_ndc, fy_ndc}", v));
+    }
+    let mut x = [0f32; 3];
+    for (slot, key) in x.iter_mut().zip(["near", "fx_ndc", "fy_ndc"]) {
+        let field = format!("ndc.{key}");
+        let value = j
+            .opt_number(v, key, "ndc.")?
+            .ok_or_else(|| j.missing(&field, " (ndc needs near, fx_ndc and fy_ndc)"))?;
+        *slot = value as f32;
+        if !(*slot > 0.0 && slot.is_finite()) {
+            return Err(j.invalid(&field, format!("{value} must be positive")));
+        }
+    }
+    Ok(Ndc {
+        near: x[0],
+        fx_ndc: x[1],
+        fy_ndc: x[2],
+    })
+}
+
+/// A frame's `bounds: [near, far]`, finite with `0 < near < far`.
+fn read_bounds(j: &Json<'_>, v: &Value, field: &str) -> Result<[f32; 2], DatasetError> {
+    let a = j.array(v, field)?;
+    if a.len() != 2 {
+        return Err(j.wrong(field, "[near, far] (an array of 2 numbers)", v));
+    }
+    let near = j.number(&a[0], &format!("{field}[0]"))?;
+    let far = j.number(&a[1], &format!("{field}[1]"))?;
+    let b = [near as f32, far as f32];
+    if !(b[1].is_finite() && 0.0 < b[0] && b[0] < b[1]) {
+        return Err(j.invalid(
+            field,
+            format!("[{near}, {far}] must be depths with 0 < near < far"),
+        ));
+    }
+    Ok(b)
 }

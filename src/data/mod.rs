@@ -747,30 +747,50 @@ pub(crate) struct PendingFrame {
 /// Decodes the images of `frames` on every core, in order; the first error
 /// (in frame order) wins.
 pub(crate) fn decode_all(frames: &[PendingFrame]) -> Result<Vec<Image>, DatasetError> {
-    let n = frames.len();
+    parallel_map(frames, |f| Image::decode(&f.image_path))
+}
+
+/// `f` applied to every item on every core, the results in item order. The
+/// first error in item order wins: workers take items in order and stop
+/// taking them once one has failed, so every item before a failure is done.
+pub(crate) fn parallel_map<T: Sync, R: Send, E: Send>(
+    items: &[T],
+    f: impl Fn(&T) -> Result<R, E> + Sync,
+) -> Result<Vec<R>, E> {
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    use std::sync::Mutex;
+    let next = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    let slots: Vec<Mutex<Option<Result<R, E>>>> = items.iter().map(|_| Mutex::new(None)).collect();
     let threads = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1)
-        .min(n.max(1));
-    let next = std::sync::atomic::AtomicUsize::new(0);
-    let results: Vec<std::sync::Mutex<Option<Result<Image, DatasetError>>>> =
-        (0..n).map(|_| std::sync::Mutex::new(None)).collect();
+        .min(items.len().max(1));
     std::thread::scope(|s| {
         for _ in 0..threads {
             s.spawn(|| loop {
-                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                if i >= n {
+                if failed.load(Ordering::Relaxed) {
                     break;
                 }
-                let r = Image::decode(&frames[i].image_path);
-                *results[i].lock().unwrap() = Some(r);
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                let Some(item) = items.get(i) else { break };
+                let r = f(item);
+                let bad = r.is_err();
+                *slots[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+                if bad {
+                    failed.store(true, Ordering::Relaxed);
+                }
             });
         }
     });
-    results
-        .into_iter()
-        .map(|m| m.into_inner().unwrap().expect("every frame decoded"))
-        .collect()
+    let mut out = Vec::with_capacity(items.len());
+    for slot in slots {
+        // An empty slot was skipped after a failure that a later slot holds.
+        if let Some(r) = slot.into_inner().unwrap_or_else(|e| e.into_inner()) {
+            out.push(r?);
+        }
+    }
+    Ok(out)
 }
 
 /// Checks every image has the size of the first (or `expected`), validates

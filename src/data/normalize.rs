@@ -51,6 +51,10 @@ pub const UNBOUNDED_BOX_HALF: f32 = 1.5;
 pub const MIN_UNBOUNDED_CASCADES: u32 = 4;
 /// NeRF's `bd_factor`: the nearest depth bound becomes `1 / 0.75`.
 pub const LLFF_BD_FACTOR: f32 = 0.75;
+/// The scene box of a forward-facing scene, in NDC: x and y of the reference
+/// frustum span `[-1, 1]` and the other cameras' rays reach a little past it;
+/// z spans the near plane (-1) to infinity (+1).
+pub const NDC_AABB: Aabb = Aabb::new(Vec3::new(-1.5, -1.5, -1.0), Vec3::new(1.5, 1.5, 1.0));
 
 /// How a scene is laid out, which decides how its rays are sampled.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -477,9 +481,7 @@ fn fit_forward(
         fx_ndc: g.ndc_focal.0,
         fy_ndc: g.ndc_focal.1,
     };
-    // NDC x and y of the reference frustum span [-1, 1]; the other cameras'
-    // rays reach a little past it.
-    let aabb = Aabb::new(Vec3::new(-1.5, -1.5, -1.0), Vec3::new(1.5, 1.5, 1.0));
+    let aabb = NDC_AABB;
     let summary = format!(
         "{why}; expressed in the average camera's frame, scaled by {scale:.4} (the nearest depth \
          {} becomes {:.3}), rays in normalised device coordinates (near plane 1)",
