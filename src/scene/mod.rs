@@ -3,8 +3,12 @@
 //! and surface sampler, so later code can measure geometry accuracy against
 //! the truth. [`generator`] renders it into a posed Blender-format dataset.
 //!
-//! World space is the NeRF one (+Z up). The whole scene lies inside
+//! World space is the NeRF one (+Z up). The built-in objects lie inside
 //! `[-1, 1]^3` ([`Scene::bounds`]). Geometry is computed in f64.
+//!
+//! A [`Shape::Shell`] is a sky: the inside of a sphere, seen from within. It
+//! shows its texture's colour unlit (it shines, as a sky does) and never
+//! shadows anything (the light comes from beyond it).
 
 pub mod generator;
 
@@ -67,6 +71,20 @@ pub enum Shape {
         /// Tube radius.
         minor: f64,
     },
+    /// The inside of a sphere: the solid is everything farther than `radius`
+    /// from the centre, so a camera within sees it all around (a sky). Shaded
+    /// unlit, and casts no shadow (see the module documentation).
+    Shell {
+        /// Radius.
+        radius: f64,
+    },
+}
+
+impl Shape {
+    /// Whether the shape blocks the light (every shape but a [`Shape::Shell`]).
+    pub fn casts_shadow(&self) -> bool {
+        !matches!(self, Shape::Shell { .. })
+    }
 }
 
 /// A procedural texture on local coordinates.
@@ -100,6 +118,17 @@ pub enum Texture {
         /// Second colour.
         b: [f32; 3],
         /// Feature frequency.
+        scale: f64,
+    },
+    /// A [`Texture::Checker`] whose brightness varies with fractal noise at
+    /// about 3x finer and 3x coarser features than the cells: detail at a few
+    /// scales, for large surroundings.
+    Mottled {
+        /// First colour.
+        a: [f32; 3],
+        /// Second colour.
+        b: [f32; 3],
+        /// Cells per unit.
         scale: f64,
     },
 }
@@ -283,7 +312,7 @@ impl Scene {
     pub fn intersect(&self, ray: &Ray) -> Option<Hit> {
         let o = ray.origin.as_dvec3();
         let d = ray.dir.as_dvec3().normalize();
-        let (t, k, n) = self.intersect_f64(o, d, f64::INFINITY)?;
+        let (t, k, n) = self.intersect_f64(o, d, f64::INFINITY, false)?;
         let p = o + d * t;
         let prim = &self.primitives[k];
         let local = prim.rotation.transpose() * (p - prim.center);
@@ -297,10 +326,20 @@ impl Scene {
     }
 
     /// Nearest hit `(t, primitive, world normal)` with `T_MIN < t < t_max`;
-    /// `d` must be unit.
-    fn intersect_f64(&self, o: DVec3, d: DVec3, t_max: f64) -> Option<(f64, usize, DVec3)> {
+    /// `d` must be unit. A `shadow` ray passes through shapes that cast no
+    /// shadow ([`Shape::casts_shadow`]).
+    fn intersect_f64(
+        &self,
+        o: DVec3,
+        d: DVec3,
+        t_max: f64,
+        shadow: bool,
+    ) -> Option<(f64, usize, DVec3)> {
         let mut best: Option<(f64, usize, DVec3)> = None;
         for (k, prim) in self.primitives.iter().enumerate() {
+            if shadow && !prim.shape.casts_shadow() {
+                continue;
+            }
             let rt = prim.rotation.transpose();
             let lo = rt * (o - prim.center);
             let ld = rt * d;
@@ -317,7 +356,7 @@ impl Scene {
     pub fn shade(&self, ray: &Ray) -> Option<[f32; 3]> {
         let o = ray.origin.as_dvec3();
         let d = ray.dir.as_dvec3().normalize();
-        let (t, k, mut n) = self.intersect_f64(o, d, f64::INFINITY)?;
+        let (t, k, mut n) = self.intersect_f64(o, d, f64::INFINITY, false)?;
         if n.dot(d) > 0.0 {
             n = -n;
         }
@@ -327,9 +366,17 @@ impl Scene {
             &prim.material.texture,
             prim.rotation.transpose() * (p - prim.center),
         );
+        let encode = |v: f64| v.clamp(0.0, 1.0).powf(1.0 / 2.2) as f32;
+        if !prim.shape.casts_shadow() {
+            // A sky shines with its own colour.
+            return Some(albedo.map(|c| encode(c as f64)));
+        }
         let l = self.light_dir;
         let ndl = n.dot(l);
-        let lit = ndl > 0.0 && self.intersect_f64(p + n * 1e-5, l, f64::INFINITY).is_none();
+        let lit = ndl > 0.0
+            && self
+                .intersect_f64(p + n * 1e-5, l, f64::INFINITY, true)
+                .is_none();
         let diffuse = if lit { ndl } else { 0.0 };
         let ambient = self.ambient * (0.6 + 0.4 * (0.5 + 0.5 * n.z));
         let spec = if lit {
@@ -340,8 +387,7 @@ impl Scene {
         };
         let mut out = [0f32; 3];
         for c in 0..3 {
-            let v = albedo[c] as f64 * (ambient + 0.85 * diffuse) + spec;
-            out[c] = v.clamp(0.0, 1.0).powf(1.0 / 2.2) as f32;
+            out[c] = encode(albedo[c] as f64 * (ambient + 0.85 * diffuse) + spec);
         }
         Some(out)
     }
@@ -393,7 +439,7 @@ impl Scene {
         let mut max = DVec3::splat(f64::NEG_INFINITY);
         for p in &self.primitives {
             let ext = match p.shape {
-                Shape::Sphere { radius } => {
+                Shape::Sphere { radius } | Shape::Shell { radius } => {
                     min = min.min(p.center - radius);
                     max = max.max(p.center + radius);
                     continue;
@@ -441,6 +487,12 @@ fn intersect_shape(shape: &Shape, o: DVec3, d: DVec3, t_max: f64) -> Option<(f64
                 return None;
             };
             Some((t, (o + d * t) / radius))
+        }
+        Shape::Shell { radius } => {
+            // The sphere's surface, with the normal pointing out of the solid
+            // (towards the centre).
+            let (t, n) = intersect_shape(&Shape::Sphere { radius }, o, d, t_max)?;
+            Some((t, -n))
         }
         Shape::Cuboid { half } => {
             let (t_near, n_near, t_far, n_far) = slab(o, d, half)?;
@@ -580,13 +632,14 @@ fn shape_sdf(shape: &Shape, p: DVec3) -> f64 {
             d.max_element().min(0.0) + d.max(DVec2::ZERO).length()
         }
         Shape::Torus { major, minor } => torus_sdf(p, major, minor),
+        Shape::Shell { radius } => radius - p.length(),
     }
 }
 
 fn area(shape: &Shape) -> f64 {
     use std::f64::consts::PI;
     match *shape {
-        Shape::Sphere { radius } => 4.0 * PI * radius * radius,
+        Shape::Sphere { radius } | Shape::Shell { radius } => 4.0 * PI * radius * radius,
         Shape::Cuboid { half } => 8.0 * (half.x * half.y + half.y * half.z + half.x * half.z),
         Shape::Cylinder {
             radius,
@@ -602,7 +655,7 @@ fn sample_shape(shape: &Shape, rng: &mut Rng) -> Option<DVec3> {
     use std::f64::consts::TAU;
     let u = |rng: &mut Rng| rng.f32() as f64;
     match *shape {
-        Shape::Sphere { radius } => {
+        Shape::Sphere { radius } | Shape::Shell { radius } => {
             let z = 2.0 * u(rng) - 1.0;
             let phi = TAU * u(rng);
             let r = (1.0 - z * z).max(0.0).sqrt();
@@ -708,6 +761,13 @@ fn texture(tex: &Texture, p: DVec3) -> [f32; 3] {
             let m = 0.5 + 0.5 * (q.x + q.z * 0.7 + 5.0 * fbm(q * 0.5)).sin();
             mix(a, b, m)
         }
+        Texture::Mottled { a, b, scale } => {
+            let base = texture(&Texture::Checker { a, b, scale }, p);
+            let fine = fbm(p * (3.1 * scale));
+            let coarse = fbm(p * (0.3 * scale) + DVec3::splat(5.3));
+            let m = (0.55 + 0.6 * fine) * (0.65 + 0.7 * coarse);
+            base.map(|c| (c as f64 * m).clamp(0.0, 1.0) as f32)
+        }
     }
 }
 
@@ -762,6 +822,56 @@ mod tests {
             b.min.cmpge(Vec3::splat(-1.0)).all() && b.max.cmple(Vec3::splat(1.0)).all(),
             "{b:?}"
         );
+    }
+
+    #[test]
+    fn a_shell_is_seen_from_within_unlit_and_casts_no_shadow() {
+        let mut scene = Scene::builtin();
+        let lit_before: Vec<_> = (0..8)
+            .map(|i| {
+                let o = Vec3::new(0.5 * i as f32 - 2.0, -3.0, 2.0);
+                let ray = Ray { origin: o, dir: -o };
+                scene.shade(&ray)
+            })
+            .collect();
+        let sky = Texture::Mottled {
+            a: [0.6, 0.7, 0.9],
+            b: [0.9, 0.9, 0.8],
+            scale: 0.4,
+        };
+        scene.primitives.push(Primitive {
+            shape: Shape::Shell { radius: 20.0 },
+            center: DVec3::ZERO,
+            rotation: DMat3::IDENTITY,
+            material: Material {
+                texture: sky,
+                specular: 0.5,
+                shininess: 8.0,
+            },
+        });
+        // The objects look as they did: the sky shadows nothing.
+        for (i, before) in lit_before.iter().enumerate() {
+            let o = Vec3::new(0.5 * i as f32 - 2.0, -3.0, 2.0);
+            let ray = Ray { origin: o, dir: -o };
+            assert_eq!(scene.shade(&ray), *before);
+        }
+        // Looking away from the objects: the sky, at its radius, facing the
+        // camera, shown at its texture's colour.
+        let ray = Ray {
+            origin: Vec3::new(0.0, -4.0, 1.0),
+            dir: Vec3::new(0.1, -1.0, 0.3),
+        };
+        let hit = scene.intersect(&ray).expect("the sky surrounds the camera");
+        assert_eq!(hit.primitive, scene.primitives.len() - 1);
+        assert!((hit.point.length() - 20.0).abs() < 1e-4, "{hit:?}");
+        assert!(hit.normal.dot(hit.point) < 0.0, "{hit:?}");
+        assert!(scene.sdf(hit.point).abs() < 1e-4);
+        let albedo = texture(&sky, hit.point.as_dvec3());
+        let want = albedo.map(|c| (c as f64).powf(1.0 / 2.2) as f32);
+        assert_eq!(scene.shade(&ray), Some(want));
+        // Inside the sky the distance is positive; beyond it, negative.
+        assert!(scene.sdf(Vec3::new(0.0, 0.0, 10.0)) > 0.0);
+        assert!(scene.sdf(Vec3::new(0.0, 0.0, 21.0)) < 0.0);
     }
 
     #[test]
