@@ -1,9 +1,54 @@
-//! Shared by the Vulkan tests: a context with the validation layer and
-//! synchronization validation on, and a teardown that fails the test on any
-//! validation message (leaked objects included).
+//! Shared by the tests: for the Vulkan ones, a context with the validation
+//! layer and synchronization validation on, and a teardown that fails the
+//! test on any validation message (leaked objects included); for the file
+//! ones, a temporary folder and a listing of the files under a folder.
 #![allow(dead_code)]
 
+use std::path::{Path, PathBuf};
+
 use vknerf::vk::{Context, ContextOptions};
+
+/// A fresh (not yet created) folder under the temp dir, removed on drop.
+pub struct TempDir(pub PathBuf);
+
+impl TempDir {
+    /// `vknerf-test-<name>-<process>-<counter>` under the temp dir.
+    pub fn new(name: &str) -> Self {
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        static N: AtomicUsize = AtomicUsize::new(0);
+        let p = std::env::temp_dir().join(format!(
+            "vknerf-test-{name}-{}-{}",
+            std::process::id(),
+            N.fetch_add(1, Ordering::Relaxed)
+        ));
+        let _ = std::fs::remove_dir_all(&p);
+        TempDir(p)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Every file under `dir`, relative to it, sorted.
+pub fn files_under(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push(p.strip_prefix(dir).unwrap().to_path_buf());
+            }
+        }
+    }
+    out.sort();
+    out
+}
 
 /// A validated context. Fails (never skips) when no Vulkan device is present.
 pub fn context() -> Context {
