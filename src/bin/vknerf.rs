@@ -138,6 +138,11 @@ enum Command {
     /// Render the built-in procedural scene into a posed dataset (Blender
     /// format: transforms_{train,val,test}.json, RGBA PNGs, exact depth as EXR).
     Generate {
+        /// object (the objects alone, cameras all around), forward (a
+        /// forward-facing rig in a room, as LLFF captures) or unbounded (a
+        /// 360-degree walk, ground and sky all around).
+        #[arg(long, default_value = "object")]
+        layout: vknerf::data::SceneKind,
         /// Output folder.
         #[arg(long)]
         out: PathBuf,
@@ -257,6 +262,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             Ok(true)
         }
         Command::Generate {
+            layout,
             out,
             views,
             size,
@@ -268,10 +274,11 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 seed: *seed,
             };
             let start = std::time::Instant::now();
-            let g = vknerf::scene::generator::generate(out, &opts)?;
+            let g = vknerf::scene::generator::generate_layout(out, &opts, *layout)?;
             println!(
-                "wrote {} ({} train, {} val, {} test views at {}x{} px, depth EXR under depth/) in {:.1} s",
+                "wrote {} ({} layout: {} train, {} val, {} test views at {}x{} px, depth EXR under depth/) in {:.1} s",
                 g.dir.display(),
+                g.kind,
                 g.train,
                 g.val,
                 g.test,

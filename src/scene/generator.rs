@@ -1,18 +1,36 @@
 //! Renders the built-in [`Scene`] into a posed NeRF-synthetic ("Blender")
 //! dataset, so everything trains and tests with no download.
 //!
+//! Three layouts ([`SceneKind`], see [`super::layout`] for their geometry):
+//! `object` (the default, [`generate`]: the objects alone on a transparent
+//! background, seen from a sphere of cameras), `forward` (a forward-facing
+//! rig in a room, as LLFF captures are) and `unbounded` (a 360-degree walk
+//! around the objects on a ground under a sky), by [`generate_layout`].
+//! Rendering ([`render`]: cameras, images, depth, bounds, in memory) is apart
+//! from writing ([`write_blender`]), so other writers can take the views.
+//!
 //! Layout of the output folder:
 //! - `transforms_train.json`, `transforms_val.json`, `transforms_test.json`:
 //!   `camera_angle_x` ([`CAMERA_ANGLE_X`]), `scene_aabb` (vknerf's extension
-//!   key, `[-1, 1]^3`), and per frame `file_path` (`./train/r_3`, no
-//!   extension, as in the original), `depth_file_path` and
-//!   `transform_matrix` (camera-to-world, OpenGL convention). The matrix
-//!   entries are f32 values written exactly (as f64), so a loader gets
-//!   bit-identical cameras.
+//!   key: `[-1, 1]^3` for object, `[-1.5, 1.5]^3` for unbounded, the NDC box
+//!   `[-1.5, 1.5] x [-1.5, 1.5] x [-1, 1]` for forward), and per frame
+//!   `file_path` (`./train/r_3`, no extension, as in the original),
+//!   `depth_file_path` and `transform_matrix` (camera-to-world, OpenGL
+//!   convention). The matrix entries are f32 values written exactly (as
+//!   f64), so a loader gets bit-identical cameras. The forward and unbounded
+//!   layouts add vknerf's extension keys (object files have none of them, so
+//!   they stay what they were): `scene_kind` (`"forward"` or
+//!   `"unbounded"`), `cascades` (1 for forward, 5 for unbounded), for forward
+//!   `ndc: {near, fx_ndc, fy_ndc}` (near 1, `fx / (W / 2)`, `fy / (H / 2)`),
+//!   and per frame `bounds: [near, far]`, the least and greatest depth the
+//!   view's pixel centres see (world units). A `generator` object records
+//!   the options and, for those layouts, `scene_transform`, the similarity
+//!   from the analytic scene's frame to the dataset's world.
 //! - `train/r_<i>.png`, ...: 8-bit RGBA, straight alpha; alpha 0 where no
 //!   surface is seen, fractional at edges (5 samples per pixel: the pixel
 //!   centre and a rotated 2x2 grid, all weighted equally; colour is the
-//!   average over the samples that hit).
+//!   average over the samples that hit). In the forward and unbounded
+//!   layouts every ray meets a surface, so every pixel is opaque.
 //! - `depth/train/r_<i>.exr`, ...: one f32 channel `Z`, the **z-depth**
 //!   (distance along the camera's -Z axis, not the ray length) of the
 //!   surface hit by the ray through the pixel *centre*; **+infinity** where
@@ -20,21 +38,22 @@
 //!   samples hit, so alpha 0 implies infinite depth, and alpha 255 implies a
 //!   finite one.
 //!
-//! Cameras: on the sphere of radius [`CAMERA_RADIUS`] around the origin,
+//! Object cameras: on the sphere of radius [`CAMERA_RADIUS`] around the origin,
 //! looking at the origin with world +Z up; azimuth uniform, 80 % of the
 //! views above the equator (elevation 5 to 75 degrees, uniform by area) and
 //! 20 % below (-30 to -5 degrees). Each split draws its own cameras from the
 //! seed; train gets `views`, val and test `max(1, views / 4)` each.
 
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
 
 use glam::Vec3;
 use serde_json::json;
 
-use super::{Ray, Scene};
-use crate::data::{Aabb, Camera, Image, Intrinsics, Split};
+use super::{layout, Hit, Ray, Scene};
+use crate::data::normalize::{Ndc, Normalization};
+use crate::data::{
+    parallel_map, Aabb, Camera, Image, Intrinsics, SceneKind, SceneTransform, Split,
+};
 use crate::error::{Error, Result};
 use crate::io::write_atomic;
 use crate::rng::Rng;
@@ -87,13 +106,16 @@ impl GenerateOptions {
     }
 }
 
-/// What [`generate`] wrote.
+/// What [`generate`] and [`generate_layout`] wrote.
 #[derive(Debug, Clone)]
 pub struct GeneratedScene {
     /// The output folder.
     pub dir: PathBuf,
-    /// The scene rendered (the truth for geometry checks).
+    /// The scene rendered (the truth for geometry checks), in its own frame:
+    /// `transform` takes it into the dataset's world ([`Self::intersect`]).
     pub scene: Scene,
+    /// The layout.
+    pub kind: SceneKind,
     /// Views per split.
     pub train: usize,
     /// Views per split.
@@ -106,18 +128,54 @@ pub struct GeneratedScene {
     pub camera_angle_x: f32,
     /// The scene box written.
     pub aabb: Aabb,
+    /// Occupancy-grid cascades (5 for unbounded, else 1).
+    pub cascades: u32,
+    /// NDC parameters (forward only).
+    pub ndc: Option<Ndc>,
+    /// From the scene's frame to the dataset's world (identity but for
+    /// forward).
+    pub transform: SceneTransform,
     /// Every file written (JSON, PNG, EXR), in order.
     pub files: Vec<PathBuf>,
 }
 
-/// The cameras of one split, deterministic from `opts.seed`.
-pub fn cameras(opts: &GenerateOptions, split: Split) -> Vec<Camera> {
+impl GeneratedScene {
+    /// The first surface a world-space ray meets (`t`, point and normal in
+    /// the dataset's world).
+    pub fn intersect(&self, ray: &Ray) -> Option<Hit> {
+        let t = &self.transform;
+        if t.is_identity() {
+            return self.scene.intersect(ray);
+        }
+        let r = t.rotation_matrix();
+        let local = Ray {
+            origin: t.to_capture(ray.origin),
+            dir: r.transpose() * ray.dir,
+        };
+        let hit = self.scene.intersect(&local)?;
+        Some(Hit {
+            t: hit.t * t.scale,
+            point: t.to_world(hit.point),
+            normal: r * hit.normal,
+            ..hit
+        })
+    }
+}
+
+/// The random stream of one split's cameras, from the seed.
+pub(crate) fn split_rng(seed: u64, split: Split) -> Rng {
     let stream = match split {
         Split::Train => 0x7472_6169_6e00_0000u64,
         Split::Val => 0x7661_6c00_0000_0000,
         Split::Test => 0x7465_7374_0000_0000,
     };
-    let mut rng = Rng::new(opts.seed ^ stream);
+    Rng::new(seed ^ stream)
+}
+
+/// The cameras of one split of the object layout, deterministic from
+/// `opts.seed` ([`layout::cameras`] gives every layout's).
+pub fn cameras(opts: &GenerateOptions, split: Split) -> Vec<Camera> {
+    let mut rng = split_rng(opts.seed, split);
     let k = Intrinsics::from_fov_x(opts.size, opts.size, CAMERA_ANGLE_X);
     (0..opts.count(split))
         .map(|_| {
@@ -182,10 +240,55 @@ pub fn render_view(scene: &Scene, camera: &Camera) -> (Image, Vec<f32>) {
     (Image::new(w, h, 4, px), depth)
 }
 
-/// Renders the built-in scene into `out` (created if needed) in the Blender
-/// format; see the module documentation for the layout. Renders views in
-/// parallel on every core; the output is the same bytes for the same options.
-pub fn generate(out: &Path, opts: &GenerateOptions) -> Result<GeneratedScene> {
+/// One rendered view, in the dataset's world.
+#[derive(Debug, Clone)]
+pub struct RenderedView {
+    /// Its split.
+    pub split: Split,
+    /// Its index in the split.
+    pub index: usize,
+    /// The camera (dataset world).
+    pub camera: Camera,
+    /// 8-bit RGBA, straight alpha.
+    pub image: Image,
+    /// z-depth (world units along the camera's -Z axis) of each pixel
+    /// centre's hit, row-major, +infinity where it misses.
+    pub depth: Vec<f32>,
+    /// The least and greatest finite value of `depth` (`None` when the view
+    /// sees nothing).
+    pub bounds: Option<[f32; 2]>,
+}
+
+/// A layout's views rendered into memory, before any writer (the Blender
+/// one is [`write_blender`]).
+#[derive(Debug, Clone)]
+pub struct Rendered {
+    /// What was asked.
+    pub options: GenerateOptions,
+    /// The analytic scene, in its own frame (the truth for geometry checks).
+    pub scene: Scene,
+    /// The dataset's world: the layout (`kind`), the similarity from the
+    /// scene's frame to it (identity but for forward), the box, cascades and
+    /// NDC.
+    pub placement: Normalization,
+    /// The cameras' `camera_angle_x`.
+    pub camera_angle_x: f32,
+    /// Every view: train, then val, then test, each in index order.
+    pub views: Vec<RenderedView>,
+}
+
+impl Rendered {
+    /// The views of one split, in index order.
+    pub fn split(&self, split: Split) -> impl Iterator<Item = &RenderedView> {
+        self.views.iter().filter(move |v| v.split == split)
+    }
+}
+
+/// Renders the layout `kind`'s splits into memory (views in parallel on
+/// every core; 8 bytes a pixel: the default 150 views of 128 x 128 take
+/// 20 MB), in the dataset's world; see the module documentation. The same
+/// options give the same views.
+pub fn render(opts: &GenerateOptions, kind: SceneKind) -> Result<Rendered> {
     if opts.views == 0 {
         return Err(Error::Invalid("generate: views must be at least 1".into()));
     }
@@ -195,71 +298,113 @@ pub fn generate(out: &Path, opts: &GenerateOptions) -> Result<GeneratedScene> {
             opts.size
         )));
     }
-    let scene = Scene::builtin();
-    let splits = [Split::Train, Split::Val, Split::Test];
+    let scene = layout::scene(kind);
     let mut jobs = Vec::new();
-    for split in splits {
-        for (i, cam) in cameras(opts, split).into_iter().enumerate() {
+    for split in [Split::Train, Split::Val, Split::Test] {
+        for (i, cam) in layout::cameras(kind, opts, split).into_iter().enumerate() {
             jobs.push((split, i, cam));
         }
     }
-    let next = AtomicUsize::new(0);
-    let failure: Mutex<Option<Error>> = Mutex::new(None);
-    let threads = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(1)
-        .min(jobs.len());
-    std::thread::scope(|s| {
-        for _ in 0..threads {
-            s.spawn(|| loop {
-                let j = next.fetch_add(1, Ordering::Relaxed);
-                if j >= jobs.len() || failure.lock().unwrap().is_some() {
-                    break;
-                }
-                let (split, i, cam) = &jobs[j];
-                let (img, depth) = render_view(&scene, cam);
-                let r =
-                    write_atomic(&out.join(image_rel(*split, *i)), &img.to_png()).and_then(|()| {
-                        write_depth_exr(
-                            &out.join(depth_rel(*split, *i)),
-                            img.width,
-                            img.height,
-                            &depth,
-                        )
-                    });
-                if let Err(e) = r {
-                    failure.lock().unwrap().get_or_insert(e);
-                    break;
-                }
-            });
-        }
-    });
-    if let Some(e) = failure.into_inner().unwrap() {
-        return Err(e);
-    }
+    let images = parallel_map(&jobs, |(_, _, cam)| {
+        Ok::<_, Error>(render_view(&scene, cam))
+    })?;
+    let bounds: Vec<Option<[f32; 2]>> = images
+        .iter()
+        .map(|(_, depth)| {
+            let finite = depth.iter().copied().filter(|z| z.is_finite());
+            let near = finite.clone().fold(f32::INFINITY, f32::min);
+            let far = finite.fold(f32::NEG_INFINITY, f32::max);
+            (near <= far).then_some([near, far])
+        })
+        .collect();
+    let c2w: Vec<_> = jobs.iter().map(|j| j.2.c2w).collect();
+    let k = jobs[0].2.intrinsics;
+    let ndc_focal = (
+        k.fx / (0.5 * k.width as f32),
+        k.fy / (0.5 * k.height as f32),
+    );
+    let placement = layout::place(kind, &c2w, &bounds, ndc_focal);
+    let t = placement.transform;
+    let views = jobs
+        .into_iter()
+        .zip(images)
+        .zip(bounds)
+        .map(|(((split, index, camera), (image, mut depth)), bounds)| {
+            if t.is_identity() {
+                // The cameras as drawn, bit for bit.
+                return RenderedView {
+                    split,
+                    index,
+                    camera,
+                    image,
+                    depth,
+                    bounds,
+                };
+            }
+            // The similarity keeps the camera's axes unit, so z-depths scale.
+            depth.iter_mut().for_each(|z| *z *= t.scale);
+            RenderedView {
+                split,
+                index,
+                camera: Camera::new(camera.intrinsics, t.c2w_to_world(&camera.c2w)),
+                image,
+                depth,
+                bounds: bounds.map(|b| b.map(|z| z * t.scale)),
+            }
+        })
+        .collect();
+    Ok(Rendered {
+        options: opts.clone(),
+        scene,
+        placement,
+        camera_angle_x: CAMERA_ANGLE_X,
+        views,
+    })
+}
+
+/// Writes `rendered` into `out` (created if needed) in the Blender format
+/// (files in parallel); see the module documentation. Returns every file
+/// written: per split its images and depth maps, then its JSON.
+pub fn write_blender(out: &Path, rendered: &Rendered) -> Result<Vec<PathBuf>> {
+    parallel_map(&rendered.views, |v| {
+        write_atomic(&out.join(image_rel(v.split, v.index)), &v.image.to_png())?;
+        write_depth_exr(
+            &out.join(depth_rel(v.split, v.index)),
+            v.image.width,
+            v.image.height,
+            &v.depth,
+        )
+    })?;
+    let p = &rendered.placement;
+    let layered = p.kind != SceneKind::Object;
+    let opts = &rendered.options;
     let mut files = Vec::new();
-    for split in splits {
-        let frames: Vec<_> = jobs
-            .iter()
-            .filter(|j| j.0 == split)
-            .map(|(_, i, cam)| {
-                files.push(out.join(image_rel(split, *i)));
-                files.push(out.join(depth_rel(split, *i)));
-                let rows = cam.transform_rows();
+    for split in [Split::Train, Split::Val, Split::Test] {
+        let frames: Vec<_> = rendered
+            .split(split)
+            .map(|v| {
+                let i = v.index;
+                files.push(out.join(image_rel(split, i)));
+                files.push(out.join(depth_rel(split, i)));
+                let rows = v.camera.transform_rows();
                 let m: Vec<Vec<f64>> = rows
                     .iter()
                     .map(|r| r.iter().map(|&x| x as f64).collect())
                     .collect();
-                json!({
+                let mut frame = json!({
                     "file_path": format!("./{}/r_{i}", split.name()),
-                    "depth_file_path": format!("./{}", depth_rel(split, *i)),
+                    "depth_file_path": format!("./{}", depth_rel(split, i)),
                     "transform_matrix": m,
-                })
+                });
+                if let (true, Some(b)) = (layered, v.bounds) {
+                    frame["bounds"] = json!(b.map(f64::from));
+                }
+                frame
             })
             .collect();
-        let doc = json!({
-            "camera_angle_x": CAMERA_ANGLE_X as f64,
-            "scene_aabb": [SCENE_AABB.min.to_array().map(f64::from), SCENE_AABB.max.to_array().map(f64::from)],
+        let mut doc = json!({
+            "camera_angle_x": rendered.camera_angle_x as f64,
+            "scene_aabb": [p.aabb.min.to_array().map(f64::from), p.aabb.max.to_array().map(f64::from)],
             "generator": {
                 "name": "vknerf built-in scene",
                 "seed": opts.seed,
@@ -269,20 +414,60 @@ pub fn generate(out: &Path, opts: &GenerateOptions) -> Result<GeneratedScene> {
             },
             "frames": frames,
         });
+        if layered {
+            doc["scene_kind"] = json!(p.kind.name());
+            doc["cascades"] = json!(p.cascades);
+            if let Some(ndc) = p.ndc {
+                doc["ndc"] = json!({
+                    "near": ndc.near as f64,
+                    "fx_ndc": ndc.fx_ndc as f64,
+                    "fy_ndc": ndc.fy_ndc as f64,
+                });
+            }
+            let g = &mut doc["generator"];
+            g["layout"] = json!(p.kind.name());
+            g["placement"] = json!(p.summary);
+            g["scene_transform"] = json!(p.transform);
+            g["bounds"] = json!("per frame: the least and greatest finite depth of the view");
+        }
         let text = serde_json::to_string_pretty(&doc).expect("JSON of plain values");
         let path = out.join(format!("transforms_{}.json", split.name()));
         write_atomic(&path, text.as_bytes())?;
         files.push(path);
     }
+    Ok(files)
+}
+
+/// Renders the built-in scene into `out` (created if needed) in the Blender
+/// format, in the object layout; see the module documentation.
+pub fn generate(out: &Path, opts: &GenerateOptions) -> Result<GeneratedScene> {
+    generate_layout(out, opts, SceneKind::Object)
+}
+
+/// Renders the layout `kind` ([`render`]) and writes it into `out` in the
+/// Blender format ([`write_blender`]); the output is the same bytes for the
+/// same options.
+pub fn generate_layout(
+    out: &Path,
+    opts: &GenerateOptions,
+    kind: SceneKind,
+) -> Result<GeneratedScene> {
+    let rendered = render(opts, kind)?;
+    let files = write_blender(out, &rendered)?;
+    let p = rendered.placement;
     Ok(GeneratedScene {
         dir: out.to_path_buf(),
-        scene,
+        scene: rendered.scene,
+        kind: p.kind,
         train: opts.count(Split::Train),
         val: opts.count(Split::Val),
         test: opts.count(Split::Test),
         size: opts.size,
-        camera_angle_x: CAMERA_ANGLE_X,
-        aabb: SCENE_AABB,
+        camera_angle_x: rendered.camera_angle_x,
+        aabb: p.aabb,
+        cascades: p.cascades,
+        ndc: p.ndc,
+        transform: p.transform,
         files,
     })
 }

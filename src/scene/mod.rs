@@ -1,7 +1,9 @@
 //! The built-in analytic scene: a few textured primitives on a slab, lit by a
 //! fixed directional light, with an exact ray intersector, signed distance
 //! and surface sampler, so later code can measure geometry accuracy against
-//! the truth. [`generator`] renders it into a posed Blender-format dataset.
+//! the truth. [`generator`] renders it into a posed Blender-format dataset;
+//! [`layout`] places it in surroundings, with camera rigs, for the
+//! forward-facing and unbounded layouts.
 //!
 //! World space is the NeRF one (+Z up). The built-in objects lie inside
 //! `[-1, 1]^3` ([`Scene::bounds`]). Geometry is computed in f64.
@@ -11,8 +13,12 @@
 //! shadows anything (the light comes from beyond it).
 
 pub mod generator;
+pub mod layout;
 
-pub use generator::{generate, read_depth_exr, GenerateOptions, GeneratedScene};
+pub use generator::{
+    generate, generate_layout, read_depth_exr, render, write_blender, GenerateOptions,
+    GeneratedScene, Rendered, RenderedView,
+};
 
 use glam::{DMat3, DVec2, DVec3, Vec3};
 
