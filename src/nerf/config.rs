@@ -238,6 +238,9 @@ fn one() -> u32 {
 /// evenly in log-distance through the outer cascades.
 pub const UNBOUNDED_CONE_ANGLE: f32 = 1.0 / 256.0;
 
+/// Cells per axis of each cascade of an unbounded scene's occupancy grid.
+pub const UNBOUNDED_GRID_RESOLUTION: u32 = 64;
+
 /// The whole model: what `vknerf train --preset` selects and a checkpoint stores.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
@@ -525,6 +528,14 @@ impl ModelConfig {
         cfg.sampling.cascades = dataset.cascades;
         if dataset.cascades > 1 {
             cfg.sampling.cone_angle = UNBOUNDED_CONE_ANGLE;
+            // A grid refresh evaluates the density at every cell during
+            // warm-up: 128^3 cells per cascade cost 5 cascades x 2.1M cells
+            // = 11 s a refresh on 2 lavapipe cores (the generated unbounded
+            // scene), more than the 16 steps between refreshes. 64^3 per
+            // cascade keeps any number of cascades (up to 8) within the
+            // 2.1M cells of one 128^3 grid.
+            cfg.sampling.grid_resolution =
+                cfg.sampling.grid_resolution.min(UNBOUNDED_GRID_RESOLUTION);
         }
         Ok(cfg)
     }
