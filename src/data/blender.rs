@@ -113,7 +113,7 @@ pub fn load_blender(dir: &Path, split: Split, downscale: u32) -> Result<Dataset,
     let mut warnings = Vec::new();
     let images = check_sizes_and_downscale(&path, &pending, images, downscale, &mut warnings)?;
     let intrinsics = Intrinsics::from_fov_x(w0, h0, angle as f32).downscaled(downscale);
-    let frames = pending
+    let frames: Vec<Frame> = pending
         .into_iter()
         .zip(images)
         .map(|(p, image)| Frame {
@@ -124,10 +124,23 @@ pub fn load_blender(dir: &Path, split: Split, downscale: u32) -> Result<Dataset,
             bounds: None,
         })
         .collect();
+    let description = format!(
+        "Blender {} ({} frames, {}x{}{})",
+        path.display(),
+        frames.len(),
+        intrinsics.width,
+        intrinsics.height,
+        if downscale > 1 {
+            format!(", downscaled {downscale}x at load")
+        } else {
+            String::new()
+        }
+    );
     Ok(Dataset {
         format: Format::Blender,
         split,
         source: path,
+        description,
         frames,
         aabb,
         cascades: 1,

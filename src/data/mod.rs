@@ -1,11 +1,22 @@
-//! Posed image datasets: the NeRF-synthetic ("Blender") format and the
-//! Instant-NGP / nerfstudio `transforms.json` format.
+//! Posed image datasets: the NeRF-synthetic ("Blender") format, the
+//! Instant-NGP / nerfstudio `transforms.json` format, COLMAP sparse models
+//! ([`colmap`]) and LLFF's `poses_bounds.npy` ([`llff`]).
 //!
 //! Every loader returns a [`Dataset`] of one [`Split`]: frames (camera + 8-bit
 //! image + file), the scene box and the background colour. All cameras use
 //! the OpenGL/NeRF convention of [`camera`] (camera-to-world, looking down
-//! -Z, +Y up). Failures are [`DatasetError`]s that name the file and the JSON
-//! field; no input makes a loader panic.
+//! -Z, +Y up). Failures are [`DatasetError`]s that name the file and the
+//! field (a JSON path, or a COLMAP / npy record); no input makes a loader
+//! panic.
+//!
+//! [`load_with`] tells the format from what the folder holds, in this order
+//! (the first that matches wins; [`LoadOptions::format`] overrides it):
+//! `transforms.json` (Instant-NGP), `transforms_{train,val,test}.json`
+//! (Blender), `poses_bounds.npy` (LLFF: the released LLFF scenes also hold a
+//! COLMAP model, and NeRF reads their bounds), then a COLMAP model in
+//! `sparse/0/`, `sparse/` or the folder itself (`cameras.{bin,txt}`). Real
+//! captures (COLMAP, LLFF) are normalised by [`normalize::fit`] over every
+//! camera of the capture, so all splits share one world.
 //!
 //! Images keep their 8 bits (the trainer uploads them as they are);
 //! [`Image::rgb_f32`] gives float RGB composited on a background for
@@ -15,9 +26,13 @@
 
 pub mod blender;
 pub mod camera;
+pub mod colmap;
 pub mod images;
+pub mod import;
+pub mod llff;
 pub mod ngp;
 pub mod normalize;
+mod npy;
 
 use std::path::{Path, PathBuf};
 
@@ -26,7 +41,10 @@ use serde_json::Value;
 
 pub use blender::{load_blender, BLENDER_AABB};
 pub use camera::{Camera, Distortion, Intrinsics};
+pub use colmap::{load_colmap, ColmapModel};
 pub use images::Image;
+pub use import::import;
+pub use llff::load_llff;
 pub use ngp::{load_ngp, NGP_DEFAULT_OFFSET, NGP_DEFAULT_SCALE, NGP_HOLDOUT_EVERY};
 pub use normalize::{Ndc, Normalization, SceneKind, SceneTransform, SparsePoint};
 
@@ -42,6 +60,9 @@ pub enum Split {
 }
 
 impl Split {
+    /// Every split, in the order train, val, test.
+    pub const ALL: [Split; 3] = [Split::Train, Split::Val, Split::Test];
+
     /// `"train"`, `"val"` or `"test"` (as in `transforms_train.json`).
     pub fn name(self) -> &'static str {
         match self {
@@ -122,6 +143,77 @@ pub enum Format {
     Llff,
 }
 
+impl Format {
+    /// `"blender"`, `"ngp"`, `"colmap"` or `"llff"` (as `--format` takes it).
+    pub fn name(self) -> &'static str {
+        match self {
+            Format::Blender => "blender",
+            Format::Ngp => "ngp",
+            Format::Colmap => "colmap",
+            Format::Llff => "llff",
+        }
+    }
+}
+
+impl std::fmt::Display for Format {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Format {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "blender" => Ok(Format::Blender),
+            "ngp" => Ok(Format::Ngp),
+            "colmap" => Ok(Format::Colmap),
+            "llff" => Ok(Format::Llff),
+            _ => Err(format!(
+                "unknown dataset format '{s}' (blender, ngp, colmap or llff)"
+            )),
+        }
+    }
+}
+
+/// How [`load_with`] reads a dataset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoadOptions {
+    /// Average `N x N` pixel blocks (or, for COLMAP and LLFF, read
+    /// `images_N/` where it exists); at least 1.
+    pub downscale: u32,
+    /// The format, or `None` to tell it from the folder's files.
+    pub format: Option<Format>,
+    /// The kind of scene, or `None` to let [`normalize::fit`] decide (COLMAP
+    /// and LLFF; Blender and Instant-NGP files state their own).
+    pub scene: Option<SceneKind>,
+    /// A COLMAP model folder (`cameras`, `images`, `points3D`), instead of
+    /// looking in `sparse/0`, `sparse` and the dataset folder.
+    pub colmap_model: Option<PathBuf>,
+}
+
+impl Default for LoadOptions {
+    /// Full resolution, format detected, kind decided, model looked for.
+    fn default() -> Self {
+        LoadOptions {
+            downscale: 1,
+            format: None,
+            scene: None,
+            colmap_model: None,
+        }
+    }
+}
+
+impl LoadOptions {
+    /// The defaults with `downscale`.
+    pub fn downscaled(downscale: u32) -> Self {
+        LoadOptions {
+            downscale,
+            ..Default::default()
+        }
+    }
+}
+
 /// One posed view.
 #[derive(Debug, Clone)]
 pub struct Frame {
@@ -146,8 +238,12 @@ pub struct Dataset {
     pub format: Format,
     /// The split.
     pub split: Split,
-    /// The JSON file it was read from.
+    /// The file it was read from (the JSON, `poses_bounds.npy`, or the
+    /// COLMAP model folder).
     pub source: PathBuf,
+    /// One line saying what was read and how (format, file, text or binary,
+    /// image folder, the normalisation's summary), for the CLI to print.
+    pub description: String,
     /// The frames. Each keeps its own size and intrinsics (COLMAP's
     /// undistorted images differ by a few pixels).
     pub frames: Vec<Frame>,
@@ -206,22 +302,95 @@ impl Dataset {
     }
 }
 
-/// Loads `path` in whichever format it holds: a folder with
-/// `transforms.json` (or a `.json` file other than `transforms_<split>.json`)
-/// is Instant-NGP; a folder with `transforms_<split>.json` files is Blender.
+/// Loads `path` in whichever format it holds (see [`load_with`]), at
+/// `downscale`.
 pub fn load(path: &Path, split: Split, downscale: u32) -> Result<Dataset, DatasetError> {
+    load_with(path, split, &LoadOptions::downscaled(downscale))
+}
+
+/// Loads one split of the dataset at `path` (a folder, or one of the
+/// format's files: a `.json`, `poses_bounds.npy`, a COLMAP `cameras.bin`);
+/// the format is `opts.format`, else [`detect`]ed.
+pub fn load_with(path: &Path, split: Split, opts: &LoadOptions) -> Result<Dataset, DatasetError> {
+    let format = match opts.format {
+        Some(f) => f,
+        None if opts.colmap_model.is_some() => Format::Colmap,
+        None => detect(path)?,
+    };
+    let file_name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
+    let dir = if path.is_file() {
+        path.parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(Path::new("."))
+    } else {
+        path
+    };
+    let mut d = match format {
+        Format::Blender => load_blender(dir, split, opts.downscale)?,
+        Format::Ngp if path.is_file() && !file_name.starts_with("transforms_") => {
+            load_ngp(path, split, opts.downscale)?
+        }
+        Format::Ngp => load_ngp(dir, split, opts.downscale)?,
+        Format::Colmap => load_colmap(dir, split, opts)?,
+        Format::Llff => load_llff(dir, split, opts)?,
+    };
+    if let Some(k) = opts.scene {
+        if matches!(format, Format::Blender | Format::Ngp) && k != d.kind {
+            let message = format!(
+                "{}: --scene {k} is ignored: a {format} dataset states its own kind ({})",
+                d.source.display(),
+                d.kind
+            );
+            warn(&mut d.warnings, message);
+        }
+    }
+    Ok(d)
+}
+
+/// What [`detect`] looks for, in order, as the error lists it.
+pub const DETECTED_FILES: &str = "transforms.json (Instant-NGP), transforms_{train,val,test}.json \
+     (Blender), poses_bounds.npy (LLFF), sparse/0/cameras.{bin,txt}, sparse/cameras.{bin,txt} or \
+     cameras.{bin,txt} (COLMAP)";
+
+/// The format of the dataset at `path`, from the files it holds (see the
+/// module documentation for the order). A file path is told by its name.
+pub fn detect(path: &Path) -> Result<Format, DatasetError> {
+    let unknown = || DatasetError::UnknownFormat {
+        path: path.to_path_buf(),
+        looked_for: DETECTED_FILES.to_string(),
+    };
     if path.is_file() {
         let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
-        if name.starts_with("transforms_") {
-            let dir = path.parent().unwrap_or(Path::new("."));
-            return load_blender(dir, split, downscale);
-        }
-        return load_ngp(path, split, downscale);
+        return match name {
+            n if n.starts_with("transforms_") && n.ends_with(".json") => Ok(Format::Blender),
+            n if n.ends_with(".json") => Ok(Format::Ngp),
+            "poses_bounds.npy" => Ok(Format::Llff),
+            n if colmap::MODEL_FILES.contains(&n) => Ok(Format::Colmap),
+            _ => Err(unknown()),
+        };
+    }
+    if !path.is_dir() {
+        return Err(DatasetError::MissingFile {
+            path: path.to_path_buf(),
+            what: "the dataset folder does not exist".into(),
+        });
     }
     if path.join("transforms.json").is_file() {
-        return load_ngp(path, split, downscale);
+        return Ok(Format::Ngp);
     }
-    load_blender(path, split, downscale)
+    if Split::ALL
+        .iter()
+        .any(|s| path.join(format!("transforms_{}.json", s.name())).is_file())
+    {
+        return Ok(Format::Blender);
+    }
+    if path.join("poses_bounds.npy").is_file() {
+        return Ok(Format::Llff);
+    }
+    if colmap::find_model(path).is_some() {
+        return Ok(Format::Colmap);
+    }
+    Err(unknown())
 }
 
 /// Every way loading a dataset fails. Each message names the file and, for
@@ -367,6 +536,28 @@ pub enum DatasetError {
         field: String,
         /// What is unsupported.
         message: String,
+    },
+    /// A binary file ends inside a record.
+    #[error("{}: truncated: `{field}` at byte {offset} needs {needed} bytes, the file has {size}", .path.display())]
+    Truncated {
+        /// The file.
+        path: PathBuf,
+        /// The record and field being read.
+        field: String,
+        /// Where it starts.
+        offset: u64,
+        /// Bytes it needs.
+        needed: u64,
+        /// The file's size.
+        size: u64,
+    },
+    /// A folder holding no dataset format vknerf can tell.
+    #[error("{}: cannot tell the dataset format: looked for {looked_for}; name it with --format blender|ngp|colmap|llff (or --colmap-model PATH)", .path.display())]
+    UnknownFormat {
+        /// The folder.
+        path: PathBuf,
+        /// What was looked for.
+        looked_for: String,
     },
     /// A bad downscale factor.
     #[error("downscale factor {factor} is invalid: it must be at least 1 and leave at least one pixel ({width}x{height} image)")]
@@ -795,21 +986,54 @@ pub(crate) fn check_sizes_and_downscale(
             });
         }
     }
-    if downscale == 0 || w / downscale == 0 || h / downscale == 0 {
-        return Err(DatasetError::Downscale {
-            factor: downscale,
-            width: w,
-            height: h,
-        });
+    downscale_each(json, images, downscale, warnings)
+}
+
+/// Validates `downscale` against every image and applies it (images may
+/// differ in size); one warning names the sizes it does not divide.
+pub(crate) fn downscale_each(
+    source: &Path,
+    images: Vec<Image>,
+    downscale: u32,
+    warnings: &mut Vec<String>,
+) -> Result<Vec<Image>, DatasetError> {
+    let mut cropped: Vec<(u32, u32)> = Vec::new();
+    for img in &images {
+        let (w, h) = (img.width, img.height);
+        if downscale == 0 || w / downscale == 0 || h / downscale == 0 {
+            return Err(DatasetError::Downscale {
+                factor: downscale,
+                width: w,
+                height: h,
+            });
+        }
+        if downscale > 1 && (w % downscale != 0 || h % downscale != 0) && !cropped.contains(&(w, h))
+        {
+            cropped.push((w, h));
+        }
     }
-    if downscale > 1 && (w % downscale != 0 || h % downscale != 0) {
+    if !cropped.is_empty() {
+        let sizes: Vec<String> = cropped
+            .iter()
+            .map(|(w, h)| {
+                format!(
+                    "{w}x{h} -> {}x{}",
+                    w / downscale * downscale,
+                    h / downscale * downscale
+                )
+            })
+            .collect();
+        let what = if cropped.len() == 1 {
+            format!("the {}x{} images", cropped[0].0, cropped[0].1)
+        } else {
+            "some images".to_string()
+        };
         warn(
             warnings,
             format!(
-                "{}: downscale {downscale} does not divide the {w}x{h} images; they are cropped to {}x{} (right and bottom) before downscaling",
-                json.display(),
-                w / downscale * downscale,
-                h / downscale * downscale
+                "{}: downscale {downscale} does not divide {what}; they are cropped (right and bottom) before downscaling ({})",
+                source.display(),
+                sizes.join(", ")
             ),
         );
     }
@@ -818,6 +1042,100 @@ pub(crate) fn check_sizes_and_downscale(
     } else {
         images.into_iter().map(|i| i.downscale(downscale)).collect()
     })
+}
+
+/// `k` for the same camera imaging `width x height` pixels (a resized copy
+/// of its image): focal lengths and principal point scaled per axis.
+pub(crate) fn resize_intrinsics(k: &Intrinsics, width: u32, height: u32) -> Intrinsics {
+    let sx = width as f32 / k.width as f32;
+    let sy = height as f32 / k.height as f32;
+    Intrinsics {
+        width,
+        height,
+        fx: k.fx * sx,
+        fy: k.fy * sy,
+        cx: k.cx * sx,
+        cy: k.cy * sy,
+        distortion: k.distortion,
+    }
+}
+
+/// The indices of `split` among `n` frames in their order: every
+/// [`NGP_HOLDOUT_EVERY`]-th (0, 8, 16, ...) is held out as Val and Test (the
+/// same frames), the rest is Train. An empty split is an error naming
+/// `path`; `what` says what the `n` frames are.
+pub(crate) fn holdout(
+    n: usize,
+    split: Split,
+    path: &Path,
+    what: &str,
+) -> Result<Vec<usize>, DatasetError> {
+    let held = |i: &usize| i.is_multiple_of(NGP_HOLDOUT_EVERY);
+    let picked: Vec<usize> = (0..n)
+        .filter(|i| held(i) != (split == Split::Train))
+        .collect();
+    if picked.is_empty() {
+        return Err(DatasetError::EmptySplit {
+            path: path.to_path_buf(),
+            split,
+            reason: format!(
+                "{what}; every {NGP_HOLDOUT_EVERY}th (from the first) is held out as val/test, the rest is train"
+            ),
+        });
+    }
+    Ok(picked)
+}
+
+/// A real capture's split, loaded: what [`capture_dataset`] assembles.
+pub(crate) struct Capture {
+    pub format: Format,
+    pub split: Split,
+    /// The file (or model folder) it was read from.
+    pub source: PathBuf,
+    /// The description's first part (format, file, counts).
+    pub what: String,
+    /// The images folder, and `Some(N)` when it is the `images_N` copies.
+    pub folder: PathBuf,
+    pub copies: Option<u32>,
+    pub frames: Vec<Frame>,
+    pub points: Vec<SparsePoint>,
+    pub warnings: Vec<String>,
+}
+
+/// The [`Dataset`] of a normalised capture: scene box, cascades, kind,
+/// transform and NDC from `norm`, sizes the largest frame's, and the
+/// description with the image folder and the normalisation's summary.
+pub(crate) fn capture_dataset(c: Capture, norm: &Normalization, downscale: u32) -> Dataset {
+    let width = c.frames.iter().map(|f| f.image.width).max().unwrap_or(0);
+    let height = c.frames.iter().map(|f| f.image.height).max().unwrap_or(0);
+    let scaled = match c.copies {
+        Some(f) => format!(" (the {f}x copies)"),
+        None if downscale > 1 => format!(" (downscaled {downscale}x at load)"),
+        None => String::new(),
+    };
+    Dataset {
+        format: c.format,
+        split: c.split,
+        source: c.source,
+        description: format!(
+            "{}, images from {}{scaled}; {}",
+            c.what,
+            c.folder.display(),
+            norm.summary
+        ),
+        frames: c.frames,
+        aabb: norm.aabb,
+        cascades: norm.cascades,
+        kind: norm.kind,
+        transform: norm.transform,
+        points: c.points,
+        ndc: norm.ndc,
+        background: [1.0; 3],
+        width,
+        height,
+        downscale,
+        warnings: c.warnings,
+    }
 }
 
 /// Records a warning and prints it on stderr.

@@ -18,6 +18,14 @@
 //!   side` and `offset = 0.5 - centre * scale`.
 //! - `aabb_scale` (default 1, a power of two up to 128, as instant-ngp
 //!   requires).
+//! - vknerf's extension keys, all optional (`vknerf import` writes them, so
+//!   an imported COLMAP or LLFF capture loads back as it was normalised):
+//!   `scene_aabb: [[min], [max]]` (the scene box, instead of the
+//!   `aabb_scale` cube), `cascades` (1 to 8), `scene_kind` (`"object"`,
+//!   `"forward"`, `"unbounded"`), `ndc: {near, fx_ndc, fy_ndc}`,
+//!   `capture_transform: {rotation: 3 rows of 3, translation: [3], scale}`
+//!   (capture -> world, as [`SceneTransform`]), and per frame
+//!   `bounds: [near, far]` (world units along the camera's -Z).
 //!
 //! Coordinates. instant-ngp's `nerf_matrix_to_ngp` does three things to each
 //! NeRF camera-to-world matrix: (1) negates the camera Y and Z columns
@@ -31,7 +39,9 @@
 //! centred on `(0.5, 0.5, 0.5)` (which is the offset with default
 //! settings), `[0.5 - aabb_scale / 2, 0.5 + aabb_scale / 2]^3`.
 //!
-//! Frames. As instant-ngp does, frames are sorted by `file_path`. `file_path`
+//! Frames. Each keeps its own size (per-frame `w`, `h`, or its image's), so
+//! images of different sizes are fine; `Dataset::width`/`height` are the
+//! largest. As instant-ngp does, frames are sorted by `file_path`. `file_path`
 //! is relative to the JSON's folder, tried as given, then with `.png`,
 //! `.jpg`, `.jpeg` appended. Frames whose image file does not exist are
 //! skipped, with one warning that counts them (the shipped fox scene lists 67
@@ -51,9 +61,11 @@ use serde_json::Value;
 
 use super::camera::focal_from_fov;
 use super::{
-    check_sizes_and_downscale, decode_all, read_json, resolve_image, warn, Aabb, Camera, Dataset,
-    DatasetError, Distortion, Format, Frame, Intrinsics, Json, PendingFrame, Split,
+    decode_all, downscale_each, holdout, read_json, resolve_image, warn, Aabb, Camera, Dataset,
+    DatasetError, Distortion, Format, Frame, Intrinsics, Json, Ndc, PendingFrame, SceneKind,
+    SceneTransform, Split,
 };
+use crate::io::write_atomic;
 
 /// instant-ngp's default `scale` (its `NERF_SCALE`).
 pub const NGP_DEFAULT_SCALE: f32 = 0.33;
@@ -112,7 +124,11 @@ pub fn load_ngp(path: &Path, split: Split, downscale: u32) -> Result<Dataset, Da
             format!("{aabb_scale} is not a power of two from 1 to 128 (instant-ngp's rule)"),
         ));
     }
-    let aabb = Aabb::cube(Vec3::splat(0.5), aabb_scale as f32);
+    let mut aabb = Aabb::cube(Vec3::splat(0.5), aabb_scale as f32);
+    let ext = extensions(&j, &root)?;
+    if let Some(b) = ext.aabb {
+        aabb = b;
+    }
     check_lens(&j, &root, "")?;
 
     // Frames, sorted by file_path, those without an image skipped.
@@ -161,21 +177,18 @@ pub fn load_ngp(path: &Path, split: Split, downscale: u32) -> Result<Dataset, Da
         });
     }
     let n_kept = kept.len();
+    let picked = holdout(
+        n_kept,
+        split,
+        &json_path,
+        &format!("{n_kept} frames have images"),
+    )?;
     let selected: Vec<_> = kept
         .into_iter()
         .enumerate()
-        .filter(|(k, _)| (k % NGP_HOLDOUT_EVERY == 0) != (split == Split::Train))
+        .filter(|(k, _)| picked.contains(k))
         .map(|(_, f)| f)
         .collect();
-    if selected.is_empty() {
-        return Err(DatasetError::EmptySplit {
-            path: json_path.clone(),
-            split,
-            reason: format!(
-                "{n_kept} frames have images; every {NGP_HOLDOUT_EVERY}th (from the first) is held out as val/test, the rest is train"
-            ),
-        });
-    }
 
     let pending: Vec<PendingFrame> = selected
         .iter()
@@ -194,12 +207,19 @@ pub fn load_ngp(path: &Path, split: Split, downscale: u32) -> Result<Dataset, Da
         let k = frame_intrinsics(&j, &root, f, *i, img, pf)?;
         intrinsics.push(k);
     }
-    let images = check_sizes_and_downscale(&json_path, &pending, images, downscale, &mut warnings)?;
+    let mut bounds = Vec::with_capacity(selected.len());
+    for (i, _, f, _) in &selected {
+        bounds.push(match j.get(f, "bounds") {
+            None => None,
+            Some(v) => Some(near_far(&j, v, &format!("frames[{i}].bounds"))?),
+        });
+    }
+    let images = downscale_each(&json_path, images, downscale, &mut warnings)?;
     let frames: Vec<Frame> = pending
         .into_iter()
         .zip(images)
-        .zip(intrinsics)
-        .map(|((p, image), k)| {
+        .zip(intrinsics.into_iter().zip(bounds))
+        .map(|((p, image), (k, bounds))| {
             let mut c2w = p.c2w;
             let t = c2w.w_axis.truncate() * scale + offset;
             c2w.w_axis = t.extend(1.0);
@@ -208,28 +228,240 @@ pub fn load_ngp(path: &Path, split: Split, downscale: u32) -> Result<Dataset, Da
                 image,
                 file: p.image_path,
                 depth_file: None,
-                bounds: None,
+                bounds,
             }
         })
         .collect();
-    let (width, height) = (frames[0].image.width, frames[0].image.height);
+    let width = frames.iter().map(|f| f.image.width).max().unwrap_or(0);
+    let height = frames.iter().map(|f| f.image.height).max().unwrap_or(0);
+    let kind = ext.kind.unwrap_or(SceneKind::Object);
+    let description = format!(
+        "Instant-NGP {} ({} frames, up to {width}x{height}{}; {kind}{})",
+        json_path.display(),
+        frames.len(),
+        if downscale > 1 {
+            format!(", downscaled {downscale}x at load")
+        } else {
+            String::new()
+        },
+        if ext.transform.is_some() {
+            ", with vknerf's imported normalisation"
+        } else {
+            ""
+        }
+    );
     Ok(Dataset {
         format: Format::Ngp,
         split,
         source: json_path,
+        description,
         frames,
         aabb,
-        cascades: 1,
-        kind: super::SceneKind::Object,
-        transform: super::SceneTransform::IDENTITY,
+        cascades: ext.cascades.unwrap_or(1),
+        kind,
+        transform: ext.transform.unwrap_or(SceneTransform::IDENTITY),
         points: Vec::new(),
-        ndc: None,
+        ndc: ext.ndc,
         background: [1.0; 3],
         width,
         height,
         downscale,
         warnings,
     })
+}
+
+/// vknerf's optional extension keys of a transforms.json.
+#[derive(Default)]
+struct Extensions {
+    aabb: Option<Aabb>,
+    cascades: Option<u32>,
+    kind: Option<SceneKind>,
+    ndc: Option<Ndc>,
+    transform: Option<SceneTransform>,
+}
+
+fn extensions(j: &Json, root: &Value) -> Result<Extensions, DatasetError> {
+    let mut e = Extensions::default();
+    if let Some(v) = j.get(root, "scene_aabb") {
+        e.aabb = Some(j.aabb(v, "scene_aabb")?);
+    }
+    if let Some(c) = j.opt_number(root, "cascades", "")? {
+        if !((1.0..=8.0).contains(&c) && c.fract() == 0.0) {
+            return Err(j.invalid("cascades", format!("{c} is not a whole number from 1 to 8")));
+        }
+        e.cascades = Some(c as u32);
+    }
+    if let Some(v) = j.get(root, "scene_kind") {
+        let s = j.string(v, "scene_kind")?;
+        e.kind = Some(s.parse().map_err(|m: String| j.invalid("scene_kind", m))?);
+    }
+    if let Some(v) = j.get(root, "ndc") {
+        let mut x = [0f32; 3];
+        for (slot, key) in x.iter_mut().zip(["near", "fx_ndc", "fy_ndc"]) {
+            let field = format!("ndc.{key}");
+            let n = j
+                .opt_number(v, key, "ndc.")?
+                .ok_or_else(|| j.missing(&field, ""))?;
+            if n <= 0.0 {
+                return Err(j.invalid(&field, format!("{n} must be positive")));
+            }
+            *slot = n as f32;
+        }
+        e.ndc = Some(Ndc {
+            near: x[0],
+            fx_ndc: x[1],
+            fy_ndc: x[2],
+        });
+    }
+    if let Some(v) = j.get(root, "capture_transform") {
+        let f = "capture_transform";
+        let rows_v = j
+            .get(v, "rotation")
+            .ok_or_else(|| j.missing(&format!("{f}.rotation"), ""))?;
+        let rows = j.array(rows_v, &format!("{f}.rotation"))?;
+        if rows.len() != 3 {
+            return Err(j.wrong(&format!("{f}.rotation"), "3 rows of 3 numbers", rows_v));
+        }
+        let mut rotation = [[0f32; 3]; 3];
+        for (r, row) in rows.iter().enumerate() {
+            rotation[r] = j.vec3(row, &format!("{f}.rotation[{r}]"))?.to_array();
+        }
+        let t_v = j
+            .get(v, "translation")
+            .ok_or_else(|| j.missing(&format!("{f}.translation"), ""))?;
+        let translation = j.vec3(t_v, &format!("{f}.translation"))?.to_array();
+        let scale = j
+            .opt_number(v, "scale", &format!("{f}."))?
+            .ok_or_else(|| j.missing(&format!("{f}.scale"), ""))?;
+        if scale <= 0.0 {
+            return Err(j.invalid(&format!("{f}.scale"), format!("{scale} must be positive")));
+        }
+        let t = SceneTransform {
+            rotation,
+            translation,
+            scale: scale as f32,
+        };
+        let m = t.rotation_matrix().as_dmat3();
+        let err = (m * m.transpose() - glam::DMat3::IDENTITY)
+            .to_cols_array()
+            .iter()
+            .fold(0f64, |a, x| a.max(x.abs()));
+        if !(err < 1e-4 && m.determinant() > 0.0) {
+            return Err(j.invalid(
+                &format!("{f}.rotation"),
+                "is not a rotation (orthonormal rows, determinant +1)",
+            ));
+        }
+        e.transform = Some(t);
+    }
+    Ok(e)
+}
+
+/// A `[near, far]` pair: finite, `0 <= near < far`.
+fn near_far(j: &Json, v: &Value, field: &str) -> Result<[f32; 2], DatasetError> {
+    let a = j.array(v, field)?;
+    if a.len() != 2 {
+        return Err(j.wrong(field, "[near, far]", v));
+    }
+    let near = j.number(&a[0], &format!("{field}[0]"))?;
+    let far = j.number(&a[1], &format!("{field}[1]"))?;
+    if !(near.is_finite() && far.is_finite() && near >= 0.0 && near < far) {
+        return Err(j.invalid(field, format!("[{near}, {far}] needs 0 <= near < far")));
+    }
+    Ok([near as f32, far as f32])
+}
+
+/// Writes `d` (every frame, cameras as they are in `d`'s world) as a
+/// nerfstudio-style `transforms.json` at `path` that [`load_ngp`] reads back
+/// to the same cameras: per-frame `fl_x fl_y cx cy w h k1 k2 p1 p2`,
+/// `file_path` relative to the JSON's folder, `"scale": 1.0` and
+/// `"offset": [0, 0, 0]` (the coordinates are kept), `camera_model:
+/// "OPENCV"`, `aabb_scale` (`2^(cascades - 1)`), and vknerf's extension keys
+/// (see the module documentation). Written atomically.
+pub fn write_ngp(path: &Path, d: &Dataset) -> crate::Result<()> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(|source| crate::Error::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    let mut frames = Vec::with_capacity(d.frames.len());
+    for f in &d.frames {
+        let k = f.camera.intrinsics;
+        let dist = k.distortion.unwrap_or_default();
+        let rows: Vec<Vec<f64>> = f
+            .camera
+            .transform_rows()
+            .iter()
+            .map(|r| r.iter().map(|&x| x as f64).collect())
+            .collect();
+        let mut v = serde_json::json!({
+            "file_path": relative_path(dir, &f.file)?,
+            "transform_matrix": rows,
+            "fl_x": k.fx as f64, "fl_y": k.fy as f64,
+            "cx": k.cx as f64, "cy": k.cy as f64,
+            "w": k.width, "h": k.height,
+            "k1": dist.k1 as f64, "k2": dist.k2 as f64,
+            "p1": dist.p1 as f64, "p2": dist.p2 as f64,
+        });
+        if let Some(b) = f.bounds {
+            v["bounds"] = serde_json::json!([b[0] as f64, b[1] as f64]);
+        }
+        frames.push(v);
+    }
+    let t = &d.transform;
+    let corner = |p: Vec3| p.to_array().map(f64::from);
+    let mut doc = serde_json::json!({
+        "camera_model": "OPENCV",
+        "scale": 1.0,
+        "offset": [0.0, 0.0, 0.0],
+        "aabb_scale": 1u32 << (d.cascades.clamp(1, 8) - 1),
+        "scene_aabb": [corner(d.aabb.min), corner(d.aabb.max)],
+        "cascades": d.cascades,
+        "scene_kind": d.kind.name(),
+        "capture_transform": {
+            "rotation": t.rotation.map(|r| r.map(f64::from)),
+            "translation": t.translation.map(f64::from),
+            "scale": t.scale as f64,
+        },
+        "imported_from": {
+            "format": d.format.name(),
+            "source": d.source.display().to_string(),
+            "description": d.description,
+        },
+        "frames": frames,
+    });
+    if let Some(n) = d.ndc {
+        doc["ndc"] = serde_json::json!({
+            "near": n.near as f64, "fx_ndc": n.fx_ndc as f64, "fy_ndc": n.fy_ndc as f64,
+        });
+    }
+    let text = serde_json::to_string_pretty(&doc).expect("JSON of plain values");
+    write_atomic(path, text.as_bytes())
+}
+
+/// `file` relative to the folder `dir` (both made absolute first), with `/`
+/// separators.
+fn relative_path(dir: &Path, file: &Path) -> crate::Result<String> {
+    let abs = |p: &Path| {
+        std::fs::canonicalize(p).map_err(|source| crate::Error::Io {
+            path: p.to_path_buf(),
+            source,
+        })
+    };
+    let (from, to) = (abs(dir)?, abs(file)?);
+    let a: Vec<_> = from.components().collect();
+    let b: Vec<_> = to.components().collect();
+    let common = a.iter().zip(&b).take_while(|(x, y)| x == y).count();
+    let mut parts: Vec<String> = vec!["..".to_string(); a.len() - common];
+    parts.extend(
+        b[common..]
+            .iter()
+            .map(|c| c.as_os_str().to_string_lossy().into_owned()),
+    );
+    Ok(parts.join("/"))
 }
 
 /// The instant-ngp-space position of a vknerf-space point from an NGP

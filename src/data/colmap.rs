@@ -1,0 +1,1566 @@
+//! COLMAP sparse models: `cameras`, `images` and `points3D`, in COLMAP's text
+//! (`.txt`) or binary (`.bin`) encoding, read into a raw [`ColmapModel`] and
+//! loaded as a [`Dataset`].
+//!
+//! Files (COLMAP's `doc/format.rst`; binary is little-endian throughout):
+//! - `cameras`: per camera `CAMERA_ID MODEL WIDTH HEIGHT PARAMS[]`; binary:
+//!   `u64` count, then per camera `u32` id, `i32` model id, `u64` width,
+//!   `u64` height, the model's number of `f64` parameters.
+//! - `images`: per image `IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME` and a
+//!   second line of `POINTS2D[]` as `(X, Y, POINT3D_ID)` (`-1`: no point);
+//!   binary: `u64` count, then `u32` id, 4 + 3 `f64`, `u32` camera id, the
+//!   name NUL-terminated, `u64` point count, per point `f64 f64 i64`.
+//!   `(QW, QX, QY, QZ)` is a unit Hamilton quaternion and `T` a translation:
+//!   together the world-to-camera map `x_cam = R x_world + T`, so the camera
+//!   centre is `-R^T T`.
+//! - `points3D`: per point `POINT3D_ID X Y Z R G B ERROR TRACK[]` as
+//!   `(IMAGE_ID, POINT2D_IDX)`; binary: `u64` count, then `u64` id, 3 `f64`,
+//!   3 `u8`, `f64` error, `u64` track length, per element `u32 u32`.
+//!
+//! Text lines starting with `#` are comments. A folder holding both
+//! encodings is read as binary, as COLMAP does. A missing `points3D` file
+//! is a warning (no sparse points); every reference (an image's camera, an
+//! observation's point, a track's image and keypoint index) must resolve.
+//!
+//! Conventions. COLMAP's camera looks down +Z with +Y down the image (the
+//! OpenCV camera); vknerf's looks down -Z with +Y up, so the camera-to-world
+//! is `[R^T | -R^T T]` with its Y and Z columns negated. Pixel coordinates
+//! are the same in both: `(0, 0)` is the top-left corner of the top-left
+//! pixel. Camera models: `SIMPLE_PINHOLE (f, cx, cy)`, `PINHOLE (fx, fy, cx,
+//! cy)`, `SIMPLE_RADIAL (f, cx, cy, k)`, `RADIAL (f, cx, cy, k1, k2)`,
+//! `OPENCV (fx, fy, cx, cy, k1, k2, p1, p2)`, all onto [`Intrinsics`] and
+//! [`Distortion`]; the fisheye, FOV and 12-parameter models are refused.
+//!
+//! Loading ([`load_colmap`]). The model is `--colmap-model PATH`, else the
+//! first of `DIR/sparse/0`, `DIR/sparse` (what `colmap image_undistorter`
+//! writes) and `DIR` that holds `cameras.{bin,txt}`. Images are named
+//! relative to `images/`, looked for in `DIR`, then beside the model folder
+//! and one level up. With `downscale = N > 1`, an `images_N/` folder beside
+//! `images/` is used when it exists (its files may carry another extension,
+//! as LLFF's `.png` copies do), each frame's intrinsics scaled to its actual
+//! size; else the full images are area-downscaled at load. Every image keeps
+//! its own camera and size (undistorted images differ by a few pixels); only
+//! an image whose size contradicts its own camera's `WIDTH x HEIGHT` is an
+//! error. Images are sorted by name; every
+//! [`NGP_HOLDOUT_EVERY`](super::NGP_HOLDOUT_EVERY)-th (0, 8,
+//! 16, ...) is held out as Val and Test, the rest is Train. The capture is
+//! normalised by [`normalize::fit`] over every registered image and every
+//! sparse point; the points go into `Dataset::points` in world coordinates.
+//! The background is white.
+
+use std::collections::HashMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use glam::{DMat3, DQuat, DVec3, Mat4, Vec3};
+
+use super::normalize::{self, CaptureGeometry};
+use super::{
+    capture_dataset, decode_all, downscale_each, holdout, resize_intrinsics, warn, Camera, Capture,
+    Dataset, DatasetError, Distortion, Format, Frame, Intrinsics, LoadOptions, PendingFrame,
+    SparsePoint, Split,
+};
+use crate::io::write_atomic;
+
+/// The file names of a COLMAP model, both encodings.
+pub const MODEL_FILES: [&str; 6] = [
+    "cameras.bin",
+    "cameras.txt",
+    "images.bin",
+    "images.txt",
+    "points3D.bin",
+    "points3D.txt",
+];
+
+/// One of COLMAP's camera models.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct CameraModel {
+    /// COLMAP's model id (binary files).
+    pub id: i32,
+    /// COLMAP's model name (text files).
+    pub name: &'static str,
+    /// Number of parameters.
+    pub num_params: usize,
+}
+
+/// Every camera model COLMAP defines, by id.
+pub const CAMERA_MODELS: [CameraModel; 11] = [
+    CameraModel::new(0, "SIMPLE_PINHOLE", 3),
+    CameraModel::new(1, "PINHOLE", 4),
+    CameraModel::new(2, "SIMPLE_RADIAL", 4),
+    CameraModel::new(3, "RADIAL", 5),
+    CameraModel::new(4, "OPENCV", 8),
+    CameraModel::new(5, "OPENCV_FISHEYE", 8),
+    CameraModel::new(6, "FULL_OPENCV", 12),
+    CameraModel::new(7, "FOV", 5),
+    CameraModel::new(8, "SIMPLE_RADIAL_FISHEYE", 4),
+    CameraModel::new(9, "RADIAL_FISHEYE", 5),
+    CameraModel::new(10, "THIN_PRISM_FISHEYE", 12),
+];
+
+/// The models vknerf loads (pinhole with OpenCV radial-tangential terms).
+pub const SUPPORTED_MODELS: [&str; 5] = [
+    "SIMPLE_PINHOLE",
+    "PINHOLE",
+    "SIMPLE_RADIAL",
+    "RADIAL",
+    "OPENCV",
+];
+
+impl CameraModel {
+    const fn new(id: i32, name: &'static str, num_params: usize) -> Self {
+        CameraModel {
+            id,
+            name,
+            num_params,
+        }
+    }
+
+    /// `PINHOLE`: `fx, fy, cx, cy`.
+    pub const PINHOLE: CameraModel = CAMERA_MODELS[1];
+    /// `OPENCV`: `fx, fy, cx, cy, k1, k2, p1, p2`.
+    pub const OPENCV: CameraModel = CAMERA_MODELS[4];
+
+    /// The model with COLMAP id `id`.
+    pub fn from_id(id: i32) -> Option<Self> {
+        CAMERA_MODELS.iter().copied().find(|m| m.id == id)
+    }
+
+    /// The model named `name`.
+    pub fn from_name(name: &str) -> Option<Self> {
+        CAMERA_MODELS.iter().copied().find(|m| m.name == name)
+    }
+}
+
+/// One camera of `cameras.{txt,bin}`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ColmapCamera {
+    /// `CAMERA_ID`.
+    pub id: u32,
+    /// `MODEL`.
+    pub model: CameraModel,
+    /// `WIDTH`, pixels.
+    pub width: u64,
+    /// `HEIGHT`, pixels.
+    pub height: u64,
+    /// `PARAMS[]`, in the model's order.
+    pub params: Vec<f64>,
+}
+
+impl ColmapCamera {
+    /// The camera as vknerf intrinsics, or why it cannot be one.
+    pub fn intrinsics(&self) -> Result<Intrinsics, String> {
+        let p = &self.params;
+        if p.len() != self.model.num_params {
+            return Err(format!(
+                "{} takes {} parameters, the camera has {}",
+                self.model.name,
+                self.model.num_params,
+                p.len()
+            ));
+        }
+        if let Some(x) = p.iter().find(|x| !x.is_finite()) {
+            return Err(format!("parameter {x} is not finite"));
+        }
+        let (fx, fy, cx, cy, d) = match self.model.name {
+            "SIMPLE_PINHOLE" => (p[0], p[0], p[1], p[2], [0.0; 4]),
+            "PINHOLE" => (p[0], p[1], p[2], p[3], [0.0; 4]),
+            "SIMPLE_RADIAL" => (p[0], p[0], p[1], p[2], [p[3], 0.0, 0.0, 0.0]),
+            "RADIAL" => (p[0], p[0], p[1], p[2], [p[3], p[4], 0.0, 0.0]),
+            "OPENCV" => (p[0], p[1], p[2], p[3], [p[4], p[5], p[6], p[7]]),
+            other => {
+                return Err(format!(
+                "camera {} uses the {other} model, which vknerf does not support; supported: {} \
+                     (`colmap image_undistorter` turns any model into PINHOLE)",
+                self.id,
+                SUPPORTED_MODELS.join(", ")
+            ))
+            }
+        };
+        if !(fx > 0.0 && fy > 0.0) {
+            return Err(format!("focal length ({fx}, {fy}) must be positive"));
+        }
+        let size_ok = |s: u64| (1..=u32::MAX as u64).contains(&s);
+        if !(size_ok(self.width) && size_ok(self.height)) {
+            return Err(format!(
+                "size {}x{} is not a positive pixel count",
+                self.width, self.height
+            ));
+        }
+        let dist = Distortion {
+            k1: d[0] as f32,
+            k2: d[1] as f32,
+            p1: d[2] as f32,
+            p2: d[3] as f32,
+        };
+        Ok(Intrinsics {
+            width: self.width as u32,
+            height: self.height as u32,
+            fx: fx as f32,
+            fy: fy as f32,
+            cx: cx as f32,
+            cy: cy as f32,
+            distortion: (!dist.is_zero()).then_some(dist),
+        })
+    }
+
+    /// A `PINHOLE` camera of `k` (`OPENCV` when it has distortion).
+    pub fn from_intrinsics(id: u32, k: &Intrinsics) -> Self {
+        let f = |x: f32| x as f64;
+        let mut params = vec![f(k.fx), f(k.fy), f(k.cx), f(k.cy)];
+        let model = match k.distortion.filter(|d| !d.is_zero()) {
+            None => CameraModel::PINHOLE,
+            Some(d) => {
+                params.extend([f(d.k1), f(d.k2), f(d.p1), f(d.p2)]);
+                CameraModel::OPENCV
+            }
+        };
+        ColmapCamera {
+            id,
+            model,
+            width: k.width as u64,
+            height: k.height as u64,
+            params,
+        }
+    }
+}
+
+/// One keypoint of an image: `(X, Y, POINT3D_ID)`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Observation {
+    /// Pixel x (continuous; 0 is the left edge).
+    pub x: f64,
+    /// Pixel y (continuous; 0 is the top edge).
+    pub y: f64,
+    /// The 3D point it observes, if any (`-1` in the files: none).
+    pub point3d_id: Option<u64>,
+}
+
+/// One registered image of `images.{txt,bin}`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ColmapImage {
+    /// `IMAGE_ID`.
+    pub id: u32,
+    /// `QW, QX, QY, QZ`: world-to-camera rotation.
+    pub qvec: [f64; 4],
+    /// `TX, TY, TZ`: world-to-camera translation.
+    pub tvec: [f64; 3],
+    /// `CAMERA_ID`.
+    pub camera_id: u32,
+    /// `NAME`, relative to the images folder.
+    pub name: String,
+    /// `POINTS2D[]`.
+    pub points2d: Vec<Observation>,
+}
+
+impl ColmapImage {
+    /// The world-to-camera rotation (the quaternion normalised).
+    pub fn rotation(&self) -> DMat3 {
+        let [w, x, y, z] = self.qvec;
+        DMat3::from_quat(DQuat::from_xyzw(x, y, z, w).normalize())
+    }
+
+    /// Camera-to-world in vknerf's camera convention (looks down -Z, +Y
+    /// up), in the capture's coordinates.
+    pub fn c2w(&self) -> Mat4 {
+        let r = self.rotation();
+        let centre = -(r.transpose() * DVec3::from(self.tvec));
+        let axes = r.transpose(); // columns: OpenCV camera x, y, z in world
+        Mat4::from_cols(
+            axes.x_axis.as_vec3().extend(0.0),
+            (-axes.y_axis).as_vec3().extend(0.0),
+            (-axes.z_axis).as_vec3().extend(0.0),
+            centre.as_vec3().extend(1.0),
+        )
+    }
+
+    /// An image posed by the vknerf camera-to-world `c2w` (orthonormal
+    /// rotation part), with no keypoints.
+    pub fn from_c2w(id: u32, camera_id: u32, name: &str, c2w: &Mat4) -> Self {
+        let m = c2w.as_dmat4();
+        let axes = DMat3::from_cols(
+            m.x_axis.truncate(),
+            -m.y_axis.truncate(),
+            -m.z_axis.truncate(),
+        );
+        let r = axes.transpose();
+        let mut q = DQuat::from_mat3(&r).normalize();
+        if q.w < 0.0 {
+            q = -q;
+        }
+        let t = -(r * m.w_axis.truncate());
+        ColmapImage {
+            id,
+            qvec: [q.w, q.x, q.y, q.z],
+            tvec: t.to_array(),
+            camera_id,
+            name: name.to_string(),
+            points2d: Vec::new(),
+        }
+    }
+}
+
+/// One element of a point's track: `(IMAGE_ID, POINT2D_IDX)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TrackElement {
+    /// The image.
+    pub image_id: u32,
+    /// Index into that image's `points2d`.
+    pub point2d_idx: u32,
+}
+
+/// One point of `points3D.{txt,bin}`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ColmapPoint {
+    /// `POINT3D_ID`.
+    pub id: u64,
+    /// `X, Y, Z`, capture coordinates.
+    pub xyz: [f64; 3],
+    /// `R, G, B`.
+    pub rgb: [u8; 3],
+    /// `ERROR`: mean reprojection error, pixels.
+    pub error: f64,
+    /// `TRACK[]`.
+    pub track: Vec<TrackElement>,
+}
+
+/// Which encoding a model was read from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ModelEncoding {
+    /// `cameras.txt`, `images.txt`, `points3D.txt`.
+    Text,
+    /// `cameras.bin`, `images.bin`, `points3D.bin`.
+    Binary,
+}
+
+impl ModelEncoding {
+    /// `"txt"` or `"bin"`.
+    pub fn extension(self) -> &'static str {
+        match self {
+            ModelEncoding::Text => "txt",
+            ModelEncoding::Binary => "bin",
+        }
+    }
+
+    /// `"text"` or `"binary"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            ModelEncoding::Text => "text",
+            ModelEncoding::Binary => "binary",
+        }
+    }
+}
+
+/// A COLMAP sparse model as its files hold it (records in file order).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ColmapModel {
+    /// The cameras.
+    pub cameras: Vec<ColmapCamera>,
+    /// The registered images.
+    pub images: Vec<ColmapImage>,
+    /// The sparse points (empty when `points3D` is absent).
+    pub points3d: Vec<ColmapPoint>,
+}
+
+/// Where each record of a model was read from, for error messages.
+pub(crate) struct Located {
+    pub encoding: ModelEncoding,
+    pub cameras_file: PathBuf,
+    pub images_file: PathBuf,
+    /// The `points3D` file, when present.
+    pub points_file: Option<PathBuf>,
+    /// `" (line 4)"` or `" (byte 120)"`, per camera / image in file order.
+    camera_at: Vec<String>,
+    image_at: Vec<String>,
+}
+
+impl Located {
+    fn camera_field(&self, model: &ColmapModel, id: u32, field: &str) -> String {
+        let at = model
+            .cameras
+            .iter()
+            .position(|c| c.id == id)
+            .map_or("", |i| self.camera_at[i].as_str());
+        format!("cameras[CAMERA_ID={id}].{field}{at}")
+    }
+
+    fn image_field(&self, model: &ColmapModel, id: u32, field: &str) -> String {
+        let at = model
+            .images
+            .iter()
+            .position(|c| c.id == id)
+            .map_or("", |i| self.image_at[i].as_str());
+        format!("images[IMAGE_ID={id}].{field}{at}")
+    }
+}
+
+impl ColmapModel {
+    /// The encoding of the model in `dir`: binary when `cameras.bin` exists
+    /// (COLMAP's preference), text when `cameras.txt` does.
+    pub fn encoding_in(dir: &Path) -> Option<ModelEncoding> {
+        if dir.join("cameras.bin").is_file() {
+            Some(ModelEncoding::Binary)
+        } else if dir.join("cameras.txt").is_file() {
+            Some(ModelEncoding::Text)
+        } else {
+            None
+        }
+    }
+
+    /// Reads the model in `dir` (binary if present, else text) and checks
+    /// that every reference resolves.
+    pub fn read(dir: &Path) -> Result<ColmapModel, DatasetError> {
+        read_located(dir).map(|(m, _)| m)
+    }
+
+    /// Writes the model as `cameras.txt`, `images.txt`, `points3D.txt` into
+    /// `dir` (created if needed), atomically; returns the files written.
+    pub fn write_text(&self, dir: &Path) -> crate::Result<Vec<PathBuf>> {
+        let mut cams = String::from(
+            "# Camera list with one line of data per camera:\n\
+             #   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n",
+        );
+        let _ = writeln!(cams, "# Number of cameras: {}", self.cameras.len());
+        for c in &self.cameras {
+            let _ = write!(cams, "{} {} {} {}", c.id, c.model.name, c.width, c.height);
+            for p in &c.params {
+                let _ = write!(cams, " {p}");
+            }
+            cams.push('\n');
+        }
+        let n_obs: usize = self.images.iter().map(|i| i.points2d.len()).sum();
+        let mut imgs = String::from(
+            "# Image list with two lines of data per image:\n\
+             #   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n\
+             #   POINTS2D[] as (X, Y, POINT3D_ID)\n",
+        );
+        let _ = writeln!(
+            imgs,
+            "# Number of images: {}, mean observations per image: {}",
+            self.images.len(),
+            n_obs as f64 / self.images.len().max(1) as f64
+        );
+        for i in &self.images {
+            let [qw, qx, qy, qz] = i.qvec;
+            let [tx, ty, tz] = i.tvec;
+            let _ = writeln!(
+                imgs,
+                "{} {qw} {qx} {qy} {qz} {tx} {ty} {tz} {} {}",
+                i.id, i.camera_id, i.name
+            );
+            let obs: Vec<String> = i
+                .points2d
+                .iter()
+                .map(|o| {
+                    let id = o.point3d_id.map_or("-1".to_string(), |p| p.to_string());
+                    format!("{} {} {id}", o.x, o.y)
+                })
+                .collect();
+            imgs.push_str(&obs.join(" "));
+            imgs.push('\n');
+        }
+        let track_len: usize = self.points3d.iter().map(|p| p.track.len()).sum();
+        let mut pts = String::from(
+            "# 3D point list with one line of data per point:\n\
+             #   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)\n",
+        );
+        let _ = writeln!(
+            pts,
+            "# Number of points: {}, mean track length: {}",
+            self.points3d.len(),
+            track_len as f64 / self.points3d.len().max(1) as f64
+        );
+        for p in &self.points3d {
+            let [x, y, z] = p.xyz;
+            let [r, g, b] = p.rgb;
+            let _ = write!(pts, "{} {x} {y} {z} {r} {g} {b} {}", p.id, p.error);
+            for t in &p.track {
+                let _ = write!(pts, " {} {}", t.image_id, t.point2d_idx);
+            }
+            pts.push('\n');
+        }
+        write_files(
+            dir,
+            "txt",
+            [cams.into_bytes(), imgs.into_bytes(), pts.into_bytes()],
+        )
+    }
+
+    /// Writes the model as `cameras.bin`, `images.bin`, `points3D.bin` into
+    /// `dir` (created if needed), atomically; returns the files written.
+    pub fn write_binary(&self, dir: &Path) -> crate::Result<Vec<PathBuf>> {
+        let mut cams = Vec::new();
+        cams.extend((self.cameras.len() as u64).to_le_bytes());
+        for c in &self.cameras {
+            cams.extend(c.id.to_le_bytes());
+            cams.extend(c.model.id.to_le_bytes());
+            cams.extend(c.width.to_le_bytes());
+            cams.extend(c.height.to_le_bytes());
+            for p in &c.params {
+                cams.extend(p.to_le_bytes());
+            }
+        }
+        let mut imgs = Vec::new();
+        imgs.extend((self.images.len() as u64).to_le_bytes());
+        for i in &self.images {
+            imgs.extend(i.id.to_le_bytes());
+            for x in i.qvec.iter().chain(&i.tvec) {
+                imgs.extend(x.to_le_bytes());
+            }
+            imgs.extend(i.camera_id.to_le_bytes());
+            imgs.extend(i.name.as_bytes());
+            imgs.push(0);
+            imgs.extend((i.points2d.len() as u64).to_le_bytes());
+            for o in &i.points2d {
+                imgs.extend(o.x.to_le_bytes());
+                imgs.extend(o.y.to_le_bytes());
+                imgs.extend(o.point3d_id.unwrap_or(u64::MAX).to_le_bytes());
+            }
+        }
+        let mut pts = Vec::new();
+        pts.extend((self.points3d.len() as u64).to_le_bytes());
+        for p in &self.points3d {
+            pts.extend(p.id.to_le_bytes());
+            for x in &p.xyz {
+                pts.extend(x.to_le_bytes());
+            }
+            pts.extend(p.rgb);
+            pts.extend(p.error.to_le_bytes());
+            pts.extend((p.track.len() as u64).to_le_bytes());
+            for t in &p.track {
+                pts.extend(t.image_id.to_le_bytes());
+                pts.extend(t.point2d_idx.to_le_bytes());
+            }
+        }
+        write_files(dir, "bin", [cams, imgs, pts])
+    }
+}
+
+fn write_files(dir: &Path, ext: &str, contents: [Vec<u8>; 3]) -> crate::Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    for (name, bytes) in ["cameras", "images", "points3D"].iter().zip(contents) {
+        let path = dir.join(format!("{name}.{ext}"));
+        write_atomic(&path, &bytes)?;
+        out.push(path);
+    }
+    Ok(out)
+}
+
+// ---------------------------------------------------------------------------
+// Reading.
+
+fn read_file(path: &Path, what: &str) -> Result<Vec<u8>, DatasetError> {
+    std::fs::read(path).map_err(|source| match source.kind() {
+        std::io::ErrorKind::NotFound => DatasetError::MissingFile {
+            path: path.to_path_buf(),
+            what: what.to_string(),
+        },
+        _ => DatasetError::Io {
+            path: path.to_path_buf(),
+            source,
+        },
+    })
+}
+
+/// Reads and cross-checks the model in `dir`, keeping where each record was.
+pub(crate) fn read_located(dir: &Path) -> Result<(ColmapModel, Located), DatasetError> {
+    let encoding = ColmapModel::encoding_in(dir).ok_or_else(|| DatasetError::MissingFile {
+        path: dir.join("cameras.bin"),
+        what: format!(
+            "a COLMAP model folder holds cameras.bin (or cameras.txt), images and points3D; {} has neither",
+            dir.display()
+        ),
+    })?;
+    let ext = encoding.extension();
+    let file = |name: &str| dir.join(format!("{name}.{ext}"));
+    let (cameras_file, images_file, points_file) =
+        (file("cameras"), file("images"), file("points3D"));
+    let sibling = format!(
+        "the COLMAP model's {} file beside cameras.{ext}",
+        encoding.name()
+    );
+    let cam_bytes = read_file(&cameras_file, &sibling)?;
+    let img_bytes = read_file(&images_file, &sibling)?;
+    let pts_bytes = if points_file.is_file() {
+        Some(read_file(&points_file, &sibling)?)
+    } else {
+        None
+    };
+    let mut model = ColmapModel::default();
+    let (camera_at, image_at, point_at);
+    match encoding {
+        ModelEncoding::Text => {
+            (model.cameras, camera_at) = text::cameras(&cameras_file, &cam_bytes)?;
+            (model.images, image_at) = text::images(&images_file, &img_bytes)?;
+            (model.points3d, point_at) = match &pts_bytes {
+                Some(b) => text::points(&points_file, b)?,
+                None => (Vec::new(), Vec::new()),
+            };
+        }
+        ModelEncoding::Binary => {
+            (model.cameras, camera_at) = binary::cameras(&cameras_file, &cam_bytes)?;
+            (model.images, image_at) = binary::images(&images_file, &img_bytes)?;
+            (model.points3d, point_at) = match &pts_bytes {
+                Some(b) => binary::points(&points_file, b)?,
+                None => (Vec::new(), Vec::new()),
+            };
+        }
+    }
+    let located = Located {
+        encoding,
+        cameras_file,
+        images_file,
+        points_file: pts_bytes.is_some().then_some(points_file),
+        camera_at,
+        image_at,
+    };
+    validate(&model, &located, &point_at)?;
+    Ok((model, located))
+}
+
+/// Every id unique, every reference resolving, every pose finite and every
+/// quaternion unit.
+fn validate(m: &ColmapModel, at: &Located, point_at: &[String]) -> Result<(), DatasetError> {
+    let invalid = |path: &Path, field: String, message: String| DatasetError::InvalidValue {
+        path: path.to_path_buf(),
+        field,
+        message,
+    };
+    let mut cameras = HashMap::new();
+    for (i, c) in m.cameras.iter().enumerate() {
+        if cameras.insert(c.id, i).is_some() {
+            return Err(invalid(
+                &at.cameras_file,
+                format!("cameras[CAMERA_ID={}]{}", c.id, at.camera_at[i]),
+                "the camera id appears twice".into(),
+            ));
+        }
+    }
+    let mut images = HashMap::new();
+    for (i, img) in m.images.iter().enumerate() {
+        if images.insert(img.id, i).is_some() {
+            return Err(invalid(
+                &at.images_file,
+                format!("images[IMAGE_ID={}]{}", img.id, at.image_at[i]),
+                "the image id appears twice".into(),
+            ));
+        }
+    }
+    let mut points = HashMap::new();
+    if let Some(pf) = &at.points_file {
+        for (i, p) in m.points3d.iter().enumerate() {
+            if points.insert(p.id, i).is_some() {
+                return Err(invalid(
+                    pf,
+                    format!("points3D[POINT3D_ID={}]{}", p.id, point_at[i]),
+                    "the point id appears twice".into(),
+                ));
+            }
+        }
+    }
+    let cam_name = at
+        .cameras_file
+        .file_name()
+        .map_or("".into(), |n| n.to_string_lossy());
+    let pts_name = at
+        .points_file
+        .as_ref()
+        .and_then(|p| p.file_name())
+        .map_or("".into(), |n| n.to_string_lossy());
+    for (i, img) in m.images.iter().enumerate() {
+        let field = |f: &str| format!("images[IMAGE_ID={}].{f}{}", img.id, at.image_at[i]);
+        if !cameras.contains_key(&img.camera_id) {
+            return Err(invalid(
+                &at.images_file,
+                field("CAMERA_ID"),
+                format!("camera {} is not in {cam_name}", img.camera_id),
+            ));
+        }
+        let q = DQuat::from_xyzw(img.qvec[1], img.qvec[2], img.qvec[3], img.qvec[0]);
+        let norm = q.length();
+        if !(q.is_finite() && (norm - 1.0).abs() <= 1e-3) {
+            return Err(invalid(
+                &at.images_file,
+                field("QW QX QY QZ"),
+                format!(
+                    "({}, {}, {}, {}) is not a unit quaternion (norm {norm}); COLMAP writes \
+                     rotations as unit quaternions",
+                    img.qvec[0], img.qvec[1], img.qvec[2], img.qvec[3]
+                ),
+            ));
+        }
+        if img.tvec.iter().any(|x| !x.is_finite()) {
+            return Err(invalid(
+                &at.images_file,
+                field("TX TY TZ"),
+                format!("{:?} is not finite", img.tvec),
+            ));
+        }
+        for (k, o) in img.points2d.iter().enumerate() {
+            if !(o.x.is_finite() && o.y.is_finite()) {
+                return Err(invalid(
+                    &at.images_file,
+                    field(&format!("POINTS2D[{k}]")),
+                    format!("({}, {}) is not finite", o.x, o.y),
+                ));
+            }
+            if let (Some(p), Some(_)) = (o.point3d_id, &at.points_file) {
+                if !points.contains_key(&p) {
+                    return Err(invalid(
+                        &at.images_file,
+                        field(&format!("POINTS2D[{k}].POINT3D_ID")),
+                        format!("point {p} is not in {pts_name}"),
+                    ));
+                }
+            }
+        }
+    }
+    if let Some(pf) = &at.points_file {
+        let img_name = at
+            .images_file
+            .file_name()
+            .map_or("".into(), |n| n.to_string_lossy());
+        for (i, p) in m.points3d.iter().enumerate() {
+            let field = |f: &str| format!("points3D[POINT3D_ID={}].{f}{}", p.id, point_at[i]);
+            if p.xyz.iter().any(|x| !x.is_finite()) {
+                return Err(invalid(
+                    pf,
+                    field("X Y Z"),
+                    format!("{:?} is not finite", p.xyz),
+                ));
+            }
+            for (k, t) in p.track.iter().enumerate() {
+                let Some(&ii) = images.get(&t.image_id) else {
+                    return Err(invalid(
+                        pf,
+                        field(&format!("TRACK[{k}].IMAGE_ID")),
+                        format!("image {} is not in {img_name}", t.image_id),
+                    ));
+                };
+                let n = m.images[ii].points2d.len();
+                if t.point2d_idx as usize >= n {
+                    return Err(invalid(
+                        pf,
+                        field(&format!("TRACK[{k}].POINT2D_IDX")),
+                        format!(
+                            "keypoint {} is past the end of image {}'s {n} POINTS2D",
+                            t.point2d_idx, t.image_id
+                        ),
+                    ));
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The text encoding.
+mod text {
+    use super::*;
+
+    /// The data lines of a text file: `(1-based line number, words)`,
+    /// comments and blank lines skipped.
+    fn lines(path: &Path, bytes: &[u8]) -> Result<Vec<(usize, String)>, DatasetError> {
+        let text = std::str::from_utf8(bytes).map_err(|e| DatasetError::InvalidValue {
+            path: path.to_path_buf(),
+            field: format!("byte {}", e.valid_up_to()),
+            message: "the file is not UTF-8 text (a binary model is named .bin)".into(),
+        })?;
+        Ok(text
+            .lines()
+            .enumerate()
+            .map(|(i, l)| (i + 1, l.trim().to_string()))
+            .collect())
+    }
+
+    fn is_data(line: &str) -> bool {
+        !line.is_empty() && !line.starts_with('#')
+    }
+
+    /// Parses word `k` of a line.
+    fn word<T: std::str::FromStr>(
+        path: &Path,
+        line: usize,
+        words: &[&str],
+        k: usize,
+        field: &str,
+    ) -> Result<T, DatasetError> {
+        let w = words.get(k).ok_or_else(|| DatasetError::MissingField {
+            path: path.to_path_buf(),
+            field: format!("line {line}: {field}"),
+            hint: format!(" (the line has {} values)", words.len()),
+        })?;
+        w.parse().map_err(|_| DatasetError::WrongType {
+            path: path.to_path_buf(),
+            field: format!("line {line}: {field}"),
+            expected: format!(
+                "a {}",
+                std::any::type_name::<T>()
+                    .rsplit("::")
+                    .next()
+                    .unwrap_or("number")
+            ),
+            found: format!("{w:?}"),
+        })
+    }
+
+    /// Parses every data line of a text file with `one(line number, words,
+    /// the lines after it)`, which may take the next line (images.txt's
+    /// keypoints); returns the records and their locations.
+    fn records<T>(
+        path: &Path,
+        bytes: &[u8],
+        mut one: impl FnMut(usize, &[&str], &mut Lines) -> Result<T, DatasetError>,
+    ) -> Result<(Vec<T>, Vec<String>), DatasetError> {
+        let all = lines(path, bytes)?;
+        let mut rest = all.iter();
+        let (mut out, mut at) = (Vec::new(), Vec::new());
+        while let Some((n, line)) = rest.next() {
+            if !is_data(line) {
+                continue;
+            }
+            let w: Vec<&str> = line.split_whitespace().collect();
+            out.push(one(*n, &w, &mut rest)?);
+            at.push(format!(" (line {n})"));
+        }
+        Ok((out, at))
+    }
+
+    type Lines<'a> = std::slice::Iter<'a, (usize, String)>;
+
+    pub fn cameras(
+        path: &Path,
+        bytes: &[u8],
+    ) -> Result<(Vec<ColmapCamera>, Vec<String>), DatasetError> {
+        records(path, bytes, |n, w, _| {
+            let id: u32 = word(path, n, w, 0, "CAMERA_ID")?;
+            let name: String = word(path, n, w, 1, "MODEL")?;
+            let model = CameraModel::from_name(&name).ok_or_else(|| DatasetError::Unsupported {
+                path: path.to_path_buf(),
+                field: format!("cameras[CAMERA_ID={id}].MODEL (line {n})"),
+                message: format!(
+                    "camera {id}: {name:?} is not a COLMAP camera model; vknerf supports {}",
+                    SUPPORTED_MODELS.join(", ")
+                ),
+            })?;
+            let width: u64 = word(path, n, w, 2, "WIDTH")?;
+            let height: u64 = word(path, n, w, 3, "HEIGHT")?;
+            let params: Vec<f64> = (4..w.len())
+                .map(|k| word(path, n, w, k, &format!("PARAMS[{}]", k - 4)))
+                .collect::<Result<_, _>>()?;
+            if params.len() != model.num_params {
+                return Err(DatasetError::InvalidValue {
+                    path: path.to_path_buf(),
+                    field: format!("cameras[CAMERA_ID={id}].PARAMS (line {n})"),
+                    message: format!(
+                        "{} takes {} parameters, the line has {}",
+                        model.name,
+                        model.num_params,
+                        params.len()
+                    ),
+                });
+            }
+            Ok(ColmapCamera {
+                id,
+                model,
+                width,
+                height,
+                params,
+            })
+        })
+    }
+
+    pub fn images(
+        path: &Path,
+        bytes: &[u8],
+    ) -> Result<(Vec<ColmapImage>, Vec<String>), DatasetError> {
+        records(path, bytes, |n, w, rest| {
+            let id: u32 = word(path, n, w, 0, "IMAGE_ID")?;
+            let mut qvec = [0f64; 4];
+            for (k, name) in ["QW", "QX", "QY", "QZ"].iter().enumerate() {
+                qvec[k] = word(path, n, w, 1 + k, name)?;
+            }
+            let mut tvec = [0f64; 3];
+            for (k, name) in ["TX", "TY", "TZ"].iter().enumerate() {
+                tvec[k] = word(path, n, w, 5 + k, name)?;
+            }
+            let camera_id: u32 = word(path, n, w, 8, "CAMERA_ID")?;
+            let _: String = word(path, n, w, 9, "NAME")?;
+            let name = w[9..].join(" ");
+            // The keypoints line follows at once (it may be empty).
+            let mut points2d = Vec::new();
+            if let Some((m, pl)) = rest.next() {
+                let pw: Vec<&str> = pl.split_whitespace().collect();
+                if !pw.len().is_multiple_of(3) {
+                    return Err(DatasetError::InvalidValue {
+                        path: path.to_path_buf(),
+                        field: format!("images[IMAGE_ID={id}].POINTS2D (line {m})"),
+                        message: format!("{} values are not (X, Y, POINT3D_ID) triples", pw.len()),
+                    });
+                }
+                for k in 0..pw.len() / 3 {
+                    let f = |s: &str| format!("POINTS2D[{k}].{s}");
+                    let x: f64 = word(path, *m, &pw, 3 * k, &f("X"))?;
+                    let y: f64 = word(path, *m, &pw, 3 * k + 1, &f("Y"))?;
+                    let p: i64 = word(path, *m, &pw, 3 * k + 2, &f("POINT3D_ID"))?;
+                    points2d.push(Observation {
+                        x,
+                        y,
+                        point3d_id: (p >= 0).then_some(p as u64),
+                    });
+                }
+            }
+            Ok(ColmapImage {
+                id,
+                qvec,
+                tvec,
+                camera_id,
+                name,
+                points2d,
+            })
+        })
+    }
+
+    pub fn points(
+        path: &Path,
+        bytes: &[u8],
+    ) -> Result<(Vec<ColmapPoint>, Vec<String>), DatasetError> {
+        records(path, bytes, |n, w, _| {
+            let id: u64 = word(path, n, w, 0, "POINT3D_ID")?;
+            let mut xyz = [0f64; 3];
+            for (k, name) in ["X", "Y", "Z"].iter().enumerate() {
+                xyz[k] = word(path, n, w, 1 + k, name)?;
+            }
+            let mut rgb = [0u8; 3];
+            for (k, name) in ["R", "G", "B"].iter().enumerate() {
+                rgb[k] = word(path, n, w, 4 + k, name)?;
+            }
+            let error: f64 = word(path, n, w, 7, "ERROR")?;
+            let pairs = &w[8..];
+            if !pairs.len().is_multiple_of(2) {
+                return Err(DatasetError::InvalidValue {
+                    path: path.to_path_buf(),
+                    field: format!("points3D[POINT3D_ID={id}].TRACK (line {n})"),
+                    message: format!(
+                        "{} values are not (IMAGE_ID, POINT2D_IDX) pairs",
+                        pairs.len()
+                    ),
+                });
+            }
+            let mut track = Vec::with_capacity(pairs.len() / 2);
+            for k in 0..pairs.len() / 2 {
+                let f = |s: &str| format!("TRACK[{k}].{s}");
+                track.push(TrackElement {
+                    image_id: word(path, n, pairs, 2 * k, &f("IMAGE_ID"))?,
+                    point2d_idx: word(path, n, pairs, 2 * k + 1, &f("POINT2D_IDX"))?,
+                });
+            }
+            Ok(ColmapPoint {
+                id,
+                xyz,
+                rgb,
+                error,
+                track,
+            })
+        })
+    }
+}
+
+/// The binary encoding.
+mod binary {
+    use super::*;
+
+    /// A little-endian reader that names the record and field it was
+    /// reading when the file ends.
+    struct Reader<'a> {
+        path: &'a Path,
+        bytes: &'a [u8],
+        pos: usize,
+    }
+
+    impl<'a> Reader<'a> {
+        fn take(&mut self, n: usize, field: &dyn Fn() -> String) -> Result<&'a [u8], DatasetError> {
+            if self.bytes.len() - self.pos < n {
+                return Err(DatasetError::Truncated {
+                    path: self.path.to_path_buf(),
+                    field: field(),
+                    offset: self.pos as u64,
+                    needed: n as u64,
+                    size: self.bytes.len() as u64,
+                });
+            }
+            let s = &self.bytes[self.pos..self.pos + n];
+            self.pos += n;
+            Ok(s)
+        }
+        fn u64(&mut self, field: &dyn Fn() -> String) -> Result<u64, DatasetError> {
+            Ok(u64::from_le_bytes(
+                self.take(8, field)?.try_into().expect("8 bytes"),
+            ))
+        }
+        fn u32(&mut self, field: &dyn Fn() -> String) -> Result<u32, DatasetError> {
+            Ok(u32::from_le_bytes(
+                self.take(4, field)?.try_into().expect("4 bytes"),
+            ))
+        }
+        fn i32(&mut self, field: &dyn Fn() -> String) -> Result<i32, DatasetError> {
+            Ok(i32::from_le_bytes(
+                self.take(4, field)?.try_into().expect("4 bytes"),
+            ))
+        }
+        fn f64(&mut self, field: &dyn Fn() -> String) -> Result<f64, DatasetError> {
+            Ok(f64::from_le_bytes(
+                self.take(8, field)?.try_into().expect("8 bytes"),
+            ))
+        }
+        /// A record count, checked against the bytes left (each record takes
+        /// at least `min_size`), so a corrupt count cannot ask for more
+        /// memory than the file could hold.
+        fn count(
+            &mut self,
+            min_size: usize,
+            field: &dyn Fn() -> String,
+        ) -> Result<usize, DatasetError> {
+            let at = self.pos;
+            let n = self.u64(field)?;
+            let left = (self.bytes.len() - self.pos) as u64;
+            if n.saturating_mul(min_size as u64) > left {
+                return Err(DatasetError::Truncated {
+                    path: self.path.to_path_buf(),
+                    field: format!("{} = {n}", field()),
+                    offset: at as u64 + 8,
+                    needed: n.saturating_mul(min_size as u64),
+                    size: self.bytes.len() as u64,
+                });
+            }
+            Ok(n as usize)
+        }
+        fn at(&self) -> String {
+            format!(" (byte {})", self.pos)
+        }
+        /// Errors unless every byte was read.
+        fn finish(&self, what: &str) -> Result<(), DatasetError> {
+            if self.pos != self.bytes.len() {
+                return Err(DatasetError::InvalidValue {
+                    path: self.path.to_path_buf(),
+                    field: format!("byte {}", self.pos),
+                    message: format!(
+                        "{} bytes follow the last {what}; the file is not a COLMAP model or is corrupt",
+                        self.bytes.len() - self.pos
+                    ),
+                });
+            }
+            Ok(())
+        }
+    }
+
+    /// A file of a `u64` count and that many records (each at least
+    /// `min_size` bytes, read by `one` from its index and its location), and
+    /// nothing after them; returns the records and their locations.
+    fn records<T>(
+        path: &Path,
+        bytes: &[u8],
+        (what, min_size): (&str, usize),
+        mut one: impl FnMut(&mut Reader, usize, &str) -> Result<T, DatasetError>,
+    ) -> Result<(Vec<T>, Vec<String>), DatasetError> {
+        let mut r = Reader {
+            path,
+            bytes,
+            pos: 0,
+        };
+        let n = r.count(min_size, &|| format!("number of {what}s"))?;
+        let mut out = Vec::with_capacity(n);
+        let mut at = Vec::with_capacity(n);
+        for i in 0..n {
+            let start = r.at();
+            out.push(one(&mut r, i, &start)?);
+            at.push(start);
+        }
+        r.finish(what)?;
+        Ok((out, at))
+    }
+
+    pub fn cameras(
+        path: &Path,
+        bytes: &[u8],
+    ) -> Result<(Vec<ColmapCamera>, Vec<String>), DatasetError> {
+        records(path, bytes, ("camera", 24), |r, i, start| {
+            let id = r.u32(&|| format!("camera {i}: CAMERA_ID"))?;
+            let f = |s: &'static str| move || format!("cameras[CAMERA_ID={id}].{s}");
+            let model_id = r.i32(&f("MODEL"))?;
+            let model = CameraModel::from_id(model_id).ok_or_else(|| DatasetError::Unsupported {
+                path: path.to_path_buf(),
+                field: format!("cameras[CAMERA_ID={id}].MODEL{start}"),
+                message: format!(
+                    "camera {id}: model id {model_id} is not a COLMAP camera model; vknerf supports {}",
+                    SUPPORTED_MODELS.join(", ")
+                ),
+            })?;
+            let width = r.u64(&f("WIDTH"))?;
+            let height = r.u64(&f("HEIGHT"))?;
+            let mut params = Vec::with_capacity(model.num_params);
+            for k in 0..model.num_params {
+                params.push(r.f64(&|| format!("cameras[CAMERA_ID={id}].PARAMS[{k}]"))?);
+            }
+            Ok(ColmapCamera {
+                id,
+                model,
+                width,
+                height,
+                params,
+            })
+        })
+    }
+
+    pub fn images(
+        path: &Path,
+        bytes: &[u8],
+    ) -> Result<(Vec<ColmapImage>, Vec<String>), DatasetError> {
+        records(path, bytes, ("image", 73), |r, i, start| {
+            let id = r.u32(&|| format!("image {i}: IMAGE_ID"))?;
+            let f = |s: &'static str| move || format!("images[IMAGE_ID={id}].{s}");
+            let mut qvec = [0f64; 4];
+            for (k, s) in ["QW", "QX", "QY", "QZ"].into_iter().enumerate() {
+                qvec[k] = r.f64(&f(s))?;
+            }
+            let mut tvec = [0f64; 3];
+            for (k, s) in ["TX", "TY", "TZ"].into_iter().enumerate() {
+                tvec[k] = r.f64(&f(s))?;
+            }
+            let camera_id = r.u32(&f("CAMERA_ID"))?;
+            let name_at = r.pos;
+            let end = bytes[name_at..]
+                .iter()
+                .position(|&b| b == 0)
+                .ok_or_else(|| DatasetError::Truncated {
+                    path: path.to_path_buf(),
+                    field: format!("images[IMAGE_ID={id}].NAME (NUL-terminated)"),
+                    offset: name_at as u64,
+                    needed: (bytes.len() - name_at + 1) as u64,
+                    size: bytes.len() as u64,
+                })?;
+            let name = std::str::from_utf8(&bytes[name_at..name_at + end])
+                .map_err(|_| DatasetError::InvalidValue {
+                    path: path.to_path_buf(),
+                    field: format!("images[IMAGE_ID={id}].NAME{start}"),
+                    message: "the name is not UTF-8".into(),
+                })?
+                .to_string();
+            r.pos = name_at + end + 1;
+            let count = r.count(24, &f("POINTS2D count"))?;
+            let mut points2d = Vec::with_capacity(count);
+            for k in 0..count {
+                let g =
+                    |s: &'static str| move || format!("images[IMAGE_ID={id}].POINTS2D[{k}].{s}");
+                let x = r.f64(&g("X"))?;
+                let y = r.f64(&g("Y"))?;
+                let p = r.u64(&g("POINT3D_ID"))?;
+                points2d.push(Observation {
+                    x,
+                    y,
+                    point3d_id: (p as i64 >= 0).then_some(p),
+                });
+            }
+            Ok(ColmapImage {
+                id,
+                qvec,
+                tvec,
+                camera_id,
+                name,
+                points2d,
+            })
+        })
+    }
+
+    pub fn points(
+        path: &Path,
+        bytes: &[u8],
+    ) -> Result<(Vec<ColmapPoint>, Vec<String>), DatasetError> {
+        records(path, bytes, ("point", 51), |r, i, _| {
+            let id = r.u64(&|| format!("point {i}: POINT3D_ID"))?;
+            let f = |s: &'static str| move || format!("points3D[POINT3D_ID={id}].{s}");
+            let mut xyz = [0f64; 3];
+            for (k, s) in ["X", "Y", "Z"].into_iter().enumerate() {
+                xyz[k] = r.f64(&f(s))?;
+            }
+            let c = r.take(3, &f("R G B"))?;
+            let rgb = [c[0], c[1], c[2]];
+            let error = r.f64(&f("ERROR"))?;
+            let len = r.count(8, &f("TRACK length"))?;
+            let mut track = Vec::with_capacity(len);
+            for k in 0..len {
+                let g =
+                    |s: &'static str| move || format!("points3D[POINT3D_ID={id}].TRACK[{k}].{s}");
+                let image_id = r.u32(&g("IMAGE_ID"))?;
+                let point2d_idx = r.u32(&g("POINT2D_IDX"))?;
+                track.push(TrackElement {
+                    image_id,
+                    point2d_idx,
+                });
+            }
+            Ok(ColmapPoint {
+                id,
+                xyz,
+                rgb,
+                error,
+                track,
+            })
+        })
+    }
+}
+
+// ---------------------------------------------------------------------------
+// Loading.
+
+/// The first of `dir/sparse/0`, `dir/sparse` and `dir` that holds
+/// `cameras.bin` or `cameras.txt`.
+pub fn find_model(dir: &Path) -> Option<PathBuf> {
+    [
+        dir.join("sparse").join("0"),
+        dir.join("sparse"),
+        dir.to_path_buf(),
+    ]
+    .into_iter()
+    .find(|d| ColmapModel::encoding_in(d).is_some())
+}
+
+/// The model folder and the folder holding `images/`.
+fn locate(
+    dir: &Path,
+    explicit: Option<&Path>,
+    warnings: &mut Vec<String>,
+) -> Result<(PathBuf, PathBuf), DatasetError> {
+    let model = match explicit {
+        Some(m) => {
+            let m = if m.is_relative() && !m.exists() && dir.join(m).exists() {
+                dir.join(m)
+            } else {
+                m.to_path_buf()
+            };
+            if ColmapModel::encoding_in(&m).is_none() {
+                return Err(DatasetError::MissingFile {
+                    path: m.join("cameras.bin"),
+                    what: "--colmap-model names a folder holding cameras.bin or cameras.txt, \
+                           images and points3D"
+                        .into(),
+                });
+            }
+            m
+        }
+        None => {
+            let m = find_model(dir).ok_or_else(|| DatasetError::MissingFile {
+                path: dir.join("sparse/0/cameras.bin"),
+                what: "a COLMAP model: looked for cameras.{bin,txt} in sparse/0, sparse and the \
+                       folder itself; name another folder with --colmap-model"
+                    .into(),
+            })?;
+            if m.ends_with("sparse/0") {
+                let others: Vec<String> = std::fs::read_dir(dir.join("sparse"))
+                    .into_iter()
+                    .flatten()
+                    .flatten()
+                    .map(|e| e.path())
+                    .filter(|p| p != &m && ColmapModel::encoding_in(p).is_some())
+                    .map(|p| p.display().to_string())
+                    .collect();
+                if !others.is_empty() {
+                    warn(
+                        warnings,
+                        format!(
+                            "{}: COLMAP made several models; using sparse/0 (also there: {}; pick one with --colmap-model)",
+                            dir.display(),
+                            others.join(", ")
+                        ),
+                    );
+                }
+            }
+            m
+        }
+    };
+    let mut bases = vec![dir.to_path_buf()];
+    bases.extend(model.ancestors().skip(1).take(2).map(Path::to_path_buf));
+    bases.dedup();
+    let base = bases
+        .iter()
+        .find(|b| b.join("images").is_dir())
+        .cloned()
+        .ok_or_else(|| DatasetError::MissingFile {
+            path: dir.join("images"),
+            what: format!(
+                "the COLMAP model's images folder (looked for images/ in {})",
+                bases
+                    .iter()
+                    .map(|b| b.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        })?;
+    Ok((model, base))
+}
+
+/// The folder to read images from: `images_N` for `downscale = N > 1` when it
+/// exists (then `Some(N)`), else `images`.
+pub(crate) fn image_folder(base: &Path, downscale: u32) -> (PathBuf, Option<u32>) {
+    if downscale > 1 {
+        let d = base.join(format!("images_{downscale}"));
+        if d.is_dir() {
+            return (d, Some(downscale));
+        }
+    }
+    (base.join("images"), None)
+}
+
+/// An image named `name` in `folder`: as named, else (for the `images_N`
+/// copies, which LLFF writes as PNG) the same stem with another extension.
+fn find_image(folder: &Path, name: &str, other_extensions: bool) -> Option<PathBuf> {
+    let p = folder.join(name);
+    if p.is_file() {
+        return Some(p);
+    }
+    if !other_extensions {
+        return None;
+    }
+    ["png", "jpg", "jpeg", "PNG", "JPG", "JPEG"]
+        .iter()
+        .map(|e| p.with_extension(e))
+        .find(|q| q.is_file())
+}
+
+/// Loads one split of the COLMAP capture in `dir` (see the module
+/// documentation for the layout, splits and normalisation).
+pub fn load_colmap(dir: &Path, split: Split, opts: &LoadOptions) -> Result<Dataset, DatasetError> {
+    let mut warnings = Vec::new();
+    let (model_dir, base) = locate(dir, opts.colmap_model.as_deref(), &mut warnings)?;
+    let (model, at) = read_located(&model_dir)?;
+    if at.points_file.is_none() {
+        warn(
+            &mut warnings,
+            format!(
+                "{}: no points3D.{} file: the capture has no sparse points",
+                model_dir.display(),
+                at.encoding.extension()
+            ),
+        );
+    }
+    if model.images.is_empty() {
+        return Err(DatasetError::EmptySplit {
+            path: at.images_file.clone(),
+            split,
+            reason: "the model has no registered images".into(),
+        });
+    }
+    let cameras: HashMap<u32, &ColmapCamera> = model.cameras.iter().map(|c| (c.id, c)).collect();
+    let mut order: Vec<&ColmapImage> = model.images.iter().collect();
+    order.sort_by(|a, b| a.name.cmp(&b.name));
+    let (folder, factor) = image_folder(&base, opts.downscale);
+
+    // Every image's camera, pose and file (all splits: the split rule and
+    // the normalisation need them all).
+    let mut views = Vec::with_capacity(order.len());
+    for img in &order {
+        let cam = cameras[&img.camera_id];
+        let k = cam
+            .intrinsics()
+            .map_err(|message| DatasetError::Unsupported {
+                path: at.cameras_file.clone(),
+                field: at.camera_field(&model, cam.id, "MODEL"),
+                message,
+            })?;
+        let file = find_image(&folder, &img.name, factor.is_some()).ok_or_else(|| {
+            DatasetError::MissingImage {
+                json: at.images_file.clone(),
+                field: at.image_field(&model, img.id, "NAME"),
+                image: folder.join(&img.name),
+                tried: String::new(),
+            }
+        })?;
+        views.push((img, cam, k, img.c2w(), file));
+    }
+    let c2w: Vec<Mat4> = views.iter().map(|v| v.3).collect();
+    let points: Vec<Vec3> = model
+        .points3d
+        .iter()
+        .map(|p| DVec3::from(p.xyz).as_vec3())
+        .collect();
+    let k0 = views[0].2;
+    let norm = normalize::fit(&CaptureGeometry {
+        c2w: &c2w,
+        ndc_focal: (
+            k0.fx / (0.5 * k0.width as f32),
+            k0.fy / (0.5 * k0.height as f32),
+        ),
+        points: &points,
+        bounds: None,
+        kind: opts.scene,
+    });
+
+    let n = views.len();
+    let picked = holdout(
+        n,
+        split,
+        &at.images_file,
+        &format!("the model has {n} images, sorted by name"),
+    )?;
+    let selected: Vec<_> = views
+        .into_iter()
+        .enumerate()
+        .filter(|(i, _)| picked.contains(i))
+        .map(|(_, v)| v)
+        .collect();
+    let pending: Vec<PendingFrame> = selected
+        .iter()
+        .map(|(img, _, _, c2w, file)| PendingFrame {
+            image_path: file.clone(),
+            field: at.image_field(&model, img.id, "NAME"),
+            c2w: *c2w,
+            depth_file: None,
+        })
+        .collect();
+    let images = decode_all(&pending)?;
+    let mut intrinsics = Vec::with_capacity(images.len());
+    for ((img, cam, k, _, file), image) in selected.iter().zip(&images) {
+        let found = (image.width, image.height);
+        let (w, h) = (k.width, k.height);
+        let fits = match factor {
+            None => found == (w, h),
+            Some(f) => {
+                let near =
+                    |have: u32, full: u32| (have as f64 - full as f64 / f as f64).abs() < 1.0;
+                near(found.0, w) && near(found.1, h)
+            }
+        };
+        if !fits {
+            let (expected, reference) = match factor {
+                None => (
+                    (w, h),
+                    format!(
+                        "camera {}'s WIDTH x HEIGHT in {}",
+                        cam.id,
+                        at.cameras_file.display()
+                    ),
+                ),
+                Some(f) => (
+                    (w / f, h / f),
+                    format!(
+                        "camera {}'s {w}x{h} in {} divided by {f} (the {} folder)",
+                        cam.id,
+                        at.cameras_file.display(),
+                        folder.display()
+                    ),
+                ),
+            };
+            return Err(DatasetError::ImageSize {
+                json: at.images_file.clone(),
+                field: at.image_field(&model, img.id, "NAME"),
+                image: file.clone(),
+                found,
+                expected,
+                reference,
+            });
+        }
+        intrinsics.push(match factor {
+            Some(_) => resize_intrinsics(k, found.0, found.1),
+            None => k.downscaled(opts.downscale),
+        });
+    }
+    let load_scale = if factor.is_some() { 1 } else { opts.downscale };
+    let images = downscale_each(&at.images_file, images, load_scale, &mut warnings)?;
+    let t = norm.transform;
+    let frames: Vec<Frame> = pending
+        .into_iter()
+        .zip(images)
+        .zip(intrinsics)
+        .map(|((p, image), k)| Frame {
+            camera: Camera::new(k, t.c2w_to_world(&p.c2w)),
+            image,
+            file: p.image_path,
+            depth_file: None,
+            bounds: None,
+        })
+        .collect();
+    let world_points = model
+        .points3d
+        .iter()
+        .zip(&points)
+        .map(|(p, &x)| SparsePoint {
+            position: t.to_world(x),
+            color: p.rgb,
+            error: p.error as f32,
+        })
+        .collect();
+    let what = format!(
+        "COLMAP {} model {} ({} images, {} cameras, {} points)",
+        at.encoding.name(),
+        model_dir.display(),
+        model.images.len(),
+        model.cameras.len(),
+        model.points3d.len()
+    );
+    let capture = Capture {
+        format: Format::Colmap,
+        split,
+        source: model_dir,
+        what,
+        folder,
+        copies: factor,
+        frames,
+        points: world_points,
+        warnings,
+    };
+    Ok(capture_dataset(capture, &norm, opts.downscale))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pose_round_trips_through_qvec_and_tvec() {
+        let k = Intrinsics::from_fov_x(32, 24, 0.8);
+        let cam = Camera::look_at(
+            k,
+            Vec3::new(1.0, -3.0, 2.0),
+            Vec3::new(0.1, 0.2, 0.0),
+            Vec3::Z,
+        );
+        let img = ColmapImage::from_c2w(1, 1, "a.png", &cam.c2w);
+        assert!(img.c2w().abs_diff_eq(cam.c2w, 1e-6));
+        // COLMAP's projection: x_cam = R x + t, +Z forward, +Y down.
+        let p = Vec3::new(0.3, -0.2, 0.4);
+        let x = img.rotation() * p.as_dvec3() + DVec3::from(img.tvec);
+        let want = cam.project(p).unwrap();
+        let u = k.fx as f64 * x.x / x.z + k.cx as f64;
+        let v = k.fy as f64 * x.y / x.z + k.cy as f64;
+        assert!((u - want.x as f64).abs() < 1e-3 && (v - want.y as f64).abs() < 1e-3);
+    }
+
+    #[test]
+    fn models_map_onto_intrinsics() {
+        let cam = |name: &str, params: Vec<f64>| ColmapCamera {
+            id: 7,
+            model: CameraModel::from_name(name).unwrap(),
+            width: 40,
+            height: 30,
+            params,
+        };
+        let k = cam("SIMPLE_RADIAL", vec![35.0, 20.0, 15.5, 0.01])
+            .intrinsics()
+            .unwrap();
+        assert_eq!((k.fx, k.fy, k.cx, k.cy), (35.0, 35.0, 20.0, 15.5));
+        assert_eq!(k.distortion.unwrap().k1, 0.01);
+        let k = cam("OPENCV", vec![35.0, 36.0, 20.0, 15.0, 0.1, 0.2, 0.3, 0.4])
+            .intrinsics()
+            .unwrap();
+        let d = k.distortion.unwrap();
+        assert_eq!((k.fy, d.k2, d.p1, d.p2), (36.0, 0.2, 0.3, 0.4));
+        let err = cam("OPENCV_FISHEYE", vec![1.0; 8])
+            .intrinsics()
+            .unwrap_err();
+        assert!(
+            err.contains("camera 7")
+                && err.contains("OPENCV_FISHEYE")
+                && err.contains("PINHOLE, SIMPLE_RADIAL"),
+            "{err}"
+        );
+    }
+}
