@@ -1,13 +1,16 @@
 //! The built-in analytic scene: a few textured primitives on a slab, lit by a
 //! fixed directional light, with an exact ray intersector, signed distance
 //! and surface sampler, so later code can measure geometry accuracy against
-//! the truth. [`generator`] renders it into a posed Blender-format dataset.
+//! the truth. [`generator`] renders it into a posed Blender-format dataset,
+//! [`formats`] into a COLMAP or LLFF capture.
 //!
 //! World space is the NeRF one (+Z up). The whole scene lies inside
 //! `[-1, 1]^3` ([`Scene::bounds`]). Geometry is computed in f64.
 
+pub mod formats;
 pub mod generator;
 
+pub use formats::{generate_as, GeneratedFormat, SceneFormat};
 pub use generator::{generate, read_depth_exr, GenerateOptions, GeneratedScene};
 
 use glam::{DMat3, DVec2, DVec3, Vec3};
