@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use vknerf::bench::{self, BenchOptions};
-use vknerf::data::{Dataset, Split};
+use vknerf::data::{Dataset, Format, LoadOptions, SceneKind, Split};
 use vknerf::geometry;
 use vknerf::nerf::config::ModelConfig;
 use vknerf::nerf::model::{self, Model};
@@ -24,6 +24,35 @@ struct Cli {
     device: DeviceArgs,
     #[command(subcommand)]
     command: Command,
+}
+
+/// How to read a dataset: what `train`, `render`, `eval`, `export` and
+/// `import` take besides `--data`.
+#[derive(clap::Args, Clone)]
+struct FormatArgs {
+    /// Dataset format: blender, ngp, colmap or llff (default: told from the
+    /// folder's files).
+    #[arg(long)]
+    format: Option<Format>,
+    /// A COLMAP model folder (cameras, images, points3D .bin or .txt), instead
+    /// of DATA/sparse/0, DATA/sparse or DATA.
+    #[arg(long)]
+    colmap_model: Option<PathBuf>,
+    /// Scene kind of a COLMAP or LLFF capture: object, forward or unbounded
+    /// (default: decided from the cameras).
+    #[arg(long)]
+    scene: Option<SceneKind>,
+}
+
+impl FormatArgs {
+    fn options(&self, downscale: u32) -> LoadOptions {
+        LoadOptions {
+            downscale,
+            format: self.format,
+            scene: self.scene,
+            colmap_model: self.colmap_model.clone(),
+        }
+    }
 }
 
 /// What `render` and `eval` take.
@@ -50,6 +79,8 @@ struct ViewArgs {
     /// Use every N-th view of the split only.
     #[arg(long, default_value_t = 1)]
     every: usize,
+    #[command(flatten)]
+    read: FormatArgs,
 }
 
 impl ViewArgs {
@@ -77,11 +108,13 @@ enum Command {
         #[arg(long, default_value_t = 180.0)]
         seconds: f64,
     },
-    /// Train a radiance field on a dataset (Blender or Instant-NGP format).
+    /// Train a radiance field on a dataset (Blender, Instant-NGP, COLMAP or LLFF).
     Train {
-        /// Dataset folder (or transforms.json).
+        /// Dataset folder (or transforms.json, poses_bounds.npy).
         #[arg(long)]
         data: PathBuf,
+        #[command(flatten)]
+        read: FormatArgs,
         /// Output folder: checkpoint.safetensors, metrics.json.
         #[arg(long)]
         out: PathBuf,
@@ -136,11 +169,18 @@ enum Command {
         out: PathBuf,
     },
     /// Render the built-in procedural scene into a posed dataset (Blender
-    /// format: transforms_{train,val,test}.json, RGBA PNGs, exact depth as EXR).
+    /// format: transforms_{train,val,test}.json, RGBA PNGs, exact depth as EXR;
+    /// or a COLMAP model or LLFF poses_bounds.npy beside images/).
     Generate {
         /// Output folder.
         #[arg(long)]
         out: PathBuf,
+        /// blender, colmap-text, colmap-bin or llff.
+        #[arg(long, default_value = "blender")]
+        format: vknerf::scene::SceneFormat,
+        /// COLMAP: one camera shared by every image (default: one per image).
+        #[arg(long)]
+        shared_camera: bool,
         /// Training views (validation and test get a quarter each).
         #[arg(long, default_value_t = vknerf::scene::generator::GenerateOptions::default().views)]
         views: usize,
@@ -163,6 +203,8 @@ enum Command {
         /// The dataset (for its cameras and scene box).
         #[arg(long)]
         data: PathBuf,
+        #[command(flatten)]
+        read: FormatArgs,
         /// Output: a folder (depth), a .ply (points), .ply and/or .obj (mesh; repeat --out).
         #[arg(long, required = true)]
         out: Vec<PathBuf>,
@@ -236,6 +278,22 @@ enum Command {
         #[arg(long, default_value_t = 0.01)]
         tau: f64,
     },
+    /// Write a dataset (COLMAP, LLFF, Blender, Instant-NGP) as one
+    /// nerfstudio-style transforms.json in vknerf's normalised world: every
+    /// frame of every split, pointing at the original images.
+    Import {
+        /// The dataset folder.
+        #[arg(long)]
+        data: PathBuf,
+        /// Output folder (gets transforms.json).
+        #[arg(long)]
+        out: PathBuf,
+        /// Point at DATA/images_N copies (they must exist).
+        #[arg(long, default_value_t = 1)]
+        downscale: u32,
+        #[command(flatten)]
+        read: FormatArgs,
+    },
     /// Fit one image (pixel -> RGB) with relu, pe, fourier, siren or hash; PSNR per step.
     FitImage(vknerf::fit_image::FitImageArgs),
     /// Print the chosen device and its limits.
@@ -258,6 +316,8 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
         }
         Command::Generate {
             out,
+            format,
+            shared_camera,
             views,
             size,
             seed,
@@ -268,9 +328,13 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 seed: *seed,
             };
             let start = std::time::Instant::now();
-            let g = vknerf::scene::generator::generate(out, &opts)?;
+            let how = vknerf::scene::GeneratedFormat {
+                shared_camera: *shared_camera,
+                ..vknerf::scene::GeneratedFormat::new(*format)
+            };
+            let g = vknerf::scene::generate_as(out, &opts, &how)?;
             println!(
-                "wrote {} ({} train, {} val, {} test views at {}x{} px, depth EXR under depth/) in {:.1} s",
+                "wrote {} ({format:?}: {} train, {} val, {} test views at {}x{} px, depth EXR under depth/) in {:.1} s",
                 g.dir.display(),
                 g.train,
                 g.val,
@@ -297,6 +361,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
         }
         Command::Train {
             data,
+            read,
             out,
             seconds,
             steps,
@@ -312,7 +377,8 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
         } => {
             let ctx = open(cli)?;
             println!("{}", ctx.info().name);
-            let train = load(data, Split::Train, *downscale)?;
+            let opts = read.options(*downscale);
+            let train = load(data, Split::Train, &opts)?;
             let mut cfg = ModelConfig::preset_for(preset, &train)?;
             if let Some(b) = batch_samples {
                 cfg.batch_samples = *b;
@@ -356,7 +422,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             );
             let summary = match *eval_every {
                 0 => None,
-                every => held_out(data, *downscale)
+                every => held_out(data, &opts)
                     .map(|mut d| {
                         d.frames = d.frames.into_iter().step_by(every).collect();
                         run::evaluate(trainer.as_ref(), &d, None)
@@ -384,16 +450,10 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 ..
             } = args;
             let ctx = open(cli)?;
+            let opts = args.read.options(*downscale);
             let (dataset, orbit) = match split.as_str() {
-                "orbit" => (load(data, Split::Train, *downscale)?, true),
-                other => (
-                    load(
-                        data,
-                        other.parse().map_err(vknerf::Error::Invalid)?,
-                        *downscale,
-                    )?,
-                    false,
-                ),
+                "orbit" => (load(data, Split::Train, &opts)?, true),
+                other => (load_named(data, other, &opts)?, false),
             };
             let trainer = args.model(&ctx, &dataset)?;
             if orbit {
@@ -427,11 +487,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 ..
             } = args;
             let ctx = open(cli)?;
-            let mut dataset = load(
-                data,
-                split.parse().map_err(vknerf::Error::Invalid)?,
-                *downscale,
-            )?;
+            let mut dataset = load_named(data, split, &args.read.options(*downscale))?;
             dataset.frames = dataset
                 .frames
                 .into_iter()
@@ -465,8 +521,8 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     g.size
                 );
             }
-            let train = load(&scene, Split::Train, 1)?;
-            let test = load(&scene, Split::Test, 1)?;
+            let train = load(&scene, Split::Train, &LoadOptions::default())?;
+            let test = load(&scene, Split::Test, &LoadOptions::default())?;
             let cfg = ModelConfig::demo();
             let mut trainer = Trainer::new(&ctx, &train, &cfg, 0)?;
             println!("training for {seconds} s ...");
@@ -497,6 +553,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             what,
             checkpoint,
             data,
+            read,
             out,
             split,
             downscale,
@@ -514,7 +571,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             preview_width,
         } => {
             let ctx = open(cli)?;
-            let dataset = load_named(data, split, *downscale)?;
+            let dataset = load_named(data, split, &read.options(*downscale))?;
             let trainer = run::trainer_from_checkpoint(&ctx, &dataset, checkpoint)?;
             let chosen = export_views(&dataset, views.as_deref(), *every)?;
             let format = if *ascii {
@@ -603,8 +660,8 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             tau,
         } => {
             let ctx = open(cli)?;
-            let train = load(data, Split::Train, 1)?;
-            let test = load(data, Split::Test, 1)?;
+            let train = load(data, Split::Train, &LoadOptions::default())?;
+            let test = load(data, Split::Test, &LoadOptions::default())?;
             let trainer = run::trainer_from_checkpoint(&ctx, &train, checkpoint)?;
             let opts = geometry::GeometryEvalOptions {
                 views: export_views(&train, None, *every)?,
@@ -625,6 +682,22 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             metrics["geometry_seconds"] = start.elapsed().as_secs_f64().into();
             metrics["checkpoint"] = checkpoint.display().to_string().into();
             write_metrics(out, &metrics)?;
+            Ok(true)
+        }
+        Command::Import {
+            data,
+            out,
+            downscale,
+            read,
+        } => {
+            let imported = vknerf::data::import(data, &read.options(*downscale), out)?;
+            println!("data: {}", imported.description);
+            println!(
+                "wrote {} ({} frames; train on it with --data {})",
+                imported.json.display(),
+                imported.frames,
+                out.display()
+            );
             Ok(true)
         }
         Command::FitImage(args) => vknerf::fit_image::run_cli(args, &cli.device),
@@ -665,26 +738,25 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
     }
 }
 
-/// Loads a split, turning the loader's error (which names file and field) into the CLI's.
+/// Loads a split, turning the loader's error (which names file and field)
+/// into the CLI's, and prints what was read (once per dataset and split).
 fn load(
     path: &std::path::Path,
     split: Split,
-    downscale: u32,
+    opts: &LoadOptions,
 ) -> vknerf::Result<vknerf::data::Dataset> {
-    Ok(vknerf::data::load(path, split, downscale)?)
+    let d = vknerf::data::load_with(path, split, opts)?;
+    println!("data ({split}): {}", d.description);
+    Ok(d)
 }
 
 /// `load` with the split given by name (train, val or test).
 fn load_named(
     path: &std::path::Path,
     split: &str,
-    downscale: u32,
+    opts: &LoadOptions,
 ) -> vknerf::Result<vknerf::data::Dataset> {
-    load(
-        path,
-        split.parse().map_err(vknerf::Error::Invalid)?,
-        downscale,
-    )
+    load(path, split.parse().map_err(vknerf::Error::Invalid)?, opts)
 }
 
 /// The frames an export uses: `views` (or all), then every `every`-th.
@@ -698,9 +770,9 @@ fn export_views(
 }
 
 /// The split to report held-out figures on: val if present, else test.
-fn held_out(path: &std::path::Path, downscale: u32) -> Option<vknerf::data::Dataset> {
-    load(path, Split::Val, downscale)
-        .or_else(|_| load(path, Split::Test, downscale))
+fn held_out(path: &std::path::Path, opts: &LoadOptions) -> Option<vknerf::data::Dataset> {
+    load(path, Split::Val, opts)
+        .or_else(|_| load(path, Split::Test, opts))
         .ok()
 }
 
