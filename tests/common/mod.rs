@@ -1,7 +1,10 @@
-//! Shared by the Vulkan tests: a context with the validation layer and
-//! synchronization validation on, and a teardown that fails the test on any
-//! validation message (leaked objects included).
+//! Shared by the tests: for the Vulkan ones, a context with the validation
+//! layer and synchronization validation on, and a teardown that fails the
+//! test on any validation message (leaked objects included); for the file
+//! ones, a temporary folder.
 #![allow(dead_code)]
+
+use std::path::{Path, PathBuf};
 
 use vknerf::vk::{Context, ContextOptions};
 
@@ -37,3 +40,39 @@ pub fn finish(ctx: Context) {
 
 /// Sizes that are not multiples of any workgroup size and span many workgroups.
 pub const ODD_SIZES: [usize; 4] = [1, 37, 1000, 70_001];
+
+/// A fresh folder under the temp dir, named after the test binary and
+/// `name`, removed on drop.
+pub struct TempDir(PathBuf);
+
+impl TempDir {
+    pub fn new(name: &str) -> Self {
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        static N: AtomicUsize = AtomicUsize::new(0);
+        let exe = std::env::current_exe().ok();
+        let test = exe
+            .as_deref()
+            .and_then(Path::file_stem)
+            .and_then(|s| s.to_str())
+            .and_then(|s| s.split('-').next())
+            .unwrap_or("test");
+        let p = std::env::temp_dir().join(format!(
+            "vknerf-test-{test}-{name}-{}-{}",
+            std::process::id(),
+            N.fetch_add(1, Ordering::Relaxed)
+        ));
+        let _ = std::fs::remove_dir_all(&p);
+        std::fs::create_dir_all(&p).unwrap();
+        TempDir(p)
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
