@@ -588,24 +588,12 @@ pub(crate) fn read_located(dir: &Path) -> Result<(ColmapModel, Located), Dataset
     };
     let mut model = ColmapModel::default();
     let (camera_at, image_at, point_at);
-    match encoding {
-        ModelEncoding::Text => {
-            (model.cameras, camera_at) = text::cameras(&cameras_file, &cam_bytes)?;
-            (model.images, image_at) = text::images(&images_file, &img_bytes)?;
-            (model.points3d, point_at) = match &pts_bytes {
-                Some(b) => text::points(&points_file, b)?,
-                None => (Vec::new(), Vec::new()),
-            };
-        }
-        ModelEncoding::Binary => {
-            (model.cameras, camera_at) = binary::cameras(&cameras_file, &cam_bytes)?;
-            (model.images, image_at) = binary::images(&images_file, &img_bytes)?;
-            (model.points3d, point_at) = match &pts_bytes {
-                Some(b) => binary::points(&points_file, b)?,
-                None => (Vec::new(), Vec::new()),
-            };
-        }
-    }
+    (model.cameras, camera_at) = records(encoding, &cameras_file, &cam_bytes, CAMERAS, camera)?;
+    (model.images, image_at) = records(encoding, &images_file, &img_bytes, IMAGES, image)?;
+    (model.points3d, point_at) = match &pts_bytes {
+        Some(b) => records(encoding, &points_file, b, POINTS, point)?,
+        None => (Vec::new(), Vec::new()),
+    };
     let located = Located {
         encoding,
         cameras_file,
@@ -754,12 +742,291 @@ fn validate(m: &ColmapModel, at: &Located, point_at: &[String]) -> Result<(), Da
     Ok(())
 }
 
-/// The text encoding.
+/// What a record file holds: its records' name and the fewest bytes a binary
+/// record takes (so that a corrupt count cannot ask for more memory than the
+/// file could hold).
+#[derive(Clone, Copy)]
+struct RecordKind {
+    what: &'static str,
+    min_bytes: usize,
+}
+
+const CAMERAS: RecordKind = RecordKind {
+    what: "camera",
+    min_bytes: 24,
+};
+const IMAGES: RecordKind = RecordKind {
+    what: "image",
+    min_bytes: 73,
+};
+const POINTS: RecordKind = RecordKind {
+    what: "point",
+    min_bytes: 51,
+};
+
+/// A field's name, made only when an error needs it.
+type Name<'a> = &'a dyn Fn() -> String;
+
+/// How one encoding reads a record's fields: the text encoding's words
+/// ([`text::Line`]) or the binary encoding's little-endian values
+/// ([`binary::Reader`]). A record is parsed once, by [`camera`], [`image`]
+/// and [`point`], over either.
+trait Fields {
+    fn u32(&mut self, name: Name) -> Result<u32, DatasetError>;
+    fn u64(&mut self, name: Name) -> Result<u64, DatasetError>;
+    fn u8(&mut self, name: Name) -> Result<u8, DatasetError>;
+    fn f64(&mut self, name: Name) -> Result<f64, DatasetError>;
+    /// A camera's `MODEL`: a name in text, an id in binary.
+    fn model(&mut self, id: u32) -> Result<CameraModel, DatasetError>;
+    /// A camera's `PARAMS[]`: the rest of the line in text (its count
+    /// checked against the model's), the model's count of values in binary.
+    fn params(&mut self, id: u32, model: CameraModel) -> Result<Vec<f64>, DatasetError>;
+    /// An image's `NAME`: the rest of the line in text, NUL-terminated in
+    /// binary.
+    fn name(&mut self, id: u32) -> Result<String, DatasetError>;
+    /// The length of a list whose entries hold `values_bytes.0` values
+    /// (`values_bytes.1` bytes in binary): in text the values left on the line, or on the next
+    /// line with `next_line` (images.txt's keypoints); in binary a `u64`
+    /// count.
+    fn list(
+        &mut self,
+        name: Name,
+        values_bytes: (usize, usize),
+        next_line: bool,
+    ) -> Result<usize, DatasetError>;
+    /// A keypoint's `POINT3D_ID`: `-1` (text) or `2^64 - 1` (binary) for
+    /// none.
+    fn point_ref(&mut self, name: Name) -> Result<Option<u64>, DatasetError>;
+}
+
+/// Reads every record of a file in `encoding` with `parse` (given the
+/// fields and the record's index); returns the records and their locations
+/// (`" (line 4)"`, `" (byte 120)"`).
+fn records<T>(
+    encoding: ModelEncoding,
+    path: &Path,
+    bytes: &[u8],
+    kind: RecordKind,
+    parse: fn(&mut dyn Fields, usize) -> Result<T, DatasetError>,
+) -> Result<(Vec<T>, Vec<String>), DatasetError> {
+    match encoding {
+        ModelEncoding::Text => text::records(path, bytes, parse),
+        ModelEncoding::Binary => binary::records(path, bytes, kind, parse),
+    }
+}
+
+fn camera(f: &mut dyn Fields, i: usize) -> Result<ColmapCamera, DatasetError> {
+    let id = f.u32(&|| format!("camera {i}: CAMERA_ID"))?;
+    let field = |s: &'static str| move || format!("cameras[CAMERA_ID={id}].{s}");
+    let model = f.model(id)?;
+    let width = f.u64(&field("WIDTH"))?;
+    let height = f.u64(&field("HEIGHT"))?;
+    let params = f.params(id, model)?;
+    Ok(ColmapCamera {
+        id,
+        model,
+        width,
+        height,
+        params,
+    })
+}
+
+fn image(f: &mut dyn Fields, i: usize) -> Result<ColmapImage, DatasetError> {
+    let id = f.u32(&|| format!("image {i}: IMAGE_ID"))?;
+    let field = |s: &'static str| move || format!("images[IMAGE_ID={id}].{s}");
+    let mut qvec = [0f64; 4];
+    for (q, s) in qvec.iter_mut().zip(["QW", "QX", "QY", "QZ"]) {
+        *q = f.f64(&field(s))?;
+    }
+    let mut tvec = [0f64; 3];
+    for (t, s) in tvec.iter_mut().zip(["TX", "TY", "TZ"]) {
+        *t = f.f64(&field(s))?;
+    }
+    let camera_id = f.u32(&field("CAMERA_ID"))?;
+    let name = f.name(id)?;
+    let n = f.list(&field("POINTS2D"), (3, 24), true)?;
+    let mut points2d = Vec::with_capacity(n);
+    for k in 0..n {
+        let entry = |s: &'static str| move || format!("images[IMAGE_ID={id}].POINTS2D[{k}].{s}");
+        points2d.push(Observation {
+            x: f.f64(&entry("X"))?,
+            y: f.f64(&entry("Y"))?,
+            point3d_id: f.point_ref(&entry("POINT3D_ID"))?,
+        });
+    }
+    Ok(ColmapImage {
+        id,
+        qvec,
+        tvec,
+        camera_id,
+        name,
+        points2d,
+    })
+}
+
+fn point(f: &mut dyn Fields, i: usize) -> Result<ColmapPoint, DatasetError> {
+    let id = f.u64(&|| format!("point {i}: POINT3D_ID"))?;
+    let field = |s: &'static str| move || format!("points3D[POINT3D_ID={id}].{s}");
+    let mut xyz = [0f64; 3];
+    for (x, s) in xyz.iter_mut().zip(["X", "Y", "Z"]) {
+        *x = f.f64(&field(s))?;
+    }
+    let mut rgb = [0u8; 3];
+    for (c, s) in rgb.iter_mut().zip(["R", "G", "B"]) {
+        *c = f.u8(&field(s))?;
+    }
+    let error = f.f64(&field("ERROR"))?;
+    let n = f.list(&field("TRACK"), (2, 8), false)?;
+    let mut track = Vec::with_capacity(n);
+    for k in 0..n {
+        let entry = |s: &'static str| move || format!("points3D[POINT3D_ID={id}].TRACK[{k}].{s}");
+        track.push(TrackElement {
+            image_id: f.u32(&entry("IMAGE_ID"))?,
+            point2d_idx: f.u32(&entry("POINT2D_IDX"))?,
+        });
+    }
+    Ok(ColmapPoint {
+        id,
+        xyz,
+        rgb,
+        error,
+        track,
+    })
+}
+
+/// The text encoding: whitespace-separated words, one record a line (two
+/// for an image), `#` comments.
 mod text {
     use super::*;
 
-    /// The data lines of a text file: `(1-based line number, words)`,
-    /// comments and blank lines skipped.
+    type Lines<'a> = std::slice::Iter<'a, (usize, String)>;
+
+    /// The words of one record's line, and the lines after it.
+    pub(super) struct Line<'a, 'b> {
+        path: &'a Path,
+        number: usize,
+        words: Vec<&'a str>,
+        next: usize,
+        rest: &'b mut Lines<'a>,
+    }
+
+    impl Line<'_, '_> {
+        fn field(&self, name: Name) -> String {
+            format!("{} (line {})", name(), self.number)
+        }
+
+        fn word<T: std::str::FromStr>(
+            &mut self,
+            name: Name,
+            what: &str,
+        ) -> Result<T, DatasetError> {
+            let Some(w) = self.words.get(self.next) else {
+                return Err(DatasetError::MissingField {
+                    path: self.path.to_path_buf(),
+                    field: self.field(name),
+                    hint: format!(" (the line ends after {} values)", self.words.len()),
+                });
+            };
+            self.next += 1;
+            w.parse().map_err(|_| DatasetError::WrongType {
+                path: self.path.to_path_buf(),
+                field: self.field(name),
+                expected: what.to_string(),
+                found: format!("{w:?}"),
+            })
+        }
+
+        /// The words left on the line, joined by single spaces.
+        fn rest_of_line(&mut self) -> String {
+            let s = self.words[self.next.min(self.words.len())..].join(" ");
+            self.next = self.words.len();
+            s
+        }
+    }
+
+    impl Fields for Line<'_, '_> {
+        fn u32(&mut self, name: Name) -> Result<u32, DatasetError> {
+            self.word(name, "a whole number from 0 to 2^32 - 1")
+        }
+        fn u64(&mut self, name: Name) -> Result<u64, DatasetError> {
+            self.word(name, "a whole number from 0 to 2^64 - 1")
+        }
+        fn u8(&mut self, name: Name) -> Result<u8, DatasetError> {
+            self.word(name, "a whole number from 0 to 255")
+        }
+        fn f64(&mut self, name: Name) -> Result<f64, DatasetError> {
+            self.word(name, "a number")
+        }
+        fn model(&mut self, id: u32) -> Result<CameraModel, DatasetError> {
+            let name = || format!("cameras[CAMERA_ID={id}].MODEL");
+            let m: String = self.word(&name, "a camera model name")?;
+            CameraModel::from_name(&m).ok_or_else(|| DatasetError::Unsupported {
+                path: self.path.to_path_buf(),
+                field: self.field(&name),
+                message: format!(
+                    "camera {id}: {m:?} is not a COLMAP camera model; vknerf supports {}",
+                    SUPPORTED_MODELS.join(", ")
+                ),
+            })
+        }
+        fn params(&mut self, id: u32, model: CameraModel) -> Result<Vec<f64>, DatasetError> {
+            let left = self.words.len() - self.next.min(self.words.len());
+            if left != model.num_params {
+                return Err(DatasetError::InvalidValue {
+                    path: self.path.to_path_buf(),
+                    field: self.field(&|| format!("cameras[CAMERA_ID={id}].PARAMS")),
+                    message: format!(
+                        "{} takes {} parameters, the line has {left}",
+                        model.name, model.num_params
+                    ),
+                });
+            }
+            (0..left)
+                .map(|k| self.f64(&|| format!("cameras[CAMERA_ID={id}].PARAMS[{k}]")))
+                .collect()
+        }
+        fn name(&mut self, id: u32) -> Result<String, DatasetError> {
+            if self.next >= self.words.len() {
+                return Err(DatasetError::MissingField {
+                    path: self.path.to_path_buf(),
+                    field: self.field(&|| format!("images[IMAGE_ID={id}].NAME")),
+                    hint: format!(" (the line ends after {} values)", self.words.len()),
+                });
+            }
+            Ok(self.rest_of_line())
+        }
+        fn list(
+            &mut self,
+            name: Name,
+            (values, _): (usize, usize),
+            next_line: bool,
+        ) -> Result<usize, DatasetError> {
+            if next_line {
+                // The next line, whatever it holds (it may be empty).
+                let Some((number, line)) = self.rest.next() else {
+                    return Ok(0);
+                };
+                self.number = *number;
+                self.words = line.split_whitespace().collect();
+                self.next = 0;
+            }
+            let left = self.words.len() - self.next.min(self.words.len());
+            if !left.is_multiple_of(values) {
+                return Err(DatasetError::InvalidValue {
+                    path: self.path.to_path_buf(),
+                    field: self.field(name),
+                    message: format!("{left} values are not a list of {values}-value entries"),
+                });
+            }
+            Ok(left / values)
+        }
+        fn point_ref(&mut self, name: Name) -> Result<Option<u64>, DatasetError> {
+            let p: i64 = self.word(name, "a point id, or -1 for none")?;
+            Ok((p >= 0).then_some(p as u64))
+        }
+    }
+
+    /// The lines of a text file: `(1-based line number, trimmed text)`.
     fn lines(path: &Path, bytes: &[u8]) -> Result<Vec<(usize, String)>, DatasetError> {
         let text = std::str::from_utf8(bytes).map_err(|e| DatasetError::InvalidValue {
             path: path.to_path_buf(),
@@ -773,217 +1040,55 @@ mod text {
             .collect())
     }
 
-    fn is_data(line: &str) -> bool {
-        !line.is_empty() && !line.starts_with('#')
-    }
-
-    /// Parses word `k` of a line.
-    fn word<T: std::str::FromStr>(
-        path: &Path,
-        line: usize,
-        words: &[&str],
-        k: usize,
-        field: &str,
-    ) -> Result<T, DatasetError> {
-        let w = words.get(k).ok_or_else(|| DatasetError::MissingField {
-            path: path.to_path_buf(),
-            field: format!("line {line}: {field}"),
-            hint: format!(" (the line has {} values)", words.len()),
-        })?;
-        w.parse().map_err(|_| DatasetError::WrongType {
-            path: path.to_path_buf(),
-            field: format!("line {line}: {field}"),
-            expected: format!(
-                "a {}",
-                std::any::type_name::<T>()
-                    .rsplit("::")
-                    .next()
-                    .unwrap_or("number")
-            ),
-            found: format!("{w:?}"),
-        })
-    }
-
-    /// Parses every data line of a text file with `one(line number, words,
-    /// the lines after it)`, which may take the next line (images.txt's
-    /// keypoints); returns the records and their locations.
-    fn records<T>(
+    /// Parses every data line (comments and blank lines skipped) with
+    /// `parse`; see [`super::records`].
+    pub(super) fn records<T>(
         path: &Path,
         bytes: &[u8],
-        mut one: impl FnMut(usize, &[&str], &mut Lines) -> Result<T, DatasetError>,
+        parse: fn(&mut dyn Fields, usize) -> Result<T, DatasetError>,
     ) -> Result<(Vec<T>, Vec<String>), DatasetError> {
         let all = lines(path, bytes)?;
         let mut rest = all.iter();
         let (mut out, mut at) = (Vec::new(), Vec::new());
-        while let Some((n, line)) = rest.next() {
-            if !is_data(line) {
+        while let Some((number, line)) = rest.next() {
+            if line.is_empty() || line.starts_with('#') {
                 continue;
             }
-            let w: Vec<&str> = line.split_whitespace().collect();
-            out.push(one(*n, &w, &mut rest)?);
-            at.push(format!(" (line {n})"));
+            let mut fields = Line {
+                path,
+                number: *number,
+                words: line.split_whitespace().collect(),
+                next: 0,
+                rest: &mut rest,
+            };
+            out.push(parse(&mut fields, out.len())?);
+            at.push(format!(" (line {number})"));
         }
         Ok((out, at))
     }
-
-    type Lines<'a> = std::slice::Iter<'a, (usize, String)>;
-
-    pub fn cameras(
-        path: &Path,
-        bytes: &[u8],
-    ) -> Result<(Vec<ColmapCamera>, Vec<String>), DatasetError> {
-        records(path, bytes, |n, w, _| {
-            let id: u32 = word(path, n, w, 0, "CAMERA_ID")?;
-            let name: String = word(path, n, w, 1, "MODEL")?;
-            let model = CameraModel::from_name(&name).ok_or_else(|| DatasetError::Unsupported {
-                path: path.to_path_buf(),
-                field: format!("cameras[CAMERA_ID={id}].MODEL (line {n})"),
-                message: format!(
-                    "camera {id}: {name:?} is not a COLMAP camera model; vknerf supports {}",
-                    SUPPORTED_MODELS.join(", ")
-                ),
-            })?;
-            let width: u64 = word(path, n, w, 2, "WIDTH")?;
-            let height: u64 = word(path, n, w, 3, "HEIGHT")?;
-            let params: Vec<f64> = (4..w.len())
-                .map(|k| word(path, n, w, k, &format!("PARAMS[{}]", k - 4)))
-                .collect::<Result<_, _>>()?;
-            if params.len() != model.num_params {
-                return Err(DatasetError::InvalidValue {
-                    path: path.to_path_buf(),
-                    field: format!("cameras[CAMERA_ID={id}].PARAMS (line {n})"),
-                    message: format!(
-                        "{} takes {} parameters, the line has {}",
-                        model.name,
-                        model.num_params,
-                        params.len()
-                    ),
-                });
-            }
-            Ok(ColmapCamera {
-                id,
-                model,
-                width,
-                height,
-                params,
-            })
-        })
-    }
-
-    pub fn images(
-        path: &Path,
-        bytes: &[u8],
-    ) -> Result<(Vec<ColmapImage>, Vec<String>), DatasetError> {
-        records(path, bytes, |n, w, rest| {
-            let id: u32 = word(path, n, w, 0, "IMAGE_ID")?;
-            let mut qvec = [0f64; 4];
-            for (k, name) in ["QW", "QX", "QY", "QZ"].iter().enumerate() {
-                qvec[k] = word(path, n, w, 1 + k, name)?;
-            }
-            let mut tvec = [0f64; 3];
-            for (k, name) in ["TX", "TY", "TZ"].iter().enumerate() {
-                tvec[k] = word(path, n, w, 5 + k, name)?;
-            }
-            let camera_id: u32 = word(path, n, w, 8, "CAMERA_ID")?;
-            let _: String = word(path, n, w, 9, "NAME")?;
-            let name = w[9..].join(" ");
-            // The keypoints line follows at once (it may be empty).
-            let mut points2d = Vec::new();
-            if let Some((m, pl)) = rest.next() {
-                let pw: Vec<&str> = pl.split_whitespace().collect();
-                if !pw.len().is_multiple_of(3) {
-                    return Err(DatasetError::InvalidValue {
-                        path: path.to_path_buf(),
-                        field: format!("images[IMAGE_ID={id}].POINTS2D (line {m})"),
-                        message: format!("{} values are not (X, Y, POINT3D_ID) triples", pw.len()),
-                    });
-                }
-                for k in 0..pw.len() / 3 {
-                    let f = |s: &str| format!("POINTS2D[{k}].{s}");
-                    let x: f64 = word(path, *m, &pw, 3 * k, &f("X"))?;
-                    let y: f64 = word(path, *m, &pw, 3 * k + 1, &f("Y"))?;
-                    let p: i64 = word(path, *m, &pw, 3 * k + 2, &f("POINT3D_ID"))?;
-                    points2d.push(Observation {
-                        x,
-                        y,
-                        point3d_id: (p >= 0).then_some(p as u64),
-                    });
-                }
-            }
-            Ok(ColmapImage {
-                id,
-                qvec,
-                tvec,
-                camera_id,
-                name,
-                points2d,
-            })
-        })
-    }
-
-    pub fn points(
-        path: &Path,
-        bytes: &[u8],
-    ) -> Result<(Vec<ColmapPoint>, Vec<String>), DatasetError> {
-        records(path, bytes, |n, w, _| {
-            let id: u64 = word(path, n, w, 0, "POINT3D_ID")?;
-            let mut xyz = [0f64; 3];
-            for (k, name) in ["X", "Y", "Z"].iter().enumerate() {
-                xyz[k] = word(path, n, w, 1 + k, name)?;
-            }
-            let mut rgb = [0u8; 3];
-            for (k, name) in ["R", "G", "B"].iter().enumerate() {
-                rgb[k] = word(path, n, w, 4 + k, name)?;
-            }
-            let error: f64 = word(path, n, w, 7, "ERROR")?;
-            let pairs = &w[8..];
-            if !pairs.len().is_multiple_of(2) {
-                return Err(DatasetError::InvalidValue {
-                    path: path.to_path_buf(),
-                    field: format!("points3D[POINT3D_ID={id}].TRACK (line {n})"),
-                    message: format!(
-                        "{} values are not (IMAGE_ID, POINT2D_IDX) pairs",
-                        pairs.len()
-                    ),
-                });
-            }
-            let mut track = Vec::with_capacity(pairs.len() / 2);
-            for k in 0..pairs.len() / 2 {
-                let f = |s: &str| format!("TRACK[{k}].{s}");
-                track.push(TrackElement {
-                    image_id: word(path, n, pairs, 2 * k, &f("IMAGE_ID"))?,
-                    point2d_idx: word(path, n, pairs, 2 * k + 1, &f("POINT2D_IDX"))?,
-                });
-            }
-            Ok(ColmapPoint {
-                id,
-                xyz,
-                rgb,
-                error,
-                track,
-            })
-        })
-    }
 }
 
-/// The binary encoding.
+/// The binary encoding: little-endian values, a `u64` count before every
+/// list.
 mod binary {
     use super::*;
 
-    /// A little-endian reader that names the record and field it was
-    /// reading when the file ends.
-    struct Reader<'a> {
+    /// A little-endian reader that names the field it was reading when the
+    /// file ends.
+    pub(super) struct Reader<'a> {
         path: &'a Path,
         bytes: &'a [u8],
         pos: usize,
+        /// Where the record being read starts.
+        record: usize,
     }
 
     impl<'a> Reader<'a> {
-        fn take(&mut self, n: usize, field: &dyn Fn() -> String) -> Result<&'a [u8], DatasetError> {
+        fn take(&mut self, n: usize, name: Name) -> Result<&'a [u8], DatasetError> {
             if self.bytes.len() - self.pos < n {
                 return Err(DatasetError::Truncated {
                     path: self.path.to_path_buf(),
-                    field: field(),
+                    field: name(),
                     offset: self.pos as u64,
                     needed: n as u64,
                     size: self.bytes.len() as u64,
@@ -993,41 +1098,22 @@ mod binary {
             self.pos += n;
             Ok(s)
         }
-        fn u64(&mut self, field: &dyn Fn() -> String) -> Result<u64, DatasetError> {
-            Ok(u64::from_le_bytes(
-                self.take(8, field)?.try_into().expect("8 bytes"),
-            ))
+
+        fn array<const N: usize>(&mut self, name: Name) -> Result<[u8; N], DatasetError> {
+            Ok(self.take(N, name)?.try_into().expect("N bytes"))
         }
-        fn u32(&mut self, field: &dyn Fn() -> String) -> Result<u32, DatasetError> {
-            Ok(u32::from_le_bytes(
-                self.take(4, field)?.try_into().expect("4 bytes"),
-            ))
-        }
-        fn i32(&mut self, field: &dyn Fn() -> String) -> Result<i32, DatasetError> {
-            Ok(i32::from_le_bytes(
-                self.take(4, field)?.try_into().expect("4 bytes"),
-            ))
-        }
-        fn f64(&mut self, field: &dyn Fn() -> String) -> Result<f64, DatasetError> {
-            Ok(f64::from_le_bytes(
-                self.take(8, field)?.try_into().expect("8 bytes"),
-            ))
-        }
+
         /// A record count, checked against the bytes left (each record takes
         /// at least `min_size`), so a corrupt count cannot ask for more
         /// memory than the file could hold.
-        fn count(
-            &mut self,
-            min_size: usize,
-            field: &dyn Fn() -> String,
-        ) -> Result<usize, DatasetError> {
+        fn count(&mut self, min_size: usize, name: Name) -> Result<usize, DatasetError> {
             let at = self.pos;
-            let n = self.u64(field)?;
+            let n = u64::from_le_bytes(self.array(name)?);
             let left = (self.bytes.len() - self.pos) as u64;
             if n.saturating_mul(min_size as u64) > left {
                 return Err(DatasetError::Truncated {
                     path: self.path.to_path_buf(),
-                    field: format!("{} = {n}", field()),
+                    field: format!("{} = {n}", name()),
                     offset: at as u64 + 8,
                     needed: n.saturating_mul(min_size as u64),
                     size: self.bytes.len() as u64,
@@ -1035,9 +1121,7 @@ mod binary {
             }
             Ok(n as usize)
         }
-        fn at(&self) -> String {
-            format!(" (byte {})", self.pos)
-        }
+
         /// Errors unless every byte was read.
         fn finish(&self, what: &str) -> Result<(), DatasetError> {
             if self.pos != self.bytes.len() {
@@ -1054,158 +1138,95 @@ mod binary {
         }
     }
 
-    /// A file of a `u64` count and that many records (each at least
-    /// `min_size` bytes, read by `one` from its index and its location), and
-    /// nothing after them; returns the records and their locations.
-    fn records<T>(
+    impl Fields for Reader<'_> {
+        fn u32(&mut self, name: Name) -> Result<u32, DatasetError> {
+            Ok(u32::from_le_bytes(self.array(name)?))
+        }
+        fn u64(&mut self, name: Name) -> Result<u64, DatasetError> {
+            Ok(u64::from_le_bytes(self.array(name)?))
+        }
+        fn u8(&mut self, name: Name) -> Result<u8, DatasetError> {
+            Ok(self.array::<1>(name)?[0])
+        }
+        fn f64(&mut self, name: Name) -> Result<f64, DatasetError> {
+            Ok(f64::from_le_bytes(self.array(name)?))
+        }
+        fn model(&mut self, id: u32) -> Result<CameraModel, DatasetError> {
+            let name = || format!("cameras[CAMERA_ID={id}].MODEL");
+            let model_id = i32::from_le_bytes(self.array(&name)?);
+            CameraModel::from_id(model_id).ok_or_else(|| DatasetError::Unsupported {
+                path: self.path.to_path_buf(),
+                field: format!("{} (byte {})", name(), self.record),
+                message: format!(
+                    "camera {id}: model id {model_id} is not a COLMAP camera model; vknerf supports {}",
+                    SUPPORTED_MODELS.join(", ")
+                ),
+            })
+        }
+        fn params(&mut self, id: u32, model: CameraModel) -> Result<Vec<f64>, DatasetError> {
+            (0..model.num_params)
+                .map(|k| self.f64(&|| format!("cameras[CAMERA_ID={id}].PARAMS[{k}]")))
+                .collect()
+        }
+        fn name(&mut self, id: u32) -> Result<String, DatasetError> {
+            let start = self.pos;
+            let field = || format!("images[IMAGE_ID={id}].NAME");
+            let Some(end) = self.bytes[start..].iter().position(|&b| b == 0) else {
+                return Err(DatasetError::Truncated {
+                    path: self.path.to_path_buf(),
+                    field: format!("{} (NUL-terminated)", field()),
+                    offset: start as u64,
+                    needed: (self.bytes.len() - start + 1) as u64,
+                    size: self.bytes.len() as u64,
+                });
+            };
+            self.pos = start + end + 1;
+            std::str::from_utf8(&self.bytes[start..start + end])
+                .map(str::to_string)
+                .map_err(|_| DatasetError::InvalidValue {
+                    path: self.path.to_path_buf(),
+                    field: format!("{} (byte {})", field(), self.record),
+                    message: "the name is not UTF-8".into(),
+                })
+        }
+        fn list(
+            &mut self,
+            name: Name,
+            (_, bytes): (usize, usize),
+            _next_line: bool,
+        ) -> Result<usize, DatasetError> {
+            self.count(bytes, &|| format!("{} count", name()))
+        }
+        fn point_ref(&mut self, name: Name) -> Result<Option<u64>, DatasetError> {
+            let p = self.u64(name)?;
+            Ok((p != u64::MAX).then_some(p))
+        }
+    }
+
+    /// A `u64` count and that many records, and nothing after them; see
+    /// [`super::records`].
+    pub(super) fn records<T>(
         path: &Path,
         bytes: &[u8],
-        (what, min_size): (&str, usize),
-        mut one: impl FnMut(&mut Reader, usize, &str) -> Result<T, DatasetError>,
+        kind: RecordKind,
+        parse: fn(&mut dyn Fields, usize) -> Result<T, DatasetError>,
     ) -> Result<(Vec<T>, Vec<String>), DatasetError> {
         let mut r = Reader {
             path,
             bytes,
             pos: 0,
+            record: 0,
         };
-        let n = r.count(min_size, &|| format!("number of {what}s"))?;
+        let n = r.count(kind.min_bytes, &|| format!("number of {}s", kind.what))?;
         let mut out = Vec::with_capacity(n);
         let mut at = Vec::with_capacity(n);
         for i in 0..n {
-            let start = r.at();
-            out.push(one(&mut r, i, &start)?);
-            at.push(start);
+            r.record = r.pos;
+            at.push(format!(" (byte {})", r.pos));
+            out.push(parse(&mut r, i)?);
         }
-        r.finish(what)?;
+        r.finish(kind.what)?;
         Ok((out, at))
-    }
-
-    pub fn cameras(
-        path: &Path,
-        bytes: &[u8],
-    ) -> Result<(Vec<ColmapCamera>, Vec<String>), DatasetError> {
-        records(path, bytes, ("camera", 24), |r, i, start| {
-            let id = r.u32(&|| format!("camera {i}: CAMERA_ID"))?;
-            let f = |s: &'static str| move || format!("cameras[CAMERA_ID={id}].{s}");
-            let model_id = r.i32(&f("MODEL"))?;
-            let model = CameraModel::from_id(model_id).ok_or_else(|| DatasetError::Unsupported {
-                path: path.to_path_buf(),
-                field: format!("cameras[CAMERA_ID={id}].MODEL{start}"),
-                message: format!(
-                    "camera {id}: model id {model_id} is not a COLMAP camera model; vknerf supports {}",
-                    SUPPORTED_MODELS.join(", ")
-                ),
-            })?;
-            let width = r.u64(&f("WIDTH"))?;
-            let height = r.u64(&f("HEIGHT"))?;
-            let mut params = Vec::with_capacity(model.num_params);
-            for k in 0..model.num_params {
-                params.push(r.f64(&|| format!("cameras[CAMERA_ID={id}].PARAMS[{k}]"))?);
-            }
-            Ok(ColmapCamera {
-                id,
-                model,
-                width,
-                height,
-                params,
-            })
-        })
-    }
-
-    pub fn images(
-        path: &Path,
-        bytes: &[u8],
-    ) -> Result<(Vec<ColmapImage>, Vec<String>), DatasetError> {
-        records(path, bytes, ("image", 73), |r, i, start| {
-            let id = r.u32(&|| format!("image {i}: IMAGE_ID"))?;
-            let f = |s: &'static str| move || format!("images[IMAGE_ID={id}].{s}");
-            let mut qvec = [0f64; 4];
-            for (k, s) in ["QW", "QX", "QY", "QZ"].into_iter().enumerate() {
-                qvec[k] = r.f64(&f(s))?;
-            }
-            let mut tvec = [0f64; 3];
-            for (k, s) in ["TX", "TY", "TZ"].into_iter().enumerate() {
-                tvec[k] = r.f64(&f(s))?;
-            }
-            let camera_id = r.u32(&f("CAMERA_ID"))?;
-            let name_at = r.pos;
-            let end = bytes[name_at..]
-                .iter()
-                .position(|&b| b == 0)
-                .ok_or_else(|| DatasetError::Truncated {
-                    path: path.to_path_buf(),
-                    field: format!("images[IMAGE_ID={id}].NAME (NUL-terminated)"),
-                    offset: name_at as u64,
-                    needed: (bytes.len() - name_at + 1) as u64,
-                    size: bytes.len() as u64,
-                })?;
-            let name = std::str::from_utf8(&bytes[name_at..name_at + end])
-                .map_err(|_| DatasetError::InvalidValue {
-                    path: path.to_path_buf(),
-                    field: format!("images[IMAGE_ID={id}].NAME{start}"),
-                    message: "the name is not UTF-8".into(),
-                })?
-                .to_string();
-            r.pos = name_at + end + 1;
-            let count = r.count(24, &f("POINTS2D count"))?;
-            let mut points2d = Vec::with_capacity(count);
-            for k in 0..count {
-                let g =
-                    |s: &'static str| move || format!("images[IMAGE_ID={id}].POINTS2D[{k}].{s}");
-                let x = r.f64(&g("X"))?;
-                let y = r.f64(&g("Y"))?;
-                let p = r.u64(&g("POINT3D_ID"))?;
-                points2d.push(Observation {
-                    x,
-                    y,
-                    point3d_id: (p as i64 >= 0).then_some(p),
-                });
-            }
-            Ok(ColmapImage {
-                id,
-                qvec,
-                tvec,
-                camera_id,
-                name,
-                points2d,
-            })
-        })
-    }
-
-    pub fn points(
-        path: &Path,
-        bytes: &[u8],
-    ) -> Result<(Vec<ColmapPoint>, Vec<String>), DatasetError> {
-        records(path, bytes, ("point", 51), |r, i, _| {
-            let id = r.u64(&|| format!("point {i}: POINT3D_ID"))?;
-            let f = |s: &'static str| move || format!("points3D[POINT3D_ID={id}].{s}");
-            let mut xyz = [0f64; 3];
-            for (k, s) in ["X", "Y", "Z"].into_iter().enumerate() {
-                xyz[k] = r.f64(&f(s))?;
-            }
-            let c = r.take(3, &f("R G B"))?;
-            let rgb = [c[0], c[1], c[2]];
-            let error = r.f64(&f("ERROR"))?;
-            let len = r.count(8, &f("TRACK length"))?;
-            let mut track = Vec::with_capacity(len);
-            for k in 0..len {
-                let g =
-                    |s: &'static str| move || format!("points3D[POINT3D_ID={id}].TRACK[{k}].{s}");
-                let image_id = r.u32(&g("IMAGE_ID"))?;
-                let point2d_idx = r.u32(&g("POINT2D_IDX"))?;
-                track.push(TrackElement {
-                    image_id,
-                    point2d_idx,
-                });
-            }
-            Ok(ColmapPoint {
-                id,
-                xyz,
-                rgb,
-                error,
-                track,
-            })
-        })
     }
 }
 
