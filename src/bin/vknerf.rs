@@ -334,8 +334,9 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             };
             let g = vknerf::scene::generate_as(out, &opts, &how)?;
             println!(
-                "wrote {} ({format:?}: {} train, {} val, {} test views at {}x{} px, depth EXR under depth/) in {:.1} s",
+                "wrote {} ({}: {} train, {} val, {} test views at {}x{} px, depth EXR under depth/) in {:.1} s",
                 g.dir.display(),
+                format.name(),
                 g.train,
                 g.val,
                 g.test,
@@ -343,6 +344,12 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 g.size,
                 start.elapsed().as_secs_f64()
             );
+            if *format != vknerf::scene::SceneFormat::Blender {
+                println!(
+                    "an object on a transparent background, seen from all around: train it with \
+                     --scene object (vknerf would take a capture like this for an unbounded scene)"
+                );
+            }
             Ok(true)
         }
         Command::Presets { json } => {

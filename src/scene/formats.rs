@@ -54,6 +54,19 @@ pub enum SceneFormat {
     Llff,
 }
 
+impl SceneFormat {
+    /// `"blender"`, `"colmap-text"`, `"colmap-bin"` or `"llff"` (as
+    /// `vknerf generate --format` takes it).
+    pub fn name(self) -> &'static str {
+        match self {
+            SceneFormat::Blender => "blender",
+            SceneFormat::ColmapText => "colmap-text",
+            SceneFormat::ColmapBinary => "colmap-bin",
+            SceneFormat::Llff => "llff",
+        }
+    }
+}
+
 impl std::str::FromStr for SceneFormat {
     type Err = String;
     fn from_str(s: &str) -> std::result::Result<Self, String> {
