@@ -718,6 +718,9 @@ fn real_colmap_model_loads_and_its_cameras_agree_with_its_points() {
         }
         let r = reprojection(&real, &real.join("sparse"));
         print_reprojection("real COLMAP model", &r);
+        // Imported, its frames of different sizes load back the same.
+        let dir = TempDir::new("real-import");
+        check_import(&real, &LoadOptions::default(), &dir, "imported", 23);
         // Measured (this test, 2 cores, release): 5931 observations, mean
         // 0.296 px, 95th percentile 0.737 px, max 1.279 px; the loaded
         // cameras and points project within 2.9e-4 px of COLMAP's own f64
@@ -759,10 +762,10 @@ fn real_colmap_model_loads_and_its_cameras_agree_with_its_points() {
 // ---------------------------------------------------------------------------
 // import, then load.
 
-fn check_import(source: &Path, opts: &LoadOptions, dir: &TempDir, name: &str) {
+fn check_import(source: &Path, opts: &LoadOptions, dir: &TempDir, name: &str, frames: usize) {
     let out = dir.path().join(name);
     let imported = vknerf::data::import(source, opts, &out).unwrap();
-    assert_eq!(imported.frames, 12);
+    assert_eq!(imported.frames, frames);
     for split in [Split::Train, Split::Val] {
         let a = load_with(source, split, opts).unwrap();
         let b = load(&out, split).unwrap();
@@ -787,7 +790,13 @@ fn import_then_load_gives_back_the_same_cameras() {
     let dir = TempDir::new("import");
     // COLMAP: unbounded, cascades from the sparse points.
     let colmap = generated(&dir, "colmap", SceneFormat::ColmapText, false);
-    check_import(&colmap, &LoadOptions::default(), &dir, "colmap-imported");
+    check_import(
+        &colmap,
+        &LoadOptions::default(),
+        &dir,
+        "colmap-imported",
+        12,
+    );
     // LLFF, taken as forward-facing: NDC parameters and per-view bounds.
     let llff = generated(&dir, "llff", SceneFormat::Llff, false);
     let forward = LoadOptions {
@@ -798,7 +807,7 @@ fn import_then_load_gives_back_the_same_cameras() {
         .unwrap()
         .ndc
         .is_some());
-    check_import(&llff, &forward, &dir, "llff-imported");
+    check_import(&llff, &forward, &dir, "llff-imported", 12);
     // The imported JSON points at the original images and keeps coordinates.
     let doc: serde_json::Value = serde_json::from_slice(
         &std::fs::read(dir.path().join("llff-imported/transforms.json")).unwrap(),

@@ -31,7 +31,8 @@
 //! `OPENCV (fx, fy, cx, cy, k1, k2, p1, p2)`, all onto [`Intrinsics`] and
 //! [`Distortion`]; the fisheye, FOV and 12-parameter models are refused.
 //!
-//! Loading ([`load_colmap`]). The model is `--colmap-model PATH`, else the
+//! Loading ([`load_colmap`]). The model is `--colmap-model PATH` (relative
+//! to the working directory, else to `DIR`), else the
 //! first of `DIR/sparse/0`, `DIR/sparse` (what `colmap image_undistorter`
 //! writes) and `DIR` that holds `cameras.{bin,txt}`. Images are named
 //! relative to `images/`, looked for in `DIR`, then beside the model folder
