@@ -172,7 +172,7 @@ pub fn load_blender(dir: &Path, split: Split, downscale: u32) -> Result<Dataset,
             fy_ndc: full.fy / (0.5 * h0 as f32),
         })
     });
-    let frames = pending
+    let frames: Vec<Frame> = pending
         .into_iter()
         .zip(images)
         .zip(bounds)
@@ -184,10 +184,23 @@ pub fn load_blender(dir: &Path, split: Split, downscale: u32) -> Result<Dataset,
             bounds,
         })
         .collect();
+    let description = format!(
+        "Blender {} ({} frames, {}x{}{})",
+        path.display(),
+        frames.len(),
+        intrinsics.width,
+        intrinsics.height,
+        if downscale > 1 {
+            format!(", downscaled {downscale}x at load")
+        } else {
+            String::new()
+        }
+    );
     Ok(Dataset {
         format: Format::Blender,
         split,
         source: path,
+        description,
         frames,
         aabb,
         cascades,

@@ -369,9 +369,9 @@ mod tests {
             want.push(s);
         }
         ndc_depth_to_world(&ndc, &cam, &mut r);
-        for i in 0..n as usize {
-            assert!((r.median_depth[i] - want[i]).abs() < 1e-2 * want[i], "{i}");
-            assert!((r.depth[i] / 0.5 - want[i]).abs() < 1e-2 * want[i], "{i}");
+        for (i, w) in want.iter().enumerate() {
+            assert!((r.median_depth[i] - w).abs() < 1e-2 * w, "{i}");
+            assert!((r.depth[i] / 0.5 - w).abs() < 1e-2 * w, "{i}");
         }
     }
 }

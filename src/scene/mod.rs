@@ -1,9 +1,10 @@
 //! The built-in analytic scene: a few textured primitives on a slab, lit by a
 //! fixed directional light, with an exact ray intersector, signed distance
 //! and surface sampler, so later code can measure geometry accuracy against
-//! the truth. [`generator`] renders it into a posed Blender-format dataset;
-//! [`layout`] places it in surroundings, with camera rigs, for the
-//! forward-facing and unbounded layouts.
+//! the truth. [`generator`] renders it into a posed Blender-format dataset,
+//! [`formats`] into a COLMAP or LLFF capture; [`layout`] places it in
+//! surroundings, with camera rigs, for the forward-facing and unbounded
+//! layouts.
 //!
 //! World space is the NeRF one (+Z up). The built-in objects lie inside
 //! `[-1, 1]^3` ([`Scene::bounds`]). Geometry is computed in f64.
@@ -12,9 +13,11 @@
 //! shows its texture's colour unlit (it shines, as a sky does) and never
 //! shadows anything (the light comes from beyond it).
 
+pub mod formats;
 pub mod generator;
 pub mod layout;
 
+pub use formats::{generate_as, GeneratedFormat, SceneFormat};
 pub use generator::{
     generate, generate_layout, read_depth_exr, render, write_blender, GenerateOptions,
     GeneratedScene, Rendered, RenderedView,
