@@ -151,6 +151,11 @@ enum Command {
         /// Dense presets: rays per training batch.
         #[arg(long)]
         rays_per_batch: Option<u32>,
+        /// Unbounded scenes: contract space beyond the scene box before the
+        /// hash grid (Mip-NeRF 360; default true), or spread the grid over
+        /// every cascade (Instant-NGP's aabb_scale; false).
+        #[arg(long)]
+        contraction: Option<bool>,
     },
     /// Render a split (PNG, depth EXR and preview per view) or an orbit (GIF).
     Render(ViewArgs),
@@ -389,12 +394,13 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             coarse_samples,
             fine_samples,
             rays_per_batch,
+            contraction,
         } => {
             let ctx = open(cli)?;
             println!("{}", ctx.info().name);
             let opts = read.options(*downscale);
             let train = load(data, Split::Train, &opts)?;
-            let mut cfg = ModelConfig::preset_for(preset, &train)?;
+            let mut cfg = ModelConfig::preset_for_with(preset, &train, *contraction)?;
             if let Some(b) = batch_samples {
                 cfg.batch_samples = *b;
             }

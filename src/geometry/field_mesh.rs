@@ -9,7 +9,7 @@ use glam::Vec3;
 use crate::data::Aabb;
 use crate::error::{Error, Result};
 use crate::geometry::marching::{isosurface, Mesh, ScalarGrid};
-use crate::kernels::density_grid::DensityGrid;
+use crate::kernels::density_grid::{DensityGrid, GridPlacement};
 use crate::nerf::field::Field;
 use crate::vk::Context;
 
@@ -34,7 +34,7 @@ pub fn sample_density(
     aabb: &Aabb,
     res: [u32; 3],
 ) -> Result<ScalarGrid> {
-    let grid = DensityGrid::new(ctx, res)?;
+    let grid = DensityGrid::placed(ctx, res, placement(field))?;
     let total = grid.points();
     let chunk = field.scratch.capacity.clamp(1, 1 << 20);
     let positions = ctx.create_buffer("density grid positions", 12 * chunk as u64)?;
@@ -58,11 +58,19 @@ pub fn sample_density(
     })
 }
 
+/// Where the scene box lies in `field`'s input cube (the middle of it when
+/// the field spans outer cascades).
+fn placement(field: &Field) -> GridPlacement {
+    GridPlacement::inner_cascade(field.config.sampling.cascades)
+}
+
 /// Colours `mesh`'s vertices with the field's colour network, each seen
 /// along minus its (area-weighted) normal, as a camera facing it would.
 pub fn color_vertices(ctx: &Context, field: &Field, aabb: &Aabb, mesh: &mut Mesh) -> Result<()> {
     let normals = mesh.vertex_normals();
     let size = aabb.size();
+    let place = placement(field);
+    let (origin, span) = (Vec3::from(place.origin), Vec3::from(place.span));
     let total = mesh.vertices.len() as u32;
     let chunk = field.scratch.capacity.clamp(1, 1 << 20);
     let positions = ctx.create_buffer("mesh vertex positions", 12 * chunk as u64)?;
@@ -75,9 +83,7 @@ pub fn color_vertices(ctx: &Context, field: &Field, aabb: &Aabb, mesh: &mut Mesh
         let p: Vec<f32> = mesh.vertices[range.clone()]
             .iter()
             .flat_map(|v| {
-                ((*v - aabb.min) / size)
-                    .clamp(Vec3::ZERO, Vec3::ONE)
-                    .to_array()
+                (origin + ((*v - aabb.min) / size).clamp(Vec3::ZERO, Vec3::ONE) * span).to_array()
             })
             .collect();
         let d: Vec<f32> = normals[range]

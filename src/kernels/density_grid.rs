@@ -4,6 +4,7 @@
 
 use crate::error::{Error, Result};
 use crate::oracle::density_grid::grid_steps;
+pub use crate::oracle::density_grid::GridPlacement;
 use crate::push_constants;
 use crate::shaders;
 use crate::vk::{Bind, Buffer, Context, Pipeline, PipelineDesc, Recorder};
@@ -19,20 +20,34 @@ push_constants! {
         pub step_x: f32,
         pub step_y: f32,
         pub step_z: f32,
+        pub origin_x: f32,
+        pub origin_y: f32,
+        pub origin_z: f32,
+        pub span_x: f32,
+        pub span_y: f32,
+        pub span_z: f32,
     }
 }
 
 /// Produces lattice positions of a `res[0] x res[1] x res[2]` grid spanning
-/// `[0, 1]^3` corner to corner, a range of linear indices at a time.
+/// the scene box corner to corner (in the field's `[0, 1]^3`, placed by a
+/// [`GridPlacement`]), a range of linear indices at a time.
 pub struct DensityGrid {
     pipeline: Pipeline,
     res: [u32; 3],
+    place: GridPlacement,
     max_groups: u32,
 }
 
 impl DensityGrid {
-    /// A grid of `res` points per axis (each 2..=4096; at most 2^32 - 1 points).
+    /// A grid of `res` points per axis (each 2..=4096; at most 2^32 - 1
+    /// points) over the whole cube.
     pub fn new(ctx: &Context, res: [u32; 3]) -> Result<Self> {
+        Self::placed(ctx, res, GridPlacement::WHOLE)
+    }
+
+    /// A grid of `res` points per axis over the box `place` puts in the cube.
+    pub fn placed(ctx: &Context, res: [u32; 3], place: GridPlacement) -> Result<Self> {
         if res.iter().any(|&r| !(2..=4096).contains(&r)) {
             return Err(Error::Invalid(format!(
                 "density_grid: resolution {res:?} must lie in 2..=4096 per axis"
@@ -56,6 +71,7 @@ impl DensityGrid {
         Ok(DensityGrid {
             pipeline,
             res,
+            place,
             max_groups: info.max_workgroup_count[0],
         })
     }
@@ -108,6 +124,12 @@ impl DensityGrid {
             step_x: step[0],
             step_y: step[1],
             step_z: step[2],
+            origin_x: self.place.origin[0],
+            origin_y: self.place.origin[1],
+            origin_z: self.place.origin[2],
+            span_x: self.place.span[0],
+            span_y: self.place.span[1],
+            span_z: self.place.span[2],
         };
         rec.dispatch(
             &self.pipeline,

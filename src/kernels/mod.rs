@@ -20,6 +20,7 @@ pub mod occupancy;
 pub mod ray_batch;
 pub mod reduce;
 pub mod render_fused;
+pub mod scene_contract;
 pub mod sh_encode;
 
 /// How a per-sample buffer of `width` floats per sample lays out a batch of `n`

@@ -129,7 +129,12 @@ impl TrainImages {
     /// with buffers up to the device's `maxStorageBufferRange`, rays in NDC
     /// where the dataset is forward-facing.
     pub fn from_dataset(ctx: &Context, dataset: &Dataset) -> Result<Self> {
-        Self::build(ctx, &dataset.frames, u64::MAX, dataset.ndc)
+        Self::from_frames(ctx, &dataset.frames, dataset.ndc)
+    }
+
+    /// Uploads `frames`, their rays in NDC when `ndc` is given.
+    pub fn from_frames(ctx: &Context, frames: &[Frame], ndc: Option<Ndc>) -> Result<Self> {
+        Self::build(ctx, frames, u64::MAX, ndc)
     }
 
     /// Uploads every frame (for a training dataset: `&dataset.frames`), with

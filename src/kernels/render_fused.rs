@@ -150,6 +150,13 @@ impl std::fmt::Debug for FusedRenderer {
 
 /// Why `config` cannot be rendered by the fused kernel, if it cannot.
 pub fn check_supported(config: &ModelConfig) -> std::result::Result<(), String> {
+    if config.contraction {
+        return Err(
+            "render_fused: the fused kernel does not contract positions (unbounded scenes \
+             with contraction render on the staged path)"
+                .into(),
+        );
+    }
     let enc = &config.encoding;
     if !Mapping::lane_supports(enc) {
         return Err(format!(

@@ -262,6 +262,13 @@ pub struct ModelConfig {
     pub sampling: SamplingConfig,
     /// Samples per training batch (the ray count adapts to reach it).
     pub batch_samples: u32,
+    /// Unbounded scenes: positions go through Mip-NeRF 360's scene
+    /// contraction (`kernels::scene_contract`) before the hash grid, so the
+    /// grid's cube holds the scene box at full resolution in its middle half
+    /// and everything out to infinity in the shell around it. Off: the grid
+    /// spans the whole march domain uniformly (Instant-NGP's `aabb_scale`).
+    #[serde(default)]
+    pub contraction: bool,
     /// A dense NeRF-family model (presets `nerf`, `siren`, `fourier`).
     /// When set, it is the model: the hash grid, the two fused MLPs and the
     /// occupancy grid above are not built; `optimizer` and `schedule` apply.
@@ -323,6 +330,7 @@ impl ModelConfig {
                 compact_samples: true,
             },
             batch_samples: 1 << 18,
+            contraction: false,
             dense: None,
         }
     }
@@ -513,18 +521,39 @@ impl ModelConfig {
 
     /// [`ModelConfig::preset`] sized to a dataset: `instant_ngp`'s finest
     /// hash-grid resolution N_max follows [`n_max_for_image`] over the scene
-    /// box, times `2^(cascades - 1)` where the field spans outer cascades (as
-    /// instant-ngp scales its `desired_resolution` by `aabb_scale`); the
-    /// occupancy grid gets the dataset's cascades, and steps grow with
-    /// distance ([`UNBOUNDED_CONE_ANGLE`]) where there are several.
+    /// box; the occupancy grid gets the dataset's cascades, and steps grow
+    /// with distance ([`UNBOUNDED_CONE_ANGLE`]) where there are several.
+    /// Unbounded scenes contract positions before the hash grid
+    /// (`contraction`; N_max doubles, the box filling half the grid); without
+    /// contraction N_max is multiplied by `2^(cascades - 1)` (as instant-ngp
+    /// scales its `desired_resolution` by `aabb_scale`).
     pub fn preset_for(name: &str, dataset: &crate::data::Dataset) -> Result<Self> {
+        Self::preset_for_with(name, dataset, None)
+    }
+
+    /// [`ModelConfig::preset_for`], with contraction on or off (`None`: on
+    /// for unbounded scenes with outer cascades; it needs cascades).
+    pub fn preset_for_with(
+        name: &str,
+        dataset: &crate::data::Dataset,
+        contraction: Option<bool>,
+    ) -> Result<Self> {
+        let contraction = dataset.cascades > 1
+            && contraction.unwrap_or(dataset.kind == crate::data::SceneKind::Unbounded);
         let mut cfg = match name {
             "instant_ngp" => {
-                let reach = 1u32 << (dataset.cascades.clamp(1, 8) - 1);
+                // The scene box spans the middle half of a contracted grid,
+                // 2^-(cascades-1) of an uncontracted one.
+                let reach = if contraction {
+                    2
+                } else {
+                    1u32 << (dataset.cascades.clamp(1, 8) - 1)
+                };
                 Self::instant_ngp(n_max_for_image(dataset.width.max(dataset.height)) * reach)
             }
             other => Self::preset(other)?,
         };
+        cfg.contraction = contraction && cfg.dense.is_none();
         cfg.sampling.cascades = dataset.cascades;
         if dataset.cascades > 1 {
             cfg.sampling.cone_angle = UNBOUNDED_CONE_ANGLE;

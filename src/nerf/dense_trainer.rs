@@ -23,6 +23,7 @@ use crate::nerf::checkpoint::{Checkpoint, Tensor};
 use crate::nerf::config::{DenseModelConfig, ModelConfig};
 use crate::nerf::dense_field::DenseField;
 use crate::nerf::field::ParamGroup;
+use crate::nerf::scene::SceneInfo;
 use crate::nerf::trainer::{Rendered, StepStats};
 use crate::vk::{Buffer, Context, Recorder};
 
@@ -102,8 +103,9 @@ pub struct DenseTrainer<'c> {
     /// by its outer cascades for unbounded scenes).
     pub aabb: Aabb,
     /// The scene (kind, NDC, transform), stored in checkpoints.
-    pub scene: crate::nerf::scene::SceneInfo,
-    images: TrainImages,
+    pub scene: SceneInfo,
+    /// The training images (`None` for a model loaded to render only).
+    images: Option<TrainImages>,
     raygen: RayGenerator,
     batch: RayBatch,
     sampler: HierarchicalSampler,
@@ -130,13 +132,40 @@ impl<'c> DenseTrainer<'c> {
         config: &ModelConfig,
         seed: u64,
     ) -> Result<Self> {
+        if dataset.frames.is_empty() {
+            return Err(Error::Invalid("trainer: the dataset has no frames".into()));
+        }
+        Self::build(
+            ctx,
+            SceneInfo::of(dataset),
+            Some(&dataset.frames),
+            config,
+            seed,
+        )
+    }
+
+    /// A model of `scene` that renders but does not train (no training
+    /// images): what a checkpoint rebuilds without its dataset.
+    pub fn for_rendering(
+        ctx: &'c Context,
+        scene: SceneInfo,
+        config: &ModelConfig,
+        seed: u64,
+    ) -> Result<Self> {
+        Self::build(ctx, scene, None, config, seed)
+    }
+
+    fn build(
+        ctx: &'c Context,
+        scene: SceneInfo,
+        images: Option<&[crate::data::Frame]>,
+        config: &ModelConfig,
+        seed: u64,
+    ) -> Result<Self> {
         config.validate()?;
         let dense = config.dense.clone().ok_or_else(|| {
             Error::Invalid("dense trainer: the configuration has no `dense` model".into())
         })?;
-        if dataset.frames.is_empty() {
-            return Err(Error::Invalid("trainer: the dataset has no frames".into()));
-        }
         // Training batches and render chunks are the same size: every
         // per-sample buffer of the widest layer must fit one storage buffer.
         let fine_n = dense.fine_samples_per_ray();
@@ -179,13 +208,15 @@ impl<'c> DenseTrainer<'c> {
         Ok(DenseTrainer {
             ctx,
             config: config.clone(),
-            aabb: dataset.domain(),
-            scene: crate::nerf::scene::SceneInfo::of(dataset),
-            images: TrainImages::from_dataset(ctx, dataset)?,
+            aabb: scene.domain(),
+            images: match images {
+                Some(frames) => Some(TrainImages::from_frames(ctx, frames, scene.ndc)?),
+                None => None,
+            },
             raygen: RayGenerator::new(ctx)?,
             batch: RayBatch::new(ctx, max_rays)?,
             sampler: HierarchicalSampler::new(ctx)?,
-            params: SamplerParams::new(&dataset.domain(), 0.0),
+            params: SamplerParams::new(&scene.domain(), 0.0),
             coarse,
             fine,
             coarse_pass: Pass::new(ctx, "coarse", max_rays, dense.coarse_samples)?,
@@ -197,6 +228,7 @@ impl<'c> DenseTrainer<'c> {
             step: 0,
             seed: seed as u32,
             dense,
+            scene,
         })
     }
 
@@ -318,7 +350,13 @@ impl<'c> DenseTrainer<'c> {
         rec.begin_scope("ray batch")?;
         self.raygen.record_batch(
             &mut rec,
-            &self.images,
+            self.images.as_ref().ok_or_else(|| {
+                Error::Invalid(
+                    "this model was loaded to render only (from its checkpoint, without a dataset); \
+                     load it with the training data to train"
+                        .into(),
+                )
+            })?,
             self.seed,
             self.step,
             &RayBatchOptions::default(),

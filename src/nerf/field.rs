@@ -10,6 +10,7 @@ use crate::kernels::field_glue::FieldGlue;
 use crate::kernels::hash_encode::{HashEncoding, Mapping, TableGradVariant};
 use crate::kernels::mlp::FusedMlp;
 use crate::kernels::mlp_fast::{GeneratedMlp, GradTuning};
+use crate::kernels::scene_contract::SceneContract;
 use crate::kernels::sh_encode::SphericalHarmonics;
 use crate::kernels::BatchLayout;
 use crate::nerf::config::ModelConfig;
@@ -157,6 +158,9 @@ pub struct FieldScratch {
     d_color_in: Buffer,
     d_density_out: Buffer,
     d_encoded: Buffer,
+    /// Contracted positions [S, 3] (models with `contraction`), what the hash
+    /// grid read in the last forward.
+    contracted: Option<Buffer>,
     /// Samples the buffers hold.
     pub capacity: u32,
 }
@@ -171,6 +175,8 @@ pub struct Field {
     glue: FieldGlue,
     color: Network,
     adam: Adam,
+    /// Mip-NeRF 360's contraction before the hash grid (unbounded scenes).
+    contract: Option<SceneContract>,
     /// Hash table.
     pub table: ParamGroup,
     /// Density MLP weights.
@@ -243,6 +249,11 @@ impl Field {
             d_color_in: f("d color in", col_w)?,
             d_density_out: f("d density out", dens_w)?,
             d_encoded: f("d encoded", enc_w)?,
+            contracted: if config.contraction {
+                Some(f("contracted positions", 3)?)
+            } else {
+                None
+            },
             capacity,
         };
         Ok(Field {
@@ -253,6 +264,11 @@ impl Field {
             glue,
             color,
             adam: Adam::new(ctx)?,
+            contract: if config.contraction {
+                Some(SceneContract::new(ctx, config.sampling.cascades)?)
+            } else {
+                None
+            },
             table,
             density_weights,
             color_weights,
@@ -284,6 +300,23 @@ impl Field {
         Ok(())
     }
 
+    /// The positions the hash grid reads: `positions` itself, or for a model
+    /// with `contraction` their contraction into the scratch.
+    fn record_contract<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        positions: &'a Buffer,
+        n: u32,
+    ) -> Result<&'a Buffer> {
+        match (&self.contract, &self.scratch.contracted) {
+            (Some(c), Some(out)) => {
+                c.record(rec, positions, out, n)?;
+                Ok(out)
+            }
+            _ => Ok(positions),
+        }
+    }
+
     /// Density only (for the occupancy grid): `positions` [n, 3] in the box's
     /// [0,1]^3 -> `sigma` in the scratch (uses the SH slot as zeros).
     pub fn record_density<'a>(
@@ -294,6 +327,7 @@ impl Field {
     ) -> Result<()> {
         self.check(n)?;
         let s = &self.scratch;
+        let positions = self.record_contract(rec, positions, n)?;
         self.hash
             .record_forward(rec, positions, &self.table.values, &s.encoded, n)?;
         self.density.record_forward(
@@ -322,6 +356,7 @@ impl Field {
         self.check(n)?;
         let s = &self.scratch;
         rec.begin_scope("encode (hash)")?;
+        let positions = self.record_contract(rec, positions, n)?;
         self.hash
             .record_forward(rec, positions, &self.table.values, &s.encoded, n)?;
         rec.end_scope()?;
@@ -403,6 +438,9 @@ impl Field {
         )?;
         rec.end_scope()?;
         rec.begin_scope("encode backward (hash)")?;
+        // The positions the forward's hash grid read: contracted ones where
+        // the model contracts (the forward of this batch wrote them).
+        let positions = s.contracted.as_ref().unwrap_or(positions);
         self.hash
             .record_backward_table(rec, positions, &s.d_encoded, &self.table.grads, n)?;
         rec.end_scope()

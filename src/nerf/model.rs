@@ -9,6 +9,7 @@ use crate::kernels::render_fused::RenderPath;
 use crate::nerf::checkpoint::Checkpoint;
 use crate::nerf::config::ModelConfig;
 use crate::nerf::dense_trainer::DenseTrainer;
+use crate::nerf::scene::SceneInfo;
 use crate::nerf::trainer::{Rendered, StepStats, Trainer};
 use crate::vk::Context;
 
@@ -120,14 +121,41 @@ pub fn model_from<'c>(
     dataset: &Dataset,
     ck: &Checkpoint,
 ) -> Result<Box<dyn Model + 'c>> {
-    let seed = ck
-        .metadata
-        .get("seed")
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(0);
+    let seed = checkpoint_seed(ck);
+    if let Some(scene) = SceneInfo::from_metadata(&ck.metadata)? {
+        scene.check_matches(dataset)?;
+    }
     let mut m = new_model(ctx, dataset, &ck.config, seed)?;
     m.restore(ck)?;
     Ok(m)
+}
+
+/// A model rebuilt from a checkpoint alone, to render and export (its stored
+/// scene and cameras stand in for the dataset; it cannot train).
+pub fn model_for_rendering<'c>(ctx: &'c Context, ck: &Checkpoint) -> Result<Box<dyn Model + 'c>> {
+    let scene = SceneInfo::from_metadata(&ck.metadata)?.ok_or_else(|| {
+        crate::Error::Invalid(
+            "this checkpoint stores no scene (written before vknerf kept the scene and cameras \
+             in checkpoints); pass the dataset with --data"
+                .into(),
+        )
+    })?;
+    let seed = checkpoint_seed(ck);
+    let mut m: Box<dyn Model + 'c> = if ck.config.dense.is_some() {
+        Box::new(DenseTrainer::for_rendering(ctx, scene, &ck.config, seed)?)
+    } else {
+        Box::new(Trainer::for_rendering(ctx, scene, &ck.config, seed)?)
+    };
+    m.restore(ck)?;
+    Ok(m)
+}
+
+/// The seed a checkpoint was trained with (0 when it does not say).
+fn checkpoint_seed(ck: &Checkpoint) -> u64 {
+    ck.metadata
+        .get("seed")
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0)
 }
 
 /// [`model_from`] a checkpoint file.

@@ -99,7 +99,7 @@ pub fn train(
                 let filled = (frac.clamp(0.0, 1.0) * 20.0).round() as usize;
                 eprint!(
                     "\r[{}{}] {:>3.0}%  step {:>6}  loss {:.5}  ~PSNR {:5.2} dB  {:>9.0} samples/s  \
-                     ETA {:>5.0} s   ",
+                     {:>6.1} samples/ray  ETA {:>5.0} s   ",
                     "#".repeat(filled),
                     ".".repeat(20 - filled),
                     100.0 * frac.clamp(0.0, 1.0),
@@ -107,6 +107,7 @@ pub fn train(
                     l,
                     psnr_est,
                     samples as f64 / elapsed.max(1e-9),
+                    st.samples as f64 / st.rays.max(1) as f64,
                     (elapsed / frac.max(1e-9) - elapsed).max(0.0)
                 );
             }
@@ -164,6 +165,9 @@ pub fn trainer_from<'c>(
              occupancy grid or fused kernels",
             ck.config.preset
         )));
+    }
+    if let Some(scene) = crate::nerf::scene::SceneInfo::from_metadata(&ck.metadata)? {
+        scene.check_matches(dataset)?;
     }
     let mut t = Trainer::new(ctx, dataset, &ck.config, seed)?;
     t.restore(ck)?;

@@ -126,7 +126,8 @@ pub struct Trainer<'c> {
     pub aabb: Aabb,
     /// The scene: its kind, NDC and capture transform (stored in checkpoints).
     pub scene: SceneInfo,
-    images: TrainImages,
+    /// The training images (`None` for a model loaded to render only).
+    images: Option<TrainImages>,
     raygen: RayGenerator,
     batch: RayBatch,
     grid: OccupancyGrid,
@@ -159,15 +160,42 @@ impl<'c> Trainer<'c> {
         config: &ModelConfig,
         seed: u64,
     ) -> Result<Self> {
+        if dataset.frames.is_empty() {
+            return Err(Error::Invalid("trainer: the dataset has no frames".into()));
+        }
+        Self::build(
+            ctx,
+            SceneInfo::of(dataset),
+            Some(&dataset.frames),
+            config,
+            seed,
+        )
+    }
+
+    /// A model of `scene` that renders but does not train (no training
+    /// images): what a checkpoint rebuilds without its dataset.
+    pub fn for_rendering(
+        ctx: &'c Context,
+        scene: SceneInfo,
+        config: &ModelConfig,
+        seed: u64,
+    ) -> Result<Self> {
+        Self::build(ctx, scene, None, config, seed)
+    }
+
+    fn build(
+        ctx: &'c Context,
+        scene: SceneInfo,
+        images: Option<&[crate::data::Frame]>,
+        config: &ModelConfig,
+        seed: u64,
+    ) -> Result<Self> {
         config.validate()?;
         if config.dense.is_some() {
             return Err(Error::Invalid(format!(
                 "trainer: preset '{}' is a dense model; build it with nerf::model::new_model",
                 config.preset
             )));
-        }
-        if dataset.frames.is_empty() {
-            return Err(Error::Invalid("trainer: the dataset has no frames".into()));
         }
         let capacity = config.batch_samples;
         // With compaction the marcher and the network's inference pass see
@@ -199,23 +227,24 @@ impl<'c> Trainer<'c> {
                 s.grid_resolution, s.cascades
             ))
         })?;
-        if s.cascades != dataset.cascades {
+        if s.cascades != scene.cascades {
             return Err(Error::Invalid(format!(
-                "trainer: the model has {} occupancy cascade(s), the dataset {} ({} scene); \
+                "trainer: the model has {} occupancy cascade(s), the scene {} ({} scene); \
                  build the configuration with ModelConfig::preset_for",
-                s.cascades, dataset.cascades, dataset.kind
+                s.cascades, scene.cascades, scene.kind
             )));
         }
+        let aabb = scene.aabb();
         let grid = OccupancyGrid::new(
             ctx,
-            &dataset.aabb,
+            &aabb,
             layout,
             OccupancyConfig {
                 decay: s.density_decay,
                 threshold: s.density_threshold,
             },
         )?;
-        let params = MarchParams::new(&dataset.aabb, layout, s.cone_angle, s.max_samples_per_ray);
+        let params = MarchParams::new(&aabb, layout, s.cone_angle, s.max_samples_per_ray);
         let max_rays = (capacity / 4).max(1024);
         let c = march_capacity as u64;
         let samples = Samples {
@@ -236,7 +265,10 @@ impl<'c> Trainer<'c> {
         // Cell batches for the occupancy update go through the field's scratch.
         Ok(Trainer {
             ctx,
-            images: TrainImages::from_dataset(ctx, dataset)?,
+            images: match images {
+                Some(frames) => Some(TrainImages::from_frames(ctx, frames, scene.ndc)?),
+                None => None,
+            },
             raygen: RayGenerator::new(ctx)?,
             batch: RayBatch::new(ctx, max_rays)?,
             marcher: Marcher::new(ctx, max_rays)?,
@@ -247,8 +279,8 @@ impl<'c> Trainer<'c> {
             cells_positions: ctx.create_buffer("cell positions", 12 * capacity as u64)?,
             cells_indices: ctx.create_buffer("cell indices", 4 * capacity as u64)?,
             field,
-            aabb: dataset.aabb,
-            scene: SceneInfo::of(dataset),
+            aabb,
+            scene,
             grid,
             params,
             samples,
@@ -682,7 +714,13 @@ impl<'c> Trainer<'c> {
         rec.begin_scope("ray batch")?;
         self.raygen.record_batch(
             &mut rec,
-            &self.images,
+            self.images.as_ref().ok_or_else(|| {
+                Error::Invalid(
+                    "this model was loaded to render only (from its checkpoint, without a dataset); \
+                     load it with the training data to train"
+                        .into(),
+                )
+            })?,
             self.seed,
             self.step,
             &RayBatchOptions::default(),

@@ -17,4 +17,5 @@ pub mod occupancy;
 pub mod ray_batch;
 pub mod reduce;
 pub mod render_fused;
+pub mod scene_contract;
 pub mod sh_encode;
