@@ -17,17 +17,30 @@ fn main() {
     let glsl = root.join("glsl");
     let common = glsl.join("common");
     let out_dir = PathBuf::from(std::env::var("OUT_DIR").unwrap());
-    let commit = std::process::Command::new("git")
-        .args(["rev-parse", "--short=12", "HEAD"])
-        .current_dir(&root)
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
-        .unwrap_or_else(|| "unknown".into());
+    let git = |args: &[&str]| {
+        std::process::Command::new("git")
+            .args(args)
+            .current_dir(&root)
+            .output()
+            .ok()
+            .filter(|o| o.status.success())
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+    };
+    let commit = git(&["rev-parse", "--short=12", "HEAD"]).unwrap_or_else(|| "unknown".into());
     println!("cargo:rustc-env=VKNERF_GIT_COMMIT={commit}");
-    println!("cargo:rerun-if-changed=.git/HEAD");
-    println!("cargo:rerun-if-changed=.git/refs/heads");
+    // Watch the files that exist: in a linked worktree `.git` is a file, HEAD
+    // lives in the worktree's git dir and the branches in the common one, and
+    // a missing path makes cargo rerun this script (and rebuild the crate)
+    // on every build.
+    if let Some(dir) = git(&["rev-parse", "--absolute-git-dir"]) {
+        println!("cargo:rerun-if-changed={dir}/HEAD");
+    }
+    if let Some(common) = git(&["rev-parse", "--git-common-dir"]) {
+        println!(
+            "cargo:rerun-if-changed={}",
+            root.join(common).join("refs/heads").display()
+        );
+    }
     println!("cargo:rerun-if-changed=glsl");
     println!("cargo:rerun-if-changed=glsl/common");
 
