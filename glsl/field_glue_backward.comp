@@ -1,13 +1,14 @@
 #version 460
 // field_glue_backward: backward of glsl/field_glue.comp.
 // Bindings: 0 density_out [S, ND] f32 (the forward's input; column 0 read),
-//           1 d_sigma [S] f32 (read), 2 d_color_in [S, NS + ND] f32 (read),
+//           1 d_sigma [S] f32 (read), 2 d_color_in [S, NC] f32 (read),
 //           3 d_density_out [S, ND] f32 (written),
 //           4 d_sh [S, NS] f32 (written only when WRITE_SH; otherwise never
 //             touched, and the host binds any buffer there).
 // Push: n (= S).
-// Spec: 3 NS, 4 ND, 5 DENSITY_FIRST, 6 ACTIVATION as in field_glue.comp;
-//       7 WRITE_SH.
+// Spec: 3 NS, 4 ND, 5 DENSITY_FIRST, 6 ACTIVATION, 8 NA as in field_glue.comp
+//       (NC = NS + ND + NA; the code columns' gradient is not read here:
+//       glsl/appearance_backward.comp sums it per ray); 7 WRITE_SH.
 // Math: d_density_out[s, k] = d_color_in[s, DENSITY_COL + k], plus in column 0
 //   d_sigma[s] * dsigma/dx with x = density_out[s, 0] and
 //   dsigma/dx = exp(clamp(x, -15, 15))            (ACTIVATION 0, trunc_exp:
@@ -24,7 +25,8 @@ layout(constant_id = 4) const uint ND = 16;
 layout(constant_id = 5) const bool DENSITY_FIRST = false;
 layout(constant_id = 6) const uint ACTIVATION = 0;
 layout(constant_id = 7) const bool WRITE_SH = false;
-const uint NC = NS + ND;
+layout(constant_id = 8) const uint NA = 0;
+const uint NC = NS + ND + NA;
 const uint SH_COL = DENSITY_FIRST ? ND : 0u;
 const uint DENSITY_COL = DENSITY_FIRST ? 0u : NS;
 const float CLAMP = 15.0;

@@ -5,11 +5,11 @@
 // (the quad loops have specialization-constant bounds and fold away). NS and
 // ND are multiples of 4, at most 32.
 // Bindings: 0 density_out [S, ND] f32 (R32G32B32A32_SFLOAT texels), 1 d_sigma
-//           [S] f32 (R32_SFLOAT texels), 2 d_color_in [S, NS + ND] f32
+//           [S] f32 (R32_SFLOAT texels), 2 d_color_in [S, NC] f32
 //           (R32G32B32A32_SFLOAT texels), 3 d_density_out [S, ND] f32 (written),
 //           4 d_sh [S, NS] f32 (written when WRITE_SH).
 // Spec: as field_glue_backward.comp (3 NS, 4 ND, 5 DENSITY_FIRST,
-//       6 ACTIVATION, 7 WRITE_SH).
+//       6 ACTIVATION, 7 WRITE_SH, 8 NA: NC = NS + ND + NA, NA a multiple of 4).
 // Mapping: one invocation per sample; surplus invocations of the last
 // workgroup redo sample S-1 and store the same values.
 // Oracle: src/oracle/field_glue.rs (field_glue_backward).
@@ -20,7 +20,8 @@ layout(constant_id = 4) const uint ND = 16;
 layout(constant_id = 5) const bool DENSITY_FIRST = false;
 layout(constant_id = 6) const uint ACTIVATION = 0;
 layout(constant_id = 7) const bool WRITE_SH = false;
-const uint NC = NS + ND;
+layout(constant_id = 8) const uint NA = 0;
+const uint NC = NS + ND + NA;
 const uint SH_QUAD = DENSITY_FIRST ? ND / 4u : 0u;
 const uint DENSITY_QUAD = DENSITY_FIRST ? 0u : NS / 4u;
 const float CLAMP = 15.0;

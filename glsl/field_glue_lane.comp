@@ -4,12 +4,16 @@
 // vector load per lane, where a storage-buffer load is a loop over the lanes
 // with a bounds check each) and color_in is written one vec4 per quad
 // through the opaque shuffle, in straight-line code (the quad loops below
-// have specialization-constant bounds and fold away). NS and ND are
+// have specialization-constant bounds and fold away). NS, ND and NA are
 // multiples of 4, at most 32.
 // Bindings: 0 density_out [S, ND] f32 (R32G32B32A32_SFLOAT texels), 1 sh
 //           [S, NS] f32 (the same), 2 sigma [S] f32 (written), 3 color_in
-//           [S, NS + ND] f32 (written).
-// Spec: as field_glue.comp (3 NS, 4 ND, 5 DENSITY_FIRST, 6 ACTIVATION).
+//           [S, NC] f32 (written), 4 sample_image [S] u32 (R32_UINT texels;
+//           read when NA > 0), 5 codes [rows, NA] f32 (R32G32B32A32_SFLOAT
+//           texels; read when NA > 0).
+// Spec: as field_glue.comp (3 NS, 4 ND, 5 DENSITY_FIRST, 6 ACTIVATION,
+//       8 NA): the code quads color_in[s, NS + ND + 4q ..] are the texels
+//       sample_image[s] * NA / 4 + q of codes, one gather each.
 // Mapping: one invocation per sample; surplus invocations of the last
 // workgroup redo sample S-1 and store the same values (no branch).
 // Oracle: src/oracle/field_glue.rs (field_glue_forward).
@@ -19,7 +23,9 @@ layout(constant_id = 3) const uint NS = 16;
 layout(constant_id = 4) const uint ND = 16;
 layout(constant_id = 5) const bool DENSITY_FIRST = false;
 layout(constant_id = 6) const uint ACTIVATION = 0;
-const uint NC = NS + ND;
+layout(constant_id = 8) const uint NA = 0;
+const uint NC = NS + ND + NA;
+const uint CODE_QUAD = (NS + ND) / 4u;
 const uint SH_QUAD = DENSITY_FIRST ? ND / 4u : 0u;
 const uint DENSITY_QUAD = DENSITY_FIRST ? 0u : NS / 4u;
 const float CLAMP = 15.0;
@@ -30,6 +36,8 @@ layout(set = 0, binding = 0) uniform samplerBuffer density_out;
 layout(set = 0, binding = 1) uniform samplerBuffer sh;
 layout(std430, set = 0, binding = 2) writeonly buffer Sigma { float sigma[]; };
 layout(std430, set = 0, binding = 3) writeonly buffer ColorIn { vec4 color_in[]; };
+layout(set = 0, binding = 4) uniform usamplerBuffer sample_image;
+layout(set = 0, binding = 5) uniform samplerBuffer codes;
 
 layout(push_constant) uniform Push {
     uint n;
@@ -46,6 +54,12 @@ layout(push_constant) uniform Push {
     COPY_QUAD(src, width, dst_quad, 2u) COPY_QUAD(src, width, dst_quad, 3u) \
     COPY_QUAD(src, width, dst_quad, 4u) COPY_QUAD(src, width, dst_quad, 5u) \
     COPY_QUAD(src, width, dst_quad, 6u) COPY_QUAD(src, width, dst_quad, 7u)
+// Quad k of the sample's code (row `code_row` of codes, in quads).
+#define CODE_QUAD_COPY(k) \
+    if ((k) < NA / 4u) { \
+        color_in[s * (NC / 4u) + CODE_QUAD + (k)] = \
+            opaque_store_value(texelFetch(codes, int(code_row + (k))), pc.zero); \
+    }
 
 void main() {
     uint s = min(gl_GlobalInvocationID.x, pc.n - 1u);
@@ -54,4 +68,7 @@ void main() {
     sigma[s] = opaque_store_value(exp(xa), pc.zero);
     COPY_ROW(sh, NS, SH_QUAD)
     COPY_ROW(density_out, ND, DENSITY_QUAD)
+    uint code_row = NA > 0u ? texelFetch(sample_image, int(s)).x * (NA / 4u) : 0u;
+    CODE_QUAD_COPY(0u) CODE_QUAD_COPY(1u) CODE_QUAD_COPY(2u) CODE_QUAD_COPY(3u)
+    CODE_QUAD_COPY(4u) CODE_QUAD_COPY(5u) CODE_QUAD_COPY(6u) CODE_QUAD_COPY(7u)
 }

@@ -1,13 +1,16 @@
 //! Density/colour glue (glsl/field_glue*.comp) against its oracle
-//! (src/oracle/field_glue.rs), the oracle's backward against central finite
-//! differences, and the truncated exponential's clamp at and beyond +-15.
+//! (src/oracle/field_glue.rs), without and with appearance code columns, the
+//! oracle's backward against central finite differences, and the truncated
+//! exponential's clamp at and beyond +-15.
 
 mod common;
 
 use vknerf::kernels::field_glue::{
-    ColorInputLayout, DensityActivation, FieldGlue, GlueConfig, DENSITY_CLAMP,
+    CodeBuffers, ColorInputLayout, DensityActivation, FieldGlue, GlueConfig, DENSITY_CLAMP,
 };
-use vknerf::oracle::field_glue::{field_glue_backward, field_glue_forward};
+use vknerf::oracle::field_glue::{
+    field_glue_backward, field_glue_forward, field_glue_forward_with_codes, GlueCodes,
+};
 use vknerf::oracle::gradcheck::{central_difference, weighted_sum};
 use vknerf::rng::Rng;
 use vknerf::vk::Context;
@@ -21,23 +24,37 @@ fn configs() -> [GlueConfig; 2] {
         GlueConfig {
             n_sh: 9,
             n_density: 5,
+            n_appearance: 0,
             layout: ColorInputLayout::DensityFirst,
             activation: DensityActivation::ClampedExp,
         },
     ]
 }
 
-/// Every config with the per-sample forward, and those the lane forward takes
+/// Rows of the code table in the tests with appearance codes.
+const CODE_ROWS: usize = 7;
+
+/// Every config with the per-sample kernels, and those the lane kernels take
 /// (widths of multiples of 4: the default, and it density-first with the
-/// clamped exp) with it too; the lane forward refuses the others.
+/// clamped exp) with them too; the lane kernels refuse the others. Each
+/// config also with appearance codes: 16 columns after the default, 8 after
+/// the others (the plain kernels' odd widths put the code at column 14).
 fn glues(ctx: &Context) -> Vec<FieldGlue> {
     let lane_first = GlueConfig {
         layout: ColorInputLayout::DensityFirst,
         activation: DensityActivation::ClampedExp,
         ..GlueConfig::default()
     };
+    let [default, odd] = configs();
+    let mut all = vec![default, odd, lane_first];
+    for (cfg, na) in [(default, 16), (odd, 8), (lane_first, 8)] {
+        all.push(GlueConfig {
+            n_appearance: na,
+            ..cfg
+        });
+    }
     let mut out = Vec::new();
-    for cfg in configs().into_iter().chain([lane_first]) {
+    for cfg in all {
         for lane in [false, true] {
             if lane && !FieldGlue::lane_supported(ctx, &cfg) {
                 assert!(FieldGlue::with_lane_kernels(ctx, cfg, true).is_err());
@@ -96,14 +113,27 @@ fn forward_matches_oracle() {
             cfg.n_density as usize,
             cfg.n_color_in() as usize,
         );
+        let na = cfg.n_appearance as usize;
         for &n in &common::ODD_SIZES {
             let density = density_outputs(&mut rng, n, nd);
             let sh = rng.vec(n * ns, -1.0, 1.0);
-            let want = field_glue_forward(&cfg, &density, &sh);
+            let codes = rng.vec(CODE_ROWS * na, -1.0, 1.0);
+            let sample_image: Vec<u32> = (0..n).map(|_| rng.below(CODE_ROWS as u32)).collect();
+            let with_codes = (na > 0).then_some(GlueCodes {
+                codes: &codes,
+                sample_image: &sample_image,
+            });
+            let want = field_glue_forward_with_codes(&cfg, &density, &sh, with_codes);
             let density_buf = ctx.buffer_from("density_out", &density).unwrap();
             let sh_buf = ctx.buffer_from("sh", &sh).unwrap();
             let sigma_buf = nan_buffer(&ctx, "sigma", n);
             let color_buf = nan_buffer(&ctx, "color_in", n * nc);
+            let code_bufs = (na > 0).then(|| {
+                (
+                    ctx.buffer_from("sample_image", &sample_image).unwrap(),
+                    ctx.buffer_from("codes", &codes).unwrap(),
+                )
+            });
             let mut rec = ctx.recorder();
             glue.record_forward(
                 &mut rec,
@@ -111,6 +141,10 @@ fn forward_matches_oracle() {
                 &sh_buf,
                 &sigma_buf,
                 &color_buf,
+                code_bufs.as_ref().map(|(img, c)| CodeBuffers {
+                    sample_image: img,
+                    codes: c,
+                }),
                 n as u32,
             )
             .unwrap();
@@ -139,6 +173,7 @@ fn forward_matches_oracle() {
 /// column 0 is `g + d_sigma * exp(..)`, one product and one sum after the
 /// `exp` of the forward test: 1e-5 relative to `|g| + |d_sigma exp(..)|`.
 /// Run with and without d_sh; without it the d_sh buffer stays untouched.
+/// With code columns only the row stride changes (they are not read here).
 #[test]
 fn backward_matches_oracle() {
     let ctx = common::context();
@@ -218,15 +253,18 @@ fn backward_matches_oracle() {
 #[test]
 fn oracle_backward_matches_finite_differences() {
     let mut rng = Rng::new(103);
+    // The second shape with 4 code columns (held fixed: their gradient is
+    // the appearance backward's, tests/appearance.rs).
     let shapes = [
-        (16u32, 16u32, ColorInputLayout::ShFirst),
-        (3, 4, ColorInputLayout::DensityFirst),
+        (16u32, 16u32, 0u32, ColorInputLayout::ShFirst),
+        (3, 4, 4, ColorInputLayout::DensityFirst),
     ];
     for activation in [DensityActivation::TruncExp, DensityActivation::ClampedExp] {
-        for &(n_sh, n_density, layout) in &shapes {
+        for &(n_sh, n_density, n_appearance, layout) in &shapes {
             let cfg = GlueConfig {
                 n_sh,
                 n_density,
+                n_appearance,
                 layout,
                 activation,
             };
@@ -249,8 +287,14 @@ fn oracle_backward_matches_finite_differences() {
             let sh = rng.vec(n * ns, -1.0, 1.0);
             let w_sigma = rng.vec(n, -1.0, 1.0);
             let w_color = rng.vec(n * nc, -1.0, 1.0);
+            let codes = rng.vec(CODE_ROWS * n_appearance as usize, -1.0, 1.0);
+            let sample_image: Vec<u32> = (0..n).map(|s| (s % CODE_ROWS) as u32).collect();
+            let with_codes = (n_appearance > 0).then_some(GlueCodes {
+                codes: &codes,
+                sample_image: &sample_image,
+            });
             let loss = |d: &[f32], h: &[f32]| {
-                let f = field_glue_forward(&cfg, d, h);
+                let f = field_glue_forward_with_codes(&cfg, d, h, with_codes);
                 weighted_sum(&f.sigma, &w_sigma) + weighted_sum(&f.color_in, &w_color)
             };
             let grads = field_glue_backward(&cfg, &density, &w_sigma, &w_color);
@@ -293,6 +337,7 @@ fn clamp_at_and_beyond_fifteen() {
         let cfg = GlueConfig {
             n_sh: 1,
             n_density: 1,
+            n_appearance: 0,
             layout: ColorInputLayout::ShFirst,
             activation,
         };
@@ -325,6 +370,7 @@ fn clamp_at_and_beyond_fifteen() {
             &sh_buf,
             &sigma_buf,
             &color_buf,
+            None,
             n as u32,
         )
         .unwrap();
@@ -371,25 +417,51 @@ fn clamp_at_and_beyond_fifteen() {
     common::finish(ctx);
 }
 
-/// Widths outside 1..=64 and undersized buffers are refused.
+/// Widths outside 1..=64 (codes: 0..=64), lane kernels for code widths
+/// that are not multiples of 4, codes missing or unexpected, and undersized
+/// buffers are refused.
 #[test]
 fn refuses_bad_arguments() {
     let ctx = common::context();
-    for (n_sh, n_density) in [(0, 16), (16, 0), (65, 16), (16, 65)] {
+    for (n_sh, n_density, n_appearance) in [
+        (0, 16, 0),
+        (16, 0, 0),
+        (65, 16, 0),
+        (16, 65, 0),
+        (16, 16, 65),
+    ] {
         let cfg = GlueConfig {
             n_sh,
             n_density,
+            n_appearance,
             ..GlueConfig::default()
         };
-        assert!(FieldGlue::new(&ctx, cfg).is_err(), "{n_sh} {n_density}");
+        assert!(
+            FieldGlue::new(&ctx, cfg).is_err(),
+            "{n_sh} {n_density} {n_appearance}"
+        );
     }
+    let odd_codes = GlueConfig {
+        n_appearance: 6,
+        ..GlueConfig::default()
+    };
+    assert!(!FieldGlue::lane_supported(&ctx, &odd_codes));
+    assert!(FieldGlue::with_lane_kernels(&ctx, odd_codes, true).is_err());
     let glue = FieldGlue::new(&ctx, GlueConfig::default()).unwrap();
     let small = ctx.create_buffer("small", 4 * 16 * 9).unwrap();
     let big = ctx.create_buffer("big", 4 * 32 * 10).unwrap();
     let mut rec = ctx.recorder();
     // 10 samples, density_out holds 9.
     assert!(glue
-        .record_forward(&mut rec, &small, &big, &big, &big, 10)
+        .record_forward(&mut rec, &small, &big, &big, &big, None, 10)
+        .is_err());
+    // Codes given to a glue without code columns.
+    let codes = CodeBuffers {
+        sample_image: &big,
+        codes: &big,
+    };
+    assert!(glue
+        .record_forward(&mut rec, &big, &big, &big, &big, Some(codes), 10)
         .is_err());
     assert!(glue
         .record_backward(&mut rec, &big, &big, &big, &small, None, 10)
@@ -399,6 +471,24 @@ fn refuses_bad_arguments() {
         .is_err());
     assert_eq!(rec.barrier_count(), 0);
     drop(rec);
-    drop((small, big, glue));
+    // Codes missing for a glue with code columns (no pipeline compiles: the
+    // call fails before recording).
+    let glue_codes = FieldGlue::with_lane_kernels(
+        &ctx,
+        GlueConfig {
+            n_appearance: 8,
+            ..GlueConfig::default()
+        },
+        false,
+    )
+    .unwrap();
+    let mut rec = ctx.recorder();
+    let err = glue_codes
+        .record_forward(&mut rec, &big, &big, &big, &big, None, 10)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("code columns"), "{err}");
+    drop(rec);
+    drop((small, big, glue, glue_codes));
     common::finish(ctx);
 }

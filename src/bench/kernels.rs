@@ -572,7 +572,7 @@ pub fn field_glue(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>
         ctx.create_buffer("d_sh", 4 * (n * ns) as u64)?,
     ];
     let timing = time_stage(ctx, opts, |rec| {
-        glue.record_forward(rec, &b[0], &b[1], &b[2], &b[3], n as u32)
+        glue.record_forward(rec, &b[0], &b[1], &b[2], &b[3], None, n as u32)
     })?;
     let (want, fwd_ms) = timed(|| glue_oracle::field_glue_forward(&cfg, &density_out, &sh));
     let errors = [

@@ -1,6 +1,8 @@
 //! Host side of `glsl/field_glue.comp` (forward) and
 //! `glsl/field_glue_backward.comp` (backward): the small kernels between
-//! Instant-NGP's density and colour MLPs. Oracle: [`crate::oracle::field_glue`].
+//! Instant-NGP's density and colour MLPs, which also append each sample's
+//! appearance code to the colour MLP's input where the model has codes.
+//! Oracle: [`crate::oracle::field_glue`].
 
 use crate::error::{Error, Result};
 pub use crate::oracle::field_glue::{
@@ -23,6 +25,17 @@ push_constants! {
     pub struct FieldGluePush {
         pub n: u32,
     }
+}
+
+/// The appearance inputs of [`FieldGlue::record_forward`], for a glue with
+/// `n_appearance > 0`.
+#[derive(Debug, Clone, Copy)]
+pub struct CodeBuffers<'a> {
+    /// `[n]` u32: each sample's row of `codes` (its ray's image, or the mean
+    /// row everywhere).
+    pub sample_image: &'a Buffer,
+    /// `[rows, n_appearance]` f32: the code table.
+    pub codes: &'a Buffer,
 }
 
 /// The density/colour glue: forward (sigma and the colour MLP's input) and
@@ -55,10 +68,14 @@ impl FieldGlue {
     }
 
     /// Whether `glsl/field_glue_lane.comp` can run `cfg` on `ctx`'s device:
-    /// widths that are multiples of 4, at most 32, and subgroup shuffles.
+    /// widths that are multiples of 4, at most 32 (the code's may be 0), and
+    /// subgroup shuffles.
     pub fn lane_supported(ctx: &Context, cfg: &GlueConfig) -> bool {
         let fits = |w: u32| w.is_multiple_of(4) && w <= 32;
-        ctx.info().subgroup_shuffle && fits(cfg.n_sh) && fits(cfg.n_density)
+        ctx.info().subgroup_shuffle
+            && fits(cfg.n_sh)
+            && fits(cfg.n_density)
+            && fits(cfg.n_appearance)
     }
 
     /// [`FieldGlue::new`] with the kernels chosen: `lane` runs
@@ -70,9 +87,9 @@ impl FieldGlue {
         cfg.validate().map_err(Error::Invalid)?;
         if lane && !Self::lane_supported(ctx, &cfg) {
             return Err(Error::Invalid(format!(
-                "field_glue: the lane kernels need n_sh and n_density multiples of 4, at most \
-                 32, and subgroup shuffles (got {} and {})",
-                cfg.n_sh, cfg.n_density
+                "field_glue: the lane kernels need n_sh, n_density and n_appearance multiples \
+                 of 4, at most 32, and subgroup shuffles (got {}, {} and {})",
+                cfg.n_sh, cfg.n_density, cfg.n_appearance
             )));
         }
         let info = ctx.info();
@@ -86,9 +103,10 @@ impl FieldGlue {
             (4, Spec::U32(cfg.n_density)),
             (5, Spec::Bool(density_first)),
             (6, Spec::U32(cfg.activation.code())),
+            (8, Spec::U32(cfg.n_appearance)),
         ];
         let forward = ctx.create_pipeline(
-            &PipelineDesc::new("field_glue", shaders::FIELD_GLUE, 4)
+            &PipelineDesc::new("field_glue", shaders::FIELD_GLUE, 6)
                 .push::<FieldGluePush>()
                 .local_size([wg, 1, 1])
                 .spec(&base),
@@ -101,7 +119,7 @@ impl FieldGlue {
                 .local_size([wg, 1, 1])
                 .spec(&spec),
         )?;
-        spec[4] = (7, Spec::Bool(true));
+        spec[5] = (7, Spec::Bool(true));
         let backward_sh = ctx.create_pipeline(
             &PipelineDesc::new("field_glue_backward_sh", shaders::FIELD_GLUE_BACKWARD, 5)
                 .push::<FieldGluePush>()
@@ -109,13 +127,14 @@ impl FieldGlue {
                 .spec(&spec),
         )?;
         let lane = if lane {
-            let mut d = PipelineDesc::new("field_glue_lane", shaders::FIELD_GLUE_LANE, 4)
+            let mut d = PipelineDesc::new("field_glue_lane", shaders::FIELD_GLUE_LANE, 6)
                 .push::<FieldGlueLanePush>()
                 .local_size([wg, 1, 1])
                 .spec(&base);
-            for b in 0..2 {
+            for b in [0, 1, 5] {
                 d = d.uniform_texel(b, ash::vk::Format::R32G32B32A32_SFLOAT);
             }
+            d = d.uniform_texel(4, ash::vk::Format::R32_UINT);
             let lane_bwd = |write_sh: bool| {
                 let mut spec = base.to_vec();
                 spec.push((7, Spec::Bool(write_sh)));
@@ -178,8 +197,10 @@ impl FieldGlue {
     }
 
     /// Records the forward over `n` samples. `density_out`: [n, n_density]
-    /// f32; `sh`: [n, n_sh] f32; writes `sigma` `[n]` and `color_in`
-    /// [n, n_sh + n_density].
+    /// f32; `sh`: [n, n_sh] f32; `codes`: the appearance codes, given exactly
+    /// when the glue has `n_appearance > 0`; writes `sigma` `[n]` and
+    /// `color_in` [n, n_sh + n_density + n_appearance].
+    #[allow(clippy::too_many_arguments)]
     pub fn record_forward<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
@@ -187,8 +208,16 @@ impl FieldGlue {
         sh: &'a Buffer,
         sigma: &'a Buffer,
         color_in: &'a Buffer,
+        codes: Option<CodeBuffers<'a>>,
         n: u32,
     ) -> Result<()> {
+        if codes.is_some() != (self.cfg.n_appearance > 0) {
+            return Err(Error::Invalid(format!(
+                "field_glue: built for {} code columns, called {} codes",
+                self.cfg.n_appearance,
+                if codes.is_some() { "with" } else { "without" }
+            )));
+        }
         if n == 0 {
             return Ok(());
         }
@@ -205,6 +234,12 @@ impl FieldGlue {
             "color_in",
             4 * n64 * self.cfg.n_color_in() as u64,
         )?;
+        if let Some(c) = codes {
+            c.sample_image
+                .require("field_glue", "sample_image", 4 * n64)?;
+            c.codes
+                .require("field_glue", "codes", 4 * self.cfg.n_appearance as u64)?;
+        }
         let lane_push = FieldGlueLanePush { n, zero: 0 };
         let push = FieldGluePush { n };
         let (pipeline, push) = match &self.lane {
@@ -212,6 +247,7 @@ impl FieldGlue {
             None => (&self.forward, bytemuck::bytes_of(&push)),
         };
         let groups = self.groups(pipeline, n)?;
+        // Without codes, bindings 4 and 5 are never read: bind density_out there.
         rec.dispatch(
             pipeline,
             &[
@@ -219,6 +255,8 @@ impl FieldGlue {
                 Bind::Read(sh),
                 Bind::Write(sigma),
                 Bind::Write(color_in),
+                Bind::Read(codes.map_or(density_out, |c| c.sample_image)),
+                Bind::Read(codes.map_or(density_out, |c| c.codes)),
             ],
             push,
             [groups, 1, 1],
@@ -227,7 +265,9 @@ impl FieldGlue {
 
     /// Records the backward over `n` samples. `density_out`: the forward's
     /// input [n, n_density]; `d_sigma` `[n]` and `d_color_in`
-    /// [n, n_sh + n_density]: gradients of the forward's outputs. Writes
+    /// [n, n_sh + n_density + n_appearance]: gradients of the forward's
+    /// outputs (the code columns are not read: their gradient is the
+    /// appearance backward's). Writes
     /// `d_density_out` [n, n_density] and, when given, `d_sh` [n, n_sh]
     /// (`None`: the SH gradient is neither computed nor stored).
     #[allow(clippy::too_many_arguments)]

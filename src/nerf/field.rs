@@ -305,7 +305,7 @@ impl Field {
             n,
         )?;
         self.glue
-            .record_forward(rec, &s.density_out, &s.sh, &s.sigma, &s.color_in, n)
+            .record_forward(rec, &s.density_out, &s.sh, &s.sigma, &s.color_in, None, n)
     }
 
     /// Forward over `n` samples: `positions` [n, 3] in [0,1]^3, `dirs` [n, 3]
@@ -339,7 +339,7 @@ impl Field {
         rec.begin_scope("encode (SH) + glue")?;
         self.sh.record_forward(rec, dirs, &s.sh, n)?;
         self.glue
-            .record_forward(rec, &s.density_out, &s.sh, &s.sigma, &s.color_in, n)?;
+            .record_forward(rec, &s.density_out, &s.sh, &s.sigma, &s.color_in, None, n)?;
         rec.end_scope()?;
         rec.begin_scope("colour MLP")?;
         let cact = train.then_some(&s.color_act);

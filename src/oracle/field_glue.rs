@@ -8,11 +8,17 @@
 //!   with [`ColorInputLayout::DensityFirst`], NerfNetwork's order). All
 //!   `n_density` columns are copied, column 0 included: in NerfNetwork the
 //!   density network writes into a slice of the colour network's input.
+//! - With appearance codes (`n_appearance = NA > 0`), the row goes on with
+//!   the sample's image code: `color_in[s, NS + ND + k] =
+//!   codes[sample_image[s] * NA + k]` (NeRF-W's appearance embedding).
 //!
 //! Backward, given `d_sigma` and `d_color_in`:
 //! - `d_density_out[s, k] = d_color_in[s, density_col + k]`, plus
 //!   `d_sigma[s] * dsigma/dx` in column 0;
 //! - `d_sh[s, k] = d_color_in[s, sh_col + k]`.
+//!
+//! The code columns' gradient is not the glue's: the appearance backward
+//! sums it per ray.
 
 /// The clamp of instant-ngp's truncated exponential (`network_to_density_derivative`).
 pub const DENSITY_CLAMP: f32 = 15.0;
@@ -90,7 +96,9 @@ pub struct GlueConfig {
     /// Width of the density MLP's output (16 in instant-ngp); column 0 is the
     /// density logit.
     pub n_density: u32,
-    /// Column order of `color_in`.
+    /// Width of the appearance code appended to `color_in` (0: none).
+    pub n_appearance: u32,
+    /// Column order of `color_in`'s first two parts.
     pub layout: ColorInputLayout,
     /// Density activation.
     pub activation: DensityActivation,
@@ -101,6 +109,7 @@ impl Default for GlueConfig {
         GlueConfig {
             n_sh: DEFAULT_SH_WIDTH,
             n_density: DEFAULT_DENSITY_WIDTH,
+            n_appearance: 0,
             layout: ColorInputLayout::ShFirst,
             activation: DensityActivation::TruncExp,
         }
@@ -108,8 +117,14 @@ impl Default for GlueConfig {
 }
 
 impl GlueConfig {
-    /// Width of the colour MLP's input, `n_sh + n_density`.
+    /// Width of the colour MLP's input, `n_sh + n_density + n_appearance`.
     pub fn n_color_in(&self) -> u32 {
+        self.n_sh + self.n_density + self.n_appearance
+    }
+
+    /// First column of the appearance code in `color_in` (after both other
+    /// parts, whatever their order).
+    pub fn code_col(&self) -> u32 {
         self.n_sh + self.n_density
     }
 
@@ -129,7 +144,7 @@ impl GlueConfig {
         }
     }
 
-    /// Checks both widths are in `1..=MAX_WIDTH`.
+    /// Checks both widths are in `1..=MAX_WIDTH` and the code's in `0..=MAX_WIDTH`.
     pub fn validate(&self) -> Result<(), String> {
         for (what, w) in [("n_sh", self.n_sh), ("n_density", self.n_density)] {
             if !(1..=MAX_WIDTH).contains(&w) {
@@ -137,6 +152,12 @@ impl GlueConfig {
                     "field_glue: {what} = {w} is not in 1..={MAX_WIDTH}"
                 ));
             }
+        }
+        if self.n_appearance > MAX_WIDTH {
+            return Err(format!(
+                "field_glue: n_appearance = {} is not in 0..={MAX_WIDTH}",
+                self.n_appearance
+            ));
         }
         Ok(())
     }
@@ -151,13 +172,48 @@ pub struct GlueForward {
     pub color_in: Vec<f32>,
 }
 
-/// Forward over `S = density_out.len() / n_density` samples; `sh` is `[S, n_sh]`.
+/// The appearance inputs of the forward.
+#[derive(Debug, Clone, Copy)]
+pub struct GlueCodes<'a> {
+    /// `[rows, n_appearance]`: the code table (one row per training image,
+    /// then the mean row).
+    pub codes: &'a [f32],
+    /// `[S]`: each sample's row of `codes`.
+    pub sample_image: &'a [u32],
+}
+
+/// Forward over `S = density_out.len() / n_density` samples; `sh` is
+/// `[S, n_sh]`. Without appearance codes (`cfg.n_appearance == 0`).
 pub fn field_glue_forward(cfg: &GlueConfig, density_out: &[f32], sh: &[f32]) -> GlueForward {
-    let (ns, nd) = (cfg.n_sh as usize, cfg.n_density as usize);
-    let nc = ns + nd;
+    field_glue_forward_with_codes(cfg, density_out, sh, None)
+}
+
+/// [`field_glue_forward`] with the appearance codes, which are given exactly
+/// when `cfg.n_appearance > 0`.
+pub fn field_glue_forward_with_codes(
+    cfg: &GlueConfig,
+    density_out: &[f32],
+    sh: &[f32],
+    codes: Option<GlueCodes<'_>>,
+) -> GlueForward {
+    let (ns, nd, na) = (
+        cfg.n_sh as usize,
+        cfg.n_density as usize,
+        cfg.n_appearance as usize,
+    );
+    let nc = ns + nd + na;
     let n = density_out.len() / nd;
     assert_eq!(sh.len(), n * ns, "sh must be [S, n_sh]");
-    let (sh_col, d_col) = (cfg.sh_col() as usize, cfg.density_col() as usize);
+    assert_eq!(
+        codes.is_some(),
+        na > 0,
+        "codes are given exactly when n_appearance > 0"
+    );
+    let (sh_col, d_col, c_col) = (
+        cfg.sh_col() as usize,
+        cfg.density_col() as usize,
+        cfg.code_col() as usize,
+    );
     let mut sigma = vec![0.0; n];
     let mut color_in = vec![0.0; n * nc];
     for s in 0..n {
@@ -166,6 +222,10 @@ pub fn field_glue_forward(cfg: &GlueConfig, density_out: &[f32], sh: &[f32]) -> 
         let out = &mut color_in[s * nc..(s + 1) * nc];
         out[sh_col..sh_col + ns].copy_from_slice(&sh[s * ns..(s + 1) * ns]);
         out[d_col..d_col + nd].copy_from_slice(row);
+        if let Some(c) = codes {
+            let image = c.sample_image[s] as usize;
+            out[c_col..c_col + na].copy_from_slice(&c.codes[image * na..(image + 1) * na]);
+        }
     }
     GlueForward { sigma, color_in }
 }
@@ -180,8 +240,8 @@ pub struct GlueBackward {
 }
 
 /// Backward: `density_out` is the forward's input `[S, n_density]`, `d_sigma`
-/// `[S]` and `d_color_in` `[S, n_sh + n_density]` the loss gradients of the
-/// forward's outputs.
+/// `[S]` and `d_color_in` `[S, n_sh + n_density + n_appearance]` the loss
+/// gradients of the forward's outputs (the code columns are not read).
 pub fn field_glue_backward(
     cfg: &GlueConfig,
     density_out: &[f32],
@@ -189,13 +249,13 @@ pub fn field_glue_backward(
     d_color_in: &[f32],
 ) -> GlueBackward {
     let (ns, nd) = (cfg.n_sh as usize, cfg.n_density as usize);
-    let nc = ns + nd;
+    let nc = cfg.n_color_in() as usize;
     let n = density_out.len() / nd;
     assert_eq!(d_sigma.len(), n, "d_sigma must be [S]");
     assert_eq!(
         d_color_in.len(),
         n * nc,
-        "d_color_in must be [S, n_sh + n_density]"
+        "d_color_in must be [S, n_sh + n_density + n_appearance]"
     );
     let (sh_col, d_col) = (cfg.sh_col() as usize, cfg.density_col() as usize);
     let mut d_density_out = vec![0.0; n * nd];
