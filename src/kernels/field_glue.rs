@@ -31,8 +31,9 @@ push_constants! {
 /// `n_appearance > 0`.
 #[derive(Debug, Clone, Copy)]
 pub struct CodeBuffers<'a> {
-    /// `[n]` u32: each sample's row of `codes` (its ray's image, or the mean
-    /// row everywhere).
+    /// `[n]` u32: each sample's row of `codes`
+    /// ([`crate::kernels::appearance::AppearanceKernels::record_expand`], or
+    /// the mean row everywhere).
     pub sample_image: &'a Buffer,
     /// `[rows, n_appearance]` f32: the code table.
     pub codes: &'a Buffer,
@@ -266,8 +267,8 @@ impl FieldGlue {
     /// Records the backward over `n` samples. `density_out`: the forward's
     /// input [n, n_density]; `d_sigma` `[n]` and `d_color_in`
     /// [n, n_sh + n_density + n_appearance]: gradients of the forward's
-    /// outputs (the code columns are not read: their gradient is the
-    /// appearance backward's). Writes
+    /// outputs (the code columns are not read: see
+    /// [`crate::kernels::appearance::AppearanceKernels::record_backward`]). Writes
     /// `d_density_out` [n, n_density] and, when given, `d_sh` [n, n_sh]
     /// (`None`: the SH gradient is neither computed nor stored).
     #[allow(clippy::too_many_arguments)]

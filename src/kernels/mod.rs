@@ -3,6 +3,7 @@
 //! declare what they read and write.
 
 pub mod adam;
+pub mod appearance;
 pub mod composite;
 pub mod dense;
 pub mod dense_codegen;

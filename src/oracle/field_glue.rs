@@ -18,7 +18,7 @@
 //! - `d_sh[s, k] = d_color_in[s, sh_col + k]`.
 //!
 //! The code columns' gradient is not the glue's: the appearance backward
-//! sums it per ray.
+//! ([`crate::oracle::appearance::appearance_backward`]) sums it per ray.
 
 /// The clamp of instant-ngp's truncated exponential (`network_to_density_derivative`).
 pub const DENSITY_CLAMP: f32 = 15.0;

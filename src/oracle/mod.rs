@@ -2,6 +2,7 @@
 //! and backward, under the kernel's name, over the same flat buffers.
 
 pub mod adam;
+pub mod appearance;
 pub mod composite;
 pub mod dense;
 pub mod dense_field_glue;
