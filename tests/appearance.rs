@@ -1,13 +1,15 @@
 //! Per-image appearance codes: the expand (glsl/appearance_expand.comp) and
 //! the codes' gradient (glsl/appearance_backward*.comp, float atomics and
 //! compare-and-swap) against their oracle (src/oracle/appearance.rs), the
-//! oracle chain's code gradient against central finite differences. The
-//! glue's code columns: tests/field_glue.rs.
+//! oracle chain's code gradient against central finite differences, and the
+//! fused renderer's refusal. The glue's code columns: tests/field_glue.rs.
 
 mod common;
 
 use vknerf::kernels::appearance::{AppearanceKernels, CodeGradVariant};
 use vknerf::kernels::field_glue::{ColorInputLayout, GlueConfig};
+use vknerf::kernels::render_fused::check_supported;
+use vknerf::nerf::config::ModelConfig;
 use vknerf::oracle::appearance::{appearance_backward, appearance_expand, refresh_mean_code};
 use vknerf::oracle::field_glue::{field_glue_forward_with_codes, GlueCodes};
 use vknerf::oracle::gradcheck::central_difference;
@@ -250,6 +252,19 @@ fn mean_code_is_the_mean_of_the_image_codes() {
     refresh_mean_code(&mut codes, 3);
     assert_eq!(&codes[6..], &[0.5, 1.5, 3.5]);
     assert_eq!(&codes[..6], &[1.0, -2.0, 3.0, 0.0, 5.0, 4.0]);
+}
+
+/// A model with codes is refused by the fused renderer with a message that
+/// says what to do; without codes the same model is accepted.
+#[test]
+fn fused_renderer_refuses_models_with_codes() {
+    let cfg = ModelConfig::demo();
+    check_supported(&cfg).unwrap();
+    let err = check_supported(&cfg.clone().with_appearance(16, 20)).unwrap_err();
+    assert!(
+        err.contains("appearance") && err.contains("staged"),
+        "{err}"
+    );
 }
 
 /// Code widths and rows the kernels cannot take are refused.

@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use vknerf::nerf::checkpoint::{Checkpoint, Tensor};
-use vknerf::nerf::config::ModelConfig;
+use vknerf::nerf::config::{AppearanceConfig, ModelConfig};
 
 fn temp_dir(tag: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("vknerf-ckpt-{tag}-{}", std::process::id()));
@@ -72,6 +72,70 @@ fn validation_names_the_field_to_change() {
     cfg.rgb_network.n_input = 20;
     let err = cfg.validate().unwrap_err().to_string();
     assert!(err.contains("rgb_network.n_input_dims"), "{err}");
+}
+
+/// Appearance codes are part of the configuration: absent from the JSON of a
+/// model without them (so configurations written before them load as
+/// `None`), round-tripped with them, and checked with messages that say
+/// what to change.
+#[test]
+fn appearance_codes_in_the_configuration() {
+    let base = ModelConfig::instant_ngp(2048);
+    let text = serde_json::to_string(&base).unwrap();
+    assert!(!text.contains("appearance"), "{text}");
+    let back: ModelConfig = serde_json::from_str(&text).unwrap();
+    assert_eq!(back.appearance, None);
+    let cfg = base.clone().with_appearance(16, 100);
+    cfg.validate().unwrap();
+    assert_eq!(cfg.rgb_network.n_input, 16 + 16 + 16);
+    assert_eq!(cfg.glue().n_color_in(), 48);
+    assert_eq!(
+        cfg.appearance,
+        Some(AppearanceConfig {
+            dims: 16,
+            images: 100
+        })
+    );
+    let back: ModelConfig = serde_json::from_str(&serde_json::to_string(&cfg).unwrap()).unwrap();
+    assert_eq!(back, cfg);
+    assert_eq!(cfg.clone().with_appearance(0, 100), base);
+    let err = |c: ModelConfig| c.validate().unwrap_err().to_string();
+    for dims in [6, 36] {
+        let e = err(base.clone().with_appearance(dims, 10));
+        assert!(
+            e.contains("appearance.dims") && e.contains("multiple of 4"),
+            "{e}"
+        );
+    }
+    let e = err(base.clone().with_appearance(8, 0));
+    assert!(e.contains("appearance.images"), "{e}");
+    let mut mismatched = base.clone();
+    mismatched.appearance = Some(AppearanceConfig {
+        dims: 8,
+        images: 10,
+    });
+    let e = err(mismatched);
+    assert!(
+        e.contains("rgb_network.n_input_dims") && e.contains("with_appearance"),
+        "{e}"
+    );
+    let e = err(ModelConfig::nerf().with_appearance(8, 10));
+    assert!(e.contains("dense") && e.contains("--appearance"), "{e}");
+    // A checkpoint of such a model round-trips with its code table.
+    let dir = temp_dir("appearance");
+    let path = dir.join("checkpoint.safetensors");
+    let mut ck = sample();
+    ck.config = cfg;
+    ck.tensors.insert(
+        "appearance_codes".into(),
+        Tensor {
+            shape: vec![101 * 16],
+            data: (0..101 * 16).map(|i| (i as f32 * 0.37).sin()).collect(),
+        },
+    );
+    ck.save(&path).unwrap();
+    assert_eq!(Checkpoint::load(&path).unwrap(), ck);
+    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]

@@ -84,7 +84,7 @@ impl RenderPath {
     }
 
     /// [`RenderPath::for_device`], staged where the fused kernel does not
-    /// support `config`.
+    /// support `config` (models with appearance codes among them).
     pub fn for_model(ctx: &Context, config: &ModelConfig) -> Self {
         match Self::for_device(ctx) {
             RenderPath::Fused if check_supported(config).is_ok() => RenderPath::Fused,
@@ -150,6 +150,14 @@ impl std::fmt::Debug for FusedRenderer {
 
 /// Why `config` cannot be rendered by the fused kernel, if it cannot.
 pub fn check_supported(config: &ModelConfig) -> std::result::Result<(), String> {
+    if let Some(a) = config.appearance {
+        return Err(format!(
+            "render_fused: the fused kernel has no per-image appearance codes (the model has \
+             {} code columns); render with the staged path (--render-path staged, or auto, \
+             which picks it for such models)",
+            a.dims
+        ));
+    }
     let enc = &config.encoding;
     if !Mapping::lane_supports(enc) {
         return Err(format!(

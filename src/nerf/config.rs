@@ -238,6 +238,27 @@ fn one() -> u32 {
 /// evenly in log-distance through the outer cascades.
 pub const UNBOUNDED_CONE_ANGLE: f32 = 1.0 / 256.0;
 
+/// Default width of an appearance code (nerfacto's `appearance_embed_dim` is 32).
+pub const DEFAULT_APPEARANCE_DIMS: u32 = 16;
+
+/// Most code columns: the lane glue kernel writes them in at most 8 quads.
+pub const MAX_APPEARANCE_DIMS: u32 = 32;
+
+/// Per-image appearance codes (NeRF-W's appearance embeddings, nerfacto's
+/// `appearance_embedding`): a learned `dims`-wide code per training image,
+/// appended to the colour network's input, so exposure and white-balance
+/// changes between photos need not be explained by the geometry or the view
+/// dependence. Novel views use the mean code (row `images` of the table,
+/// refreshed before rendering).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AppearanceConfig {
+    /// Code width: a multiple of 4, at most [`MAX_APPEARANCE_DIMS`].
+    pub dims: u32,
+    /// Training images, one code each (set by whoever builds the
+    /// configuration from the training split).
+    pub images: u32,
+}
+
 /// The whole model: what `vknerf train --preset` selects and a checkpoint stores.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
@@ -249,7 +270,8 @@ pub struct ModelConfig {
     pub network: MlpConfig,
     /// View-direction encoding.
     pub dir_encoding: DirEncodingConfig,
-    /// Colour network: [SH(dir) | density outputs] -> RGB (sigmoid).
+    /// Colour network: [SH(dir) | density outputs | appearance code] -> RGB
+    /// (sigmoid).
     pub rgb_network: MlpConfig,
     /// Adam's settings.
     pub optimizer: AdamConfig,
@@ -264,6 +286,11 @@ pub struct ModelConfig {
     /// occupancy grid above are not built; `optimizer` and `schedule` apply.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dense: Option<DenseModelConfig>,
+    /// Per-image appearance codes fed to the colour network (None: none, as
+    /// in checkpoints written before they existed). Build with
+    /// [`ModelConfig::with_appearance`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub appearance: Option<AppearanceConfig>,
 }
 
 impl ModelConfig {
@@ -321,6 +348,7 @@ impl ModelConfig {
             },
             batch_samples: 1 << 18,
             dense: None,
+            appearance: None,
         }
     }
 
@@ -496,14 +524,29 @@ impl ModelConfig {
         cfg
     }
 
-    /// The named preset (`vknerf presets` lists them).
+    /// This configuration with appearance codes of `dims` columns for
+    /// `images` training images (`dims = 0`: without codes), the colour
+    /// network's input widened (or narrowed) to match.
+    pub fn with_appearance(mut self, dims: u32, images: u32) -> Self {
+        self.appearance = (dims > 0).then_some(AppearanceConfig { dims, images });
+        self.rgb_network.n_input = self.dir_encoding.degree.pow(2) + self.network.n_output + dims;
+        self
+    }
+
+    /// Code columns of the colour network's input (0 without codes).
+    pub fn appearance_dims(&self) -> u32 {
+        self.appearance.map_or(0, |a| a.dims)
+    }
+
     /// The glue between the density and the colour network: SH width
-    /// `degree^2`, the density network's output width, the default column
-    /// order (SH first) and density activation (truncated exp).
+    /// `degree^2`, the density network's output width, the appearance code's
+    /// width, the default column order (SH first) and density activation
+    /// (truncated exp).
     pub fn glue(&self) -> crate::oracle::field_glue::GlueConfig {
         crate::oracle::field_glue::GlueConfig {
             n_sh: self.dir_encoding.degree.pow(2),
             n_density: self.network.n_output,
+            n_appearance: self.appearance_dims(),
             ..Default::default()
         }
     }
@@ -552,6 +595,13 @@ impl ModelConfig {
     /// Checks that the pieces fit together; the message says what to change.
     pub fn validate(&self) -> Result<()> {
         if let Some(d) = &self.dense {
+            if self.appearance.is_some() {
+                return Err(Error::Invalid(format!(
+                    "appearance codes apply to the Instant-NGP presets, not to the dense \
+                     preset '{}'; drop --appearance (ModelConfig.appearance = None)",
+                    self.preset
+                )));
+            }
             d.validate()?;
             if self.schedule.decay_interval == 0 && self.schedule.decay_start > 0 {
                 return Err(Error::Invalid(
@@ -559,6 +609,20 @@ impl ModelConfig {
                 ));
             }
             return Ok(());
+        }
+        if let Some(a) = self.appearance {
+            if a.dims == 0 || !a.dims.is_multiple_of(4) || a.dims > MAX_APPEARANCE_DIMS {
+                return Err(Error::Invalid(format!(
+                    "appearance.dims is {}; use a multiple of 4 from 4 to {MAX_APPEARANCE_DIMS} \
+                     (or no appearance codes)",
+                    a.dims
+                )));
+            }
+            if a.images == 0 {
+                return Err(Error::Invalid(
+                    "appearance.images is 0; set it to the number of training images".into(),
+                ));
+            }
         }
         self.encoding.validate()?;
         self.network.validate()?;
@@ -576,10 +640,13 @@ impl ModelConfig {
                 self.dir_encoding.degree
             )));
         }
-        let rgb_in = self.dir_encoding.degree.pow(2) + self.network.n_output;
+        let rgb_in =
+            self.dir_encoding.degree.pow(2) + self.network.n_output + self.appearance_dims();
         if self.rgb_network.n_input != rgb_in {
             return Err(Error::Invalid(format!(
-                "rgb_network.n_input_dims is {} but degree^2 + network.n_output_dims is {rgb_in}",
+                "rgb_network.n_input_dims is {} but degree^2 + network.n_output_dims + \
+                 appearance.dims is {rgb_in}; build the configuration with \
+                 ModelConfig::with_appearance",
                 self.rgb_network.n_input
             )));
         }
