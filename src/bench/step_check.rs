@@ -26,7 +26,7 @@ use crate::kernels::field_glue::GlueConfig;
 use crate::kernels::march::{MarchBuffers, MarchParams, Marcher, RayBuffers as MarchRays};
 use crate::kernels::ray_batch::{RayBatch, RayBatchOptions, RayGenerator, TrainImages};
 use crate::nerf::config::ModelConfig;
-use crate::nerf::field::{Field, ParamGroup};
+use crate::nerf::field::{Appearance, Field, ParamGroup};
 use crate::nerf::trainer::HUBER_DELTA;
 use crate::oracle;
 use crate::oracle::composite::{CompositeGradients, CompositeOutput, RaySamples};
@@ -293,6 +293,13 @@ impl OracleScene {
         params: &MarchParams,
         bitfield: &Buffer,
     ) -> Result<Self> {
+        if config.appearance.is_some() {
+            return Err(Error::Invalid(
+                "step check: the oracle step has no appearance codes; check a model without \
+                 them (ModelConfig.appearance = None)"
+                    .into(),
+            ));
+        }
         let cameras = dataset
             .frames
             .iter()
@@ -720,7 +727,7 @@ impl<'c> DeviceStep<'c> {
         probe(Stage::March, self, n)?;
         if n > 0 {
             let mut rec = ctx.recorder();
-            field.record_forward(&mut rec, mo.positions, mo.dirs, n, true)?;
+            field.record_forward(&mut rec, mo.positions, mo.dirs, Appearance::None, n, true)?;
             ctx.submit(rec)?;
         }
         probe(Stage::FieldForward, self, n)?;
@@ -755,7 +762,7 @@ impl<'c> DeviceStep<'c> {
         probe(Stage::Composite, self, n)?;
         if n > 0 {
             let mut rec = ctx.recorder();
-            field.record_backward(&mut rec, mo.positions, n)?;
+            field.record_backward(&mut rec, mo.positions, Appearance::None, n)?;
             ctx.submit(rec)?;
             probe(Stage::FieldBackward, self, n)?;
             let mut rec = ctx.recorder();

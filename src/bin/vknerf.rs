@@ -118,6 +118,13 @@ enum Command {
         /// Dense presets: rays per training batch.
         #[arg(long)]
         rays_per_batch: Option<u32>,
+        /// Per-image appearance codes of N dims (a multiple of 4 up to 32;
+        /// NeRF-W / nerfacto, for captures whose exposure or white balance
+        /// changes between photos), 0 for none. Stored in the checkpoint
+        /// (`render` and `eval` use the mean code); `--resume` keeps the
+        /// checkpoint's.
+        #[arg(long, default_value_t = 0)]
+        appearance: u32,
     },
     /// Render a split (PNG, depth EXR and preview per view) or an orbit (GIF).
     Render(ViewArgs),
@@ -309,6 +316,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             coarse_samples,
             fine_samples,
             rays_per_batch,
+            appearance,
         } => {
             let ctx = open(cli)?;
             println!("{}", ctx.info().name);
@@ -332,6 +340,9 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     )));
                 }
                 None => {}
+            }
+            if *appearance > 0 {
+                cfg = cfg.with_appearance(*appearance, train.frames.len() as u32);
             }
             let ckpt = out.join("checkpoint.safetensors");
             let mut trainer = if *resume {

@@ -10,7 +10,7 @@ use crate::data::Aabb;
 use crate::error::{Error, Result};
 use crate::geometry::marching::{isosurface, Mesh, ScalarGrid};
 use crate::kernels::density_grid::DensityGrid;
-use crate::nerf::field::Field;
+use crate::nerf::field::{Appearance, Field};
 use crate::vk::Context;
 
 /// Points per axis for a lattice over `aabb` whose longest side gets
@@ -59,8 +59,10 @@ pub fn sample_density(
 }
 
 /// Colours `mesh`'s vertices with the field's colour network, each seen
-/// along minus its (area-weighted) normal, as a camera facing it would.
+/// along minus its (area-weighted) normal, as a camera facing it would (with
+/// the mean appearance code, where the model has codes).
 pub fn color_vertices(ctx: &Context, field: &Field, aabb: &Aabb, mesh: &mut Mesh) -> Result<()> {
+    field.refresh_mean_code(ctx)?;
     let normals = mesh.vertex_normals();
     let size = aabb.size();
     let total = mesh.vertices.len() as u32;
@@ -90,7 +92,7 @@ pub fn color_vertices(ctx: &Context, field: &Field, aabb: &Aabb, mesh: &mut Mesh
         ctx.upload(&positions, &p)?;
         ctx.upload(&dirs, &d)?;
         let mut rec = ctx.recorder();
-        field.record_forward(&mut rec, &positions, &dirs, n, false)?;
+        field.record_forward(&mut rec, &positions, &dirs, Appearance::Mean, n, false)?;
         ctx.submit(rec)?;
         let rgb: Vec<f32> = ctx.download(&field.scratch.rgb)?;
         colors.extend(

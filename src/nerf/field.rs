@@ -1,12 +1,14 @@
 //! The Instant-NGP radiance field on the device: hash grid -> density MLP ->
-//! (truncated exp, SH of the direction) -> colour MLP, with its parameters,
-//! gradients, Adam state and the scratch buffers one batch of samples needs.
-//! Reads like the algorithm: `record_forward` (encode, density MLP, glue,
-//! colour MLP), `record_backward` (the same in reverse), `record_adam`.
+//! (truncated exp, SH of the direction, optionally the image's appearance
+//! code) -> colour MLP, with its parameters, gradients, Adam state and the
+//! scratch buffers one batch of samples needs. Reads like the algorithm:
+//! `record_forward` (encode, density MLP, glue, colour MLP),
+//! `record_backward` (the same in reverse), `record_adam`.
 
 use crate::error::{Error, Result};
 use crate::kernels::adam::Adam;
-use crate::kernels::field_glue::FieldGlue;
+use crate::kernels::appearance::AppearanceKernels;
+use crate::kernels::field_glue::{CodeBuffers, FieldGlue};
 use crate::kernels::hash_encode::{HashEncoding, Mapping, TableGradVariant};
 use crate::kernels::mlp::FusedMlp;
 use crate::kernels::mlp_fast::{GeneratedMlp, GradTuning};
@@ -134,6 +136,43 @@ impl ParamGroup {
     }
 }
 
+/// Which appearance code each sample of a forward (or backward) gets.
+#[derive(Debug, Clone, Copy)]
+pub enum Appearance<'a> {
+    /// None: only for a model without appearance codes.
+    None,
+    /// Training: every sample gets its ray's image's code, and the backward
+    /// adds the codes' gradient. `rays`: `[n_rays]` (u32 offset, u32 count),
+    /// the marcher's ranges of the samples; `pixel`: `[n_rays, 2]` u32
+    /// (image, pixel), the ray batch's.
+    Training {
+        /// The marcher's per-ray `(offset, count)`.
+        rays: &'a Buffer,
+        /// The ray batch's per-ray `(image, pixel)`.
+        pixel: &'a Buffer,
+        /// Rays.
+        n_rays: u32,
+    },
+    /// Every sample gets the mean code (row `images` of the table): novel
+    /// views, the occupancy grid's density pass, the compaction's inference.
+    Mean,
+}
+
+/// Per-image appearance codes: the table (a parameter group), each sample's
+/// row of it, and the expand and backward kernels.
+pub struct AppearanceCodes {
+    kernels: AppearanceKernels,
+    /// `[images + 1, dims]` f32: one code per training image, then their
+    /// mean ([`Field::refresh_mean_code`]). Initialised to zero.
+    pub codes: ParamGroup,
+    /// `[capacity]` u32: each sample's row of `codes`.
+    pub sample_image: Buffer,
+    /// Training images.
+    pub images: u32,
+    /// Code width.
+    pub dims: u32,
+}
+
 /// Per-sample buffers for up to `capacity` samples.
 pub struct FieldScratch {
     /// Hash encoding [S, L*F], in [`Field::encoded_layout`].
@@ -143,7 +182,7 @@ pub struct FieldScratch {
     density_act: Buffer,
     /// SH of the direction [S, degree^2].
     pub sh: Buffer,
-    /// Colour MLP input [S, 32].
+    /// Colour MLP input [S, n_sh + n_density + appearance dims].
     pub color_in: Buffer,
     color_act: Buffer,
     /// Density sigma [S].
@@ -177,6 +216,8 @@ pub struct Field {
     pub density_weights: ParamGroup,
     /// Colour MLP weights.
     pub color_weights: ParamGroup,
+    /// Per-image appearance codes, where the model has them.
+    pub appearance: Option<AppearanceCodes>,
     /// Scratch for one batch.
     pub scratch: FieldScratch,
 }
@@ -223,6 +264,20 @@ impl Field {
             &config.rgb_network.init_params(&mut rng),
         )?;
         let s = capacity as u64;
+        let appearance = match config.appearance {
+            Some(a) => Some(AppearanceCodes {
+                kernels: AppearanceKernels::new(ctx, &config.glue())?,
+                codes: ParamGroup::new(
+                    ctx,
+                    "appearance codes",
+                    &vec![0.0; (a.images as usize + 1) * a.dims as usize],
+                )?,
+                sample_image: ctx.create_buffer("sample image", 4 * s)?,
+                images: a.images,
+                dims: a.dims,
+            }),
+            None => None,
+        };
         let f = |name: &str, width: u64| ctx.create_buffer(name, 4 * s * width);
         let enc_w = config.encoding.n_output_dims() as u64;
         let dens_w = config.network.n_output as u64;
@@ -256,6 +311,7 @@ impl Field {
             table,
             density_weights,
             color_weights,
+            appearance,
             scratch,
         })
     }
@@ -265,13 +321,68 @@ impl Field {
         self.hash.output_layout()
     }
 
-    /// The parameter groups with their checkpoint names.
-    pub fn groups(&self) -> [(&'static str, &ParamGroup); 3] {
-        [
+    /// The parameter groups with their checkpoint names (`appearance_codes`
+    /// last, where the model has them).
+    pub fn groups(&self) -> Vec<(&'static str, &ParamGroup)> {
+        let mut groups = vec![
             ("hash_table", &self.table),
             ("density_weights", &self.density_weights),
             ("color_weights", &self.color_weights),
-        ]
+        ];
+        if let Some(a) = &self.appearance {
+            groups.push(("appearance_codes", &a.codes));
+        }
+        groups
+    }
+
+    /// Writes the mean of the training images' codes into the table's last
+    /// row, the code novel views are rendered with (host side: the table is
+    /// small). Nothing to do without codes.
+    pub fn refresh_mean_code(&self, ctx: &Context) -> Result<()> {
+        if let Some(a) = &self.appearance {
+            let mut codes: Vec<f32> = ctx.download(&a.codes.values)?;
+            crate::oracle::appearance::refresh_mean_code(&mut codes, a.dims as usize);
+            ctx.upload(&a.codes.values, &codes)?;
+        }
+        Ok(())
+    }
+
+    /// Records what gives each of the `n` samples its code (the expand, or
+    /// the mean row everywhere) and returns the glue's code buffers; `None`
+    /// for a model without codes.
+    fn record_codes<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        appearance: Appearance<'a>,
+        n: u32,
+    ) -> Result<Option<CodeBuffers<'a>>> {
+        let Some(a) = &self.appearance else {
+            return Ok(None);
+        };
+        match appearance {
+            Appearance::None => {
+                return Err(Error::Invalid(
+                    "field: the model has appearance codes; pass Appearance::Training \
+                     (training) or Appearance::Mean (novel views)"
+                        .into(),
+                ))
+            }
+            Appearance::Mean => rec.fill(&a.sample_image, a.images),
+            Appearance::Training {
+                rays,
+                pixel,
+                n_rays,
+            } => {
+                rec.begin_scope("appearance (expand)")?;
+                a.kernels
+                    .record_expand(rec, rays, pixel, &a.sample_image, n_rays, n)?;
+                rec.end_scope()?;
+            }
+        }
+        Ok(Some(CodeBuffers {
+            sample_image: &a.sample_image,
+            codes: &a.codes.values,
+        }))
     }
 
     fn check(&self, n: u32) -> Result<()> {
@@ -285,7 +396,8 @@ impl Field {
     }
 
     /// Density only (for the occupancy grid): `positions` [n, 3] in the box's
-    /// [0,1]^3 -> `sigma` in the scratch (uses the SH slot as zeros).
+    /// [0,1]^3 -> `sigma` in the scratch (uses the SH slot as zeros, and the
+    /// mean appearance code).
     pub fn record_density<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
@@ -304,23 +416,27 @@ impl Field {
             None,
             n,
         )?;
+        let codes = self.record_codes(rec, Appearance::Mean, n)?;
         self.glue
-            .record_forward(rec, &s.density_out, &s.sh, &s.sigma, &s.color_in, None, n)
+            .record_forward(rec, &s.density_out, &s.sh, &s.sigma, &s.color_in, codes, n)
     }
 
     /// Forward over `n` samples: `positions` [n, 3] in [0,1]^3, `dirs` [n, 3]
-    /// unit; writes `sigma` and `rgb` in the scratch. `train` keeps what the
-    /// backward needs.
+    /// unit, each sample's appearance code by `appearance` (ignored by a
+    /// model without codes, which may take any); writes `sigma` and `rgb` in
+    /// the scratch. `train` keeps what the backward needs.
     pub fn record_forward<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
         positions: &'a Buffer,
         dirs: &'a Buffer,
+        appearance: Appearance<'a>,
         n: u32,
         train: bool,
     ) -> Result<()> {
         self.check(n)?;
         let s = &self.scratch;
+        let codes = self.record_codes(rec, appearance, n)?;
         rec.begin_scope("encode (hash)")?;
         self.hash
             .record_forward(rec, positions, &self.table.values, &s.encoded, n)?;
@@ -339,7 +455,7 @@ impl Field {
         rec.begin_scope("encode (SH) + glue")?;
         self.sh.record_forward(rec, dirs, &s.sh, n)?;
         self.glue
-            .record_forward(rec, &s.density_out, &s.sh, &s.sigma, &s.color_in, None, n)?;
+            .record_forward(rec, &s.density_out, &s.sh, &s.sigma, &s.color_in, codes, n)?;
         rec.end_scope()?;
         rec.begin_scope("colour MLP")?;
         let cact = train.then_some(&s.color_act);
@@ -354,12 +470,15 @@ impl Field {
         rec.end_scope()
     }
 
-    /// Backward from `d_sigma` and `d_rgb` in the scratch into the three
-    /// parameter gradients (zeroed first).
+    /// Backward from `d_sigma` and `d_rgb` in the scratch into the parameter
+    /// gradients (zeroed first). With [`Appearance::Training`] (the forward's
+    /// rays) a model with codes adds their gradient too; otherwise it stays
+    /// zero.
     pub fn record_backward<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
         positions: &'a Buffer,
+        appearance: Appearance<'a>,
         n: u32,
     ) -> Result<()> {
         self.check(n)?;
@@ -367,6 +486,9 @@ impl Field {
         rec.fill(&self.color_weights.grads, 0);
         rec.fill(&self.density_weights.grads, 0);
         rec.fill(&self.table.grads, 0);
+        if let Some(a) = &self.appearance {
+            rec.fill(&a.codes.grads, 0);
+        }
         rec.begin_scope("colour MLP backward")?;
         self.color.record_backward(
             rec,
@@ -380,6 +502,27 @@ impl Field {
             n,
         )?;
         rec.end_scope()?;
+        if let (
+            Some(a),
+            Appearance::Training {
+                rays,
+                pixel,
+                n_rays,
+            },
+        ) = (&self.appearance, appearance)
+        {
+            rec.begin_scope("appearance backward")?;
+            a.kernels.record_backward(
+                rec,
+                rays,
+                pixel,
+                &s.d_color_in,
+                &a.codes.grads,
+                n_rays,
+                n,
+            )?;
+            rec.end_scope()?;
+        }
         rec.begin_scope("density MLP backward (+ glue)")?;
         self.glue.record_backward(
             rec,
@@ -413,7 +556,9 @@ impl Field {
     /// the L2 term; the hash table gets none, and its entries with a zero
     /// gradient (no sample touched them this step) are left alone, value and
     /// moments, instead of being moved by stale momentum or pulled to zero by
-    /// the L2 term alone.
+    /// the L2 term alone. The appearance codes get the dense step without
+    /// L2 (every image has rays in almost every batch; the mean row's
+    /// gradient is always zero, so its moments stay zero and it does not move).
     pub fn record_adam<'a>(&'a self, rec: &mut Recorder<'a>, step: u32) -> Result<()> {
         let mut cfg = self.config.optimizer;
         cfg.learning_rate *= self.config.schedule.factor(step.saturating_sub(1));
@@ -425,6 +570,12 @@ impl Field {
         for g in [&self.density_weights, &self.color_weights] {
             self.adam
                 .record(rec, &cfg, step, 1.0, g.len, &g.values, &g.grads, &g.m, &g.v)?;
+        }
+        if let Some(a) = &self.appearance {
+            let g = &a.codes;
+            self.adam.record(
+                rec, &table_cfg, step, 1.0, g.len, &g.values, &g.grads, &g.m, &g.v,
+            )?;
         }
         Ok(())
     }

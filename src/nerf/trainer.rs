@@ -21,7 +21,7 @@ use crate::kernels::render_fused::{
 };
 use crate::nerf::checkpoint::{Checkpoint, Tensor};
 use crate::nerf::config::ModelConfig;
-use crate::nerf::field::Field;
+use crate::nerf::field::{Appearance, Field};
 use crate::oracle::composite::RayState;
 use crate::vk::{Buffer, Context};
 
@@ -445,6 +445,7 @@ impl<'c> Trainer<'c> {
     /// (marching in rounds, each round's samples through the field's batched
     /// kernels and composited onto per-ray state) or the fused per-ray kernel.
     pub fn render(&self, camera: &Camera, background: [f32; 3]) -> Result<Rendered> {
+        self.field.refresh_mean_code(self.ctx)?;
         let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
         let pixels = w * h;
         let table = CameraTable::with_ndc(self.ctx, std::slice::from_ref(camera), self.scene.ndc)?;
@@ -587,8 +588,14 @@ impl<'c> Trainer<'c> {
             }
             out.samples_evaluated += n as u64;
             let mut rec = self.ctx.recorder();
-            self.field
-                .record_forward(&mut rec, &s.positions, &s.dirs, n, false)?;
+            self.field.record_forward(
+                &mut rec,
+                &s.positions,
+                &s.dirs,
+                Appearance::Mean,
+                n,
+                false,
+            )?;
             rec.begin_scope("composite (rounds)")?;
             round.record(&mut rec, &self.sample_buffers(), &state, &t_state, n_rays)?;
             rec.end_scope()?;
@@ -694,6 +701,17 @@ impl<'c> Trainer<'c> {
 
     /// One training step; reads the loss back when `read_loss`.
     pub fn step(&mut self, read_loss: bool) -> Result<StepStats> {
+        if let Some(a) = self.field.config.appearance {
+            if a.images != self.images.n_images() {
+                return Err(Error::Invalid(format!(
+                    "trainer: the model has appearance codes for {} training images, this \
+                     dataset has {}; train on the split the model was built for (rendering \
+                     uses the mean code and works on any)",
+                    a.images,
+                    self.images.n_images()
+                )));
+            }
+        }
         self.step += 1;
         let sampling = self.field.config.sampling;
         let mut stages = Vec::new();
@@ -748,8 +766,14 @@ impl<'c> Trainer<'c> {
             // each ray terminates, re-march keeping the samples in front.
             let mut rec = self.ctx.recorder();
             rec.begin_scope("compaction (inference + composite + re-march)")?;
-            self.field
-                .record_forward(&mut rec, &s.positions, &s.dirs, marched, false)?;
+            self.field.record_forward(
+                &mut rec,
+                &s.positions,
+                &s.dirs,
+                Appearance::Mean,
+                marched,
+                false,
+            )?;
             self.compositor
                 .record_forward(&mut rec, &samples, rb.background, &fwd, n_rays)?;
             self.marcher.record_limited(
@@ -777,9 +801,14 @@ impl<'c> Trainer<'c> {
             d_rgb: &sc.d_rgb,
             loss: &self.loss,
         };
+        let appearance = Appearance::Training {
+            rays: &s.rays,
+            pixel: rb.pixel,
+            n_rays,
+        };
         if n > 0 {
             self.field
-                .record_forward(&mut rec, &s.positions, &s.dirs, n, true)?;
+                .record_forward(&mut rec, &s.positions, &s.dirs, appearance, n, true)?;
         }
         rec.begin_scope("composite + loss + backward")?;
         self.compositor
@@ -796,7 +825,8 @@ impl<'c> Trainer<'c> {
         )?;
         rec.end_scope()?;
         if n > 0 {
-            self.field.record_backward(&mut rec, &s.positions, n)?;
+            self.field
+                .record_backward(&mut rec, &s.positions, appearance, n)?;
             rec.begin_scope("adam")?;
             self.field.record_adam(&mut rec, self.step)?;
             rec.end_scope()?;
