@@ -35,8 +35,9 @@ fn batch(rng: &mut Rng, n_rays: usize, images: u32) -> (Vec<u32>, Vec<u32>, usiz
     (rays, pixel, offset as usize)
 }
 
-/// The glue shapes: Instant-NGP's (16 SH | 16 density | 16 code columns)
-/// and an odd one (9 | 5 | 8: the code starts at column 14).
+/// The glue shapes: Instant-NGP's (16 SH | 16 density | 16 code columns:
+/// the backward reads whole quads) and an odd one (9 | 5 | 8: the code
+/// starts at column 14, read one float at a time).
 fn shapes() -> [GlueConfig; 2] {
     [
         GlueConfig {
@@ -112,7 +113,8 @@ fn expand_matches_oracle() {
 /// values added into it (`bound`): each add rounds by at most 2^-24 of a
 /// partial sum, itself at most `bound`, and with random signs these
 /// roundings partly cancel, so two orders of m adds differ by far less than
-/// the worst case m 2^-24 `bound` (m up to 70001 / 11 = 6400 rays here).
+/// the worst case m 2^-24 `bound` (m up to 70001 / 11 = 6400 rays here;
+/// lavapipe: at most 5e-8 `bound`).
 /// `d_codes` starts random (the kernel adds); one batch sends every ray to
 /// one image (all lanes of every subgroup on the same addresses).
 #[test]
@@ -271,7 +273,16 @@ fn fused_renderer_refuses_models_with_codes() {
 #[test]
 fn refuses_bad_arguments() {
     let ctx = common::context();
-    assert!(AppearanceKernels::new(&ctx, &GlueConfig::default()).is_err());
+    for n_appearance in [0, 36] {
+        let cfg = GlueConfig {
+            n_appearance,
+            ..GlueConfig::default()
+        };
+        assert!(
+            AppearanceKernels::new(&ctx, &cfg).is_err(),
+            "{n_appearance}"
+        );
+    }
     let kernels = AppearanceKernels::new(&ctx, &shapes()[0]).unwrap();
     let small = ctx.create_buffer("small", 8 * 9).unwrap();
     let big = ctx.create_buffer("big", 4 * 48 * 100).unwrap();

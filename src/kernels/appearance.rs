@@ -21,6 +21,9 @@ push_constants! {
     }
 }
 
+/// Most code columns the backward kernel sums (8 named `vec4` accumulators).
+pub const MAX_CODE_COLUMNS: u32 = 32;
+
 /// How the codes' gradient is added into `d_codes`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum CodeGradVariant {
@@ -66,15 +69,10 @@ impl AppearanceKernels {
     pub fn with_variant(ctx: &Context, cfg: &GlueConfig, variant: CodeGradVariant) -> Result<Self> {
         cfg.validate().map_err(Error::Invalid)?;
         let info = ctx.info();
-        if cfg.n_appearance == 0 {
-            return Err(Error::Invalid(
-                "appearance: the glue has no code columns (n_appearance = 0)".into(),
-            ));
-        }
-        if cfg.n_appearance > info.max_workgroup_count[1] {
-            return Err(Error::Limit(format!(
-                "appearance: {} code columns exceed the device's {} workgroups along y",
-                cfg.n_appearance, info.max_workgroup_count[1]
+        if !(1..=MAX_CODE_COLUMNS).contains(&cfg.n_appearance) {
+            return Err(Error::Invalid(format!(
+                "appearance: {} code columns; the kernels take 1 to {MAX_CODE_COLUMNS}",
+                cfg.n_appearance
             )));
         }
         if variant == CodeGradVariant::FloatAtomic && !info.float_atomic_add {
@@ -100,16 +98,28 @@ impl AppearanceKernels {
                 ("appearance_backward_cas", shaders::APPEARANCE_BACKWARD_CAS)
             }
         };
+        // Whole quads of d_color_in where the widths allow (the model's
+        // widths always do), else single floats.
+        let quads = [cfg.n_color_in(), cfg.code_col(), cfg.n_appearance]
+            .iter()
+            .all(|w| w.is_multiple_of(4));
         let spec = [
             (3, Spec::U32(cfg.n_color_in())),
             (4, Spec::U32(cfg.code_col())),
             (5, Spec::U32(cfg.n_appearance)),
+            (6, Spec::Bool(quads)),
         ];
+        let format = if quads {
+            ash::vk::Format::R32G32B32A32_SFLOAT
+        } else {
+            ash::vk::Format::R32_SFLOAT
+        };
         let backward = ctx.create_pipeline(
             &PipelineDesc::new(name, spirv, 4)
                 .push::<AppearancePush>()
                 .local_size([wg, 1, 1])
-                .spec(&spec),
+                .spec(&spec)
+                .uniform_texel(2, format),
         )?;
         Ok(AppearanceKernels {
             cfg: *cfg,
@@ -125,19 +135,15 @@ impl AppearanceKernels {
         self.variant
     }
 
-    /// Records `pipeline` over `n_rays` rays (x) and `columns` code columns
-    /// (y): bindings `rays` and `pixel` (`[n_rays, 2]` u32 each, checked
-    /// here), then `rest`.
-    #[allow(clippy::too_many_arguments)]
+    /// Records `pipeline` over `n_rays` rays: bindings `rays` and `pixel`
+    /// (`[n_rays, 2]` u32 each, checked here), then `rest`.
     fn record<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
         pipeline: &'a Pipeline,
-        rays: &'a Buffer,
-        pixel: &'a Buffer,
+        (rays, pixel): (&'a Buffer, &'a Buffer),
         rest: &[Bind<'a>],
         (n_rays, n_samples): (u32, u32),
-        columns: u32,
     ) -> Result<()> {
         rays.require(pipeline.name(), "rays", 8 * n_rays as u64)?;
         pixel.require(pipeline.name(), "pixel", 8 * n_rays as u64)?;
@@ -152,12 +158,7 @@ impl AppearanceKernels {
         let mut binds = vec![Bind::Read(rays), Bind::Read(pixel)];
         binds.extend_from_slice(rest);
         let push = AppearancePush { n_rays, n_samples };
-        rec.dispatch(
-            pipeline,
-            &binds,
-            bytemuck::bytes_of(&push),
-            [groups, columns, 1],
-        )
+        rec.dispatch(pipeline, &binds, bytemuck::bytes_of(&push), [groups, 1, 1])
     }
 
     /// Records the expand over the first `n_rays` rays: `rays` `[n_rays]`
@@ -182,11 +183,9 @@ impl AppearanceKernels {
         self.record(
             rec,
             &self.expand,
-            rays,
-            pixel,
+            (rays, pixel),
             &[Bind::ReadWrite(sample_image)],
             (n_rays, n_samples),
-            1,
         )
     }
 
@@ -220,11 +219,9 @@ impl AppearanceKernels {
         self.record(
             rec,
             &self.backward,
-            rays,
-            pixel,
+            (rays, pixel),
             &[Bind::Read(d_color_in), Bind::ReadWrite(d_codes)],
             (n_rays, n_samples),
-            c.n_appearance,
         )
     }
 }
