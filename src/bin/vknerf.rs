@@ -156,6 +156,13 @@ enum Command {
         /// every cascade (Instant-NGP's aabb_scale; false).
         #[arg(long)]
         contraction: Option<bool>,
+        /// Per-image appearance codes of N dims (a multiple of 4 up to 32;
+        /// NeRF-W / nerfacto, for captures whose exposure or white balance
+        /// changes between photos), 0 for none. Stored in the checkpoint
+        /// (`render` and `eval` use the mean code); `--resume` keeps the
+        /// checkpoint's.
+        #[arg(long, default_value_t = 0)]
+        appearance: u32,
     },
     /// Render a split (PNG, depth EXR and preview per view) or an orbit (GIF).
     Render(ViewArgs),
@@ -395,6 +402,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             fine_samples,
             rays_per_batch,
             contraction,
+            appearance,
         } => {
             let ctx = open(cli)?;
             println!("{}", ctx.info().name);
@@ -419,6 +427,9 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     )));
                 }
                 None => {}
+            }
+            if *appearance > 0 {
+                cfg = cfg.with_appearance(*appearance, train.frames.len() as u32);
             }
             let ckpt = out.join("checkpoint.safetensors");
             let mut trainer = if *resume {

@@ -21,7 +21,7 @@ use crate::kernels::render_fused::{
 };
 use crate::nerf::checkpoint::{Checkpoint, Tensor};
 use crate::nerf::config::ModelConfig;
-use crate::nerf::field::Field;
+use crate::nerf::field::{Appearance, Field};
 pub use crate::nerf::scene::SceneInfo;
 use crate::oracle::composite::RayState;
 use crate::vk::{Buffer, Context};
@@ -430,6 +430,7 @@ impl<'c> Trainer<'c> {
     /// (marching in rounds, each round's samples through the field's batched
     /// kernels and composited onto per-ray state) or the fused per-ray kernel.
     pub fn render(&self, camera: &Camera, background: [f32; 3]) -> Result<Rendered> {
+        self.field.refresh_mean_code(self.ctx)?;
         let table = CameraTable::with_ndc(self.ctx, std::slice::from_ref(camera), self.scene.ndc)?;
         let mut out = self.render_table(&table, camera, background)?;
         if let Some(ndc) = &self.scene.ndc {
@@ -587,8 +588,14 @@ impl<'c> Trainer<'c> {
             }
             out.samples_evaluated += n as u64;
             let mut rec = self.ctx.recorder();
-            self.field
-                .record_forward(&mut rec, &s.positions, &s.dirs, n, false)?;
+            self.field.record_forward(
+                &mut rec,
+                &s.positions,
+                &s.dirs,
+                Appearance::Mean,
+                n,
+                false,
+            )?;
             rec.begin_scope("composite (rounds)")?;
             round.record(&mut rec, &self.sample_buffers(), &state, &t_state, n_rays)?;
             rec.end_scope()?;
@@ -694,6 +701,24 @@ impl<'c> Trainer<'c> {
 
     /// One training step; reads the loss back when `read_loss`.
     pub fn step(&mut self, read_loss: bool) -> Result<StepStats> {
+        let images = self.images.as_ref().ok_or_else(|| {
+            Error::Invalid(
+                "this model was loaded to render only (from its checkpoint, without a dataset); \
+                 load it with the training data to train"
+                    .into(),
+            )
+        })?;
+        if let Some(a) = self.field.config.appearance {
+            if a.images != images.n_images() {
+                return Err(Error::Invalid(format!(
+                    "trainer: the model has appearance codes for {} training images, this \
+                     dataset has {}; train on the split the model was built for (rendering \
+                     uses the mean code and works on any)",
+                    a.images,
+                    images.n_images()
+                )));
+            }
+        }
         self.step += 1;
         let sampling = self.field.config.sampling;
         let mut stages = Vec::new();
@@ -714,13 +739,7 @@ impl<'c> Trainer<'c> {
         rec.begin_scope("ray batch")?;
         self.raygen.record_batch(
             &mut rec,
-            self.images.as_ref().ok_or_else(|| {
-                Error::Invalid(
-                    "this model was loaded to render only (from its checkpoint, without a dataset); \
-                     load it with the training data to train"
-                        .into(),
-                )
-            })?,
+            images,
             self.seed,
             self.step,
             &RayBatchOptions::default(),
@@ -754,8 +773,14 @@ impl<'c> Trainer<'c> {
             // each ray terminates, re-march keeping the samples in front.
             let mut rec = self.ctx.recorder();
             rec.begin_scope("compaction (inference + composite + re-march)")?;
-            self.field
-                .record_forward(&mut rec, &s.positions, &s.dirs, marched, false)?;
+            self.field.record_forward(
+                &mut rec,
+                &s.positions,
+                &s.dirs,
+                Appearance::Mean,
+                marched,
+                false,
+            )?;
             self.compositor
                 .record_forward(&mut rec, &samples, rb.background, &fwd, n_rays)?;
             self.marcher.record_limited(
@@ -783,9 +808,14 @@ impl<'c> Trainer<'c> {
             d_rgb: &sc.d_rgb,
             loss: &self.loss,
         };
+        let appearance = Appearance::Training {
+            rays: &s.rays,
+            pixel: rb.pixel,
+            n_rays,
+        };
         if n > 0 {
             self.field
-                .record_forward(&mut rec, &s.positions, &s.dirs, n, true)?;
+                .record_forward(&mut rec, &s.positions, &s.dirs, appearance, n, true)?;
         }
         rec.begin_scope("composite + loss + backward")?;
         self.compositor
@@ -802,7 +832,8 @@ impl<'c> Trainer<'c> {
         )?;
         rec.end_scope()?;
         if n > 0 {
-            self.field.record_backward(&mut rec, &s.positions, n)?;
+            self.field
+                .record_backward(&mut rec, &s.positions, appearance, n)?;
             rec.begin_scope("adam")?;
             self.field.record_adam(&mut rec, self.step)?;
             rec.end_scope()?;
