@@ -730,7 +730,17 @@ fn limited_march_keeps_each_rays_first_samples() {
             .record(&mut rec, &params, &rb, &b, &out, n as u32, seed)
             .unwrap();
         marcher
-            .record_limited(&mut rec, &params, &rb, &b, &out, n as u32, seed, &l)
+            .record_limited(
+                &mut rec,
+                &params,
+                &rb,
+                &b,
+                &out,
+                n as u32,
+                seed,
+                &l,
+                u32::MAX,
+            )
             .unwrap();
         ctx.submit(rec).unwrap();
         let tot: Vec<u32> = ctx.download(&totals).unwrap();

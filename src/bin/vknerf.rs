@@ -10,6 +10,7 @@ use vknerf::geometry;
 use vknerf::nerf::config::ModelConfig;
 use vknerf::nerf::model::{self, Model};
 use vknerf::nerf::run::{self, Budget};
+use vknerf::nerf::scene::ExportFrame;
 use vknerf::nerf::trainer::Trainer;
 use vknerf::vk::{Context, DeviceArgs};
 
@@ -61,10 +62,16 @@ struct ViewArgs {
     /// checkpoint.safetensors from `train`.
     #[arg(long)]
     checkpoint: PathBuf,
-    /// The dataset (its cameras, and the ground truth for `eval`).
+    /// The dataset (its cameras, and the ground truth for `eval`); `render
+    /// --split orbit|train` works without it, from the checkpoint's scene and
+    /// training cameras.
     #[arg(long)]
-    data: PathBuf,
-    /// test or val (and, for `render`, orbit).
+    data: Option<PathBuf>,
+    /// Coordinates of the camera path `render --split orbit` writes beside its
+    /// frames: world (vknerf's normalised scene) or capture (the capture's own).
+    #[arg(long, default_value = "world")]
+    frame: ExportFrame,
+    /// test or val (and, for `render`, orbit or train).
     #[arg(long, default_value = "test")]
     split: String,
     /// Output folder.
@@ -93,6 +100,16 @@ impl ViewArgs {
         let m = model::model_from_checkpoint(ctx, dataset, &self.checkpoint)?;
         m.set_render_path(ctx, &self.render_path)?;
         Ok(m)
+    }
+
+    /// `--data`, or an error saying that this needs it.
+    fn data(&self, what: &str) -> vknerf::Result<&PathBuf> {
+        self.data.as_ref().ok_or_else(|| {
+            vknerf::Error::Invalid(format!(
+                "{what} needs --data (the checkpoint stores only the scene and its training \
+                 cameras: render --split orbit or train works without it)"
+            ))
+        })
     }
 }
 
@@ -217,11 +234,16 @@ enum Command {
         /// checkpoint.safetensors from `train`.
         #[arg(long)]
         checkpoint: PathBuf,
-        /// The dataset (for its cameras and scene box).
+        /// The dataset (for its cameras); without it, the checkpoint's scene
+        /// and training cameras.
         #[arg(long)]
-        data: PathBuf,
+        data: Option<PathBuf>,
         #[command(flatten)]
         read: FormatArgs,
+        /// Coordinates of points, meshes and depth: world (vknerf's normalised
+        /// scene) or capture (the COLMAP / LLFF capture's own).
+        #[arg(long, default_value = "world")]
+        frame: ExportFrame,
         /// Output: a folder (depth), a .ply (points), .ply and/or .obj (mesh; repeat --out).
         #[arg(long, required = true)]
         out: Vec<PathBuf>,
@@ -475,7 +497,6 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
         }
         Command::Render(args) => {
             let ViewArgs {
-                data,
                 split,
                 out,
                 downscale,
@@ -483,41 +504,76 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             } = args;
             let ctx = open(cli)?;
             let opts = args.read.options(*downscale);
-            let (dataset, orbit) = match split.as_str() {
-                "orbit" => (load(data, Split::Train, &opts)?, true),
-                other => (load_named(data, other, &opts)?, false),
+            // The model and the cameras: from the dataset's split, or, with
+            // no --data, from the checkpoint (orbit or its training cameras).
+            let (trainer, cameras, background) = match (&args.data, split.as_str()) {
+                (Some(data), "orbit") => {
+                    let d = load(data, Split::Train, &opts)?;
+                    let m = args.model(&ctx, &d)?;
+                    (m, run::orbit_cameras(&d, 36)?, d.background)
+                }
+                (Some(data), other) => {
+                    let d = load_named(data, other, &opts)?;
+                    let m = args.model(&ctx, &d)?;
+                    (m, d.frames.iter().map(|f| f.camera).collect(), d.background)
+                }
+                (None, "orbit" | "train") => {
+                    let ck = vknerf::nerf::checkpoint::Checkpoint::load(&args.checkpoint)?;
+                    let m = model::model_for_rendering(&ctx, &ck)?;
+                    m.set_render_path(&ctx, &args.render_path)?;
+                    let scene = m.scene();
+                    let cameras = if split == "orbit" {
+                        scene.video_path(36)?
+                    } else {
+                        scene.cameras()
+                    };
+                    let bg = scene.background;
+                    (m, cameras, bg)
+                }
+                (None, other) => {
+                    return Err(vknerf::Error::Invalid(format!(
+                        "render --split {other} needs --data (the checkpoint stores only the \
+                         scene and its training cameras: --split orbit or train works without it)"
+                    )))
+                }
             };
-            let trainer = args.model(&ctx, &dataset)?;
-            if orbit {
-                let gif = run::render_orbit(trainer.as_ref(), &dataset, out, 36)?;
-                println!("wrote {}", gif.display());
+            if split == "orbit" {
+                let gif = run::render_video(trainer.as_ref(), &cameras, background, out)?;
+                let scene = trainer.scene();
+                let path: Vec<vknerf::data::Camera> = cameras
+                    .iter()
+                    .map(|c| scene.camera_to(c, args.frame))
+                    .collect();
+                let json = out.join("camera_path.json");
+                run::write_camera_path(&json, &path, 12.0)?;
+                println!("wrote {} and {}", gif.display(), json.display());
             } else {
                 let mut seconds = 0.0;
-                for (i, frame) in dataset.frames.iter().enumerate() {
+                for (i, camera) in cameras.iter().enumerate() {
                     let start = std::time::Instant::now();
-                    let r = trainer.render(&frame.camera, dataset.background)?;
+                    let r = trainer.render(camera, background)?;
                     seconds += start.elapsed().as_secs_f64();
                     run::write_view(out, &format!("{i:03}"), &r)?;
                 }
                 println!(
                     "wrote {} views to {} ({} path, {:.0} ms per view, the first one's kernel \
                      compiles included)",
-                    dataset.frames.len(),
+                    cameras.len(),
                     out.display(),
                     trainer.render_path_name(),
-                    1e3 * seconds / dataset.frames.len().max(1) as f64
+                    1e3 * seconds / cameras.len().max(1) as f64
                 );
             }
             Ok(true)
         }
         Command::Eval(args) => {
             let ViewArgs {
-                data,
                 split,
                 out,
                 downscale,
                 ..
             } = args;
+            let data = args.data("eval")?;
             let ctx = open(cli)?;
             let mut dataset = load_named(data, split, &args.read.options(*downscale))?;
             dataset.frames = dataset
@@ -586,6 +642,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             checkpoint,
             data,
             read,
+            frame,
             out,
             split,
             downscale,
@@ -603,9 +660,30 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             preview_width,
         } => {
             let ctx = open(cli)?;
-            let dataset = load_named(data, split, &read.options(*downscale))?;
-            let trainer = run::trainer_from_checkpoint(&ctx, &dataset, checkpoint)?;
-            let chosen = export_views(&dataset, views.as_deref(), *every)?;
+            let ck = vknerf::nerf::checkpoint::Checkpoint::load(checkpoint)?;
+            // The cameras: the dataset's split, or the checkpoint's training cameras.
+            let (trainer, cameras, background) = match data {
+                Some(data) => {
+                    let dataset = load_named(data, split, &read.options(*downscale))?;
+                    let trainer = run::trainer_from(&ctx, &dataset, &ck)?;
+                    let cameras: Vec<vknerf::data::Camera> =
+                        dataset.frames.iter().map(|f| f.camera).collect();
+                    (trainer, cameras, dataset.background)
+                }
+                None => {
+                    let trainer = run::trainer_for_rendering(&ctx, &ck)?;
+                    let cameras = trainer.scene.cameras();
+                    let background = trainer.scene.background;
+                    println!(
+                        "no --data: the checkpoint's {} training cameras and scene",
+                        cameras.len()
+                    );
+                    (trainer, cameras, background)
+                }
+            };
+            let scene = trainer.scene.clone();
+            let all = geometry::select_of(cameras.len(), views.as_deref(), "the chosen split")?;
+            let chosen: Vec<usize> = all.into_iter().step_by(every.max(&1).to_owned()).collect();
             let format = if *ascii {
                 geometry::files::PlyFormat::Ascii
             } else {
@@ -624,7 +702,10 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 "depth" => {
                     let dir = one_out()?;
                     for &i in &chosen {
-                        let r = trainer.render(&dataset.frames[i].camera, dataset.background)?;
+                        let mut r = trainer.render(&cameras[i], background)?;
+                        for d in r.depth.iter_mut().chain(r.median_depth.iter_mut()) {
+                            *d = scene.distance_to(*d, *frame);
+                        }
                         run::write_view(dir, &format!("{i:03}"), &r)?;
                     }
                     println!(
@@ -643,7 +724,11 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                         knn: *knn,
                         std_ratio: *std_ratio,
                     };
-                    let cloud = geometry::point_cloud(&trainer, &dataset, &opts)?;
+                    let mut cloud =
+                        geometry::point_cloud_from(&trainer, &cameras, background, &opts)?;
+                    for p in &mut cloud.positions {
+                        *p = scene.point_to(*p, *frame);
+                    }
                     geometry::write_points(path, &cloud, format)?;
                     println!(
                         "wrote {} points to {} ({:.1} s)",
@@ -657,7 +742,10 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                         resolution: *resolution,
                         threshold: *threshold,
                     };
-                    let mesh = geometry::mesh(&ctx, &trainer, &opts)?;
+                    let mut mesh = geometry::mesh(&ctx, &trainer, &opts)?;
+                    for v in &mut mesh.vertices {
+                        *v = scene.point_to(*v, *frame);
+                    }
                     for path in out {
                         geometry::write_mesh(path, &mesh, format)?;
                         println!(
@@ -669,8 +757,9 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                         );
                     }
                     if let Some(png) = preview {
-                        let cam = &dataset.frames[chosen.first().copied().unwrap_or(0)].camera;
-                        geometry::write_mesh_preview(png, &mesh, cam, Some(*preview_width))?;
+                        let cam =
+                            scene.camera_to(&cameras[chosen.first().copied().unwrap_or(0)], *frame);
+                        geometry::write_mesh_preview(png, &mesh, &cam, Some(*preview_width))?;
                         println!("wrote {}", png.display());
                     }
                 }

@@ -67,14 +67,21 @@ impl Default for PointOptions {
 
 /// The frames `views` names (all when `None`), checked against the dataset.
 pub fn select_views(dataset: &Dataset, views: Option<&[usize]>) -> Result<Vec<usize>> {
-    let n = dataset.frames.len();
+    select_of(
+        dataset.frames.len(),
+        views,
+        &dataset.source.display().to_string(),
+    )
+}
+
+/// `views` (all of `0..n` when `None`), checked against `n` frames of `what`.
+pub fn select_of(n: usize, views: Option<&[usize]>, what: &str) -> Result<Vec<usize>> {
     match views {
         None => Ok((0..n).collect()),
         Some(v) => {
             if let Some(&bad) = v.iter().find(|&&i| i >= n) {
                 return Err(Error::Invalid(format!(
-                    "views: frame {bad} does not exist ({} has {n} frames)",
-                    dataset.source.display()
+                    "views: frame {bad} does not exist ({what} has {n} frames)"
                 )));
             }
             Ok(v.to_vec())
@@ -89,6 +96,23 @@ pub fn point_cloud(
     dataset: &Dataset,
     opts: &PointOptions,
 ) -> Result<PointCloud> {
+    let cameras: Vec<crate::data::Camera> = dataset.frames.iter().map(|f| f.camera).collect();
+    let views = select_views(dataset, opts.views.as_deref())?;
+    let opts = PointOptions {
+        views: Some(views),
+        ..opts.clone()
+    };
+    point_cloud_from(trainer, &cameras, dataset.background, &opts)
+}
+
+/// A point cloud from `cameras` (those `opts.views` names, all when `None`)
+/// rendered by `trainer` over `background`.
+pub fn point_cloud_from(
+    trainer: &Trainer<'_>,
+    cameras: &[crate::data::Camera],
+    background: [f32; 3],
+    opts: &PointOptions,
+) -> Result<PointCloud> {
     if !(0.0..=1.0).contains(&opts.min_opacity) {
         return Err(Error::Invalid(format!(
             "points: min_opacity {} must lie in [0, 1]",
@@ -96,13 +120,13 @@ pub fn point_cloud(
         )));
     }
     let mut cloud = PointCloud::default();
-    for i in select_views(dataset, opts.views.as_deref())? {
-        let camera = &dataset.frames[i].camera;
-        let r = trainer.render(camera, dataset.background)?;
+    for i in select_of(cameras.len(), opts.views.as_deref(), "the camera list")? {
+        let camera = &cameras[i];
+        let r = trainer.render(camera, background)?;
         cloud.extend(points::back_project(
             camera,
             &r,
-            dataset.background,
+            background,
             opts.kind,
             opts.min_opacity,
         ));
@@ -140,14 +164,22 @@ impl Default for MeshOptions {
 pub const DEFAULT_DENSITY_THRESHOLD: f32 = 10.0;
 
 /// The density isosurface of `trainer`'s field over its scene box, coloured.
+/// A forward-facing scene's field lives in NDC: its mesh is mapped back to
+/// the world (`nerf::scene::ndc_to_world`).
 pub fn mesh(ctx: &Context, trainer: &Trainer<'_>, opts: &MeshOptions) -> Result<Mesh> {
-    field_mesh::extract_mesh(
+    let mut mesh = field_mesh::extract_mesh(
         ctx,
         &trainer.field,
         &trainer.aabb,
         opts.resolution,
         opts.threshold,
-    )
+    )?;
+    if let Some(ndc) = &trainer.scene.ndc {
+        for v in &mut mesh.vertices {
+            *v = crate::nerf::scene::ndc_to_world(ndc, *v);
+        }
+    }
+    Ok(mesh)
 }
 
 /// Writes `cloud` as PLY.

@@ -314,7 +314,9 @@ impl Marcher {
     /// samples behind each ray's termination before the network's
     /// backward, as instant-ngp compacts its samples. No count pass: the
     /// limits are the counts (`march_write` marches each ray for
-    /// `offsets[r + 1] - offsets[r]` samples), scanned in place.
+    /// `offsets[r + 1] - offsets[r]` samples), scanned in place. At most
+    /// `capacity` samples are written (and no more than `out` holds): the
+    /// rays past it are dropped whole, as in any march.
     #[allow(clippy::too_many_arguments)]
     pub fn record_limited<'a>(
         &'a self,
@@ -326,10 +328,12 @@ impl Marcher {
         n_rays: u32,
         seed: Option<u32>,
         limits: &'a Buffer,
+        capacity: u32,
     ) -> Result<()> {
-        let Some(push) = self.prepare(rec, params, rays, bitfield, out, n_rays, seed)? else {
+        let Some(mut push) = self.prepare(rec, params, rays, bitfield, out, n_rays, seed)? else {
             return Ok(());
         };
+        push.capacity = push.capacity.min(capacity);
         limits.require("march", "limits", 4 * n_rays as u64)?;
         // The copy may bring entries past n_rays along; the exclusive scan
         // of n_rays + 1 elements never reads the last one's value.

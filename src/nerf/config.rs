@@ -607,6 +607,13 @@ impl ModelConfig {
             // 2.1M cells of one 128^3 grid.
             cfg.sampling.grid_resolution =
                 cfg.sampling.grid_resolution.min(UNBOUNDED_GRID_RESOLUTION);
+            // Compaction marches up to 4x the batch to find where each ray
+            // ends; early in an unbounded scene's training rays end late (the
+            // space between cameras and surfaces is still haze), so the
+            // inference pass buys few dropped samples. On fox (--downscale
+            // 4, 150 s, paired runs on 2 lavapipe cores): 165 steps and
+            // 21.38 dB without it, 110 steps and 19.26 dB with it.
+            cfg.sampling.compact_samples = false;
         }
         Ok(cfg)
     }

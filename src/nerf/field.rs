@@ -200,8 +200,12 @@ pub struct FieldScratch {
     /// Contracted positions [S, 3] (models with `contraction`), what the hash
     /// grid read in the last forward.
     contracted: Option<Buffer>,
-    /// Samples the buffers hold.
+    /// Samples the inference buffers hold (a forward without `train`, the
+    /// density for the occupancy grid).
     pub capacity: u32,
+    /// Samples a training forward and its backward take at most (the
+    /// buffers only training needs: activations and gradients).
+    pub train_capacity: u32,
 }
 
 /// The field: kernels, parameters and scratch.
@@ -232,6 +236,20 @@ impl Field {
     /// Builds the kernels, initialises the parameters from `seed` and
     /// allocates scratch for `capacity` samples.
     pub fn new(ctx: &Context, config: &ModelConfig, capacity: u32, seed: u64) -> Result<Self> {
+        Self::with_capacities(ctx, config, capacity, capacity, seed)
+    }
+
+    /// [`Field::new`] with scratch for `capacity` samples of inference and
+    /// `train_capacity` (at most `capacity`) of training: a trainer that
+    /// compacts its samples evaluates several times more samples than it
+    /// trains on, and only training keeps activations and gradients.
+    pub fn with_capacities(
+        ctx: &Context,
+        config: &ModelConfig,
+        capacity: u32,
+        train_capacity: u32,
+        seed: u64,
+    ) -> Result<Self> {
         config.validate()?;
         // The encoding goes only to the density network: in quads where the
         // lane-per-sample hash forward writes it and a generated MLP reads it
@@ -252,8 +270,9 @@ impl Field {
             mapping,
             encoded_layout,
         )?;
-        let density = Network::new(ctx, &config.network, capacity, encoded_layout)?;
-        let color = Network::new(ctx, &config.rgb_network, capacity, BatchLayout::Rows)?;
+        let train_n = train_capacity.min(capacity);
+        let density = Network::new(ctx, &config.network, train_n, encoded_layout)?;
+        let color = Network::new(ctx, &config.rgb_network, train_n, BatchLayout::Rows)?;
         let sh = SphericalHarmonics::new(ctx, config.dir_encoding.degree)?;
         let n_sh = config.dir_encoding.degree.pow(2);
         let glue = FieldGlue::new(ctx, config.glue())?;
@@ -285,6 +304,11 @@ impl Field {
             None => None,
         };
         let f = |name: &str, width: u64| ctx.create_buffer(name, 4 * s * width);
+        // What only training needs: the activations and the gradients (but
+        // d_sigma and d_rgb, which the compositor writes over every marched
+        // sample's slot, at 16 bytes a sample).
+        let t = train_capacity.min(capacity) as u64;
+        let g = |name: &str, width: u64| ctx.create_buffer(name, 4 * t * width);
         let enc_w = config.encoding.n_output_dims() as u64;
         let dens_w = config.network.n_output as u64;
         let h_d = config.network.n_neurons as u64 * config.network.n_hidden_layers as u64;
@@ -293,23 +317,24 @@ impl Field {
         let scratch = FieldScratch {
             encoded: f("encoded", enc_w)?,
             density_out: f("density out", dens_w)?,
-            density_act: f("density activations", h_d)?,
+            density_act: g("density activations", h_d)?,
             sh: f("sh", n_sh as u64)?,
             color_in: f("color in", col_w)?,
-            color_act: f("color activations", h_c)?,
+            color_act: g("color activations", h_c)?,
             sigma: f("sigma", 1)?,
             rgb: f("rgb", 3)?,
             d_sigma: f("d sigma", 1)?,
             d_rgb: f("d rgb", 3)?,
-            d_color_in: f("d color in", col_w)?,
-            d_density_out: f("d density out", dens_w)?,
-            d_encoded: f("d encoded", enc_w)?,
+            d_color_in: g("d color in", col_w)?,
+            d_density_out: g("d density out", dens_w)?,
+            d_encoded: g("d encoded", enc_w)?,
             contracted: if config.contraction {
                 Some(f("contracted positions", 3)?)
             } else {
                 None
             },
             capacity,
+            train_capacity: t as u32,
         };
         Ok(Field {
             config: config.clone(),
@@ -401,11 +426,17 @@ impl Field {
         }))
     }
 
-    fn check(&self, n: u32) -> Result<()> {
-        if n > self.scratch.capacity {
+    /// `n` samples fit the scratch: the inference buffers, or with `train`
+    /// also the training ones.
+    fn check(&self, n: u32, train: bool) -> Result<()> {
+        let (cap, what) = if train {
+            (self.scratch.train_capacity, "training")
+        } else {
+            (self.scratch.capacity, "inference")
+        };
+        if n > cap {
             return Err(Error::Invalid(format!(
-                "field: {n} samples, scratch holds {}",
-                self.scratch.capacity
+                "field: {n} samples, the {what} scratch holds {cap}"
             )));
         }
         Ok(())
@@ -437,7 +468,7 @@ impl Field {
         positions: &'a Buffer,
         n: u32,
     ) -> Result<()> {
-        self.check(n)?;
+        self.check(n, false)?;
         let s = &self.scratch;
         let positions = self.record_contract(rec, positions, n)?;
         self.hash
@@ -468,7 +499,7 @@ impl Field {
         n: u32,
         train: bool,
     ) -> Result<()> {
-        self.check(n)?;
+        self.check(n, train)?;
         let s = &self.scratch;
         let codes = self.record_codes(rec, appearance, n)?;
         rec.begin_scope("encode (hash)")?;
@@ -516,7 +547,7 @@ impl Field {
         appearance: Appearance<'a>,
         n: u32,
     ) -> Result<()> {
-        self.check(n)?;
+        self.check(n, true)?;
         let s = &self.scratch;
         rec.fill(&self.color_weights.grads, 0);
         rec.fill(&self.density_weights.grads, 0);

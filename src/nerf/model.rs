@@ -17,6 +17,8 @@ use crate::vk::Context;
 pub trait Model {
     /// Its configuration (as stored in checkpoints).
     fn config(&self) -> &ModelConfig;
+    /// Its scene (kind, box, NDC, transform, training cameras).
+    fn scene(&self) -> &SceneInfo;
     /// One training step; reads the loss back when `read_loss`.
     fn step(&mut self, read_loss: bool) -> Result<StepStats>;
     /// Steps taken.
@@ -37,6 +39,9 @@ pub trait Model {
 impl Model for Trainer<'_> {
     fn config(&self) -> &ModelConfig {
         &self.field.config
+    }
+    fn scene(&self) -> &SceneInfo {
+        &self.scene
     }
     fn step(&mut self, read_loss: bool) -> Result<StepStats> {
         Trainer::step(self, read_loss)
@@ -65,6 +70,9 @@ impl Model for Trainer<'_> {
 impl Model for DenseTrainer<'_> {
     fn config(&self) -> &ModelConfig {
         DenseTrainer::config(self)
+    }
+    fn scene(&self) -> &SceneInfo {
+        &self.scene
     }
     fn step(&mut self, read_loss: bool) -> Result<StepStats> {
         DenseTrainer::step(self, read_loss)

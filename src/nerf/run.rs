@@ -5,7 +5,6 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use glam::Vec3;
 use serde_json::json;
 
 use crate::data::{Camera, Dataset};
@@ -174,6 +173,32 @@ pub fn trainer_from<'c>(
     Ok(t)
 }
 
+/// An Instant-NGP model rebuilt from a checkpoint alone, to render and
+/// export (`Trainer::for_rendering` with the checkpoint's stored scene).
+pub fn trainer_for_rendering<'c>(ctx: &'c Context, ck: &Checkpoint) -> Result<Trainer<'c>> {
+    if ck.config.dense.is_some() {
+        return Err(Error::Invalid(format!(
+            "this needs an Instant-NGP model; the checkpoint holds a '{}' (dense) model",
+            ck.config.preset
+        )));
+    }
+    let scene = crate::nerf::scene::SceneInfo::from_metadata(&ck.metadata)?.ok_or_else(|| {
+        Error::Invalid(
+            "this checkpoint stores no scene (written before vknerf kept the scene and cameras \
+             in checkpoints); pass the dataset with --data"
+                .into(),
+        )
+    })?;
+    let seed = ck
+        .metadata
+        .get("seed")
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    let mut t = Trainer::for_rendering(ctx, scene, &ck.config, seed)?;
+    t.restore(ck)?;
+    Ok(t)
+}
+
 /// Renders every frame of `dataset`, scores it against its image composited
 /// on the dataset's background, writes `out/NNN.png`, `out/NNN_depth.exr`
 /// and a depth preview when `out` is given, and returns the summary.
@@ -239,41 +264,43 @@ pub fn write_view(dir: &Path, name: &str, r: &Rendered) -> Result<()> {
     Ok(())
 }
 
-/// `n` cameras on a circle around the scene box's centre at the first
-/// frame's distance, 25 degrees above the horizon, with its intrinsics.
+/// `n` cameras for a video of `dataset`'s scene with its first frame's
+/// intrinsics: an orbit around the scene box's centre (objects: at the first
+/// frame's distance, 25 degrees above the horizon; unbounded scenes: at the
+/// cameras' mean distance and elevation) or, for forward-facing scenes,
+/// NeRF's spiral ([`crate::nerf::scene::SceneInfo::video_path`]).
 pub fn orbit_cameras(dataset: &Dataset, n: usize) -> Result<Vec<Camera>> {
-    let first = dataset
-        .frames
-        .first()
-        .ok_or_else(|| Error::Invalid("orbit: the dataset has no frames".into()))?;
-    let center = dataset.aabb.center();
-    let radius = (first.camera.origin() - center).length();
-    let elevation = 25f32.to_radians();
-    Ok((0..n)
-        .map(|i| {
-            let a = i as f32 / n as f32 * std::f32::consts::TAU;
-            let eye = center
-                + radius
-                    * Vec3::new(
-                        elevation.cos() * a.cos(),
-                        elevation.cos() * a.sin(),
-                        elevation.sin(),
-                    );
-            Camera::look_at(first.camera.intrinsics, eye, center, Vec3::Z)
-        })
-        .collect())
+    crate::nerf::scene::SceneInfo::of(dataset).video_path(n)
 }
 
-/// Renders an orbit into `out/orbit.gif` (and its frames as PNG).
+/// Renders an orbit (or spiral) of `dataset`'s scene into `out/orbit.gif`
+/// (and its frames as PNG).
 pub fn render_orbit(
     trainer: &dyn Model,
     dataset: &Dataset,
     out: &Path,
     n: usize,
 ) -> Result<PathBuf> {
+    render_video(
+        trainer,
+        &orbit_cameras(dataset, n)?,
+        dataset.background,
+        out,
+    )
+}
+
+/// Renders `cameras` over `background` into `out/orbit_NNN.png` (with
+/// depth, as [`write_view`]) and `out/orbit.gif`, with a progress line.
+pub fn render_video(
+    trainer: &dyn Model,
+    cameras: &[Camera],
+    background: [f32; 3],
+    out: &Path,
+) -> Result<PathBuf> {
     let mut frames = Vec::new();
-    for (i, cam) in orbit_cameras(dataset, n)?.iter().enumerate() {
-        let r = trainer.render(cam, dataset.background)?;
+    let start = Instant::now();
+    for (i, cam) in cameras.iter().enumerate() {
+        let r = trainer.render(cam, background)?;
         write_view(out, &format!("orbit_{i:03}"), &r)?;
         let rgba = r
             .rgb
@@ -284,10 +311,52 @@ pub fn render_orbit(
             })
             .collect();
         frames.push((r.width, r.height, rgba));
+        eprint!(
+            "\rrendering {}/{} frames ({:.1} s per frame)   ",
+            i + 1,
+            cameras.len(),
+            start.elapsed().as_secs_f64() / (i + 1) as f64
+        );
     }
+    eprintln!();
     let gif = out.join("orbit.gif");
     output::write_gif(&gif, &frames, 80)?;
     Ok(gif)
+}
+
+/// Writes `cameras` as a nerfstudio camera path (`camera_path.json`:
+/// `camera_type`, `render_width`, `render_height`, `fps`, `seconds`, and per
+/// keyframe `camera_to_world` as 16 row-major numbers, `fov` (vertical,
+/// degrees) and `aspect`), in the coordinates `cameras` are given in.
+pub fn write_camera_path(path: &Path, cameras: &[Camera], fps: f64) -> Result<()> {
+    let first = cameras
+        .first()
+        .ok_or_else(|| Error::Invalid("camera path: no cameras".into()))?;
+    let k = first.intrinsics;
+    let keyframes: Vec<serde_json::Value> = cameras
+        .iter()
+        .map(|c| {
+            let rows = c.transform_rows();
+            let flat: Vec<f64> = rows.iter().flatten().map(|&v| v as f64).collect();
+            let k = c.intrinsics;
+            let fov = 2.0 * (0.5 * k.height as f64 / k.fy as f64).atan();
+            json!({
+                "camera_to_world": flat,
+                "fov": fov.to_degrees(),
+                "aspect": k.width as f64 / k.height as f64,
+            })
+        })
+        .collect();
+    let doc = json!({
+        "camera_type": "perspective",
+        "render_width": k.width,
+        "render_height": k.height,
+        "fps": fps,
+        "seconds": cameras.len() as f64 / fps,
+        "camera_path": keyframes,
+    });
+    let text = serde_json::to_string_pretty(&doc).expect("plain data");
+    crate::io::write_atomic(path, text.as_bytes())
 }
 
 /// The `metrics.json` every measuring command writes.

@@ -268,6 +268,66 @@ pub fn spiral_path(cameras: &[Camera], bounds: &[[f32; 2]], n: usize) -> Vec<Cam
         .collect()
 }
 
+/// The world point of an NDC point of a forward-facing scene (the inverse of
+/// the map in [`Ndc`]): `z = 2 near / (z' - 1)`, `x = -x' z / fx_ndc`,
+/// `y = -y' z / fy_ndc`. Points at `z' >= 1` (infinity) are held at
+/// `z' = 1 - 1e-4`, 20000 near-plane distances away.
+pub fn ndc_to_world(ndc: &Ndc, p: Vec3) -> Vec3 {
+    let zn = p.z.min(1.0 - 1e-4);
+    let z = 2.0 * ndc.near / (zn - 1.0);
+    Vec3::new(-p.x * z / ndc.fx_ndc, -p.y * z / ndc.fy_ndc, z)
+}
+
+/// Which coordinates exports are written in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ExportFrame {
+    /// vknerf's normalised world (what the model and its cameras use).
+    #[default]
+    World,
+    /// The capture's own coordinates (COLMAP's or LLFF's), through the
+    /// inverse of the dataset's normalisation.
+    Capture,
+}
+
+impl std::str::FromStr for ExportFrame {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "world" => Ok(ExportFrame::World),
+            "capture" => Ok(ExportFrame::Capture),
+            _ => Err(format!("unknown frame '{s}' (world or capture)")),
+        }
+    }
+}
+
+impl SceneInfo {
+    /// A world point (not NDC) in `frame`.
+    pub fn point_to(&self, p: Vec3, frame: ExportFrame) -> Vec3 {
+        match frame {
+            ExportFrame::World => p,
+            ExportFrame::Capture => self.transform.to_capture(p),
+        }
+    }
+
+    /// A camera in `frame`.
+    pub fn camera_to(&self, c: &Camera, frame: ExportFrame) -> Camera {
+        match frame {
+            ExportFrame::World => *c,
+            ExportFrame::Capture => {
+                Camera::new(c.intrinsics, self.transform.c2w_to_capture(&c.c2w))
+            }
+        }
+    }
+
+    /// World distances in `frame`'s units.
+    pub fn distance_to(&self, d: f32, frame: ExportFrame) -> f32 {
+        match frame {
+            ExportFrame::World => d,
+            ExportFrame::Capture => d / self.transform.scale,
+        }
+    }
+}
+
 /// Maps a rendered view of a forward-facing scene from NDC to the world:
 /// each pixel's expected and median depth are distances along its NDC ray
 /// (the marcher steps in NDC); they become distances along the camera's unit

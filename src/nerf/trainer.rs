@@ -201,10 +201,10 @@ impl<'c> Trainer<'c> {
         // With compaction the marcher and the network's inference pass see
         // every marched sample, several times the trained ones, as far as
         // the widest per-sample scratch buffer fits a storage buffer.
+        // (Activations and gradients are sized to the trained samples alone.)
         let widest = [
             config.encoding.n_output_dims() as u64,
-            config.network.n_neurons as u64 * config.network.n_hidden_layers as u64,
-            config.rgb_network.n_neurons as u64 * config.rgb_network.n_hidden_layers as u64,
+            config.network.n_output as u64,
             config.rgb_network.n_input as u64,
         ]
         .into_iter()
@@ -218,7 +218,7 @@ impl<'c> Trainer<'c> {
             .max(capacity);
         let compact = config.sampling.compact_samples && march_capacity >= 2 * capacity;
         let march_capacity = if compact { march_capacity } else { capacity };
-        let field = Field::new(ctx, config, march_capacity, seed)?;
+        let field = Field::with_capacities(ctx, config, march_capacity, capacity, seed)?;
         let s = &config.sampling;
         let layout = GridLayout::new(s.grid_resolution, s.cascades).ok_or_else(|| {
             Error::Invalid(format!(
@@ -795,6 +795,7 @@ impl<'c> Trainer<'c> {
                 n_rays,
                 Some(self.seed ^ self.step),
                 fwd.samples_used,
+                self.field.scratch.train_capacity,
             )?;
             rec.end_scope()?;
             stages.extend(self.ctx.submit(rec)?);
