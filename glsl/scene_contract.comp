@@ -5,10 +5,10 @@
 // resolution, everything beyond it is squeezed into a shell around it.
 // Bindings: 0 positions [S, 3] f32 (the march domain's [0,1]^3, read),
 //           1 contracted [S, 3] f32 (the field's [0,1]^3, written).
-// Push: n (= S), scale (2^cascades: march-domain units to scene-box
-//       half-sizes).
+// Push: n (= S), scale (2^cascades / inner: march-domain units to
+//       half-sizes of the uncontracted box, `inner` scene boxes wide).
 // Per sample (glsl/common/contract.glsl): y = scale (v - 0.5), the position
-//   in half-sizes of the scene box from its centre; m = max |y_k|;
+//   in half-sizes of the uncontracted box from its centre; m = max |y_k|;
 //   c = y where m <= 1, else (2 - 1 / m) y / m (so |c|_inf < 2); the field
 //   reads u = (c + 2) / 4.
 // Mapping: one invocation per sample; surplus invocations of the last

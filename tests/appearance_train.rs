@@ -19,7 +19,7 @@ use vknerf::vk::Context;
 const DIMS: u32 = 8;
 
 /// Training steps of each run.
-const STEPS: u32 = 400;
+const STEPS: u32 = 800;
 
 /// tests/train.rs's small model with 32-wide networks and 2^13 samples per
 /// batch, so that two runs fit the test's time (building the 64-wide colour
@@ -125,13 +125,14 @@ fn appearance_codes_absorb_per_image_exposure() {
     // Without codes the network can only fit each photo's exposure through
     // the view dependence of its colour, which held-out directions then get
     // wrong; with them it learns one colour per point and renders novel views
-    // with the mean code (the mean exposure, 1). Measured on lavapipe without
-    // validation, this configuration at 400 steps: +1.1 to +2.3 dB over four
-    // scene and trainer seeds (+1.96 dB with 64-wide networks and 2^14
-    // samples at 500 steps); at 200 steps there was no gain (-0.6 to -0.2
-    // dB): the baseline needs that long to bake the exposures in. Runs of
-    // one seed differ by up to 0.5 dB (the atomics' order), so 0.5 dB is the
-    // floor: a gain no seed fell below and no noise reaches.
+    // with the mean code (the mean exposure, 1). The gain grows with training
+    // (the baseline needs long to bake the exposures in): measured on
+    // lavapipe under validation, 400 steps gave +0.49 dB (CI) and +0.49 dB
+    // (here), 800 steps +1.56 and +1.77 dB (the trainer's compaction on; an
+    // earlier trainer gave +1.1 to +2.3 dB at 400 steps over four seeds).
+    // Runs of one seed differ by up to 0.5 dB (the atomics' order), so 0.5 dB
+    // is the floor: a gain a model with working codes clears by 1 dB and that
+    // noise alone does not reach.
     assert!(
         with > without + 0.5,
         "with codes {with:.2} dB, without {without:.2} dB"

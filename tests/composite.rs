@@ -6,11 +6,12 @@ mod common;
 
 use vknerf::compare::assert_close;
 use vknerf::kernels::composite::{
-    Compositor, ForwardBuffers, GradientBuffers, Loss, SampleBuffers, DEFAULT_THRESHOLD,
+    Compositor, DistortionLoss, ForwardBuffers, GradientBuffers, Loss, SampleBuffers,
+    DEFAULT_THRESHOLD,
 };
 use vknerf::oracle::composite::{
-    composite_backward, composite_forward, sample_alpha, CompositeGradients, CompositeOutput,
-    RaySamples,
+    composite_backward, composite_backward_with, composite_forward, distortion_loss, sample_alpha,
+    CompositeGradients, CompositeOutput, RaySamples,
 };
 use vknerf::oracle::gradcheck::{assert_gradients, central_difference};
 use vknerf::rng::Rng;
@@ -235,6 +236,50 @@ impl DeviceScene {
             loss: ctx.download(&self.loss).unwrap(),
         }
     }
+
+    /// `comp`'s forward then backward over the scene's `n` rays, in one
+    /// submission; the gradients.
+    fn forward_backward(
+        &self,
+        ctx: &Context,
+        comp: &Compositor,
+        loss: Loss,
+        scale: f32,
+        n: usize,
+    ) -> CompositeGradients {
+        let mut rec = ctx.recorder();
+        comp.record_forward(
+            &mut rec,
+            &self.samples(),
+            &self.background,
+            &self.forward(),
+            n as u32,
+        )
+        .unwrap();
+        comp.record_backward(
+            &mut rec,
+            &self.samples(),
+            &self.target,
+            &self.forward(),
+            loss,
+            scale,
+            &self.grads(),
+            n as u32,
+        )
+        .unwrap();
+        ctx.submit(rec).unwrap();
+        self.download_grads(ctx)
+    }
+}
+
+/// Central differences (step 1e-2) of `probe` in every density of `scene`.
+fn sigma_difference(scene: &Scene, probe: &dyn Fn(&Scene) -> f64) -> Vec<f64> {
+    let all: Vec<usize> = (0..scene.sigma.len()).collect();
+    central_difference(&scene.sigma, &all, 1e-2, |x| {
+        let mut s = scene.clone();
+        s.sigma = x.to_vec();
+        probe(&s)
+    })
 }
 
 const SIZES: [usize; 4] = [1, 37, 1000, 20_001];
@@ -327,28 +372,7 @@ fn backward_matches_oracle_both_losses() {
         for loss in [Loss::L2, Loss::Huber { delta: 0.1 }] {
             let dev = DeviceScene::new(&ctx, &scene);
             let scale = 1.0 / n as f32;
-            let mut rec = ctx.recorder();
-            comp.record_forward(
-                &mut rec,
-                &dev.samples(),
-                &dev.background,
-                &dev.forward(),
-                n as u32,
-            )
-            .unwrap();
-            comp.record_backward(
-                &mut rec,
-                &dev.samples(),
-                &dev.target,
-                &dev.forward(),
-                loss,
-                scale,
-                &dev.grads(),
-                n as u32,
-            )
-            .unwrap();
-            ctx.submit(rec).unwrap();
-            let got = dev.download_grads(&ctx);
+            let got = dev.forward_backward(&ctx, &comp, loss, scale, n);
             let want = composite_backward(&scene.samples(), &scene.target, &want_fwd, loss, scale);
             let what = format!("n {n}, {loss:?}");
             assert_close(&format!("{what}: loss"), &got.loss, &want.loss, 0.0, 1e-5);
@@ -574,12 +598,7 @@ fn oracle_backward_matches_finite_differences() {
             };
             let what = format!("{loss:?} round {round}");
 
-            let all: Vec<usize> = (0..scene.sigma.len()).collect();
-            let numeric = central_difference(&scene.sigma, &all, 1e-2, |x| {
-                let mut s = scene.clone();
-                s.sigma = x.to_vec();
-                probe(&s)
-            });
+            let numeric = sigma_difference(&scene, &probe);
             assert_gradients(
                 &format!("{what}: d_sigma"),
                 &grads.d_sigma,
@@ -704,4 +723,132 @@ fn compositing_in_rounds_matches_the_oracle_and_the_one_pass_forward() {
     );
     drop((sigma, rgb, dt, t, state, t_state, round));
     common::finish(ctx);
+}
+
+/// A distortion loss with weight 0.5 (far above training's, so that it
+/// dominates the gradient) and scale 1.5.
+const DISTORTION: DistortionLoss = DistortionLoss {
+    weight: 0.5,
+    scale: 1.5,
+};
+
+/// The fused backward with Mip-NeRF 360's distortion loss, against the
+/// oracle: d_rgb is untouched by it (relative 1e-5, as without it); d_sigma
+/// carries both gradients, relative 1e-4 of its largest magnitude (the
+/// distortion part sums O(n) products of weights in three passes, so
+/// exp()'s few-ulp differences in the weights add up along a ray of up to 64
+/// samples). A zero weight gives exactly the gradient without the loss.
+#[test]
+fn backward_with_distortion_matches_oracle() {
+    let ctx = common::context();
+    let plain = Compositor::new(&ctx, DEFAULT_THRESHOLD).unwrap();
+    let comp = Compositor::new(&ctx, DEFAULT_THRESHOLD)
+        .unwrap()
+        .with_distortion(Some(DISTORTION))
+        .unwrap();
+    let zero = Compositor::new(&ctx, DEFAULT_THRESHOLD)
+        .unwrap()
+        .with_distortion(Some(DistortionLoss {
+            weight: 0.0,
+            scale: 1.0,
+        }))
+        .unwrap();
+    let mut rng = Rng::new(36);
+    let loss = Loss::Huber { delta: 0.1 };
+    for &n in &SIZES {
+        let scene = random_scene(&mut rng, n, 64, 1e-3);
+        let want_fwd = composite_forward(&scene.samples(), &scene.background, DEFAULT_THRESHOLD);
+        let scale = 1.0 / n as f32;
+        let run = |c: &Compositor| {
+            DeviceScene::new(&ctx, &scene).forward_backward(&ctx, c, loss, scale, n)
+        };
+        let got = run(&comp);
+        let want = composite_backward_with(
+            &scene.samples(),
+            &scene.target,
+            &want_fwd,
+            loss,
+            scale,
+            Some(DISTORTION),
+        );
+        let what = format!("n {n}, distortion");
+        assert_close(
+            &format!("{what}: d_sigma"),
+            &got.d_sigma,
+            &want.d_sigma,
+            0.0,
+            1e-4,
+        );
+        assert_close(
+            &format!("{what}: d_rgb"),
+            &got.d_rgb,
+            &want.d_rgb,
+            0.0,
+            1e-5,
+        );
+        // It changes the gradient where rays have several weighted samples.
+        let plain_want =
+            composite_backward(&scene.samples(), &scene.target, &want_fwd, loss, scale);
+        if n >= 1000 {
+            let moved = want
+                .d_sigma
+                .iter()
+                .zip(&plain_want.d_sigma)
+                .filter(|(a, b)| (*a - *b).abs() > 1e-3 * b.abs().max(1e-6))
+                .count();
+            assert!(moved > want.d_sigma.len() / 4, "{moved} gradients moved");
+        }
+        let (got_plain, got_zero) = (run(&plain), run(&zero));
+        assert_eq!(got_zero.d_sigma, got_plain.d_sigma, "weight 0");
+        assert_eq!(got_zero.d_rgb, got_plain.d_rgb, "weight 0");
+    }
+    drop((plain, comp, zero));
+    common::finish(ctx);
+}
+
+/// The oracle's distortion gradient against central differences of
+/// `distortion_loss` (plus the photometric loss) on sigma, on scenes that
+/// terminate and that do not. Step 1e-2, tolerance as for the photometric
+/// gradient (1e-3 of the largest gradient, or 1e-5 absolute).
+#[test]
+fn oracle_distortion_gradient_matches_finite_differences() {
+    let mut rng = Rng::new(37);
+    let scale = 0.5f32;
+    let loss = Loss::L2;
+    for round in 0..6 {
+        let (scene, fwd) = gradcheck_scene(&mut rng, loss);
+        let grads = composite_backward_with(
+            &scene.samples(),
+            &scene.target,
+            &fwd,
+            loss,
+            scale,
+            Some(DISTORTION),
+        );
+        let probe = |s: &Scene| -> f64 {
+            let f = composite_forward(&s.samples(), &s.background, DEFAULT_THRESHOLD);
+            assert_eq!(
+                f.samples_used, fwd.samples_used,
+                "a probe moved a termination point"
+            );
+            let d: f64 = distortion_loss(&s.samples(), &f, &DISTORTION, scale)
+                .iter()
+                .map(|&x| x as f64)
+                .sum();
+            total_loss(s, &f, loss, scale) + d
+        };
+        let numeric = sigma_difference(&scene, &probe);
+        assert_gradients(
+            &format!("round {round}: d_sigma with distortion"),
+            &grads.d_sigma,
+            &numeric,
+            1e-5,
+            1e-3,
+        );
+        // The loss is not zero on these scenes (the check has teeth).
+        let d: f32 = distortion_loss(&scene.samples(), &fwd, &DISTORTION, scale)
+            .iter()
+            .sum();
+        assert!(d > 1e-4, "round {round}: distortion {d}");
+    }
 }

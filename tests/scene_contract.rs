@@ -6,7 +6,7 @@ mod common;
 
 use vknerf::compare::assert_close;
 use vknerf::kernels::scene_contract::SceneContract;
-use vknerf::oracle::scene_contract::{contract_scale, scene_contract};
+use vknerf::oracle::scene_contract::{contract_scale_with, scene_contract};
 use vknerf::rng::Rng;
 
 /// The kernel runs the oracle's f32 operations in its order, but llvmpipe's
@@ -16,9 +16,11 @@ use vknerf::rng::Rng;
 fn contraction_matches_oracle() {
     let ctx = common::context();
     let mut rng = Rng::new(301);
-    for cascades in [2u32, 5, 8] {
-        let k = SceneContract::new(&ctx, cascades).unwrap();
-        assert_eq!(k.scale(), contract_scale(cascades));
+    // Uncontracted boxes of one scene box, of some cameras' reach, and of
+    // the whole domain.
+    for (cascades, inner) in [(2u32, 1.0f32), (5, 3.3), (8, 128.0)] {
+        let k = SceneContract::new(&ctx, cascades, inner).unwrap();
+        assert_eq!(k.scale(), contract_scale_with(cascades, inner));
         for &n in &common::ODD_SIZES {
             // Positions over the whole march domain, its faces and centre included.
             let mut v: Vec<f32> = (0..3 * n).map(|_| rng.range(0.0, 1.0)).collect();
@@ -34,7 +36,7 @@ fn contraction_matches_oracle() {
             let got: Vec<f32> = ctx.download(&out).unwrap();
             let want = scene_contract(&v, k.scale());
             assert_close(
-                &format!("cascades {cascades} n {n}"),
+                &format!("cascades {cascades} inner {inner} n {n}"),
                 &got[..3 * n],
                 &want,
                 1e-6,
@@ -43,6 +45,12 @@ fn contraction_matches_oracle() {
             assert!(want.iter().all(|&u| (0.0..=1.0).contains(&u)));
         }
         drop(k);
+    }
+    // An uncontracted box smaller than the scene box or wider than the
+    // domain (4 boxes with 3 cascades) is refused.
+    for inner in [0.5f32, 4.5, f32::NAN] {
+        let e = SceneContract::new(&ctx, 3, inner).err().expect("refused");
+        assert!(e.to_string().contains("1 to 4"), "{e}");
     }
     common::finish(ctx);
 }

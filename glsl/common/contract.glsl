@@ -2,8 +2,9 @@
 // (nerfstudio's SceneContraction(order=inf)), from the march domain's
 // [0,1]^3 to the field's [0,1]^3. Mirrors src/oracle/scene_contract.rs
 // (contract_to_field) operation for operation.
-// y = scale (v - 0.5): the position in half-sizes of the scene box, from its
-// centre (scale = 2^cascades: the march domain spans 2^(cascades-1) boxes).
+// y = scale (v - 0.5): the position in half-sizes of the uncontracted box,
+// from its centre (scale = 2^cascades / inner: the march domain spans
+// 2^(cascades-1) scene boxes, the uncontracted box `inner` of them).
 // Inside the box (|y|_inf <= 1) the map is the identity; outside it is
 // (2 - 1/m) y/m with m = |y|_inf, continuous at m = 1 and reaching the cube
 // of half-size 2 only at infinity. u = (c + 2) / 4 puts that cube on [0,1]^3.

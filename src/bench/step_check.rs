@@ -612,21 +612,27 @@ pub struct DeviceStep<'c> {
 }
 
 impl<'c> DeviceStep<'c> {
-    /// A step of `n_rays` rays over `dataset`'s training images, with sample
-    /// buffers for `capacity` samples (at most the field's scratch).
+    /// A step of `n_rays` rays over `dataset`'s training images, marching at
+    /// most `capacity` samples (at most the field's training scratch); the
+    /// steps and distances the compositor reads are sized to `field_capacity`
+    /// (the field's `sigma` and `rgb`, which the compositor sizes by).
     pub fn new(
         ctx: &'c Context,
         dataset: &Dataset,
         config: &ModelConfig,
         n_rays: u32,
         capacity: u32,
+        field_capacity: u32,
     ) -> Result<Self> {
-        if n_rays == 0 || capacity == 0 {
+        if n_rays == 0 || capacity == 0 || field_capacity < capacity {
             return Err(Error::Invalid(
-                "step check: rays and sample capacity must be at least 1".into(),
+                "step check: rays and sample capacity must be at least 1, the field's at least \
+                 the march's"
+                    .into(),
             ));
         }
         let c = capacity as u64;
+        let f = field_capacity as u64;
         let r = n_rays as u64;
         Ok(DeviceStep {
             ctx,
@@ -639,8 +645,8 @@ impl<'c> DeviceStep<'c> {
                 ctx.create_buffer("check march rays", 8 * r)?,
                 ctx.create_buffer("check march positions", 12 * c)?,
                 ctx.create_buffer("check march dirs", 12 * c)?,
-                ctx.create_buffer("check march dt", 4 * c)?,
-                ctx.create_buffer("check march t", 4 * c)?,
+                ctx.create_buffer("check march dt", 4 * f)?,
+                ctx.create_buffer("check march t", 4 * f)?,
                 ctx.create_buffer("check march totals", 8)?,
             ],
             fwd: [
@@ -688,10 +694,10 @@ impl<'c> DeviceStep<'c> {
         step: u32,
         mut probe: impl FnMut(Stage, &Self, u32) -> Result<()>,
     ) -> Result<u32> {
-        if self.capacity > field.scratch.capacity {
+        if self.capacity > field.scratch.train_capacity {
             return Err(Error::Invalid(format!(
-                "step check: {} sample slots, the field's scratch holds {}",
-                self.capacity, field.scratch.capacity
+                "step check: {} sample slots, the field's training scratch holds {}",
+                self.capacity, field.scratch.train_capacity
             )));
         }
         let ctx = self.ctx;
@@ -1059,7 +1065,14 @@ pub fn prepare<'c>(
     n_rays: u32,
 ) -> Result<(DeviceStep<'c>, OracleScene)> {
     let cfg = &trainer.field.config;
-    let dev = DeviceStep::new(ctx, dataset, cfg, n_rays, trainer.field.scratch.capacity)?;
+    let dev = DeviceStep::new(
+        ctx,
+        dataset,
+        cfg,
+        n_rays,
+        trainer.field.scratch.train_capacity,
+        trainer.field.scratch.capacity,
+    )?;
     let scene = OracleScene::new(
         ctx,
         dataset,

@@ -173,6 +173,10 @@ enum Command {
         /// every cascade (Instant-NGP's aabb_scale; false).
         #[arg(long)]
         contraction: Option<bool>,
+        /// Weight of Mip-NeRF 360's distortion loss (against floaters and
+        /// haze; default: the preset's, which depends on the scene kind).
+        #[arg(long)]
+        distortion: Option<f32>,
         /// Per-image appearance codes of N dims (a multiple of 4 up to 32;
         /// NeRF-W / nerfacto, for captures whose exposure or white balance
         /// changes between photos), 0 for none. Stored in the checkpoint
@@ -424,6 +428,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             fine_samples,
             rays_per_batch,
             contraction,
+            distortion,
             appearance,
         } => {
             let ctx = open(cli)?;
@@ -431,6 +436,9 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             let opts = read.options(*downscale);
             let train = load(data, Split::Train, &opts)?;
             let mut cfg = ModelConfig::preset_for_with(preset, &train, *contraction)?;
+            if let Some(d) = distortion {
+                cfg.sampling.distortion = *d;
+            }
             if let Some(b) = batch_samples {
                 cfg.batch_samples = *b;
             }

@@ -3,7 +3,7 @@
 //! [`crate::oracle::composite`].
 
 use crate::error::{Error, Result};
-pub use crate::oracle::composite::{Loss, DEFAULT_THRESHOLD};
+pub use crate::oracle::composite::{DistortionLoss, Loss, DEFAULT_THRESHOLD};
 use crate::push_constants;
 use crate::shaders;
 use crate::vk::{Bind, Buffer, Context, Pipeline, PipelineDesc, Recorder};
@@ -26,6 +26,10 @@ push_constants! {
         pub loss_kind: u32,
         pub huber_delta: f32,
         pub loss_scale: f32,
+        /// The distortion loss's weight (0: none).
+        pub distortion: f32,
+        /// Its `s(t) = t / (t + scale)` (1 when there is none).
+        pub distortion_scale: f32,
     }
 }
 
@@ -78,11 +82,33 @@ pub struct Compositor {
     forward_median: Pipeline,
     backward: Pipeline,
     threshold: f32,
+    /// The distortion loss the backward adds, if any.
+    distortion: Option<DistortionLoss>,
     /// `maxComputeWorkGroupCount[0]` of the device.
     max_groups: u32,
 }
 
 impl Compositor {
+    /// The same compositor whose backward adds `distortion`'s gradient
+    /// (Mip-NeRF 360's distortion loss; `None`: the photometric loss alone).
+    pub fn with_distortion(mut self, distortion: Option<DistortionLoss>) -> Result<Self> {
+        if let Some(d) = distortion {
+            if !(d.weight.is_finite() && d.weight >= 0.0 && d.scale.is_finite() && d.scale > 0.0) {
+                return Err(Error::Invalid(format!(
+                    "composite: distortion weight {} must be >= 0 and scale {} > 0",
+                    d.weight, d.scale
+                )));
+            }
+        }
+        self.distortion = distortion;
+        Ok(self)
+    }
+
+    /// The distortion loss the backward adds.
+    pub fn distortion(&self) -> Option<DistortionLoss> {
+        self.distortion
+    }
+
     /// Builds both pipelines. `threshold`: rays stop once their transmittance
     /// falls below it ([`DEFAULT_THRESHOLD`] = 1e-4; 0 disables termination).
     pub fn new(ctx: &Context, threshold: f32) -> Result<Self> {
@@ -109,7 +135,7 @@ impl Compositor {
                 .local_size([wg, 1, 1]),
         )?;
         let backward = ctx.create_pipeline(
-            &PipelineDesc::new("composite_backward", shaders::COMPOSITE_BACKWARD, 10)
+            &PipelineDesc::new("composite_backward", shaders::COMPOSITE_BACKWARD, 11)
                 .push::<CompositeBackwardPush>()
                 .local_size([wg, 1, 1]),
         )?;
@@ -118,6 +144,7 @@ impl Compositor {
             forward_median,
             backward,
             threshold,
+            distortion: None,
             max_groups: info.max_workgroup_count[0],
         })
     }
@@ -280,12 +307,16 @@ impl Compositor {
                 (1, delta)
             }
         };
+        let (distortion, distortion_scale) =
+            self.distortion.map_or((0.0, 1.0), |d| (d.weight, d.scale));
         let push = CompositeBackwardPush {
             n_rays,
             n_samples,
             loss_kind,
             huber_delta,
             loss_scale,
+            distortion,
+            distortion_scale,
         };
         let groups = self.groups(&self.backward, n_rays)?;
         rec.dispatch(
@@ -298,9 +329,10 @@ impl Compositor {
                 Bind::Read(target),
                 Bind::Read(forward.color),
                 Bind::Read(forward.samples_used),
-                Bind::Write(grads.d_sigma),
+                Bind::ReadWrite(grads.d_sigma),
                 Bind::Write(grads.d_rgb),
                 Bind::Write(grads.loss),
+                Bind::Read(samples.t),
             ],
             bytemuck::bytes_of(&push),
             [groups, 1, 1],

@@ -3,7 +3,7 @@
 //! [`crate::oracle::scene_contract`].
 
 use crate::error::{Error, Result};
-pub use crate::oracle::scene_contract::contract_scale;
+pub use crate::oracle::scene_contract::{contract_scale, contract_scale_with};
 use crate::push_constants;
 use crate::shaders;
 use crate::vk::{Bind, Buffer, Context, Pipeline, PipelineDesc, Recorder};
@@ -16,8 +16,8 @@ push_constants! {
     }
 }
 
-/// The contraction of a march domain of `cascades` cascades. One invocation
-/// per sample.
+/// The contraction of a march domain of `cascades` cascades, undistorted
+/// within `inner` scene boxes of its centre. One invocation per sample.
 pub struct SceneContract {
     pipeline: Pipeline,
     scale: f32,
@@ -25,11 +25,20 @@ pub struct SceneContract {
 }
 
 impl SceneContract {
-    /// The kernel for a march domain of `cascades` cascades (1 to 8).
-    pub fn new(ctx: &Context, cascades: u32) -> Result<Self> {
+    /// The kernel for a march domain of `cascades` cascades (1 to 8) whose
+    /// uncontracted box is `inner` scene boxes wide (1 up to
+    /// `2^(cascades-1)`).
+    pub fn new(ctx: &Context, cascades: u32, inner: f32) -> Result<Self> {
         if !(1..=8).contains(&cascades) {
             return Err(Error::Invalid(format!(
                 "scene_contract: {cascades} cascades (1 to 8)"
+            )));
+        }
+        let widest = (1u32 << (cascades - 1)) as f32;
+        if !(1.0..=widest).contains(&inner) {
+            return Err(Error::Invalid(format!(
+                "scene_contract: an uncontracted box of {inner} scene boxes (1 to {widest} with \
+                 {cascades} cascades)"
             )));
         }
         let info = ctx.info();
@@ -44,12 +53,12 @@ impl SceneContract {
         )?;
         Ok(SceneContract {
             pipeline,
-            scale: contract_scale(cascades),
+            scale: contract_scale_with(cascades, inner),
             max_groups: info.max_workgroup_count[0],
         })
     }
 
-    /// The `scale` it contracts with (`2^cascades`).
+    /// The `scale` it contracts with (`2^cascades / inner`).
     pub fn scale(&self) -> f32 {
         self.scale
     }

@@ -227,10 +227,20 @@ pub struct SamplingConfig {
     /// device's storage-buffer range, is under twice `batch_samples`.
     #[serde(default)]
     pub compact_samples: bool,
+    /// Weight of Mip-NeRF 360's distortion loss on each ray's weights
+    /// (`kernels::composite::DistortionLoss`, its distance unit half the
+    /// scene box's side), against floaters and the haze an unbounded scene
+    /// grows between its cameras and its surfaces; 0: none.
+    #[serde(default)]
+    pub distortion: f32,
 }
 
 fn one() -> u32 {
     1
+}
+
+fn one_f32() -> f32 {
+    1.0
 }
 
 /// Instant-NGP's cone angle for scenes larger than the unit box
@@ -290,6 +300,13 @@ pub struct ModelConfig {
     /// spans the whole march domain uniformly (Instant-NGP's `aabb_scale`).
     #[serde(default)]
     pub contraction: bool,
+    /// With `contraction`: the uncontracted box's side in scene-box sides
+    /// (1 up to the march domain's `2^(cascades-1)`). Mip-NeRF 360 and
+    /// nerfacto leave every camera in the undistorted region;
+    /// [`ModelConfig::preset_for`] grows it to hold the training cameras
+    /// ([`contraction_box_for`]).
+    #[serde(default = "one_f32")]
+    pub contraction_box: f32,
     /// A dense NeRF-family model (presets `nerf`, `siren`, `fourier`).
     /// When set, it is the model: the hash grid, the two fused MLPs and the
     /// occupancy grid above are not built; `optimizer` and `schedule` apply.
@@ -354,9 +371,11 @@ impl ModelConfig {
                 max_samples_per_ray: 1024,
                 transmittance_threshold: 1e-4,
                 compact_samples: true,
+                distortion: 0.0,
             },
             batch_samples: 1 << 18,
             contraction: false,
+            contraction_box: 1.0,
             dense: None,
             appearance: None,
         }
@@ -582,10 +601,17 @@ impl ModelConfig {
     ) -> Result<Self> {
         let contraction = dataset.cascades > 1
             && contraction.unwrap_or(dataset.kind == crate::data::SceneKind::Unbounded);
+        let inner = if contraction {
+            contraction_box_for(dataset)
+        } else {
+            1.0
+        };
         let mut cfg = match name {
             "instant_ngp" => {
-                // The scene box spans the middle half of a contracted grid,
-                // 2^-(cascades-1) of an uncontracted one.
+                // A contracted grid holds the uncontracted box in its middle
+                // half: N_max doubles (not scaled up with the box as well,
+                // see contraction_box_for). The scene box spans
+                // 2^-(cascades-1) of an uncontracted grid.
                 let reach = if contraction {
                     2
                 } else {
@@ -596,6 +622,9 @@ impl ModelConfig {
             other => Self::preset(other)?,
         };
         cfg.contraction = contraction && cfg.dense.is_none();
+        if cfg.contraction {
+            cfg.contraction_box = inner;
+        }
         cfg.sampling.cascades = dataset.cascades;
         if dataset.cascades > 1 {
             cfg.sampling.cone_angle = UNBOUNDED_CONE_ANGLE;
@@ -707,6 +736,36 @@ impl ModelConfig {
         }
         Ok(())
     }
+}
+
+/// Margin of [`contraction_box_for`] beyond the farthest camera.
+pub const CONTRACTION_CAMERA_MARGIN: f32 = 1.1;
+
+/// The uncontracted box of a contracted model of `dataset`, in scene-box
+/// sides: large enough to hold every training camera with
+/// [`CONTRACTION_CAMERA_MARGIN`] (L-infinity distance from the box's centre),
+/// at least the scene box and at most the march domain. Cameras in the
+/// contracted shell see the space in front of them squeezed to a few coarse
+/// cells, which the model fills with haze. On the generated unbounded scene
+/// (`vknerf generate --layout unbounded --views 48 --size 64 --seed 3`:
+/// cameras at distance 4 around a box of half-side 1.5; `train --steps
+/// 200`, held-out val): 19.78 dB / SSIM 0.45 with the scene box as the
+/// uncontracted box, 21.11 dB / 0.55 with this one (2.93 boxes); N_max
+/// scaled up with the box as well (1502 instead of 512) overfits: 18.51 dB /
+/// 0.30.
+pub fn contraction_box_for(dataset: &crate::data::Dataset) -> f32 {
+    let centre = dataset.aabb.center();
+    let half = 0.5 * dataset.aabb.size().max_element();
+    let far = dataset
+        .frames
+        .iter()
+        .map(|f| (f.camera.origin() - centre).abs().max_element())
+        .fold(0.0f32, f32::max);
+    let widest = (1u32 << (dataset.cascades.clamp(1, 8) - 1)) as f32;
+    if half <= 0.0 || !far.is_finite() {
+        return 1.0;
+    }
+    (CONTRACTION_CAMERA_MARGIN * far / half).clamp(1.0, widest)
 }
 
 /// N_max for images of `side` pixels (the longer side): 2048 at 800 pixels,

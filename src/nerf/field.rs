@@ -345,7 +345,11 @@ impl Field {
             color,
             adam: Adam::new(ctx)?,
             contract: if config.contraction {
-                Some(SceneContract::new(ctx, config.sampling.cascades)?)
+                Some(SceneContract::new(
+                    ctx,
+                    config.sampling.cascades,
+                    config.contraction_box,
+                )?)
             } else {
                 None
             },

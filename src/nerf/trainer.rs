@@ -9,7 +9,8 @@ use crate::data::camera::Camera;
 use crate::data::{Aabb, Dataset};
 use crate::error::{Error, Result};
 use crate::kernels::composite::{
-    CompositeRound, Compositor, ForwardBuffers, GradientBuffers, Loss, SampleBuffers, ROUND_STATE,
+    CompositeRound, Compositor, DistortionLoss, ForwardBuffers, GradientBuffers, Loss,
+    SampleBuffers, ROUND_STATE,
 };
 use crate::kernels::march::{MarchBuffers, MarchParams, Marcher, RayBuffers as MarchRays};
 use crate::kernels::occupancy::{CellSelection, GridLayout, OccupancyConfig, OccupancyGrid};
@@ -272,7 +273,12 @@ impl<'c> Trainer<'c> {
             raygen: RayGenerator::new(ctx)?,
             batch: RayBatch::new(ctx, max_rays)?,
             marcher: Marcher::new(ctx, max_rays)?,
-            compositor: Compositor::new(ctx, s.transmittance_threshold)?,
+            compositor: Compositor::new(ctx, s.transmittance_threshold)?.with_distortion(
+                (s.distortion > 0.0).then(|| DistortionLoss {
+                    weight: s.distortion,
+                    scale: 0.5 * aabb.size().max_element(),
+                }),
+            )?,
             reduce: ReduceSum::new(ctx, max_rays as u64)?,
             loss: ctx.create_buffer("ray loss", 4 * r)?,
             loss_sum: ctx.create_buffer("loss sum", 8)?,

@@ -266,6 +266,39 @@ pub fn composite_round(
     }
 }
 
+/// Mip-NeRF 360's distortion loss on a ray's weights, against floaters and
+/// the haze unbounded scenes grow between the cameras and the surfaces:
+/// `weight * loss_scale * (sum_i sum_j w_i w_j |m_i - m_j| + 1/3 sum_i w_i^2
+/// d_i)` over the samples up to the ray's termination, where sample `i`
+/// spans `[s(t_i), s(t_i + dt_i)]` of the normalised distance
+/// `s(t) = t / (t + scale)` (0 at the camera, 1 at infinity: Mip-NeRF 360's
+/// disparity-like `s`, with the scene's size `scale` as its unit), `m_i` is
+/// the interval's middle and `d_i` its length.
+///
+/// Gradient (no per-sample storage: three passes over the ray, the first for
+/// the totals `W = sum w`, `MW = sum w m`):
+/// `g_i = dL/dw_i = weight * loss_scale * (2 sum_j w_j |m_i - m_j| + 2/3 w_i d_i)`,
+/// `sum_j w_j |m_i - m_j| = m_i W_<i - MW_<i + (MW - MW_<=i) - m_i (W - W_<=i)`;
+/// `dL/dsigma_k = dt_k (T_{k+1} g_k - sum_{i>k} w_i g_i)` (as `dw_k/dsigma_k
+/// = dt_k T_{k+1}`, `dw_i/dsigma_k = -dt_k w_i` for `i > k`), written as
+/// `dt_k (T_{k+1} g_k + G_<=k) - dt_k G` with `G = sum w g`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DistortionLoss {
+    /// The loss's weight (Mip-NeRF 360: 0.01; nerfacto: 0.002).
+    pub weight: f32,
+    /// The distance at which `s(t) = 1/2` (world units).
+    pub scale: f32,
+}
+
+impl DistortionLoss {
+    /// `(m, d)`: the middle and length of a sample's interval in `s`.
+    pub fn interval(&self, t: f32, dt: f32) -> (f32, f32) {
+        let lo = t / (t + self.scale);
+        let hi = (t + dt) / (t + dt + self.scale);
+        (0.5 * (lo + hi), hi - lo)
+    }
+}
+
 /// Fused loss and backward pass. `forward` is the forward's output for the
 /// same inputs (its `color` and `samples_used` are read); `target`:
 /// `[n_rays, 3]`. The loss is `loss_scale * sum_channels loss(C - target)`.
@@ -275,6 +308,52 @@ pub fn composite_backward(
     forward: &CompositeOutput,
     loss: Loss,
     loss_scale: f32,
+) -> CompositeGradients {
+    composite_backward_with(samples, target, forward, loss, loss_scale, None)
+}
+
+/// Each ray's distortion loss ([`DistortionLoss`], `loss_scale` included),
+/// over the samples up to the forward's termination.
+pub fn distortion_loss(
+    samples: &RaySamples,
+    forward: &CompositeOutput,
+    d: &DistortionLoss,
+    loss_scale: f32,
+) -> Vec<f32> {
+    let mut out = Vec::with_capacity(samples.rays.len());
+    for (ray, &[offset, count]) in samples.rays.iter().enumerate() {
+        let begin = offset as usize;
+        let used = forward.samples_used[ray].min(count) as usize;
+        let mut transmittance = 1.0f32;
+        let mut ws = Vec::new();
+        for s in begin..begin + used {
+            let alpha = sample_alpha(samples.sigma[s], samples.dt[s]);
+            let (m, len) = d.interval(samples.t[s], samples.dt[s]);
+            ws.push((transmittance * alpha, m, len));
+            transmittance *= 1.0 - alpha;
+        }
+        let mut total = 0.0f32;
+        for &(wi, mi, di) in &ws {
+            for &(wj, mj, _) in &ws {
+                total += wi * wj * (mi - mj).abs();
+            }
+            total += wi * wi * di / 3.0;
+        }
+        out.push(d.weight * loss_scale * total);
+    }
+    out
+}
+
+/// [`composite_backward`], plus the gradient of a distortion loss when
+/// `distortion` is given (its value is not in `loss`: see
+/// [`distortion_loss`]).
+pub fn composite_backward_with(
+    samples: &RaySamples,
+    target: &[f32],
+    forward: &CompositeOutput,
+    loss: Loss,
+    loss_scale: f32,
+    distortion: Option<DistortionLoss>,
 ) -> CompositeGradients {
     let n_rays = samples.rays.len();
     let n_samples = samples.sigma.len();
@@ -296,8 +375,27 @@ pub fn composite_backward(
 
         let begin = offset as usize;
         let used = forward.samples_used[ray].min(count) as usize;
+        // Distortion: the totals W and MW first (lam = 0: no distortion).
+        let d = distortion.unwrap_or(DistortionLoss {
+            weight: 0.0,
+            scale: 1.0,
+        });
+        let lam = d.weight * loss_scale;
+        let (mut w_all, mut mw_all) = (0.0f32, 0.0f32);
+        if distortion.is_some() {
+            let mut transmittance = 1.0f32;
+            for s in begin..begin + used {
+                let alpha = sample_alpha(samples.sigma[s], samples.dt[s]);
+                let w = transmittance * alpha;
+                let (m, _) = d.interval(samples.t[s], samples.dt[s]);
+                w_all += w;
+                mw_all += w * m;
+                transmittance *= 1.0 - alpha;
+            }
+        }
         let mut transmittance = 1.0f32;
         let mut acc = [0.0f32; 3];
+        let (mut w_before, mut mw_before, mut g_upto) = (0.0f32, 0.0f32, 0.0f32);
         for s in begin..begin + used {
             let dt = samples.dt[s];
             let alpha = sample_alpha(samples.sigma[s], dt);
@@ -312,9 +410,22 @@ pub fn composite_backward(
             for k in 0..3 {
                 dot += g[k] * (transmittance * c[k] - (color[k] - acc[k]));
             }
-            out.d_sigma[s] = dt * dot;
+            // dL_dist / dw_i, then its part of dL_dist / dsigma_i known so far.
+            let (m, len) = d.interval(samples.t[s], dt);
+            let spread = m * w_before - mw_before + (mw_all - mw_before - w * m)
+                - m * (w_all - w_before - w);
+            let gd = lam * (2.0 * spread + (2.0 / 3.0) * w * len);
+            w_before += w;
+            mw_before += w * m;
+            g_upto += w * gd;
+            out.d_sigma[s] = dt * dot + dt * (transmittance * gd + g_upto);
             for (d, &gk) in out.d_rgb[3 * s..3 * s + 3].iter_mut().zip(&g) {
                 *d = w * gk;
+            }
+        }
+        if distortion.is_some() {
+            for s in begin..begin + used {
+                out.d_sigma[s] -= samples.dt[s] * g_upto;
             }
         }
         // Samples after termination keep their zero gradient.

@@ -3,17 +3,26 @@
 //! nerfacto uses it with a hash grid), from the march domain's `[0,1]^3` to
 //! the field's `[0,1]^3`.
 //!
-//! With `y = scale (v - 0.5)` the position in half-sizes of the scene box
-//! from its centre (`scale = 2^cascades`: the march domain spans
-//! `2^(cascades-1)` boxes) and `m = |y|_inf`: `c = y` for `m <= 1`, else
+//! With `y = scale (v - 0.5)` the position in half-sizes of the uncontracted
+//! box from its centre (`scale = 2^cascades / inner`: the march domain spans
+//! `2^(cascades-1)` scene boxes, the uncontracted box `inner` of them) and `m = |y|_inf`: `c = y` for `m <= 1`, else
 //! `c = (2 - 1/m) y / m`; the field reads `u = (c + 2) / 4`. The scene box
 //! fills the middle half of the field's cube along each axis; the shell
 //! `1 < m < inf` is squeezed into the rest, so a point twice as far from the
 //! box lands half as far from the cube's face.
 
-/// `2^cascades`: the `scale` of a march domain of `cascades` cascades.
+/// `2^cascades`: the `scale` of a march domain of `cascades` cascades whose
+/// uncontracted box is the scene box.
 pub fn contract_scale(cascades: u32) -> f32 {
-    (1u32 << cascades.clamp(1, 8)) as f32
+    contract_scale_with(cascades, 1.0)
+}
+
+/// `2^cascades / inner`: the `scale` of a march domain of `cascades`
+/// cascades whose uncontracted box is `inner` scene boxes wide (1 up to
+/// `2^(cascades-1)`, the whole domain), so that positions within `inner`
+/// half-sides of the centre reach the field undistorted.
+pub fn contract_scale_with(cascades: u32, inner: f32) -> f32 {
+    (1u32 << cascades.clamp(1, 8)) as f32 / inner
 }
 
 /// One position, in the kernel's order of f32 operations.
