@@ -231,19 +231,22 @@ fn march_matches_oracle() {
     let mut rng = Rng::new(17);
     let l128 = GridLayout::new(128, 1).unwrap();
     let l32x3 = GridLayout::new(32, 3).unwrap();
-    // (layout, p_block, p_cell, cone angle, max samples, jitter seed)
+    // (layout, p_block, p_cell, cone angle, max samples, jitter seed, near)
     let cases = [
-        (l128, 0.1, 0.3, 0.0, 1024, None),
-        (l128, 0.9, 0.8, 0.0, 1024, Some(5)),
-        (l128, 0.3, 0.5, 1.0 / 256.0, 1024, Some(6)),
-        (l128, 1.0, 1.0, 0.02, 64, None),
-        (l32x3, 0.2, 0.5, 0.0, 4096, Some(7)),
-        (l32x3, 0.6, 0.7, 1.0 / 256.0, 1024, None),
+        (l128, 0.1, 0.3, 0.0, 1024, None, 0.0),
+        (l128, 0.9, 0.8, 0.0, 1024, Some(5), 0.0),
+        (l128, 0.3, 0.5, 1.0 / 256.0, 1024, Some(6), 0.0),
+        (l128, 1.0, 1.0, 0.02, 64, None, 0.0),
+        (l32x3, 0.2, 0.5, 0.0, 4096, Some(7), 0.0),
+        (l32x3, 0.6, 0.7, 1.0 / 256.0, 1024, None, 0.0),
+        (l32x3, 0.6, 0.7, 1.0 / 256.0, 1024, Some(8), 0.7),
     ];
     let mut total_samples = 0;
-    for (case, &(layout, p_block, p_cell, cone, max_samples, seed)) in cases.iter().enumerate() {
+    for (case, &(layout, p_block, p_cell, cone, max_samples, seed, near)) in
+        cases.iter().enumerate()
+    {
         let bitfield = random_bitfield(&layout, case as u32, p_block, p_cell);
-        let params = MarchParams::new(&aabb, layout, cone, max_samples);
+        let params = MarchParams::new(&aabb, layout, cone, max_samples).with_near(near);
         for &n in &[1usize, 37, 1000, 20001] {
             let (origins, dirs) = random_rays(&mut rng, n, &aabb);
             let want = oracle::march(&params, &bitfield, &origins, &dirs, seed, u32::MAX);
@@ -281,6 +284,17 @@ fn march_matches_oracle() {
                 }
                 let max = want.rays.iter().map(|r| r[1]).max().unwrap();
                 assert!(max <= max_samples);
+                // No sample before the near distance; with it, rays that
+                // start inside the domain lose their first samples.
+                assert!(
+                    want.t.iter().all(|&t| t >= near),
+                    "{what}: a sample before near"
+                );
+                if near > 0.0 {
+                    let p0 = MarchParams::new(&aabb, layout, cone, max_samples);
+                    let all = oracle::march(&p0, &bitfield, &origins, &dirs, seed, u32::MAX);
+                    assert!(all.t.iter().any(|&t| t < near), "{what}: near cut nothing");
+                }
             }
         }
     }

@@ -159,20 +159,21 @@ fn forward_facing_rig_trains_in_ndc() {
     assert!(depth < 0.25, "median relative depth error {depth:.3}");
 }
 
-/// The unbounded walk trains with cascades out to its sky and the scene
-/// contraction. Floor: the model reached 18.70 and 18.71 dB, and 18.96 dB
-/// with the contraction's box grown to hold the cameras, against the mean colour's 16.27 dB (+2.4 to +2.7 dB); baseline + 1.5 dB
-/// leaves 0.9 dB for noise and fails a model that learned only the mean
-/// colour or the sky. No depth floor: at 40 pixels and 32 views this tiny
-/// model wraps each camera in a haze that renders its own photo (median
-/// depth 0.8 to 1.0 units for surfaces 3 to 24 units away; the median depth
-/// error, printed, is about 0.84): Instant-NGP's near distance, which this
-/// marcher lacks, is the remedy (see the note).
+/// The unbounded walk trains with cascades out to its sky, the scene
+/// contraction and a near distance. Floor: the model reached 19.74 dB
+/// against the mean colour's 16.27 dB (+3.5 dB; 18.70 and 18.71 dB with the
+/// contraction's box the scene box and no near distance, 18.96 dB with the
+/// box grown to hold the cameras); baseline + 2 dB leaves 1.5 dB for noise
+/// and fails a model that learned only the mean colour or the sky. No depth
+/// floor: at 40 pixels and 32 views this tiny model still puts a haze
+/// between the near distance and the surfaces that renders each camera's
+/// own photo (median relative depth error, printed: 0.63 here, 0.84 before
+/// the near distance).
 #[test]
 fn unbounded_walk_trains_with_cascades() {
     let (psnr, base, _depth) = train_layout(SceneKind::Unbounded, 32, 300);
     assert!(
-        psnr > base + 1.5,
+        psnr > base + 2.0,
         "PSNR {psnr:.2} dB, baseline {base:.2} dB"
     );
 }

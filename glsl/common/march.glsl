@@ -32,6 +32,9 @@ layout(push_constant) uniform Push {
     float dt_max;
     float cone_angle;
     float dt_to_cells;
+    // Distance from the origin before which a ray takes no samples
+    // (Instant-NGP's near_distance; 0: from the origin).
+    float near;
 #ifdef MARCH_PUSH_EXTRA
     // Members of a kernel that marches and does more (render_fused).
     MARCH_PUSH_EXTRA
@@ -91,12 +94,12 @@ float distance_to_next_voxel(vec3 u, vec3 d_n, vec3 idir, uint mip) {
     return max(scaled, 0.0);
 }
 
-// The ray's [t0, t1] in the march domain (t0 >= 0); false if it misses.
+// The ray's [t0, t1] in the march domain (t0 >= near); false if it misses.
 bool ray_domain(vec3 o_n, vec3 d_n, vec3 idir, out float t0, out float t1) {
     float half_size = 0.5 * pow2(int(pc.cascades) - 1);
     float lo = 0.5 - half_size;
     float hi = 0.5 + half_size;
-    t0 = 0.0;
+    t0 = pc.near;
     t1 = uintBitsToFloat(0x7f800000u);
     bool hit = true;
     for (int k = 0; k < 3; ++k) {

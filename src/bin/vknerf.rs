@@ -467,7 +467,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             } else {
                 model::new_model(&ctx, &train, &cfg, *seed)?
             };
-            println!("preset {}", trainer.config().preset);
+            println!("model {}", trainer.config().summary());
             let budget = match (seconds, steps) {
                 (_, Some(n)) => Budget::Steps(*n),
                 (Some(s), None) => Budget::Seconds(*s),
@@ -557,19 +557,22 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 println!("wrote {} and {}", gif.display(), json.display());
             } else {
                 let mut seconds = 0.0;
-                for (i, camera) in cameras.iter().enumerate() {
+                // Every N-th view, named by its index in the split.
+                let mut written = 0usize;
+                for (i, camera) in cameras.iter().enumerate().step_by(args.every.max(1)) {
                     let start = std::time::Instant::now();
                     let r = trainer.render(camera, background)?;
                     seconds += start.elapsed().as_secs_f64();
                     run::write_view(out, &format!("{i:03}"), &r)?;
+                    written += 1;
                 }
                 println!(
                     "wrote {} views to {} ({} path, {:.0} ms per view, the first one's kernel \
                      compiles included)",
-                    cameras.len(),
+                    written,
                     out.display(),
                     trainer.render_path_name(),
-                    1e3 * seconds / cameras.len().max(1) as f64
+                    1e3 * seconds / written.max(1) as f64
                 );
             }
             Ok(true)

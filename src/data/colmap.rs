@@ -226,6 +226,28 @@ impl ColmapCamera {
     }
 }
 
+/// A view's near and far depth bounds (capture units, along the camera's
+/// -Z axis): the 0.1 and 99.9 percentile depths of the sparse points it
+/// observes in front of it, as LLFF's `imgs2poses` computes them; `None`
+/// where it observes none.
+fn view_bounds(img: &ColmapImage, c2w: &Mat4, points: &HashMap<u64, DVec3>) -> Option<[f32; 2]> {
+    let origin = c2w.w_axis.truncate().as_dvec3();
+    let forward = -c2w.z_axis.truncate().as_dvec3().normalize_or_zero();
+    let mut depths: Vec<f64> = img
+        .points2d
+        .iter()
+        .filter_map(|o| points.get(&o.point3d_id?))
+        .map(|p| (*p - origin).dot(forward))
+        .filter(|d| *d > 0.0)
+        .collect();
+    if depths.is_empty() {
+        return None;
+    }
+    depths.sort_by(f64::total_cmp);
+    let at = |q: f64| depths[((depths.len() - 1) as f64 * q).round() as usize] as f32;
+    Some([at(0.001), at(0.999)])
+}
+
 /// One keypoint of an image: `(X, Y, POINT3D_ID)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Observation {
@@ -1438,6 +1460,15 @@ pub fn load_colmap(dir: &Path, split: Split, opts: &LoadOptions) -> Result<Datas
             depth_file: None,
         })
         .collect();
+    let by_id: HashMap<u64, DVec3> = model
+        .points3d
+        .iter()
+        .map(|p| (p.id, DVec3::from(p.xyz)))
+        .collect();
+    let bounds: Vec<Option<[f32; 2]>> = selected
+        .iter()
+        .map(|(img, _, _, c2w, _)| view_bounds(img, c2w, &by_id))
+        .collect();
     let images = decode_all(&pending)?;
     let mut intrinsics = Vec::with_capacity(images.len());
     for ((img, cam, k, _, file), image) in selected.iter().zip(&images) {
@@ -1492,12 +1523,13 @@ pub fn load_colmap(dir: &Path, split: Split, opts: &LoadOptions) -> Result<Datas
         .into_iter()
         .zip(images)
         .zip(intrinsics)
-        .map(|((p, image), k)| Frame {
+        .zip(bounds)
+        .map(|(((p, image), k), b)| Frame {
             camera: Camera::new(k, t.c2w_to_world(&p.c2w)),
             image,
             file: p.image_path,
             depth_file: None,
-            bounds: None,
+            bounds: b.map(|b| b.map(|x| x * t.scale)),
         })
         .collect();
     let world_points = model

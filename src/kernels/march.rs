@@ -45,6 +45,7 @@ push_constants! {
         pub dt_max: f32,
         pub cone_angle: f32,
         pub dt_to_cells: f32,
+        pub near: f32,
     }
 }
 
@@ -70,6 +71,7 @@ impl MarchPush {
             dt_max: params.dt_max,
             cone_angle: params.cone_angle,
             dt_to_cells: params.dt_to_cells,
+            near: params.near,
         }
     }
 }

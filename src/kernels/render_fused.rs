@@ -51,11 +51,11 @@ push_constants! {
         pub dt_max: f32,
         pub cone_angle: f32,
         pub dt_to_cells: f32,
+        pub near: f32,
         pub threshold: f32,
         pub bg_r: f32,
         pub bg_g: f32,
         pub bg_b: f32,
-        pub zero: u32,
         pub wd: u64,
         pub wc: u64,
     }
@@ -221,7 +221,7 @@ layout(std430, set = 0, binding = 8) writeonly buffer Depth { float depth[]; };
 layout(std430, set = 0, binding = 9) writeonly buffer Median { float median_depth[]; };
 layout(std430, set = 0, binding = 10) writeonly buffer Used { uint samples_used[]; };
 #define MARCH_VISIT
-#define MARCH_PUSH_EXTRA float threshold; float bg_r; float bg_g; float bg_b; uint zero; \\
+#define MARCH_PUSH_EXTRA float threshold; float bg_r; float bg_g; float bg_b; \\
     uint64_t wd; uint64_t wc;
 #include \"hash_grid_lane.glsl\"
 #include \"sh.glsl\"
@@ -388,11 +388,11 @@ impl FusedRenderer {
             dt_max: m.dt_max,
             cone_angle: m.cone_angle,
             dt_to_cells: m.dt_to_cells,
+            near: m.near,
             threshold,
             bg_r: background[0],
             bg_g: background[1],
             bg_b: background[2],
-            zero: 0,
             wd: field.density.device_address(),
             wc: field.color.device_address(),
         };

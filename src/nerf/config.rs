@@ -233,6 +233,12 @@ pub struct SamplingConfig {
     /// grows between its cameras and its surfaces; 0: none.
     #[serde(default)]
     pub distortion: f32,
+    /// Distance from each camera before which rays take no samples
+    /// (Instant-NGP's `near_distance`), world units; 0: from the camera.
+    /// [`ModelConfig::preset_for`] sets it for unbounded scenes whose views
+    /// carry depth bounds ([`near_for`]).
+    #[serde(default)]
+    pub near: f32,
 }
 
 fn one() -> u32 {
@@ -372,6 +378,7 @@ impl ModelConfig {
                 transmittance_threshold: 1e-4,
                 compact_samples: true,
                 distortion: 0.0,
+                near: 0.0,
             },
             batch_samples: 1 << 18,
             contraction: false,
@@ -588,6 +595,42 @@ impl ModelConfig {
     /// (`contraction`; N_max doubles, the box filling half the grid); without
     /// contraction N_max is multiplied by `2^(cascades - 1)` (as instant-ngp
     /// scales its `desired_resolution` by `aabb_scale`).
+    /// One line on what the model is: its encoding, grid, sampling and
+    /// options (the CLI prints it before training).
+    pub fn summary(&self) -> String {
+        let s = &self.sampling;
+        let mut out = if self.dense.is_some() {
+            format!("{}: dense MLP", self.preset)
+        } else {
+            let e = &self.encoding;
+            let n_max = e.base_resolution as f32 * e.per_level_scale.powi(e.n_levels as i32 - 1);
+            format!(
+                "{}: hash grid of {} levels, 2^{} entries, N_max {:.0}",
+                self.preset, e.n_levels, e.log2_hashmap_size, n_max
+            )
+        };
+        out += &format!(
+            "; occupancy {} cascade(s) of {}^3, cone angle {}; {} samples a batch",
+            s.cascades, s.grid_resolution, s.cone_angle, self.batch_samples
+        );
+        if self.contraction {
+            out += &format!(
+                "; scene contraction, undistorted within {:.2} scene boxes",
+                self.contraction_box
+            );
+        }
+        if let Some(a) = &self.appearance {
+            out += &format!("; appearance codes of {} dims", a.dims);
+        }
+        if s.near > 0.0 {
+            out += &format!("; rays start {:.3} from the camera", s.near);
+        }
+        if s.distortion > 0.0 {
+            out += &format!("; distortion loss {}", s.distortion);
+        }
+        out
+    }
+
     pub fn preset_for(name: &str, dataset: &crate::data::Dataset) -> Result<Self> {
         Self::preset_for_with(name, dataset, None)
     }
@@ -643,6 +686,9 @@ impl ModelConfig {
             // 4, 150 s, paired runs on 2 lavapipe cores): 165 steps and
             // 21.38 dB without it, 110 steps and 19.26 dB with it.
             cfg.sampling.compact_samples = false;
+        }
+        if dataset.kind == crate::data::SceneKind::Unbounded {
+            cfg.sampling.near = near_for(dataset);
         }
         Ok(cfg)
     }
@@ -736,6 +782,27 @@ impl ModelConfig {
         }
         Ok(())
     }
+}
+
+/// [`near_for`]'s fraction of the nearest depth bound.
+pub const NEAR_FRACTION: f32 = 0.5;
+
+/// The near distance of an unbounded scene: [`NEAR_FRACTION`] of the least
+/// near depth bound over its views (COLMAP's sparse points at each view's
+/// 0.1 percentile depth, LLFF's bounds, the generator's exact depth); 0
+/// where no view has bounds (Instant-NGP's `transforms.json`). Inside an
+/// unbounded scene's march domain every camera can fill the space just in
+/// front of it with a haze that renders its own photo and no other (the
+/// held-out views then look through it); no surface is that close.
+pub fn near_for(dataset: &crate::data::Dataset) -> f32 {
+    dataset
+        .frames
+        .iter()
+        .filter_map(|f| f.bounds)
+        .map(|[near, _]| near)
+        .filter(|n| n.is_finite() && *n > 0.0)
+        .fold(None, |m: Option<f32>, n| Some(m.map_or(n, |m| m.min(n))))
+        .map_or(0.0, |n| NEAR_FRACTION * n)
 }
 
 /// Margin of [`contraction_box_for`] beyond the farthest camera.

@@ -245,7 +245,8 @@ impl<'c> Trainer<'c> {
                 threshold: s.density_threshold,
             },
         )?;
-        let params = MarchParams::new(&aabb, layout, s.cone_angle, s.max_samples_per_ray);
+        let params =
+            MarchParams::new(&aabb, layout, s.cone_angle, s.max_samples_per_ray).with_near(s.near);
         let max_rays = (capacity / 4).max(1024);
         let c = march_capacity as u64;
         let samples = Samples {

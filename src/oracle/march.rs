@@ -73,6 +73,9 @@ pub struct MarchParams {
     pub dt_to_cells: f32,
     /// Samples per ray at most (<= [`MAX_ITERATIONS`]).
     pub max_samples: u32,
+    /// Distance from the origin before which rays take no samples
+    /// (Instant-NGP's `near_distance`, world units; 0 by default).
+    pub near: f32,
 }
 
 impl MarchParams {
@@ -92,7 +95,15 @@ impl MarchParams {
             cone_angle: cone_angle.max(0.0),
             dt_to_cells: 2.0 * layout.res as f32 * 3f32.sqrt() / diag,
             max_samples: max_samples.clamp(1, MAX_ITERATIONS),
+            near: 0.0,
         }
+    }
+
+    /// The same with rays starting `near` (world units, >= 0) from their
+    /// origins.
+    pub fn with_near(mut self, near: f32) -> Self {
+        self.near = near.max(0.0);
+        self
     }
 
     /// `clamp(t * cone_angle, dt_min, dt_max)`.
@@ -175,7 +186,7 @@ pub fn distance_to_next_voxel(
     (t * (1.0 / res_mip)).max(0.0)
 }
 
-/// The ray's `[t0, t1]` within the march domain (`t0 >= 0`), or `None`.
+/// The ray's `[t0, t1]` within the march domain (`t0 >= near`), or `None`.
 pub fn ray_domain(
     p: &MarchParams,
     o_n: [f32; 3],
@@ -184,7 +195,7 @@ pub fn ray_domain(
 ) -> Option<(f32, f32)> {
     let half = 0.5 * pow2(p.layout.cascades as i32 - 1);
     let (lo, hi) = (0.5 - half, 0.5 + half);
-    let mut t0 = 0.0f32;
+    let mut t0 = p.near;
     let mut t1 = f32::INFINITY;
     for k in 0..3 {
         if d_n[k] == 0.0 {
