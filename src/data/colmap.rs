@@ -240,12 +240,9 @@ fn view_bounds(img: &ColmapImage, c2w: &Mat4, points: &HashMap<u64, DVec3>) -> O
         .map(|p| (*p - origin).dot(forward))
         .filter(|d| *d > 0.0)
         .collect();
-    if depths.is_empty() {
-        return None;
-    }
-    depths.sort_by(f64::total_cmp);
-    let at = |q: f64| depths[((depths.len() - 1) as f64 * q).round() as usize] as f32;
-    Some([at(0.001), at(0.999)])
+    let near = normalize::percentile(&mut depths, 0.001)?;
+    let far = normalize::percentile(&mut depths, 0.999)?;
+    Some([near as f32, far as f32])
 }
 
 /// One keypoint of an image: `(X, Y, POINT3D_ID)`.

@@ -343,7 +343,7 @@ fn focus_point(origins: &[DVec3], forwards: &[DVec3]) -> Option<DVec3> {
 }
 
 /// Percentile `q` in `[0, 1]` of `v` (sorted in place), or `None` if empty.
-fn percentile(v: &mut [f64], q: f64) -> Option<f64> {
+pub(super) fn percentile(v: &mut [f64], q: f64) -> Option<f64> {
     if v.is_empty() {
         return None;
     }

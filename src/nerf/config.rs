@@ -587,14 +587,6 @@ impl ModelConfig {
         }
     }
 
-    /// [`ModelConfig::preset`] sized to a dataset: `instant_ngp`'s finest
-    /// hash-grid resolution N_max follows [`n_max_for_image`] over the scene
-    /// box; the occupancy grid gets the dataset's cascades, and steps grow
-    /// with distance ([`UNBOUNDED_CONE_ANGLE`]) where there are several.
-    /// Unbounded scenes contract positions before the hash grid
-    /// (`contraction`; N_max doubles, the box filling half the grid); without
-    /// contraction N_max is multiplied by `2^(cascades - 1)` (as instant-ngp
-    /// scales its `desired_resolution` by `aabb_scale`).
     /// One line on what the model is: its encoding, grid, sampling and
     /// options (the CLI prints it before training).
     pub fn summary(&self) -> String {
@@ -631,6 +623,14 @@ impl ModelConfig {
         out
     }
 
+    /// [`ModelConfig::preset`] sized to a dataset: `instant_ngp`'s finest
+    /// hash-grid resolution N_max follows [`n_max_for_image`] over the scene
+    /// box; the occupancy grid gets the dataset's cascades, and steps grow
+    /// with distance ([`UNBOUNDED_CONE_ANGLE`]) where there are several.
+    /// Unbounded scenes contract positions before the hash grid
+    /// (`contraction`; N_max doubles, the box filling half the grid); without
+    /// contraction N_max is multiplied by `2^(cascades - 1)` (as instant-ngp
+    /// scales its `desired_resolution` by `aabb_scale`).
     pub fn preset_for(name: &str, dataset: &crate::data::Dataset) -> Result<Self> {
         Self::preset_for_with(name, dataset, None)
     }
