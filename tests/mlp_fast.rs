@@ -7,7 +7,7 @@ mod common;
 
 use vknerf::compare::compare;
 use vknerf::kernels::mlp_codegen::{GradVariant, Layout};
-use vknerf::kernels::mlp_fast::{compile_glsl, GeneratedMlp, GradTuning};
+use vknerf::kernels::mlp_fast::{compile_glsl, GeneratedMlp, GradTuning, MlpBuffers};
 use vknerf::kernels::BatchLayout;
 use vknerf::oracle::mlp::{self as oracle, MlpConfig, OutputActivation};
 use vknerf::rng::Rng;
@@ -303,4 +303,70 @@ fn spirv_is_cached() {
     assert_eq!(a, b);
     assert_eq!(how, "memory");
     assert_eq!(ms, 0.0);
+}
+
+/// `precompile` dispatches each kernel the gradient variant uses once, under
+/// validation (split and fused backward, both variants), and refuses an index
+/// past them. The partials variant has one more kernel (its sum).
+#[test]
+fn precompile_dispatches_each_kernel_once() {
+    let ctx = common::context();
+    let cfg = MlpConfig::new(8, 16, 2, 4, OutputActivation::Sigmoid);
+    for fused in [false, true] {
+        let tuning = GradTuning {
+            fused,
+            max_weights_per_kernel: 256,
+            ..GradTuning::for_device(&ctx)
+        };
+        let mut m = GeneratedMlp::with_tuning(&ctx, &cfg, tuning).unwrap();
+        let n = 8;
+        let buf = |name: &str, floats: usize| ctx.create_buffer(name, 4 * floats as u64).unwrap();
+        let (x, w, y) = (buf("x", n * 8), buf("w", cfg.n_params()), buf("y", n * 4));
+        let (a, dy, dx, dw) = (
+            buf("a", cfg.activations_len(n)),
+            buf("dy", n * 4),
+            buf("dx", n * 8),
+            buf("dw", cfg.n_params()),
+        );
+        let b = MlpBuffers {
+            input: &x,
+            weights: &w,
+            output: &y,
+            activations: &a,
+            d_output: &dy,
+            d_input: &dx,
+            d_weights: &dw,
+        };
+        assert!(
+            m.precompile(&ctx, 0, &b).is_err(),
+            "precompile before reserve(8)"
+        );
+        m.reserve(&ctx, 8).unwrap();
+        let mut counts = Vec::new();
+        for variant in [GradVariant::Atomic, GradVariant::Partials] {
+            if m.set_grad_variant(variant).is_err() {
+                continue;
+            }
+            let k = m.precompile_kernels();
+            for i in 0..k {
+                m.precompile(&ctx, i, &b)
+                    .unwrap_or_else(|e| panic!("fused {fused} {variant:?} kernel {i}: {e}"));
+            }
+            assert!(m.precompile(&ctx, k, &b).is_err());
+            counts.push(k);
+        }
+        // forward, inference, then the backward: one fused kernel, or the
+        // data gradient and a kernel per block of at most 256 of the 448
+        // weights (two blocks or more); the partials variant adds its sum.
+        let partials = *counts.last().unwrap();
+        if fused {
+            assert_eq!(partials, 2 + 1 + 1);
+        } else {
+            assert!(partials >= 6, "{partials} kernels");
+        }
+        if counts.len() == 2 {
+            assert_eq!(counts[0] + 1, partials);
+        }
+    }
+    common::finish(ctx);
 }

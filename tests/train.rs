@@ -111,3 +111,94 @@ fn training_a_tiny_scene_reaches_a_psnr_floor_on_held_out_views() {
     common::finish(ctx);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `run::warm_up` dispatches a training step and a render to compile their
+/// kernels, then undoes the step: every tensor of the checkpoint (parameters,
+/// Adam's moments, the occupancy grid), the step count and the batch size
+/// come back bit for bit, so a timed run after it is the run without it.
+#[test]
+fn warm_up_leaves_the_model_as_it_was() {
+    let dir = std::env::temp_dir().join(format!("vknerf-warm-up-test-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    generate(
+        &dir,
+        &GenerateOptions {
+            views: 8,
+            size: 24,
+            seed: 5,
+        },
+    )
+    .unwrap();
+    let train = load_blender(&dir, Split::Train, 1).unwrap();
+    let ctx = common::context();
+    let mut trainer = Trainer::new(&ctx, &train, &tiny_config(), 3).unwrap();
+    // A few steps first, so that the moments and the grid are not all zero.
+    for _ in 0..3 {
+        trainer.step(false).unwrap();
+    }
+    let before = trainer.checkpoint().unwrap();
+    let seconds = vknerf::nerf::run::warm_up(&mut trainer).unwrap();
+    assert!(seconds > 0.0);
+    let after = trainer.checkpoint().unwrap();
+    assert_eq!(after.step, before.step);
+    assert_eq!(after.metadata, before.metadata);
+    assert_eq!(
+        after.tensors.keys().collect::<Vec<_>>(),
+        before.tensors.keys().collect::<Vec<_>>()
+    );
+    for (name, t) in &before.tensors {
+        let u = &after.tensors[name];
+        assert!(
+            t.data.len() == u.data.len()
+                && t.data
+                    .iter()
+                    .zip(&u.data)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+            "tensor {name} differs after the warm-up"
+        );
+    }
+    // The step it took did change the model (so the comparison above can fail).
+    trainer.step(false).unwrap();
+    let stepped = trainer.checkpoint().unwrap();
+    assert_ne!(
+        stepped.tensors["hash_table"].data,
+        before.tensors["hash_table"].data
+    );
+    drop(trainer);
+    common::finish(ctx);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// `Field::precompile_parallel` dispatches each network kernel once, however
+/// many threads (each on a device of its own) share the list.
+#[test]
+fn precompiling_on_threads_dispatches_each_kernel_once() {
+    let dir = std::env::temp_dir().join(format!("vknerf-precompile-test-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    generate(
+        &dir,
+        &GenerateOptions {
+            views: 4,
+            size: 16,
+            seed: 5,
+        },
+    )
+    .unwrap();
+    let train = load_blender(&dir, Split::Train, 1).unwrap();
+    let ctx = common::context();
+    let trainer = Trainer::new(&ctx, &train, &tiny_config(), 3).unwrap();
+    let total = trainer.field.precompile_kernels();
+    assert_eq!(trainer.precompile(1).unwrap(), total);
+    assert_eq!(trainer.precompile(2).unwrap(), total);
+    assert!(trainer.field.precompile(&ctx, total).is_err());
+    if ctx.info().device_type == "CPU" {
+        // forward, inference, data gradient and weight-gradient blocks of
+        // each of the two networks.
+        assert!(total >= 2 * 4, "{total} kernels");
+    } else {
+        assert_eq!(total, 0, "only the generated networks precompile");
+    }
+    drop(trainer);
+    common::finish(ctx);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

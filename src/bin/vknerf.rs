@@ -476,9 +476,10 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             let report = run::train(trainer.as_mut(), budget, out, 60.0, true)?;
             print_stages(&report);
             println!(
-                "{} steps in {:.1} s, {:.0} samples/s; checkpoint {}",
+                "{} steps in {:.1} s (after {:.1} s compiling kernels), {:.0} samples/s; checkpoint {}",
                 report.steps,
                 report.train_seconds,
+                report.compile_seconds,
                 report.samples_per_second,
                 report.checkpoint.display()
             );
@@ -608,6 +609,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             Ok(true)
         }
         Command::Demo { out, seconds } => {
+            let demo_start = std::time::Instant::now();
             let ctx = open(cli)?;
             println!("{}\n", ctx.info());
             let scene = out.join("scene");
@@ -631,13 +633,19 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             let summary = run::evaluate(&trainer, &test, Some(&views))?;
             let gif = run::render_orbit(&trainer, &train, &out.join("orbit"), 24)?;
             let metrics = out.join("metrics.json");
-            write_metrics(out, &run::metrics_json(&ctx, Some(&report), Some(&summary)))?;
+            let mut json = run::metrics_json(&ctx, Some(&report), Some(&summary));
+            let total = demo_start.elapsed().as_secs_f64();
+            json["demo_seconds"] = serde_json::json!(total);
+            write_metrics(out, &json)?;
             println!(
-                "\n{} steps in {:.0} s ({:.0} samples/s)\ntest PSNR {:.2} dB, SSIM {:.4} over {} views\n\
+                "\n{} steps in {:.0} s ({:.0} samples/s), after {:.1} s compiling kernels; \
+                 {:.0} s in all\ntest PSNR {:.2} dB, SSIM {:.4} over {} views\n\
                  checkpoint: {}\ntest renders: {}\norbit: {}\nmetrics: {}",
                 report.steps,
                 report.train_seconds,
                 report.samples_per_second,
+                report.compile_seconds,
+                total,
                 summary.mean_psnr,
                 summary.mean_ssim,
                 summary.views.len(),

@@ -3,7 +3,7 @@
 //! `mlp_codegen`'s (lane = sample, straight-line code over named scalars,
 //! weights read through `buffer_reference` pointers at literal offsets, one
 //! pointer per 32 weights (`mlp_codegen::based_weights`: shorter code, see
-//! `shared/LAVAPIPE.md` and the README), but one layer per kernel and a block of the
+//! `shared/LAVAPIPE.md` and docs/lavapipe_notes.md), but one layer per kernel and a block of the
 //! layer's rows (or columns) per dispatch, so that a 256 x 256 layer is
 //! several kernels of a few thousand multiply-adds each instead of one
 //! straight-line network too big for lavapipe's compiler. The block's first

@@ -86,7 +86,7 @@ pub enum Mapping {
 pub const LANE_MAX_LEVELS: u32 = 16;
 
 /// Levels per lane-per-sample pipeline: each dispatch then touches only a few
-/// levels' tables, which stay in cache. Measured on lavapipe (BENCHMARKS.md):
+/// levels' tables, which stay in cache. Measured on lavapipe (docs/benchmarks_history.md):
 /// blocks of one level are fastest at 2^18 samples; `VKNERF_HASH_LANE_BLOCK`
 /// overrides it.
 fn lane_block(_info: &crate::vk::DeviceInfo) -> u32 {

@@ -595,7 +595,7 @@ pub type WeightFn = Box<dyn FnMut(&mut String, usize) -> String>;
 /// weight is a broadcast load, and with its own base its x86 encoding takes a
 /// one-byte instead of a four-byte displacement (6 instead of 9 bytes of
 /// code). Measured 1.02-1.15x faster on the generated forward kernels of the
-/// 64-wide networks on a Zen 2 (paired runs, `BENCHMARKS.md`).
+/// 64-wide networks on a Zen 2 (paired runs, docs/benchmarks_history.md).
 pub fn based_weights<'a>(
     tag: &'a str,
     ptr: &'a str,

@@ -215,7 +215,7 @@ impl Default for GradTuning {
     /// samples; 2048 accumulators per kernel and 4 samples per lane per
     /// iteration measured 1.7x faster than 1024 and 1 on the Instant-NGP
     /// networks' weight gradients (2048 and 4 compile in at most 6.3 s cold,
-    /// 4096 took 21 s; BENCHMARKS.md).
+    /// 4096 took 21 s; docs/benchmarks_history.md).
     fn default() -> Self {
         GradTuning {
             layout: Layout::CPU,
@@ -243,7 +243,7 @@ impl GradTuning {
     /// network of two or more hidden layers gets two samples per lane, 6
     /// outputs per chunk ([`Layout::CPU_DEEP`]): the colour network's
     /// inference ran 1.1x faster so on lavapipe, the density network's (one
-    /// hidden layer) was no faster (BENCHMARKS.md).
+    /// hidden layer) was no faster (docs/benchmarks_history.md).
     pub fn for_network(ctx: &Context, config: Option<&MlpConfig>) -> Self {
         let cpu = ctx.info().device_type == "CPU";
         let base = if cpu {
@@ -294,6 +294,108 @@ struct GradKernel {
     blocks: Vec<GradBlock>,
     atomic: Option<Pipeline>,
     partials: Pipeline,
+}
+
+/// One generated kernel to compile ([`create_pipelines`]).
+struct PipelineJob {
+    name: String,
+    src: String,
+    bindings: u32,
+    push: (u32, &'static [u32]),
+    workgroup: u32,
+}
+
+/// Compiles `jobs` (shaderc, cached, then `vkCreateComputePipelines`) on as
+/// many threads as there are cores, taking them from one list: pipeline
+/// creation is thread-safe, and the driver's share of it (lavapipe
+/// translates the SPIR-V and optimises its NIR there, seconds for the
+/// biggest kernels) runs on the calling thread. Pipelines in `jobs`' order.
+fn create_pipelines(
+    ctx: &Context,
+    jobs: &[PipelineJob],
+) -> Result<(Vec<Pipeline>, Vec<CompileInfo>)> {
+    let info = ctx.info();
+    let one = |job: &PipelineJob| -> Result<(Pipeline, CompileInfo)> {
+        let (spirv, source, shaderc_ms) = compile_glsl(&job.name, &job.src)?;
+        let start = Instant::now();
+        let mut desc =
+            PipelineDesc::new(&job.name, &spirv, job.bindings).local_size([job.workgroup, 1, 1]);
+        desc = mlp_codegen::declare_texel_bindings(desc, &job.src);
+        desc.push_constant_bytes = job.push.0;
+        desc.push_offsets = job.push.1;
+        if job.workgroup == mlp_codegen::GRAD_LANES && info.subgroup_size < job.workgroup {
+            desc.subgroup_size = Some(job.workgroup);
+        }
+        let p = ctx.create_pipeline(&desc)?;
+        Ok((
+            p,
+            CompileInfo {
+                name: job.name.clone(),
+                glsl_bytes: job.src.len(),
+                source: source.into(),
+                shaderc_ms,
+                pipeline_ms: start.elapsed().as_secs_f64() * 1e3,
+            },
+        ))
+    };
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .min(jobs.len());
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    type Built = (usize, Result<(Pipeline, CompileInfo)>);
+    let results: Vec<Vec<Built>> = std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..threads)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut mine = Vec::new();
+                    loop {
+                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let Some(job) = jobs.get(i) else {
+                            return mine;
+                        };
+                        mine.push((i, one(job)));
+                    }
+                })
+            })
+            .collect();
+        workers
+            .into_iter()
+            .map(|w| w.join().unwrap_or_default())
+            .collect()
+    });
+    let mut slots: Vec<Option<(Pipeline, CompileInfo)>> = (0..jobs.len()).map(|_| None).collect();
+    for (i, r) in results.into_iter().flatten() {
+        slots[i] = Some(r?);
+    }
+    slots
+        .into_iter()
+        .zip(jobs)
+        .map(|(s, job)| {
+            s.ok_or_else(|| Error::Invalid(format!("generated mlp: compiling {} failed", job.name)))
+        })
+        .collect::<Result<Vec<_>>>()
+        .map(|v| v.into_iter().unzip())
+}
+
+/// The buffers [`GeneratedMlp::precompile`] binds: those the model's own
+/// dispatches bind (the same sizes), as in [`GeneratedMlp::record_forward`]
+/// and [`GeneratedMlp::record_backward`].
+#[derive(Clone, Copy)]
+pub struct MlpBuffers<'a> {
+    /// `[n, in]`.
+    pub input: &'a Buffer,
+    /// `[n_params]`.
+    pub weights: &'a Buffer,
+    /// `[n, out]`.
+    pub output: &'a Buffer,
+    /// `[n_hidden_layers, n, H]`.
+    pub activations: &'a Buffer,
+    /// `[n, out]`.
+    pub d_output: &'a Buffer,
+    /// `[n, in]`.
+    pub d_input: &'a Buffer,
+    /// `[n_params]`.
+    pub d_weights: &'a Buffer,
 }
 
 /// The generated MLP for one [`MlpConfig`]: forward (training and inference)
@@ -396,31 +498,23 @@ impl GeneratedMlp {
             .max_workgroup_invocations
             .min(info.max_workgroup_size[0])
             .min(256);
-        let mut compile = Vec::new();
+        // Every kernel is generated here and compiled (shaderc, then the
+        // driver's pipeline creation) below, on every core at once.
+        let mut jobs: Vec<PipelineJob> = Vec::new();
         let mut build = |name: &str,
                          src: String,
                          bindings: u32,
-                         push: (u32, &[u32]),
+                         push: (u32, &'static [u32]),
                          wg: u32|
-         -> Result<Pipeline> {
-            let (spirv, source, shaderc_ms) = compile_glsl(name, &src)?;
-            let start = Instant::now();
-            let mut desc = PipelineDesc::new(name, &spirv, bindings).local_size([wg, 1, 1]);
-            desc = mlp_codegen::declare_texel_bindings(desc, &src);
-            desc.push_constant_bytes = push.0;
-            desc.push_offsets = push.1;
-            if wg == mlp_codegen::GRAD_LANES && info.subgroup_size < wg {
-                desc.subgroup_size = Some(wg);
-            }
-            let p = ctx.create_pipeline(&desc)?;
-            compile.push(CompileInfo {
-                name: name.into(),
-                glsl_bytes: src.len(),
-                source: source.into(),
-                shaderc_ms,
-                pipeline_ms: start.elapsed().as_secs_f64() * 1e3,
+         -> Result<usize> {
+            jobs.push(PipelineJob {
+                name: name.to_string(),
+                src,
+                bindings,
+                push,
+                workgroup: wg,
             });
-            Ok(p)
+            Ok(jobs.len() - 1)
         };
         use crate::vk::PushConstants;
         let fwd_push = (std::mem::size_of::<FwdPush>() as u32, FwdPush::OFFSETS);
@@ -513,11 +607,7 @@ impl GeneratedMlp {
                     grad_push,
                     mlp_codegen::GRAD_LANES,
                 )?;
-                grads.push(GradKernel {
-                    blocks,
-                    atomic,
-                    partials,
-                });
+                grads.push((blocks, atomic, partials));
             }
         }
         let sum_partials = build(
@@ -527,6 +617,22 @@ impl GeneratedMlp {
             sum_push,
             workgroup,
         )?;
+        let (built, compile) = create_pipelines(ctx, &jobs)?;
+        let mut built: Vec<Option<Pipeline>> = built.into_iter().map(Some).collect();
+        let mut take = |i: usize| built[i].take().expect("each kernel is taken once");
+        let forward = take(forward);
+        let inference = take(inference);
+        let backward = backward.map(&mut take);
+        let fused = fused.map(|(a, p): (Option<usize>, usize)| (a.map(&mut take), take(p)));
+        let grads = grads
+            .into_iter()
+            .map(|(blocks, atomic, partials)| GradKernel {
+                blocks,
+                atomic: atomic.map(&mut take),
+                partials: take(partials),
+            })
+            .collect();
+        let sum_partials = take(sum_partials);
         let max_groups = tuning.max_groups.clamp(1, info.max_workgroup_count[0]);
         let partials = ctx.create_buffer(
             "mlp_fast partial weight gradients",
@@ -726,6 +832,93 @@ impl GeneratedMlp {
         }
     }
 
+    /// How many kernels [`GeneratedMlp::precompile`] can dispatch: those a
+    /// training run and its renders use with the current gradient variant
+    /// (forward, inference, the data gradient, each weight-gradient block or
+    /// the fused backward, and the partials' sum where that variant sums).
+    pub fn precompile_kernels(&self) -> usize {
+        let sums = usize::from(self.variant == GradVariant::Partials);
+        let backward = if self.fused.is_some() {
+            1
+        } else {
+            usize::from(self.backward.is_some()) + self.grads.len()
+        };
+        2 + backward + sums
+    }
+
+    /// Dispatches kernel `k` (below [`GeneratedMlp::precompile_kernels`]) once
+    /// on the first 8 samples of `b`, in a submission of its own, so that a
+    /// driver that compiles a pipeline at its first dispatch (lavapipe)
+    /// compiles it now. Mesa's shader cache then hands the compiled kernel to
+    /// every device of the process that dispatches the same kernel on
+    /// buffers of the same sizes (llvmpipe compiles a kernel for the sizes of
+    /// the texel buffers it reads: another size is another compile), so
+    /// threads on devices of their own, each with buffers like the model's,
+    /// can compile a model's kernels in parallel before it trains. What it
+    /// writes (outputs, activations, deltas, `d_input`, and `d_weights` `+=`)
+    /// is scratch. Needs [`GeneratedMlp::reserve`]`(8)`.
+    pub fn precompile(&self, ctx: &Context, k: usize, b: &MlpBuffers<'_>) -> Result<()> {
+        let c = self.config;
+        let n = 8u32;
+        if self.capacity < n {
+            return Err(Error::Invalid(format!(
+                "generated mlp precompile: call reserve({n}) first (room for {})",
+                self.capacity
+            )));
+        }
+        let n64 = n as u64;
+        Self::check("input", b.input, n64 * c.n_input as u64)?;
+        Self::check("weights", b.weights, c.n_params() as u64)?;
+        Self::check("output", b.output, n64 * c.n_output as u64)?;
+        Self::check(
+            "activations",
+            b.activations,
+            c.activations_len(n as usize) as u64,
+        )?;
+        Self::check("d_output", b.d_output, n64 * c.n_output as u64)?;
+        Self::check("d_input", b.d_input, n64 * c.n_input as u64)?;
+        Self::check("d_weights", b.d_weights, c.n_params() as u64)?;
+        let grad_out = match self.variant {
+            GradVariant::Atomic => b.d_weights,
+            GradVariant::Partials => &self.partials,
+        };
+        let data = usize::from(self.backward.is_some());
+        let mut rec = ctx.recorder();
+        match k {
+            0 => self.record_forward(
+                &mut rec,
+                b.input,
+                b.weights,
+                b.output,
+                Some(b.activations),
+                n,
+            )?,
+            1 => self.record_forward(&mut rec, b.input, b.weights, b.output, None, n)?,
+            2 if self.fused.is_some() => self.record_fused_backward(&mut rec, b, n, 1, 1)?,
+            2 if data == 1 => self.record_data_grad(&mut rec, b, n, 1)?,
+            k if self.fused.is_none() && k < 2 + data + self.grads.len() => {
+                let push = GradPush {
+                    n,
+                    tiles: 1,
+                    zero: 0,
+                };
+                let g = &self.grads[k - 2 - data];
+                self.record_grad_block(&mut rec, g, b.input, b.activations, grad_out, &push, 1)?;
+            }
+            k if k < self.precompile_kernels() => {
+                self.record_sum_partials(&mut rec, b.d_weights, 1)?
+            }
+            k => {
+                return Err(Error::Invalid(format!(
+                    "generated mlp precompile: kernel {k} of {}",
+                    self.precompile_kernels()
+                )))
+            }
+        }
+        ctx.submit(rec)?;
+        Ok(())
+    }
+
     /// Dispatches every kernel once, each in its own submission on a tiny batch,
     /// and returns each one's wall time: on lavapipe the first dispatch of a
     /// pipeline is its LLVM compile (unless Mesa's shader cache has it; set
@@ -886,36 +1079,18 @@ impl GeneratedMlp {
         if n == 0 {
             return Ok(());
         }
-        if let Some((atomic, partials)) = &self.fused {
+        let b = MlpBuffers {
+            input,
+            weights,
+            output,
+            activations,
+            d_output,
+            d_input,
+            d_weights,
+        };
+        if self.fused.is_some() {
             let (groups, tiles) = self.grad_grid(n);
-            let push = FusedPush {
-                w: weights.device_address(),
-                n,
-                tiles,
-                zero: 0,
-                pad: 0,
-            };
-            let mut binds = vec![
-                Bind::Read(input),
-                Bind::Read(weights),
-                Bind::Read(activations),
-                Bind::Read(output),
-                Bind::Read(d_output),
-                Bind::Write(d_input),
-            ];
-            let pipeline = match self.variant {
-                GradVariant::Atomic => {
-                    binds.push(Bind::ReadWrite(d_weights));
-                    atomic
-                        .as_ref()
-                        .expect("Atomic is only selectable with atomics")
-                }
-                GradVariant::Partials => {
-                    binds.push(Bind::Write(&self.partials));
-                    partials
-                }
-            };
-            rec.dispatch(pipeline, &binds, bytemuck::bytes_of(&push), [groups, 1, 1])?;
+            self.record_fused_backward(rec, &b, n, groups, tiles)?;
             return self.record_sum_partials(rec, d_weights, groups);
         }
         if n > self.capacity {
@@ -924,27 +1099,7 @@ impl GeneratedMlp {
                 self.capacity
             )));
         }
-        let push = BwdPush {
-            w: weights.device_address(),
-            n,
-            zero: 0,
-        };
-        let mut binds = vec![
-            Bind::Read(weights),
-            Bind::Read(activations),
-            Bind::Read(output),
-            Bind::Read(d_output),
-            Bind::Write(d_input),
-        ];
-        binds.extend(self.deltas.iter().map(Bind::Write));
-        rec.dispatch(
-            self.backward
-                .as_ref()
-                .expect("the split backward kernels exist unless fused"),
-            &binds,
-            bytemuck::bytes_of(&push),
-            [self.groups(n), 1, 1],
-        )?;
+        self.record_data_grad(rec, &b, n, self.groups(n))?;
         self.record_weight_grad(rec, input, activations, d_weights, n)
     }
 
@@ -968,23 +1123,115 @@ impl GeneratedMlp {
         };
         let push = GradPush { n, tiles, zero: 0 };
         for g in &self.grads {
-            let mut binds = vec![Bind::Read(input), Bind::Read(activations)];
-            binds.extend(self.deltas.iter().map(Bind::Read));
-            let pipeline = match self.variant {
-                GradVariant::Atomic => {
-                    binds.push(Bind::ReadWrite(out));
-                    g.atomic
-                        .as_ref()
-                        .expect("Atomic is only selectable with atomics")
-                }
-                GradVariant::Partials => {
-                    binds.push(Bind::Write(out));
-                    &g.partials
-                }
-            };
-            rec.dispatch(pipeline, &binds, bytemuck::bytes_of(&push), [groups, 1, 1])?;
+            self.record_grad_block(rec, g, input, activations, out, &push, groups)?;
         }
         self.record_sum_partials(rec, d_weights, groups)
+    }
+
+    /// The fused backward kernel of the current variant (weight gradient into
+    /// `b.d_weights` with atomics, else into the partials).
+    fn record_fused_backward<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        b: &MlpBuffers<'a>,
+        n: u32,
+        groups: u32,
+        tiles: u32,
+    ) -> Result<()> {
+        let (atomic, partials) = self
+            .fused
+            .as_ref()
+            .expect("the fused backward kernels exist when fused");
+        let push = FusedPush {
+            w: b.weights.device_address(),
+            n,
+            tiles,
+            zero: 0,
+            pad: 0,
+        };
+        let mut binds = vec![
+            Bind::Read(b.input),
+            Bind::Read(b.weights),
+            Bind::Read(b.activations),
+            Bind::Read(b.output),
+            Bind::Read(b.d_output),
+            Bind::Write(b.d_input),
+        ];
+        let pipeline = match self.variant {
+            GradVariant::Atomic => {
+                binds.push(Bind::ReadWrite(b.d_weights));
+                atomic
+                    .as_ref()
+                    .expect("Atomic is only selectable with atomics")
+            }
+            GradVariant::Partials => {
+                binds.push(Bind::Write(&self.partials));
+                partials
+            }
+        };
+        rec.dispatch(pipeline, &binds, bytemuck::bytes_of(&push), [groups, 1, 1])
+    }
+
+    /// The data-gradient kernel of the split backward (`d_input` and the
+    /// per-layer deltas).
+    fn record_data_grad<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        b: &MlpBuffers<'a>,
+        n: u32,
+        groups: u32,
+    ) -> Result<()> {
+        let push = BwdPush {
+            w: b.weights.device_address(),
+            n,
+            zero: 0,
+        };
+        let mut binds = vec![
+            Bind::Read(b.weights),
+            Bind::Read(b.activations),
+            Bind::Read(b.output),
+            Bind::Read(b.d_output),
+            Bind::Write(b.d_input),
+        ];
+        binds.extend(self.deltas.iter().map(Bind::Write));
+        rec.dispatch(
+            self.backward
+                .as_ref()
+                .expect("the split backward kernels exist unless fused"),
+            &binds,
+            bytemuck::bytes_of(&push),
+            [groups, 1, 1],
+        )
+    }
+
+    /// One weight-gradient block's kernel of the current variant, into `out`
+    /// (`d_weights` with atomics, else the partials).
+    #[allow(clippy::too_many_arguments)]
+    fn record_grad_block<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        g: &'a GradKernel,
+        input: &'a Buffer,
+        activations: &'a Buffer,
+        out: &'a Buffer,
+        push: &GradPush,
+        groups: u32,
+    ) -> Result<()> {
+        let mut binds = vec![Bind::Read(input), Bind::Read(activations)];
+        binds.extend(self.deltas.iter().map(Bind::Read));
+        let pipeline = match self.variant {
+            GradVariant::Atomic => {
+                binds.push(Bind::ReadWrite(out));
+                g.atomic
+                    .as_ref()
+                    .expect("Atomic is only selectable with atomics")
+            }
+            GradVariant::Partials => {
+                binds.push(Bind::Write(out));
+                &g.partials
+            }
+        };
+        rec.dispatch(pipeline, &binds, bytemuck::bytes_of(push), [groups, 1, 1])
     }
 
     fn record_sum_partials<'a>(

@@ -30,7 +30,7 @@ pub mod sh_encode;
 /// forward writes for the generated MLP to read (`glsl/common/batch_layout.glsl`
 /// is the same arithmetic): there a dispatch over one level writes a 4 MiB run
 /// of memory for 2^18 samples instead of 8 bytes of every 128-byte row of a
-/// 32 MiB buffer: 1.2-1.3x faster than rows on lavapipe (BENCHMARKS.md).
+/// 32 MiB buffer: 1.2-1.3x faster than rows on lavapipe (docs/benchmarks_history.md).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash)]
 pub enum BatchLayout {
     /// `[n, width]`: each sample's floats together.

@@ -11,7 +11,7 @@ use crate::kernels::appearance::AppearanceKernels;
 use crate::kernels::field_glue::{CodeBuffers, FieldGlue};
 use crate::kernels::hash_encode::{HashEncoding, Mapping, TableGradVariant};
 use crate::kernels::mlp::FusedMlp;
-use crate::kernels::mlp_fast::{GeneratedMlp, GradTuning};
+use crate::kernels::mlp_fast::{GeneratedMlp, GradTuning, MlpBuffers};
 use crate::kernels::scene_contract::SceneContract;
 use crate::kernels::sh_encode::SphericalHarmonics;
 use crate::kernels::BatchLayout;
@@ -239,6 +239,145 @@ impl Field {
         Self::with_capacities(ctx, config, capacity, capacity, seed)
     }
 
+    /// The layout of the encoding the hash forward writes and the density
+    /// network reads: in quads where the lane-per-sample hash forward writes
+    /// it and a generated MLP reads it (BatchLayout::Quads: 1.2-1.3x on the
+    /// hash forward on lavapipe), else rows.
+    fn encoded_layout_for(ctx: &Context, config: &ModelConfig) -> BatchLayout {
+        if Network::generated_on(ctx)
+            && Mapping::for_device(ctx, &config.encoding) == Mapping::LanePerSample
+            && BatchLayout::Quads.supports(config.encoding.n_output_dims())
+        {
+            BatchLayout::Quads
+        } else {
+            BatchLayout::Rows
+        }
+    }
+
+    /// The generated network kernels [`Field::precompile`] dispatches (0
+    /// where the networks are not the generated ones).
+    pub fn precompile_kernels(&self) -> usize {
+        self.generated_networks()
+            .iter()
+            .map(|(m, _)| m.precompile_kernels())
+            .sum()
+    }
+
+    /// The generated networks, the colour network (the biggest kernels)
+    /// first, each with the buffers the field's dispatches bind.
+    fn generated_networks(&self) -> Vec<(&GeneratedMlp, MlpBuffers<'_>)> {
+        let s = &self.scratch;
+        let mut out = Vec::new();
+        if let Network::Generated(m) = &self.color {
+            out.push((
+                &**m,
+                MlpBuffers {
+                    input: &s.color_in,
+                    weights: &self.color_weights.values,
+                    output: &s.rgb,
+                    activations: &s.color_act,
+                    d_output: &s.d_rgb,
+                    d_input: &s.d_color_in,
+                    d_weights: &self.color_weights.grads,
+                },
+            ));
+        }
+        if let Network::Generated(m) = &self.density {
+            out.push((
+                &**m,
+                MlpBuffers {
+                    input: &s.encoded,
+                    weights: &self.density_weights.values,
+                    output: &s.density_out,
+                    activations: &s.density_act,
+                    d_output: &s.d_density_out,
+                    d_input: &s.d_encoded,
+                    d_weights: &self.density_weights.grads,
+                },
+            ));
+        }
+        out
+    }
+
+    /// Dispatches generated network kernel `j` (below
+    /// [`Field::precompile_kernels`]) once on 8 samples of the scratch
+    /// ([`GeneratedMlp::precompile`]): it writes only scratch and gradients,
+    /// which every backward zeroes first.
+    pub fn precompile(&self, ctx: &Context, j: usize) -> Result<()> {
+        let mut j = j;
+        for (m, b) in self.generated_networks() {
+            if j < m.precompile_kernels() {
+                return m.precompile(ctx, j, &b);
+            }
+            j -= m.precompile_kernels();
+        }
+        Err(Error::Invalid(format!(
+            "field precompile: kernel {j} past the {} there are",
+            self.precompile_kernels()
+        )))
+    }
+
+    /// Compiles this field's generated network kernels (on CPU devices such
+    /// as lavapipe, which compile each pipeline at its first dispatch: most
+    /// of a training run's compile time is theirs) on `threads` threads: this
+    /// one, dispatching on this field, and `threads - 1` more, each on a
+    /// device of its own like `ctx`'s (without validation) with a field of
+    /// the same configuration and capacities, so that every buffer has the
+    /// size the compiled code is specialised to. They take the kernels from
+    /// one list and dispatch each once ([`Field::precompile`]); Mesa's shader
+    /// cache then serves what the other threads compiled to this field's
+    /// pipelines at their first dispatch, so the threads only save time
+    /// where that cache is on (Mesa's default). Returns the number of kernels
+    /// dispatched.
+    pub fn precompile_parallel(&self, ctx: &Context, threads: usize) -> Result<usize> {
+        let total = self.precompile_kernels();
+        if total == 0 {
+            return Ok(0);
+        }
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let take = |field: &Field, ctx: &Context| -> Result<usize> {
+            let mut done = 0;
+            loop {
+                let j = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                if j >= total {
+                    return Ok(done);
+                }
+                field.precompile(ctx, j)?;
+                done += 1;
+            }
+        };
+        let options = crate::vk::ContextOptions {
+            validation: false,
+            device: Some(ctx.info().index.to_string()),
+            force_staging: false,
+        };
+        let (capacity, train_capacity) = (self.scratch.capacity, self.scratch.train_capacity);
+        std::thread::scope(|scope| {
+            let workers: Vec<_> = (1..threads.max(1))
+                .map(|_| {
+                    scope.spawn(|| -> Result<usize> {
+                        let ctx = Context::new(&options)?;
+                        let field = Field::with_capacities(
+                            &ctx,
+                            &self.config,
+                            capacity,
+                            train_capacity,
+                            0,
+                        )?;
+                        take(&field, &ctx)
+                    })
+                })
+                .collect();
+            let mut done = take(self, ctx)?;
+            for w in workers {
+                done += w
+                    .join()
+                    .map_err(|_| Error::Invalid("precompile: a worker thread panicked".into()))??;
+            }
+            Ok(done)
+        })
+    }
+
     /// [`Field::new`] with scratch for `capacity` samples of inference and
     /// `train_capacity` (at most `capacity`) of training: a trainer that
     /// compacts its samples evaluates several times more samples than it
@@ -251,18 +390,8 @@ impl Field {
         seed: u64,
     ) -> Result<Self> {
         config.validate()?;
-        // The encoding goes only to the density network: in quads where the
-        // lane-per-sample hash forward writes it and a generated MLP reads it
-        // (BatchLayout::Quads: 1.2-1.3x on the hash forward on lavapipe).
         let mapping = Mapping::for_device(ctx, &config.encoding);
-        let encoded_layout = if Network::generated_on(ctx)
-            && mapping == Mapping::LanePerSample
-            && BatchLayout::Quads.supports(config.encoding.n_output_dims())
-        {
-            BatchLayout::Quads
-        } else {
-            BatchLayout::Rows
-        };
+        let encoded_layout = Self::encoded_layout_for(ctx, config);
         let hash = HashEncoding::with_output_layout(
             ctx,
             &config.encoding,

@@ -34,6 +34,11 @@ pub trait Model {
     /// Chooses the render path from `auto|fused|staged` (Instant-NGP models;
     /// dense models render one way and accept `auto` and `staged`).
     fn set_render_path(&self, ctx: &Context, name: &str) -> Result<()>;
+    /// Compiles what of the model's kernels can be compiled in parallel on
+    /// `threads` threads (see `Field::precompile_parallel`); returns how many
+    /// kernels it dispatched (0: none can, and [`super::run::warm_up`]
+    /// compiles everything in its step).
+    fn precompile(&self, threads: usize) -> Result<usize>;
 }
 
 impl Model for Trainer<'_> {
@@ -64,6 +69,9 @@ impl Model for Trainer<'_> {
     fn set_render_path(&self, ctx: &Context, name: &str) -> Result<()> {
         let path = RenderPath::parse(ctx, &self.field.config, name)?;
         Trainer::set_render_path(self, path)
+    }
+    fn precompile(&self, threads: usize) -> Result<usize> {
+        Trainer::precompile(self, threads)
     }
 }
 
@@ -104,6 +112,9 @@ impl Model for DenseTrainer<'_> {
                 self.config().preset
             ))),
         }
+    }
+    fn precompile(&self, _threads: usize) -> Result<usize> {
+        Ok(0)
     }
 }
 

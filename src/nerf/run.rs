@@ -30,8 +30,16 @@ pub enum Budget {
 pub struct TrainReport {
     /// Steps taken (in total, a resumed run included).
     pub steps: u32,
-    /// Seconds spent in this run's steps.
+    /// Seconds spent in this run's steps (the budget of
+    /// [`Budget::Seconds`]; the kernels' compile is not in it).
     pub train_seconds: f64,
+    /// Seconds [`warm_up`] took before the first step: on drivers that
+    /// compile at the first dispatch (lavapipe) the kernels' compile, a
+    /// fraction of a second once Mesa's shader cache holds them.
+    pub compile_seconds: f64,
+    /// Seconds from the call to the last checkpoint written (compile, steps
+    /// and checkpoints).
+    pub wall_seconds: f64,
     /// Samples evaluated per second.
     pub samples_per_second: f64,
     /// Rays per second.
@@ -45,9 +53,55 @@ pub struct TrainReport {
     pub stage_ms: Vec<(String, f64)>,
 }
 
+/// Dispatches every kernel a training run and its renders use once, and
+/// undoes what that changed, so that the first step of a timed run trains at
+/// full speed. Drivers that compile a pipeline at its first dispatch
+/// (lavapipe: up to a minute for a whole job on two cores with empty caches)
+/// compile here, off the training clock. One training step (with the
+/// occupancy grid's refresh when the model's next step has one) and a render
+/// of a view 16 pixels wide from the first training camera; then the
+/// parameters, optimiser moments, occupancy grid and step count are restored
+/// from a checkpoint taken before, so the run that follows is the run without
+/// the warm-up. Returns the seconds it took.
+///
+/// Where Mesa's shader cache is on, the networks' kernels (most of the
+/// compile) are first compiled in parallel on every core ([`Model::precompile`];
+/// `VKNERF_PRECOMPILE_THREADS=N` sets the number of threads, 1: none).
+pub fn warm_up(model: &mut dyn Model) -> Result<f64> {
+    let start = Instant::now();
+    let threads = std::env::var("VKNERF_PRECOMPILE_THREADS")
+        .ok()
+        .and_then(|v| v.parse::<usize>().ok())
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    if threads > 1 && mesa_shader_cache_on() {
+        model.precompile(threads)?;
+    }
+    let saved = model.checkpoint()?;
+    model.step(true)?;
+    if let Some(camera) = model.scene().cameras().first() {
+        let small = Camera {
+            intrinsics: camera.intrinsics.scaled_to_width(16),
+            ..*camera
+        };
+        model.render(&small, [1.0; 3])?;
+    }
+    model.restore(&saved)?;
+    Ok(start.elapsed().as_secs_f64())
+}
+
+/// Whether Mesa's on-disk shader cache is on (its default): not disabled by
+/// `MESA_SHADER_CACHE_DISABLE` (or the older `MESA_GLSL_CACHE_DISABLE`).
+fn mesa_shader_cache_on() -> bool {
+    ["MESA_SHADER_CACHE_DISABLE", "MESA_GLSL_CACHE_DISABLE"]
+        .iter()
+        .all(|v| !matches!(std::env::var(v).as_deref(), Ok("true" | "1" | "yes")))
+}
+
 /// Trains until `budget` is spent, printing progress (step, loss, PSNR
 /// estimate, samples/s, ETA) when `progress`, and writes
 /// `out/checkpoint.safetensors` every `checkpoint_every` seconds and at the end.
+/// The kernels are compiled first ([`warm_up`]): a time budget counts from the
+/// first step.
 pub fn train(
     trainer: &mut dyn Model,
     budget: Budget,
@@ -56,6 +110,17 @@ pub fn train(
     progress: bool,
 ) -> Result<TrainReport> {
     let ckpt = out.join("checkpoint.safetensors");
+    let wall = Instant::now();
+    if progress {
+        eprint!(
+            "compiling kernels (on a CPU device this takes a minute or so the first time; \
+             later runs load them from the shader cache) ..."
+        );
+    }
+    let compile_seconds = warm_up(trainer)?;
+    if progress {
+        eprintln!(" {compile_seconds:.1} s");
+    }
     let start = Instant::now();
     let mut last_save = Instant::now();
     let (mut samples, mut rays, mut steps) = (0u64, 0u64, 0u32);
@@ -124,6 +189,8 @@ pub fn train(
     Ok(TrainReport {
         steps: trainer.step_count(),
         train_seconds: secs,
+        compile_seconds,
+        wall_seconds: wall.elapsed().as_secs_f64(),
         samples_per_second: samples as f64 / secs.max(1e-9),
         rays_per_second: rays as f64 / secs.max(1e-9),
         last_loss,
@@ -369,6 +436,8 @@ pub fn metrics_json(
         "psnr": summary.map(|s| json_f64(s.mean_psnr)),
         "ssim": summary.map(|s| json_f64(s.mean_ssim)),
         "train_seconds": report.map(|r| r.train_seconds),
+        "compile_seconds": report.map(|r| r.compile_seconds),
+        "wall_seconds": report.map(|r| r.wall_seconds),
         "steps": report.map(|r| r.steps),
         "samples_per_second": report.map(|r| r.samples_per_second),
         "rays_per_second": report.map(|r| r.rays_per_second),

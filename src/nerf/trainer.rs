@@ -408,6 +408,12 @@ impl<'c> Trainer<'c> {
         Ok(())
     }
 
+    /// Compiles the field's network kernels in parallel on `threads` threads
+    /// ([`crate::nerf::field::Field::precompile_parallel`]).
+    pub fn precompile(&self, threads: usize) -> Result<usize> {
+        self.field.precompile_parallel(self.ctx, threads)
+    }
+
     /// How [`Trainer::render`] renders (by default [`RenderPath::for_device`]).
     pub fn render_path(&self) -> RenderPath {
         self.render_path.get()
