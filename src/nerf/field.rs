@@ -328,17 +328,28 @@ impl Field {
     /// cache then serves what the other threads compiled to this field's
     /// pipelines at their first dispatch, so the threads only save time
     /// where that cache is on (Mesa's default). Returns the number of kernels
-    /// dispatched.
+    /// dispatched. Where the first kernel comes from the cache in under half a
+    /// second (a warm start), this thread dispatches the rest alone.
     pub fn precompile_parallel(&self, ctx: &Context, threads: usize) -> Result<usize> {
         let total = self.precompile_kernels();
         if total == 0 {
             return Ok(0);
         }
-        let next = std::sync::atomic::AtomicUsize::new(0);
+        use std::sync::atomic::{AtomicU8, AtomicUsize, Ordering};
+        // Kernel 0 (the colour network's forward, one of the biggest) goes
+        // first, on this thread: served from Mesa's cache in milliseconds, it
+        // says the cache is warm, and the workers stop before building their
+        // fields (seconds of pipeline creation that a warm start does not
+        // need); compiled, it says they are worth it.
+        const UNKNOWN: u8 = 0;
+        const WARM: u8 = 1;
+        const COLD: u8 = 2;
+        let cache = AtomicU8::new(UNKNOWN);
+        let next = AtomicUsize::new(1);
         let take = |field: &Field, ctx: &Context| -> Result<usize> {
             let mut done = 0;
             loop {
-                let j = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let j = next.fetch_add(1, Ordering::Relaxed);
                 if j >= total {
                     return Ok(done);
                 }
@@ -357,6 +368,16 @@ impl Field {
                 .map(|_| {
                     scope.spawn(|| -> Result<usize> {
                         let ctx = Context::new(&options)?;
+                        // Wait (at most a second) to hear whether the cache is warm.
+                        let start = std::time::Instant::now();
+                        while cache.load(Ordering::Acquire) == UNKNOWN
+                            && start.elapsed().as_secs_f64() < 1.0
+                        {
+                            std::thread::sleep(std::time::Duration::from_millis(5));
+                        }
+                        if cache.load(Ordering::Acquire) == WARM {
+                            return Ok(0);
+                        }
                         let field = Field::with_capacities(
                             &ctx,
                             &self.config,
@@ -368,7 +389,12 @@ impl Field {
                     })
                 })
                 .collect();
-            let mut done = take(self, ctx)?;
+            let start = std::time::Instant::now();
+            let first = self.precompile(ctx, 0);
+            let warm = start.elapsed().as_secs_f64() < 0.5;
+            cache.store(if warm { WARM } else { COLD }, Ordering::Release);
+            first?;
+            let mut done = 1 + take(self, ctx)?;
             for w in workers {
                 done += w
                     .join()
