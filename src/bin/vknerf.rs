@@ -468,6 +468,9 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 model::new_model(&ctx, &train, &cfg, *seed)?
             };
             println!("model {}", trainer.config().summary());
+            if let Some(sizes) = trainer.sizes_summary() {
+                println!("sizes {sizes} (--batch-samples changes the batch)");
+            }
             let budget = match (seconds, steps) {
                 (_, Some(n)) => Budget::Steps(*n),
                 (Some(s), None) => Budget::Seconds(*s),

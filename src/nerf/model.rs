@@ -39,6 +39,9 @@ pub trait Model {
     /// kernels it dispatched (0: none can, and [`super::run::warm_up`]
     /// compiles everything in its step).
     fn precompile(&self, threads: usize) -> Result<usize>;
+    /// The batch and scratch sizes chosen for the device, in words (`None`
+    /// where the model has no device-dependent sizes).
+    fn sizes_summary(&self) -> Option<String>;
 }
 
 impl Model for Trainer<'_> {
@@ -72,6 +75,9 @@ impl Model for Trainer<'_> {
     }
     fn precompile(&self, threads: usize) -> Result<usize> {
         Trainer::precompile(self, threads)
+    }
+    fn sizes_summary(&self) -> Option<String> {
+        Some(Trainer::sizes_summary(self))
     }
 }
 
@@ -115,6 +121,9 @@ impl Model for DenseTrainer<'_> {
     }
     fn precompile(&self, _threads: usize) -> Result<usize> {
         Ok(0)
+    }
+    fn sizes_summary(&self) -> Option<String> {
+        None
     }
 }
 

@@ -408,6 +408,28 @@ impl<'c> Trainer<'c> {
         Ok(())
     }
 
+    /// The batch and scratch sizes this trainer chose for its device, in
+    /// words: the trained samples a batch, the samples the marcher may write
+    /// (several times more with compaction, as far as the widest per-sample
+    /// buffer fits the device's storage-buffer range) and the rays a batch
+    /// may hold.
+    pub fn sizes_summary(&self) -> String {
+        let range = self.ctx.info().max_storage_buffer_range;
+        format!(
+            "{} samples trained a batch; marcher capacity {} samples ({}; storage-buffer \
+             range {} MiB); up to {} rays a batch",
+            self.field.config.batch_samples,
+            self.field.scratch.capacity,
+            match (self.compact, self.field.config.sampling.compact_samples) {
+                (true, _) => "sample compaction on",
+                (false, false) => "sample compaction off in the configuration",
+                (false, true) => "sample compaction off: twice the batch does not fit",
+            },
+            range >> 20,
+            self.max_rays
+        )
+    }
+
     /// Compiles the field's network kernels in parallel on `threads` threads
     /// ([`crate::nerf::field::Field::precompile_parallel`]).
     pub fn precompile(&self, threads: usize) -> Result<usize> {
