@@ -567,8 +567,8 @@ fn iteration_cap_with_eight_cascades() {
 
 /// A march in rounds (`Marcher::record_round`, the renderer's): each round
 /// gives the oracle's round (`march_ray_from`) exactly, rays that do not fit
-/// keep their state and are retried, and the rounds together give the
-/// one-shot march's samples.
+/// are left at their first sample and retried from there, and the rounds
+/// together give the one-shot march's samples.
 #[test]
 fn march_in_rounds_matches_the_oracle_and_the_one_shot_march() {
     let ctx = common::context();
@@ -635,9 +635,13 @@ fn march_in_rounds_matches_the_oracle_and_the_one_shot_march() {
                     oracle::march_ray_from(&params, &bitfield, o3, d3, None, state[r], limit);
                 let count = want.len() as u32;
                 if offset + count > capacity {
-                    // Did not fit: no samples, state kept.
+                    // Did not fit: no samples, the state left at the ray's
+                    // first sample by the count pass (-1 if it has none),
+                    // from where the next round marches the same samples.
                     assert_eq!(got_rays[r][1], 0, "round {round} ray {r}");
-                    assert_eq!(got_state[r], state[r], "round {round} ray {r}: state");
+                    let first = want.first().map_or(-1.0, |s| s.t);
+                    assert_eq!(got_state[r], first, "round {round} ray {r}: state");
+                    state[r] = got_state[r];
                     retried += 1;
                 } else {
                     assert_eq!(got_rays[r], [offset, count], "round {round} ray {r}");

@@ -135,7 +135,7 @@ uint march(uint ray, uint limit, uint base) {
     vec3 idir = 1.0 / d_n;
     float t0, t1;
     if (!ray_domain(o_n, d_n, idir, t0, t1)) {
-#if defined(MARCH_RESUME) && defined(MARCH_WRITE)
+#ifdef MARCH_RESUME
         t_state[ray] = -1.0;
 #endif
         return 0u;
@@ -157,6 +157,9 @@ uint march(uint ray, uint limit, uint base) {
 #endif
     float t_skip = t;
     uint n = 0u;
+#if defined(MARCH_RESUME) && !defined(MARCH_WRITE)
+    float t_first = t;
+#endif
 #if defined(MARCH_WRITE) || defined(MARCH_VISIT)
     float domain_scale = pow2(1 - int(pc.cascades));
 #endif
@@ -181,6 +184,11 @@ uint march(uint ray, uint limit, uint base) {
                 sample_dt[s] = dt;
                 sample_t[s] = t;
 #endif
+#if defined(MARCH_RESUME) && !defined(MARCH_WRITE)
+                if (n == 0u) {
+                    t_first = t;
+                }
+#endif
                 n += 1u;
 #ifdef MARCH_VISIT
                 if (!march_visit(v, d, dt, t)) {
@@ -202,9 +210,17 @@ uint march(uint ray, uint limit, uint base) {
         t += dt;
     }
 #if defined(MARCH_RESUME) && defined(MARCH_WRITE)
-    // Fewer samples than asked: the march is over. Otherwise it resumes at t
-    // (t_skip <= t there, so resuming with t_skip = t changes nothing).
-    t_state[ray] = n < limit ? -1.0 : t;
+    // The write pass marches the count pass's n samples (limit = n) from
+    // the first of them; fewer than the round's max_samples: the march is
+    // over. Otherwise it resumes at t (t_skip <= t there, so resuming with
+    // t_skip = t changes nothing).
+    t_state[ray] = n < pc.max_samples ? -1.0 : t;
+#elif defined(MARCH_RESUME)
+    // The count pass leaves where the write pass starts: at the ray's first
+    // sample (resuming there with t_skip = t gives the same samples, as
+    // above), so the write pass does not walk the empty space before it
+    // again; no sample: the march is over (the write pass writes none).
+    t_state[ray] = n == 0u ? -1.0 : t_first;
 #endif
     return n;
 }

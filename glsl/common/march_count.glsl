@@ -1,5 +1,6 @@
 // march_count.glsl: the body of march_count.comp and march_count_resume.comp
-// (which defines MARCH_RESUME: binding 4 t_state [n_rays] f32, read). See
+// (which defines MARCH_RESUME: binding 4 t_state [n_rays] f32, read and
+// written: left at the ray's first sample, -1 if it has none). See
 // those files for the bindings.
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
 
@@ -9,7 +10,7 @@ layout(std430, set = 0, binding = 2) readonly buffer Bitfield { uint bitfield[];
 layout(std430, set = 0, binding = 3) writeonly buffer Counts { uint counts[]; };
 
 #ifdef MARCH_RESUME
-layout(std430, set = 0, binding = 4) readonly buffer TState { float t_state[]; };
+layout(std430, set = 0, binding = 4) buffer TState { float t_state[]; };
 #endif
 
 #include "march.glsl"

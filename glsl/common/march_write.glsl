@@ -40,10 +40,12 @@ void main() {
         }
     }
 #ifdef MARCH_RESUME
-    if (fits) {
-        // The count pass's limit, so the same samples and the same verdict
-        // on whether the march is over.
-        march(ray, pc.max_samples, begin);
+    if (fits && end > begin) {
+        // From the ray's first sample (the count pass left t_state there),
+        // the count pass's samples: the same samples with fewer iterations,
+        // and march() judges whether the march is over by the round's
+        // max_samples.
+        march(ray, end - begin, begin);
     }
 #else
     if (fits && end > begin) {

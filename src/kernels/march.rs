@@ -276,8 +276,11 @@ impl Marcher {
     /// `t_state[ray]` (`[n_rays]` f32, 0 before the first round) for at most
     /// `limit` samples, and those that fit leave in `t_state` where the next
     /// round goes on (negative once their march is over; the compositor sets
-    /// it too when a ray terminates). Rays that do not fit keep theirs and
-    /// are retried. Oracle: [`crate::oracle::march::march_ray_from`].
+    /// it too when a ray terminates). The count pass leaves each ray's
+    /// `t_state` at its first sample (-1 if it has none), so the write pass
+    /// walks the empty space before it only once; rays that do not fit keep
+    /// that and are retried from there (the same samples). Oracle:
+    /// [`crate::oracle::march::march_ray_from`].
     #[allow(clippy::too_many_arguments)]
     pub fn record_round<'a>(
         &'a self,
@@ -440,7 +443,7 @@ impl Marcher {
         ];
         let (count, write) = match t_state {
             Some(ts) => {
-                count_binds.push(Bind::Read(ts));
+                count_binds.push(Bind::ReadWrite(ts));
                 (&self.count_resume, &self.write_resume)
             }
             None => (&self.count, &self.write),
