@@ -439,8 +439,20 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             if let Some(d) = distortion {
                 cfg.sampling.distortion = *d;
             }
-            if let Some(b) = batch_samples {
-                cfg.batch_samples = *b;
+            match batch_samples {
+                Some(b) => cfg.batch_samples = *b,
+                None => {
+                    let before = cfg.batch_samples;
+                    cfg = cfg.for_device(ctx.info());
+                    if cfg.batch_samples != before {
+                        println!(
+                            "batch: {} samples, the default on CPU devices (a CPU's step time \
+                             grows with the batch: more, smaller steps train faster in a time \
+                             budget; --batch-samples sets it)",
+                            cfg.batch_samples
+                        );
+                    }
+                }
             }
             let dense_flags = [coarse_samples, fine_samples, rays_per_batch];
             match cfg.dense.as_mut() {

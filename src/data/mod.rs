@@ -1173,8 +1173,40 @@ pub(crate) fn capture_dataset(c: Capture, norm: &Normalization, downscale: u32) 
     }
 }
 
-/// Records a warning and prints it on stderr.
+/// Records a warning and prints it on stderr, once per process: the
+/// splits of a dataset are read from the same files (an Instant-NGP capture's
+/// train, val and test frames from one `transforms.json`), so loading three
+/// of them would otherwise print a file's warning three times. Every
+/// dataset still records it in its `warnings`.
 pub(crate) fn warn(warnings: &mut Vec<String>, message: String) {
-    eprintln!("warning: {message}");
+    if first_time(&message) {
+        eprintln!("warning: {message}");
+    }
     warnings.push(message);
+}
+
+/// Whether this process sees `message` for the first time.
+fn first_time(message: &str) -> bool {
+    static SEEN: std::sync::Mutex<Option<std::collections::HashSet<String>>> =
+        std::sync::Mutex::new(None);
+    let mut seen = SEEN.lock().unwrap_or_else(|e| e.into_inner());
+    seen.get_or_insert_with(Default::default)
+        .insert(message.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    /// A warning prints once per process, and every dataset still records it.
+    #[test]
+    fn a_warning_prints_once_and_is_recorded_each_time() {
+        let message = "vknerf data test: a warning seen twice".to_string();
+        assert!(super::first_time(&message));
+        assert!(!super::first_time(&message));
+        assert!(super::first_time("vknerf data test: another warning"));
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        super::warn(&mut a, "vknerf data test: recorded twice".into());
+        super::warn(&mut b, "vknerf data test: recorded twice".into());
+        assert_eq!(a, b);
+        assert_eq!(a.len(), 1);
+    }
 }

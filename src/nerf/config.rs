@@ -249,6 +249,10 @@ fn one_f32() -> f32 {
     1.0
 }
 
+/// Samples a batch of the hash-grid presets on CPU devices
+/// ([`ModelConfig::for_device`]).
+pub const CPU_BATCH_SAMPLES: u32 = 1 << 16;
+
 /// Instant-NGP's cone angle for scenes larger than the unit box
 /// (`aabb_scale > 1`): steps grow as `t / 256`, so a ray's samples spread
 /// evenly in log-distance through the outer cascades.
@@ -585,6 +589,22 @@ impl ModelConfig {
             n_appearance: self.appearance_dims(),
             ..Default::default()
         }
+    }
+
+    /// The defaults that depend on the device `info` describes: on a CPU
+    /// device (lavapipe) the hash-grid presets train [`CPU_BATCH_SAMPLES`]
+    /// samples a batch rather than Instant-NGP's 2^18. A CPU's step time
+    /// grows in proportion to the batch, so within a time budget four times
+    /// the steps of a quarter of the samples each train faster: lego at
+    /// 200x200 for 10 minutes on 2 cores reached 30.65 dB on its val views
+    /// with 2^16 against 30.35 dB with 2^18 (BENCHMARKS.md, "Lego in 10
+    /// minutes at the defaults"). GPUs keep 2^18, which they need to fill.
+    /// The dense presets and batches already at most that are unchanged.
+    pub fn for_device(mut self, info: &crate::vk::DeviceInfo) -> Self {
+        if info.device_type == "CPU" && self.dense.is_none() {
+            self.batch_samples = self.batch_samples.min(CPU_BATCH_SAMPLES);
+        }
+        self
     }
 
     /// One line on what the model is: its encoding, grid, sampling and
