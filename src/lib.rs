@@ -2,11 +2,43 @@
 //!
 //! Layout: `vk` holds thin Vulkan wrappers (context, buffers, pipelines, the
 //! barrier-deriving recorder, the timestamp profiler); `kernels` holds one host
-//! wrapper per GLSL kernel under `glsl/`; `oracle` holds the plain-Rust CPU
-//! implementation of every kernel, forward and backward, under the same name.
+//! wrapper per GLSL kernel under `glsl/`, and `codegen` the GLSL generated at
+//! run time for a network's shape (and its compile to SPIR-V); `oracle` holds
+//! the plain-Rust CPU implementation of every kernel, forward and backward,
+//! under the same name.
+//!
+//! # Layers
+//!
+//! The modules in layers, lowest first. A module uses only modules of the
+//! layers below its own; the modules of one layer do not use each other. A
+//! submodule named on its own line (`vk::profiler`, `oracle::render_fused`)
+//! has that layer instead of its parent's. `tests/layers.rs` reads this list
+//! and checks every `crate::` path (and every `super::` path to a sibling
+//! file) in `src/` against it, naming the file and line that breaks it; the
+//! binaries, tests and benches use the library from above all of them.
+//!
+//! 1. `error`, `rng`, `compare`, `shaders`: the error type, the seeded RNG,
+//!    error statistics, the SPIR-V `build.rs` compiled from `glsl/`
+//! 2. `io`, `vk::profiler`: atomic writes and timestamps; the timestamp
+//!    profiler, which the context owns (it takes the device, not the context)
+//! 3. `data`, `vk`: dataset loaders and cameras; the Vulkan wrappers
+//! 4. `scene`, `oracle`: the procedural scene and its dataset writers; the
+//!    CPU oracles, each stage's config with it
+//! 5. `eval`, `config`, `codegen`: metrics and image / depth writers; the
+//!    model's configuration and presets, over the stages' configs; the GLSL
+//!    generators and the run-time shaderc compile
+//! 6. `kernels`, `oracle::render_fused`: the host wrappers; the fused
+//!    renderer's oracle, which composes the stages' oracles by a `ModelConfig`
+//! 7. `nerf`: fields, trainers, renderers, checkpoints, the train / eval /
+//!    render jobs
+//! 8. `geometry`: depth maps, point clouds and meshes of a trained field
+//! 9. `bench`: the timing harness behind `vknerf-bench`
+//! 10. `fit_image`: `vknerf fit-image` (it draws with `bench::charts`)
 
 pub mod bench;
+pub mod codegen;
 pub mod compare;
+pub mod config;
 pub mod data;
 pub mod error;
 pub mod eval;

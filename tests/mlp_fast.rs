@@ -1,13 +1,14 @@
-//! The generated MLP kernels (src/kernels/mlp_fast.rs, src/kernels/mlp_codegen.rs)
+//! The generated MLP kernels (src/kernels/mlp_fast.rs, src/codegen/mlp.rs)
 //! against the oracle (src/oracle/mlp.rs): forward output, d_input and d_weights,
 //! both weight-gradient variants, at batch sizes that are not multiples of the
 //! workgroup size and span many workgroups.
 
 mod common;
 
+use vknerf::codegen::compile::compile_glsl;
+use vknerf::codegen::mlp::{GradVariant, Layout};
 use vknerf::compare::compare;
-use vknerf::kernels::mlp_codegen::{GradVariant, Layout};
-use vknerf::kernels::mlp_fast::{compile_glsl, GeneratedMlp, GradTuning, MlpBuffers};
+use vknerf::kernels::mlp_fast::{GeneratedMlp, GradTuning, MlpBuffers};
 use vknerf::kernels::BatchLayout;
 use vknerf::oracle::mlp::{self as oracle, MlpConfig, OutputActivation};
 use vknerf::rng::Rng;
@@ -297,7 +298,7 @@ fn split_blocks_case(unroll: usize) {
 /// The SPIR-V cache: a second compile of the same source comes from memory.
 #[test]
 fn spirv_is_cached() {
-    let src = vknerf::kernels::mlp_codegen::generate_sum_partials();
+    let src = vknerf::codegen::mlp::generate_sum_partials();
     let (a, _, _) = compile_glsl("sum", &src).unwrap();
     let (b, how, ms) = compile_glsl("sum", &src).unwrap();
     assert_eq!(a, b);

@@ -525,7 +525,7 @@ pub fn mlp(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
 /// Instant-NGP's shapes, batches 2^16 and 2^18 (divided by the size divisor),
 /// each beside the multiply-add ceiling measured just before it.
 pub fn mlp_generated(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
-    use crate::kernels::mlp_fast::{bench_generated_mlp, MlpBenchOptions};
+    use super::generated_mlp::{bench_generated_mlp, MlpBenchOptions};
     let defaults = MlpBenchOptions::default();
     let batches = defaults
         .batches

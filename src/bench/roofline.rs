@@ -254,7 +254,7 @@ const BCAST_ROUNDS: usize = 341;
 /// 1 the weights (read by address). Generated rather than written out: 4092
 /// distinct offsets.
 pub fn fma_bcast_source(based: bool) -> String {
-    use crate::kernels::mlp_codegen::{HEADER, REFS};
+    use crate::codegen::mlp::{HEADER, REFS};
     use std::fmt::Write as _;
     let mut s = format!("{HEADER}#include \"opaque.glsl\"\n{REFS}");
     s.push_str(
@@ -272,7 +272,7 @@ void main() {
     for k in 0..BCAST_ACC {
         let _ = writeln!(s, "    float a{k} = x{} + {k}.0;", k % 4);
     }
-    let mut weight = crate::kernels::mlp_codegen::pointer_weights(based);
+    let mut weight = crate::codegen::mlp::pointer_weights(based);
     for r in 0..BCAST_ROUNDS {
         for k in 0..BCAST_ACC {
             let j = r * BCAST_ACC + k;
@@ -297,7 +297,7 @@ fn measure_fma_bcast(ctx: &Context, opts: &BenchOptions, based: bool) -> Result<
     } else {
         "fma_bcast"
     };
-    let (spirv, _, _) = crate::kernels::mlp_fast::compile_glsl(name, &fma_bcast_source(based))?;
+    let (spirv, _, _) = crate::codegen::compile::compile_glsl(name, &fma_bcast_source(based))?;
     let wg = ctx.info().max_workgroup_invocations.min(256);
     let invocations = invocations(1 << 18, opts, wg);
     let pipeline = ctx.create_pipeline(
@@ -354,7 +354,7 @@ fn measure_fma_bcast(ctx: &Context, opts: &BenchOptions, based: bool) -> Result<
             if based {
                 format!(
                     "a base pointer per {} weights: 1-byte displacements",
-                    crate::kernels::mlp_codegen::BASE_SPAN
+                    crate::codegen::mlp::BASE_SPAN
                 )
             } else {
                 "one weight pointer: 4-byte displacements".to_string()

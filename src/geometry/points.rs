@@ -2,7 +2,8 @@
 //! (`sum w t / opacity`) or the median depth (where the accumulated weight
 //! reaches 0.5), both distances along the unit ray; z-depth for comparison
 //! with the generator's depth files; back-projection of confident pixels;
-//! voxel thinning; statistical outlier removal.
+//! voxel thinning; statistical outlier removal. The per-pixel depths
+//! ([`ray_depth`]) are [`crate::nerf::depth`]'s, re-exported here.
 
 use glam::Vec3;
 
@@ -10,47 +11,7 @@ use crate::data::Camera;
 use crate::geometry::knn::statistical_inliers;
 use crate::nerf::trainer::Rendered;
 
-/// Which per-pixel depth to use.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-pub enum DepthKind {
-    /// `sum w t / opacity`: smooth, but mixes surfaces at silhouettes.
-    Expected,
-    /// Where the accumulated weight reaches 0.5: one surface, quantised to
-    /// the march step.
-    Median,
-}
-
-impl std::str::FromStr for DepthKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "expected" => Ok(DepthKind::Expected),
-            "median" => Ok(DepthKind::Median),
-            other => Err(format!("depth kind '{other}': use expected or median")),
-        }
-    }
-}
-
-/// Distance along each pixel's unit ray, `+inf` where the pixel is background
-/// (opacity below `min_opacity`, or below 0.5 for the median, which exists
-/// only there).
-pub fn ray_depth(r: &Rendered, kind: DepthKind, min_opacity: f32) -> Vec<f32> {
-    (0..r.opacity.len())
-        .map(|i| {
-            let a = r.opacity[i];
-            if a < min_opacity || a <= 0.0 {
-                return f32::INFINITY;
-            }
-            match kind {
-                DepthKind::Expected => r.depth[i] / a,
-                DepthKind::Median => match r.median_depth.get(i) {
-                    Some(&m) if a >= 0.5 && m > 0.0 => m,
-                    _ => f32::INFINITY,
-                },
-            }
-        })
-        .collect()
-}
+pub use crate::nerf::depth::{ray_depth, DepthKind};
 
 /// Ray distance to z-depth (along the camera's -Z axis, the generator's
 /// convention): `t * dot(dir, forward)` with the pixel-centre ray's unit

@@ -1,6 +1,6 @@
 //! Host side of the dense MLP: kernels generated per layer by
-//! [`super::dense_codegen`] and compiled at run time (cached like
-//! `mlp_fast`'s), plus `glsl/dense_delta.comp`; oracle: [`crate::oracle::dense`].
+//! [`crate::codegen::dense`] and compiled at run time ([`crate::codegen::compile`],
+//! cached like `mlp_fast`'s), plus `glsl/dense_delta.comp`; oracle: [`crate::oracle::dense`].
 //!
 //! Contract: input `[n, n_input]`, output `[n, n_output]`, parameters and
 //! their gradient `[n_params]` in [`DenseConfig`]'s layout. The [`DenseMlp`]
@@ -16,8 +16,8 @@
 
 use std::collections::HashMap;
 
-use super::dense_codegen::{self, GRAD_LANES};
-use super::mlp_fast::compile_glsl;
+use crate::codegen::compile::compile_glsl;
+use crate::codegen::dense::{self as dense_codegen, GRAD_LANES};
 use crate::error::{Error, Result};
 pub use crate::oracle::dense::{DenseActivation, DenseConfig, DenseInit, DenseLayer};
 use crate::push_constants;
@@ -197,7 +197,7 @@ impl DenseMlp {
             }
             let (spirv, _, _) = compile_glsl(name, &src)?;
             let mut desc = PipelineDesc::new(name, &spirv, bindings).local_size([wg, 1, 1]);
-            desc = super::mlp_codegen::declare_texel_bindings(desc, &src);
+            desc = crate::codegen::mlp::declare_texel_bindings(desc, &src);
             desc.push_constant_bytes = push.0;
             desc.push_offsets = push.1;
             if wg == GRAD_LANES && info.subgroup_size < wg {

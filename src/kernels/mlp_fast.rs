@@ -1,4 +1,4 @@
-//! Host side of the MLP kernels generated per shape by [`super::mlp_codegen`];
+//! Host side of the MLP kernels generated per shape by [`crate::codegen::mlp`];
 //! oracle: [`crate::oracle::mlp`]. Same shapes and contract as
 //! [`super::mlp::FusedMlp`]: input `[n, in]`, output `[n, out]` (after the output
 //! activation), saved activations `[n_hidden_layers, n, H]`, weights and their
@@ -6,7 +6,9 @@
 //!
 //! The GLSL is generated for the shape, compiled at run time with shaderc and
 //! cached per source (in memory, and on disk under
-//! `$XDG_CACHE_HOME/vknerf/spirv/<hash>.spv`, else `~/.cache/...`).
+//! `$XDG_CACHE_HOME/vknerf/spirv/<hash>.spv`, else `~/.cache/...`:
+//! [`crate::codegen::compile`]). Its benchmark, `vknerf-bench kernels`' rows
+//! `mlp_fast ...`, is `bench::generated_mlp`.
 //!
 //! - forward: one dispatch, one invocation per sample;
 //! - backward (default): one dispatch for the data gradient (also storing each
@@ -24,22 +26,14 @@
 //! declared to the recorder (the weights as a descriptor the kernels do not use)
 //! so that it derives the barriers a real GPU needs.
 
-use std::collections::HashMap;
-use std::path::PathBuf;
-use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Instant;
 
-// Links Debian's static glslang archives that the run-time shaderc needs.
-use glslang_link as _;
-
-use super::mlp_codegen::{self, GradBlock, GradVariant, Layout, OutputAct, Shape};
 use super::BatchLayout;
-use crate::bench::{time_stage, BenchOptions, StageReport, Work};
-use crate::compare::compare;
+use crate::codegen::compile::{compile_glsl, CompileInfo};
+use crate::codegen::mlp::{self as mlp_codegen, GradBlock, GradVariant, Layout, OutputAct, Shape};
 use crate::error::{Error, Result};
-use crate::oracle::mlp::{self as oracle, MlpConfig, OutputActivation};
+use crate::oracle::mlp::{MlpConfig, OutputActivation};
 use crate::push_constants;
-use crate::rng::Rng;
 use crate::vk::{Bind, Buffer, Context, Pipeline, PipelineDesc, Recorder};
 
 push_constants! {
@@ -61,127 +55,6 @@ push_constants! {
 push_constants! {
     /// Mirrors `Push` of [`mlp_codegen::generate_sum_partials`].
     pub struct SumPush { pub n_params: u32, pub groups: u32 }
-}
-
-/// Bumped whenever the compile options change, so stale cache files are ignored.
-const CACHE_VERSION: &str = "vknerf-mlp-fast-spirv-1";
-
-/// How one kernel's SPIR-V was obtained.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct CompileInfo {
-    /// Kernel name.
-    pub name: String,
-    /// Bytes of generated GLSL.
-    pub glsl_bytes: usize,
-    /// `"shaderc"`, `"memory"` or `"disk"`.
-    pub source: String,
-    /// shaderc's compile time (0 when cached).
-    pub shaderc_ms: f64,
-    /// `vkCreateComputePipelines` time (lavapipe compiles at the first dispatch).
-    pub pipeline_ms: f64,
-}
-
-fn fnv1a64(parts: &[&str]) -> u64 {
-    let mut h = 0xcbf2_9ce4_8422_2325u64;
-    for p in parts {
-        for b in p.bytes().chain(std::iter::once(0xff)) {
-            h ^= b as u64;
-            h = h.wrapping_mul(0x0000_0100_0000_01b3);
-        }
-    }
-    h
-}
-
-fn memory_cache() -> &'static Mutex<HashMap<u64, Arc<Vec<u8>>>> {
-    static CACHE: OnceLock<Mutex<HashMap<u64, Arc<Vec<u8>>>>> = OnceLock::new();
-    CACHE.get_or_init(|| Mutex::new(HashMap::new()))
-}
-
-/// `$XDG_CACHE_HOME/vknerf/spirv`, else `$HOME/.cache/vknerf/spirv`.
-pub fn spirv_cache_dir() -> Option<PathBuf> {
-    let base = std::env::var_os("XDG_CACHE_HOME")
-        .filter(|v| !v.is_empty())
-        .map(PathBuf::from)
-        .or_else(|| {
-            std::env::var_os("HOME")
-                .filter(|v| !v.is_empty())
-                .map(|h| PathBuf::from(h).join(".cache"))
-        })?;
-    Some(base.join("vknerf").join("spirv"))
-}
-
-fn is_spirv(bytes: &[u8]) -> bool {
-    bytes.len() >= 20 && bytes.len().is_multiple_of(4) && bytes[..4] == 0x0723_0203u32.to_le_bytes()
-}
-
-/// Compiles `source` (a compute shader) to SPIR-V, through the memory and disk caches.
-/// Returns the SPIR-V, where it came from and shaderc's time in ms.
-pub fn compile_glsl(name: &str, source: &str) -> Result<(Arc<Vec<u8>>, &'static str, f64)> {
-    // The key covers every include a source could use.
-    let mut parts = vec![CACHE_VERSION, source];
-    parts.extend(crate::shaders::COMMON_GLSL.iter().map(|(_, text)| *text));
-    let key = fnv1a64(&parts);
-    if let Some(s) = memory_cache()
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .get(&key)
-    {
-        return Ok((s.clone(), "memory", 0.0));
-    }
-    let path = spirv_cache_dir().map(|d| d.join(format!("{key:016x}.spv")));
-    if let Some(bytes) = path.as_ref().and_then(|p| std::fs::read(p).ok()) {
-        if is_spirv(&bytes) {
-            let bytes = Arc::new(bytes);
-            memory_cache()
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .insert(key, bytes.clone());
-            return Ok((bytes, "disk", 0.0));
-        }
-    }
-    let start = Instant::now();
-    let compiler = shaderc::Compiler::new()
-        .map_err(|e| Error::Invalid(format!("shaderc: cannot create a compiler: {e}")))?;
-    let mut options = shaderc::CompileOptions::new()
-        .map_err(|e| Error::Invalid(format!("shaderc: cannot create compile options: {e}")))?;
-    options.set_target_env(
-        shaderc::TargetEnv::Vulkan,
-        shaderc::EnvVersion::Vulkan1_3 as u32,
-    );
-    options.set_target_spirv(shaderc::SpirvVersion::V1_6);
-    // LLVM optimises the straight-line code anyway; spirv-opt on tens of
-    // thousands of lines only costs compile time.
-    options.set_optimization_level(shaderc::OptimizationLevel::Zero);
-    options.set_include_callback(|requested, _ty, requester, _depth| {
-        crate::shaders::COMMON_GLSL
-            .iter()
-            .find(|(file, _)| *file == requested)
-            .map(|(file, text)| shaderc::ResolvedInclude {
-                resolved_name: format!("glsl/common/{file}"),
-                content: (*text).into(),
-            })
-            .ok_or_else(|| format!("{requester}: cannot include {requested} (not in glsl/common)"))
-    });
-    let artifact = compiler
-        .compile_into_spirv(
-            source,
-            shaderc::ShaderKind::Compute,
-            name,
-            "main",
-            Some(&options),
-        )
-        .map_err(|e| Error::Invalid(format!("{name}: generated GLSL does not compile: {e}")))?;
-    let ms = start.elapsed().as_secs_f64() * 1e3;
-    let bytes = Arc::new(artifact.as_binary_u8().to_vec());
-    if let Some(p) = &path {
-        // A cache that cannot be written only costs the next run a compile.
-        let _ = crate::io::write_atomic(p, &bytes);
-    }
-    memory_cache()
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .insert(key, bytes.clone());
-    Ok((bytes, "shaderc", ms))
 }
 
 /// Tuning of the generated kernels: the forward kernels' [`Layout`] and the
@@ -741,6 +614,17 @@ impl GeneratedMlp {
         self.tuning
     }
 
+    /// Weight-gradient kernels of the unfused backward (one per weight block;
+    /// none when the backward is fused).
+    pub fn weight_grad_kernels(&self) -> usize {
+        self.grads.len()
+    }
+
+    /// Whether the backward is the fused kernel ([`GradTuning::fused`]).
+    pub fn is_fused(&self) -> bool {
+        self.fused.is_some()
+    }
+
     /// Changes how many samples each lane accumulates at least (the number of
     /// weight-gradient workgroups follows); capped by `max_groups` as built.
     pub fn set_min_samples_per_lane(&mut self, samples: u32) {
@@ -1045,7 +929,7 @@ impl GeneratedMlp {
         (groups, tiles)
     }
 
-    /// Records the backward pass (the contract of [`oracle::mlp_backward`]).
+    /// Records the backward pass (the contract of [`crate::oracle::mlp::mlp_backward`]).
     /// input `[n, in]`, weights `[n_params]`, activations and output from
     /// [`GeneratedMlp::record_forward`], d_output `[n, out]`; d_input `[n, in]`
     /// (overwritten); d_weights `[n_params]` (accumulated `+=`: zero-fill it
@@ -1266,272 +1150,4 @@ pub fn forward_flops(config: &MlpConfig, n: u64) -> f64 {
 /// gradients (twice the forward), not counting the elementwise work.
 pub fn backward_flops(config: &MlpConfig, n: u64) -> f64 {
     2.0 * forward_flops(config, n)
-}
-
-/// The multiply-add ceiling (the best of `glsl/roofline_fma*.comp`, as `vknerf-bench
-/// roofline` measures it) in GFLOP/s, at the median and at the fastest run.
-pub fn fma_ceiling(ctx: &Context, opts: &BenchOptions) -> Result<(f64, f64)> {
-    let (t, flops) = crate::bench::roofline::measure_fma(ctx, opts)?;
-    Ok((
-        flops / (t.ms_median * 1e-3) * 1e-9,
-        flops / (t.ms_min * 1e-3) * 1e-9,
-    ))
-}
-
-/// Options of [`bench_generated_mlp`].
-#[derive(Debug, Clone)]
-pub struct MlpBenchOptions<'p> {
-    /// Repeats and warm-up.
-    pub bench: BenchOptions<'p>,
-    /// Batch sizes (samples).
-    pub batches: Vec<u32>,
-    /// Networks to measure, with a name each.
-    pub configs: Vec<(String, MlpConfig)>,
-    /// Samples compared with the oracle (the first ones and the last one).
-    pub check_samples: u32,
-    /// Which weight-gradient variants to time (a device without float atomics skips `Atomic`).
-    pub variants: Vec<GradVariant>,
-    /// Weight-gradient tuning (`None`: [`GradTuning::for_network`]).
-    pub tuning: Option<GradTuning>,
-}
-
-impl Default for MlpBenchOptions<'_> {
-    fn default() -> Self {
-        MlpBenchOptions {
-            bench: BenchOptions::default(),
-            batches: vec![1 << 16, 1 << 18],
-            configs: vec![
-                (
-                    "density".into(),
-                    MlpConfig::new(32, 64, 1, 16, OutputActivation::None),
-                ),
-                (
-                    "colour".into(),
-                    MlpConfig::new(32, 64, 2, 3, OutputActivation::Sigmoid),
-                ),
-            ],
-            check_samples: 2048,
-            variants: vec![GradVariant::Atomic, GradVariant::Partials],
-            tuning: None,
-        }
-    }
-}
-
-/// Times the generated forward and backward passes of each network at each batch
-/// size and checks them against the oracle: forward output and d_input on the
-/// first `check_samples` samples and the last one of each timed batch, d_weights
-/// on a separate run over the first `check_samples` samples (the oracle sums in
-/// f64). Rows: `mlp_fast <net> forward`, `mlp_fast <net> backward <variant>`;
-/// `ms_first` is the first submission's wall time (lavapipe's JIT compile included).
-pub fn bench_generated_mlp(ctx: &Context, opts: &MlpBenchOptions) -> Result<Vec<StageReport>> {
-    let mut rows = Vec::new();
-    for (net, cfg) in &opts.configs {
-        let tuning = opts
-            .tuning
-            .unwrap_or_else(|| GradTuning::for_network(ctx, Some(cfg)));
-        let mut mlp = GeneratedMlp::with_tuning(ctx, cfg, tuning)?;
-        let max_n = opts.batches.iter().copied().max().unwrap_or(1);
-        mlp.reserve(ctx, max_n)?;
-        let jit = mlp.first_dispatch_times(ctx)?;
-        let compile: Vec<String> = mlp
-            .compile_info()
-            .iter()
-            .map(|c| format!("{} {} {:.0} ms", c.name, c.source, c.shaderc_ms))
-            .chain(
-                jit.iter()
-                    .map(|(k, ms)| format!("first dispatch of {k}: {ms:.0} ms")),
-            )
-            .collect();
-        let mut rng = Rng::new(0x5eed ^ cfg.n_params() as u64);
-        let weights = cfg.init_params(&mut rng);
-        let w_buf = ctx.buffer_from("bench weights", &weights)?;
-        for &n in &opts.batches {
-            let (ni, no) = (cfg.n_input as usize, cfg.n_output as usize);
-            let x = rng.vec(n as usize * ni, -1.0, 1.0);
-            let dy = rng.vec(n as usize * no, -1.0, 1.0);
-            let x_buf = ctx.buffer_from("bench input", &x)?;
-            let dy_buf = ctx.buffer_from("bench d_output", &dy)?;
-            let y_buf = ctx.create_buffer("bench output", n as u64 * no as u64 * 4)?;
-            let a_buf = ctx.create_buffer(
-                "bench activations",
-                cfg.activations_len(n as usize) as u64 * 4,
-            )?;
-            let dx_buf = ctx.create_buffer("bench d_input", n as u64 * ni as u64 * 4)?;
-            let dw_buf = ctx.create_buffer("bench d_weights", cfg.n_params() as u64 * 4)?;
-            let ceiling = fma_ceiling(ctx, &opts.bench)?;
-            let t = time_stage(ctx, &opts.bench, |rec| {
-                mlp.record_forward(rec, &x_buf, &w_buf, &y_buf, Some(&a_buf), n)
-            })?;
-            let pct = |t: &crate::bench::Timing, flops: f64, ceiling: (f64, f64)| {
-                format!(
-                    "fma ceiling {:.1} GFLOP/s (fastest {:.1}) just before: median {:.0}%, fastest {:.0}% of it",
-                    ceiling.0,
-                    ceiling.1,
-                    flops / (t.ms_median * 1e-3) * 1e-9 / ceiling.0 * 100.0,
-                    flops / (t.ms_min * 1e-3) * 1e-9 / ceiling.1 * 100.0
-                )
-            };
-            let fwd_pct = pct(&t, forward_flops(cfg, n as u64), ceiling);
-            // Oracle on a subset: the first samples and the last one.
-            let m = (opts.check_samples.min(n)) as usize;
-            let mut idx: Vec<usize> = (0..m).collect();
-            if *idx.last().unwrap() != n as usize - 1 {
-                idx.push(n as usize - 1);
-            }
-            let sub_x: Vec<f32> = idx
-                .iter()
-                .flat_map(|&s| x[s * ni..(s + 1) * ni].to_vec())
-                .collect();
-            let sub_dy: Vec<f32> = idx
-                .iter()
-                .flat_map(|&s| dy[s * no..(s + 1) * no].to_vec())
-                .collect();
-            let ((want_y, want_a), oracle_fwd_ms) =
-                crate::bench::timed(|| oracle::mlp_forward(cfg, &weights, &sub_x, idx.len()));
-            // The oracle runs on the checked subset; its time is scaled to the
-            // whole batch (it is linear in the samples).
-            let scale = n as f64 / idx.len() as f64;
-            let got_y = ctx.download::<f32>(&y_buf)?;
-            let got_y: Vec<f32> = idx
-                .iter()
-                .flat_map(|&s| got_y[s * no..(s + 1) * no].to_vec())
-                .collect();
-            let fwd_err = [compare(&got_y, &want_y)];
-            rows.push(
-                StageReport::new(
-                    &format!("mlp_fast {net} forward"),
-                    "samples",
-                    t,
-                    Work {
-                        elements: n as u64,
-                        flops: Some(forward_flops(cfg, n as u64)),
-                        bytes: None,
-                    },
-                    &fwd_err,
-                    1e-5,
-                )
-                .with_roofline("fma", ceiling.0)
-                .with_oracle_ms(oracle_fwd_ms * scale)
-                .with_notes(format!("{fwd_pct}; {}", compile.join(", "))),
-            );
-            // Inference (no activations stored): the same arithmetic, fewer stores.
-            let ceiling = fma_ceiling(ctx, &opts.bench)?;
-            let yi_buf = ctx.create_buffer("bench output (inference)", n as u64 * no as u64 * 4)?;
-            let t = time_stage(ctx, &opts.bench, |rec| {
-                mlp.record_forward(rec, &x_buf, &w_buf, &yi_buf, None, n)
-            })?;
-            let got_yi = ctx.download::<f32>(&yi_buf)?;
-            let got_yi: Vec<f32> = idx
-                .iter()
-                .flat_map(|&s| got_yi[s * no..(s + 1) * no].to_vec())
-                .collect();
-            rows.push(
-                StageReport::new(
-                    &format!("mlp_fast {net} inference"),
-                    "samples",
-                    t,
-                    Work {
-                        elements: n as u64,
-                        flops: Some(forward_flops(cfg, n as u64)),
-                        bytes: None,
-                    },
-                    &[compare(&got_yi, &want_y)],
-                    1e-5,
-                )
-                .with_roofline("fma", ceiling.0)
-                .with_oracle_ms(oracle_fwd_ms * scale)
-                .with_notes(pct(&t, forward_flops(cfg, n as u64), ceiling)),
-            );
-            drop(yi_buf);
-            let ((want_dx, _), oracle_bwd_ms) = crate::bench::timed(|| {
-                oracle::mlp_backward(cfg, &weights, &sub_x, &want_a, &want_y, &sub_dy, idx.len())
-            });
-            for &variant in &opts.variants {
-                if mlp.set_grad_variant(variant).is_err() {
-                    continue;
-                }
-                let ceiling = fma_ceiling(ctx, &opts.bench)?;
-                let t = time_stage(ctx, &opts.bench, |rec| {
-                    mlp.record_backward(
-                        rec, &x_buf, &w_buf, &a_buf, &y_buf, &dy_buf, &dx_buf, &dw_buf, n,
-                    )
-                })?;
-                let bwd_pct = pct(&t, backward_flops(cfg, n as u64), ceiling);
-                // The weight-gradient half alone (from the deltas just stored).
-                let t_dw = time_stage(ctx, &opts.bench, |rec| {
-                    mlp.record_weight_grad(rec, &x_buf, &a_buf, &dw_buf, n)
-                })?;
-                let got_dx = ctx.download::<f32>(&dx_buf)?;
-                let got_dx: Vec<f32> = idx
-                    .iter()
-                    .flat_map(|&s| got_dx[s * ni..(s + 1) * ni].to_vec())
-                    .collect();
-                // d_weights on a batch of the first m samples alone.
-                let m32 = m as u32;
-                let mut rec = ctx.recorder();
-                rec.fill(&dw_buf, 0);
-                mlp.record_forward(&mut rec, &x_buf, &w_buf, &y_buf, Some(&a_buf), m32)?;
-                mlp.record_backward(
-                    &mut rec, &x_buf, &w_buf, &a_buf, &y_buf, &dy_buf, &dx_buf, &dw_buf, m32,
-                )?;
-                ctx.submit(rec)?;
-                let (_, want_dw) = oracle::mlp_backward(
-                    cfg,
-                    &weights,
-                    &x[..m * ni],
-                    &want_a_prefix(cfg, &weights, &x, m),
-                    &oracle::mlp_forward(cfg, &weights, &x[..m * ni], m).0,
-                    &dy[..m * no],
-                    m,
-                );
-                let got_dw = ctx.download::<f32>(&dw_buf)?;
-                let (groups, tiles) = mlp.grad_grid(n);
-                let errs = [compare(&got_dx, &want_dx), compare(&got_dw, &want_dw)];
-                rows.push(
-                    StageReport::new(
-                        &format!("mlp_fast {net} backward"),
-                        "samples",
-                        t,
-                        Work {
-                            elements: n as u64,
-                            flops: Some(backward_flops(cfg, n as u64)),
-                            bytes: None,
-                        },
-                        &errs,
-                        1e-4,
-                    )
-                    .with_variant(format!("{variant:?}"))
-                    .with_roofline("fma", ceiling.0)
-                    .with_oracle_ms(oracle_bwd_ms * scale)
-                    .with_notes(format!(
-                        "{} dW kernels, {groups} groups x {tiles} samples/lane; {bwd_pct}",
-                        mlp.grads.len()
-                    )),
-                );
-                if mlp.fused.is_some() {
-                    continue;
-                }
-                rows.push(
-                    StageReport::new(
-                        &format!("mlp_fast {net} dW only"),
-                        "samples",
-                        t_dw,
-                        Work {
-                            elements: n as u64,
-                            flops: Some(forward_flops(cfg, n as u64)),
-                            bytes: None,
-                        },
-                        &errs[1..],
-                        1e-4,
-                    )
-                    .with_variant(format!("{variant:?}")),
-                );
-            }
-        }
-    }
-    Ok(rows)
-}
-
-fn want_a_prefix(cfg: &MlpConfig, weights: &[f32], x: &[f32], m: usize) -> Vec<f32> {
-    oracle::mlp_forward(cfg, weights, &x[..m * cfg.n_input as usize], m).1
 }

@@ -9,7 +9,7 @@
 //! code over named scalars by [`mlp_codegen::emit_network`], the levels'
 //! constants specialised in as in the lane-per-sample hash kernels) around the
 //! fixed part `glsl/common/render_fused.glsl`, and compiled at run time
-//! through the SPIR-V cache of [`crate::kernels::mlp_fast`].
+//! through the SPIR-V cache of [`crate::codegen::compile`].
 //!
 //! This is the renderer for GPUs: no sample ever goes to memory. On lavapipe
 //! the staged path (march, compact, batched field kernels, composite) is
@@ -19,12 +19,13 @@
 use std::fmt::Write as _;
 use std::time::Instant;
 
+use crate::codegen::compile::{compile_glsl, CompileInfo};
+use crate::codegen::mlp as mlp_codegen;
+use crate::config::ModelConfig;
 use crate::error::{Error, Result};
 use crate::kernels::hash_encode::{lane_spec, Mapping, LANE_MAX_LEVELS};
 use crate::kernels::march::{MarchParams, MarchPush, RayBuffers, MAX_ITERATIONS};
-use crate::kernels::mlp_codegen;
-use crate::kernels::mlp_fast::{compile_glsl, shape_of, CompileInfo};
-use crate::nerf::config::ModelConfig;
+use crate::kernels::mlp_fast::shape_of;
 use crate::oracle::field_glue::{ColorInputLayout, DensityActivation};
 use crate::oracle::hash_encode::levels;
 use crate::push_constants;

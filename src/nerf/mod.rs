@@ -2,11 +2,15 @@
 //! key names) and its checkpoint format.
 
 pub mod checkpoint;
-pub mod config;
 pub mod dense_field;
 pub mod dense_trainer;
+pub mod depth;
 pub mod field;
 pub mod model;
 pub mod run;
 pub mod scene;
 pub mod trainer;
+
+/// The model's configuration, [`crate::config`]: it lies below the kernels,
+/// which generate the fused renderer from it, and is re-exported here.
+pub use crate::config;

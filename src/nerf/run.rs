@@ -306,8 +306,7 @@ pub fn write_view(dir: &Path, name: &str, r: &Rendered) -> Result<()> {
     )?;
     // Median depth (where the accumulated weight reaches 0.5), +inf where
     // the ray's opacity stays below 0.5.
-    let median =
-        crate::geometry::points::ray_depth(r, crate::geometry::points::DepthKind::Median, 0.5);
+    let median = crate::nerf::depth::ray_depth(r, crate::nerf::depth::DepthKind::Median, 0.5);
     output::write_depth_exr(
         &dir.join(format!("{name}_median_depth.exr")),
         r.width,

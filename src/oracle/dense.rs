@@ -1,5 +1,5 @@
 //! Oracle of the dense MLP (`kernels::dense`, generated per layer by
-//! `kernels::dense_codegen`, plus `glsl/dense_delta.comp`): plain loops, one
+//! `codegen::dense`, plus `glsl/dense_delta.comp`): plain loops, one
 //! sample at a time, in the kernels' order of operations.
 //!
 //! Unlike the fully fused MLP of [`super::mlp`] (tiny-cuda-nn's: no biases,

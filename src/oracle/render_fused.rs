@@ -11,7 +11,7 @@ use super::hash_encode::hash_encode_forward;
 use super::march::{march, MarchParams};
 use super::mlp::mlp_forward;
 use super::sh_encode::sh_encode_forward;
-use crate::nerf::config::ModelConfig;
+use crate::config::ModelConfig;
 
 /// The field's parameters, in the layouts of the kernels' buffers.
 #[derive(Debug, Clone, Copy)]

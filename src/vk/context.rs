@@ -367,8 +367,8 @@ impl Context {
             pipeline_cache_path: cache_path,
             _log: log.clone(),
         });
-        let profiler =
-            Profiler::new(&inner, info.timestamp_period_ns, info.timestamps).map_err(|e| {
+        let profiler = Profiler::new(&inner.device, info.timestamp_period_ns, info.timestamps)
+            .map_err(|e| {
                 unsafe {
                     inner.device.destroy_fence(fence, None);
                     inner.device.destroy_command_pool(pool, None);

@@ -1,9 +1,9 @@
 //! Timestamp-query profiler owned by the context: a named scope per dispatch or
-//! stage, results in milliseconds with `timestampPeriod` applied.
+//! stage, results in milliseconds with `timestampPeriod` applied. It takes
+//! the device, not the context, so that the context can own it one way only.
 
 use ash::vk;
 
-use super::context::Inner;
 use crate::error::{Result, VkCall};
 
 /// Scopes one submission can time.
@@ -25,12 +25,11 @@ pub(crate) struct Profiler {
 }
 
 impl Profiler {
-    pub fn new(inner: &Inner, period_ns: f32, enabled: bool) -> Result<Self> {
+    pub fn new(device: &ash::Device, period_ns: f32, enabled: bool) -> Result<Self> {
         let info = vk::QueryPoolCreateInfo::default()
             .query_type(vk::QueryType::TIMESTAMP)
             .query_count(MAX_SCOPES * 2);
-        let pool =
-            unsafe { inner.device.create_query_pool(&info, None) }.call("vkCreateQueryPool")?;
+        let pool = unsafe { device.create_query_pool(&info, None) }.call("vkCreateQueryPool")?;
         Ok(Profiler {
             pool,
             period_ns: period_ns as f64,

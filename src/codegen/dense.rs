@@ -1,8 +1,8 @@
 //! GLSL generated per layer of a dense MLP (`crate::oracle::dense`): biases,
 //! any width, ReLU / sine / sigmoid / identity, skip inputs. The mapping is
-//! `mlp_codegen`'s (lane = sample, straight-line code over named scalars,
+//! [`super::mlp`]'s (lane = sample, straight-line code over named scalars,
 //! weights read through `buffer_reference` pointers at literal offsets, one
-//! pointer per 32 weights (`mlp_codegen::based_weights`: shorter code, see
+//! pointer per 32 weights (`mlp::based_weights`: shorter code, see
 //! `shared/LAVAPIPE.md` and docs/lavapipe_notes.md), but one layer per kernel and a block of the
 //! layer's rows (or columns) per dispatch, so that a 256 x 256 layer is
 //! several kernels of a few thousand multiply-adds each instead of one
@@ -17,14 +17,14 @@
 //!   for a block of the previous layer's columns (skip columns get no gradient).
 //! - [`generate_weight_grad`]: `dW[o, i] += sum_s delta[s, o] x[s, i]` and
 //!   `db[o] += sum_s delta[s, o]` for a block of rows: each lane walks a tile
-//!   of samples keeping lane-local sums, then `mlp_codegen`'s 8-lane
+//!   of samples keeping lane-local sums, then `mlp`'s 8-lane
 //!   transpose-reduce and one float atomic per parameter.
 //!
 //! `delta = dy * act'(z)` itself is the static kernel `glsl/dense_delta.comp`.
 
 use std::fmt::Write as _;
 
-use super::mlp_codegen::{
+use super::mlp::{
     based_weights, emit_load_row, emit_ssbo, emit_texel_loads, emit_transpose_reduce, is_texel,
     pairwise_sum, row_form, set_wide_rows, RowForm, CHUNK, HEADER, REFS,
 };
@@ -244,7 +244,7 @@ pub fn grad_quads(width: usize) -> bool {
 /// both ways keeps the loads, lavapipe's cost, at `rows + cols` per
 /// `rows x cols` multiply-adds), then 8-lane transpose-reduces and one atomic
 /// per parameter. Each loop iteration takes `unroll` samples per lane and
-/// writes each sum once (as [`super::mlp_codegen::generate_weight_grad`]);
+/// writes each sum once (as [`super::mlp::generate_weight_grad`]);
 /// `tiles` must be a multiple of `unroll`. Bindings: 0 the input part `[n, part_width]`, 1 `delta
 /// [n, out]`, 2 `d_params` (read-write). Push constants (`DenseGradPush`):
 /// `n`, `tiles` (workgroup `g` takes samples `[g * tiles * 8, (g + 1) *
