@@ -41,6 +41,17 @@ pub enum Error {
     /// Arguments of inconsistent shape or an invalid parameter.
     #[error("invalid argument: {0}")]
     Invalid(String),
+    /// ffmpeg, run to encode a video, failed: its exit status and what it
+    /// printed on its standard error.
+    #[error("{path}: encoding the video with {program} failed: {detail}")]
+    Ffmpeg {
+        /// The video file that was being written (nothing was left there).
+        path: PathBuf,
+        /// The ffmpeg program that ran.
+        program: PathBuf,
+        /// Its exit status and standard error, or why it could not run.
+        detail: String,
+    },
     /// A file could not be read or written.
     #[error("{path}: {source}")]
     Io {

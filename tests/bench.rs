@@ -9,9 +9,7 @@ use std::process::Command;
 
 use vknerf::bench::step_check::{self, Perturb, STAGES};
 use vknerf::data::{load_blender, Split};
-use vknerf::nerf::config::ModelConfig;
 use vknerf::nerf::trainer::Trainer;
-use vknerf::oracle::hash_encode::HashGridConfig;
 use vknerf::scene::generator::{generate, GenerateOptions};
 
 /// A small generated scene, made once per test binary.
@@ -34,23 +32,12 @@ fn scene() -> PathBuf {
     .clone()
 }
 
-/// A small model, so the test builds its kernels in seconds on lavapipe.
-fn tiny_config() -> ModelConfig {
-    let mut cfg = ModelConfig::instant_ngp(128);
-    cfg.encoding = HashGridConfig::from_max_resolution(4, 2, 12, 8, 128);
-    cfg.network.n_input = cfg.encoding.n_output_dims() as u32;
-    cfg.batch_samples = 1 << 13;
-    cfg.sampling.grid_resolution = 16;
-    cfg.sampling.warmup_steps = 4;
-    cfg
-}
-
 #[test]
 fn the_step_check_passes_and_fails_on_each_perturbed_stage() {
     let train = load_blender(&scene(), Split::Train, 1).unwrap();
     let ctx = common::context();
     {
-        let mut trainer = Trainer::new(&ctx, &train, &tiny_config(), 3).unwrap();
+        let mut trainer = Trainer::new(&ctx, &train, &common::tiny_config(), 3).unwrap();
         for _ in 0..3 {
             trainer.step(false).unwrap();
         }

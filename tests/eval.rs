@@ -1,11 +1,18 @@
 //! Evaluation metrics and output writers, CPU only: PSNR against known MSEs,
 //! SSIM against closed forms and an independent naive implementation, and
-//! every writer's file decoded back (nothing else left in the folder).
+//! every writer's file decoded back (nothing else left in the folder); the
+//! MP4 / WebM writer through the system's ffmpeg (these fail without it:
+//! tools/setup.sh installs it).
+
+mod common;
 
 use std::path::{Path, PathBuf};
 
+use common::assert_contains;
+use common::video::{crop, decode, ffmpeg, psnr_u8};
 use image::AnimationDecoder;
 use vknerf::eval::metrics::{gaussian_window, mse, SSIM_K1, SSIM_K2};
+use vknerf::eval::video::{video_size, Ffmpeg, VideoEncoder, VideoFormat};
 use vknerf::eval::{
     json_f64, psnr, ssim, viridis, write_depth_exr, write_depth_preview, write_gif,
     write_metrics_json, write_png_rgb, write_png_rgba, PerView, Summary, DEPTH_BACKGROUND,
@@ -601,4 +608,207 @@ fn a_bad_path_gives_an_error_naming_it() {
     let err = write_png_rgb(&dir.path().join("short.png"), 2, 2, &[0.0; 3]).unwrap_err();
     assert!(err.to_string().contains("short.png"), "{err}");
     assert_eq!(listing(dir.path()), vec!["not-a-folder"]);
+}
+
+/// `n` RGB8 frames of `w` x `h`: a smooth colour gradient with a soft
+/// saturated disc (a Gaussian, sigma a sixth of the height) moving across
+/// it three pixels a frame, for the inter-frame prediction.
+fn moving_blob(w: u32, h: u32, n: u32) -> Vec<Vec<u8>> {
+    let sigma = h as f32 / 6.0;
+    (0..n)
+        .map(|f| {
+            let (cx, cy) = (
+                (w as f32 * 0.25 + 3.0 * f as f32) % w as f32,
+                h as f32 * 0.5,
+            );
+            let mut px = Vec::with_capacity((w * h * 3) as usize);
+            for y in 0..h {
+                for x in 0..w {
+                    let (fx, fy) = (x as f32 / w as f32, y as f32 / h as f32);
+                    let bg = [
+                        40.0 + 170.0 * fx,
+                        60.0 + 120.0 * fy,
+                        200.0 - 100.0 * fx * fy,
+                    ];
+                    let r2 = (x as f32 - cx).powi(2) + (y as f32 - cy).powi(2);
+                    let t = (-r2 / (2.0 * sigma * sigma)).exp();
+                    let disc = [235.0, 190.0, 30.0];
+                    px.extend((0..3).map(|c| (bg[c] + t * (disc[c] - bg[c])).round() as u8));
+                }
+            }
+            px
+        })
+        .collect()
+}
+
+/// Encodes `frames` (`w` x `h`) to `path` as `format` at 12 fps.
+fn encode(path: &Path, format: VideoFormat, w: u32, h: u32, frames: &[Vec<u8>]) {
+    let mut enc = VideoEncoder::create(&ffmpeg(), path, format, w, h, 12.0).unwrap();
+    for f in frames {
+        enc.push(f).unwrap();
+    }
+    assert_eq!(enc.finish().unwrap(), frames.len());
+}
+
+#[test]
+fn mp4_decodes_back_to_the_frames_it_was_given() {
+    let dir = TempDir::new("mp4");
+    let (w, h) = (64u32, 48u32);
+    let frames = moving_blob(w, h, 8);
+    let path = dir.path().join("orbit.mp4");
+    encode(&path, VideoFormat::Mp4, w, h, &frames);
+    assert_eq!(listing(dir.path()), vec!["orbit.mp4"]);
+    let bytes = std::fs::read(&path).unwrap();
+    assert_eq!(&bytes[4..8], b"ftyp", "not an MP4 (ISO BMFF) file");
+
+    let video = decode(&ffmpeg(), &path);
+    assert_eq!(
+        (video.codec.as_str(), video.pix_fmt.as_str()),
+        ("h264", "yuv420p")
+    );
+    assert_eq!((video.width, video.height), (w, h));
+    assert_eq!(video.frames.len(), frames.len());
+    for (i, (got, want)) in video.frames.iter().zip(&frames).enumerate() {
+        let p = psnr_u8(got, want);
+        eprintln!("mp4 frame {i}: {p:.2} dB");
+        // The floor: x264 at CRF 18 on smooth frames such as these scored
+        // 37.5-38.5 dB (yuv420p's half-resolution colour costs little where
+        // colour changes slowly; a sharp saturated edge alone pulled a frame
+        // this small down to 27 dB). 30 dB is what a
+        // wrong colour matrix (BT.601 against BT.709: about 25 dB on a
+        // colour gradient), a wrong range (full against limited: about 28
+        // dB), a shifted frame or swapped channels cannot reach.
+        assert!(p > 30.0, "frame {i}: {p:.2} dB");
+    }
+}
+
+#[test]
+fn odd_sized_frames_make_even_sized_mp4_and_webm() {
+    let ffmpeg = ffmpeg();
+    let (w, h) = (97u32, 61u32);
+    let frames = moving_blob(w, h, 5);
+    for (format, name) in [(VideoFormat::Mp4, "h264"), (VideoFormat::Webm, "vp9")] {
+        let dir = TempDir::new(&format!("odd-{format}"));
+        let path = dir.path().join(format!("orbit.{format}"));
+        encode(&path, format, w, h, &frames);
+        assert_eq!(listing(dir.path()), vec![format!("orbit.{format}")]);
+        let video = decode(&ffmpeg, &path);
+        assert_eq!(video.codec, name);
+        // Sides rounded up to even by repeating the last column and row.
+        assert_eq!((video.width, video.height), video_size(w, h));
+        assert_eq!((video.width, video.height), (98, 62));
+        assert_eq!(video.frames.len(), frames.len(), "{format}");
+        for (i, (got, want)) in video.frames.iter().zip(&frames).enumerate() {
+            // The picture itself, in the top-left corner; the floor as in
+            // the test above (here 39-40 dB, VP9 at CRF 31 as well).
+            let p = psnr_u8(&crop(got, video.width, w, h), want);
+            eprintln!("{format} {w}x{h} frame {i}: {p:.2} dB");
+            assert!(p > 30.0, "{format} frame {i}: {p:.2} dB");
+            // The repeated last column is the picture's last column.
+            let last: Vec<u8> = (0..h as usize)
+                .flat_map(|y| &want[(y * w as usize + w as usize - 1) * 3..][..3])
+                .copied()
+                .collect();
+            let pad: Vec<u8> = (0..h as usize)
+                .flat_map(|y| &got[(y * video.width as usize + w as usize) * 3..][..3])
+                .copied()
+                .collect();
+            let p = psnr_u8(&pad, &last);
+            assert!(p > 25.0, "{format} frame {i}: padding column {p:.2} dB");
+        }
+    }
+}
+
+#[test]
+fn a_missing_ffmpeg_means_gif_for_auto_and_an_error_for_mp4() {
+    let missing = Ffmpeg::at(Path::new("/nonexistent/vknerf-test/ffmpeg"));
+    assert!(matches!(missing, Ffmpeg::Missing(_)), "{missing:?}");
+    let auto = VideoFormat::Auto.choose(&missing).unwrap();
+    assert_eq!(auto.format, VideoFormat::Gif);
+    assert_eq!(auto.ffmpeg, None);
+    assert_eq!(auto.file_name("orbit"), "orbit.gif");
+    let line = auto.to_string();
+    assert_contains(
+        &line,
+        &[
+            "video: gif",
+            "--video auto",
+            "/nonexistent/vknerf-test/ffmpeg",
+            "tools/setup.sh",
+        ],
+    );
+    for format in [VideoFormat::Mp4, VideoFormat::Webm] {
+        let e = format.choose(&missing).unwrap_err().to_string();
+        assert_contains(
+            &e,
+            &[
+                &format!("--video {format} needs ffmpeg"),
+                "/nonexistent/vknerf-test/ffmpeg",
+                "tools/setup.sh",
+                "--video gif",
+            ],
+        );
+    }
+    let gif = VideoFormat::Gif.choose(&missing).unwrap();
+    assert_eq!(gif.format, VideoFormat::Gif);
+
+    // With ffmpeg, auto is MP4 and says where ffmpeg is.
+    let found = Ffmpeg::at(&ffmpeg());
+    let auto = VideoFormat::Auto.choose(&found).unwrap();
+    assert_eq!(auto.format, VideoFormat::Mp4);
+    assert_eq!(auto.ffmpeg.as_deref(), Some(ffmpeg().as_path()));
+    assert!(auto.to_string().contains("ffmpeg version"), "{auto}");
+    assert_eq!(
+        VideoFormat::Webm.choose(&found).unwrap().file_name("o"),
+        "o.webm"
+    );
+}
+
+#[test]
+fn a_failing_ffmpeg_is_an_error_naming_the_file_with_what_it_printed() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = TempDir::new("ffmpeg-fails");
+    // A stand-in that answers -version and fails to encode, as an ffmpeg
+    // without libx264 would.
+    let fake = dir.path().join("fake-ffmpeg");
+    std::fs::write(
+        &fake,
+        "#!/bin/sh\nif [ \"$1\" = -version ]; then echo 'ffmpeg version fake'; exit 0; fi\n\
+         echo 'Unknown encoder libx264 (from the fake)' >&2\nexit 1\n",
+    )
+    .unwrap();
+    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+    assert!(matches!(Ffmpeg::at(&fake), Ffmpeg::Found { .. }));
+    let out = dir.path().join("out");
+    let path = out.join("orbit.mp4");
+    let frames = moving_blob(64, 48, 40);
+    let mut enc = VideoEncoder::create(&fake, &path, VideoFormat::Mp4, 64, 48, 12.0).unwrap();
+    // The stand-in exits at once: a frame written after that fails (a
+    // closed pipe), or else finish sees its exit status.
+    let err = frames
+        .iter()
+        .find_map(|f| enc.push(f).err())
+        .unwrap_or_else(|| enc.finish().unwrap_err());
+    let text = err.to_string();
+    assert_contains(
+        &text,
+        &[
+            "orbit.mp4",
+            "fake-ffmpeg",
+            "Unknown encoder libx264 (from the fake)",
+            "exit status: 1",
+        ],
+    );
+    assert!(listing(&out).is_empty(), "left behind: {:?}", listing(&out));
+
+    // A frame of the wrong size, and an encoder dropped unfinished: nothing
+    // is left either.
+    let mut enc = VideoEncoder::create(&ffmpeg(), &path, VideoFormat::Mp4, 8, 6, 12.0).unwrap();
+    let e = enc.push(&[0u8; 10]).unwrap_err().to_string();
+    assert!(e.contains("orbit.mp4") && e.contains("8x6"), "{e}");
+    enc.push(&[128u8; 8 * 6 * 3]).unwrap();
+    drop(enc);
+    assert!(listing(&out).is_empty(), "left behind: {:?}", listing(&out));
+    let e = VideoEncoder::create(&ffmpeg(), &path, VideoFormat::Gif, 8, 6, 12.0).unwrap_err();
+    assert!(e.to_string().contains("mp4 or webm"), "{e}");
 }

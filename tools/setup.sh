@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Installs what vknerf's build and tests need on Debian/Ubuntu, when missing:
 # the Vulkan loader and headers, Mesa's lavapipe (a CPU Vulkan driver), the
-# Khronos validation layers, and Debian's shaderc/glslang/SPIRV-Tools libraries
-# (linked statically by build.rs; no from-source shaderc build, no cmake).
+# Khronos validation layers, Debian's shaderc/glslang/SPIRV-Tools libraries
+# (linked statically by build.rs; no from-source shaderc build, no cmake), and
+# ffmpeg (orbit videos: vknerf runs the program, it does not link it).
 # Safe to rerun: it installs only what is missing and says what it installs.
 set -euo pipefail
 
@@ -13,6 +14,7 @@ packages=(
   libshaderc-dev glslang-dev spirv-tools  # GLSL -> SPIR-V at build time
   vulkan-tools                   # vulkaninfo, for debugging
   fonts-dejavu-core              # the font of vknerf-bench quality's charts (read at run time)
+  ffmpeg                         # orbit videos as MP4 / WebM (render --video; the video tests)
   pkg-config g++                 # shaderc-sys probes with pkg-config; links libstdc++
 )
 

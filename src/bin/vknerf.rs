@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 use vknerf::bench::{self, BenchOptions};
 use vknerf::data::{Dataset, Format, LoadOptions, SceneKind, Split};
+use vknerf::eval::video::{Ffmpeg, VideoFormat};
 use vknerf::geometry;
 use vknerf::nerf::config::ModelConfig;
 use vknerf::nerf::model::{self, Model};
@@ -113,6 +114,31 @@ impl ViewArgs {
     }
 }
 
+/// What `render` takes besides [`ViewArgs`].
+#[derive(clap::Args)]
+struct RenderArgs {
+    #[command(flatten)]
+    view: ViewArgs,
+    /// Render W pixels across: the cameras' intrinsics scaled, the height in
+    /// proportion (e.g. --width 800 for an 800x800 orbit of a model trained
+    /// at 200x200). Default: the cameras' own size (the checkpoint's training
+    /// views, or --data's with --downscale).
+    #[arg(long)]
+    width: Option<u32>,
+    /// Orbit: frames around the scene [default: 36].
+    #[arg(long)]
+    frames: Option<usize>,
+    /// Orbit: frames per second of the video and of camera_path.json
+    /// [default: 12].
+    #[arg(long)]
+    fps: Option<f64>,
+    /// Orbit: auto (MP4 when ffmpeg is found, else GIF), mp4 (H.264), webm
+    /// (VP9) or gif. MP4 and WebM run the system's ffmpeg (tools/setup.sh
+    /// installs it; VKNERF_FFMPEG names another program) [default: auto].
+    #[arg(long)]
+    video: Option<VideoFormat>,
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// The main job: generate the built-in scene if absent, train about three
@@ -185,8 +211,9 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         appearance: u32,
     },
-    /// Render a split (PNG, depth EXR and preview per view) or an orbit (GIF).
-    Render(ViewArgs),
+    /// Render a split (PNG, depth EXR and preview per view) or an orbit (those
+    /// per frame, and an MP4, WebM or GIF video).
+    Render(RenderArgs),
     /// Evaluate a checkpoint on a split: PSNR and SSIM per view and mean, in metrics.json.
     Eval(ViewArgs),
     /// List the model presets (`--json`: each one's full configuration).
@@ -507,13 +534,48 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             )?;
             Ok(true)
         }
-        Command::Render(args) => {
+        Command::Render(render) => {
+            let args = &render.view;
             let ViewArgs {
                 split,
                 out,
                 downscale,
                 ..
             } = args;
+            let orbit = split == "orbit";
+            if !orbit && (render.frames.is_some() || render.fps.is_some() || render.video.is_some())
+            {
+                return Err(vknerf::Error::Invalid(format!(
+                    "--frames, --fps and --video apply to --split orbit, not {split}"
+                )));
+            }
+            if render.width == Some(0) {
+                return Err(vknerf::Error::Invalid(
+                    "--width must be at least 1 pixel".into(),
+                ));
+            }
+            let frames = render.frames.unwrap_or(36);
+            let fps = render.fps.unwrap_or(12.0);
+            if orbit && frames == 0 {
+                return Err(vknerf::Error::Invalid("--frames must be at least 1".into()));
+            }
+            if !(fps.is_finite() && fps > 0.0) {
+                return Err(vknerf::Error::Invalid(format!(
+                    "--fps must be positive, got {fps}"
+                )));
+            }
+            // The video's format first: asking for MP4 without ffmpeg fails
+            // before anything renders.
+            let video = if orbit {
+                let choice = render
+                    .video
+                    .unwrap_or_default()
+                    .choose(&Ffmpeg::from_env())?;
+                println!("{choice}");
+                Some(choice)
+            } else {
+                None
+            };
             let ctx = open(cli)?;
             let opts = args.read.options(*downscale);
             // The model and the cameras: from the dataset's split, or, with
@@ -522,7 +584,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 (Some(data), "orbit") => {
                     let d = load(data, Split::Train, &opts)?;
                     let m = args.model(&ctx, &d)?;
-                    (m, run::orbit_cameras(&d, 36)?, d.background)
+                    (m, run::orbit_cameras(&d, frames)?, d.background)
                 }
                 (Some(data), other) => {
                     let d = load_named(data, other, &opts)?;
@@ -535,7 +597,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     m.set_render_path(&ctx, &args.render_path)?;
                     let scene = m.scene();
                     let cameras = if split == "orbit" {
-                        scene.video_path(36)?
+                        scene.video_path(frames)?
                     } else {
                         scene.cameras()
                     };
@@ -549,16 +611,23 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     )))
                 }
             };
-            if split == "orbit" {
-                let gif = run::render_video(trainer.as_ref(), &cameras, background, out)?;
+            let mut cameras = cameras;
+            if let Some(w) = render.width {
+                for c in &mut cameras {
+                    c.intrinsics = c.intrinsics.scaled_to_width(w);
+                }
+            }
+            if let Some(video) = &video {
+                let report =
+                    run::render_video(trainer.as_ref(), &cameras, background, out, video, fps)?;
                 let scene = trainer.scene();
                 let path: Vec<vknerf::data::Camera> = cameras
                     .iter()
                     .map(|c| scene.camera_to(c, args.frame))
                     .collect();
                 let json = out.join("camera_path.json");
-                run::write_camera_path(&json, &path, 12.0)?;
-                println!("wrote {} and {}", gif.display(), json.display());
+                run::write_camera_path(&json, &path, fps)?;
+                println!("{}\nwrote {}", report.summary(), json.display());
             } else {
                 let mut seconds = 0.0;
                 // Every N-th view, named by its index in the split.
@@ -634,7 +703,10 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             print_stages(&report);
             let views = out.join("test");
             let summary = run::evaluate(&trainer, &test, Some(&views))?;
-            let gif = run::render_orbit(&trainer, &train, &out.join("orbit"), 24)?;
+            let video = VideoFormat::Auto.choose(&Ffmpeg::from_env())?;
+            println!("{video}");
+            let orbit = run::render_orbit(&trainer, &train, &out.join("orbit"), 24, &video, 12.0)?;
+            println!("{}", orbit.summary());
             let metrics = out.join("metrics.json");
             let mut json = run::metrics_json(&ctx, Some(&report), Some(&summary));
             let total = demo_start.elapsed().as_secs_f64();
@@ -654,7 +726,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 summary.views.len(),
                 report.checkpoint.display(),
                 views.display(),
-                gif.display(),
+                orbit.path.display(),
                 metrics.display()
             );
             Ok(true)

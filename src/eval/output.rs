@@ -32,7 +32,20 @@ fn to_u8(v: f32) -> u8 {
     }
 }
 
-fn check_len(path: &Path, what: &str, got: usize, w: u32, h: u32, per_pixel: usize) -> Result<()> {
+/// Float RGB (any layout) as 8-bit values, as every writer here quantises:
+/// clamped to `[0, 1]`, scaled by 255, rounded; NaN is 0.
+pub fn to_rgb8(rgb: &[f32]) -> Vec<u8> {
+    rgb.iter().map(|&v| to_u8(v)).collect()
+}
+
+pub(crate) fn check_len(
+    path: &Path,
+    what: &str,
+    got: usize,
+    w: u32,
+    h: u32,
+    per_pixel: usize,
+) -> Result<()> {
     let want = w as usize * h as usize * per_pixel;
     if got != want {
         return Err(Error::Invalid(format!(
@@ -40,6 +53,11 @@ fn check_len(path: &Path, what: &str, got: usize, w: u32, h: u32, per_pixel: usi
             path.display()
         )));
     }
+    check_size(path, w, h)
+}
+
+/// An error naming `path` if a `w` x `h` image is empty.
+pub(crate) fn check_size(path: &Path, w: u32, h: u32) -> Result<()> {
     if w == 0 || h == 0 {
         return Err(Error::Invalid(format!(
             "{}: empty image ({w}x{h})",
@@ -60,8 +78,7 @@ fn encode_png(path: &Path, w: u32, h: u32, bytes: &[u8], color: ExtendedColorTyp
 /// Writes float RGB (`[h, w, 3]`, row-major) as an 8-bit RGB PNG.
 pub fn write_png_rgb(path: &Path, width: u32, height: u32, rgb: &[f32]) -> Result<()> {
     check_len(path, "RGB buffer", rgb.len(), width, height, 3)?;
-    let bytes: Vec<u8> = rgb.iter().map(|&v| to_u8(v)).collect();
-    encode_png(path, width, height, &bytes, ExtendedColorType::Rgb8)
+    encode_png(path, width, height, &to_rgb8(rgb), ExtendedColorType::Rgb8)
 }
 
 /// Writes float RGB (`[h, w, 3]`) with `opacity` (`[h, w]`) as alpha, an

@@ -1,16 +1,18 @@
 //! The jobs behind the CLI, as library calls: train for a time or a number of
 //! steps with periodic checkpoints, evaluate a split (PSNR, SSIM, per view),
-//! render a split or an orbit to PNG, depth EXR and GIF.
+//! render a split or an orbit to PNG, depth EXR and an MP4, WebM or GIF video.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
 use crate::data::{Camera, Dataset};
 use crate::error::{Error, Result};
 use crate::eval::metrics::{json_f64, psnr, ssim, PerView, Summary};
 use crate::eval::output;
+use crate::eval::video::{VideoChoice, VideoEncoder, VideoFormat};
 use crate::nerf::checkpoint::Checkpoint;
 use crate::nerf::model::Model;
 use crate::nerf::trainer::{Rendered, Trainer};
@@ -340,55 +342,173 @@ pub fn orbit_cameras(dataset: &Dataset, n: usize) -> Result<Vec<Camera>> {
     crate::nerf::scene::SceneInfo::of(dataset).video_path(n)
 }
 
-/// Renders an orbit (or spiral) of `dataset`'s scene into `out/orbit.gif`
-/// (and its frames as PNG).
+/// Renders an orbit (or spiral) of `n` frames of `dataset`'s scene into
+/// `out` as [`render_video`] does.
 pub fn render_orbit(
     trainer: &dyn Model,
     dataset: &Dataset,
     out: &Path,
     n: usize,
-) -> Result<PathBuf> {
+    video: &VideoChoice,
+    fps: f64,
+) -> Result<VideoReport> {
     render_video(
         trainer,
         &orbit_cameras(dataset, n)?,
         dataset.background,
         out,
+        video,
+        fps,
     )
 }
 
+/// What [`render_video`] wrote.
+#[derive(Debug, Clone)]
+pub struct VideoReport {
+    /// The video file: `orbit.mp4`, `orbit.webm` or `orbit.gif`.
+    pub path: PathBuf,
+    /// Its format (never auto).
+    pub format: VideoFormat,
+    /// Frames rendered and written.
+    pub frames: usize,
+    /// The frames' size in pixels (an MP4 or WebM rounds odd sides up to
+    /// even: [`crate::eval::video::video_size`]).
+    pub width: u32,
+    /// See `width`.
+    pub height: u32,
+    /// Seconds from the first render to the video written (the first
+    /// frame's kernel compile included).
+    pub seconds: f64,
+}
+
+impl VideoReport {
+    /// Seconds per frame, rendering and writing.
+    pub fn seconds_per_frame(&self) -> f64 {
+        self.seconds / self.frames.max(1) as f64
+    }
+
+    /// One line: frames, size, time, the file and its size.
+    pub fn summary(&self) -> String {
+        let bytes = std::fs::metadata(&self.path).map_or(0, |m| m.len()) as f64;
+        let size = if bytes < 1e6 {
+            format!("{:.1} kB", bytes / 1e3)
+        } else {
+            format!("{:.2} MB", bytes / 1e6)
+        };
+        format!(
+            "rendered {} frames at {}x{} in {:.1} s ({:.2} s per frame, the first one's \
+             kernel compiles included); wrote {} ({size})",
+            self.frames,
+            self.width,
+            self.height,
+            self.seconds,
+            self.seconds_per_frame(),
+            self.path.display(),
+        )
+    }
+}
+
+/// Where [`render_video`]'s frames go.
+enum VideoSink {
+    /// Streamed to ffmpeg as they come (started at the first frame).
+    Ffmpeg(Option<VideoEncoder>),
+    /// Kept for the GIF, `(width, height, rgba)`.
+    Gif(Vec<(u32, u32, Vec<u8>)>),
+}
+
 /// Renders `cameras` over `background` into `out/orbit_NNN.png` (with
-/// depth, as [`write_view`]) and `out/orbit.gif`, with a progress line.
+/// depth, as [`write_view`]) and a video of them at `fps` in the format
+/// `video` chose (`out/orbit.mp4`, `.webm` or `.gif`), with a progress bar
+/// (frames done, elapsed, ETA) on standard error when it is a terminal.
+/// Frames go to ffmpeg as they are rendered; a failure keeps the PNG frames
+/// written so far and leaves no partial video.
 pub fn render_video(
     trainer: &dyn Model,
     cameras: &[Camera],
     background: [f32; 3],
     out: &Path,
-) -> Result<PathBuf> {
-    let mut frames = Vec::new();
+    video: &VideoChoice,
+    fps: f64,
+) -> Result<VideoReport> {
+    if cameras.is_empty() {
+        return Err(Error::Invalid("render_video: no cameras".into()));
+    }
+    if !(fps.is_finite() && fps > 0.0) {
+        return Err(Error::Invalid(format!(
+            "frames per second must be positive, got {fps}"
+        )));
+    }
+    let path = out.join(video.file_name("orbit"));
+    let mut sink = match (video.format, &video.ffmpeg) {
+        (VideoFormat::Gif, _) => VideoSink::Gif(Vec::new()),
+        (VideoFormat::Mp4 | VideoFormat::Webm, Some(_)) => VideoSink::Ffmpeg(None),
+        (format, _) => {
+            return Err(Error::Invalid(format!(
+                "{}: {format} needs ffmpeg (VideoFormat::choose finds it)",
+                path.display()
+            )))
+        }
+    };
+    // Hidden (draws nothing) when standard error is not a terminal.
+    let bar = ProgressBar::new(cameras.len() as u64).with_style(
+        ProgressStyle::with_template(
+            "rendering {pos}/{len} frames [{bar:30}] {elapsed} elapsed, ETA {eta}",
+        )
+        .expect("a valid template")
+        .progress_chars("=> "),
+    );
+    // Redrawn every second, so that elapsed time moves between slow frames.
+    bar.enable_steady_tick(std::time::Duration::from_secs(1));
     let start = Instant::now();
+    let (mut width, mut height) = (0, 0);
     for (i, cam) in cameras.iter().enumerate() {
         let r = trainer.render(cam, background)?;
         write_view(out, &format!("orbit_{i:03}"), &r)?;
-        let rgba = r
-            .rgb
-            .chunks(3)
-            .flat_map(|c| {
-                let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
-                [q(c[0]), q(c[1]), q(c[2]), 255]
-            })
-            .collect();
-        frames.push((r.width, r.height, rgba));
-        eprint!(
-            "\rrendering {}/{} frames ({:.1} s per frame)   ",
-            i + 1,
-            cameras.len(),
-            start.elapsed().as_secs_f64() / (i + 1) as f64
-        );
+        (width, height) = (r.width, r.height);
+        let rgb = output::to_rgb8(&r.rgb);
+        match &mut sink {
+            VideoSink::Ffmpeg(encoder) => {
+                let encoder = match encoder {
+                    Some(e) => e,
+                    None => encoder.insert(VideoEncoder::create(
+                        video.ffmpeg.as_deref().expect("checked above"),
+                        &path,
+                        video.format,
+                        r.width,
+                        r.height,
+                        fps,
+                    )?),
+                };
+                encoder.push(&rgb)?;
+            }
+            VideoSink::Gif(frames) => {
+                let rgba = rgb
+                    .chunks_exact(3)
+                    .flat_map(|c| [c[0], c[1], c[2], 255])
+                    .collect();
+                frames.push((r.width, r.height, rgba));
+            }
+        }
+        bar.inc(1);
     }
-    eprintln!();
-    let gif = out.join("orbit.gif");
-    output::write_gif(&gif, &frames, 80)?;
-    Ok(gif)
+    bar.finish_and_clear();
+    match sink {
+        VideoSink::Ffmpeg(encoder) => {
+            encoder.expect("one frame at least").finish()?;
+        }
+        VideoSink::Gif(frames) => {
+            // GIF stores centiseconds: the delay is rounded down to 10 ms.
+            output::write_gif(&path, &frames, (1000.0 / fps).round() as u32)?;
+        }
+    }
+    Ok(VideoReport {
+        path,
+        format: video.format,
+        frames: cameras.len(),
+        width,
+        height,
+        seconds: start.elapsed().as_secs_f64(),
+    })
 }
 
 /// Writes `cameras` as a nerfstudio camera path (`camera_path.json`:

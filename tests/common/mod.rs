@@ -56,6 +56,35 @@ pub fn finish(ctx: Context) {
     );
 }
 
+/// A small Instant-NGP model (4 hash levels, 2^12 table, 16^3 occupancy
+/// grid), so a test builds its kernels in seconds on lavapipe.
+pub fn tiny_config() -> vknerf::nerf::config::ModelConfig {
+    use vknerf::oracle::hash_encode::HashGridConfig;
+    let mut cfg = vknerf::nerf::config::ModelConfig::instant_ngp(128);
+    cfg.encoding = HashGridConfig::from_max_resolution(4, 2, 12, 8, 128);
+    cfg.network.n_input = cfg.encoding.n_output_dims() as u32;
+    cfg.batch_samples = 1 << 13;
+    cfg.sampling.grid_resolution = 16;
+    cfg.sampling.warmup_steps = 4;
+    cfg
+}
+
+/// The built-in scene generated into `dir` (`views` training views of
+/// `size` pixels, cameras from `seed`), its training split loaded.
+pub fn generated_train(dir: &Path, views: usize, size: u32, seed: u64) -> vknerf::data::Dataset {
+    use vknerf::scene::generator::{generate, GenerateOptions};
+    generate(dir, &GenerateOptions { views, size, seed }).unwrap();
+    vknerf::data::load_blender(dir, vknerf::data::Split::Train, 1).unwrap()
+}
+
+/// Panics unless `text` contains every one of `wants`, naming the first
+/// missing one and printing `text`.
+pub fn assert_contains(text: &str, wants: &[&str]) {
+    for want in wants {
+        assert!(text.contains(want), "'{want}' not in:\n{text}");
+    }
+}
+
 /// Sizes that are not multiples of any workgroup size and span many workgroups.
 pub const ODD_SIZES: [usize; 4] = [1, 37, 1000, 70_001];
 
@@ -94,3 +123,5 @@ impl Drop for TempDir {
         let _ = std::fs::remove_dir_all(&self.0);
     }
 }
+
+pub mod video;
