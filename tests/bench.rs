@@ -269,3 +269,255 @@ fn the_probe_measures_its_ceilings_beside_every_timed_run() {
     drop((probe, buf));
     common::finish(ctx);
 }
+
+/// The useful work `vknerf-bench train` counts in each stage of a step,
+/// against hand-computed figures for a small model: hash grid L = 2, F = 2;
+/// density network 4 -> 8 -> 16 (160 weights); SH degree 4 (16
+/// coefficients); colour network 32 -> 8 -> 8 -> 3 (344 weights); a step of
+/// 10 rays, 100 samples marched, 40 trained; 1000 parameters.
+#[test]
+fn the_step_model_counts_each_stages_useful_work() {
+    use vknerf::bench::train_step::stage_work;
+    use vknerf::nerf::run::StepSizes;
+    use vknerf::nerf::stages::*;
+    use vknerf::oracle::mlp::{MlpConfig, OutputActivation};
+
+    let mut cfg = ModelConfig::instant_ngp(128);
+    cfg.encoding = HashGridConfig::from_max_resolution(2, 2, 10, 4, 16);
+    cfg.network = MlpConfig::new(4, 8, 1, 16, OutputActivation::None);
+    cfg.rgb_network = MlpConfig::new(32, 8, 2, 3, OutputActivation::Sigmoid);
+    assert!(!cfg.contraction && cfg.appearance.is_none());
+    let sizes = StepSizes {
+        rays: 10.0,
+        marched: 100.0,
+        samples: 40.0,
+    };
+    // (stage, flops, bytes, a network's).
+    let want: [(&str, Option<f64>, f64, bool); 13] = [
+        // 60 bytes a ray.
+        (RAY_BATCH, None, 600.0, false),
+        // 32 bytes a marched sample.
+        (MARCH, None, 3200.0, false),
+        // Over the 100 marched: hash (1600 gathers, 6 flop and 8 bytes
+        // each), density 2 x 160 flop and 20 floats a sample, SH 60 flop and
+        // 76 bytes plus the glue's 65 floats, colour 2 x 344 flop and 35
+        // floats; the composite of the 40 kept (20 flop, 24 bytes each) and
+        // their re-march (32 bytes each).
+        (
+            COMPACTION,
+            Some(9600.0 + 32000.0 + 6000.0 + 68800.0 + 800.0),
+            12800.0 + 8000.0 + 7600.0 + 26000.0 + 14000.0 + 960.0 + 1280.0,
+            false,
+        ),
+        // 40 x 2 levels x 8 corners, (2 + 2 F) flop and 4 F bytes each.
+        (ENCODE_HASH, Some(3840.0), 5120.0, false),
+        // Input 4, output 16, activations 8 floats a sample.
+        (DENSITY_MLP, Some(12800.0), 4.0 * 28.0 * 40.0, true),
+        (ENCODE_SH_GLUE, Some(2400.0), 3040.0 + 10400.0, false),
+        // Input 32, output 3, activations 16.
+        (COLOR_MLP, Some(27520.0), 4.0 * 51.0 * 40.0, true),
+        // Forward 24 bytes a sample, backward 40; 20 flop each way.
+        (COMPOSITE, Some(1600.0), 2560.0, false),
+        // Twice the forward's flops; input and its gradient, output and its
+        // gradient, activations: 64 + 6 + 16 floats.
+        (COLOR_MLP_BACKWARD, Some(55040.0), 4.0 * 86.0 * 40.0, true),
+        // The glue backward's 2 x 16 + 1 + 32 floats, the network's 8 + 32 + 8.
+        (
+            DENSITY_MLP_BACKWARD,
+            Some(25600.0),
+            4.0 * (65.0 + 48.0) * 40.0,
+            true,
+        ),
+        (ENCODE_HASH_BACKWARD, Some(3840.0), 5120.0, false),
+        // 14 flop and 28 bytes a parameter.
+        (ADAM, Some(14000.0), 28000.0, false),
+        (APPEARANCE_EXPAND, None, 16.0 * 10.0 + 4.0 * 40.0, false),
+    ];
+    for (stage, flops, bytes, network) in want {
+        let got =
+            stage_work(&cfg, 1000, &sizes, stage).unwrap_or_else(|| panic!("{stage}: no model"));
+        assert_eq!(got.work.flops, flops, "{stage} flops");
+        assert_eq!(got.work.bytes, Some(bytes), "{stage} bytes");
+        assert_eq!(got.network, network, "{stage}");
+    }
+    assert!(stage_work(&cfg, 1000, &sizes, OCCUPANCY_UPDATE).is_none());
+    assert!(stage_work(&cfg, 1000, &sizes, "no such stage").is_none());
+    // The scene contraction adds its 24 bytes a sample to the hash stage.
+    cfg.contraction = true;
+    let hash = stage_work(&cfg, 1000, &sizes, ENCODE_HASH).unwrap();
+    assert_eq!(hash.work.bytes, Some(5120.0 + 960.0));
+}
+
+/// The step's fractions: each stage's work at its median time against the
+/// ceilings (each the mean of its passes; the faster streaming form), and
+/// the whole step's sums against the stages' summed time.
+#[test]
+fn the_step_report_holds_the_work_against_the_mean_ceilings() {
+    use vknerf::bench::roofline::{Ceiling, Roofline};
+    use vknerf::bench::train_step::{report, stage_work, StepCeilings};
+    use vknerf::bench::Timing;
+    use vknerf::nerf::run::{StepSizes, TrainReport};
+    use vknerf::nerf::stages::{ADAM, DENSITY_MLP, OCCUPANCY_UPDATE};
+
+    let timing = Timing {
+        ms_first: 1.0,
+        ms_median: 1.0,
+        ms_min: 1.0,
+        ms_max: 1.0,
+        beside: None,
+        run_by_run: None,
+    };
+    let pass = |fma: f64, stream: f64, texel: f64| Roofline {
+        ceilings: [
+            ("fma", fma),
+            ("fma_bcast", fma / 4.0),
+            ("stream", stream),
+            ("stream_texel", texel),
+        ]
+        .iter()
+        .map(|&(name, rate)| Ceiling {
+            name: name.into(),
+            rate,
+            unit: "-".into(),
+            timing,
+            what: String::new(),
+        })
+        .collect(),
+    };
+    // fma 100 and 300 (mean 200), fma_bcast mean 50; stream_texel (mean 8)
+    // beats stream (mean 2).
+    let c = StepCeilings::from_passes(vec![pass(100.0, 1.0, 6.0), pass(300.0, 3.0, 10.0)]).unwrap();
+    assert_eq!((c.fma, c.fma_bcast, c.stream), (200.0, 50.0, 8.0));
+    assert_eq!(c.stream_kind, "stream_texel");
+    assert!(StepCeilings::from_passes(Vec::new()).is_none());
+
+    let cfg = tiny_config();
+    let sizes = StepSizes {
+        rays: 256.0,
+        marched: 9000.0,
+        samples: 8192.0,
+    };
+    let run = |adam_ms: f64| TrainReport {
+        steps: 10,
+        train_seconds: 0.05,
+        compile_seconds: 0.0,
+        wall_seconds: 0.0,
+        samples_per_second: 0.0,
+        rays_per_second: 0.0,
+        last_loss: None,
+        checkpoint: PathBuf::new(),
+        stage_ms: Vec::new(),
+        run_steps: 10,
+        step_sizes: sizes,
+        stage_ms_per_step: vec![
+            (DENSITY_MLP.into(), 2.0),
+            (ADAM.into(), adam_ms),
+            (OCCUPANCY_UPDATE.into(), 0.5),
+        ],
+    };
+    let r = report(&[run(1.0), run(3.0), run(2.0)], &cfg, 5000, Some(c));
+    let mlp = stage_work(&cfg, 5000, &sizes, DENSITY_MLP).unwrap().work;
+    let adam = stage_work(&cfg, 5000, &sizes, ADAM).unwrap().work;
+    let close = |a: Option<f64>, b: f64| {
+        let a = a.unwrap_or(f64::NAN);
+        assert!((a - b).abs() <= 1e-12 * b.abs(), "{a} against {b}");
+    };
+    let [d, a, o] = &r.stages[..] else {
+        panic!("{:?}", r.stages)
+    };
+    // The density network at 2 ms: against fma, fma_bcast and the stream.
+    let gflops = mlp.flops.unwrap() / 2e-3 * 1e-9;
+    close(d.rates.gflops, gflops);
+    close(d.rates.of_fma, gflops / 200.0);
+    close(d.rates.of_fma_bcast, gflops / 50.0);
+    close(d.rates.of_stream, mlp.bytes.unwrap() / 2e-3 * 1e-9 / 8.0);
+    // Adam at its median 2 ms, not a network's.
+    assert_eq!((a.ms.median, a.ms.min, a.ms.max), (2.0, 1.0, 3.0));
+    close(a.rates.of_stream, adam.bytes.unwrap() / 2e-3 * 1e-9 / 8.0);
+    assert!(a.rates.of_fma_bcast.is_none());
+    // The occupancy update: time, no work.
+    assert!(o.flops.is_none() && o.rates.of_fma.is_none());
+    // The whole step: both stages' work over 4.5 ms (device) and 5 ms (wall).
+    let flops = mlp.flops.unwrap() + adam.flops.unwrap();
+    assert_eq!(r.step.device_ms.median, 4.5);
+    close(r.step.device.of_fma, flops / 4.5e-3 * 1e-9 / 200.0);
+    close(r.step.wall.of_fma, flops / 5e-3 * 1e-9 / 200.0);
+    close(
+        r.step.device.of_stream,
+        (mlp.bytes.unwrap() + adam.bytes.unwrap()) / 4.5e-3 * 1e-9 / 8.0,
+    );
+}
+
+/// `vknerf-bench train` on the generated scene (a warm-up step, a timed
+/// one): the JSON
+/// holds every stage's work and fractions (finite, positive), the whole
+/// step's and the ceilings; every stage the trainer reported has a model but
+/// the occupancy update (a renamed scope fails here).
+#[test]
+fn the_train_bench_reports_the_step_against_the_machine() {
+    let dir = common::TempDir::new("train-json");
+    let json = dir.0.join("train.json");
+    let (code, text) = bench_train(&["--no-check", "--json", json.to_str().unwrap()]);
+    assert_eq!(code, Some(0), "{text}");
+    assert!(text.contains("whole step (device time)"), "{text}");
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let positive = |v: &serde_json::Value, what: &str| {
+        let x = v.as_f64().unwrap_or_else(|| panic!("{what}: {v}"));
+        assert!(x.is_finite() && x > 0.0, "{what}: {x}");
+    };
+    let c = &doc["ceilings"];
+    for k in ["fma", "fma_bcast", "stream"] {
+        positive(&c[k], k);
+    }
+    assert_eq!(c["passes"].as_array().unwrap().len(), 2);
+    for k in ["rays", "marched", "samples"] {
+        positive(&doc[k]["median"], k);
+    }
+    positive(&doc["parameters"], "parameters");
+    let stages = doc["stages"].as_array().unwrap();
+    let names: Vec<&str> = stages.iter().map(|s| s["name"].as_str().unwrap()).collect();
+    use vknerf::nerf::stages::*;
+    for want in [
+        RAY_BATCH,
+        MARCH,
+        ENCODE_HASH,
+        DENSITY_MLP,
+        COLOR_MLP,
+        COLOR_MLP_BACKWARD,
+        ADAM,
+    ] {
+        assert!(names.contains(&want), "no {want} in {names:?}");
+    }
+    for s in stages {
+        let name = s["name"].as_str().unwrap();
+        positive(&s["ms"]["median"], name);
+        if name == OCCUPANCY_UPDATE {
+            assert!(s["bytes"].is_null(), "{s}");
+            continue;
+        }
+        let r = &s["rates"];
+        positive(&s["bytes"], name);
+        positive(&r["gbps"], name);
+        positive(&r["of_stream"], name);
+        if !s["flops"].is_null() {
+            positive(&r["of_fma"], name);
+        }
+        assert_eq!(
+            s["network"].as_bool(),
+            Some(r["of_fma_bcast"].is_number()),
+            "{s}"
+        );
+        if s["network"].as_bool() == Some(true) {
+            positive(&r["of_fma_bcast"], name);
+        }
+    }
+    let step = &doc["step"];
+    positive(&step["flops"], "step flops");
+    positive(&step["bytes"], "step bytes");
+    for t in ["device", "wall"] {
+        for k in ["gflops", "gbps", "of_fma", "of_stream", "of_fma_bcast"] {
+            positive(&step[t][k], &format!("step {t} {k}"));
+        }
+    }
+}

@@ -1,7 +1,7 @@
 //! `vknerf-bench kernels`: each kernel at a stated, fixed size, timed and
 //! checked against its oracle on the same inputs.
 
-use super::{time_stage, timed, BenchOptions, StageReport, Work};
+use super::{time_stage, timed, work, BenchOptions, StageReport, Work};
 use crate::compare::compare;
 use crate::error::Result;
 use crate::kernels::{adam::Adam, reduce::ReduceSum};
@@ -30,12 +30,7 @@ pub fn adam(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
     let (mut want, mut wm, mut wv) = (params.clone(), vec![0.0; n], vec![0.0; n]);
     let ((), oracle_ms) =
         timed(|| oracle::adam::adam(&cfg, 1, 1.0, &mut want, &grads, &mut wm, &mut wv));
-    // Reads params, grads, m, v; writes params, m, v.
-    let work = Work {
-        elements: n as u64,
-        flops: Some(14.0 * n as f64),
-        bytes: Some(28.0 * n as f64),
-    };
+    let work = work::adam(n as u64);
     let mut rows = Vec::new();
     let mut mappings = vec![AdamMapping::PerParameter];
     if ctx.info().subgroup_shuffle {
@@ -78,11 +73,7 @@ pub fn reduce_sum(ctx: &Context, opts: &BenchOptions) -> Result<StageReport> {
     let got = ctx.download::<f32>(&out)?;
     let ((sum, mean), oracle_ms) = timed(|| oracle::reduce::reduce_sum(&x));
     let errors = [compare(&got, &[sum, mean])];
-    let work = Work {
-        elements: n as u64,
-        flops: Some(n as f64),
-        bytes: Some(4.0 * n as f64),
-    };
+    let work = work::reduce_sum(n as u64);
     // f32 tree summation of positive values: relative error grows like log2(n) ulps.
     Ok(
         StageReport::new("reduce_sum", "floats", timing, work, &errors, 1e-5)
@@ -115,13 +106,8 @@ pub fn hash_encode(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport
     let d_out_buf = ctx.buffer_from("d_encoded", &d_out)?;
     let d_table_buf = ctx.create_buffer("d_table", 4 * table.len() as u64)?;
     let d_pos_buf = ctx.create_buffer("d_positions", 12 * n as u64)?;
-    let gathers = n as f64 * cfg.n_levels as f64 * 8.0;
-    let bytes = gathers * 4.0 * cfg.n_features_per_level as f64;
-    let work = Work {
-        elements: n as u64,
-        flops: None,
-        bytes: Some(bytes),
-    };
+    let gathers = work::hash_gathers(&cfg, n as u64);
+    let work = work::hash_encode(&cfg, n as u64);
     let (want_fwd, fwd_ms) = timed(|| hash_oracle::hash_encode_forward(&cfg, &positions, &table));
     let mut want_table = vec![0.0; table.len()];
     let ((), table_ms) = timed(|| {
@@ -235,11 +221,7 @@ pub fn sh_encode(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>>
         sh.record_forward(rec, &dirs_buf, &out_buf, n as u32)
     })?;
     let errors = [compare(&ctx.download::<f32>(&out_buf)?, &sh_want)];
-    let work = Work {
-        elements: n as u64,
-        flops: Some(60.0 * n as f64),
-        bytes: Some((12 + 4 * k) as f64 * n as f64),
-    };
+    let work = work::sh_forward(4, n as u64);
     let mut rows = vec![StageReport::new(
         "sh_encode_fwd",
         "dirs",
@@ -254,11 +236,7 @@ pub fn sh_encode(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>>
     })?;
     let (want, sh_bwd_ms) = timed(|| sh_oracle::sh_encode_backward(4, &dirs, &d_out));
     let errors = [compare(&ctx.download::<f32>(&d_dir_buf)?, &want)];
-    let work = Work {
-        elements: n as u64,
-        flops: Some(150.0 * n as f64),
-        bytes: Some((24 + 4 * k) as f64 * n as f64),
-    };
+    let work = work::sh_backward(4, n as u64);
     rows.push(
         StageReport::new(
             "sh_encode_bwd",
@@ -355,16 +333,11 @@ pub fn composite(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>>
         compare(&ctx.download::<f32>(&fwd_bufs[2])?, &want.depth),
     ];
     let used: u64 = want.samples_used.iter().map(|&u| u as u64).sum();
-    let work = Work {
-        elements: used,
-        flops: Some(20.0 * used as f64),
-        bytes: Some(24.0 * used as f64),
-    };
     let mut rows = vec![StageReport::new(
         "composite_fwd",
         "samples",
         timing,
-        work,
+        work::composite_forward(used),
         &errors,
         ELEMENTWISE_TOL,
     )
@@ -397,23 +370,13 @@ pub fn composite(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>>
             "composite_bwd_huber",
             "samples",
             timing,
-            work,
+            work::composite_backward(used),
             &errors,
             3e-5,
         )
         .with_oracle_ms(comp_bwd_ms),
     );
     Ok(rows)
-}
-
-/// Multiply-adds of one forward pass per sample.
-fn mlp_macs(cfg: &crate::oracle::mlp::MlpConfig) -> f64 {
-    (0..cfg.n_layers())
-        .map(|l| {
-            let (rows, cols) = cfg.layer_shape(l);
-            (rows * cols) as f64
-        })
-        .sum()
 }
 
 /// The fused MLP at Instant-NGP's two shapes, batch 2^16: the density network
@@ -448,7 +411,6 @@ pub fn mlp(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
         let d_out_buf = ctx.buffer_from("d_output", &d_output)?;
         let d_in_buf = ctx.create_buffer("d_input", 4 * input.len() as u64)?;
         let d_w_buf = ctx.create_buffer("d_weights", 4 * weights.len() as u64)?;
-        let macs = mlp_macs(&cfg) * n as f64;
 
         let timing = time_stage(ctx, opts, |rec| {
             net.record_forward(rec, &in_buf, &w_buf, &out_buf, &act_buf, n as u32)
@@ -459,11 +421,7 @@ pub fn mlp(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
             compare(&ctx.download::<f32>(&out_buf)?, &want_out),
             compare(&ctx.download::<f32>(&act_buf)?, &want_act),
         ];
-        let work = Work {
-            elements: n as u64,
-            flops: Some(2.0 * macs),
-            bytes: None,
-        };
+        let work = work::mlp_forward(&cfg, n as u64, true);
         rows.push(
             StageReport::new(
                 &format!("mlp_{label}_fwd"),
@@ -497,12 +455,7 @@ pub fn mlp(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
                 compare(&ctx.download::<f32>(&d_in_buf)?, &want_d_in),
                 compare(&ctx.download::<f32>(&d_w_buf)?, &want_d_w),
             ];
-            // Input and weight gradients: two multiply-adds per weight per sample.
-            let work = Work {
-                elements: n as u64,
-                flops: Some(4.0 * macs),
-                bytes: None,
-            };
+            let work = work::mlp_backward(&cfg, n as u64);
             // Weight gradients sum n terms in another order than the oracle's f64 sum.
             rows.push(
                 StageReport::new(
@@ -579,11 +532,7 @@ pub fn field_glue(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>
         compare(&ctx.download::<f32>(&b[2])?, &want.sigma),
         compare(&ctx.download::<f32>(&b[3])?, &want.color_in),
     ];
-    let work = Work {
-        elements: n as u64,
-        flops: None,
-        bytes: Some(4.0 * (nd + ns + 1 + nc) as f64 * n as f64),
-    };
+    let work = work::glue_forward(&cfg, n as u64);
     let mut fwd = StageReport::new(
         "field_glue_fwd",
         "samples",
@@ -606,11 +555,7 @@ pub fn field_glue(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>
         compare(&ctx.download::<f32>(&b[6])?, &want.d_density_out),
         compare(&ctx.download::<f32>(&b[7])?, &want.d_sh),
     ];
-    let work = Work {
-        elements: n as u64,
-        flops: None,
-        bytes: Some(4.0 * (2 * nd + 1 + nc + ns) as f64 * n as f64),
-    };
+    let work = work::glue_backward(&cfg, n as u64, true);
     let mut bwd = StageReport::new(
         "field_glue_bwd",
         "samples",
@@ -708,17 +653,11 @@ pub fn march(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
             &as_f32(&[want.written, want.wanted]),
         )]
     };
-    let work = Work {
-        elements: n as u64,
-        flops: None,
-        // Each sample writes position, direction, dt and t.
-        bytes: Some(32.0 * s as f64),
-    };
     Ok(vec![StageReport::new(
         "march",
         "rays",
         timing,
-        work,
+        work::march(n as u64, s as u64),
         &errors,
         ELEMENTWISE_TOL,
     )
@@ -784,17 +723,11 @@ pub fn ray_batch(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>>
         compare(&got.background, &want.background),
         compare(&as_f32(&got.pixel), &as_f32(&want.pixel)),
     ];
-    // A texel gathered, 56 bytes written per ray.
-    let work = Work {
-        elements: n as u64,
-        flops: None,
-        bytes: Some(60.0 * n as f64),
-    };
     Ok(vec![StageReport::new(
         "ray_batch",
         "rays",
         timing,
-        work,
+        work::ray_batch(n as u64),
         &errors,
         ELEMENTWISE_TOL,
     )

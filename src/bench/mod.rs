@@ -9,6 +9,8 @@ pub mod quality;
 pub mod render;
 pub mod roofline;
 pub mod step_check;
+pub mod train_step;
+pub mod work;
 
 use std::time::Instant;
 
@@ -165,6 +167,24 @@ pub struct Work {
     pub flops: Option<f64>,
     /// Bytes read and written.
     pub bytes: Option<f64>,
+}
+
+impl std::ops::Add for Work {
+    type Output = Work;
+
+    /// The work of two stages run one after the other (a figure either
+    /// counts is the sum, with the other's as 0).
+    fn add(self, o: Work) -> Work {
+        let sum = |a: Option<f64>, b: Option<f64>| match (a, b) {
+            (None, None) => None,
+            _ => Some(a.unwrap_or(0.0) + b.unwrap_or(0.0)),
+        };
+        Work {
+            elements: self.elements + o.elements,
+            flops: sum(self.flops, o.flops),
+            bytes: sum(self.bytes, o.bytes),
+        }
+    }
 }
 
 impl StageReport {

@@ -142,12 +142,7 @@ pub fn run(
         for rep in 0..opts.repeats.max(1) {
             // Building the trainer compiles the kernels: outside the clock.
             let mut trainer = Trainer::new(ctx, train, &cfg, rep as u64)?;
-            parameters = trainer
-                .field
-                .groups()
-                .iter()
-                .map(|(_, g)| g.len as u64)
-                .sum();
+            parameters = trainer.field.parameter_count();
             let (mut trained, mut eval_s) = (0.0f64, 0.0f64);
             let (mut n_steps, mut samples) = (0u32, 0u64);
             let mut sums: Vec<(String, f64)> = Vec::new();

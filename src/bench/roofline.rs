@@ -419,17 +419,36 @@ fn gather_texel_pipeline(ctx: &Context, wg: u32, entries: u32) -> Result<Pipelin
 
 /// Measures every ceiling.
 pub fn measure(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
-    let info = ctx.info();
-    let wg = info.max_workgroup_invocations.min(256);
-    let mut out = Vec::new();
+    let mut out = vec![fma_ceiling(ctx, opts)?];
+    for based in [false, true] {
+        out.push(measure_fma_bcast(ctx, opts, based)?);
+    }
+    out.extend(stream_ceilings(ctx, opts)?);
+    out.extend(gather_ceilings(ctx, opts)?);
+    Ok(Roofline { ceilings: out })
+}
 
+/// The ceilings a whole training step is held against (`vknerf-bench
+/// train`): `fma`, `fma_bcast` (the networks' form), `stream` and
+/// `stream_texel`; about 2 s on lavapipe.
+pub fn measure_step(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
+    let mut out = vec![
+        fma_ceiling(ctx, opts)?,
+        measure_fma_bcast(ctx, opts, false)?,
+    ];
+    out.extend(stream_ceilings(ctx, opts)?);
+    Ok(Roofline { ceilings: out })
+}
+
+/// The `fma` ceiling: the fastest multiply-add variant.
+fn fma_ceiling(ctx: &Context, opts: &BenchOptions) -> Result<Ceiling> {
     let (t, flops, rates) = measure_fma_variants(ctx, opts)?;
     let rates = rates
         .iter()
         .map(|(acc, r)| format!("{acc}: {r:.1}"))
         .collect::<Vec<_>>()
         .join(", ");
-    out.push(ceiling(
+    Ok(ceiling(
         "fma",
         flops / (t.ms_median * 1e-3) * 1e-9,
         "GFLOP/s",
@@ -438,12 +457,15 @@ pub fn measure(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
             "{:.0} Mflop, straight-line, best of (accumulators: GFLOP/s) {rates}",
             flops * 1e-6
         ),
-    ));
+    ))
+}
 
-    for based in [false, true] {
-        out.push(measure_fma_bcast(ctx, opts, based)?);
-    }
-
+/// The streaming ceilings: `stream`, and `stream_texel` where the device's
+/// texel buffers hold the stream.
+fn stream_ceilings(ctx: &Context, opts: &BenchOptions) -> Result<Vec<Ceiling>> {
+    let info = ctx.info();
+    let wg = info.max_workgroup_invocations.min(256);
+    let mut out = Vec::new();
     // Streaming: 2^24 floats in, 2^24 out (capped by the storage-buffer range).
     let n = stream_floats(ctx, opts, wg);
     let x = ctx.buffer_from("roofline stream x", &vec![1.5f32; n as usize])?;
@@ -490,8 +512,15 @@ pub fn measure(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
             format!("y = a x over {n} f32, x as 4-float texels, y through the opaque shuffle"),
         )?;
     }
-    drop((x, y));
+    Ok(out)
+}
 
+/// The random-gather ceilings: storage buffer, buffer device address,
+/// uniform texel buffer, uniform buffer, shared memory.
+fn gather_ceilings(ctx: &Context, opts: &BenchOptions) -> Result<Vec<Ceiling>> {
+    let info = ctx.info();
+    let wg = info.max_workgroup_invocations.min(256);
+    let mut out = Vec::new();
     // Random gathers: 16 per invocation.
     let invocations = invocations(1 << 20, opts, wg);
     let groups = (invocations / wg as u64) as u32;
@@ -627,7 +656,7 @@ pub fn measure(ctx: &Context, opts: &BenchOptions) -> Result<Roofline> {
         (&y, shared_entries, gathers),
         format!("{gathers} random vec2 gathers, table {shared_entries} x 8 B in shared memory (fill included)"),
     )?);
-    Ok(Roofline { ceilings: out })
+    Ok(out)
 }
 
 /// The ceilings [`Probe`] re-measures, each in the unit of [`Roofline`]'s.

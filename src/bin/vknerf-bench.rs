@@ -54,7 +54,9 @@ enum Command {
         repeats: usize,
     },
     /// Steady-state training profile: device milliseconds per step by stage,
-    /// samples/s and rays/s, after warm-up steps.
+    /// samples/s and rays/s, after warm-up steps; each stage's and the whole
+    /// step's useful GFLOP/s and GB/s against ceilings measured in the same
+    /// run (fma, the streaming rate, and fma_bcast for the networks).
     Train {
         /// Dataset folder (or transforms.json).
         #[arg(long)]
@@ -83,6 +85,12 @@ enum Command {
         /// Skip the oracle check.
         #[arg(long)]
         no_check: bool,
+        /// Skip measuring the ceilings (no fractions of a ceiling).
+        #[arg(long)]
+        no_roofline: bool,
+        /// Also print the stage table as Markdown.
+        #[arg(long)]
+        markdown: bool,
         /// Testing the check: add an offset to one stage's device output
         /// before it is compared (STAGE or STAGE=OFFSET).
         #[arg(long, hide = true)]
@@ -218,6 +226,8 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             repeats,
             check_rays,
             no_check,
+            no_roofline,
+            markdown,
             perturb,
             json,
         } => {
@@ -240,6 +250,18 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 f64::INFINITY,
                 false,
             )?;
+            // The ceilings the step is held against: a pass before the timed
+            // runs and one after them (the rates drift on a shared machine).
+            let roof_opts = BenchOptions {
+                warmup: 1,
+                repeats: 3,
+                size_divisor: 1,
+                probe: None,
+            };
+            let mut passes = Vec::new();
+            if !*no_roofline {
+                passes.push(bench::roofline::measure_step(&ctx, &roof_opts)?);
+            }
             let mut reports = Vec::new();
             for _ in 0..(*repeats).max(1) {
                 reports.push(train(
@@ -251,6 +273,9 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 )?);
             }
             let _ = std::fs::remove_dir_all(&scratch);
+            if !*no_roofline {
+                passes.push(bench::roofline::measure_step(&ctx, &roof_opts)?);
+            }
             let spread = |f: &dyn Fn(&vknerf::nerf::run::TrainReport) -> f64| {
                 Spread::of(&reports.iter().map(f).collect::<Vec<_>>())
             };
@@ -263,23 +288,16 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 reports.len(), steps, warmup, sps.median, sps.min, sps.max, rps.median,
                 msps.median, msps.min, msps.max
             );
-            println!(
-                "{:<34} {:>10} {:>10} {:>10}",
-                "stage", "ms/step", "min", "max"
+            use bench::train_step::{self, StepCeilings};
+            let step = train_step::report(
+                &reports,
+                &cfg,
+                trainer.field.parameter_count(),
+                StepCeilings::from_passes(passes),
             );
-            let mut stages = Vec::new();
-            for (name, _) in &reports[0].stage_ms {
-                let s = spread(&|r| {
-                    r.stage_ms
-                        .iter()
-                        .find(|(n, _)| n == name)
-                        .map_or(0.0, |x| x.1)
-                });
-                println!(
-                    "{name:<34} {:>10.2} {:>10.2} {:>10.2}",
-                    s.median, s.min, s.max
-                );
-                stages.push(serde_json::json!({"name": name, "ms": s}));
+            print!("{}", train_step::format_table(&step));
+            if *markdown {
+                print!("\n{}", train_step::format_markdown(&step));
             }
             let checks = if *no_check {
                 Vec::new()
@@ -305,7 +323,9 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     "data": data, "preset": preset, "downscale": downscale, "batch_samples": cfg.batch_samples,
                     "warmup_steps": warmup, "steps": steps, "repeats": repeats,
                     "samples_per_second": sps, "rays_per_second": rps, "ms_per_step": msps,
-                    "stages": stages,
+                    "stages": step.stages, "step": step.step, "ceilings": step.ceilings,
+                    "rays": step.rays, "marched": step.marched, "samples": step.samples,
+                    "parameters": step.parameters,
                     "check_rays": check_rays, "check": checks, "check_pass": pass,
                 });
                 write_json(path, &ctx, "train", body)?;

@@ -16,6 +16,7 @@ use crate::kernels::scene_contract::SceneContract;
 use crate::kernels::sh_encode::SphericalHarmonics;
 use crate::kernels::BatchLayout;
 use crate::nerf::config::ModelConfig;
+use crate::nerf::stages;
 use crate::oracle::adam::AdamConfig;
 use crate::oracle::mlp::MlpConfig;
 use crate::rng::Rng;
@@ -535,6 +536,11 @@ impl Field {
         groups
     }
 
+    /// Parameters over every group (what Adam steps).
+    pub fn parameter_count(&self) -> u64 {
+        self.groups().iter().map(|(_, g)| g.len as u64).sum()
+    }
+
     /// Writes the mean of the training images' codes into the table's last
     /// row, the code novel views are rendered with (host side: the table is
     /// small). Nothing to do without codes.
@@ -573,7 +579,7 @@ impl Field {
                 pixel,
                 n_rays,
             } => {
-                rec.begin_scope("appearance (expand)")?;
+                rec.begin_scope(stages::APPEARANCE_EXPAND)?;
                 a.kernels
                     .record_expand(rec, rays, pixel, &a.sample_image, n_rays, n)?;
                 rec.end_scope()?;
@@ -661,12 +667,12 @@ impl Field {
         self.check(n, train)?;
         let s = &self.scratch;
         let codes = self.record_codes(rec, appearance, n)?;
-        rec.begin_scope("encode (hash)")?;
+        rec.begin_scope(stages::ENCODE_HASH)?;
         let positions = self.record_contract(rec, positions, n)?;
         self.hash
             .record_forward(rec, positions, &self.table.values, &s.encoded, n)?;
         rec.end_scope()?;
-        rec.begin_scope("density MLP")?;
+        rec.begin_scope(stages::DENSITY_MLP)?;
         let dact = train.then_some(&s.density_act);
         self.density.record_forward(
             rec,
@@ -677,12 +683,12 @@ impl Field {
             n,
         )?;
         rec.end_scope()?;
-        rec.begin_scope("encode (SH) + glue")?;
+        rec.begin_scope(stages::ENCODE_SH_GLUE)?;
         self.sh.record_forward(rec, dirs, &s.sh, n)?;
         self.glue
             .record_forward(rec, &s.density_out, &s.sh, &s.sigma, &s.color_in, codes, n)?;
         rec.end_scope()?;
-        rec.begin_scope("colour MLP")?;
+        rec.begin_scope(stages::COLOR_MLP)?;
         let cact = train.then_some(&s.color_act);
         self.color.record_forward(
             rec,
@@ -714,7 +720,7 @@ impl Field {
         if let Some(a) = &self.appearance {
             rec.fill(&a.codes.grads, 0);
         }
-        rec.begin_scope("colour MLP backward")?;
+        rec.begin_scope(stages::COLOR_MLP_BACKWARD)?;
         self.color.record_backward(
             rec,
             &s.color_in,
@@ -736,7 +742,7 @@ impl Field {
             },
         ) = (&self.appearance, appearance)
         {
-            rec.begin_scope("appearance backward")?;
+            rec.begin_scope(stages::APPEARANCE_BACKWARD)?;
             a.kernels.record_backward(
                 rec,
                 rays,
@@ -748,7 +754,7 @@ impl Field {
             )?;
             rec.end_scope()?;
         }
-        rec.begin_scope("density MLP backward (+ glue)")?;
+        rec.begin_scope(stages::DENSITY_MLP_BACKWARD)?;
         self.glue.record_backward(
             rec,
             &s.density_out,
@@ -770,7 +776,7 @@ impl Field {
             n,
         )?;
         rec.end_scope()?;
-        rec.begin_scope("encode backward (hash)")?;
+        rec.begin_scope(stages::ENCODE_HASH_BACKWARD)?;
         // The positions the forward's hash grid read: contracted ones where
         // the model contracts (the forward of this batch wrote them).
         let positions = s.contracted.as_ref().unwrap_or(positions);

@@ -9,4 +9,5 @@ pub mod field;
 pub mod model;
 pub mod run;
 pub mod scene;
+pub mod stages;
 pub mod trainer;

@@ -51,6 +51,25 @@ pub struct TrainReport {
     /// Mean device milliseconds per step of each stage (timestamp scopes;
     /// the occupancy update is wall time, averaged over the steps that ran it).
     pub stage_ms: Vec<(String, f64)>,
+    /// Steps this run took (`steps` counts a resumed run's earlier ones too).
+    pub run_steps: u32,
+    /// What this run's steps did, on average.
+    pub step_sizes: StepSizes,
+    /// Each stage's milliseconds summed over this run's steps and divided by
+    /// all of them: a stage that runs on some steps only (the occupancy
+    /// update) spread over every step, so that these sum to a step.
+    pub stage_ms_per_step: Vec<(String, f64)>,
+}
+
+/// Means over a run's steps of what each step did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct StepSizes {
+    /// Rays in the batch.
+    pub rays: f64,
+    /// Samples marched (with compaction, those the inference pass evaluated).
+    pub marched: f64,
+    /// Samples trained on (those marched, or with compaction those kept).
+    pub samples: f64,
 }
 
 /// Dispatches every kernel a training run and its renders use once, and
@@ -123,7 +142,7 @@ pub fn train(
     }
     let start = Instant::now();
     let mut last_save = Instant::now();
-    let (mut samples, mut rays, mut steps) = (0u64, 0u64, 0u32);
+    let (mut samples, mut rays, mut marched, mut steps) = (0u64, 0u64, 0u64, 0u32);
     let mut last_loss = None;
     let mut stage_sum: Vec<(String, f64, u32)> = Vec::new();
     loop {
@@ -149,6 +168,7 @@ pub fn train(
         }
         samples += st.samples as u64;
         rays += st.rays as u64;
+        marched += st.marched as u64;
         if let Some(l) = st.loss {
             last_loss = Some(l);
             if progress {
@@ -185,6 +205,7 @@ pub fn train(
         eprintln!();
     }
     let secs = start.elapsed().as_secs_f64();
+    let per_step = steps.max(1) as f64;
     trainer.checkpoint()?.save(&ckpt)?;
     Ok(TrainReport {
         steps: trainer.step_count(),
@@ -196,8 +217,18 @@ pub fn train(
         last_loss,
         checkpoint: ckpt,
         stage_ms: stage_sum
+            .iter()
+            .map(|(n, ms, k)| (n.clone(), ms / *k as f64))
+            .collect(),
+        run_steps: steps,
+        step_sizes: StepSizes {
+            rays: rays as f64 / per_step,
+            marched: marched as f64 / per_step,
+            samples: samples as f64 / per_step,
+        },
+        stage_ms_per_step: stage_sum
             .into_iter()
-            .map(|(n, ms, k)| (n, ms / k as f64))
+            .map(|(n, ms, _)| (n, ms / per_step))
             .collect(),
     })
 }

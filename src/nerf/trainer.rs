@@ -24,6 +24,7 @@ use crate::nerf::checkpoint::{Checkpoint, Tensor};
 use crate::nerf::config::ModelConfig;
 use crate::nerf::field::{Appearance, Field};
 pub use crate::nerf::scene::SceneInfo;
+use crate::nerf::stages;
 use crate::oracle::composite::RayState;
 use crate::vk::{Buffer, Context};
 
@@ -762,7 +763,7 @@ impl<'c> Trainer<'c> {
             let start = std::time::Instant::now();
             self.update_grid()?;
             stages.push(crate::vk::ScopeTiming {
-                name: "occupancy update (wall)".into(),
+                name: stages::OCCUPANCY_UPDATE.into(),
                 ms: start.elapsed().as_secs_f64() * 1e3,
             });
         }
@@ -771,7 +772,7 @@ impl<'c> Trainer<'c> {
         let s = &self.samples;
         let march_out = self.march_buffers();
         let mut rec = self.ctx.recorder();
-        rec.begin_scope("ray batch")?;
+        rec.begin_scope(stages::RAY_BATCH)?;
         self.raygen.record_batch(
             &mut rec,
             images,
@@ -782,7 +783,7 @@ impl<'c> Trainer<'c> {
             n_rays,
         )?;
         rec.end_scope()?;
-        rec.begin_scope("march")?;
+        rec.begin_scope(stages::MARCH)?;
         self.marcher.record(
             &mut rec,
             &self.params,
@@ -807,7 +808,7 @@ impl<'c> Trainer<'c> {
             // Inference over every marched sample, composite to find where
             // each ray terminates, re-march keeping the samples in front.
             let mut rec = self.ctx.recorder();
-            rec.begin_scope("compaction (inference + composite + re-march)")?;
+            rec.begin_scope(stages::COMPACTION)?;
             self.field.record_forward(
                 &mut rec,
                 &s.positions,
@@ -833,7 +834,10 @@ impl<'c> Trainer<'c> {
                 self.field.scratch.train_capacity,
             )?;
             rec.end_scope()?;
-            stages.extend(self.ctx.submit(rec)?);
+            // The field's own scopes nest inside this one: only the outer
+            // one is reported, so that a step's stages partition it (each
+            // name once a step, their times summing to the step's).
+            stages.extend(self.ctx.submit(rec)?.into_iter().take(1));
             n = self.ctx.download::<u32>(&s.totals)?[0].min(marched);
         }
 
@@ -853,7 +857,7 @@ impl<'c> Trainer<'c> {
             self.field
                 .record_forward(&mut rec, &s.positions, &s.dirs, appearance, n, true)?;
         }
-        rec.begin_scope("composite + loss + backward")?;
+        rec.begin_scope(stages::COMPOSITE)?;
         self.compositor
             .record_forward(&mut rec, &samples, rb.background, &fwd, n_rays)?;
         self.compositor.record_backward(
@@ -870,7 +874,7 @@ impl<'c> Trainer<'c> {
         if n > 0 {
             self.field
                 .record_backward(&mut rec, &s.positions, appearance, n)?;
-            rec.begin_scope("adam")?;
+            rec.begin_scope(stages::ADAM)?;
             self.field.record_adam(&mut rec, self.step)?;
             rec.end_scope()?;
         }
