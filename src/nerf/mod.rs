@@ -9,6 +9,7 @@ pub mod field;
 pub mod model;
 pub mod run;
 pub mod scene;
+pub mod stages;
 pub mod trainer;
 
 /// The model's configuration, [`crate::config`]: it lies below the kernels,
