@@ -267,6 +267,8 @@ fn the_step_model_counts_each_stages_useful_work() {
     use vknerf::bench::train_step::stage_work;
     use vknerf::nerf::run::StepSizes;
     use vknerf::nerf::stages::*;
+    use vknerf::nerf::config::ModelConfig;
+    use vknerf::oracle::hash_encode::HashGridConfig;
     use vknerf::oracle::mlp::{MlpConfig, OutputActivation};
 
     let mut cfg = ModelConfig::instant_ngp(128);
@@ -378,7 +380,7 @@ fn the_step_report_holds_the_work_against_the_mean_ceilings() {
     assert_eq!(c.stream_kind, "stream_texel");
     assert!(StepCeilings::from_passes(Vec::new()).is_none());
 
-    let cfg = tiny_config();
+    let cfg = common::tiny_config();
     let sizes = StepSizes {
         rays: 256.0,
         marched: 9000.0,
