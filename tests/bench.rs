@@ -265,9 +265,9 @@ fn the_probe_measures_its_ceilings_beside_every_timed_run() {
 #[test]
 fn the_step_model_counts_each_stages_useful_work() {
     use vknerf::bench::train_step::stage_work;
+    use vknerf::nerf::config::ModelConfig;
     use vknerf::nerf::run::StepSizes;
     use vknerf::nerf::stages::*;
-    use vknerf::nerf::config::ModelConfig;
     use vknerf::oracle::hash_encode::HashGridConfig;
     use vknerf::oracle::mlp::{MlpConfig, OutputActivation};
 
