@@ -1,6 +1,7 @@
 #version 460
 // hierarchical_stratified: NeRF's stratified (coarse) samples between the
-// ray's entry into and exit from the box.
+// ray's entry into and exit from the box, or Mip-NeRF's intervals between
+// N + 1 stratified edges (push constant `intervals`).
 // Bindings: 0 origins [R, 3] f32, 1 dirs [R, 3] f32 (unit, world units),
 //           2 rays [R] uvec2 (written: (r N, N)),
 //           3 positions [R N, 3] f32 (normalised to the box, [0,1]^3),
@@ -10,6 +11,9 @@
 // Sample i: t_i = near + ((i + u_i) inv_n) (far - near), clamped to
 //   [near, far]; u_i = 0.5, or unit_float(hash3(seed, ray, i)) with jitter.
 //   A ray missing the box gets N samples at t = near_min with dt = 0.
+// Intervals (Mip-NeRF): edge i of 0..N at x_i = i inv_n (x_N = 1) of
+//   [near, far], or with jitter uniform in [max(i - 0.5, 0), min(i + 0.5,
+//   N)] inv_n; sample i is t = 0.5 (e_i + e_{i+1}), dt = e_{i+1} - e_i.
 // Mapping: one invocation per ray, a loop over its N samples; surplus
 // invocations of the last workgroup compute ray R-1 and store nothing.
 // Oracle: src/oracle/hierarchical.rs (stratified).
@@ -32,6 +36,8 @@ layout(push_constant) uniform Push {
     uint seed;
     // 0 at run time (opaque_store_value).
     uint zero;
+    // 1: Mip-NeRF's intervals (t the midpoint, dt the width).
+    uint intervals;
     float box_min_x;
     float box_min_y;
     float box_min_z;
@@ -51,6 +57,20 @@ float stratified_t(uint ray, uint i, float near, float far) {
     return min(max(t, near), far);
 }
 
+// Mip-NeRF's edge i (0..N) of [near, far]: linspace, or jittered in its cell.
+float stratified_edge(uint ray, uint i, float near, float far) {
+    float fi = float(i);
+    float u = unit_float(hash3(pc.seed, ray, i));
+    precise float lo = max((fi - 0.5) * pc.inv_n, 0.0);
+    precise float hi = min((fi + 0.5) * pc.inv_n, 1.0);
+    precise float xj = lo + u * (hi - lo);
+    xj = min(max(xj, lo), hi);
+    precise float xl = fi * pc.inv_n;
+    float x = pc.jitter != 0u ? xj : (i >= pc.n_samples ? 1.0 : xl);
+    precise float t = near + x * (far - near);
+    return min(max(t, near), far);
+}
+
 void main() {
     uint gid = gl_GlobalInvocationID.x;
     bool live = gid < pc.n_rays;
@@ -66,10 +86,20 @@ void main() {
     if (live) {
         rays[ray] = uvec2(base, pc.n_samples);
     }
-    float t = stratified_t(ray, 0u, near, far);
+    bool intervals = pc.intervals != 0u;
+    // NeRF: a = t_i, b = t_{i+1} (far after the last); Mip-NeRF: a = e_i,
+    // b = e_{i+1}.
+    float a = intervals ? stratified_edge(ray, 0u, near, far) : stratified_t(ray, 0u, near, far);
     for (uint i = 0u; i < pc.n_samples; ++i) {
-        float t_next = i + 1u < pc.n_samples ? stratified_t(ray, i + 1u, near, far) : far;
-        precise float dt = t_next - t;
+        float b;
+        if (intervals) {
+            b = stratified_edge(ray, i + 1u, near, far);
+        } else {
+            b = i + 1u < pc.n_samples ? stratified_t(ray, i + 1u, near, far) : far;
+        }
+        precise float dt = b - a;
+        precise float mid = 0.5 * (a + b);
+        float t = intervals ? mid : a;
         vec3 p = opaque_store_value(sample_position(o_n, d_n, t), pc.zero);
         float t_out = opaque_store_value(t, pc.zero);
         float dt_out = opaque_store_value(dt, pc.zero);
@@ -84,6 +114,6 @@ void main() {
             sample_t[s] = t_out;
             sample_dt[s] = dt_out;
         }
-        t = t_next;
+        a = b;
     }
 }

@@ -10,6 +10,7 @@ use crate::oracle::dense::{DenseActivation, DenseConfig};
 use crate::oracle::dense_field_glue::{DenseGlueConfig, SigmaActivation};
 use crate::oracle::fourier_encode::FourierConfig;
 use crate::oracle::hash_encode::HashGridConfig;
+pub use crate::oracle::hierarchical::HierarchicalMode;
 use crate::oracle::mlp::{MlpConfig, OutputActivation};
 
 /// How a dense field encodes its input position (in the box's `[0, 1]^3`).
@@ -66,6 +67,9 @@ impl DenseShape {
             coarse_samples: self.coarse_samples,
             fine_samples: self.fine_samples,
             rays_per_batch: self.rays_per_batch,
+            hierarchical: HierarchicalMode::Nerf,
+            shared_network: false,
+            coarse_loss_weight: 1.0,
         }
     }
 }
@@ -95,6 +99,25 @@ pub struct DenseModelConfig {
     pub fine_samples: u32,
     /// Rays per training batch.
     pub rays_per_batch: u32,
+    /// How the two passes sample (`kernels::hierarchical`): NeRF's points,
+    /// the fine pass merged with the coarse one (the default, and what
+    /// checkpoints written before this field hold), or Mip-NeRF's
+    /// intervals, the fine pass resampled from the blurred coarse weights
+    /// and replacing the coarse samples.
+    #[serde(default)]
+    pub hierarchical: HierarchicalMode,
+    /// One network for both passes (Mip-NeRF): the fine pass queries the
+    /// coarse field, both passes' gradients summed into it, one Adam step;
+    /// checkpoints hold the one field. Off (NeRF, older checkpoints): a
+    /// second field of the same shape for the fine pass.
+    #[serde(default)]
+    pub shared_network: bool,
+    /// Weight of the coarse pass's loss where there is a fine pass
+    /// (Mip-NeRF's `coarse_loss_mult`, 0.1; NeRF and older checkpoints:
+    /// 1). It scales the coarse pass's loss gradient; the loss reported is
+    /// the fine pass's. Unused without a fine pass.
+    #[serde(default = "one_f32")]
+    pub coarse_loss_weight: f32,
 }
 
 impl DenseModelConfig {
@@ -112,9 +135,21 @@ impl DenseModelConfig {
         }
     }
 
-    /// Samples the fine network sees per ray (coarse and fine, merged).
+    /// Samples the fine pass sees per ray: coarse and fine merged (NeRF),
+    /// or the fine intervals alone (Mip-NeRF).
     pub fn fine_samples_per_ray(&self) -> u32 {
-        self.coarse_samples + self.fine_samples
+        self.hierarchical
+            .fine_per_ray(self.coarse_samples, self.fine_samples)
+    }
+
+    /// Samples the field evaluates per ray and step, both passes.
+    pub fn samples_per_ray(&self) -> u32 {
+        self.coarse_samples
+            + if self.fine_samples > 0 {
+                self.fine_samples_per_ray()
+            } else {
+                0
+            }
     }
 
     /// Checks that the pieces fit together; the message says what to change.
@@ -156,6 +191,12 @@ impl DenseModelConfig {
             return Err(Error::Invalid(
                 "dense: coarse_samples must be at least 2 and rays_per_batch at least 1".into(),
             ));
+        }
+        if !(self.coarse_loss_weight.is_finite() && self.coarse_loss_weight >= 0.0) {
+            return Err(Error::Invalid(format!(
+                "dense.coarse_loss_weight is {}; use a finite weight >= 0 (NeRF 1, Mip-NeRF 0.1)",
+                self.coarse_loss_weight
+            )));
         }
         Ok(())
     }

@@ -18,7 +18,7 @@ mod common;
 
 use vknerf::data::{load_blender, Split};
 use vknerf::eval::metrics::psnr;
-use vknerf::nerf::config::{DenseShape, ModelConfig, PositionEncoding};
+use vknerf::nerf::config::{DenseShape, HierarchicalMode, ModelConfig, PositionEncoding};
 use vknerf::nerf::model::{model_from, new_model};
 use vknerf::oracle::dense::DenseActivation;
 use vknerf::scene::generator::{generate, GenerateOptions};
@@ -182,5 +182,39 @@ fn fourier_preset_trains_on_a_tiny_scene() {
     assert_floor(
         "fourier",
         train_and_score("fourier", ModelConfig::fourier_with(SMALL), 200),
+    );
+}
+
+#[test]
+fn nerf_with_mip_sampling_and_one_network_trains_on_a_tiny_scene() {
+    // Mip-NeRF's sampling and training without its encoding: intervals, the
+    // fine pass resampled from the blurred coarse weights through the same
+    // network, the coarse loss weighted 0.1. The checkpoint holds one field.
+    let mut cfg = ModelConfig::nerf_with(SMALL);
+    let d = cfg.dense.as_mut().unwrap();
+    d.hierarchical = HierarchicalMode::MipNerf;
+    d.shared_network = true;
+    d.coarse_loss_weight = 0.1;
+    let ctx = common::context();
+    let dir = scene("shared-ck");
+    let train = load_blender(&dir, Split::Train, 1).unwrap();
+    let model = new_model(&ctx, &train, &cfg, 7).unwrap();
+    let ck = model.checkpoint().unwrap();
+    let mut names: Vec<&str> = ck.tensors.keys().map(|k| k.as_str()).collect();
+    names.sort();
+    assert!(
+        names.iter().all(|n| n.starts_with("coarse.")),
+        "one network, one field in the checkpoint: {names:?}"
+    );
+    assert_eq!(
+        model.render_path_name(),
+        "hierarchical (coarse + fine, one network)"
+    );
+    drop(model);
+    common::finish(ctx);
+    let _ = std::fs::remove_dir_all(&dir);
+    assert_floor(
+        "nerf, Mip-NeRF sampling, one network",
+        train_and_score("shared", cfg, 200),
     );
 }

@@ -1,8 +1,9 @@
 //! Host side of `glsl/hierarchical_stratified.comp` and
 //! `glsl/hierarchical_importance.comp` (shared code in
 //! `glsl/common/hierarchical.glsl`): NeRF's hierarchical volume sampling
-//! (Mildenhall et al. 2020). Oracle (and the exact bins, padding, jitter and
-//! `dt` rules): [`crate::oracle::hierarchical`].
+//! (Mildenhall et al. 2020) and Mip-NeRF's interval resampling (Barron et
+//! al. 2021), chosen by [`SamplerParams::mode`]. Oracle (and the exact bins,
+//! padding, blur, jitter and `dt` rules): [`crate::oracle::hierarchical`].
 //!
 //! NeRF renders a ray twice: the coarse network at `N_c` stratified samples
 //! between the ray's entry into and exit from the box
@@ -13,12 +14,20 @@
 //! ([`crate::kernels::composite::SampleBuffers`]) use, with a fixed count per
 //! ray (`offset = r N`, `count = N`): rays that miss the box get `N` samples
 //! with `dt = 0`.
+//!
+//! Mip-NeRF ([`HierarchicalMode::MipNerf`]) renders a ray's *intervals*:
+//! the stratified pass writes the `N_c` intervals between `N_c + 1` edges
+//! (`t` the midpoint, `dt` the width), and the importance pass draws `N_f +
+//! 1` new edges from the coarse weights blurred by a 2-tap max filter and
+//! padded by 0.01, writing the `N_f` intervals between them in place of the
+//! coarse ones (no merge); one network serves both passes there.
 
 use crate::error::{Error, Result};
 pub use crate::kernels::march::RayBuffers;
 use crate::oracle::hierarchical::check_counts;
 pub use crate::oracle::hierarchical::{
-    SamplerParams, FINE_STREAM, MAX_COARSE, MAX_FINE, MAX_STRATIFIED, WEIGHT_PADDING,
+    HierarchicalMode, SamplerParams, FINE_STREAM, MAX_COARSE, MAX_FINE, MAX_STRATIFIED,
+    RESAMPLE_PADDING, WEIGHT_PADDING,
 };
 use crate::push_constants;
 use crate::shaders;
@@ -32,6 +41,7 @@ push_constants! {
         pub jitter: u32,
         pub seed: u32,
         pub zero: u32,
+        pub intervals: u32,
         pub box_min_x: f32,
         pub box_min_y: f32,
         pub box_min_z: f32,
@@ -52,6 +62,7 @@ push_constants! {
         pub jitter: u32,
         pub seed: u32,
         pub zero: u32,
+        pub intervals: u32,
         pub box_min_x: f32,
         pub box_min_y: f32,
         pub box_min_z: f32,
@@ -75,7 +86,8 @@ pub struct SampleOutBuffers<'a> {
     /// t: `[S]` f32, distance along the ray (world units), sorted per ray.
     pub t: &'a Buffer,
     /// dt: `[S]` f32, `t` of the next sample minus this one's (`far - t`
-    /// for a ray's last sample; world units, >= 0).
+    /// for a ray's last sample; world units, >= 0); Mip-NeRF: the width of
+    /// the interval whose midpoint is `t`.
     pub dt: &'a Buffer,
 }
 
@@ -190,8 +202,10 @@ impl HierarchicalSampler {
     /// Records the stratified (coarse) pass: `n_samples` (1 to
     /// [`MAX_STRATIFIED`]) samples per ray between the ray's `near` and
     /// `far` in the box of `params`, each jittered within its stratum from
-    /// `seed` (training), or at the strata's centres with `None`. Zero rays
-    /// record nothing.
+    /// `seed` (training), or at the strata's centres with `None`; in
+    /// [`HierarchicalMode::MipNerf`] the `n_samples` intervals between
+    /// `n_samples + 1` edges (`linspace`, or each jittered within its cell).
+    /// Zero rays record nothing.
     #[allow(clippy::too_many_arguments)]
     pub fn record_stratified<'a>(
         &'a self,
@@ -216,6 +230,7 @@ impl HierarchicalSampler {
             jitter: seed.is_some() as u32,
             seed: seed.unwrap_or(0),
             zero: 0,
+            intervals: params.mode.intervals() as u32,
             box_min_x: params.box_min[0],
             box_min_y: params.box_min[1],
             box_min_z: params.box_min[2],
@@ -241,8 +256,11 @@ impl HierarchicalSampler {
     /// coarse weights (stratified jitter from `seed`, or evenly spaced in
     /// the CDF with `None`), merged with the coarse ones: `n_coarse +
     /// n_fine` sorted samples per ray in `out` (which must not alias the
-    /// coarse buffers). `params` must be the stratified pass's. Zero rays
-    /// record nothing.
+    /// coarse buffers). In [`HierarchicalMode::MipNerf`], `n_fine + 1` edges
+    /// drawn from the blurred, padded weights of the coarse intervals and
+    /// the `n_fine` intervals between them alone
+    /// ([`HierarchicalMode::fine_per_ray`] per ray). `params` must be the
+    /// stratified pass's. Zero rays record nothing.
     #[allow(clippy::too_many_arguments)]
     pub fn record_importance<'a>(
         &'a self,
@@ -261,7 +279,8 @@ impl HierarchicalSampler {
         if n_rays == 0 {
             return Ok(());
         }
-        Self::check(k, params, rays, out, n_rays, n_coarse + n_fine)?;
+        let per_ray = params.mode.fine_per_ray(n_coarse, n_fine);
+        Self::check(k, params, rays, out, n_rays, per_ray)?;
         let sc = n_rays as u64 * n_coarse as u64;
         coarse.t.require(k, "coarse t", 4 * sc)?;
         coarse.dt.require(k, "coarse dt", 4 * sc)?;
@@ -274,6 +293,7 @@ impl HierarchicalSampler {
             jitter: seed.is_some() as u32,
             seed: seed.unwrap_or(0),
             zero: 0,
+            intervals: params.mode.intervals() as u32,
             box_min_x: params.box_min[0],
             box_min_y: params.box_min[1],
             box_min_z: params.box_min[2],
@@ -281,7 +301,13 @@ impl HierarchicalSampler {
             inv_size_y: params.inv_size[1],
             inv_size_z: params.inv_size[2],
             near_min: params.near_min,
-            inv_n_fine: 1.0 / n_fine as f32,
+            // Mip-NeRF draws n_fine + 1 edges: stratified over n_fine + 1
+            // strata with jitter, linspace(0, 1, n_fine + 1) without.
+            inv_n_fine: if params.mode.intervals() && seed.is_some() {
+                1.0 / (n_fine + 1) as f32
+            } else {
+                1.0 / n_fine as f32
+            },
         };
         let mut binds = vec![
             Bind::Read(rays.origins),

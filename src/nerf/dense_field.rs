@@ -168,18 +168,23 @@ impl DenseField {
     }
 
     /// Backward from `d_sigma` and `d_rgb` in the scratch into both
-    /// parameter gradients (zeroed first), after [`DenseField::record_forward`]
-    /// on the same samples.
+    /// parameter gradients, after [`DenseField::record_forward`] on the same
+    /// samples: the gradients are zeroed first, or with `accumulate` added
+    /// to what they hold (a second pass through the same network, as
+    /// Mip-NeRF's fine pass through its one network).
     pub fn record_backward<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
         positions: &'a Buffer,
         n: u32,
+        accumulate: bool,
     ) -> Result<()> {
         self.check(n)?;
         let s = &self.scratch;
-        rec.fill(&self.trunk_params.grads, 0);
-        rec.fill(&self.color_params.grads, 0);
+        if !accumulate {
+            rec.fill(&self.trunk_params.grads, 0);
+            rec.fill(&self.color_params.grads, 0);
+        }
         rec.begin_scope("colour MLP backward + glue")?;
         self.color.record_backward(
             rec,

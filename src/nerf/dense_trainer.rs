@@ -1,10 +1,21 @@
 //! Training and rendering of the dense NeRF-family models (presets `nerf`,
-//! `siren`, `fourier`), NeRF style: a batch of rays across all training
-//! images; `N_c` stratified samples per ray through the coarse field; then,
-//! with `fine_samples > 0`, `N_f` more drawn from the coarse weights
-//! (`kernels::hierarchical`), merged with the coarse ones, through the fine
-//! field; both composited against the pixels with an L2 loss, both fields
-//! trained on their own loss (the sum), Adam. Only the loss is read back.
+//! `mip_nerf`, `siren`, `fourier`), NeRF style: a batch of rays across all
+//! training images; `N_c` stratified samples per ray through the coarse
+//! field; then, with `fine_samples > 0`, `N_f` more drawn from the coarse
+//! weights (`kernels::hierarchical`), merged with the coarse ones, through
+//! the fine field; both composited against the pixels with an L2 loss, both
+//! fields trained on their own loss (the sum), Adam. Only the loss is read
+//! back.
+//!
+//! Mip-NeRF (`DenseModelConfig::hierarchical` = `MipNerf`,
+//! `shared_network`): the samples are intervals, the fine intervals are
+//! resampled from the blurred coarse weights and replace the coarse ones,
+//! and one field serves both passes. A step then records: coarse forward,
+//! composite, coarse backward (the gradients zero-filled, the loss gradient
+//! scaled by `coarse_loss_weight`), the importance pass (it reads the
+//! coarse densities from the field's scratch before the fine forward
+//! overwrites them), fine forward, composite, fine backward *adding* into
+//! the same gradients, one Adam step.
 
 use std::collections::BTreeMap;
 
@@ -110,9 +121,11 @@ pub struct DenseTrainer<'c> {
     batch: RayBatch,
     sampler: HierarchicalSampler,
     params: SamplerParams,
-    /// The coarse field (the only one when `fine_samples` is 0).
+    /// The coarse field (the only one when `fine_samples` is 0 or the
+    /// network is shared).
     pub coarse: DenseField,
-    /// The fine field.
+    /// The fine field (`None` without a fine pass or with
+    /// `shared_network`, where the coarse field serves both passes).
     pub fine: Option<DenseField>,
     coarse_pass: Pass,
     fine_pass: Option<Pass>,
@@ -169,8 +182,9 @@ impl<'c> DenseTrainer<'c> {
         // Training batches and render chunks are the same size: every
         // per-sample buffer of the widest layer must fit one storage buffer.
         let fine_n = dense.fine_samples_per_ray();
-        let per_ray = if dense.fine_samples > 0 {
-            fine_n
+        let has_fine = dense.fine_samples > 0;
+        let per_ray = if has_fine {
+            fine_n.max(dense.coarse_samples)
         } else {
             dense.coarse_samples
         };
@@ -191,19 +205,28 @@ impl<'c> DenseTrainer<'c> {
             )));
         }
         let max_rays = dense.rays_per_batch.min(fits.min(u32::MAX as u64) as u32);
-        let coarse = DenseField::new(ctx, &dense, max_rays * dense.coarse_samples, seed)?;
-        let (fine, fine_pass) = if dense.fine_samples > 0 {
-            (
-                Some(DenseField::new(
-                    ctx,
-                    &dense,
-                    max_rays * fine_n,
-                    seed ^ 0x5EED,
-                )?),
-                Some(Pass::new(ctx, "fine", max_rays, fine_n)?),
-            )
+        // A shared network's scratch holds the larger of the two passes.
+        let shared = has_fine && dense.shared_network;
+        let coarse_capacity = if shared {
+            per_ray
         } else {
-            (None, None)
+            dense.coarse_samples
+        };
+        let coarse = DenseField::new(ctx, &dense, max_rays * coarse_capacity, seed)?;
+        let fine = if has_fine && !shared {
+            Some(DenseField::new(
+                ctx,
+                &dense,
+                max_rays * fine_n,
+                seed ^ 0x5EED,
+            )?)
+        } else {
+            None
+        };
+        let fine_pass = if has_fine {
+            Some(Pass::new(ctx, "fine", max_rays, fine_n)?)
+        } else {
+            None
         };
         Ok(DenseTrainer {
             ctx,
@@ -216,7 +239,7 @@ impl<'c> DenseTrainer<'c> {
             raygen: RayGenerator::new(ctx)?,
             batch: RayBatch::new(ctx, max_rays)?,
             sampler: HierarchicalSampler::new(ctx)?,
-            params: SamplerParams::new(&scene.domain(), 0.0),
+            params: SamplerParams::new(&scene.domain(), 0.0).with_mode(dense.hierarchical),
             coarse,
             fine,
             coarse_pass: Pass::new(ctx, "coarse", max_rays, dense.coarse_samples)?,
@@ -240,6 +263,17 @@ impl<'c> DenseTrainer<'c> {
     /// Steps taken.
     pub fn step_count(&self) -> u32 {
         self.step
+    }
+
+    /// The field of the fine pass: the fine field, or the coarse one when
+    /// the network is shared.
+    fn fine_field(&self) -> &DenseField {
+        self.fine.as_ref().unwrap_or(&self.coarse)
+    }
+
+    /// Whether the fine pass queries the coarse field (Mip-NeRF).
+    pub fn shares_network(&self) -> bool {
+        self.fine_pass.is_some() && self.fine.is_none()
     }
 
     /// Records both passes over the `n_rays` rays in the batch buffers:
@@ -271,11 +305,18 @@ impl<'c> DenseTrainer<'c> {
         )?;
         rec.end_scope()?;
         let nc = n_rays * cp.per_ray;
-        let mut passes: Vec<(&Pass, &DenseField, u32)> = vec![(cp, &self.coarse, nc)];
-        if let (Some(fp), Some(fine)) = (&self.fine_pass, &self.fine) {
-            passes.push((fp, fine, n_rays * fp.per_ray));
+        // (pass, its field, its samples, its loss weight).
+        let coarse_weight = if self.fine_pass.is_some() {
+            d.coarse_loss_weight
+        } else {
+            1.0
+        };
+        let mut passes: Vec<(&Pass, &DenseField, u32, f32)> =
+            vec![(cp, &self.coarse, nc, coarse_weight)];
+        if let Some(fp) = &self.fine_pass {
+            passes.push((fp, self.fine_field(), n_rays * fp.per_ray, 1.0));
         }
-        for (k, (pass, field, n)) in passes.into_iter().enumerate() {
+        for (k, (pass, field, n, weight)) in passes.into_iter().enumerate() {
             if k == 1 {
                 // The coarse densities are ready: draw the fine samples.
                 rec.begin_scope("importance samples")?;
@@ -324,7 +365,7 @@ impl<'c> DenseTrainer<'c> {
                     target,
                     &pass.forward(),
                     Loss::L2,
-                    1.0 / n_rays as f32,
+                    weight / n_rays as f32,
                     &GradientBuffers {
                         d_sigma: &field.scratch.d_sigma,
                         d_rgb: &field.scratch.d_rgb,
@@ -335,7 +376,9 @@ impl<'c> DenseTrainer<'c> {
             }
             rec.end_scope()?;
             if target.is_some() {
-                field.record_backward(rec, &pass.positions, n)?;
+                // The fine pass through a shared network adds its gradients
+                // to the coarse pass's.
+                field.record_backward(rec, &pass.positions, n, k == 1 && self.shares_network())?;
             }
         }
         Ok(())

@@ -104,7 +104,9 @@ impl Model for DenseTrainer<'_> {
         DenseTrainer::restore(self, ck)
     }
     fn render_path_name(&self) -> String {
-        if self.fine.is_some() {
+        if self.shares_network() {
+            "hierarchical (coarse + fine, one network)".into()
+        } else if self.fine.is_some() {
             "hierarchical (coarse + fine)".into()
         } else {
             "stratified (coarse only)".into()

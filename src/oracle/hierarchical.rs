@@ -66,6 +66,51 @@
 //! NeRF, which uses `t_{i+1} - t_i` and, for the last sample, 1e10 instead of
 //! `far - t_last`).
 
+//!
+//! # Mip-NeRF: samples are intervals ([`HierarchicalMode::MipNerf`])
+//! Mip-NeRF casts a cone per pixel and encodes each *interval* `[t_i,
+//! t_{i+1}]` of it (a conical frustum), so both passes produce `N` intervals
+//! from `N + 1` sorted edges; a sample's `t` is its interval's midpoint `0.5
+//! (e_i + e_{i+1})` and its `dt` the interval's width `e_{i+1} - e_i` (the
+//! compositor's `alpha = 1 - exp(-sigma dt)` and depth at `t`, as Mip-NeRF's
+//! `volumetric_rendering` with `t_mids` and `t_dists`); the layout is the
+//! same (`offset = r N`), positions are the midpoints'. The intervals of a
+//! ray tile `[e_0, e_N]`: `dt` sum to `e_N - e_0` and interval `s` ends
+//! where `s + 1` starts (up to the rounding of the midpoint).
+//! - **Coarse edges** (Mip-NeRF's `sample_along_rays`, `lindisp` off):
+//!   `N_c + 1` edges at `x_i = i inv_n` of `[near, far]` (`linspace`; `x_N =
+//!   1` exactly) without jitter; with jitter edge `i` is uniform within its
+//!   cell between the midpoints of the `linspace` values, `lo_i = max(i -
+//!   0.5, 0) inv_n`, `hi_i = min((i + 0.5) inv_n, 1)`, `x_i = clamp(lo_i +
+//!   u_i (hi_i - lo_i), lo_i, hi_i)` with `u_i = unit_float(hash3(seed, ray,
+//!   i))`; `e_i = clamp(near + x_i (far - near), near, far)`. Sorted by
+//!   construction (the cells touch but do not overlap).
+//! - **Edges back from the coarse samples** (the resampling pass reads the
+//!   coarse `t` and `dt`): `e_0 = t_0 - 0.5 dt_0`, `e_{i+1} = max(e_i, t_i +
+//!   0.5 dt_i)` (the `max` keeps them sorted where rounding would not).
+//! - **Weights** as in NeRF mode (`dt` the widths), then **blurred** by
+//!   Mip-NeRF's 2-tap max and 2-tap average filter ([`blur_weights`]):
+//!   `w_pad = [w_0, w_0 .. w_{N-1}, w_{N-1}]` (`N + 2`), `w_max_i =
+//!   max(w_pad_i, w_pad_{i+1})` (`N + 1`), `w_blur_i = 0.5 (w_max_i +
+//!   w_max_{i+1})` (`N`); bin `i` (`[e_i, e_{i+1}]`) gets mass `w_blur_i +
+//!   0.01` ([`RESAMPLE_PADDING`], Mip-NeRF's `resample_padding`). The bin
+//!   masses then sum to at least `0.01 N`, so the `1e-5` floor of Mip-NeRF's
+//!   `sorted_piecewise_constant_pdf` never applies and is left out. CDF `C_0
+//!   = 0`, `C_{i+1} = C_i + (w_blur_i + 0.01)`, unnormalised.
+//! - **Fine edges**: `N_f + 1` of them by the same inverse CDF as NeRF mode
+//!   (the last bin with `C_j <= c`, linear within it, clamped to it) at `c =
+//!   u_k C_N`: with jitter `u_k = (k + j_k) / (N_f + 1)`, `j_k =
+//!   unit_float(hash3(seed, ray, FINE_STREAM + k))` (Mip-NeRF's stratified
+//!   `u`); without, `u_k = k / N_f` (Mip-NeRF's `linspace(0, 1, N_f + 1)`;
+//!   it stops at `1 - eps`, here the top is `1` up to the rounding of `k
+//!   (1 / N_f)`, so the fine intervals span `[e_0, e_N]`). Sorted by
+//!   construction (increasing targets, bins found by a forward scan,
+//!   clamped to their bins; Mip-NeRF sorts them).
+//! - **Fine samples**: the `N_f` intervals between consecutive fine edges,
+//!   written at `offset = r N_f`, **replacing** the coarse ones (Mip-NeRF
+//!   does not merge: its fine pass sees the resampled intervals alone).
+use serde::{Deserialize, Serialize};
+
 use crate::data::Aabb;
 use crate::oracle::occupancy::{hash3, unit_float};
 
@@ -84,6 +129,42 @@ pub const MAX_STRATIFIED: u32 = 32768;
 /// NeRF's padding of the weights before they become a PDF (`weights + 1e-5`).
 pub const WEIGHT_PADDING: f32 = 1e-5;
 
+/// Mip-NeRF's `resample_padding`: added to every blurred weight before the
+/// resampling pass draws from them (an `alpha` of 0.01 per bin, so that a
+/// ray whose coarse pass found nothing still spreads its fine intervals).
+pub const RESAMPLE_PADDING: f32 = 0.01;
+
+/// How the two passes read and write their samples (see the module doc).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HierarchicalMode {
+    /// NeRF: points; fine samples drawn from the weights padded by 1e-5
+    /// over the midpoint bins and merged with the coarse ones (`N_c + N_f`
+    /// per ray).
+    #[default]
+    Nerf,
+    /// Mip-NeRF: intervals between `N + 1` edges; fine edges drawn from the
+    /// blurred weights padded by 0.01, the `N_f` fine intervals replacing
+    /// the coarse ones.
+    MipNerf,
+}
+
+impl HierarchicalMode {
+    /// Samples per ray the importance pass writes: `N_c + N_f` (NeRF) or
+    /// `N_f` (Mip-NeRF).
+    pub fn fine_per_ray(self, n_coarse: u32, n_fine: u32) -> u32 {
+        match self {
+            HierarchicalMode::Nerf => n_coarse + n_fine,
+            HierarchicalMode::MipNerf => n_fine,
+        }
+    }
+
+    /// Whether samples are intervals (midpoint `t`, width `dt`).
+    pub fn intervals(self) -> bool {
+        self == HierarchicalMode::MipNerf
+    }
+}
+
 /// Fine sample `k` of ray `r` draws its jitter from hash stream
 /// `FINE_STREAM + k` (coarse sample `i` from stream `i`), so one seed may
 /// serve both passes without correlating them.
@@ -98,6 +179,9 @@ pub struct SamplerParams {
     pub inv_size: [f32; 3],
     /// `near` is at least this (world units, >= 0).
     pub near_min: f32,
+    /// NeRF's points or Mip-NeRF's intervals (the kernels' `intervals` push
+    /// constant).
+    pub mode: HierarchicalMode,
 }
 
 impl SamplerParams {
@@ -107,7 +191,13 @@ impl SamplerParams {
             box_min: aabb.min.to_array(),
             inv_size: (1.0 / aabb.size()).to_array(),
             near_min,
+            mode: HierarchicalMode::Nerf,
         }
+    }
+
+    /// These parameters with `mode`.
+    pub fn with_mode(self, mode: HierarchicalMode) -> Self {
+        SamplerParams { mode, ..self }
     }
 
     /// Why the parameters are unusable, if they are.
@@ -224,6 +314,19 @@ pub fn padded_cdf(weights: &[f32]) -> Vec<f32> {
     cdf
 }
 
+/// One draw by inverse CDF: the `t` at target `c` (in `[0, C_N]`) over the
+/// bins `edges` (`N + 1`) with the unnormalised CDF `cdf` (`N + 1`): bin `j`
+/// the last with `C_j <= c`, `t = e_j + f (e_{j+1} - e_j)`, `f = clamp((c -
+/// C_j) / (C_{j+1} - C_j), 0, 1)`, clamped to `[e_j, e_{j+1}]`.
+pub fn invert_cdf(edges: &[f32], cdf: &[f32], c: f32) -> f32 {
+    let n_bins = edges.len() - 1;
+    let j = (0..n_bins).rev().find(|&j| cdf[j] <= c).unwrap_or(0);
+    let (c0, c1) = (cdf[j], cdf[j + 1]);
+    let (e0, e1) = (edges[j], edges[j + 1]);
+    let f = ((c - c0) / (c1 - c0)).clamp(0.0, 1.0);
+    (e0 + f * (e1 - e0)).max(e0).min(e1)
+}
+
 /// `n_fine` samples by inverse CDF over the bins `edges` (`N_c + 1`) with
 /// the CDF `cdf` (`N_c + 1`, from [`padded_cdf`]): sorted, in `[e_0,
 /// e_{N_c}]`. `seed`: stratified jitter (else `u_k = (k + 0.5) / n_fine`).
@@ -234,8 +337,7 @@ pub fn inverse_cdf(
     seed: Option<u32>,
     ray: u32,
 ) -> Vec<f32> {
-    let n_bins = edges.len() - 1;
-    let total = cdf[n_bins];
+    let total = cdf[edges.len() - 1];
     let inv_n = 1.0 / n_fine as f32;
     (0..n_fine)
         .map(|k| {
@@ -244,13 +346,114 @@ pub fn inverse_cdf(
                 None => 0.5,
             };
             let u = (k as f32 + j_k) * inv_n;
-            let c = u * total;
-            // The last bin whose CDF starts at or below the target.
-            let j = (0..n_bins).rev().find(|&j| cdf[j] <= c).unwrap_or(0);
-            let (c0, c1) = (cdf[j], cdf[j + 1]);
-            let (e0, e1) = (edges[j], edges[j + 1]);
-            let f = ((c - c0) / (c1 - c0)).clamp(0.0, 1.0);
-            (e0 + f * (e1 - e0)).max(e0).min(e1)
+            invert_cdf(edges, cdf, u * total)
+        })
+        .collect()
+}
+
+/// Mip-NeRF's blur of a ray's weights (`N`, from [`weights`]): a 2-tap max
+/// filter over the weights padded by repeating the end ones, then a 2-tap
+/// average, `w_blur_i = 0.5 (max(w_{i-1}, w_i) + max(w_i, w_{i+1}))` with
+/// `w_{-1} = w_0`, `w_N = w_{N-1}` (`N` values; Mip-NeRF's
+/// `resample_along_rays`). A lone spike keeps its height and spreads half
+/// of it to each neighbour, so the fine pass also covers the intervals
+/// beside a surface the coarse pass found.
+pub fn blur_weights(w: &[f32]) -> Vec<f32> {
+    let n = w.len();
+    (0..n)
+        .map(|i| {
+            let prev = w[i.saturating_sub(1)];
+            let next = w[(i + 1).min(n - 1)];
+            0.5 * (prev.max(w[i]) + w[i].max(next))
+        })
+        .collect()
+}
+
+/// The unnormalised CDF of the blurred weights padded by
+/// [`RESAMPLE_PADDING`]: `C_0 = 0`, `C_{i+1} = C_i + (w_blur_i + 0.01)`
+/// (`N + 1` values).
+pub fn blurred_cdf(weights: &[f32]) -> Vec<f32> {
+    let mut cdf = vec![0.0f32];
+    let mut c = 0.0f32;
+    for b in blur_weights(weights) {
+        c += b + RESAMPLE_PADDING;
+        cdf.push(c);
+    }
+    cdf
+}
+
+/// Mip-NeRF's coarse edge `i` (`0..=n`) of `n` intervals of `[near, far]`
+/// (`inv_n = 1 / n`): `linspace` without jitter (edge `n` at `far`
+/// exactly), else uniform within its cell (see the module doc).
+#[allow(clippy::too_many_arguments)]
+pub fn stratified_edge(
+    near: f32,
+    far: f32,
+    i: u32,
+    n: u32,
+    inv_n: f32,
+    seed: Option<u32>,
+    ray: u32,
+) -> f32 {
+    let fi = i as f32;
+    let x = match seed {
+        Some(s) => {
+            let u = unit_float(hash3(s, ray, i));
+            let lo = ((fi - 0.5) * inv_n).max(0.0);
+            let hi = ((fi + 0.5) * inv_n).min(1.0);
+            (lo + u * (hi - lo)).max(lo).min(hi)
+        }
+        None if i >= n => 1.0,
+        None => fi * inv_n,
+    };
+    (near + x * (far - near)).max(near).min(far)
+}
+
+/// The edges of intervals given by midpoint `t` and width `dt` (`N` each):
+/// `e_0 = t_0 - 0.5 dt_0`, `e_{i+1} = max(e_i, t_i + 0.5 dt_i)` (`N + 1`).
+pub fn interval_edges(t: &[f32], dt: &[f32]) -> Vec<f32> {
+    let mut edges = vec![t[0] - 0.5 * dt[0]];
+    for (&ti, &d) in t.iter().zip(dt) {
+        let last = edges[edges.len() - 1];
+        edges.push(last.max(ti + 0.5 * d));
+    }
+    edges
+}
+
+/// The intervals between sorted `edges` (`N + 1`): midpoints `0.5 (e_i +
+/// e_{i+1})` and widths `e_{i+1} - e_i` (`N` each).
+pub fn intervals(edges: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    edges
+        .windows(2)
+        .map(|e| (0.5 * (e[0] + e[1]), e[1] - e[0]))
+        .unzip()
+}
+
+/// Mip-NeRF's `N_f + 1` fine edges of one ray from its coarse intervals
+/// (midpoints `t`, widths `dt`, `N_c` each) and densities.
+pub fn resampled_edges(
+    t: &[f32],
+    dt: &[f32],
+    sigma: &[f32],
+    n_fine: u32,
+    seed: Option<u32>,
+    ray: u32,
+) -> Vec<f32> {
+    let edges = interval_edges(t, dt);
+    let cdf = blurred_cdf(&weights(sigma, dt));
+    let total = cdf[edges.len() - 1];
+    let inv_n = match seed {
+        Some(_) => 1.0 / (n_fine + 1) as f32,
+        None => 1.0 / n_fine as f32,
+    };
+    (0..=n_fine)
+        .map(|k| {
+            let j_k = match seed {
+                Some(s) => unit_float(hash3(s, ray, FINE_STREAM + k)),
+                None => 0.0,
+            };
+            let u = (k as f32 + j_k) * inv_n;
+            invert_cdf(&edges, &cdf, u * total)
         })
         .collect()
 }
@@ -280,9 +483,11 @@ pub struct SampleOutput {
     pub positions: Vec<f32>,
     /// `[S, 3]` ray directions.
     pub dirs: Vec<f32>,
-    /// `[S]` distances along the ray (world units).
+    /// `[S]` distances along the ray (world units; Mip-NeRF: the
+    /// intervals' midpoints).
     pub t: Vec<f32>,
-    /// `[S]` steps to the next sample (`far - t` for a ray's last).
+    /// `[S]` steps to the next sample (`far - t` for a ray's last;
+    /// Mip-NeRF: the intervals' widths).
     pub dt: Vec<f32>,
 }
 
@@ -295,6 +500,18 @@ impl SampleOutput {
             self.dirs.extend(dir);
         }
         self.dt.extend(steps(t, far));
+        self.t.extend(t);
+    }
+
+    /// Appends a ray's intervals between sorted `edges` (Mip-NeRF mode).
+    fn push_intervals(&mut self, o_n: [f32; 3], d_n: [f32; 3], dir: &[f32], edges: &[f32]) {
+        let (t, dt) = intervals(edges);
+        self.rays.push([self.t.len() as u32, t.len() as u32]);
+        for &ts in &t {
+            self.positions.extend(position(o_n, d_n, ts));
+            self.dirs.extend(dir);
+        }
+        self.dt.extend(dt);
         self.t.extend(t);
     }
 }
@@ -327,7 +544,8 @@ fn ray(v: &[f32], r: usize) -> [f32; 3] {
 }
 
 /// The stratified pass over `origins`/`dirs` (`[R, 3]`): `n` samples per
-/// ray, jittered from `seed`.
+/// ray (NeRF: points; Mip-NeRF: the intervals between `n + 1` edges),
+/// jittered from `seed`.
 pub fn stratified(
     p: &SamplerParams,
     origins: &[f32],
@@ -340,10 +558,18 @@ pub fn stratified(
     for r in 0..origins.len() / 3 {
         let (o_n, d_n) = p.normalised_ray(ray(origins, r), ray(dirs, r));
         let (near, far) = p.bounds(o_n, d_n);
-        let t: Vec<f32> = (0..n)
-            .map(|i| stratified_t(near, far, i, inv_n, seed, r as u32))
-            .collect();
-        out.push_ray(o_n, d_n, &dirs[3 * r..3 * r + 3], &t, far);
+        let dir = &dirs[3 * r..3 * r + 3];
+        if p.mode.intervals() {
+            let edges: Vec<f32> = (0..=n)
+                .map(|i| stratified_edge(near, far, i, n, inv_n, seed, r as u32))
+                .collect();
+            out.push_intervals(o_n, d_n, dir, &edges);
+        } else {
+            let t: Vec<f32> = (0..n)
+                .map(|i| stratified_t(near, far, i, inv_n, seed, r as u32))
+                .collect();
+            out.push_ray(o_n, d_n, dir, &t, far);
+        }
     }
     out
 }
@@ -367,8 +593,8 @@ pub fn fine_t(
 }
 
 /// The importance pass: coarse `t`, `dt`, `sigma` (`[R N_c]`, ray `r` at
-/// `r N_c`) -> `N_c + N_f` merged samples per ray, fine draws jittered from
-/// `seed`.
+/// `r N_c`) -> NeRF: `N_c + N_f` merged samples per ray; Mip-NeRF: the `N_f`
+/// resampled intervals; fine draws jittered from `seed`.
 #[allow(clippy::too_many_arguments)]
 pub fn importance(
     p: &SamplerParams,
@@ -388,6 +614,19 @@ pub fn importance(
         let (near, far) = p.bounds(o_n, d_n);
         let range = r * nc..(r + 1) * nc;
         let t = &coarse_t[range.clone()];
+        let dir = &dirs[3 * r..3 * r + 3];
+        if p.mode.intervals() {
+            let edges = resampled_edges(
+                t,
+                &coarse_dt[range.clone()],
+                &sigma[range],
+                n_fine,
+                seed,
+                r as u32,
+            );
+            out.push_intervals(o_n, d_n, dir, &edges);
+            continue;
+        }
         let fine = fine_t(
             near,
             far,
@@ -398,13 +637,7 @@ pub fn importance(
             seed,
             r as u32,
         );
-        out.push_ray(
-            o_n,
-            d_n,
-            &dirs[3 * r..3 * r + 3],
-            &merge_sorted(t, &fine),
-            far,
-        );
+        out.push_ray(o_n, d_n, dir, &merge_sorted(t, &fine), far);
     }
     out
 }
