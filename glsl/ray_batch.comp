@@ -10,7 +10,8 @@
 //             bindings alias chunk 0 and are never read),
 //           5 origin [R, 3] f32, 6 direction [R, 3] f32 (unit, world space),
 //           7 target [R, 3] f32 (rgb a + bg (1 - a)), 8 background [R, 3] f32,
-//           9 pixel [R, 2] u32 (image index, y * w + x) (all written).
+//           9 pixel [R, 2] u32 (image index, y * w + x),
+//           10 radius [R] f32 (the pixel's cone, camera_radius) (all written).
 // Push: n_rays, seed, step, n_images, flags (bit 0: jitter, bit 1: random
 //       background), bg (fixed background).
 // Random numbers: key = H(H(H(seed) ^ step) ^ ray), draw k = H(key + k *
@@ -34,6 +35,7 @@ layout(std430, set = 0, binding = 6) writeonly buffer Direction { float directio
 layout(std430, set = 0, binding = 7) writeonly buffer Target { float target[]; };
 layout(std430, set = 0, binding = 8) writeonly buffer Background { float background[]; };
 layout(std430, set = 0, binding = 9) writeonly buffer Pixel { uint pixel[]; };
+layout(std430, set = 0, binding = 10) writeonly buffer Radius { float radius[]; };
 
 layout(push_constant) uniform Push {
     uint n_rays;
@@ -126,4 +128,5 @@ void main() {
     background[o3 + 2u] = bg.z;
     pixel[2u * ray + 0u] = image;
     pixel[2u * ray + 1u] = p;
+    radius[ray] = camera_radius(cam, float(x) + jx, float(y) + jy, d);
 }

@@ -2,8 +2,8 @@
 // ray_batch_render: the rays of all pixels of one camera, for rendering and
 // evaluation: pixel centres (x + 0.5, y + 0.5), no jitter, row-major.
 // Bindings: 0 cameras [..] CameraParams (glsl/common/camera.glsl, read),
-//           1 origin [R, 3] f32, 2 direction [R, 3] f32 (unit, world space;
-//             written).
+//           1 origin [R, 3] f32, 2 direction [R, 3] f32 (unit, world space),
+//           3 radius [R] f32 (the pixel's cone, camera_radius) (all written).
 // Push: camera (index into cameras), width, first_pixel, n_rays: ray r is
 //       pixel p = first_pixel + r, x = p % width, y = p / width (so a large
 //       image can be produced in slices).
@@ -15,6 +15,7 @@ layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
 layout(std430, set = 0, binding = 0) readonly buffer Cameras { CameraParams cameras[]; };
 layout(std430, set = 0, binding = 1) writeonly buffer Origin { float origin[]; };
 layout(std430, set = 0, binding = 2) writeonly buffer Direction { float direction[]; };
+layout(std430, set = 0, binding = 3) writeonly buffer Radius { float radius[]; };
 
 layout(push_constant) uniform Push {
     uint camera;
@@ -33,7 +34,8 @@ void main() {
     uint y = p / pc.width;
     vec3 o;
     vec3 d;
-    camera_ray(cameras[pc.camera], float(x) + 0.5, float(y) + 0.5, o, d);
+    CameraParams cam = cameras[pc.camera];
+    camera_ray(cam, float(x) + 0.5, float(y) + 0.5, o, d);
     uint o3 = 3u * ray;
     origin[o3 + 0u] = o.x;
     origin[o3 + 1u] = o.y;
@@ -41,4 +43,5 @@ void main() {
     direction[o3 + 0u] = d.x;
     direction[o3 + 1u] = d.y;
     direction[o3 + 2u] = d.z;
+    radius[ray] = camera_radius(cam, float(x) + 0.5, float(y) + 0.5, d);
 }

@@ -117,6 +117,8 @@ fn device_batch(
 /// undistortion can take another path once an iterate differs by an ulp:
 /// a few ulps of a unit vector, checked at 1e-5 (absolute = relative for
 /// unit vectors). Targets: `rgb a + bg (1 - a)` from byte / 255, 1e-6.
+/// Cones: the distance between two such unit vectors, times 0.577: 2e-5
+/// absolute (each direction within 1e-5).
 #[track_caller]
 fn assert_batch_eq(what: &str, got: &RayBatchOutput, want: &RayBatchOutput) {
     assert_eq!(got.pixel, want.pixel, "{what}: pixel");
@@ -138,6 +140,13 @@ fn assert_batch_eq(what: &str, got: &RayBatchOutput, want: &RayBatchOutput) {
         &got.target,
         &want.target,
         1e-6,
+        0.0,
+    );
+    assert_close(
+        &format!("{what}: radius"),
+        &got.radius,
+        &want.radius,
+        2e-5,
         0.0,
     );
 }
@@ -425,21 +434,29 @@ fn render_rays_match_oracle_and_camera() {
     let n = w * h;
     let origin = ctx.create_buffer("origin", 12 * n as u64).unwrap();
     let direction = ctx.create_buffer("direction", 12 * n as u64).unwrap();
+    let radius = ctx.create_buffer("radius", 4 * n as u64).unwrap();
     let slice_o = ctx.create_buffer("slice origin", 12 * 1000).unwrap();
     let slice_d = ctx.create_buffer("slice direction", 12 * 1000).unwrap();
+    let slice_r = ctx.create_buffer("slice radius", 4 * 1000).unwrap();
     for cam in 0..2u32 {
         let mut rec = ctx.recorder();
-        gen.record_render(&mut rec, &table, cam, 0, n, &origin, &direction)
+        gen.record_render(&mut rec, &table, cam, 0, n, &origin, &direction, &radius)
             .unwrap();
-        gen.record_render(&mut rec, &table, cam, 12_345, 1000, &slice_o, &slice_d)
-            .unwrap();
+        gen.record_render(
+            &mut rec, &table, cam, 12_345, 1000, &slice_o, &slice_d, &slice_r,
+        )
+        .unwrap();
         ctx.submit(rec).unwrap();
         let o = ctx.download::<f32>(&origin).unwrap();
         let d = ctx.download::<f32>(&direction).unwrap();
+        let r = ctx.download::<f32>(&radius).unwrap();
         let params = &table.params()[cam as usize];
-        let (want_o, want_d) = render_rays(params, w, 0, n);
+        let (want_o, want_d, want_r) = render_rays(params, w, 0, n);
         assert_eq!(o, want_o, "camera {cam}: origin");
         assert_close(&format!("camera {cam}: direction"), &d, &want_d, 1e-5, 0.0);
+        assert_close(&format!("camera {cam}: radius"), &r, &want_r, 2e-5, 0.0);
+        let sr = ctx.download::<f32>(&slice_r).unwrap();
+        assert_eq!(sr[..], r[12_345..13_345]);
         let camera = &cams[cam as usize];
         for p in (0..n).step_by(7) {
             let (x, y) = (p % w, p / w);
@@ -459,13 +476,24 @@ fn render_rays_match_oracle_and_camera() {
     // Pixels outside the image, or a camera not in the table, are refused.
     let mut rec = ctx.recorder();
     assert!(gen
-        .record_render(&mut rec, &table, 0, n - 10, 11, &origin, &direction)
+        .record_render(
+            &mut rec,
+            &table,
+            0,
+            n - 10,
+            11,
+            &origin,
+            &direction,
+            &radius
+        )
         .is_err());
     assert!(gen
-        .record_render(&mut rec, &table, 2, 0, 1, &origin, &direction)
+        .record_render(&mut rec, &table, 2, 0, 1, &origin, &direction, &radius)
         .is_err());
     drop(rec);
-    drop((origin, direction, slice_o, slice_d, table, gen));
+    drop((
+        origin, direction, radius, slice_o, slice_d, slice_r, table, gen,
+    ));
     common::finish(ctx);
 }
 
@@ -550,6 +578,7 @@ fn ndc_rays_match_oracle_and_the_ndc_map() {
     let n = w * h;
     let origin = ctx.create_buffer("origin", 12 * n as u64).unwrap();
     let direction = ctx.create_buffer("direction", 12 * n as u64).unwrap();
+    let radius = ctx.create_buffer("radius", 4 * n as u64).unwrap();
     let map = |p: Vec3| {
         Vec3::new(
             -ndc.fx_ndc * p.x / p.z,
@@ -559,12 +588,14 @@ fn ndc_rays_match_oracle_and_the_ndc_map() {
     };
     for cam in 0..3u32 {
         let mut rec = ctx.recorder();
-        gen.record_render(&mut rec, &table, cam, 0, n, &origin, &direction)
+        gen.record_render(&mut rec, &table, cam, 0, n, &origin, &direction, &radius)
             .unwrap();
         ctx.submit(rec).unwrap();
         let o = ctx.download::<f32>(&origin).unwrap();
         let d = ctx.download::<f32>(&direction).unwrap();
-        let (want_o, want_d) = render_rays(&table.params()[cam as usize], w, 0, n);
+        let r = ctx.download::<f32>(&radius).unwrap();
+        let (want_o, want_d, want_r) = render_rays(&table.params()[cam as usize], w, 0, n);
+        assert_close(&format!("ndc camera {cam}: radius"), &r, &want_r, 2e-5, 0.0);
         assert_close(
             &format!("ndc camera {cam}: origin"),
             &o,
@@ -596,6 +627,54 @@ fn ndc_rays_match_oracle_and_the_ndc_map() {
             }
         }
     }
-    drop((origin, direction, table, gen));
+    drop((origin, direction, radius, table, gen));
     common::finish(ctx);
+}
+
+/// Mip-NeRF's cones (`camera_radius`) against their definition computed
+/// independently from `Camera::ray` in f64: `2 / sqrt(12)` times the
+/// distance between the unit directions of neighbouring pixels (x, x + 1),
+/// on pinhole and distorted cameras, within 1e-5 absolute (the directions'
+/// f32 error); and against the pinhole closed form at the principal point,
+/// `2 / sqrt(12) * 2 sin(atan(1 / (2 fx)))` for the pixel pair straddling
+/// the axis. The training batch's cones are the same function at the
+/// jittered position (the oracle comparison in `batch_matches_oracle`).
+#[test]
+fn cones_are_the_pixel_footprint() {
+    let mut rng = Rng::new(207);
+    for distorted in [false, true] {
+        for f in frames(&mut rng, 3, 64, 48, false, distorted) {
+            let c = CameraParams::from_camera(&f.camera);
+            for _ in 0..200 {
+                let (x, y) = (rng.range(0.0, 63.0), rng.range(0.0, 48.0));
+                let (_, d) = vknerf::oracle::ray_batch::camera_ray(&c, x, y);
+                let got = vknerf::oracle::ray_batch::camera_radius(&c, x, y, d);
+                let (_, a) = f.camera.ray(x, y);
+                let (_, b) = f.camera.ray(x + 1.0, y);
+                let want = (b.as_dvec3() - a.as_dvec3()).length() * (2.0 / 12f64.sqrt());
+                assert!(
+                    (got as f64 - want).abs() <= 1e-5,
+                    "distorted {distorted}: radius {got} vs {want} at ({x}, {y})"
+                );
+            }
+        }
+    }
+    let k = Intrinsics {
+        width: 200,
+        height: 100,
+        fx: 250.0,
+        fy: 250.0,
+        cx: 100.0,
+        cy: 50.0,
+        distortion: None,
+    };
+    let cam = Camera::look_at(k, Vec3::new(0.0, 0.0, 3.0), Vec3::ZERO, Vec3::Y);
+    let c = CameraParams::from_camera(&cam);
+    let (_, d) = vknerf::oracle::ray_batch::camera_ray(&c, 99.5, 50.0);
+    let got = vknerf::oracle::ray_batch::camera_radius(&c, 99.5, 50.0, d) as f64;
+    let want = 2.0 / 12f64.sqrt() * 2.0 * (1.0f64 / (2.0 * 250.0)).atan().sin();
+    assert!(
+        (got - want).abs() <= 1e-6 * want.max(1e-3) + 1e-7,
+        "{got} vs {want}"
+    );
 }

@@ -12,7 +12,8 @@
 // Conventions (camera.rs): OpenGL camera looking down -Z; pixel (i, j) covers
 // [i, i+1) x [j, j+1); u = (x - cx) / fx, v = (y - cy) / fy with v down;
 // camera-space direction (u, -v, -1) after undistortion.
-// Oracle: src/oracle/ray_batch.rs (camera_ray, undistort).
+// Cones (Mip-NeRF): camera_radius, the pixel's footprint.
+// Oracle: src/oracle/ray_batch.rs (camera_ray, undistort, camera_radius).
 
 struct CameraParams {
     vec4 row0;
@@ -112,4 +113,20 @@ void camera_ray(CameraParams c, float x, float y, out vec3 origin, out vec3 dir)
     if (c.ndc.x > 0.0) {
         ndc_ray(c.ndc, origin, dir);
     }
+}
+
+// Mip-NeRF's cone through a pixel (Barron et al. 2021, section 3.1): the base
+// radius per unit distance along the unit direction `dir` (camera_ray's at
+// (x, y)), 2 / sqrt(12) times the distance between `dir` and the unit
+// direction one pixel to the right, at (x + 1, y): a disc of the pixel's
+// footprint variance. The cone's radius at distance t is t times this. NDC
+// rays (forward-facing scenes) get it between their NDC directions.
+float camera_radius(CameraParams c, float x, float y, vec3 dir) {
+    vec3 o1;
+    vec3 d1;
+    camera_ray(c, x + 1.0, y, o1, d1);
+    float ex = d1.x - dir.x;
+    float ey = d1.y - dir.y;
+    float ez = d1.z - dir.z;
+    return sqrt(ex * ex + ey * ey + ez * ez) * 0.57735026918962576;
 }

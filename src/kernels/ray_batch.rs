@@ -302,6 +302,9 @@ pub struct RayBuffers<'a> {
     pub background: &'a Buffer,
     /// `[R, 2]` u32: image index, `y * width + x`.
     pub pixel: &'a Buffer,
+    /// `[R]` f32: the pixel's cone, the base radius per unit distance
+    /// (`oracle::ray_batch::camera_radius`; the radius at `t` is `radius t`).
+    pub radius: &'a Buffer,
 }
 
 /// Device buffers for a batch of `n_rays` training rays.
@@ -318,6 +321,8 @@ pub struct RayBatch {
     pub background: Buffer,
     /// `[R, 2]` u32.
     pub pixel: Buffer,
+    /// `[R]` f32: each ray's cone (Mip-NeRF's base radius per unit distance).
+    pub radius: Buffer,
 }
 
 impl RayBatch {
@@ -331,6 +336,7 @@ impl RayBatch {
             target: ctx.create_buffer("ray target", 12 * r)?,
             background: ctx.create_buffer("ray background", 12 * r)?,
             pixel: ctx.create_buffer("ray pixel", 8 * r)?,
+            radius: ctx.create_buffer("ray radius", 4 * r)?,
         })
     }
 
@@ -342,6 +348,7 @@ impl RayBatch {
             target: &self.target,
             background: &self.background,
             pixel: &self.pixel,
+            radius: &self.radius,
         }
     }
 
@@ -353,6 +360,7 @@ impl RayBatch {
             target: ctx.download(&self.target)?,
             background: ctx.download(&self.background)?,
             pixel: ctx.download(&self.pixel)?,
+            radius: ctx.download(&self.radius)?,
         })
     }
 }
@@ -374,12 +382,12 @@ impl RayGenerator {
             .min(info.max_workgroup_size[0])
             .min(128);
         let batch = ctx.create_pipeline(
-            &PipelineDesc::new("ray_batch", shaders::RAY_BATCH, 10)
+            &PipelineDesc::new("ray_batch", shaders::RAY_BATCH, 11)
                 .push::<RayBatchPush>()
                 .local_size([wg, 1, 1]),
         )?;
         let render = ctx.create_pipeline(
-            &PipelineDesc::new("ray_batch_render", shaders::RAY_BATCH_RENDER, 3)
+            &PipelineDesc::new("ray_batch_render", shaders::RAY_BATCH_RENDER, 4)
                 .push::<RenderRaysPush>()
                 .local_size([wg, 1, 1]),
         )?;
@@ -427,6 +435,7 @@ impl RayGenerator {
         out.target.require("ray_batch", "target", 12 * r)?;
         out.background.require("ray_batch", "background", 12 * r)?;
         out.pixel.require("ray_batch", "pixel", 8 * r)?;
+        out.radius.require("ray_batch", "radius", 4 * r)?;
         let bg = options.fixed_background();
         let push = RayBatchPush {
             n_rays,
@@ -453,6 +462,7 @@ impl RayGenerator {
                 Bind::Write(out.target),
                 Bind::Write(out.background),
                 Bind::Write(out.pixel),
+                Bind::Write(out.radius),
             ],
             bytemuck::bytes_of(&push),
             [groups, 1, 1],
@@ -461,8 +471,9 @@ impl RayGenerator {
 
     /// Records the rays of pixels `first_pixel .. first_pixel + n_rays`
     /// (row-major) of camera `camera` of `cameras`, through the pixel
-    /// centres, into `origin` and `direction` ([n_rays, 3] f32 each). A whole
-    /// image is `first_pixel = 0`, `n_rays = width * height`.
+    /// centres, into `origin` and `direction` ([n_rays, 3] f32 each) and
+    /// their cones into `radius` ([n_rays] f32, `oracle::ray_batch::camera_radius`).
+    /// A whole image is `first_pixel = 0`, `n_rays = width * height`.
     #[allow(clippy::too_many_arguments)]
     pub fn record_render<'a>(
         &'a self,
@@ -473,6 +484,7 @@ impl RayGenerator {
         n_rays: u32,
         origin: &'a Buffer,
         direction: &'a Buffer,
+        radius: &'a Buffer,
     ) -> Result<()> {
         if camera as usize >= cameras.len() {
             return Err(Error::Invalid(format!(
@@ -494,6 +506,7 @@ impl RayGenerator {
         let r = n_rays as u64;
         origin.require("ray_batch", "origin", 12 * r)?;
         direction.require("ray_batch", "direction", 12 * r)?;
+        radius.require("ray_batch", "radius", 4 * r)?;
         let push = RenderRaysPush {
             camera,
             width,
@@ -507,6 +520,7 @@ impl RayGenerator {
                 Bind::Read(cameras.buffer()),
                 Bind::Write(origin),
                 Bind::Write(direction),
+                Bind::Write(radius),
             ],
             bytemuck::bytes_of(&push),
             [groups, 1, 1],

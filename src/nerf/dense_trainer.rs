@@ -428,6 +428,7 @@ impl<'c> DenseTrainer<'c> {
                 n_rays,
                 &self.batch.origin,
                 &self.batch.direction,
+                &self.batch.radius,
             )?;
             rec.end_scope()?;
             self.record_passes(&mut rec, &bg, None, n_rays, None)?;

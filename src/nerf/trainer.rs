@@ -515,6 +515,7 @@ impl<'c> Trainer<'c> {
                 n_rays,
                 rb.origin,
                 rb.direction,
+                rb.radius,
             )?;
             rec.end_scope()?;
             let fwd = self.forward_buffers();

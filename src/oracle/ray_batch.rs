@@ -16,7 +16,8 @@
 //! The ray goes through the continuous pixel position `(x + jx, y + jy)`,
 //! computed as [`crate::data::Camera::ray`] does, in f32, and for
 //! forward-facing scenes turned into normalised device coordinates
-//! ([`ndc_ray`]).
+//! ([`ndc_ray`]). Each ray also carries its pixel's cone ([`camera_radius`],
+//! Mip-NeRF's footprint).
 
 use crate::data::{Camera, Image};
 
@@ -315,6 +316,24 @@ pub fn camera_ray(c: &CameraParams, x: f32, y: f32) -> ([f32; 3], [f32; 3]) {
     }
 }
 
+/// `2 / sqrt(12)`: Mip-NeRF's scale from the distance between neighbouring
+/// pixel directions to the base radius of the pixel's cone (a disc with the
+/// variance of the pixel's square footprint, `dx^2 / 12` per axis, doubled).
+pub const CONE_RADIUS_SCALE: f32 = 0.577_350_27;
+
+/// Mip-NeRF's cone through pixel position `(x, y)` (Barron et al. 2021,
+/// section 3.1), as `glsl/common/camera.glsl`'s `camera_radius`: the base
+/// radius per unit distance along the unit direction `dir` (the
+/// [`camera_ray`] at `(x, y)`), [`CONE_RADIUS_SCALE`] times the distance
+/// between `dir` and the unit direction at `(x + 1, y)`. The cone's radius at
+/// distance `t` is `t` times this; for a pinhole camera it is close to
+/// `CONE_RADIUS_SCALE / fx` at the image centre (smaller off-axis).
+pub fn camera_radius(c: &CameraParams, x: f32, y: f32, dir: [f32; 3]) -> f32 {
+    let (_, d1) = camera_ray(c, x + 1.0, y);
+    let (ex, ey, ez) = (d1[0] - dir[0], d1[1] - dir[1], d1[2] - dir[2]);
+    (ex * ex + ey * ey + ez * ez).sqrt() * CONE_RADIUS_SCALE
+}
+
 /// An image as the kernels read it: one u32 per pixel, `r | g << 8 | b << 16
 /// | a << 24`, rows top to bottom (alpha 255 for RGB images).
 pub fn pack_rgba8(image: &Image) -> Vec<u32> {
@@ -353,6 +372,8 @@ pub struct RayBatchOutput {
     pub background: Vec<f32>,
     /// `[R, 2]`: image index, `y * width + x`.
     pub pixel: Vec<u32>,
+    /// `[R]`: the pixel's cone ([`camera_radius`] at the ray's position).
+    pub radius: Vec<f32>,
 }
 
 /// Draws `n_rays` training rays. `images`: each image packed by
@@ -377,6 +398,7 @@ pub fn ray_batch(
         target: Vec::with_capacity(3 * n),
         background: Vec::with_capacity(3 * n),
         pixel: Vec::with_capacity(2 * n),
+        radius: Vec::with_capacity(n),
     };
     for ray in 0..n_rays {
         let c = choose_ray(seed, step, ray, cameras, options);
@@ -394,27 +416,33 @@ pub fn ray_batch(
         ]);
         out.background.extend(bg);
         out.pixel.extend([c.image, p]);
+        out.radius
+            .push(camera_radius(&cameras[c.image as usize], x, y, d));
     }
     out
 }
 
 /// The rays of pixels `first_pixel .. first_pixel + n_rays` (row-major,
 /// `width` wide) of one camera, through the pixel centres: origins and unit
-/// directions, `[n_rays, 3]` each.
+/// directions, `[n_rays, 3]` each, and the pixels' cones ([`camera_radius`],
+/// `[n_rays]`).
 pub fn render_rays(
     camera: &CameraParams,
     width: u32,
     first_pixel: u32,
     n_rays: u32,
-) -> (Vec<f32>, Vec<f32>) {
+) -> (Vec<f32>, Vec<f32>, Vec<f32>) {
     let mut origin = Vec::with_capacity(3 * n_rays as usize);
     let mut direction = Vec::with_capacity(3 * n_rays as usize);
+    let mut radius = Vec::with_capacity(n_rays as usize);
     for r in 0..n_rays {
         let p = first_pixel + r;
         let (x, y) = (p % width, p / width);
-        let (o, d) = camera_ray(camera, x as f32 + 0.5, y as f32 + 0.5);
+        let (x, y) = (x as f32 + 0.5, y as f32 + 0.5);
+        let (o, d) = camera_ray(camera, x, y);
         origin.extend(o);
         direction.extend(d);
+        radius.push(camera_radius(camera, x, y, d));
     }
-    (origin, direction)
+    (origin, direction, radius)
 }
