@@ -803,3 +803,88 @@ fn ngp_coordinate_helpers_match_instant_ngp() {
 
 #[allow(dead_code)]
 fn _uses(_: &Dataset) {}
+
+/// Mip-NeRF's multiscale split (`data::multiscale`): every frame at 1, 1/2,
+/// 1/4 and 1/8 scale, scale-major; each copy's camera puts its pixel `i`'s
+/// centre on the loaded image's point `n (i + 0.5)` (the same ray); its
+/// image, composited on white, is the block mean of the loaded one within
+/// 8-bit rounding (premultiplied alpha: up to 1/255 from rounding the colour
+/// and alpha bytes, bounded here by 2.5/255); and the training draw gives
+/// each scale a quarter of the rays, which makes the unweighted batch loss
+/// Mip-NeRF's area-weighted one (the module's argument).
+#[test]
+fn multiscale_copies_are_box_filtered_and_share_the_draw() {
+    use vknerf::data::multiscale::{multiscale, scales_of, MULTISCALE_LEVELS};
+    let dir = TempDir::new("multiscale");
+    let opts = GenerateOptions {
+        views: 6,
+        size: 64,
+        seed: 5,
+    };
+    generate(dir.path(), &opts).unwrap();
+    let base = load(dir.path(), Split::Train, 1).unwrap();
+    let ms = multiscale(&base, MULTISCALE_LEVELS).unwrap();
+    let n = base.frames.len();
+    assert_eq!(ms.frames.len(), 4 * n);
+    assert_eq!(scales_of(&ms.frames), [1, 2, 4, 8]);
+    assert!(ms.description.contains("multiscale"));
+    for (k, f) in ms.frames.iter().enumerate() {
+        let s = 1u32 << (k / n);
+        let b = &base.frames[k % n];
+        assert_eq!(f.scale, s);
+        assert_eq!((f.image.width, f.image.height), (64 / s, 64 / s));
+        assert_eq!(f.camera.intrinsics.width, 64 / s);
+        for (i, j) in [(0u32, 0u32), (64 / s - 1, 3 / s), (5 / s, 64 / s - 1)] {
+            let (_, d) = f.camera.ray(i as f32 + 0.5, j as f32 + 0.5);
+            let (_, want) = b
+                .camera
+                .ray(s as f32 * (i as f32 + 0.5), s as f32 * (j as f32 + 0.5));
+            assert!((d - want).length() < 1e-5, "scale {s} pixel ({i}, {j})");
+        }
+        let got = f.image.rgb_f32([1.0; 3]);
+        let full = b.image.rgb_f32([1.0; 3]);
+        let w = 64 / s;
+        for y in 0..w as usize {
+            for x in 0..w as usize {
+                for c in 0..3 {
+                    let mut acc = 0.0;
+                    for dy in 0..s as usize {
+                        for dx in 0..s as usize {
+                            let p = (y * s as usize + dy) * 64 + x * s as usize + dx;
+                            acc += full[3 * p + c];
+                        }
+                    }
+                    let want = acc / (s * s) as f32;
+                    let g = got[3 * (y * w as usize + x) + c];
+                    assert!(
+                        (g - want).abs() <= 2.5 / 255.0,
+                        "scale {s} ({x}, {y}): {g} vs {want}"
+                    );
+                }
+            }
+        }
+    }
+    // The draw: an image uniformly, then a pixel: each scale a quarter.
+    let cams: Vec<_> = ms
+        .frames
+        .iter()
+        .map(|f| vknerf::oracle::ray_batch::CameraParams::from_camera(&f.camera))
+        .collect();
+    let rays = 40_000u32;
+    let mut per_scale = [0u32; 4];
+    for r in 0..rays {
+        let c = vknerf::oracle::ray_batch::choose_ray(3, 9, r, &cams, &Default::default());
+        per_scale[c.image as usize / n] += 1;
+    }
+    // Binomial(40000, 1/4): sd 87; 5 sd.
+    for (k, &c) in per_scale.iter().enumerate() {
+        assert!(
+            (c as f64 - 10_000.0).abs() < 435.0,
+            "scale {k}: {c} of {rays} rays"
+        );
+    }
+    // Too many scales for the image: an error naming the file and the field.
+    let err = multiscale(&base, 8).unwrap_err().to_string();
+    assert!(err.contains("multiscale") && err.contains(".png"), "{err}");
+    assert!(multiscale(&base, 0).is_err());
+}

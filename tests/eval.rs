@@ -339,12 +339,14 @@ fn summary_serialises_to_valid_json_with_infinities_as_strings() {
             file: "test/r_0.png".into(),
             psnr: 30.0,
             ssim: 0.9,
+            scale: 1,
         },
         PerView {
             index: 1,
             file: "test/r_1.png".into(),
             psnr: 20.0,
             ssim: 0.7,
+            scale: 1,
         },
     ];
     let s = Summary::from_views(views.clone());
@@ -549,6 +551,41 @@ fn gif_decodes_with_every_frame_looping_forever() {
     assert!(write_gif(&path, &mismatched, 100).is_err());
 }
 
+/// Multiscale summaries: each scale's means, and the average over scales
+/// (Mip-NeRF's "avg" column) as the split's mean, even when scales have
+/// different view counts; single-scale summaries carry no `per_scale`.
+#[test]
+fn summary_reports_each_scale_and_their_average() {
+    let view = |index, scale, psnr, ssim| PerView {
+        index,
+        file: format!("r_{index}.png"),
+        psnr,
+        ssim,
+        scale,
+    };
+    let s = Summary::from_views(vec![
+        view(0, 1, 30.0, 0.9),
+        view(1, 1, 32.0, 0.95),
+        view(2, 2, 26.0, 0.8),
+        view(3, 4, 20.0, 0.6),
+        view(4, 4, 22.0, 0.7),
+        view(5, 4, 24.0, 0.8),
+    ]);
+    let scales: Vec<(u32, usize)> = s.per_scale.iter().map(|p| (p.scale, p.views)).collect();
+    assert_eq!(scales, [(1, 2), (2, 1), (4, 3)]);
+    assert_eq!(s.per_scale[0].mean_psnr, 31.0);
+    assert_eq!(s.per_scale[2].mean_psnr, 22.0);
+    assert!((s.per_scale[2].mean_ssim - 0.7).abs() < 1e-12);
+    assert!((s.mean_psnr - (31.0 + 26.0 + 22.0) / 3.0).abs() < 1e-12);
+    assert!((s.mean_ssim - (0.925 + 0.8 + 0.7) / 3.0).abs() < 1e-12);
+    let v = s.to_json();
+    assert_eq!(v["per_scale"][1]["scale"], serde_json::json!(2));
+    assert_eq!(v["views"][3]["scale"], serde_json::json!(4));
+    let single = Summary::from_views(vec![view(0, 1, 30.0, 0.9)]);
+    assert!(single.per_scale.is_empty());
+    assert!(single.to_json().get("per_scale").is_none());
+}
+
 #[test]
 fn metrics_json_parses_back() {
     let dir = TempDir::new("json");
@@ -557,6 +594,7 @@ fn metrics_json_parses_back() {
         file: "r_0.png".into(),
         psnr: f64::INFINITY,
         ssim: 1.0,
+        scale: 1,
     }]);
     let value = serde_json::json!({
         "test": summary.to_json(),

@@ -69,6 +69,7 @@ fn frames(rng: &mut Rng, n: usize, w: u32, h: u32, alpha: bool, distorted: bool)
                 file: format!("synthetic_{i}.png").into(),
                 depth_file: None,
                 bounds: None,
+                scale: 1,
             }
         })
         .collect()

@@ -693,6 +693,7 @@ pub fn ray_batch(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>>
                 file: format!("bench_{i}.png").into(),
                 depth_file: None,
                 bounds: None,
+                scale: 1,
             }
         })
         .collect();

@@ -3,6 +3,14 @@
 //! of it the clock stops while a fixed subset of held-out views is rendered
 //! and scored (PSNR), so the curve is held-out PSNR against training time.
 //! The device time of each stage per step is kept for the stacked bar chart.
+//! Every preset trains, the dense NeRF family's included ([`new_model`]),
+//! with the batch `vknerf train` would choose on the device
+//! ([`ModelConfig::for_device`]) unless `batch_samples` is given.
+//!
+//! With `multiscale`, training and held-out views follow Mip-NeRF's
+//! multiscale protocol ([`crate::data::multiscale`]): every image at full,
+//! 1/2, 1/4 and 1/8 resolution; each point then also reports PSNR and SSIM
+//! per scale, and its `psnr` is the average over scales.
 
 use std::time::Instant;
 
@@ -10,9 +18,9 @@ use super::charts::{self, Bar, Line};
 use super::Spread;
 use crate::data::Dataset;
 use crate::error::{Error, Result};
-use crate::eval::metrics::psnr;
+use crate::eval::metrics::{psnr, ssim};
 use crate::nerf::config::ModelConfig;
-use crate::nerf::trainer::Trainer;
+use crate::nerf::model::{new_model, Model};
 use crate::vk::Context;
 
 /// What to train and when to evaluate.
@@ -30,8 +38,22 @@ pub struct QualityOptions {
     pub eval_views: usize,
     /// Runs per configuration (seeds 0, 1, ...): median, min and max reported.
     pub repeats: usize,
-    /// Samples per training batch (default: each preset's).
+    /// Samples per training batch (default: each preset's, as
+    /// [`ModelConfig::for_device`] adapts it).
     pub batch_samples: Option<u32>,
+    /// Mip-NeRF's multiscale protocol for training and held-out views.
+    pub multiscale: bool,
+}
+
+/// One scale's scores at one evaluation point, over its repeats.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct ScalePoint {
+    /// The scale (1 full resolution, 2 half, 4, 8).
+    pub scale: u32,
+    /// Mean PSNR over the evaluated views at this scale, dB.
+    pub psnr: Spread,
+    /// Mean SSIM over those views.
+    pub ssim: Spread,
 }
 
 /// One evaluation point of one configuration, over its repeats.
@@ -43,8 +65,12 @@ pub struct QualityPoint {
     pub seconds: Spread,
     /// Steps taken by then.
     pub steps: Spread,
-    /// Mean PSNR over the evaluated views, dB.
+    /// Mean PSNR over the evaluated views, dB (multiscale: the average over
+    /// scales of each scale's mean).
     pub psnr: Spread,
+    /// Multiscale runs: each scale's scores (empty otherwise).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub scales: Vec<ScalePoint>,
 }
 
 /// One configuration's curve and profile.
@@ -81,6 +107,15 @@ pub fn configurations(
         if let Some(b) = opts.batch_samples {
             base.batch_samples = b;
         }
+        if base.dense.is_some() {
+            if !opts.sizes.is_empty() {
+                return Err(Error::Invalid(format!(
+                    "--sizes sets hash table sizes; the dense preset '{preset}' has none"
+                )));
+            }
+            out.push((preset.clone(), base));
+            continue;
+        }
         if opts.sizes.is_empty() {
             let t = base.encoding.log2_hashmap_size;
             out.push((format!("{preset} T=2^{t}"), base));
@@ -106,14 +141,42 @@ fn view_subset(len: usize, n: usize) -> Vec<usize> {
     (0..n).map(|i| i * len / n).collect()
 }
 
-/// Mean PSNR of `trainer` over `views` of `val`.
-fn score(trainer: &Trainer<'_>, val: &Dataset, views: &[usize]) -> Result<f64> {
-    let mut sum = 0.0;
-    for &i in views {
-        let r = trainer.render(&val.frames[i].camera, val.background)?;
-        sum += psnr(&r.rgb, &val.rgb_f32(i));
+/// Each scale's (scale, mean PSNR, mean SSIM).
+type ScaleMeans = Vec<(u32, f64, f64)>;
+
+/// Each scale's PSNRs and SSIMs over repeats.
+type ScaleSamples = (u32, Vec<f64>, Vec<f64>);
+
+/// Mean PSNR of `model` over every frame of `eval`, and with several scales
+/// each scale's mean PSNR and SSIM (the PSNR then their average).
+fn score(model: &dyn Model, eval: &Dataset) -> Result<(f64, ScaleMeans)> {
+    let mut per: Vec<(u32, f64, f64, usize)> = Vec::new();
+    let several = crate::data::multiscale::scales_of(&eval.frames).len() > 1;
+    for (i, f) in eval.frames.iter().enumerate() {
+        let r = model.render(&f.camera, eval.background)?;
+        let truth = eval.rgb_f32(i);
+        let p = psnr(&r.rgb, &truth);
+        let q = if several {
+            ssim(&r.rgb, &truth, r.width, r.height)
+        } else {
+            0.0
+        };
+        match per.iter_mut().find(|e| e.0 == f.scale) {
+            Some(e) => {
+                e.1 += p;
+                e.2 += q;
+                e.3 += 1;
+            }
+            None => per.push((f.scale, p, q, 1)),
+        }
     }
-    Ok(sum / views.len() as f64)
+    per.sort_by_key(|e| e.0);
+    let scales: Vec<(u32, f64, f64)> = per
+        .iter()
+        .map(|&(s, p, q, n)| (s, p / n as f64, q / n as f64))
+        .collect();
+    let mean = scales.iter().map(|s| s.1).sum::<f64>() / scales.len() as f64;
+    Ok((mean, if several { scales } else { Vec::new() }))
 }
 
 /// Trains every configuration and scores it at each point.
@@ -131,18 +194,44 @@ pub fn run(
     if opts.fractions.is_empty() || opts.seconds <= 0.0 {
         return Err(Error::Invalid("quality: --seconds must be positive".into()));
     }
+    if opts.fractions.windows(2).any(|w| w[0] >= w[1])
+        || opts.fractions.iter().any(|&f| !(f > 0.0 && f <= 1.0))
+        || opts.fractions.last() != Some(&1.0)
+    {
+        return Err(Error::Invalid(format!(
+            "quality: --fractions {:?} must increase within (0, 1] and end at 1",
+            opts.fractions
+        )));
+    }
     let views = view_subset(val.frames.len(), opts.eval_views);
+    let mut eval = val.clone();
+    eval.frames = views.iter().map(|&i| val.frames[i].clone()).collect();
+    let levels = crate::data::multiscale::MULTISCALE_LEVELS;
+    let (train, eval) = if opts.multiscale {
+        (
+            crate::data::multiscale::multiscale(train, levels)?,
+            crate::data::multiscale::multiscale(&eval, levels)?,
+        )
+    } else {
+        (train.clone(), eval)
+    };
+    let train = &train;
     let mut runs = Vec::new();
     for (label, cfg) in configurations(opts, train)? {
+        let cfg = match opts.batch_samples {
+            Some(_) => cfg,
+            None => cfg.for_device(ctx.info()),
+        };
         let k = opts.fractions.len();
         let (mut secs, mut steps, mut psnrs) = (vec![vec![]; k], vec![vec![]; k], vec![vec![]; k]);
+        let mut by_scale: Vec<Vec<ScaleSamples>> = vec![Vec::new(); k];
         let mut stage_runs: Vec<Vec<(String, f64)>> = Vec::new();
         let (mut rates, mut evals) = (Vec::new(), Vec::new());
         let mut parameters = 0;
         for rep in 0..opts.repeats.max(1) {
             // Building the trainer compiles the kernels: outside the clock.
-            let mut trainer = Trainer::new(ctx, train, &cfg, rep as u64)?;
-            parameters = trainer.field.parameter_count();
+            let mut trainer = new_model(ctx, train, &cfg, rep as u64)?;
+            parameters = trainer.parameter_count();
             let (mut trained, mut eval_s) = (0.0f64, 0.0f64);
             let (mut n_steps, mut samples) = (0u32, 0u64);
             let mut sums: Vec<(String, f64)> = Vec::new();
@@ -163,12 +252,21 @@ pub fn run(
                     trained = base + start.elapsed().as_secs_f64();
                 }
                 let t0 = Instant::now();
-                let p = score(&trainer, val, &views)?;
+                let (p, scales) = score(trainer.as_ref(), &eval)?;
                 eval_s += t0.elapsed().as_secs_f64();
                 eprintln!("quality: {label} run {rep}: {trained:.1} s, {n_steps} steps, {p:.2} dB");
                 secs[j].push(trained);
                 steps[j].push(n_steps as f64);
                 psnrs[j].push(p);
+                for (s, p, q) in scales {
+                    match by_scale[j].iter_mut().find(|e| e.0 == s) {
+                        Some(e) => {
+                            e.1.push(p);
+                            e.2.push(q);
+                        }
+                        None => by_scale[j].push((s, vec![p], vec![q])),
+                    }
+                }
             }
             rates.push(samples as f64 / trained.max(1e-9));
             evals.push(eval_s);
@@ -199,6 +297,14 @@ pub fn run(
                     seconds: Spread::of(&secs[j]),
                     steps: Spread::of(&steps[j]),
                     psnr: Spread::of(&psnrs[j]),
+                    scales: by_scale[j]
+                        .iter()
+                        .map(|(scale, p, q)| ScalePoint {
+                            scale: *scale,
+                            psnr: Spread::of(p),
+                            ssim: Spread::of(q),
+                        })
+                        .collect(),
                 })
                 .collect(),
             stage_ms,
@@ -228,6 +334,30 @@ pub fn format_table(runs: &[QualityRun]) -> String {
                 p.psnr.min,
                 p.psnr.max
             );
+        }
+    }
+    if runs
+        .iter()
+        .any(|r| r.points.iter().any(|p| !p.scales.is_empty()))
+    {
+        s += &format!(
+            "\n{:<24} {:>6} {:>9}  PSNR (SSIM) per scale, median over repeats\n",
+            "run", "frac", "seconds"
+        );
+        for r in runs {
+            for p in r.points.iter().filter(|p| !p.scales.is_empty()) {
+                s += &format!(
+                    "{:<24} {:>6.3} {:>9.1} ",
+                    r.label, p.fraction, p.seconds.median
+                );
+                for sc in &p.scales {
+                    s += &format!(
+                        " 1/{}: {:.2} ({:.4})",
+                        sc.scale, sc.psnr.median, sc.ssim.median
+                    );
+                }
+                s += &format!("  avg {:.2}\n", p.psnr.median);
+            }
         }
     }
     s += &format!("\n{:<24} {:<36} {:>10}\n", "run", "stage", "ms/step");

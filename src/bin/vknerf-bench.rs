@@ -190,6 +190,14 @@ enum Command {
         /// Write the results as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Fractions of --seconds at which the clock stops and the held-out
+        /// views are scored, increasing, the last one 1.
+        #[arg(long, value_delimiter = ',', default_values_t = [0.125, 0.25, 0.5, 1.0])]
+        fractions: Vec<f64>,
+        /// Mip-NeRF's multiscale protocol: train and score every image at
+        /// full, 1/2, 1/4 and 1/8 resolution; PSNR and SSIM per scale.
+        #[arg(long)]
+        multiscale: bool,
     },
     /// Redraw the charts of a `quality --json` file without training again.
     Charts {
@@ -485,6 +493,8 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             batch_samples,
             charts,
             json,
+            fractions,
+            multiscale,
         } => {
             let ctx = open(cli)?;
             println!("{}", ctx.info());
@@ -495,10 +505,11 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 presets: presets.clone(),
                 sizes: sizes.clone(),
                 seconds: *seconds,
-                fractions: vec![0.125, 0.25, 0.5, 1.0],
+                fractions: fractions.clone(),
                 eval_views: *eval_views,
                 repeats: *repeats,
                 batch_samples: *batch_samples,
+                multiscale: *multiscale,
             };
             let runs = bench::quality::run(&ctx, &train, &val, &opts)?;
             print!("{}", bench::quality::format_table(&runs));
@@ -514,7 +525,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 let body = serde_json::json!({
                     "data": data, "downscale": downscale, "seconds": seconds,
                     "eval_views": eval_views, "repeats": repeats, "fractions": opts.fractions,
-                    "batch_samples": batch_samples,
+                    "batch_samples": batch_samples, "multiscale": multiscale,
                     "runs": runs,
                 });
                 write_json(path, &ctx, "quality", body)?;

@@ -87,6 +87,10 @@ struct ViewArgs {
     /// Use every N-th view of the split only.
     #[arg(long, default_value_t = 1)]
     every: usize,
+    /// Mip-NeRF's multiscale protocol: every chosen view at full, 1/2, 1/4
+    /// and 1/8 resolution (`eval`: PSNR and SSIM per scale and their average).
+    #[arg(long)]
+    multiscale: bool,
     #[command(flatten)]
     read: FormatArgs,
 }
@@ -210,6 +214,13 @@ enum Command {
         /// checkpoint's.
         #[arg(long, default_value_t = 0)]
         appearance: u32,
+        /// Mip-NeRF's multiscale protocol: train (and score the held-out
+        /// views) on every image at full, 1/2, 1/4 and 1/8 resolution
+        /// (box-filtered in premultiplied alpha; each scale gets a quarter
+        /// of the rays, which weights each pixel by its area as Mip-NeRF
+        /// does).
+        #[arg(long)]
+        multiscale: bool,
     },
     /// Render a split (PNG, depth EXR and preview per view) or an orbit (those
     /// per frame, and an MP4, WebM or GIF video).
@@ -457,11 +468,12 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             contraction,
             distortion,
             appearance,
+            multiscale,
         } => {
             let ctx = open(cli)?;
             println!("{}", ctx.info().name);
             let opts = read.options(*downscale);
-            let train = load(data, Split::Train, &opts)?;
+            let train = with_scales(load(data, Split::Train, &opts)?, *multiscale)?;
             let mut cfg = ModelConfig::preset_for_with(preset, &train, *contraction)?;
             if let Some(d) = distortion {
                 cfg.sampling.distortion = *d;
@@ -530,14 +542,22 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 every => held_out(data, &opts)
                     .map(|mut d| {
                         d.frames = d.frames.into_iter().step_by(every).collect();
+                        let d = with_scales(d, *multiscale)?;
                         run::evaluate(trainer.as_ref(), &d, None)
                     })
                     .transpose()?,
             };
             if let Some(s) = &summary {
+                print_scales(s);
                 println!(
-                    "held-out PSNR {:.2} dB, SSIM {:.4}",
-                    s.mean_psnr, s.mean_ssim
+                    "held-out PSNR {:.2} dB, SSIM {:.4}{}",
+                    s.mean_psnr,
+                    s.mean_ssim,
+                    if s.per_scale.is_empty() {
+                        ""
+                    } else {
+                        " (average over scales)"
+                    }
                 );
             }
             write_metrics(
@@ -588,6 +608,13 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             } else {
                 None
             };
+            if args.multiscale && (orbit || args.data.is_none()) {
+                return Err(vknerf::Error::Invalid(
+                    "render --multiscale renders a dataset split's views at every scale: give \
+                     --data and --split test, val or train"
+                        .into(),
+                ));
+            }
             let ctx = open(cli)?;
             let opts = args.read.options(*downscale);
             // The model and the cameras: from the dataset's split, or, with
@@ -599,7 +626,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     (m, run::orbit_cameras(&d, frames)?, d.background)
                 }
                 (Some(data), other) => {
-                    let d = load_named(data, other, &opts)?;
+                    let d = with_scales(load_named(data, other, &opts)?, args.multiscale)?;
                     let m = args.model(&ctx, &d)?;
                     (m, d.frames.iter().map(|f| f.camera).collect(), d.background)
                 }
@@ -677,17 +704,25 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 .into_iter()
                 .step_by(args.every.max(1))
                 .collect();
+            let dataset = with_scales(dataset, args.multiscale)?;
             let trainer = args.model(&ctx, &dataset)?;
             let summary = run::evaluate(trainer.as_ref(), &dataset, Some(out))?;
             for v in &summary.views {
                 println!(
-                    "{:>4}  {:6.2} dB  SSIM {:.4}  {}",
-                    v.index, v.psnr, v.ssim, v.file
+                    "{:>4}  {:6.2} dB  SSIM {:.4}  1/{}  {}",
+                    v.index, v.psnr, v.ssim, v.scale, v.file
                 );
             }
+            print_scales(&summary);
             println!(
-                "mean  {:6.2} dB  SSIM {:.4}",
-                summary.mean_psnr, summary.mean_ssim
+                "mean  {:6.2} dB  SSIM {:.4}{}",
+                summary.mean_psnr,
+                summary.mean_ssim,
+                if summary.per_scale.is_empty() {
+                    ""
+                } else {
+                    "  (average over scales)"
+                }
             );
             write_metrics(out, &run::metrics_json(&ctx, None, Some(&summary)))?;
             Ok(true)
@@ -1001,6 +1036,36 @@ fn held_out(path: &std::path::Path, opts: &LoadOptions) -> Option<vknerf::data::
     load(path, Split::Val, opts)
         .or_else(|_| load(path, Split::Test, opts))
         .ok()
+}
+
+/// `dataset` at Mip-NeRF's scales with `multiscale`, else as it is.
+fn with_scales(
+    dataset: vknerf::data::Dataset,
+    multiscale: bool,
+) -> vknerf::Result<vknerf::data::Dataset> {
+    if !multiscale {
+        return Ok(dataset);
+    }
+    let d = vknerf::data::multiscale::multiscale(
+        &dataset,
+        vknerf::data::multiscale::MULTISCALE_LEVELS,
+    )?;
+    println!(
+        "multiscale: {} views ({} at each of 1, 1/2, 1/4, 1/8 scale)",
+        d.frames.len(),
+        dataset.frames.len()
+    );
+    Ok(d)
+}
+
+/// Each scale's means, for a multiscale summary.
+fn print_scales(summary: &vknerf::eval::Summary) {
+    for s in &summary.per_scale {
+        println!(
+            "scale 1/{:<2} {:6.2} dB  SSIM {:.4}  ({} views)",
+            s.scale, s.mean_psnr, s.mean_ssim, s.views
+        );
+    }
 }
 
 /// The mean device time of each stage of a step.

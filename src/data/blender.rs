@@ -182,6 +182,7 @@ pub fn load_blender(dir: &Path, split: Split, downscale: u32) -> Result<Dataset,
             file: p.image_path,
             depth_file: p.depth_file,
             bounds,
+            scale: 1,
         })
         .collect();
     let description = format!(

@@ -1527,6 +1527,7 @@ pub fn load_colmap(dir: &Path, split: Split, opts: &LoadOptions) -> Result<Datas
             file: p.image_path,
             depth_file: None,
             bounds: b.map(|b| b.map(|x| x * t.scale)),
+            scale: 1,
         })
         .collect();
     let world_points = model

@@ -289,6 +289,7 @@ pub fn load_llff(dir: &Path, split: Split, opts: &LoadOptions) -> Result<Dataset
             file: p.image_path,
             depth_file: None,
             bounds: Some(bounds[i].map(|b| b * t.scale)),
+            scale: 1,
         })
         .collect();
     let capture = Capture {

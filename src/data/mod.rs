@@ -30,6 +30,7 @@ pub mod colmap;
 pub mod images;
 pub mod import;
 pub mod llff;
+pub mod multiscale;
 pub mod ngp;
 pub mod normalize;
 mod npy;
@@ -238,6 +239,11 @@ pub struct Frame {
     /// Near and far scene depth of this view (world units, along the
     /// camera's -Z axis), when the format gives them (LLFF's bounds).
     pub bounds: Option<[f32; 2]>,
+    /// How much smaller than the loaded images this frame is: 1 as loaded;
+    /// 2, 4, 8 for the copies [`multiscale::multiscale`] adds (Mip-NeRF's
+    /// multiscale protocol, each pixel an `scale x scale` block of the
+    /// loaded image's).
+    pub scale: u32,
 }
 
 /// One split of a dataset, loaded.

@@ -235,6 +235,7 @@ pub fn load_ngp(path: &Path, split: Split, downscale: u32) -> Result<Dataset, Da
                 file: p.image_path,
                 depth_file: None,
                 bounds,
+                scale: 1,
             }
         })
         .collect();

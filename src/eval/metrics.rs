@@ -227,6 +227,25 @@ pub struct PerView {
     /// SSIM.
     #[serde(serialize_with = "serialize_f64")]
     pub ssim: f64,
+    /// The view's scale (`Frame::scale`: 1 as loaded; 2, 4, 8 for a
+    /// multiscale split's smaller copies).
+    pub scale: u32,
+}
+
+/// The means over one scale's views (multiscale evaluation, Mip-NeRF's
+/// protocol: each scale's mean PSNR and SSIM, and their average).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ScaleSummary {
+    /// The scale (1 full resolution, 2 half, ...).
+    pub scale: u32,
+    /// Views at this scale.
+    pub views: usize,
+    /// Mean PSNR of those views.
+    #[serde(serialize_with = "serialize_f64")]
+    pub mean_psnr: f64,
+    /// Mean SSIM of those views.
+    #[serde(serialize_with = "serialize_f64")]
+    pub mean_ssim: f64,
 }
 
 /// The metrics of a split: per-view values and their means.
@@ -242,18 +261,55 @@ pub struct Summary {
     pub mean_ssim: f64,
     /// Every view, in the order given.
     pub views: Vec<PerView>,
+    /// With views at more than one scale, each scale's means, ascending
+    /// (empty, and absent from JSON, otherwise). `mean_psnr` and
+    /// `mean_ssim` are then the average over scales of these (Mip-NeRF's
+    /// "average" column), which equals the mean over views when every scale
+    /// has the same views.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub per_scale: Vec<ScaleSummary>,
 }
 
 impl Summary {
     /// The summary of `views`: their means (NaN for no views).
     pub fn from_views(views: Vec<PerView>) -> Summary {
-        let n = views.len() as f64;
-        let mean_psnr = views.iter().map(|v| v.psnr).sum::<f64>() / n;
-        let mean_ssim = views.iter().map(|v| v.ssim).sum::<f64>() / n;
+        let mean = |vs: &[&PerView], f: fn(&PerView) -> f64| {
+            vs.iter().map(|v| f(v)).sum::<f64>() / vs.len() as f64
+        };
+        let all: Vec<&PerView> = views.iter().collect();
+        let mut scales: Vec<u32> = views.iter().map(|v| v.scale).collect();
+        scales.sort_unstable();
+        scales.dedup();
+        let per_scale: Vec<ScaleSummary> = if scales.len() > 1 {
+            scales
+                .iter()
+                .map(|&scale| {
+                    let vs: Vec<&PerView> = views.iter().filter(|v| v.scale == scale).collect();
+                    ScaleSummary {
+                        scale,
+                        views: vs.len(),
+                        mean_psnr: mean(&vs, |v| v.psnr),
+                        mean_ssim: mean(&vs, |v| v.ssim),
+                    }
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let (mean_psnr, mean_ssim) = if per_scale.is_empty() {
+            (mean(&all, |v| v.psnr), mean(&all, |v| v.ssim))
+        } else {
+            let k = per_scale.len() as f64;
+            (
+                per_scale.iter().map(|s| s.mean_psnr).sum::<f64>() / k,
+                per_scale.iter().map(|s| s.mean_ssim).sum::<f64>() / k,
+            )
+        };
         Summary {
             mean_psnr,
             mean_ssim,
             views,
+            per_scale,
         }
     }
 

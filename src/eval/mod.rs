@@ -15,7 +15,7 @@ pub mod metrics;
 pub mod output;
 pub mod video;
 
-pub use metrics::{json_f64, psnr, ssim, PerView, Summary};
+pub use metrics::{json_f64, psnr, ssim, PerView, ScaleSummary, Summary};
 pub use output::{
     to_rgb8, unpremultiply, viridis, write_depth_exr, write_depth_preview, write_gif,
     write_metrics_json, write_png_rgb, write_png_rgba, DEPTH_BACKGROUND,

@@ -42,6 +42,8 @@ pub trait Model {
     /// The batch and scratch sizes chosen for the device, in words (`None`
     /// where the model has no device-dependent sizes).
     fn sizes_summary(&self) -> Option<String>;
+    /// Trainable parameters (every parameter group's length).
+    fn parameter_count(&self) -> u64;
 }
 
 impl Model for Trainer<'_> {
@@ -78,6 +80,9 @@ impl Model for Trainer<'_> {
     }
     fn sizes_summary(&self) -> Option<String> {
         Some(Trainer::sizes_summary(self))
+    }
+    fn parameter_count(&self) -> u64 {
+        self.field.parameter_count()
     }
 }
 
@@ -124,6 +129,13 @@ impl Model for DenseTrainer<'_> {
     }
     fn sizes_summary(&self) -> Option<String> {
         None
+    }
+    fn parameter_count(&self) -> u64 {
+        std::iter::once(&self.coarse)
+            .chain(self.fine.as_ref())
+            .flat_map(|f| f.groups())
+            .map(|(_, g)| g.len as u64)
+            .sum()
     }
 }
 

@@ -315,6 +315,7 @@ pub fn evaluate(trainer: &dyn Model, dataset: &Dataset, out: Option<&Path>) -> R
             file: frame.file.display().to_string(),
             psnr: psnr(&r.rgb, &truth),
             ssim: ssim(&r.rgb, &truth, r.width, r.height),
+            scale: frame.scale,
         });
     }
     Ok(Summary::from_views(views))
