@@ -4,6 +4,7 @@
 pub mod adam;
 pub mod appearance;
 pub mod composite;
+pub mod conical_frustum;
 pub mod dense;
 pub mod dense_field_glue;
 pub mod density_grid;
@@ -12,6 +13,7 @@ pub mod fourier_encode;
 pub mod gradcheck;
 pub mod hash_encode;
 pub mod hierarchical;
+pub mod ipe_encode;
 pub mod march;
 pub mod mlp;
 pub mod occupancy;

@@ -233,6 +233,21 @@ impl Pipeline {
         n.div_ceil(self.local_size[0] as u64).max(1) as u32
     }
 
+    /// [`Self::groups_for`] `n` invocations, one per `what` ("rays",
+    /// "points"), or an [`Error::Limit`] naming the kernel when that is more
+    /// than `max_groups` (the device's `maxComputeWorkGroupCount[0]`).
+    pub fn groups_within(&self, n: u64, what: &str, max_groups: u32) -> Result<u32> {
+        let groups = n.div_ceil(self.local_size[0] as u64).max(1);
+        if groups > max_groups as u64 {
+            return Err(Error::Limit(format!(
+                "{}: {n} {what} need {groups} workgroups, the device allows {max_groups}; split \
+                 the batch",
+                self.name
+            )));
+        }
+        Ok(groups as u32)
+    }
+
     /// A grid covering `n` invocations for a kernel that numbers them
     /// `(group.y * groups.x + group.x) * size.x + local.x`: one row of
     /// workgroups while it fits `max_groups` (the device's
