@@ -20,6 +20,16 @@ pub enum PositionEncoding {
     Identity,
     /// A Fourier-feature encoding: NeRF's frequencies or Gaussian features.
     Fourier(FourierConfig),
+    /// Mip-NeRF's integrated positional encoding (Barron et al. 2021, eq.
+    /// 14; [`crate::oracle::ipe_encode`]): the same rows `B` read with the
+    /// diagonal variance of each sample's conical-frustum Gaussian
+    /// ([`crate::oracle::conical_frustum`], in the box's normalised
+    /// coordinates): `sin(B mu) exp(-B^2 var / 2)`, `cos(...)` likewise, in
+    /// [`PositionEncoding::Fourier`]'s columns. No identity (refused by
+    /// validation), so the width is `2 m`; with
+    /// [`FourierConfig::positional`] and `var = 0` it is NeRF's positional
+    /// encoding without the identity. Mip-NeRF uses `L = 16`.
+    Integrated(FourierConfig),
 }
 
 impl PositionEncoding {
@@ -28,6 +38,7 @@ impl PositionEncoding {
         match self {
             PositionEncoding::Identity => 3,
             PositionEncoding::Fourier(f) => f.n_output_dims() as u32,
+            PositionEncoding::Integrated(f) => 2 * f.n_features() as u32,
         }
     }
 }
@@ -156,8 +167,12 @@ impl DenseModelConfig {
     pub fn validate(&self) -> Result<()> {
         self.trunk.validate()?;
         self.color.validate()?;
-        if let PositionEncoding::Fourier(f) = &self.position_encoding {
-            f.validate().map_err(Error::Invalid)?;
+        match &self.position_encoding {
+            PositionEncoding::Identity => {}
+            PositionEncoding::Fourier(f) => f.validate().map_err(Error::Invalid)?,
+            PositionEncoding::Integrated(f) => {
+                crate::oracle::ipe_encode::validate(f).map_err(Error::Invalid)?
+            }
         }
         self.direction_encoding.validate().map_err(Error::Invalid)?;
         if self.direction_encoding.n_dims != 3 {
@@ -190,6 +205,16 @@ impl DenseModelConfig {
         if self.coarse_samples < 2 || self.rays_per_batch == 0 {
             return Err(Error::Invalid(
                 "dense: coarse_samples must be at least 2 and rays_per_batch at least 1".into(),
+            ));
+        }
+        if matches!(self.position_encoding, PositionEncoding::Integrated(_))
+            && self.hierarchical != HierarchicalMode::MipNerf
+        {
+            return Err(Error::Invalid(
+                "dense: the integrated positional encoding reads each sample as an interval of \
+                 its ray's cone; set dense.hierarchical to \"mip_nerf\" (Mip-NeRF's interval \
+                 sampling)"
+                    .into(),
             ));
         }
         if !(self.coarse_loss_weight.is_finite() && self.coarse_loss_weight >= 0.0) {
@@ -477,11 +502,20 @@ impl ModelConfig {
     /// [`ModelConfig::nerf`] with another shape (the skip moves to layer
     /// `5 depth / 8`), e.g. for tests and quick runs.
     pub fn nerf_with(shape: DenseShape) -> Self {
-        let pos = FourierConfig::positional(3, 10, true);
+        let pos = PositionEncoding::Fourier(FourierConfig::positional(3, 10, true));
+        Self::dense_preset("nerf", Self::nerf_model(shape, pos))
+    }
+
+    /// NeRF's network of `shape` on the position encoding `pos`: a ReLU
+    /// trunk of `depth` layers of `width` with the input concatenated again
+    /// before layer `5 depth / 8`, a linear layer to the density and a
+    /// `width`-wide feature, `[feature | direction (L = 4, with the
+    /// direction)]` -> `color_width` (ReLU) -> RGB (sigmoid).
+    fn nerf_model(shape: DenseShape, pos: PositionEncoding) -> DenseModelConfig {
         let dir = FourierConfig::positional(3, 4, true);
         let w = shape.width;
         let mut trunk = DenseConfig::relu(
-            pos.n_output_dims() as u32,
+            pos.n_output_dims(),
             w,
             shape.depth,
             w + 1,
@@ -498,10 +532,63 @@ impl ModelConfig {
             3,
             DenseActivation::Sigmoid,
         );
-        Self::dense_preset(
-            "nerf",
-            shape.model(PositionEncoding::Fourier(pos), dir, trunk, color),
-        )
+        shape.model(pos, dir, trunk, color)
+    }
+
+    /// Mip-NeRF (Barron et al. 2021): NeRF's network (8 ReLU layers of 256,
+    /// the input concatenated again before the sixth, a 256-wide feature,
+    /// `[feature | direction]` -> 128 -> RGB) on the integrated positional
+    /// encoding of each sample's conical frustum (`L = 16` octaves, no
+    /// identity: 96 inputs; the directions' encoding `L = 4` with the
+    /// direction, as NeRF), **one network queried by both passes**, 128
+    /// coarse intervals and 128 fine ones resampled from the coarse weights
+    /// blurred by the 2-tap max filter and padded by 0.01, replacing the
+    /// coarse ones (`HierarchicalMode::MipNerf`), the coarse loss weighted
+    /// 0.1. Softplus density. 256 rays per batch, as `nerf` (Mip-NeRF: 4096;
+    /// a step of 256 rays x 256 samples through the 8 x 256 network already
+    /// takes seconds on lavapipe, and the multiscale comparison runs both
+    /// presets at the same batch; the 128 MiB storage buffers would hold 926
+    /// rays of 128 samples of the 283-wide colour input).
+    ///
+    /// Optimiser: NeRF's Adam (lr 5e-4, betas 0.9 / 0.999, epsilon 1e-7).
+    /// Mip-NeRF decays the learning rate log-linearly from 5e-4 to 5e-6 over
+    /// its 1M steps after a 2500-step warm-up from 1 % (`lr_delay_steps`,
+    /// `lr_delay_mult`). This project's schedule is Instant-NGP's stepwise
+    /// exponential decay, which approximates the log-linear one: a factor of
+    /// `0.01^(1/1000)` every 1000 steps reaches 5e-6 at 1M steps and is
+    /// within 0.5 % of the log-linear rate at every step. The warm-up is left
+    /// out: the schedule has none, and runs on this machine last hundreds to
+    /// a few thousand steps, which a 2500-step warm-up would spend mostly
+    /// at a fraction of the rate (it would lose the comparison with `nerf`
+    /// at equal time for that alone).
+    pub fn mip_nerf() -> Self {
+        Self::mip_nerf_with(DenseShape {
+            width: 256,
+            depth: 8,
+            color_width: 128,
+            coarse_samples: 128,
+            fine_samples: 128,
+            rays_per_batch: 256,
+        })
+    }
+
+    /// [`ModelConfig::mip_nerf`] with another shape (the skip as in
+    /// [`ModelConfig::nerf_with`]), e.g. for tests and quick runs.
+    pub fn mip_nerf_with(shape: DenseShape) -> Self {
+        let pos = PositionEncoding::Integrated(FourierConfig::positional(3, 16, false));
+        let dense = DenseModelConfig {
+            hierarchical: HierarchicalMode::MipNerf,
+            shared_network: true,
+            coarse_loss_weight: 0.1,
+            ..Self::nerf_model(shape, pos)
+        };
+        let mut cfg = Self::dense_preset("mip_nerf", dense);
+        cfg.schedule = ScheduleConfig {
+            decay_start: 1000,
+            decay_interval: 1000,
+            decay_base: 0.01f32.powf(1.0 / 1000.0),
+        };
+        cfg
     }
 
     /// A SIREN field (Sitzmann et al. 2020): the raw position through 5 sine
@@ -587,6 +674,7 @@ impl ModelConfig {
             ("instant_ngp", "Instant-NGP: hash grid (16 levels, T = 2^19, N_max sized to the images), 64-wide fused MLPs, SH directions, occupancy grid (default)"),
             ("demo", "Instant-NGP sized to the built-in 128-pixel scene (T = 2^17, N_max 512, 64^3 grid)"),
             ("nerf", "NeRF: positional encoding L=10/4, 8x256 ReLU with a skip at layer 5, 256-d feature -> 128 -> RGB, 64 coarse + 128 fine samples"),
+            ("mip_nerf", "Mip-NeRF: integrated positional encoding L=16 of conical frustums, NeRF's 8x256 network shared by both passes, 128 + 128 intervals resampled from blurred weights, coarse loss x0.1"),
             ("siren", "SIREN field: 5 sine layers of 256 (w0 = 30, the paper's init), NeRF's colour network, 64 + 128 samples"),
             ("fourier", "Fourier features: 128 Gaussian features (sigma 4) and the position, 4x256 ReLU, NeRF's colour network, 64 + 128 samples"),
         ]
@@ -761,6 +849,7 @@ impl ModelConfig {
             "instant_ngp" => Ok(Self::instant_ngp(2048)),
             "demo" => Ok(Self::demo()),
             "nerf" => Ok(Self::nerf()),
+            "mip_nerf" => Ok(Self::mip_nerf()),
             "siren" => Ok(Self::siren()),
             "fourier" => Ok(Self::fourier()),
             other => Err(Error::Invalid(format!(
@@ -771,8 +860,14 @@ impl ModelConfig {
     }
 
     /// Names of the presets.
-    pub const PRESETS: &'static [&'static str] =
-        &["instant_ngp", "demo", "nerf", "siren", "fourier"];
+    pub const PRESETS: &'static [&'static str] = &[
+        "instant_ngp",
+        "demo",
+        "nerf",
+        "mip_nerf",
+        "siren",
+        "fourier",
+    ];
 
     /// Checks that the pieces fit together; the message says what to change.
     pub fn validate(&self) -> Result<()> {

@@ -21,6 +21,7 @@ use vknerf::eval::metrics::psnr;
 use vknerf::nerf::config::{DenseShape, HierarchicalMode, ModelConfig, PositionEncoding};
 use vknerf::nerf::model::{model_from, new_model};
 use vknerf::oracle::dense::DenseActivation;
+use vknerf::oracle::fourier_encode::FourierConfig;
 use vknerf::scene::generator::{generate, GenerateOptions};
 
 const SMALL: DenseShape = DenseShape {
@@ -139,7 +140,33 @@ fn full_size_presets_have_the_papers_shapes() {
         fourier.dense.as_ref().unwrap().position_encoding,
         PositionEncoding::Fourier(_)
     ));
-    for cfg in [&nerf, &siren, &fourier] {
+    let mip = ModelConfig::preset("mip_nerf").unwrap();
+    let m = mip.dense.as_ref().unwrap();
+    assert_eq!(
+        m.position_encoding,
+        PositionEncoding::Integrated(FourierConfig::positional(3, 16, false)),
+        "Mip-NeRF: IPE of L = 16 octaves, no identity"
+    );
+    assert_eq!(m.trunk.n_input, 96);
+    assert_eq!(
+        m.trunk.layers, d.trunk.layers,
+        "NeRF's trunk, its skip included"
+    );
+    assert_eq!(m.color, d.color, "NeRF's colour network");
+    assert_eq!((m.coarse_samples, m.fine_samples), (128, 128));
+    assert_eq!(m.hierarchical, HierarchicalMode::MipNerf);
+    assert!(m.shared_network);
+    assert_eq!(m.coarse_loss_weight, 0.1);
+    assert_eq!(m.rays_per_batch, 256);
+    // NeRF's fields default so that checkpoints written before them load
+    // as they were.
+    let mut json: serde_json::Value = serde_json::to_value(&nerf).unwrap();
+    let dense = json["dense"].as_object_mut().unwrap();
+    for key in ["hierarchical", "shared_network", "coarse_loss_weight"] {
+        assert!(dense.remove(key).is_some(), "{key}");
+    }
+    assert_eq!(serde_json::from_value::<ModelConfig>(json).unwrap(), nerf);
+    for cfg in [&nerf, &mip, &siren, &fourier] {
         cfg.validate().unwrap();
         // The preset survives the checkpoint's JSON.
         let json = serde_json::to_string(cfg).unwrap();
@@ -216,5 +243,13 @@ fn nerf_with_mip_sampling_and_one_network_trains_on_a_tiny_scene() {
     assert_floor(
         "nerf, Mip-NeRF sampling, one network",
         train_and_score("shared", cfg, 200),
+    );
+}
+
+#[test]
+fn mip_nerf_preset_trains_on_a_tiny_scene() {
+    assert_floor(
+        "mip_nerf",
+        train_and_score("mip", ModelConfig::mip_nerf_with(SMALL), 200),
     );
 }

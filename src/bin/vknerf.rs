@@ -504,7 +504,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 None if dense_flags.iter().any(|f| f.is_some()) => {
                     return Err(vknerf::Error::Invalid(format!(
                         "--coarse-samples, --fine-samples and --rays-per-batch apply to the dense \
-                         presets (nerf, siren, fourier), not to '{preset}'"
+                         presets (nerf, mip_nerf, siren, fourier), not to '{preset}'"
                     )));
                 }
                 None => {}

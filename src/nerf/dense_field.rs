@@ -1,5 +1,7 @@
-//! A NeRF-family radiance field on dense networks (presets `nerf`, `siren`,
-//! `fourier`): position encoding (`kernels::fourier_encode`, or none) ->
+//! A NeRF-family radiance field on dense networks (presets `nerf`,
+//! `mip_nerf`, `siren`, `fourier`): position encoding
+//! (`kernels::fourier_encode`, Mip-NeRF's integrated encoding of each
+//! sample's Gaussian, `kernels::ipe_encode`, or none) ->
 //! trunk (`kernels::dense`) -> glue (`kernels::dense_field_glue`: density
 //! and feature) -> `[feature | encoded direction]` -> colour network ->
 //! RGB. Owns its parameters, their gradients, Adam's moments and the
@@ -11,6 +13,7 @@ use crate::kernels::adam::Adam;
 use crate::kernels::dense::DenseMlp;
 use crate::kernels::dense_field_glue::DenseFieldGlue;
 use crate::kernels::fourier_encode::FourierEncoding;
+use crate::kernels::ipe_encode::{GaussianBuffers, IpeEncoding};
 use crate::nerf::config::{DenseModelConfig, PositionEncoding, ScheduleConfig};
 use crate::nerf::field::ParamGroup;
 use crate::oracle::adam::AdamConfig;
@@ -41,11 +44,19 @@ pub struct DenseScratch {
     pub capacity: u32,
 }
 
+/// The position encoding's kernel.
+enum PositionKernel {
+    /// `fourier_encode` of the position.
+    Fourier(FourierEncoding),
+    /// `ipe_encode` of the sample's Gaussian (mean, variance).
+    Integrated(IpeEncoding),
+}
+
 /// The dense field: kernels, parameters and scratch.
 pub struct DenseField {
     /// The configuration it was built from.
     pub config: DenseModelConfig,
-    position: Option<FourierEncoding>,
+    position: Option<PositionKernel>,
     direction: FourierEncoding,
     trunk: DenseMlp,
     color: DenseMlp,
@@ -66,7 +77,12 @@ impl DenseField {
         config.validate()?;
         let position = match &config.position_encoding {
             PositionEncoding::Identity => None,
-            PositionEncoding::Fourier(f) => Some(FourierEncoding::new(ctx, f)?),
+            PositionEncoding::Fourier(f) => {
+                Some(PositionKernel::Fourier(FourierEncoding::new(ctx, f)?))
+            }
+            PositionEncoding::Integrated(f) => {
+                Some(PositionKernel::Integrated(IpeEncoding::new(ctx, f)?))
+            }
         };
         let direction = FourierEncoding::new(ctx, &config.direction_encoding)?;
         let mut trunk = DenseMlp::new(ctx, &config.trunk)?;
@@ -131,21 +147,49 @@ impl DenseField {
         }
     }
 
+    /// Whether the position encoding reads each sample's Gaussian (the
+    /// integrated encoding): then [`DenseField::record_forward`] needs
+    /// its variances.
+    pub fn needs_variance(&self) -> bool {
+        matches!(self.position, Some(PositionKernel::Integrated(_)))
+    }
+
     /// Forward over `n` samples: `positions` `[n, 3]` in the box's
-    /// `[0, 1]^3`, `dirs` `[n, 3]` unit; writes `sigma` and `rgb` in the
-    /// scratch and keeps what the backward needs.
+    /// normalised coordinates (`[0, 1]^3` inside it; with the integrated
+    /// encoding, the means of the samples' Gaussians,
+    /// `kernels::conical_frustum`), `var` `[n, 3]` the Gaussians' diagonal
+    /// variances in the same coordinates (needed by the integrated encoding,
+    /// [`DenseField::needs_variance`], and unread otherwise), `dirs` `[n,
+    /// 3]` unit; writes `sigma` and `rgb` in the scratch and keeps what the
+    /// backward needs.
     pub fn record_forward<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
         positions: &'a Buffer,
+        var: Option<&'a Buffer>,
         dirs: &'a Buffer,
         n: u32,
     ) -> Result<()> {
         self.check(n)?;
         let s = &self.scratch;
         rec.begin_scope("encode (position, direction)")?;
-        if let Some(p) = &self.position {
-            p.record_forward(rec, positions, &s.encoded, n)?;
+        match &self.position {
+            Some(PositionKernel::Fourier(p)) => p.record_forward(rec, positions, &s.encoded, n)?,
+            Some(PositionKernel::Integrated(p)) => {
+                let var = var.ok_or_else(|| {
+                    Error::Invalid(
+                        "dense field: the integrated positional encoding needs each sample's \
+                         variance (kernels::conical_frustum); pass it to record_forward"
+                            .into(),
+                    )
+                })?;
+                let g = GaussianBuffers {
+                    mean: positions,
+                    var,
+                };
+                p.record_forward(rec, &g, &s.encoded, n)?
+            }
+            None => {}
         }
         self.direction
             .record_forward(rec, dirs, &s.dir_encoded, n)?;

@@ -23,6 +23,9 @@ use crate::data::camera::Camera;
 use crate::data::{Aabb, Dataset};
 use crate::error::{Error, Result};
 use crate::kernels::composite::{Compositor, ForwardBuffers, GradientBuffers, Loss, SampleBuffers};
+use crate::kernels::conical_frustum::{
+    ConeRays, ConicalFrustum, FrustumParams, FrustumSamples, GaussianBuffers,
+};
 use crate::kernels::hierarchical::{
     CoarseSamples, HierarchicalSampler, RayBuffers, SampleOutBuffers, SamplerParams,
 };
@@ -42,7 +45,11 @@ use crate::vk::{Buffer, Context, Recorder};
 struct Pass {
     per_ray: u32,
     rays: Buffer,
+    /// `[S, 3]`: the sampler's positions, or with the integrated encoding
+    /// the means of the samples' Gaussians (overwritten by the frustums).
     positions: Buffer,
+    /// `[S, 3]`: the Gaussians' variances (integrated encoding only).
+    var: Option<Buffer>,
     dirs: Buffer,
     t: Buffer,
     dt: Buffer,
@@ -55,7 +62,15 @@ struct Pass {
 }
 
 impl Pass {
-    fn new(ctx: &Context, name: &str, max_rays: u32, per_ray: u32) -> Result<Self> {
+    /// Buffers for `max_rays` rays of `per_ray` samples, with variances
+    /// when `gaussians` (the integrated encoding).
+    fn new(
+        ctx: &Context,
+        name: &str,
+        max_rays: u32,
+        per_ray: u32,
+        gaussians: bool,
+    ) -> Result<Self> {
         let r = max_rays as u64;
         let s = r * per_ray as u64;
         let b = |what: &str, bytes: u64| ctx.create_buffer(&format!("{name} {what}"), bytes);
@@ -63,6 +78,11 @@ impl Pass {
             per_ray,
             rays: b("rays", 8 * r)?,
             positions: b("positions", 12 * s)?,
+            var: if gaussians {
+                Some(b("variances", 12 * s)?)
+            } else {
+                None
+            },
             dirs: b("dirs", 12 * s)?,
             t: b("t", 4 * s)?,
             dt: b("dt", 4 * s)?,
@@ -121,6 +141,8 @@ pub struct DenseTrainer<'c> {
     batch: RayBatch,
     sampler: HierarchicalSampler,
     params: SamplerParams,
+    /// Mip-NeRF's conical frustums (with the integrated encoding).
+    frustum: Option<ConicalFrustum>,
     /// The coarse field (the only one when `fine_samples` is 0 or the
     /// network is shared).
     pub coarse: DenseField,
@@ -223,8 +245,9 @@ impl<'c> DenseTrainer<'c> {
         } else {
             None
         };
+        let gaussians = coarse.needs_variance();
         let fine_pass = if has_fine {
-            Some(Pass::new(ctx, "fine", max_rays, fine_n)?)
+            Some(Pass::new(ctx, "fine", max_rays, fine_n, gaussians)?)
         } else {
             None
         };
@@ -240,9 +263,14 @@ impl<'c> DenseTrainer<'c> {
             batch: RayBatch::new(ctx, max_rays)?,
             sampler: HierarchicalSampler::new(ctx)?,
             params: SamplerParams::new(&scene.domain(), 0.0).with_mode(dense.hierarchical),
+            frustum: if gaussians {
+                Some(ConicalFrustum::new(ctx)?)
+            } else {
+                None
+            },
             coarse,
             fine,
-            coarse_pass: Pass::new(ctx, "coarse", max_rays, dense.coarse_samples)?,
+            coarse_pass: Pass::new(ctx, "coarse", max_rays, dense.coarse_samples, gaussians)?,
             fine_pass,
             compositor: Compositor::new(ctx, config.sampling.transmittance_threshold)?,
             reduce: ReduceSum::new(ctx, max_rays as u64)?,
@@ -276,6 +304,40 @@ impl<'c> DenseTrainer<'c> {
         self.fine_pass.is_some() && self.fine.is_none()
     }
 
+    /// With the integrated encoding: each of `pass`'s samples (an interval
+    /// of its ray's cone, the rays' radii in the batch) as a Gaussian, the
+    /// means over the pass's positions and the variances into its `var`.
+    fn record_frustums<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        pass: &'a Pass,
+        n_rays: u32,
+    ) -> Result<()> {
+        let (Some(frustum), Some(var)) = (&self.frustum, &pass.var) else {
+            return Ok(());
+        };
+        frustum.record(
+            rec,
+            &FrustumParams::from(&self.params),
+            &ConeRays {
+                origins: &self.batch.origin,
+                dirs: &self.batch.direction,
+                radius: &self.batch.radius,
+            },
+            &FrustumSamples {
+                rays: &pass.rays,
+                t: &pass.t,
+                dt: &pass.dt,
+            },
+            &GaussianBuffers {
+                mean: &pass.positions,
+                var,
+            },
+            n_rays,
+            n_rays * pass.per_ray,
+        )
+    }
+
     /// Records both passes over the `n_rays` rays in the batch buffers:
     /// samples, fields forward, composite (and with `target`, the loss and
     /// every backward). `seed` jitters the samples (training) or not.
@@ -303,6 +365,7 @@ impl<'c> DenseTrainer<'c> {
             d.coarse_samples,
             seed,
         )?;
+        self.record_frustums(rec, cp, n_rays)?;
         rec.end_scope()?;
         let nc = n_rays * cp.per_ray;
         // (pass, its field, its samples, its loss weight).
@@ -335,9 +398,10 @@ impl<'c> DenseTrainer<'c> {
                     d.fine_samples,
                     seed,
                 )?;
+                self.record_frustums(rec, pass, n_rays)?;
                 rec.end_scope()?;
             }
-            field.record_forward(rec, &pass.positions, &pass.dirs, n)?;
+            field.record_forward(rec, &pass.positions, pass.var.as_ref(), &pass.dirs, n)?;
             rec.begin_scope("composite")?;
             if target.is_none() {
                 // Rendering: the median depth too (the last pass's is read back).
