@@ -19,6 +19,16 @@ pub enum PositionEncoding {
     Identity,
     /// A Fourier-feature encoding: NeRF's frequencies or Gaussian features.
     Fourier(FourierConfig),
+    /// Mip-NeRF's integrated positional encoding (Barron et al. 2021, eq.
+    /// 14; [`crate::oracle::ipe_encode`]): the same rows `B` read with the
+    /// diagonal variance of each sample's conical-frustum Gaussian
+    /// ([`crate::oracle::conical_frustum`], in the box's normalised
+    /// coordinates): `sin(B mu) exp(-B^2 var / 2)`, `cos(...)` likewise, in
+    /// [`PositionEncoding::Fourier`]'s columns. No identity (refused by
+    /// validation), so the width is `2 m`; with
+    /// [`FourierConfig::positional`] and `var = 0` it is NeRF's positional
+    /// encoding without the identity. Mip-NeRF uses `L = 16`.
+    Integrated(FourierConfig),
 }
 
 impl PositionEncoding {
@@ -27,6 +37,7 @@ impl PositionEncoding {
         match self {
             PositionEncoding::Identity => 3,
             PositionEncoding::Fourier(f) => f.n_output_dims() as u32,
+            PositionEncoding::Integrated(f) => 2 * f.n_features() as u32,
         }
     }
 }
@@ -121,8 +132,12 @@ impl DenseModelConfig {
     pub fn validate(&self) -> Result<()> {
         self.trunk.validate()?;
         self.color.validate()?;
-        if let PositionEncoding::Fourier(f) = &self.position_encoding {
-            f.validate().map_err(Error::Invalid)?;
+        match &self.position_encoding {
+            PositionEncoding::Identity => {}
+            PositionEncoding::Fourier(f) => f.validate().map_err(Error::Invalid)?,
+            PositionEncoding::Integrated(f) => {
+                crate::oracle::ipe_encode::validate(f).map_err(Error::Invalid)?
+            }
         }
         self.direction_encoding.validate().map_err(Error::Invalid)?;
         if self.direction_encoding.n_dims != 3 {

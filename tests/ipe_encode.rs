@@ -343,3 +343,29 @@ fn an_identity_is_refused() {
     assert!(err.contains("not a positive multiple"), "{err}");
     common::finish(ctx);
 }
+
+#[test]
+fn integrated_position_encoding_config_has_the_ipe_width_and_round_trips() {
+    use vknerf::nerf::config::{ModelConfig, PositionEncoding};
+    // NeRF's preset with Mip-NeRF's encoding swapped in: L = 16, 96 features.
+    let mut cfg = ModelConfig::preset("nerf").unwrap();
+    let dense = cfg.dense.as_mut().unwrap();
+    let ipe = PositionEncoding::Integrated(FourierConfig::positional(3, 16, false));
+    assert_eq!(ipe.n_output_dims(), 96);
+    // The same width as the positional encoding without the identity.
+    assert_eq!(
+        ipe.n_output_dims(),
+        PositionEncoding::Fourier(FourierConfig::positional(3, 16, false)).n_output_dims()
+    );
+    dense.position_encoding = ipe;
+    dense.trunk.n_input = 96;
+    cfg.validate().unwrap();
+    let json = serde_json::to_string(&cfg).unwrap();
+    let back: ModelConfig = serde_json::from_str(&json).unwrap();
+    assert_eq!(back, cfg);
+    // An identity is refused with a message that says what to change.
+    let dense = cfg.dense.as_mut().unwrap();
+    dense.position_encoding = PositionEncoding::Integrated(FourierConfig::positional(3, 16, true));
+    let err = cfg.validate().unwrap_err().to_string();
+    assert!(err.contains("include_identity must be false"), "{err}");
+}

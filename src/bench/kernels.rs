@@ -3,7 +3,7 @@
 
 use super::{time_stage, timed, work, BenchOptions, StageReport, Work};
 use crate::compare::compare;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::kernels::{adam::Adam, reduce::ReduceSum};
 use crate::oracle;
 use crate::oracle::adam::AdamConfig;
@@ -247,6 +247,140 @@ pub fn sh_encode(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>>
             ELEMENTWISE_TOL,
         )
         .with_oracle_ms(sh_bwd_ms),
+    );
+    Ok(rows)
+}
+
+/// Mip-NeRF's conical frustums of 2^12 rays of 64 samples each (2^18
+/// samples), pixel-sized cones.
+pub fn conical_frustum(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
+    use crate::kernels::conical_frustum::{
+        ConeRays, ConicalFrustum, FrustumParams, FrustumSamples, GaussianBuffers,
+    };
+    let n_rays = ((1u64 << 12) / opts.size_divisor).max(1) as usize;
+    let per_ray = 64usize;
+    let s = n_rays * per_ray;
+    let mut rng = Rng::new(19);
+    let origins = rng.vec(3 * n_rays, -2.0, 2.0);
+    let dirs = rng.unit_vectors(n_rays);
+    let radius = rng.vec(n_rays, 0.0, 2e-3);
+    let rays: Vec<[u32; 2]> = (0..n_rays)
+        .map(|r| [(r * per_ray) as u32, per_ray as u32])
+        .collect();
+    let t = rng.vec(s, 0.5, 6.0);
+    let dt = rng.vec(s, 0.0, 0.1);
+    let params = FrustumParams {
+        box_min: [-1.5; 3],
+        inv_size: [1.0 / 3.0; 3],
+    };
+    let kernel = ConicalFrustum::new(ctx)?;
+    let o = ctx.buffer_from("frustum origins", &origins)?;
+    let d = ctx.buffer_from("frustum dirs", &dirs)?;
+    let r = ctx.buffer_from("frustum radius", &radius)?;
+    let tb = ctx.buffer_from("frustum t", &t)?;
+    let dtb = ctx.buffer_from("frustum dt", &dt)?;
+    let rays_buf = ctx.buffer_from("frustum rays", &rays)?;
+    let mean = ctx.create_buffer("frustum mean", 12 * s as u64)?;
+    let var = ctx.create_buffer("frustum var", 12 * s as u64)?;
+    let cone = ConeRays {
+        origins: &o,
+        dirs: &d,
+        radius: &r,
+    };
+    let samples = FrustumSamples {
+        rays: &rays_buf,
+        t: &tb,
+        dt: &dtb,
+    };
+    let out = GaussianBuffers {
+        mean: &mean,
+        var: &var,
+    };
+    let timing = time_stage(ctx, opts, |rec| {
+        kernel.record(rec, &params, &cone, &samples, &out, n_rays as u32, s as u32)
+    })?;
+    let (want, oracle_ms) = timed(|| {
+        oracle::conical_frustum::conical_frustum(&params, &origins, &dirs, &radius, &rays, &t, &dt)
+    });
+    let (want_mean, want_var) = want.map_err(Error::Invalid)?;
+    let errors = [
+        compare(&ctx.download::<f32>(&mean)?, &want_mean),
+        compare(&ctx.download::<f32>(&var)?, &want_var),
+    ];
+    Ok(vec![StageReport::new(
+        "conical_frustum",
+        "samples",
+        timing,
+        work::conical_frustum(n_rays as u64, s as u64),
+        &errors,
+        ELEMENTWISE_TOL,
+    )
+    .with_oracle_ms(oracle_ms)])
+}
+
+/// Mip-NeRF's integrated positional encoding (L = 16: 48 rows, 96
+/// features) of 2^16 Gaussians, forward and backward. Tolerance: Vulkan's
+/// `sin` / `cos` accuracy (2^-11), relative to the largest value.
+pub fn ipe_encode(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
+    use crate::kernels::ipe_encode::{FourierConfig, GaussianBuffers, IpeEncoding};
+    use crate::oracle::ipe_encode as ipe_oracle;
+    const IPE_TOL: f64 = 5e-4;
+    let n = ((1u64 << 16) / opts.size_divisor).max(1) as usize;
+    let cfg = FourierConfig::positional(3, 16, false);
+    let (m, w) = (cfg.n_features(), cfg.n_output_dims());
+    let mut rng = Rng::new(16);
+    let mean = rng.vec(3 * n, 0.0, 1.0);
+    // Footprints from a hundredth of a cell of the top octave to the box.
+    let var: Vec<f32> = (0..3 * n)
+        .map(|_| 10f32.powf(rng.range(-12.0, -2.0)))
+        .collect();
+    let d_out = rng.vec(n * w, -1.0, 1.0);
+    let enc = IpeEncoding::new(ctx, &cfg)?;
+    let mean_buf = ctx.buffer_from("ipe mean", &mean)?;
+    let var_buf = ctx.buffer_from("ipe var", &var)?;
+    let out = ctx.create_buffer("ipe out", 4 * (n * w) as u64)?;
+    let d_out_buf = ctx.buffer_from("ipe d_out", &d_out)?;
+    let d_mean = ctx.create_buffer("ipe d_mean", 12 * n as u64)?;
+    let d_var = ctx.create_buffer("ipe d_var", 12 * n as u64)?;
+    let g = GaussianBuffers {
+        mean: &mean_buf,
+        var: &var_buf,
+    };
+    let d_g = GaussianBuffers {
+        mean: &d_mean,
+        var: &d_var,
+    };
+    let timing = time_stage(ctx, opts, |rec| enc.record_forward(rec, &g, &out, n as u32))?;
+    let (want, fwd_ms) = timed(|| ipe_oracle::ipe_encode_forward(&cfg, &mean, &var));
+    let errors = [compare(&ctx.download::<f32>(&out)?, &want)];
+    let mut rows = vec![StageReport::new(
+        "ipe_encode_fwd",
+        "gaussians",
+        timing,
+        work::ipe_forward(3, m as u64, n as u64),
+        &errors,
+        IPE_TOL,
+    )
+    .with_oracle_ms(fwd_ms)];
+    let timing = time_stage(ctx, opts, |rec| {
+        enc.record_backward(rec, &g, &d_out_buf, &d_g, n as u32)
+    })?;
+    let ((want_m, want_v), bwd_ms) =
+        timed(|| ipe_oracle::ipe_encode_backward(&cfg, &mean, &var, &d_out));
+    let errors = [
+        compare(&ctx.download::<f32>(&d_mean)?, &want_m),
+        compare(&ctx.download::<f32>(&d_var)?, &want_v),
+    ];
+    rows.push(
+        StageReport::new(
+            "ipe_encode_bwd",
+            "gaussians",
+            timing,
+            work::ipe_backward(3, m as u64, n as u64),
+            &errors,
+            IPE_TOL,
+        )
+        .with_oracle_ms(bwd_ms),
     );
     Ok(rows)
 }
@@ -752,6 +886,8 @@ pub fn run_filtered(
         ("reduce_sum", |c, o| reduce_sum(c, o).map(|r| vec![r])),
         ("hash_encode", hash_encode),
         ("sh_encode", sh_encode),
+        ("ipe_encode", ipe_encode),
+        ("conical_frustum", conical_frustum),
         ("ray_batch", ray_batch),
         ("field_glue", field_glue),
         ("march", march),

@@ -36,6 +36,18 @@
 //!   code columns of `d_color_in` per sample and adds one float per column
 //!   per ray (a flop per column per sample);
 //! - sum reduction: a flop and 4 bytes per float.
+//! - conical frustums: per sample, the closed form's 62 flop (moments 27,
+//!   the normalised mean and variance 35, a division counted as one), `t`
+//!   and `dt` read and the mean and variance written (32 bytes); per ray,
+//!   origin, direction, radius and range read (36 bytes);
+//! - integrated positional encoding of `d`-dimensional Gaussians with `m`
+//!   rows: per row, the phase (`2 d`), its variance (`3 d`), the
+//!   attenuation, `sin`, `cos` (one each) and two products, `5 d + 5` flop
+//!   forward, with the mean and variance read and the `2 m` features written
+//!   (`8 d + 8 m` bytes); backward `10 d + 13` flop per row (the same
+//!   phase, variance and functions, the two chain factors and `5 d` for the
+//!   two gradients), reading `d_out` and writing both gradients too (`16 d
+//!   + 8 m` bytes).
 
 use super::Work;
 use crate::oracle::field_glue::GlueConfig;
@@ -168,4 +180,27 @@ pub fn appearance_backward(dims: u32, rays: u64, samples: u64) -> Work {
 /// A sum (and mean) of `n` floats.
 pub fn reduce_sum(n: u64) -> Work {
     each(n, Some(1.0), 4.0)
+}
+
+/// Flop of one conical frustum's Gaussian (see the module doc).
+const FRUSTUM_FLOPS: f64 = 62.0;
+
+/// Conical frustums of `samples` samples on `rays` rays.
+pub fn conical_frustum(rays: u64, samples: u64) -> Work {
+    let mut w = each(samples, Some(FRUSTUM_FLOPS), 32.0);
+    w.bytes = w.bytes.map(|b| b + 36.0 * rays as f64);
+    w
+}
+
+/// An integrated positional encoding of `n` Gaussians of `d` dimensions
+/// with `m` rows, forward.
+pub fn ipe_forward(d: u64, m: u64, n: u64) -> Work {
+    let (d, m) = (d as f64, m as f64);
+    each(n, Some(m * (5.0 * d + 5.0)), 8.0 * d + 8.0 * m)
+}
+
+/// Its backward to the mean and the variance.
+pub fn ipe_backward(d: u64, m: u64, n: u64) -> Work {
+    let (d, m) = (d as f64, m as f64);
+    each(n, Some(m * (10.0 * d + 13.0)), 16.0 * d + 8.0 * m)
 }

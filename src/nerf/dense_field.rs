@@ -67,6 +67,13 @@ impl DenseField {
         let position = match &config.position_encoding {
             PositionEncoding::Identity => None,
             PositionEncoding::Fourier(f) => Some(FourierEncoding::new(ctx, f)?),
+            PositionEncoding::Integrated(_) => {
+                return Err(Error::Invalid(
+                    "dense field: the integrated positional encoding (mip_nerf) is not wired \
+                     into the dense field yet"
+                        .into(),
+                ))
+            }
         };
         let direction = FourierEncoding::new(ctx, &config.direction_encoding)?;
         let mut trunk = DenseMlp::new(ctx, &config.trunk)?;
