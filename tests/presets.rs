@@ -1,4 +1,5 @@
-//! End to end, one test per dense preset (`nerf`, `siren`, `fourier`; the
+//! End to end, one test per dense preset (`nerf`, `mip_nerf`, `siren`,
+//! `fourier`; the
 //! `instant_ngp` preset has its own in tests/train.rs): each preset's model,
 //! at a reduced width so that it compiles and trains in seconds on
 //! lavapipe, trains on a tiny generated scene through `nerf::model` (the
@@ -6,13 +7,19 @@
 //! validation. The full-size presets are checked for the papers' shapes.
 //!
 //! The floor: predicting the white background everywhere scores about 13 dB
-//! on this scene (asserted below 16 dB, so a changed scene is noticed). Each
-//! model must beat that by 4 dB, which it cannot do without placing the
-//! object's silhouette and its colours: a model that learned nothing, or
-//! only the mean colour, stays near the baseline. Measured on lavapipe at
-//! these seeds (baseline 13.18 dB): nerf 21.10, nerf coarse-only 20.74,
-//! siren 21.22, fourier 21.07 dB, so the floor leaves about 3.5 dB for
-//! run-to-run differences (atomic summation order on other devices).
+//! on this scene (asserted below 16 dB, so a changed scene is noticed), and
+//! predicting the training images' mean colour everywhere (what a model
+//! that learned only that would render) scores about as much. Each model
+//! must beat the better of the two by 4 dB, which it cannot do without
+//! placing the object's silhouette and its colours. Measured on lavapipe at
+//! these seeds (white 13.18 dB, mean colour 14.06 dB, so the floor is 18.06
+//! dB), two runs each: nerf 21.10 / 21.13, nerf coarse-only 20.74 / 20.73,
+//! siren 21.22 / 21.21, fourier 21.07 / 21.02, mip_nerf 22.22 / 22.21, nerf
+//! with Mip-NeRF's sampling and one network 20.73 / 20.65 dB: the floor
+//! leaves 2.6 to 4.2 dB for run-to-run differences (atomic summation order;
+//! 0.08 dB at most between these runs). `mip_nerf` is held to the same
+//! floor as `nerf`: at the same shape and 200 steps it scores 1.1 dB above
+//! it.
 
 mod common;
 
@@ -48,8 +55,13 @@ fn scene(tag: &str) -> std::path::PathBuf {
     dir
 }
 
-/// Trains `cfg` for `steps` and returns (mean test PSNR, white baseline).
-fn train_and_score(tag: &str, mut cfg: ModelConfig, steps: u32) -> (f64, f64) {
+/// The scores a model is held against: `(white, mean colour)`, the mean
+/// test PSNR of the white background and of the training images' mean
+/// colour.
+type Baselines = (f64, f64);
+
+/// Trains `cfg` for `steps` and returns (mean test PSNR, baselines).
+fn train_and_score(tag: &str, mut cfg: ModelConfig, steps: u32) -> (f64, Baselines) {
     let dir = scene(tag);
     let train = load_blender(&dir, Split::Train, 1).unwrap();
     let test = load_blender(&dir, Split::Test, 1).unwrap();
@@ -63,13 +75,26 @@ fn train_and_score(tag: &str, mut cfg: ModelConfig, steps: u32) -> (f64, f64) {
             eprintln!("{tag} step {} loss {l:.5}", st.step);
         }
     }
-    let (mut sum, mut base) = (0.0, 0.0);
+    let mut mean_colour = [0f64; 3];
+    let mut pixels = 0usize;
+    for i in 0..train.frames.len() {
+        for px in train.rgb_f32(i).chunks(3) {
+            for c in 0..3 {
+                mean_colour[c] += px[c] as f64;
+            }
+            pixels += 1;
+        }
+    }
+    let mean_colour = mean_colour.map(|c| (c / pixels as f64) as f32);
+    let (mut sum, mut base, mut mean_base) = (0.0, 0.0, 0.0);
     let views: Vec<usize> = (0..test.frames.len()).step_by(2).collect();
     for &i in &views {
         let r = model.render(&test.frames[i].camera, [1.0; 3]).unwrap();
         let truth = test.rgb_f32(i);
         sum += psnr(&r.rgb, &truth);
         base += psnr(&vec![1.0f32; truth.len()], &truth);
+        let flat: Vec<f32> = (0..truth.len()).map(|k| mean_colour[k % 3]).collect();
+        mean_base += psnr(&flat, &truth);
     }
     let n = views.len() as f64;
     // The checkpoint stores the preset and restores to the same renders.
@@ -99,18 +124,20 @@ fn train_and_score(tag: &str, mut cfg: ModelConfig, steps: u32) -> (f64, f64) {
     drop((model, restored));
     common::finish(ctx);
     let _ = std::fs::remove_dir_all(&dir);
-    (sum / n, base / n)
+    (sum / n, (base / n, mean_base / n))
 }
 
-fn assert_floor(tag: &str, (mean, baseline): (f64, f64)) {
-    eprintln!("{tag}: mean test PSNR {mean:.2} dB, white baseline {baseline:.2} dB");
-    assert!(
-        baseline < 16.0,
-        "baseline {baseline}: the test scene changed"
+fn assert_floor(tag: &str, (mean, (white, mean_colour)): (f64, Baselines)) {
+    eprintln!(
+        "{tag}: mean test PSNR {mean:.2} dB, white baseline {white:.2} dB, mean colour \
+         {mean_colour:.2} dB"
     );
+    assert!(white < 16.0, "baseline {white}: the test scene changed");
+    let baseline = white.max(mean_colour);
     assert!(
         mean > baseline + 4.0,
-        "{tag}: mean test PSNR {mean:.2} dB, white baseline {baseline:.2} dB"
+        "{tag}: mean test PSNR {mean:.2} dB, baselines: white {white:.2} dB, mean colour \
+         {mean_colour:.2} dB"
     );
 }
 
