@@ -8,7 +8,9 @@
 // then adds the copies into d_table in a fixed order.
 // Bindings: 0 positions [n, 3] f32, 1 d_encoded [n, L] vec2 (read as 64-bit words),
 //           2 partials [groups, stride] vec2 (likewise), accumulated (+=); the
-//           host keeps them zero between uses (the sum kernel zeroes what it reads).
+//           host keeps them zero between uses (the sum kernel zeroes what it reads),
+//           3 footprint [n] f32 (sigma in the grid's units, read only with
+//           FOOTPRINT: each level's d_encoded times LEVEL_WEIGHT).
 // Mapping: workgroup g walks samples [g chunk, (g + 1) chunk) in steps of one
 // subgroup (lane = sample); surplus lanes of the last step redo the last sample
 // with a zero gradient. Per corner, lanes that hit the same entry are merged
@@ -33,6 +35,7 @@ layout(std430, set = 0, binding = 0) readonly buffer Positions { float positions
 // such loops and a uint64_t one (the loop over samples is bound by them).
 layout(std430, set = 0, binding = 1) readonly buffer DEncoded { uint64_t d_encoded[]; };
 layout(std430, set = 0, binding = 2) buffer Partials { uint64_t partials[]; };
+layout(std430, set = 0, binding = 3) readonly buffer Footprint { float footprint[]; };
 
 vec2 unpack_pair(uint64_t bits) { return uintBitsToFloat(unpackUint2x32(bits)); }
 uint64_t pack_pair(vec2 v) { return packUint2x32(floatBitsToUint(v)); }
@@ -73,7 +76,7 @@ const uint SG = gl_WorkGroupSize.x;
     subgroupBarrier(); }
 #define BACKWARD_LEVEL(k) { \
     LEVEL_CELL(k) \
-    vec2 d = unpack_pair(d_encoded[ENCODED_ROW(i, k)]) * live; \
+    vec2 d = unpack_pair(d_encoded[ENCODED_ROW(i, k)]) * (live * LEVEL_WEIGHT(k)); \
     FOR_CORNERS(SCATTER_CORNER, k) }
 
 void main() {
@@ -88,6 +91,10 @@ void main() {
         uint i = min(raw, pc.n - 1u);
         float live = raw < pc.n ? 1.0 : 0.0;
         vec3 p = vec3(positions[3 * i], positions[3 * i + 1], positions[3 * i + 2]);
+        float sigma = 0.0;
+        if (FOOTPRINT) {
+            sigma = footprint[i];
+        }
         FOR_LEVELS(BACKWARD_LEVEL)
     }
 }

@@ -2,7 +2,9 @@
 // hash_encode_bwd_pos_lane: hash encoding backward to the positions, one
 // invocation per sample over all levels in straight-line code, F = 2.
 // Bindings (texel buffers: 0 R32_SFLOAT, 1 and 2 R32G32_SFLOAT): 0 positions [n, 3] f32, 1 table [entries] vec2, 2 d_encoded [n, L] vec2,
-// 3 d_pos [n, 3] f32 (overwritten). Runs as one block of all levels.
+// 3 d_pos [n, 3] f32 (overwritten), 4 footprint [n] f32 (sigma in the grid's
+// units, read only with FOOTPRINT: each level's term times LEVEL_WEIGHT).
+// Runs as one block of all levels.
 // d_pos = sum_l scale_l sum_corners dot(d_encoded, table[corner]) d(weight)/d(frac).
 // Mapping: sample = min(base + gl_GlobalInvocationID.x, n - 1) (no branch).
 // Oracle: src/oracle/hash_encode.rs, hash_encode_backward_position.
@@ -17,6 +19,7 @@ layout(set = 0, binding = 0) uniform samplerBuffer positions; // R32_SFLOAT
 layout(set = 0, binding = 1) uniform samplerBuffer table; // R32G32_SFLOAT
 layout(set = 0, binding = 2) uniform samplerBuffer d_encoded; // R32G32_SFLOAT
 layout(std430, set = 0, binding = 3) writeonly buffer DPos { float d_pos[]; };
+layout(std430, set = 0, binding = 4) readonly buffer Footprint { float footprint[]; };
 
 layout(push_constant) uniform Push {
     uint base;
@@ -36,13 +39,17 @@ layout(push_constant) uniform Push {
     vec2 d = texelFetch(d_encoded, int(ENCODED_ROW(i, k))).xy; \
     vec3 grad = vec3(0.0); \
     FOR_CORNERS(POSITION_CORNER, k) \
-    acc += SCALE_##k * grad; }
+    acc += SCALE_##k * (grad * LEVEL_WEIGHT(k)); }
 
 void main() {
     uint i = min(pc.base + gl_GlobalInvocationID.x, pc.n - 1);
     vec3 p = vec3(texelFetch(positions, int(3 * i)).x, texelFetch(positions, int(3 * i + 1)).x,
                   texelFetch(positions, int(3 * i + 2)).x);
     vec3 acc = vec3(0.0);
+    float sigma = 0.0;
+    if (FOOTPRINT) {
+        sigma = footprint[i];
+    }
     FOR_LEVELS(POSITION_LEVEL)
     acc = opaque_store_value(acc, pc.zero);
     d_pos[3 * i] = acc.x;

@@ -4,7 +4,9 @@
 // The mapping for CPU drivers (lavapipe); GPUs use hash_encode_fwd.comp.
 // Bindings (texel buffers of R32G32_SFLOAT): 0 positions [n, 3] f32 (read as
 // 2-float texels: lane_position in hash_grid_lane.glsl), 1 table [entries] vec2, 2 encoded [n, L * 2] f32
-// in rows or, with ENCODED_QUADS, in quads (glsl/common/batch_layout.glsl).
+// in rows or, with ENCODED_QUADS, in quads (glsl/common/batch_layout.glsl),
+// 3 footprint [n] f32, each sample's sigma in the grid's units, read only with
+// FOOTPRINT (each level's features then times LEVEL_WEIGHT).
 // Mapping: sample = min(base + gl_GlobalInvocationID.x, n - 1): surplus lanes
 // redo the last sample and store the same values (no branch).
 // Oracle: src/oracle/hash_encode.rs, hash_encode_forward.
@@ -18,6 +20,7 @@ layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
 layout(set = 0, binding = 0) uniform samplerBuffer positions; // R32_SFLOAT
 layout(set = 0, binding = 1) uniform samplerBuffer table; // R32G32_SFLOAT
 layout(std430, set = 0, binding = 2) writeonly buffer Encoded { vec2 encoded[]; };
+layout(std430, set = 0, binding = 3) readonly buffer Footprint { float footprint[]; };
 
 layout(push_constant) uniform Push {
     uint base;
@@ -30,10 +33,14 @@ layout(push_constant) uniform Push {
     LEVEL_CELL(k) \
     vec2 acc = vec2(0.0); \
     FOR_CORNERS(GATHER_CORNER, k) \
-    encoded[ENCODED_OUT(i, k, pc.n)] = opaque_store_value(acc, pc.zero); }
+    encoded[ENCODED_OUT(i, k, pc.n)] = opaque_store_value(acc * LEVEL_WEIGHT(k), pc.zero); }
 
 void main() {
     uint i = min(pc.base + gl_GlobalInvocationID.x, pc.n - 1);
     vec3 p = lane_position(positions, i);
+    float sigma = 0.0;
+    if (FOOTPRINT) {
+        sigma = footprint[i];
+    }
     FOR_LEVELS(FORWARD_LEVEL)
 }

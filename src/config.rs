@@ -392,6 +392,21 @@ impl ModelConfig {
         }
     }
 
+    /// `instant_ngp` with Zip-NeRF's anti-aliased hash grid (Barron et al.
+    /// 2023, section 2): each level's features weighted by
+    /// `erf(1 / sqrt(8 sigma^2 n_l^2))` of the sample's footprint sigma (its
+    /// cone's radius, Mip-NeRF's, in the grid's units) and the level's
+    /// resolution n_l ([`HashGridConfig::footprint_weighting`]), so levels
+    /// finer than a pixel's footprint fade out instead of aliasing. The
+    /// single-Gaussian form: Zip-NeRF's 6-point multisampling of each
+    /// frustum is left out. Bounded scenes only (see [`ModelConfig::validate`]).
+    pub fn instant_ngp_mip(max_resolution: u32) -> Self {
+        let mut cfg = Self::instant_ngp(max_resolution);
+        cfg.preset = "instant_ngp_mip".into();
+        cfg.encoding.footprint_weighting = true;
+        cfg
+    }
+
     /// A dense model: `dense` with NeRF's optimiser (Adam lr 5e-4, betas
     /// 0.9 / 0.999, epsilon 1e-7, decayed 10x over 250k steps).
     fn dense_preset(name: &str, dense: DenseModelConfig) -> Self {
@@ -544,6 +559,7 @@ impl ModelConfig {
     pub fn describe_presets() -> Vec<(&'static str, &'static str)> {
         vec![
             ("instant_ngp", "Instant-NGP: hash grid (16 levels, T = 2^19, N_max sized to the images), 64-wide fused MLPs, SH directions, occupancy grid (default)"),
+            ("instant_ngp_mip", "Instant-NGP with Zip-NeRF's anti-aliased hash grid: each level weighted by erf(1/sqrt(8 sigma^2 n^2)) of the sample's cone footprint (bounded scenes)"),
             ("demo", "Instant-NGP sized to the built-in 128-pixel scene (T = 2^17, N_max 512, 64^3 grid)"),
             ("nerf", "NeRF: positional encoding L=10/4, 8x256 ReLU with a skip at layer 5, 256-d feature -> 128 -> RGB, 64 coarse + 128 fine samples"),
             ("siren", "SIREN field: 5 sine layers of 256 (w0 = 30, the paper's init), NeRF's colour network, 64 + 128 samples"),
@@ -631,6 +647,9 @@ impl ModelConfig {
                 self.contraction_box
             );
         }
+        if self.dense.is_none() && self.encoding.footprint_weighting {
+            out += "; hash levels weighted by the cone's footprint (Zip-NeRF)";
+        }
         if let Some(a) = &self.appearance {
             out += &format!("; appearance codes of {} dims", a.dims);
         }
@@ -670,7 +689,7 @@ impl ModelConfig {
             1.0
         };
         let mut cfg = match name {
-            "instant_ngp" => {
+            "instant_ngp" | "instant_ngp_mip" => {
                 // A contracted grid holds the uncontracted box in its middle
                 // half: N_max doubles (not scaled up with the box as well,
                 // see contraction_box_for). The scene box spans
@@ -680,7 +699,12 @@ impl ModelConfig {
                 } else {
                     1u32 << (dataset.cascades.clamp(1, 8) - 1)
                 };
-                Self::instant_ngp(n_max_for_image(dataset.width.max(dataset.height)) * reach)
+                let n_max = n_max_for_image(dataset.width.max(dataset.height)) * reach;
+                if name == "instant_ngp_mip" {
+                    Self::instant_ngp_mip(n_max)
+                } else {
+                    Self::instant_ngp(n_max)
+                }
             }
             other => Self::preset(other)?,
         };
@@ -718,6 +742,7 @@ impl ModelConfig {
     pub fn preset(name: &str) -> Result<Self> {
         match name {
             "instant_ngp" => Ok(Self::instant_ngp(2048)),
+            "instant_ngp_mip" => Ok(Self::instant_ngp_mip(2048)),
             "demo" => Ok(Self::demo()),
             "nerf" => Ok(Self::nerf()),
             "siren" => Ok(Self::siren()),
@@ -731,7 +756,7 @@ impl ModelConfig {
 
     /// Names of the presets.
     pub const PRESETS: &'static [&'static str] =
-        &["instant_ngp", "demo", "nerf", "siren", "fourier"];
+        &["instant_ngp", "instant_ngp_mip", "demo", "nerf", "siren", "fourier"];
 
     /// Checks that the pieces fit together; the message says what to change.
     pub fn validate(&self) -> Result<()> {
@@ -766,6 +791,19 @@ impl ModelConfig {
             }
         }
         self.encoding.validate()?;
+        if self.encoding.footprint_weighting && self.contraction {
+            // The footprint is the cone's radius in the uncontracted grid's
+            // units; contraction shrinks space by its local Jacobian, which
+            // the footprint does not follow yet. Refused rather than
+            // weighted wrongly.
+            return Err(Error::Invalid(format!(
+                "preset '{}': the footprint-weighted hash grid (encoding.footprint_weighting) \
+                 is for bounded scenes; this model contracts space (contraction), which the \
+                 footprint does not follow: train unbounded scenes with instant_ngp, or turn \
+                 contraction off",
+                self.preset
+            )));
+        }
         self.network.validate()?;
         self.rgb_network.validate()?;
         let enc_out = self.encoding.n_output_dims() as u32;

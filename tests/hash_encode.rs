@@ -9,8 +9,10 @@ use vknerf::kernels::hash_encode::{HashEncoding, HashGridConfig, Mapping, TableG
 use vknerf::kernels::BatchLayout;
 use vknerf::oracle::gradcheck::{assert_gradients, central_difference, weighted_sum};
 use vknerf::oracle::hash_encode::{
-    self as oracle, grid_hash, hash_encode_backward_position, hash_encode_backward_table,
-    hash_encode_forward, levels,
+    self as oracle, erf, footprint_weight, grid_hash, hash_encode_backward_position,
+    hash_encode_backward_position_footprint, hash_encode_backward_table,
+    hash_encode_backward_table_footprint, hash_encode_forward, hash_encode_forward_footprint,
+    levels,
 };
 use vknerf::rng::Rng;
 use vknerf::vk::{Buffer, Context};
@@ -144,7 +146,8 @@ fn config_uses_tiny_cuda_nn_keys_and_validates() {
             n_features_per_level: 4,
             log2_hashmap_size: 14,
             base_resolution: 4,
-            per_level_scale: 1.5
+            per_level_scale: 1.5,
+            footprint_weighting: false,
         }
     );
     let back: HashGridConfig = serde_json::from_str(&serde_json::to_string(&cfg).unwrap()).unwrap();
@@ -317,11 +320,37 @@ fn check_table_gradient(
     start: &[f32],
     got: &[f32],
 ) {
+    check_table_gradient_footprint(what, cfg, pos, None, d_out, start, got)
+}
+
+/// [`check_table_gradient`] of a grid weighted by `footprint`, with one more
+/// allowance where it is given: the kernel's weight and the oracle's may
+/// differ by the f32 rounding of erf (absolute, under 6e-7: see
+/// `erf_approximation_matches_reference`, and the GLSL exp may differ from
+/// Rust's by a few ulps of 1), which is a large relative error on a faded
+/// level's tiny weight; so each entry may also differ by 1e-6 of its sum of
+/// unweighted |terms|.
+fn check_table_gradient_footprint(
+    what: &str,
+    cfg: &HashGridConfig,
+    pos: &[f32],
+    footprint: Option<&[f32]>,
+    d_out: &[f32],
+    start: &[f32],
+    got: &[f32],
+) {
     let mut want = start.to_vec();
-    hash_encode_backward_table(cfg, pos, d_out, &mut want);
+    hash_encode_backward_table_footprint(cfg, pos, footprint, d_out, &mut want);
     let abs_d_out: Vec<f32> = d_out.iter().map(|v| v.abs()).collect();
     let mut abs_sum: Vec<f32> = start.iter().map(|v| v.abs()).collect();
-    hash_encode_backward_table(cfg, pos, &abs_d_out, &mut abs_sum);
+    hash_encode_backward_table_footprint(cfg, pos, footprint, &abs_d_out, &mut abs_sum);
+    if footprint.is_some() {
+        let mut unweighted = vec![0.0; start.len()];
+        hash_encode_backward_table(cfg, pos, &abs_d_out, &mut unweighted);
+        for (s, u) in abs_sum.iter_mut().zip(&unweighted) {
+            *s += 0.1 * u;
+        }
+    }
     let mut worst = 0f64;
     for (i, ((&g, &w), &s)) in got.iter().zip(&want).zip(&abs_sum).enumerate() {
         let d = (g as f64 - w as f64).abs();
@@ -762,5 +791,458 @@ fn quads_need_a_width_of_a_multiple_of_4() {
             }
         }
     }
+    common::finish(ctx);
+}
+
+// ---------------------------------------------------------------------------
+// Footprint weighting (Zip-NeRF's anti-aliased grid, `instant_ngp_mip`).
+
+/// erf(x) in f64 from the series erf(x) = 2/sqrt(pi) exp(-x^2) sum_n 2^n
+/// x^(2n+1) / (1 3 5 ... (2n+1)) (Abramowitz and Stegun 7.1.6): every term is
+/// positive, so it is accurate to f64 rounding for x >= 0, unlike the
+/// alternating Taylor series; summed until the terms stop mattering.
+fn erf_reference(x: f64) -> f64 {
+    if x > 6.0 {
+        // 1 - erf(6) = 2e-17: 1 in f64; the series' sum would overflow.
+        return 1.0;
+    }
+    let mut term = x;
+    let mut sum = x;
+    let mut n = 0.0;
+    while term > 1e-17 * sum || n < 2.0 * x * x {
+        n += 1.0;
+        term *= 2.0 * x * x / (2.0 * n + 1.0);
+        sum += term;
+    }
+    2.0 / std::f64::consts::PI.sqrt() * (-x * x).exp() * sum
+}
+
+/// The reference itself against tabulated values (Abramowitz and Stegun
+/// table 7.1), then the shared approximation (7.1.26, which the kernels run
+/// in GLSL with the same coefficients) against it on [0, 6]: its stated bound
+/// 1.5e-7 plus f32 rounding, worst near x = 0, where `1 - poly exp(-x^2)`
+/// cancels (poly exp(-x^2) is about 1, and its Horner terms reach 1.45, each
+/// rounded to half an ulp, 6e-8 to 1.2e-7): 6e-7 in all. The weights this
+/// feeds are at most 1, so that is an absolute error of 6e-7 on a weight.
+#[test]
+fn erf_approximation_matches_reference() {
+    for (x, want) in [
+        (0.5, 0.520_499_877_8),
+        (1.0, 0.842_700_792_9),
+        (2.0, 0.995_322_265_0),
+        (3.0, 0.999_977_909_5),
+    ] {
+        assert!((erf_reference(x) - want).abs() < 1e-10, "erf({x})");
+    }
+    assert_eq!(erf_reference(0.0), 0.0);
+    let mut worst = 0f64;
+    for k in 0..=6000 {
+        let x = k as f32 * 1e-3;
+        let d = (erf(x) as f64 - erf_reference(x as f64)).abs();
+        assert!(d < 6e-7, "erf({x}): {} vs {}", erf(x), erf_reference(x as f64));
+        worst = worst.max(d);
+    }
+    eprintln!("erf approximation: worst |error| {worst:.2e} on [0, 6]");
+    assert_eq!(erf(8.0), 1.0);
+}
+
+/// The oracle's level weights are Zip-NeRF's erf(1 / sqrt(8 sigma^2 n^2))
+/// evaluated directly (in f64, from the reference erf), within the
+/// approximation's error; sigma = 0 gives exactly 1, the weight falls with
+/// sigma and with the level's resolution, and vanishes where the footprint
+/// spans many cells.
+#[test]
+fn footprint_weights_match_direct_erf() {
+    let lv = levels(&test_config(2));
+    for l in &lv {
+        assert_eq!(footprint_weight(0.0, l.scale), 1.0);
+        let mut last = 1.0f32;
+        for k in 0..200 {
+            let sigma = 1e-5f32 * 1.1f32.powi(k);
+            let w = footprint_weight(sigma, l.scale);
+            let n = l.scale as f64;
+            let s = sigma as f64;
+            let direct = erf_reference(1.0 / (8.0 * s * s * n * n).sqrt());
+            assert!(
+                (w as f64 - direct).abs() < 6e-7,
+                "sigma {sigma} scale {}: {w} vs {direct}",
+                l.scale
+            );
+            assert!(w <= last, "not falling at sigma {sigma}");
+            last = w;
+        }
+    }
+    // A footprint of 100 cells: erf(1 / (sqrt(8) 100)) = 0.004.
+    let fine = lv.last().unwrap().scale;
+    assert!(footprint_weight(100.0 / fine, fine) < 5e-3);
+    // A footprint of a tenth of a cell leaves the level alone.
+    assert!(footprint_weight(0.1 / fine, fine) > 0.999_99);
+    // Coarse levels keep more weight than fine ones.
+    assert!(footprint_weight(0.01, lv[0].scale) > footprint_weight(0.01, fine));
+}
+
+/// Footprints for `n` samples: every fifth 0 (the unweighted grid), the
+/// others log-uniform in [1e-4, 1] grid units, from well inside the finest
+/// cell (1/255) to several times the coarsest (1/3), so every level is seen
+/// kept, faded and gone.
+fn footprints(rng: &mut Rng, n: usize) -> Vec<f32> {
+    (0..n)
+        .map(|i| {
+            if i % 5 == 0 {
+                0.0
+            } else {
+                10f32.powf(rng.range(-4.0, 0.0))
+            }
+        })
+        .collect()
+}
+
+/// The weighted oracle forward is the plain one with each level's features
+/// times the directly evaluated erf weight; sigma = 0 everywhere is exactly
+/// the plain grid.
+#[test]
+fn oracle_footprint_forward_weights_each_level() {
+    let mut rng = Rng::new(71);
+    let cfg = test_config(2);
+    let lv = levels(&cfg);
+    let n = 500;
+    let pos = positions(&mut rng, n);
+    let table = rng.vec(cfg.n_params(), -1.0, 1.0);
+    let fp = footprints(&mut rng, n);
+    let plain = hash_encode_forward(&cfg, &pos, &table);
+    let zero = hash_encode_forward_footprint(&cfg, &pos, Some(&vec![0.0; n]), &table);
+    assert_eq!(zero, plain);
+    let got = hash_encode_forward_footprint(&cfg, &pos, Some(&fp), &table);
+    let width = cfg.n_output_dims();
+    let (mut faded, mut kept) = (0, 0);
+    for i in 0..n {
+        for (l, level) in lv.iter().enumerate() {
+            let s = fp[i] as f64;
+            let n_l = level.scale as f64;
+            let w = if s == 0.0 {
+                1.0
+            } else {
+                erf_reference(1.0 / (8.0 * s * s * n_l * n_l).sqrt())
+            };
+            faded += (w < 0.01) as usize;
+            kept += (w > 0.99) as usize;
+            for f in 0..2 {
+                let k = i * width + 2 * l + f;
+                let want = plain[k] as f64 * w;
+                assert!(
+                    (got[k] as f64 - want).abs() <= 1e-6 * (1.0 + want.abs()),
+                    "sample {i} level {l}: {} vs {want}",
+                    got[k]
+                );
+            }
+        }
+    }
+    assert!(
+        faded > n / 10 && kept > n,
+        "{faded} level weights below 0.01 and {kept} above 0.99"
+    );
+}
+
+/// The weighted backward passes against central differences of the weighted
+/// forward (the footprint held fixed: it gets no gradient), as the plain
+/// tests above do: the encoding stays linear in the table and, inside a
+/// cell, in the position.
+#[test]
+fn oracle_footprint_gradients_match_finite_differences() {
+    let mut rng = Rng::new(72);
+    let eps = 1e-4f32;
+    for features in [1, 2] {
+        let cfg = test_config(features);
+        let lv = levels(&cfg);
+        let n = 48;
+        let pos = rng.vec(3 * n, 0.0, 1.0);
+        let fp = footprints(&mut rng, n);
+        let table = rng.vec(cfg.n_params(), -1.0, 1.0);
+        let w = rng.vec(n * cfg.n_output_dims(), -1.0, 1.0);
+        // The table: every parameter, most untouched (0), all touched ones seen.
+        let mut analytic = vec![0.0; cfg.n_params()];
+        hash_encode_backward_table_footprint(&cfg, &pos, Some(&fp), &w, &mut analytic);
+        let mut probes: Vec<usize> = (0..cfg.n_params())
+            .filter(|&i| analytic[i] != 0.0)
+            .step_by(7)
+            .collect();
+        probes.extend((0..32).map(|_| rng.below(cfg.n_params() as u32) as usize));
+        let numeric = central_difference(&table, &probes, 1e-2, |t| {
+            weighted_sum(&hash_encode_forward_footprint(&cfg, &pos, Some(&fp), t), &w)
+        });
+        let picked: Vec<f32> = probes.iter().map(|&i| analytic[i]).collect();
+        assert!(picked.iter().filter(|&&g| g != 0.0).count() > 50);
+        assert_gradients("d table (footprint)", &picked, &numeric, 1e-4, 1e-3);
+        // The positions, away from grid lines (see the plain test).
+        let analytic = hash_encode_backward_position_footprint(&cfg, &pos, Some(&fp), &table, &w);
+        let probes: Vec<usize> = (0..3 * n)
+            .filter(|&k| {
+                lv.iter().all(|l| {
+                    let x = pos[k] * l.scale + 0.5;
+                    let margin = 2.0 * eps * l.scale;
+                    let fr = x - x.floor();
+                    fr > margin && fr < 1.0 - margin
+                })
+            })
+            .collect();
+        assert!(probes.len() >= 2 * n, "only {} probes kept", probes.len());
+        let numeric = central_difference(&pos, &probes, eps, |p| {
+            weighted_sum(&hash_encode_forward_footprint(&cfg, p, Some(&fp), &table), &w)
+        });
+        let picked: Vec<f32> = probes.iter().map(|&i| analytic[i]).collect();
+        assert_gradients("d positions (footprint)", &picked, &numeric, 0.0, 2e-3);
+        // Weighting changes the gradient (a test that could not fail otherwise).
+        let plain = hash_encode_backward_position(&cfg, &pos, &table, &w);
+        assert!(plain.iter().zip(&analytic).any(|(a, b)| (a - b).abs() > 1e-3));
+    }
+}
+
+/// Sizes for the footprint kernel tests: odd, spanning many workgroups.
+const FOOTPRINT_SIZES: [usize; 3] = [1, 37, 4099];
+
+/// The weighted kernels, every mapping (level per invocation; lane per
+/// sample in blocks of 1, 3 and all levels) and output layout, against the
+/// weighted oracle, with the plain tests' tolerances (the weight is one more
+/// factor of at most 1, computed by the same erf approximation in f32; the
+/// GLSL exp may differ from Rust's by a few ulps, which the weight carries as
+/// relative error of about 1e-7). Also: the weighted kernel with all
+/// footprints 0 gives the plain kernel's encoding to the bit.
+#[test]
+fn footprint_forward_matches_oracle() {
+    let ctx = common::context();
+    let mut rng = Rng::new(73);
+    for features in [1, 2, 4] {
+        let plain_cfg = test_config(features);
+        let cfg = HashGridConfig {
+            footprint_weighting: true,
+            ..plain_cfg
+        };
+        let variant = TableGradVariant::for_device(&ctx);
+        for layout in [BatchLayout::Rows, BatchLayout::Quads] {
+            let plain_encs = encodings_with(&ctx, &plain_cfg, variant, layout);
+            for (enc, plain) in encodings_with(&ctx, &cfg, variant, layout)
+                .iter()
+                .zip(&plain_encs)
+            {
+                assert!(enc.footprint_weighting() && !plain.footprint_weighting());
+                let table = rng.vec(enc.n_params(), -1.0, 1.0);
+                let table_buf = upload(&ctx, "table", &table);
+                let width = enc.n_output_dims();
+                for &n in &FOOTPRINT_SIZES {
+                    let pos = positions(&mut rng, n);
+                    let fp = footprints(&mut rng, n);
+                    let pos_buf = upload(&ctx, "positions", &pos);
+                    let fp_buf = upload(&ctx, "footprint", &fp);
+                    let zero_buf = upload(&ctx, "zero footprint", &vec![0.0; n]);
+                    let bytes = 4 * (n * width) as u64;
+                    let out = ctx.create_buffer("encoded", bytes).unwrap();
+                    let out0 = ctx.create_buffer("encoded sigma 0", bytes).unwrap();
+                    let out_plain = ctx.create_buffer("encoded plain", bytes).unwrap();
+                    let mut rec = ctx.recorder();
+                    let m = n as u32;
+                    enc.record_forward_footprint(
+                        &mut rec,
+                        &pos_buf,
+                        Some(&fp_buf),
+                        &table_buf,
+                        &out,
+                        m,
+                    )
+                    .unwrap();
+                    enc.record_forward_footprint(
+                        &mut rec,
+                        &pos_buf,
+                        Some(&zero_buf),
+                        &table_buf,
+                        &out0,
+                        m,
+                    )
+                    .unwrap();
+                    plain
+                        .record_forward(&mut rec, &pos_buf, &table_buf, &out_plain, m)
+                        .unwrap();
+                    ctx.submit(rec).unwrap();
+                    let rows = |b: &Buffer| {
+                        let v = ctx.download::<f32>(b).unwrap();
+                        enc.output_layout().to_rows(&v[..n * width], n, width)
+                    };
+                    let want = hash_encode_forward_footprint(&cfg, &pos, Some(&fp), &table);
+                    let what = format!(
+                        "footprint forward {:?}/{} {layout:?} F={features} n={n}",
+                        enc.mapping(),
+                        enc.lane_block()
+                    );
+                    let got = rows(&out);
+                    eprintln!("{what}: {}", compare(&got, &want));
+                    assert_close(&what, &got, &want, 0.0, 1e-5);
+                    let (zero, plain_out) = (rows(&out0), rows(&out_plain));
+                    assert!(
+                        zero.iter()
+                            .zip(&plain_out)
+                            .all(|(a, b)| a.to_bits() == b.to_bits()),
+                        "{what}: sigma = 0 differs from the plain grid"
+                    );
+                }
+            }
+        }
+    }
+    common::finish(ctx);
+}
+
+/// The weighted backward to the table, every variant (float atomics,
+/// compare-and-swap, the non-atomic partial copies) and mapping, against the
+/// weighted oracle with the plain tests' per-entry bound.
+#[test]
+fn footprint_backward_table_matches_oracle_every_variant() {
+    let ctx = common::context();
+    let mut rng = Rng::new(74);
+    for features in [1, 2] {
+        let cfg = HashGridConfig {
+            footprint_weighting: true,
+            ..test_config(features)
+        };
+        let mut encs = Vec::new();
+        for variant in [TableGradVariant::FloatAtomic, TableGradVariant::CompareSwap] {
+            encs.extend(encodings(&ctx, &cfg, variant));
+        }
+        if features == 2 {
+            encs.push(HashEncoding::with_partial_groups(&ctx, &cfg, 3, 2).unwrap());
+        }
+        for enc in &encs {
+            for &n in &FOOTPRINT_SIZES {
+                let pos = positions(&mut rng, n);
+                let fp = footprints(&mut rng, n);
+                let d_out = rng.vec(n * enc.n_output_dims(), -1.0, 1.0);
+                let start = start_table(&mut rng, n, enc.n_params());
+                let pos_buf = upload(&ctx, "positions", &pos);
+                let fp_buf = upload(&ctx, "footprint", &fp);
+                let d_out_buf = upload(&ctx, "d_encoded", &d_out);
+                let d_table = upload(&ctx, "d_table", &start);
+                let mut rec = ctx.recorder();
+                enc.record_backward_table_footprint(
+                    &mut rec,
+                    &pos_buf,
+                    Some(&fp_buf),
+                    &d_out_buf,
+                    &d_table,
+                    n as u32,
+                )
+                .unwrap();
+                ctx.submit(rec).unwrap();
+                let got = ctx.download::<f32>(&d_table).unwrap();
+                let what = format!(
+                    "footprint d_table {:?} {:?}/{} F={features} n={n}",
+                    enc.variant(),
+                    enc.mapping(),
+                    enc.lane_block()
+                );
+                check_table_gradient_footprint(&what, &cfg, &pos, Some(&fp), &d_out, &start, &got);
+            }
+        }
+    }
+    common::finish(ctx);
+}
+
+/// The weighted backward to the positions, both mappings, against the
+/// weighted oracle (the plain test's tolerance).
+#[test]
+fn footprint_backward_position_matches_oracle() {
+    let ctx = common::context();
+    let mut rng = Rng::new(75);
+    for features in [1, 2] {
+        let cfg = HashGridConfig {
+            footprint_weighting: true,
+            ..test_config(features)
+        };
+        for enc in encodings(&ctx, &cfg, TableGradVariant::for_device(&ctx)) {
+            let table = rng.vec(enc.n_params(), -1.0, 1.0);
+            let table_buf = upload(&ctx, "table", &table);
+            for &n in &FOOTPRINT_SIZES {
+                let pos = positions(&mut rng, n);
+                let fp = footprints(&mut rng, n);
+                let d_out = rng.vec(n * enc.n_output_dims(), -1.0, 1.0);
+                let pos_buf = upload(&ctx, "positions", &pos);
+                let fp_buf = upload(&ctx, "footprint", &fp);
+                let d_out_buf = upload(&ctx, "d_encoded", &d_out);
+                let d_pos = upload(&ctx, "d_pos", &vec![f32::NAN; 3 * n]);
+                let mut rec = ctx.recorder();
+                enc.record_backward_position_footprint(
+                    &mut rec,
+                    &pos_buf,
+                    Some(&fp_buf),
+                    &table_buf,
+                    &d_out_buf,
+                    &d_pos,
+                    n as u32,
+                )
+                .unwrap();
+                ctx.submit(rec).unwrap();
+                let want =
+                    hash_encode_backward_position_footprint(&cfg, &pos, Some(&fp), &table, &d_out);
+                let got = ctx.download::<f32>(&d_pos).unwrap();
+                let what = format!(
+                    "footprint d_pos {:?}/{} F={features} n={n}",
+                    enc.mapping(),
+                    enc.lane_block()
+                );
+                eprintln!("{what}: {}", compare(&got, &want));
+                assert_close(&what, &got, &want, 0.0, 1e-5);
+            }
+        }
+    }
+    common::finish(ctx);
+}
+
+/// A weighted grid recorded without footprints, a plain grid given one, and
+/// a footprint buffer shorter than n are all errors that say what to do,
+/// before anything is recorded: weights are never silently dropped.
+#[test]
+fn footprint_mismatches_are_rejected() {
+    let ctx = common::context();
+    let plain_cfg = test_config(2);
+    let cfg = HashGridConfig {
+        footprint_weighting: true,
+        ..plain_cfg
+    };
+    let n = 10u32;
+    let pos = ctx.create_buffer("positions", 12 * n as u64).unwrap();
+    let fp = ctx.create_buffer("footprint", 4 * n as u64).unwrap();
+    let short = ctx.create_buffer("short footprint", 4).unwrap();
+    let d_out = ctx
+        .create_buffer("d_out", 4 * (n as u64) * plain_cfg.n_output_dims() as u64)
+        .unwrap();
+    let d_pos = ctx.create_buffer("d_pos", 12 * n as u64).unwrap();
+    for mapping in [Mapping::LevelPerInvocation, Mapping::LanePerSample] {
+        let variant = TableGradVariant::for_device(&ctx);
+        let enc = HashEncoding::with_options(&ctx, &cfg, variant, mapping).unwrap();
+        let plain = HashEncoding::with_options(&ctx, &plain_cfg, variant, mapping).unwrap();
+        let table = ctx
+            .create_buffer("table", 4 * enc.n_params() as u64)
+            .unwrap();
+        let out = &d_out;
+        let mut rec = ctx.recorder();
+        let e = enc
+            .record_forward(&mut rec, &pos, &table, out, n)
+            .unwrap_err();
+        assert!(e.to_string().contains("footprint"), "{e}");
+        assert!(enc
+            .record_backward_table(&mut rec, &pos, &d_out, &table, n)
+            .is_err());
+        assert!(enc
+            .record_backward_position(&mut rec, &pos, &table, &d_out, &d_pos, n)
+            .is_err());
+        assert!(enc
+            .record_forward_footprint(&mut rec, &pos, Some(&short), &table, out, n)
+            .is_err());
+        let e = plain
+            .record_forward_footprint(&mut rec, &pos, Some(&fp), &table, out, n)
+            .unwrap_err();
+        assert!(e.to_string().contains("footprint_weighting"), "{e}");
+        assert!(plain
+            .record_backward_table_footprint(&mut rec, &pos, Some(&fp), &d_out, &table, n)
+            .is_err());
+        drop(rec);
+    }
+    drop((pos, fp, short, d_out, d_pos));
     common::finish(ctx);
 }

@@ -4,7 +4,9 @@
 // Bindings: 0 positions [n, 3] f32 and 1 d_encoded [n, L] vec2 as R32G32_SFLOAT
 // texel buffers (on lavapipe plain vector loads, where storage-buffer loads are
 // lane loops with a bounds check each), 2 d_table [entries * 2] (f32 or its
-// bits), accumulated (+=).
+// bits), accumulated (+=), 3 footprint [n] f32 (sigma in the grid's units,
+// read only with FOOTPRINT: each level's d_encoded times LEVEL_WEIGHT; no
+// gradient flows to the footprint).
 // Mapping: one invocation per sample over all levels, straight-line but for
 // one branch per level: lanes whose sample shares a cell with a lower lane's
 // hand it their contributions (MERGE_STEP) and skip their atomics. Surplus
@@ -16,6 +18,7 @@ layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
 layout(set = 0, binding = 0) uniform samplerBuffer positions;
 layout(set = 0, binding = 1) uniform samplerBuffer d_encoded;
 layout(std430, set = 0, binding = 2) buffer DTable { D_TABLE_TYPE d_table[]; };
+layout(std430, set = 0, binding = 3) readonly buffer Footprint { float footprint[]; };
 
 layout(push_constant) uniform Push {
     uint base;
@@ -49,7 +52,7 @@ layout(push_constant) uniform Push {
     ACCUMULATE(2u * e + 1u, c##cx##cy##cz.y); }
 #define BACKWARD_LEVEL(k) { \
     LEVEL_CELL(k) \
-    vec2 d = texelFetch(d_encoded, int(ENCODED_ROW(i, k))).xy * live; \
+    vec2 d = texelFetch(d_encoded, int(ENCODED_ROW(i, k))).xy * (live * LEVEL_WEIGHT(k)); \
     FOR_CORNERS(CORNER_CONTRIB, k) \
     bool alive = true; \
     MERGE_STEP(k, 1u) MERGE_STEP(k, 2u) MERGE_STEP(k, 4u) \
@@ -60,5 +63,9 @@ void main() {
     uint i = min(raw, pc.n - 1);
     float live = raw < pc.n ? 1.0 : 0.0;
     vec3 p = lane_position(positions, i);
+    float sigma = 0.0;
+    if (FOOTPRINT) {
+        sigma = footprint[i];
+    }
     FOR_LEVELS(BACKWARD_LEVEL)
 }

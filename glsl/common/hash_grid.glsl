@@ -6,6 +6,8 @@
 #ifndef HASH_GRID_GLSL
 #define HASH_GRID_GLSL
 
+#include "erf.glsl"
+
 // One level, built on the host (src/oracle/hash_encode.rs, `levels`).
 struct Level {
     uint offset; // first entry (row) of the level in the table
@@ -55,6 +57,19 @@ void corner(uvec3 grid, vec3 frac, uint c, out uvec3 g, out float weight, out ve
     weight = w.x * w.y * w.z;
     vec3 dw = vec3(w.y * w.z, w.x * w.z, w.x * w.y);
     dweight = mix(-dw, dw, up);
+}
+
+// Zip-NeRF's feature weighting (Barron et al. 2023, section 2) of a level of
+// `scale` cells per unit for a sample whose footprint is an isotropic Gaussian
+// of standard deviation sigma (both in the grid's [0, 1] units):
+// w = erf(1 / sqrt(8 sigma^2 n^2)) with n = scale, so a level whose cells are
+// much smaller than the footprint fades to 0 and a coarse one keeps weight 1.
+// The argument 1 / (sqrt(8) sigma n) is clamped to 8 (erf(8) is 1 in f32, and
+// sigma = 0 then gives exactly 1, the unweighted grid, with no division by 0).
+// Oracle: src/oracle/hash_encode.rs, footprint_weight.
+float footprint_weight(float sigma, float scale) {
+    float u = 2.82842712 * sigma * scale;
+    return erf_as(1.0 / max(u, 0.125));
 }
 
 #endif

@@ -30,6 +30,12 @@ layout(constant_id = 7) const bool ENCODED_QUADS = false;
 // vec2 index of (sample i of n, slot k) in the forward's output layout.
 #define ENCODED_OUT(i, k, n) \
     (batch_index(ENCODED_QUADS, i, 2u * (LEVEL_BASE + (k)), n, 2u * N_LEVELS_TOTAL) >> 1)
+// Whether each level is weighted by the sample's footprint (Zip-NeRF's
+// feature weighting, footprint_weight in hash_grid.glsl); off, the plain grid,
+// and the weight below folds to 1 at specialization.
+layout(constant_id = 8) const bool FOOTPRINT = false;
+// Level k's weight for a sample whose footprint is `sigma` (a float in scope).
+#define LEVEL_WEIGHT(k) (FOOTPRINT ? footprint_weight(sigma, SCALE_##k) : 1.0)
 
 #define LEVEL_SPEC(k, base) \
     layout(constant_id = base + 0) const float SCALE_##k = 1.0; \

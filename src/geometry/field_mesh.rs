@@ -98,6 +98,7 @@ pub fn color_vertices(ctx: &Context, field: &Field, aabb: &Aabb, mesh: &mut Mesh
         ctx.upload(&positions, &p)?;
         ctx.upload(&dirs, &d)?;
         let mut rec = ctx.recorder();
+        field.record_point_footprint(&mut rec, n)?;
         field.record_forward(&mut rec, &positions, &dirs, Appearance::Mean, n, false)?;
         ctx.submit(rec)?;
         let rgb: Vec<f32> = ctx.download(&field.scratch.rgb)?;

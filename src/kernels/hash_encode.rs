@@ -3,8 +3,19 @@
 //! `glsl/hash_encode_bwd_cas.comp` (backward to the table; without atomics,
 //! `glsl/hash_encode_bwd_partials_lane.comp` then
 //! `glsl/hash_encode_bwd_partials_sum.comp`) and
-//! `glsl/hash_encode_bwd_pos.comp` (backward to the positions).
+//! `glsl/hash_encode_bwd_pos.comp` (backward to the positions), and their
+//! lane-per-sample forms (`glsl/hash_encode_*_lane.comp`).
 //! Oracle: [`crate::oracle::hash_encode`], which also owns the level math.
+//!
+//! A grid with [`HashGridConfig::footprint_weighting`] (Zip-NeRF's
+//! anti-aliasing) takes one more per-sample input in every pass, the
+//! footprint (`[n]` f32, each sample's Gaussian standard deviation in the
+//! grid's `[0, 1]` units), and weights each level by
+//! [`crate::oracle::hash_encode::footprint_weight`]: specialization constant 8
+//! (`FOOTPRINT`) of every kernel, off for a plain grid, whose kernels then
+//! compile to what they were (the footprint binding is bound to a 16-byte
+//! placeholder and never read). Every mapping and table-gradient variant
+//! supports it; the `*_footprint` recording methods pass it.
 
 use super::BatchLayout;
 use crate::error::{Error, Result};
@@ -100,11 +111,19 @@ fn lane_block(_info: &crate::vk::DeviceInfo) -> u32 {
 /// Specialization constants of one lane-per-sample level block (see
 /// glsl/common/hash_grid_lane.glsl): slot k's scale, resolution, size, offset
 /// and dense flag at ids 16 + 5k.
-pub(crate) fn lane_spec(block: &[LevelInfo], base: u32, total: u32) -> Vec<(u32, Spec)> {
+/// `footprint`: the `FOOTPRINT` constant (id 8), each level weighted by the
+/// sample's footprint.
+pub(crate) fn lane_spec(
+    block: &[LevelInfo],
+    base: u32,
+    total: u32,
+    footprint: bool,
+) -> Vec<(u32, Spec)> {
     let mut spec = vec![
         (4, Spec::U32(block.len() as u32)),
         (5, Spec::U32(base)),
         (6, Spec::U32(total)),
+        (8, Spec::Bool(footprint)),
     ];
     for (k, lv) in block.iter().enumerate() {
         let id = 16 + 5 * k as u32;
@@ -257,6 +276,8 @@ pub struct HashEncoding {
     max_groups: u32,
     /// [`TableGradVariant::Partials`] only.
     partials: Option<PartialTables>,
+    /// What the footprint binding holds for a plain grid (never read there).
+    no_footprint: Buffer,
 }
 
 impl HashEncoding {
@@ -423,7 +444,8 @@ impl HashEncoding {
             .max_workgroup_invocations
             .min(info.max_workgroup_size[0])
             .min(256);
-        let spec = [(3, Spec::U32(config.n_features_per_level))];
+        let footprint = (8, Spec::Bool(config.footprint_weighting));
+        let spec = [(3, Spec::U32(config.n_features_per_level)), footprint];
         let pipeline = |name: &str, spirv: &[u8], bindings: u32| {
             ctx.create_pipeline(
                 &PipelineDesc::new(name, spirv, bindings)
@@ -435,24 +457,24 @@ impl HashEncoding {
         let (forward, backward_table, backward_position, partial_blocks) = match mapping {
             Mapping::LevelPerInvocation => (
                 vec![ctx.create_pipeline(
-                    &PipelineDesc::new("hash_encode_fwd", shaders::HASH_ENCODE_FWD, 4)
+                    &PipelineDesc::new("hash_encode_fwd", shaders::HASH_ENCODE_FWD, 5)
                         .push::<HashEncodePush>()
                         .local_size([wg, 1, 1])
-                        .spec(&[spec[0], quads]),
+                        .spec(&[spec[0], quads, footprint]),
                 )?],
                 vec![match variant {
                     TableGradVariant::FloatAtomic => {
-                        pipeline("hash_encode_bwd_atomic", shaders::HASH_ENCODE_BWD_ATOMIC, 4)?
+                        pipeline("hash_encode_bwd_atomic", shaders::HASH_ENCODE_BWD_ATOMIC, 5)?
                     }
                     TableGradVariant::CompareSwap => {
-                        pipeline("hash_encode_bwd_cas", shaders::HASH_ENCODE_BWD_CAS, 4)?
+                        pipeline("hash_encode_bwd_cas", shaders::HASH_ENCODE_BWD_CAS, 5)?
                     }
                     TableGradVariant::Partials => unreachable!("rejected above"),
                 }],
                 vec![pipeline(
                     "hash_encode_bwd_pos",
                     shaders::HASH_ENCODE_BWD_POS,
-                    5,
+                    6,
                 )?],
                 Vec::new(),
             ),
@@ -464,7 +486,7 @@ impl HashEncoding {
                 for base in (0..config.n_levels).step_by(block as usize) {
                     let count = block.min(config.n_levels - base);
                     let blk = &levels[base as usize..(base + count) as usize];
-                    let spec = lane_spec(blk, base, config.n_levels);
+                    let spec = lane_spec(blk, base, config.n_levels, config.footprint_weighting);
                     // The atomic and compare-swap scatters read positions and
                     // d_encoded through texel buffers (see the kernel).
                     let lane = |name: &str, spirv: &[u8], bindings: u32| {
@@ -483,7 +505,7 @@ impl HashEncoding {
                             &PipelineDesc::new(
                                 "hash_encode_fwd_lane",
                                 shaders::HASH_ENCODE_FWD_LANE,
-                                3,
+                                4,
                             )
                             .uniform_texel(0, ash::vk::Format::R32G32_SFLOAT)
                             .uniform_texel(1, ash::vk::Format::R32G32_SFLOAT)
@@ -496,12 +518,12 @@ impl HashEncoding {
                         TableGradVariant::FloatAtomic => lane(
                             "hash_encode_bwd_atomic_lane",
                             shaders::HASH_ENCODE_BWD_ATOMIC_LANE,
-                            3,
+                            4,
                         )?,
                         TableGradVariant::CompareSwap => lane(
                             "hash_encode_bwd_cas_lane",
                             shaders::HASH_ENCODE_BWD_CAS_LANE,
-                            3,
+                            4,
                         )?,
                         TableGradVariant::Partials => {
                             // One subgroup per workgroup: the kernel merges
@@ -510,7 +532,7 @@ impl HashEncoding {
                             let mut desc = PipelineDesc::new(
                                 "hash_encode_bwd_partials_lane",
                                 shaders::HASH_ENCODE_BWD_PARTIALS_LANE,
-                                3,
+                                4,
                             )
                             .push::<HashEncodePartialsPush>()
                             .local_size([partial_lanes, 1, 1])
@@ -537,7 +559,7 @@ impl HashEncoding {
                     &PipelineDesc::new(
                         "hash_encode_bwd_pos_lane",
                         shaders::HASH_ENCODE_BWD_POS_LANE,
-                        4,
+                        5,
                     )
                     // Positions as 1-float texels here: reading them as
                     // 2-float texels (lane_position) measured 1.07-1.15x
@@ -547,7 +569,12 @@ impl HashEncoding {
                     .uniform_texel(2, ash::vk::Format::R32G32_SFLOAT)
                     .push::<HashEncodeLanePush>()
                     .local_size([wg, 1, 1])
-                    .spec(&lane_spec(&levels, 0, config.n_levels)),
+                    .spec(&lane_spec(
+                        &levels,
+                        0,
+                        config.n_levels,
+                        config.footprint_weighting,
+                    )),
                 )?;
                 (fwd, bwd, vec![pos], partial_blocks)
             }
@@ -595,6 +622,7 @@ impl HashEncoding {
             backward_position,
             max_groups: info.max_workgroup_count[0],
             partials,
+            no_footprint: ctx.create_buffer("hash_encode no footprint", 16)?,
         })
     }
 
@@ -664,9 +692,40 @@ impl HashEncoding {
         rng.vec(self.n_params(), -1e-4, 1e-4)
     }
 
+    /// Whether the grid weights its levels by a per-sample footprint
+    /// ([`HashGridConfig::footprint_weighting`]): the recordings then need one.
+    pub fn footprint_weighting(&self) -> bool {
+        self.config.footprint_weighting
+    }
+
+    /// The buffer the footprint binding gets: `footprint`, checked to hold
+    /// `n` floats, where the grid weights its levels, the placeholder where it
+    /// does not; a mismatch is an error, never silently ignored weights.
+    fn footprint_binding<'a>(&'a self, footprint: Option<&'a Buffer>, n: u32) -> Result<&'a Buffer> {
+        match (self.config.footprint_weighting, footprint) {
+            (true, Some(f)) => {
+                self.check("footprint", f, n as u64)?;
+                Ok(f)
+            }
+            (false, None) => Ok(&self.no_footprint),
+            (true, None) => Err(Error::Invalid(
+                "hash encoding: the grid weights its levels by the samples' footprint \
+                 (footprint_weighting); pass each sample's footprint (the *_footprint \
+                 recording methods)"
+                    .into(),
+            )),
+            (false, Some(_)) => Err(Error::Invalid(
+                "hash encoding: a footprint passed to a grid without footprint_weighting; \
+                 set HashGridConfig::footprint_weighting to weight its levels"
+                    .into(),
+            )),
+        }
+    }
+
     /// Records the forward pass over `n` samples.
     /// `positions`: [n, 3] f32 in [0, 1]; `table`: [entries, F] f32 ([`Self::n_params`]);
-    /// `out`: [n, L * F] f32, overwritten.
+    /// `out`: [n, L * F] f32, overwritten. A grid with footprint weighting
+    /// needs [`Self::record_forward_footprint`].
     pub fn record_forward<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
@@ -675,6 +734,22 @@ impl HashEncoding {
         out: &'a Buffer,
         n: u32,
     ) -> Result<()> {
+        self.record_forward_footprint(rec, positions, None, table, out, n)
+    }
+
+    /// [`Self::record_forward`] with `footprint` (`[n]` f32, each sample's
+    /// Gaussian standard deviation in the grid's units): required by a grid
+    /// with [`HashGridConfig::footprint_weighting`], refused by one without.
+    pub fn record_forward_footprint<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        positions: &'a Buffer,
+        footprint: Option<&'a Buffer>,
+        table: &'a Buffer,
+        out: &'a Buffer,
+        n: u32,
+    ) -> Result<()> {
+        let fp = self.footprint_binding(footprint, n)?;
         self.check("positions", positions, 3 * n as u64)?;
         self.check("table", table, self.n_params() as u64)?;
         self.check("out", out, n as u64 * self.n_output_dims() as u64)?;
@@ -688,13 +763,19 @@ impl HashEncoding {
                     Bind::Read(positions),
                     Bind::Read(table),
                     Bind::Write(out),
+                    Bind::Read(fp),
                 ],
             ),
             Mapping::LanePerSample => self.dispatch_chunks(
                 rec,
                 &self.forward,
                 n,
-                &[Bind::Read(positions), Bind::Read(table), Bind::Write(out)],
+                &[
+                    Bind::Read(positions),
+                    Bind::Read(table),
+                    Bind::Write(out),
+                    Bind::Read(fp),
+                ],
             ),
         }
     }
@@ -711,6 +792,22 @@ impl HashEncoding {
         d_table: &'a Buffer,
         n: u32,
     ) -> Result<()> {
+        self.record_backward_table_footprint(rec, positions, None, d_out, d_table, n)
+    }
+
+    /// [`Self::record_backward_table`] of [`Self::record_forward_footprint`]:
+    /// each level's `d_out` times its footprint weight (no gradient to the
+    /// footprint, an input from the cone).
+    pub fn record_backward_table_footprint<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        positions: &'a Buffer,
+        footprint: Option<&'a Buffer>,
+        d_out: &'a Buffer,
+        d_table: &'a Buffer,
+        n: u32,
+    ) -> Result<()> {
+        let fp = self.footprint_binding(footprint, n)?;
         self.check("positions", positions, 3 * n as u64)?;
         self.check("d_out", d_out, n as u64 * self.n_output_dims() as u64)?;
         self.check("d_table", d_table, self.n_params() as u64)?;
@@ -724,10 +821,13 @@ impl HashEncoding {
                     Bind::Read(positions),
                     Bind::Read(d_out),
                     Bind::ReadWrite(d_table),
+                    Bind::Read(fp),
                 ],
             ),
             Mapping::LanePerSample => match &self.partials {
-                Some(partials) => self.record_partials(rec, partials, positions, d_out, d_table, n),
+                Some(partials) => {
+                    self.record_partials(rec, partials, positions, fp, d_out, d_table, n)
+                }
                 None => self.dispatch_chunks(
                     rec,
                     &self.backward_table,
@@ -736,6 +836,7 @@ impl HashEncoding {
                         Bind::Read(positions),
                         Bind::Read(d_out),
                         Bind::ReadWrite(d_table),
+                        Bind::Read(fp),
                     ],
                 ),
             },
@@ -744,11 +845,13 @@ impl HashEncoding {
 
     /// [`TableGradVariant::Partials`]: per level block, the scatter into the
     /// partial copies, then their sum into `d_table` (which zeroes them again).
+    #[allow(clippy::too_many_arguments)]
     fn record_partials<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
         partials: &'a PartialTables,
         positions: &'a Buffer,
+        footprint: &'a Buffer,
         d_out: &'a Buffer,
         d_table: &'a Buffer,
         n: u32,
@@ -775,6 +878,7 @@ impl HashEncoding {
                     Bind::Read(positions),
                     Bind::Read(d_out),
                     Bind::ReadWrite(&partials.buffer),
+                    Bind::Read(footprint),
                 ],
                 bytemuck::bytes_of(&push),
                 [groups, 1, 1],
@@ -815,6 +919,23 @@ impl HashEncoding {
         d_pos: &'a Buffer,
         n: u32,
     ) -> Result<()> {
+        self.record_backward_position_footprint(rec, positions, None, table, d_out, d_pos, n)
+    }
+
+    /// [`Self::record_backward_position`] of [`Self::record_forward_footprint`]:
+    /// each level's term times its footprint weight.
+    #[allow(clippy::too_many_arguments)]
+    pub fn record_backward_position_footprint<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        positions: &'a Buffer,
+        footprint: Option<&'a Buffer>,
+        table: &'a Buffer,
+        d_out: &'a Buffer,
+        d_pos: &'a Buffer,
+        n: u32,
+    ) -> Result<()> {
+        let fp = self.footprint_binding(footprint, n)?;
         self.check("positions", positions, 3 * n as u64)?;
         self.check("table", table, self.n_params() as u64)?;
         self.check("d_out", d_out, n as u64 * self.n_output_dims() as u64)?;
@@ -830,6 +951,7 @@ impl HashEncoding {
                     Bind::Read(table),
                     Bind::Read(d_out),
                     Bind::Write(d_pos),
+                    Bind::Read(fp),
                 ],
             ),
             Mapping::LanePerSample => self.dispatch_chunks(
@@ -841,6 +963,7 @@ impl HashEncoding {
                     Bind::Read(table),
                     Bind::Read(d_out),
                     Bind::Write(d_pos),
+                    Bind::Read(fp),
                 ],
             ),
         }

@@ -167,6 +167,13 @@ pub fn check_supported(config: &ModelConfig) -> std::result::Result<(), String> 
         ));
     }
     let enc = &config.encoding;
+    if enc.footprint_weighting {
+        return Err(
+            "render_fused: the fused kernel does not weight the hash levels by the samples' \
+             footprint yet (instant_ngp_mip renders on the staged path)"
+                .into(),
+        );
+    }
     if !Mapping::lane_supports(enc) {
         return Err(format!(
             "render_fused: the hash grid needs 2 features per level and at most 16 levels \
@@ -300,7 +307,7 @@ impl FusedRenderer {
             .min(info.max_workgroup_size[0])
             .min(64);
         let lv = levels(&config.encoding);
-        let spec = lane_spec(&lv, 0, config.encoding.n_levels);
+        let spec = lane_spec(&lv, 0, config.encoding.n_levels, config.encoding.footprint_weighting);
         let pipeline = ctx.create_pipeline(
             &PipelineDesc::new(name, &spirv, 11)
                 .push::<RenderFusedPush>()

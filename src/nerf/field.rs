@@ -201,6 +201,14 @@ pub struct FieldScratch {
     /// Contracted positions [S, 3] (models with `contraction`), what the hash
     /// grid read in the last forward.
     contracted: Option<Buffer>,
+    /// Each sample's footprint [S] f32 (models whose hash grid weights its
+    /// levels by it, `encoding.footprint_weighting`, as `instant_ngp_mip`):
+    /// the standard deviation of its Gaussian in the grid's units. The
+    /// caller writes it before [`Field::record_forward`] (the trainer with
+    /// [`crate::kernels::sample_footprint`] after each march; points without
+    /// a cone with [`Field::record_point_footprint`]), and the backward reads
+    /// the same values.
+    pub footprint: Option<Buffer>,
     /// Samples the inference buffers hold (a forward without `train`, the
     /// density for the occupancy grid).
     pub capacity: u32,
@@ -489,6 +497,11 @@ impl Field {
             } else {
                 None
             },
+            footprint: if config.encoding.footprint_weighting {
+                Some(f("sample footprint", 1)?)
+            } else {
+                None
+            },
             capacity,
             train_capacity: t as u32,
         };
@@ -624,20 +637,40 @@ impl Field {
         }
     }
 
+    /// Zeroes the first `n` samples' footprints ([`FieldScratch::footprint`]):
+    /// points without a cone (a mesh's vertices), which a footprint-weighted
+    /// grid then evaluates at every level, as the plain grid does. Nothing
+    /// to do for a plain grid.
+    pub fn record_point_footprint<'a>(&'a self, rec: &mut Recorder<'a>, n: u32) -> Result<()> {
+        self.check(n, false)?;
+        if let Some(f) = &self.scratch.footprint {
+            rec.fill(f, 0);
+        }
+        Ok(())
+    }
+
     /// Density only (for the occupancy grid): `positions` [n, 3] in the box's
     /// [0,1]^3 -> `sigma` in the scratch (uses the SH slot as zeros, and the
-    /// mean appearance code).
+    /// mean appearance code). A footprint-weighted grid is evaluated at
+    /// points (footprint 0, every level: the occupancy grid bounds the
+    /// density of the finest detail).
     pub fn record_density<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
         positions: &'a Buffer,
         n: u32,
     ) -> Result<()> {
-        self.check(n, false)?;
+        self.record_point_footprint(rec, n)?;
         let s = &self.scratch;
         let positions = self.record_contract(rec, positions, n)?;
-        self.hash
-            .record_forward(rec, positions, &self.table.values, &s.encoded, n)?;
+        self.hash.record_forward_footprint(
+            rec,
+            positions,
+            s.footprint.as_ref(),
+            &self.table.values,
+            &s.encoded,
+            n,
+        )?;
         self.density.record_forward(
             rec,
             &s.encoded,
@@ -654,7 +687,9 @@ impl Field {
     /// Forward over `n` samples: `positions` [n, 3] in [0,1]^3, `dirs` [n, 3]
     /// unit, each sample's appearance code by `appearance` (ignored by a
     /// model without codes, which may take any); writes `sigma` and `rgb` in
-    /// the scratch. `train` keeps what the backward needs.
+    /// the scratch. `train` keeps what the backward needs. A
+    /// footprint-weighted grid reads the samples' footprints from
+    /// [`FieldScratch::footprint`], which the caller has written.
     pub fn record_forward<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
@@ -669,8 +704,14 @@ impl Field {
         let codes = self.record_codes(rec, appearance, n)?;
         rec.begin_scope(stages::ENCODE_HASH)?;
         let positions = self.record_contract(rec, positions, n)?;
-        self.hash
-            .record_forward(rec, positions, &self.table.values, &s.encoded, n)?;
+        self.hash.record_forward_footprint(
+            rec,
+            positions,
+            s.footprint.as_ref(),
+            &self.table.values,
+            &s.encoded,
+            n,
+        )?;
         rec.end_scope()?;
         rec.begin_scope(stages::DENSITY_MLP)?;
         let dact = train.then_some(&s.density_act);
@@ -780,8 +821,14 @@ impl Field {
         // The positions the forward's hash grid read: contracted ones where
         // the model contracts (the forward of this batch wrote them).
         let positions = s.contracted.as_ref().unwrap_or(positions);
-        self.hash
-            .record_backward_table(rec, positions, &s.d_encoded, &self.table.grads, n)?;
+        self.hash.record_backward_table_footprint(
+            rec,
+            positions,
+            s.footprint.as_ref(),
+            &s.d_encoded,
+            &self.table.grads,
+            n,
+        )?;
         rec.end_scope()
     }
 

@@ -4,6 +4,13 @@
 //! `glsl/hash_encode_bwd_cas.comp` and `glsl/hash_encode_bwd_pos.comp`, whose
 //! shared math is `glsl/common/hash_grid.glsl`.
 //!
+//! With a per-sample footprint (Zip-NeRF's anti-aliased grid, Barron et al.
+//! 2023, section 2: [`HashGridConfig::footprint_weighting`]) each level's
+//! features are multiplied by [`footprint_weight`] of the sample's Gaussian
+//! standard deviation and the level's scale: the `*_footprint` functions. Only
+//! the single-Gaussian form: Zip-NeRF also averages the grid over 6 points per
+//! conical frustum (multisampling), which is left out here.
+//!
 //! This module is also the one place the level math lives: the host wrapper
 //! ([`crate::kernels::hash_encode`]) uploads exactly the [`LevelInfo`]s that
 //! [`levels`] returns, so kernel and oracle read the same `f32` scales.
@@ -35,6 +42,13 @@ pub struct HashGridConfig {
     /// Growth factor b between levels (tcnn `per_level_scale`).
     #[serde(rename = "per_level_scale")]
     pub per_level_scale: f32,
+    /// Zip-NeRF's anti-aliasing (the `instant_ngp_mip` preset): each level's
+    /// features are weighted by [`footprint_weight`] of the sample's
+    /// footprint, a per-sample input of the kernels. Off by default (and
+    /// then not written, so configurations without it read and write as
+    /// before).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub footprint_weighting: bool,
 }
 
 impl HashGridConfig {
@@ -59,6 +73,7 @@ impl HashGridConfig {
             log2_hashmap_size,
             base_resolution,
             per_level_scale,
+            footprint_weighting: false,
         }
     }
 
@@ -244,6 +259,47 @@ pub fn corner(grid: [u32; 3], frac: [f32; 3], c: u32) -> ([u32; 3], f32, [f32; 3
     (g, weight, dweight)
 }
 
+/// The error function for `x >= 0` by Abramowitz and Stegun's approximation
+/// 7.1.26 (Handbook of Mathematical Functions, 1964): `erf(x) = 1 - (a1 t + a2
+/// t^2 + a3 t^3 + a4 t^4 + a5 t^5) exp(-x^2)`, `t = 1 / (1 + p x)`, absolute
+/// error at most 1.5e-7 in exact arithmetic. The same coefficients and
+/// operations in `f32` as `erf_as` in `glsl/common/erf.glsl` (GLSL has no erf).
+pub fn erf(x: f32) -> f32 {
+    let t = 1.0 / (1.0 + 0.3275911 * x);
+    let poly = t
+        * (0.254829592
+            + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429))));
+    1.0 - poly * (-(x * x)).exp()
+}
+
+/// Zip-NeRF's weight (Barron et al. 2023, equation 6 with a single
+/// Gaussian) of a level with `scale` cells per unit ([`LevelInfo::scale`])
+/// for a sample whose footprint is an isotropic Gaussian of standard
+/// deviation `sigma`, both in the grid's `[0, 1]` units:
+/// `erf(1 / sqrt(8 sigma^2 n^2))`, n = scale. The argument `1 / (sqrt(8) sigma
+/// n)` is clamped to at most 8 (where erf is 1 in `f32`): `sigma = 0` (or
+/// negative) gives exactly 1, the unweighted grid. As `footprint_weight` in
+/// `glsl/common/hash_grid.glsl`.
+pub fn footprint_weight(sigma: f32, scale: f32) -> f32 {
+    let u = 2.82842712 * sigma * scale;
+    erf(1.0 / u.max(0.125))
+}
+
+/// Each level's [`footprint_weight`] for sample `i` (all 1 without a footprint).
+fn level_weights(levels: &[LevelInfo], footprint: Option<&[f32]>, i: usize) -> Vec<f32> {
+    levels
+        .iter()
+        .map(|l| footprint.map_or(1.0, |f| footprint_weight(f[i], l.scale)))
+        .collect()
+}
+
+/// Panics unless a footprint, if given, has one value per sample.
+fn check_footprint(footprint: Option<&[f32]>, n: usize) {
+    if let Some(f) = footprint {
+        assert_eq!(f.len(), n, "footprint size");
+    }
+}
+
 /// Grid vertex below and fractions of sample `p` in `level`.
 fn locate(p: [f32; 3], level: &LevelInfo) -> ([u32; 3], [f32; 3]) {
     let mut grid = [0u32; 3];
@@ -262,6 +318,18 @@ fn sample(positions: &[f32], i: usize) -> [f32; 3] {
 /// Returns `encoded`: [n, L * F] f32, `encoded[i, l * F + f] = sum over the 8
 /// corners of weight * table[entry, f]`.
 pub fn hash_encode_forward(cfg: &HashGridConfig, positions: &[f32], table: &[f32]) -> Vec<f32> {
+    hash_encode_forward_footprint(cfg, positions, None, table)
+}
+
+/// [`hash_encode_forward`] with each level's features times
+/// [`footprint_weight`]`(footprint[i], scale_l)` where `footprint` (`[n]` f32,
+/// each sample's Gaussian standard deviation in the grid's units) is given.
+pub fn hash_encode_forward_footprint(
+    cfg: &HashGridConfig,
+    positions: &[f32],
+    footprint: Option<&[f32]>,
+    table: &[f32],
+) -> Vec<f32> {
     let levels = levels(cfg);
     let f_count = cfg.n_features_per_level as usize;
     let width = levels.len() * f_count;
@@ -271,9 +339,11 @@ pub fn hash_encode_forward(cfg: &HashGridConfig, positions: &[f32], table: &[f32
         total_entries(&levels) as usize * f_count,
         "table size"
     );
+    check_footprint(footprint, n);
     let mut out = vec![0f32; n * width];
     for i in 0..n {
         let p = sample(positions, i);
+        let lw = level_weights(&levels, footprint, i);
         for (l, level) in levels.iter().enumerate() {
             let (grid, frac) = locate(p, level);
             let mut acc = vec![0f32; f_count];
@@ -283,6 +353,9 @@ pub fn hash_encode_forward(cfg: &HashGridConfig, positions: &[f32], table: &[f32
                 for f in 0..f_count {
                     acc[f] += weight * table[row + f];
                 }
+            }
+            if footprint.is_some() {
+                acc.iter_mut().for_each(|a| *a *= lw[l]);
             }
             out[i * width + l * f_count..][..f_count].copy_from_slice(&acc);
         }
@@ -300,6 +373,19 @@ pub fn hash_encode_backward_table(
     d_out: &[f32],
     d_table: &mut [f32],
 ) {
+    hash_encode_backward_table_footprint(cfg, positions, None, d_out, d_table)
+}
+
+/// [`hash_encode_backward_table`] of [`hash_encode_forward_footprint`]: each
+/// level's `d_out` times its [`footprint_weight`] first (the footprint gets
+/// no gradient: it is an input from the cone, not a parameter).
+pub fn hash_encode_backward_table_footprint(
+    cfg: &HashGridConfig,
+    positions: &[f32],
+    footprint: Option<&[f32]>,
+    d_out: &[f32],
+    d_table: &mut [f32],
+) {
     let levels = levels(cfg);
     let f_count = cfg.n_features_per_level as usize;
     let width = levels.len() * f_count;
@@ -310,15 +396,21 @@ pub fn hash_encode_backward_table(
         total_entries(&levels) as usize * f_count,
         "d_table size"
     );
+    check_footprint(footprint, n);
     for i in 0..n {
         let p = sample(positions, i);
+        let lw = level_weights(&levels, footprint, i);
         for (l, level) in levels.iter().enumerate() {
             let (grid, frac) = locate(p, level);
+            let d: Vec<f32> = d_out[i * width + l * f_count..][..f_count]
+                .iter()
+                .map(|&v| if footprint.is_some() { v * lw[l] } else { v })
+                .collect();
             for c in 0..8 {
                 let (g, weight, _) = corner(grid, frac, c);
                 let row = level.entry(g) as usize * f_count;
                 for f in 0..f_count {
-                    d_table[row + f] += weight * d_out[i * width + l * f_count + f];
+                    d_table[row + f] += weight * d[f];
                 }
             }
         }
@@ -335,6 +427,19 @@ pub fn hash_encode_backward_position(
     table: &[f32],
     d_out: &[f32],
 ) -> Vec<f32> {
+    hash_encode_backward_position_footprint(cfg, positions, None, table, d_out)
+}
+
+/// [`hash_encode_backward_position`] of [`hash_encode_forward_footprint`]:
+/// each level's term times its [`footprint_weight`] (which does not depend
+/// on the position).
+pub fn hash_encode_backward_position_footprint(
+    cfg: &HashGridConfig,
+    positions: &[f32],
+    footprint: Option<&[f32]>,
+    table: &[f32],
+    d_out: &[f32],
+) -> Vec<f32> {
     let levels = levels(cfg);
     let f_count = cfg.n_features_per_level as usize;
     let width = levels.len() * f_count;
@@ -345,9 +450,11 @@ pub fn hash_encode_backward_position(
         total_entries(&levels) as usize * f_count,
         "table size"
     );
+    check_footprint(footprint, n);
     let mut d_pos = vec![0f32; 3 * n];
     for i in 0..n {
         let p = sample(positions, i);
+        let lw = level_weights(&levels, footprint, i);
         let mut acc = [0f32; 3];
         for (l, level) in levels.iter().enumerate() {
             let (grid, frac) = locate(p, level);
@@ -364,6 +471,9 @@ pub fn hash_encode_backward_position(
                 }
             }
             for d in 0..3 {
+                if footprint.is_some() {
+                    grad[d] *= lw[l];
+                }
                 acc[d] += level.scale * grad[d];
             }
         }

@@ -18,5 +18,6 @@ pub mod occupancy;
 pub mod ray_batch;
 pub mod reduce;
 pub mod render_fused;
+pub mod sample_footprint;
 pub mod scene_contract;
 pub mod sh_encode;
