@@ -91,9 +91,9 @@ void main() {
         uint i = min(raw, pc.n - 1u);
         float live = raw < pc.n ? 1.0 : 0.0;
         vec3 p = vec3(positions[3 * i], positions[3 * i + 1], positions[3 * i + 2]);
-        float sigma = 0.0;
+        float footprint_sigma = 0.0;
         if (FOOTPRINT) {
-            sigma = footprint[i];
+            footprint_sigma = footprint[i];
         }
         FOR_LEVELS(BACKWARD_LEVEL)
     }

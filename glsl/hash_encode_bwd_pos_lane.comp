@@ -46,9 +46,9 @@ void main() {
     vec3 p = vec3(texelFetch(positions, int(3 * i)).x, texelFetch(positions, int(3 * i + 1)).x,
                   texelFetch(positions, int(3 * i + 2)).x);
     vec3 acc = vec3(0.0);
-    float sigma = 0.0;
+    float footprint_sigma = 0.0;
     if (FOOTPRINT) {
-        sigma = footprint[i];
+        footprint_sigma = footprint[i];
     }
     FOR_LEVELS(POSITION_LEVEL)
     acc = opaque_store_value(acc, pc.zero);

@@ -38,9 +38,9 @@ layout(push_constant) uniform Push {
 void main() {
     uint i = min(pc.base + gl_GlobalInvocationID.x, pc.n - 1);
     vec3 p = lane_position(positions, i);
-    float sigma = 0.0;
+    float footprint_sigma = 0.0;
     if (FOOTPRINT) {
-        sigma = footprint[i];
+        footprint_sigma = footprint[i];
     }
     FOR_LEVELS(FORWARD_LEVEL)
 }

@@ -755,8 +755,14 @@ impl ModelConfig {
     }
 
     /// Names of the presets.
-    pub const PRESETS: &'static [&'static str] =
-        &["instant_ngp", "instant_ngp_mip", "demo", "nerf", "siren", "fourier"];
+    pub const PRESETS: &'static [&'static str] = &[
+        "instant_ngp",
+        "instant_ngp_mip",
+        "demo",
+        "nerf",
+        "siren",
+        "fourier",
+    ];
 
     /// Checks that the pieces fit together; the message says what to change.
     pub fn validate(&self) -> Result<()> {

@@ -839,7 +839,12 @@ fn erf_approximation_matches_reference() {
     for k in 0..=6000 {
         let x = k as f32 * 1e-3;
         let d = (erf(x) as f64 - erf_reference(x as f64)).abs();
-        assert!(d < 6e-7, "erf({x}): {} vs {}", erf(x), erf_reference(x as f64));
+        assert!(
+            d < 6e-7,
+            "erf({x}): {} vs {}",
+            erf(x),
+            erf_reference(x as f64)
+        );
         worst = worst.max(d);
     }
     eprintln!("erf approximation: worst |error| {worst:.2e} on [0, 6]");
@@ -987,13 +992,19 @@ fn oracle_footprint_gradients_match_finite_differences() {
             .collect();
         assert!(probes.len() >= 2 * n, "only {} probes kept", probes.len());
         let numeric = central_difference(&pos, &probes, eps, |p| {
-            weighted_sum(&hash_encode_forward_footprint(&cfg, p, Some(&fp), &table), &w)
+            weighted_sum(
+                &hash_encode_forward_footprint(&cfg, p, Some(&fp), &table),
+                &w,
+            )
         });
         let picked: Vec<f32> = probes.iter().map(|&i| analytic[i]).collect();
         assert_gradients("d positions (footprint)", &picked, &numeric, 0.0, 2e-3);
         // Weighting changes the gradient (a test that could not fail otherwise).
         let plain = hash_encode_backward_position(&cfg, &pos, &table, &w);
-        assert!(plain.iter().zip(&analytic).any(|(a, b)| (a - b).abs() > 1e-3));
+        assert!(plain
+            .iter()
+            .zip(&analytic)
+            .any(|(a, b)| (a - b).abs() > 1e-3));
     }
 }
 

@@ -184,3 +184,41 @@ fn fourier_preset_trains_on_a_tiny_scene() {
         train_and_score("fourier", ModelConfig::fourier_with(SMALL), 200),
     );
 }
+
+/// `instant_ngp_mip` is `instant_ngp` plus the footprint weighting: listed
+/// and described, the same grid otherwise, the flag stored in the
+/// configuration's JSON (checkpoints) and absent from a plain one's, so
+/// configurations written before it load as plain grids; with scene
+/// contraction it is refused with a message saying what to do.
+#[test]
+fn instant_ngp_mip_is_instant_ngp_with_the_footprint_weighting() {
+    assert!(ModelConfig::PRESETS.contains(&"instant_ngp_mip"));
+    assert!(ModelConfig::describe_presets()
+        .iter()
+        .any(|(name, about)| *name == "instant_ngp_mip" && about.contains("erf")));
+    let mip = ModelConfig::preset("instant_ngp_mip").unwrap();
+    let plain = ModelConfig::preset("instant_ngp").unwrap();
+    assert!(mip.encoding.footprint_weighting);
+    assert!(!plain.encoding.footprint_weighting);
+    let mut same = mip.clone();
+    same.preset = plain.preset.clone();
+    same.encoding.footprint_weighting = false;
+    assert_eq!(same, plain);
+    mip.validate().unwrap();
+    assert!(mip.summary().contains("footprint"));
+    let json = serde_json::to_string(&mip).unwrap();
+    assert!(json.contains("\"footprint_weighting\":true"), "{json}");
+    let back: ModelConfig = serde_json::from_str(&json).unwrap();
+    assert_eq!(back, mip);
+    let plain_json = serde_json::to_string(&plain).unwrap();
+    assert!(!plain_json.contains("footprint_weighting"));
+    let old: ModelConfig = serde_json::from_str(&plain_json).unwrap();
+    assert!(!old.encoding.footprint_weighting);
+    let mut contracted = mip.clone();
+    contracted.contraction = true;
+    let e = contracted.validate().unwrap_err().to_string();
+    assert!(
+        e.contains("bounded scenes") && e.contains("contraction"),
+        "{e}"
+    );
+}

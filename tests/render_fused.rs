@@ -20,12 +20,15 @@ mod common;
 use vknerf::compare::assert_close;
 use vknerf::data::Aabb;
 use vknerf::kernels::march::{MarchParams, RayBuffers};
-use vknerf::kernels::render_fused::{FieldBuffers, FusedRenderer, RenderBuffers};
+use vknerf::kernels::render_fused::{FieldBuffers, FusedFootprint, FusedRenderer, RenderBuffers};
+use vknerf::kernels::sample_footprint::grid_units_per_world;
 use vknerf::nerf::config::ModelConfig;
 use vknerf::oracle::hash_encode::HashGridConfig;
 use vknerf::oracle::mlp::{MlpConfig, OutputActivation};
 use vknerf::oracle::occupancy::{hash3, unit_float, GridLayout};
-use vknerf::oracle::render_fused::{render_fused, FieldParams, RenderOutput};
+use vknerf::oracle::render_fused::{
+    render_fused, render_fused_footprint, FieldParams, RenderOutput,
+};
 use vknerf::rng::Rng;
 use vknerf::vk::Context;
 
@@ -113,7 +116,25 @@ fn run_kernel(
     bg: [f32; 3],
     threshold: f32,
 ) -> RenderOutput {
+    run_kernel_footprint(ctx, cfg, p, mp, bits, origins, dirs, None, bg, threshold)
+}
+
+/// [`run_kernel`] with the rays' cones `radius` for a footprint-weighted grid.
+#[allow(clippy::too_many_arguments)]
+fn run_kernel_footprint(
+    ctx: &Context,
+    cfg: &ModelConfig,
+    p: &Params,
+    mp: &MarchParams,
+    bits: &[u32],
+    origins: &[f32],
+    dirs: &[f32],
+    radius: Option<&[f32]>,
+    bg: [f32; 3],
+    threshold: f32,
+) -> RenderOutput {
     let n = (origins.len() / 3) as u32;
+    let radius = radius.map(|r| ctx.buffer_from("radius", r).unwrap());
     let renderer = FusedRenderer::new(ctx, cfg).expect("fused renderer");
     let o = ctx.buffer_from("origins", origins).unwrap();
     let d = ctx.buffer_from("dirs", dirs).unwrap();
@@ -131,13 +152,17 @@ fn run_kernel(
     );
     let mut rec = ctx.recorder();
     renderer
-        .record(
+        .record_footprint(
             &mut rec,
             mp,
             &RayBuffers {
                 origins: &o,
                 dirs: &d,
             },
+            radius.as_ref().map(|radius| FusedFootprint {
+                radius,
+                scale: grid_units_per_world(mp),
+            }),
             &b,
             &FieldBuffers {
                 table: &table,
@@ -260,12 +285,26 @@ fn unsupported_models_are_refused_with_a_reason() {
 /// composite) agree within the tolerances above.
 #[test]
 fn trainer_renders_the_same_view_fused_and_staged() {
+    trainer_fused_and_staged(false);
+}
+
+/// As above for a footprint-weighted grid (`instant_ngp_mip`'s weighting):
+/// both paths take each sample's footprint from the rays' cones.
+#[test]
+fn trainer_renders_the_same_view_fused_and_staged_with_footprints() {
+    trainer_fused_and_staged(true);
+}
+
+fn trainer_fused_and_staged(footprint: bool) {
     use vknerf::data::{load_blender, Split};
     use vknerf::kernels::render_fused::RenderPath;
     use vknerf::nerf::trainer::Trainer;
     use vknerf::scene::generator::{generate, GenerateOptions};
 
-    let dir = std::env::temp_dir().join(format!("vknerf-render-fused-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!(
+        "vknerf-render-fused-{footprint}-{}",
+        std::process::id()
+    ));
     let _ = std::fs::remove_dir_all(&dir);
     generate(
         &dir,
@@ -280,6 +319,7 @@ fn trainer_renders_the_same_view_fused_and_staged() {
     let test = load_blender(&dir, Split::Test, 1).unwrap();
     let ctx = common::context();
     let mut cfg = small_model(2);
+    cfg.encoding.footprint_weighting = footprint;
     cfg.batch_samples = 1 << 14;
     cfg.sampling.grid_resolution = 32;
     cfg.sampling.warmup_steps = 16;
@@ -311,4 +351,112 @@ fn trainer_renders_the_same_view_fused_and_staged() {
     drop(trainer);
     common::finish(ctx);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The fused kernel with a footprint-weighted grid (`instant_ngp_mip`'s
+/// weighting on the small model) against the oracle chain (march, each
+/// sample's footprint from its ray's cone, the weighted hash encoding,
+/// networks, composite), with the tolerances above. The cones are wide
+/// enough (radius up to 0.04 per unit distance, footprints of up to a few
+/// of the finest level's cells) that the weighting changes the image: the
+/// unweighted oracle differs from the weighted one by far more than the
+/// tolerance on some rays, so a kernel that dropped the weights would fail.
+#[test]
+fn fused_renderer_matches_the_oracle_with_footprints() {
+    let ctx = common::context();
+    let aabb = Aabb::new(glam::Vec3::splat(-1.0), glam::Vec3::new(1.0, 1.5, 1.0));
+    let mut rng = Rng::new(4);
+    let (origins, dirs) = rays(&mut rng, 1000, &aabb);
+    let radius: Vec<f32> = (0..1000)
+        .map(|i| {
+            if i % 7 == 0 {
+                0.0
+            } else {
+                rng.range(0.0, 0.04)
+            }
+        })
+        .collect();
+    let mut cfg = small_model(2);
+    cfg.preset = "instant_ngp_mip".into();
+    cfg.encoding.footprint_weighting = true;
+    let layout = GridLayout::new(16, 1).unwrap();
+    let p = params(&cfg, 12);
+    let bits = random_bitfield(&layout, 6, 0.6);
+    let mp = MarchParams::new(&aabb, layout, 0.0, 1024);
+    let (bg, threshold) = ([0.25, 0.5, 1.0], 1e-4);
+    let got = run_kernel_footprint(
+        &ctx,
+        &cfg,
+        &p,
+        &mp,
+        &bits,
+        &origins,
+        &dirs,
+        Some(&radius),
+        bg,
+        threshold,
+    );
+    let fp = FieldParams {
+        table: &p.table,
+        density: &p.density,
+        color: &p.color,
+    };
+    let want = render_fused_footprint(
+        &cfg,
+        &fp,
+        &mp,
+        &bits,
+        &origins,
+        &dirs,
+        Some(&radius),
+        bg,
+        threshold,
+    );
+    let extent = 1.5 * aabb.size().length() * 2.0;
+    check(&got, &want, extent, mp.dt_max);
+    let plain = render_fused(&cfg, &fp, &mp, &bits, &origins, &dirs, bg, threshold);
+    let moved = want
+        .color
+        .iter()
+        .zip(&plain.color)
+        .filter(|(a, b)| (*a - *b).abs() > 1e-2)
+        .count();
+    assert!(
+        moved > 100,
+        "the weighting moved only {moved} colour values"
+    );
+    // Cones for a plain model, or none for a weighted one: refused.
+    let renderer = FusedRenderer::new(&ctx, &cfg).unwrap();
+    let buf = ctx.create_buffer("any", 64).unwrap();
+    let mut rec = ctx.recorder();
+    let e = renderer
+        .record(
+            &mut rec,
+            &mp,
+            &RayBuffers {
+                origins: &buf,
+                dirs: &buf,
+            },
+            &buf,
+            &FieldBuffers {
+                table: &buf,
+                density: &buf,
+                color: &buf,
+            },
+            &RenderBuffers {
+                color: &buf,
+                opacity: &buf,
+                depth: &buf,
+                median_depth: &buf,
+                samples_used: &buf,
+            },
+            1,
+            bg,
+            threshold,
+        )
+        .unwrap_err();
+    assert!(e.to_string().contains("footprint"), "{e}");
+    drop(rec);
+    drop((renderer, buf));
+    common::finish(ctx);
 }

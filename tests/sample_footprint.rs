@@ -43,7 +43,11 @@ fn sample_footprint_matches_oracle() {
         let radius = rng.vec(n_rays, 0.0, 2e-3);
         let scale = rng.range(0.1, 2.0);
         // Every other size cuts the last samples off.
-        let n_samples = if n_rays % 2 == 0 { total } else { total * 3 / 4 };
+        let n_samples = if n_rays % 2 == 0 {
+            total
+        } else {
+            total * 3 / 4
+        };
         let start: Vec<f32> = vec![-1.0; total.max(1)];
         let rays_buf = ctx.buffer_from("rays", &rays).unwrap();
         let t_buf = ctx.buffer_from("t", &t).unwrap();

@@ -202,3 +202,108 @@ fn precompiling_on_threads_dispatches_each_kernel_once() {
     common::finish(ctx);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// The `instant_ngp_mip` preset (Zip-NeRF's footprint-weighted hash grid)
+/// end to end, as the plain preset above: sized by `preset_for` like
+/// `instant_ngp` (the same N_max), shrunk to the same tiny grid with the
+/// weighting kept, trained 300 steps on the tiny scene; every step's
+/// footprints are written (positive, finite: the cones reach the field), the
+/// held-out views must clear the plain test's floor, and a checkpoint
+/// restores the preset and its weighting and renders the same image bit for
+/// bit.
+///
+/// The floor: the plain preset's, 22 dB (13 dB for the white background).
+/// At the training resolution the footprint is a pixel's, and the levels it
+/// fades are those finer than a pixel, which a 48-pixel view cannot show:
+/// the weighting must cost the model no more than the plain run's 4 dB
+/// margin. Measured on lavapipe at this seed: see the test's output
+/// (`mean test PSNR`), 25-26 dB as the plain model.
+#[test]
+fn instant_ngp_mip_trains_and_round_trips_a_checkpoint() {
+    let dir = std::env::temp_dir().join(format!("vknerf-train-mip-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    generate(
+        &dir,
+        &GenerateOptions {
+            views: 40,
+            size: 48,
+            seed: 3,
+        },
+    )
+    .unwrap();
+    let train = load_blender(&dir, Split::Train, 1).unwrap();
+    let test = load_blender(&dir, Split::Test, 1).unwrap();
+    let sized = ModelConfig::preset_for("instant_ngp_mip", &train).unwrap();
+    let plain = ModelConfig::preset_for("instant_ngp", &train).unwrap();
+    assert_eq!(sized.preset, "instant_ngp_mip");
+    assert!(sized.encoding.footprint_weighting && !plain.encoding.footprint_weighting);
+    assert_eq!(
+        sized.encoding.per_level_scale,
+        plain.encoding.per_level_scale
+    );
+    let mut cfg = tiny_config();
+    cfg.preset = sized.preset.clone();
+    cfg.encoding.footprint_weighting = true;
+    let ctx = common::context();
+    let mut trainer = Trainer::new(&ctx, &train, &cfg, 7).unwrap();
+    let mut last = None;
+    for i in 0..300 {
+        let stats = trainer.step(i % 50 == 49).unwrap();
+        assert!(stats.samples > 0, "step {}: no samples marched", stats.step);
+        if let Some(l) = stats.loss {
+            assert!(l.is_finite(), "loss {l} at step {}", stats.step);
+            eprintln!("mip step {} samples {} loss {l}", stats.step, stats.samples);
+            last = Some(l);
+        }
+        if i == 0 || i == 299 {
+            let fp: Vec<f32> = ctx
+                .download(trainer.field.scratch.footprint.as_ref().unwrap())
+                .unwrap();
+            let n = stats.samples as usize;
+            assert!(fp[..n].iter().all(|v| v.is_finite() && *v > 0.0));
+            eprintln!(
+                "step {}: footprints {:.2e} to {:.2e} grid units",
+                stats.step,
+                fp[..n].iter().cloned().fold(f32::MAX, f32::min),
+                fp[..n].iter().cloned().fold(0.0, f32::max)
+            );
+        }
+    }
+    assert!(last.is_some());
+    let (mut sum, mut baseline) = (0.0, 0.0);
+    for (i, frame) in test.frames.iter().enumerate() {
+        let out = trainer.render(&frame.camera, [1.0; 3]).unwrap();
+        let truth = test.rgb_f32(i);
+        sum += psnr(&out.rgb, &truth);
+        baseline += psnr(&vec![1.0f32; truth.len()], &truth);
+    }
+    let n = test.frames.len() as f64;
+    let (mean, baseline) = (sum / n, baseline / n);
+    eprintln!("instant_ngp_mip: mean test PSNR {mean:.2} dB, white baseline {baseline:.2} dB");
+    assert!(
+        baseline < 16.0,
+        "baseline {baseline}: the test scene changed"
+    );
+    assert!(
+        mean > 22.0,
+        "mean test PSNR {mean:.2} dB (baseline {baseline:.2} dB)"
+    );
+    let ckpt = dir.join("out/checkpoint.safetensors");
+    trainer.checkpoint().unwrap().save(&ckpt).unwrap();
+    let before = trainer.render(&test.frames[0].camera, [1.0; 3]).unwrap();
+    let restored = vknerf::nerf::run::trainer_from_checkpoint(&ctx, &train, &ckpt).unwrap();
+    assert_eq!(restored.field.config.preset, "instant_ngp_mip");
+    assert!(restored.field.config.encoding.footprint_weighting);
+    let after = restored.render(&test.frames[0].camera, [1.0; 3]).unwrap();
+    assert!(
+        before
+            .rgb
+            .iter()
+            .zip(&after.rgb)
+            .all(|(a, b)| a.to_bits() == b.to_bits()),
+        "a restored checkpoint renders differently"
+    );
+    drop((trainer, restored));
+    common::finish(ctx);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

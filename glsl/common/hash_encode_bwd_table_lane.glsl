@@ -63,9 +63,9 @@ void main() {
     uint i = min(raw, pc.n - 1);
     float live = raw < pc.n ? 1.0 : 0.0;
     vec3 p = lane_position(positions, i);
-    float sigma = 0.0;
+    float footprint_sigma = 0.0;
     if (FOOTPRINT) {
-        sigma = footprint[i];
+        footprint_sigma = footprint[i];
     }
     FOR_LEVELS(BACKWARD_LEVEL)
 }

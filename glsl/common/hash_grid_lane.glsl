@@ -34,8 +34,9 @@ layout(constant_id = 7) const bool ENCODED_QUADS = false;
 // feature weighting, footprint_weight in hash_grid.glsl); off, the plain grid,
 // and the weight below folds to 1 at specialization.
 layout(constant_id = 8) const bool FOOTPRINT = false;
-// Level k's weight for a sample whose footprint is `sigma` (a float in scope).
-#define LEVEL_WEIGHT(k) (FOOTPRINT ? footprint_weight(sigma, SCALE_##k) : 1.0)
+// Level k's weight for a sample whose footprint is `footprint_sigma` (a float
+// in scope).
+#define LEVEL_WEIGHT(k) (FOOTPRINT ? footprint_weight(footprint_sigma, SCALE_##k) : 1.0)
 
 #define LEVEL_SPEC(k, base) \
     layout(constant_id = base + 0) const float SCALE_##k = 1.0; \

@@ -88,7 +88,11 @@ fn hash_samples(opts: &BenchOptions) -> usize {
 
 /// Hash encoding with Instant-NGP's configuration (L=16, F=2, T=2^19,
 /// N_min=16, N_max=2048) over 2^18 positions: forward, backward to the table
-/// (every variant the device supports), backward to the positions.
+/// (every variant the device supports), backward to the positions; and on
+/// each mapping the three passes of the footprint-weighted grid
+/// (`instant_ngp_mip`, variant `..., footprint`: the forward in the layout
+/// the field uses there, the device's table-gradient variant), beside the
+/// plain rows of the same run: what Zip-NeRF's level weighting costs.
 pub fn hash_encode(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
     use crate::kernels::hash_encode::{HashEncoding, Mapping, TableGradVariant};
     use crate::kernels::BatchLayout;
@@ -115,6 +119,37 @@ pub fn hash_encode(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport
     });
     let (want_pos, pos_ms) =
         timed(|| hash_oracle::hash_encode_backward_position(&cfg, &positions, &table, &d_out));
+    // The footprint-weighted grid: footprints log-uniform over 1e-4 to 1e-2
+    // grid units (a pixel's cone at the object, from 800 down to 8 pixels
+    // across the box: the weights run from 1 to nearly 0 over the levels).
+    let mip_cfg = hash_oracle::HashGridConfig {
+        footprint_weighting: true,
+        ..cfg
+    };
+    let footprint: Vec<f32> = (0..n).map(|_| 10f32.powf(rng.range(-4.0, -2.0))).collect();
+    let fp_buf = ctx.buffer_from("footprint", &footprint)?;
+    let (want_fwd_fp, fwd_fp_ms) = timed(|| {
+        hash_oracle::hash_encode_forward_footprint(&mip_cfg, &positions, Some(&footprint), &table)
+    });
+    let mut want_table_fp = vec![0.0; table.len()];
+    let ((), table_fp_ms) = timed(|| {
+        hash_oracle::hash_encode_backward_table_footprint(
+            &mip_cfg,
+            &positions,
+            Some(&footprint),
+            &d_out,
+            &mut want_table_fp,
+        )
+    });
+    let (want_pos_fp, pos_fp_ms) = timed(|| {
+        hash_oracle::hash_encode_backward_position_footprint(
+            &mip_cfg,
+            &positions,
+            Some(&footprint),
+            &table,
+            &d_out,
+        )
+    });
     let mut variants = vec![TableGradVariant::CompareSwap];
     if ctx.info().float_atomic_add {
         variants.insert(0, TableGradVariant::FloatAtomic);
@@ -196,6 +231,91 @@ pub fn hash_encode(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport
             )
             .with_oracle_ms(pos_ms)
             .with_variant(format!("{mapping:?}"))
+            .with_gathers(gathers),
+        );
+        // The footprint-weighted passes, forward in the field's layout there.
+        let layout = match mapping {
+            Mapping::LanePerSample => BatchLayout::Quads,
+            Mapping::LevelPerInvocation => BatchLayout::Rows,
+        };
+        let mip = HashEncoding::with_output_layout(ctx, &mip_cfg, variants[0], mapping, layout)?;
+        let timing = time_stage(ctx, opts, |rec| {
+            mip.record_forward_footprint(
+                rec,
+                &pos_buf,
+                Some(&fp_buf),
+                &table_buf,
+                &out_buf,
+                n as u32,
+            )
+        })?;
+        let got = ctx.download::<f32>(&out_buf)?;
+        let got = layout.to_rows(&got[..outputs], n, cfg.n_output_dims());
+        let name = match layout {
+            BatchLayout::Rows => format!("{mapping:?}, footprint"),
+            BatchLayout::Quads => format!("{mapping:?}, Quads, footprint"),
+        };
+        rows.push(
+            StageReport::new(
+                "hash_encode_fwd",
+                "samples",
+                timing,
+                work,
+                &[compare(&got, &want_fwd_fp)],
+                ELEMENTWISE_TOL,
+            )
+            .with_oracle_ms(fwd_fp_ms)
+            .with_variant(name)
+            .with_gathers(gathers),
+        );
+        let timing = time_stage(ctx, opts, |rec| {
+            rec.fill(&d_table_buf, 0);
+            mip.record_backward_table_footprint(
+                rec,
+                &pos_buf,
+                Some(&fp_buf),
+                &d_out_buf,
+                &d_table_buf,
+                n as u32,
+            )
+        })?;
+        let errors = [compare(&ctx.download::<f32>(&d_table_buf)?, &want_table_fp)];
+        rows.push(
+            StageReport::new(
+                "hash_encode_bwd_table",
+                "samples",
+                timing,
+                work,
+                &errors,
+                1e-4,
+            )
+            .with_oracle_ms(table_fp_ms)
+            .with_variant(format!("{mapping:?}, {:?}, footprint", variants[0]))
+            .with_gathers(gathers),
+        );
+        let timing = time_stage(ctx, opts, |rec| {
+            mip.record_backward_position_footprint(
+                rec,
+                &pos_buf,
+                Some(&fp_buf),
+                &table_buf,
+                &d_out_buf,
+                &d_pos_buf,
+                n as u32,
+            )
+        })?;
+        let errors = [compare(&ctx.download::<f32>(&d_pos_buf)?, &want_pos_fp)];
+        rows.push(
+            StageReport::new(
+                "hash_encode_bwd_pos",
+                "samples",
+                timing,
+                work,
+                &errors,
+                ELEMENTWISE_TOL,
+            )
+            .with_oracle_ms(pos_fp_ms)
+            .with_variant(format!("{mapping:?}, footprint"))
             .with_gathers(gathers),
         );
     }

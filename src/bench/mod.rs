@@ -321,7 +321,7 @@ pub fn annotate_roofline(rows: &mut [StageReport], roof: &roofline::Roofline) {
             let lane = r
                 .variant
                 .as_deref()
-                .is_some_and(|v| v == "LanePerSample" || v.starts_with("LanePerSample, Quads"));
+                .is_some_and(|v| v.starts_with("LanePerSample"));
             let texel = lane && (r.name == "hash_encode_fwd" || r.name == "hash_encode_bwd_pos");
             let kind = if texel { "gather_texel" } else { "gather_ssbo" };
             (kind, roof.rate(kind).map(|g| g * roofline_unit(kind)))

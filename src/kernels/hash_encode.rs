@@ -701,7 +701,11 @@ impl HashEncoding {
     /// The buffer the footprint binding gets: `footprint`, checked to hold
     /// `n` floats, where the grid weights its levels, the placeholder where it
     /// does not; a mismatch is an error, never silently ignored weights.
-    fn footprint_binding<'a>(&'a self, footprint: Option<&'a Buffer>, n: u32) -> Result<&'a Buffer> {
+    fn footprint_binding<'a>(
+        &'a self,
+        footprint: Option<&'a Buffer>,
+        n: u32,
+    ) -> Result<&'a Buffer> {
         match (self.config.footprint_weighting, footprint) {
             (true, Some(f)) => {
                 self.check("footprint", f, n as u64)?;

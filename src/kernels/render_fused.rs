@@ -57,6 +57,8 @@ push_constants! {
         pub bg_r: f32,
         pub bg_g: f32,
         pub bg_b: f32,
+        pub footprint_scale: f32,
+        pub pad0: u32,
         pub wd: u64,
         pub wc: u64,
     }
@@ -133,6 +135,19 @@ pub struct RenderBuffers<'a> {
     pub samples_used: &'a Buffer,
 }
 
+/// The rays' cones for a model whose hash grid weights its levels by the
+/// samples' footprint (`encoding.footprint_weighting`, `instant_ngp_mip`).
+#[derive(Debug, Clone, Copy)]
+pub struct FusedFootprint<'a> {
+    /// `[n_rays]` f32: each ray's cone, the base radius per unit distance
+    /// along the unit direction (the ray batch's `radius`).
+    pub radius: &'a Buffer,
+    /// Grid units per world unit
+    /// ([`crate::kernels::sample_footprint::grid_units_per_world`] of the
+    /// march parameters): a sample's footprint is `radius * scale * t`.
+    pub scale: f32,
+}
+
 /// The fused renderer for one model shape.
 pub struct FusedRenderer {
     pipeline: Pipeline,
@@ -167,13 +182,6 @@ pub fn check_supported(config: &ModelConfig) -> std::result::Result<(), String> 
         ));
     }
     let enc = &config.encoding;
-    if enc.footprint_weighting {
-        return Err(
-            "render_fused: the fused kernel does not weight the hash levels by the samples' \
-             footprint yet (instant_ngp_mip renders on the staged path)"
-                .into(),
-        );
-    }
     if !Mapping::lane_supports(enc) {
         return Err(format!(
             "render_fused: the hash grid needs 2 features per level and at most 16 levels \
@@ -228,21 +236,33 @@ layout(std430, set = 0, binding = 7) writeonly buffer Opacity { float opacity[];
 layout(std430, set = 0, binding = 8) writeonly buffer Depth { float depth[]; };
 layout(std430, set = 0, binding = 9) writeonly buffer Median { float median_depth[]; };
 layout(std430, set = 0, binding = 10) writeonly buffer Used { uint samples_used[]; };
-#define MARCH_VISIT
+",
+    );
+    if config.encoding.footprint_weighting {
+        // The rays' cones; the levels are weighted through FOOTPRINT (spec 8).
+        s += "layout(std430, set = 0, binding = 11) readonly buffer Radius { float radius[]; };
+#define RENDER_FOOTPRINT
+";
+    }
+    s += "#define MARCH_VISIT
 #define MARCH_PUSH_EXTRA float threshold; float bg_r; float bg_g; float bg_b; \\
-    uint64_t wd; uint64_t wc;
+    float footprint_scale; uint pad0; uint64_t wd; uint64_t wc;
 #include \"hash_grid_lane.glsl\"
 #include \"sh.glsl\"
 #include \"march.glsl\"
 #define RENDER_GATHER(k, cx, cy, cz) \\
     acc += CORNER_WEIGHT(k, cx, cy, cz) * table[CORNER_ENTRY(k, cx, cy, cz)];
 #define RENDER_LEVEL(k) { LEVEL_CELL(k) vec2 acc = vec2(0.0); \\
-    FOR_CORNERS(RENDER_GATHER, k) enc_##k = acc; }
-void field_sample(vec3 p, vec3 d, out float sigma, out vec3 rgb) {
+    FOR_CORNERS(RENDER_GATHER, k) enc_##k = acc * LEVEL_WEIGHT(k); }
+// The ray's cone in the grid's units per unit of t (set by main in
+// render_fused.glsl; 0 without RENDER_FOOTPRINT).
+float r_footprint_per_t;
+void field_sample(vec3 p, vec3 d, float t, out float sigma, out vec3 rgb) {
     F wd = F(pc.wd);
     F wc = F(pc.wc);
-",
-    );
+    // The sample's footprint (read by LEVEL_WEIGHT; 0 and unused without one).
+    float footprint_sigma = r_footprint_per_t * t;
+";
     for k in 0..LANE_MAX_LEVELS {
         let _ = writeln!(s, "    vec2 enc_{k} = vec2(0.0);");
     }
@@ -307,9 +327,19 @@ impl FusedRenderer {
             .min(info.max_workgroup_size[0])
             .min(64);
         let lv = levels(&config.encoding);
-        let spec = lane_spec(&lv, 0, config.encoding.n_levels, config.encoding.footprint_weighting);
+        let spec = lane_spec(
+            &lv,
+            0,
+            config.encoding.n_levels,
+            config.encoding.footprint_weighting,
+        );
+        let bindings = if config.encoding.footprint_weighting {
+            12
+        } else {
+            11
+        };
         let pipeline = ctx.create_pipeline(
-            &PipelineDesc::new(name, &spirv, 11)
+            &PipelineDesc::new(name, &spirv, bindings)
                 .push::<RenderFusedPush>()
                 .local_size([wg, 1, 1])
                 .spec(&spec),
@@ -334,7 +364,8 @@ impl FusedRenderer {
     }
 
     /// Records the rendering of `n_rays` rays over `background`, compositing
-    /// while the transmittance is at least `threshold`.
+    /// while the transmittance is at least `threshold`. A model with a
+    /// footprint-weighted grid needs [`FusedRenderer::record_footprint`].
     #[allow(clippy::too_many_arguments)]
     pub fn record<'a>(
         &'a self,
@@ -348,6 +379,52 @@ impl FusedRenderer {
         background: [f32; 3],
         threshold: f32,
     ) -> Result<()> {
+        self.record_footprint(
+            rec, params, rays, None, bitfield, field, out, n_rays, background, threshold,
+        )
+    }
+
+    /// [`FusedRenderer::record`] with the rays' cones: required for a model
+    /// whose hash grid weights its levels by the samples' footprint
+    /// (each sample's footprint `radius * scale * t`, each level times
+    /// `footprint_weight`, as the staged path), refused for one without.
+    #[allow(clippy::too_many_arguments)]
+    pub fn record_footprint<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        params: &MarchParams,
+        rays: &RayBuffers<'a>,
+        footprint: Option<FusedFootprint<'a>>,
+        bitfield: &'a Buffer,
+        field: &FieldBuffers<'a>,
+        out: &RenderBuffers<'a>,
+        n_rays: u32,
+        background: [f32; 3],
+        threshold: f32,
+    ) -> Result<()> {
+        match (self.config.encoding.footprint_weighting, &footprint) {
+            (true, None) => {
+                return Err(Error::Invalid(
+                    "render_fused: the model weights its hash levels by the samples' \
+                     footprint; pass the rays' cones (record_footprint with a FusedFootprint)"
+                        .into(),
+                ))
+            }
+            (false, Some(_)) => {
+                return Err(Error::Invalid(
+                    "render_fused: rays' cones passed for a model without footprint \
+                     weighting (encoding.footprint_weighting)"
+                        .into(),
+                ))
+            }
+            (true, Some(f)) if !(f.scale.is_finite() && f.scale > 0.0) => {
+                return Err(Error::Invalid(format!(
+                    "render_fused: grid units per world unit {}; it must be finite and positive",
+                    f.scale
+                )))
+            }
+            _ => {}
+        }
         if n_rays == 0 {
             return Ok(());
         }
@@ -377,6 +454,9 @@ impl FusedRenderer {
         out.depth.require(k, "depth", 4 * r)?;
         out.median_depth.require(k, "median depth", 4 * r)?;
         out.samples_used.require(k, "samples used", 4 * r)?;
+        if let Some(f) = &footprint {
+            f.radius.require(k, "radius", 4 * r)?;
+        }
         let m = MarchPush::new(params, n_rays, 0, None);
         let push = RenderFusedPush {
             n_rays,
@@ -401,24 +481,30 @@ impl FusedRenderer {
             bg_r: background[0],
             bg_g: background[1],
             bg_b: background[2],
+            footprint_scale: footprint.map_or(0.0, |f| f.scale),
+            pad0: 0,
             wd: field.density.device_address(),
             wc: field.color.device_address(),
         };
+        let mut binds = vec![
+            Bind::Read(rays.origins),
+            Bind::Read(rays.dirs),
+            Bind::Read(bitfield),
+            Bind::Read(field.table),
+            Bind::Read(field.density),
+            Bind::Read(field.color),
+            Bind::Write(out.color),
+            Bind::Write(out.opacity),
+            Bind::Write(out.depth),
+            Bind::Write(out.median_depth),
+            Bind::Write(out.samples_used),
+        ];
+        if let Some(f) = &footprint {
+            binds.push(Bind::Read(f.radius));
+        }
         rec.dispatch(
             &self.pipeline,
-            &[
-                Bind::Read(rays.origins),
-                Bind::Read(rays.dirs),
-                Bind::Read(bitfield),
-                Bind::Read(field.table),
-                Bind::Read(field.density),
-                Bind::Read(field.color),
-                Bind::Write(out.color),
-                Bind::Write(out.opacity),
-                Bind::Write(out.depth),
-                Bind::Write(out.median_depth),
-                Bind::Write(out.samples_used),
-            ],
+            &binds,
             bytemuck::bytes_of(&push),
             [self.pipeline.groups_for(r), 1, 1],
         )

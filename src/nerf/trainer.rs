@@ -18,8 +18,9 @@ use crate::kernels::ray_batch::CameraTable;
 use crate::kernels::ray_batch::{RayBatch, RayBatchOptions, RayGenerator, TrainImages};
 use crate::kernels::reduce::ReduceSum;
 use crate::kernels::render_fused::{
-    check_supported, FieldBuffers, FusedRenderer, RenderBuffers, RenderPath,
+    check_supported, FieldBuffers, FusedFootprint, FusedRenderer, RenderBuffers, RenderPath,
 };
+use crate::kernels::sample_footprint::{grid_units_per_world, SampleFootprint};
 use crate::nerf::checkpoint::{Checkpoint, Tensor};
 use crate::nerf::config::ModelConfig;
 use crate::nerf::field::{Appearance, Field};
@@ -149,6 +150,11 @@ pub struct Trainer<'c> {
     seed: u32,
     /// Compaction is on (configured, and the marcher's capacity has room).
     compact: bool,
+    /// Models whose hash grid weights its levels by the samples' footprint
+    /// (`instant_ngp_mip`): the kernel that writes the field's
+    /// `scratch.footprint` after every march, with the march domain's grid
+    /// units per world unit.
+    footprint: Option<(SampleFootprint, f32)>,
     render_path: std::cell::Cell<RenderPath>,
     fused: std::sync::OnceLock<FusedRenderer>,
     round: std::sync::OnceLock<CompositeRound>,
@@ -298,10 +304,43 @@ impl<'c> Trainer<'c> {
             step: 0,
             seed: seed as u32,
             compact,
+            footprint: if config.encoding.footprint_weighting {
+                Some((SampleFootprint::new(ctx)?, grid_units_per_world(&params)))
+            } else {
+                None
+            },
             render_path: std::cell::Cell::new(RenderPath::for_model(ctx, config)),
             fused: std::sync::OnceLock::new(),
             round: std::sync::OnceLock::new(),
         })
+    }
+
+    /// Records, for a footprint-weighted grid, each sample's footprint from
+    /// the last march's ranges and `t` and the rays' cones (`radius`, `[n_rays]`
+    /// f32) into the field's scratch, for every sample slot the marcher may
+    /// have written (inside the caller's timing scope: part of the march).
+    /// Nothing for a plain grid.
+    fn record_footprint<'a>(
+        &'a self,
+        rec: &mut crate::vk::Recorder<'a>,
+        radius: &'a Buffer,
+        n_rays: u32,
+    ) -> Result<()> {
+        let (Some((kernel, scale)), Some(out)) = (&self.footprint, &self.field.scratch.footprint)
+        else {
+            return Ok(());
+        };
+        let s = &self.samples;
+        kernel.record(
+            rec,
+            &s.rays,
+            &s.t,
+            radius,
+            out,
+            *scale,
+            n_rays,
+            self.field.scratch.capacity,
+        )
     }
 
     /// The marcher's outputs, as the marcher writes them.
@@ -522,10 +561,14 @@ impl<'c> Trainer<'c> {
             if let Some((fused, median)) = &fused {
                 let f = &self.field;
                 rec.begin_scope("fused render")?;
-                fused.record(
+                fused.record_footprint(
                     &mut rec,
                     &self.params,
                     &rays,
+                    self.footprint.as_ref().map(|(_, scale)| FusedFootprint {
+                        radius: rb.radius,
+                        scale: *scale,
+                    }),
                     self.grid.bitfield(),
                     &FieldBuffers {
                         table: &f.table.values,
@@ -610,6 +653,8 @@ impl<'c> Trainer<'c> {
                 limit,
                 &t_state,
             )?;
+            // The rays' cones: written with the rays by record_render.
+            self.record_footprint(&mut rec, &self.batch.radius, n_rays)?;
             rec.end_scope()?;
             out.add_stages(self.ctx.submit(rec)?);
             let totals: Vec<u32> = self.ctx.download(&s.totals)?;
@@ -797,6 +842,7 @@ impl<'c> Trainer<'c> {
             n_rays,
             Some(self.seed ^ self.step),
         )?;
+        self.record_footprint(&mut rec, rb.radius, n_rays)?;
         rec.end_scope()?;
         stages.extend(self.ctx.submit(rec)?);
         let totals: Vec<u32> = self.ctx.download(&s.totals)?;
@@ -834,6 +880,7 @@ impl<'c> Trainer<'c> {
                 fwd.samples_used,
                 self.field.scratch.train_capacity,
             )?;
+            self.record_footprint(&mut rec, rb.radius, n_rays)?;
             rec.end_scope()?;
             // The field's own scopes nest inside this one: only the outer
             // one is reported, so that a step's stages partition it (each

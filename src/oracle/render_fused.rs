@@ -3,13 +3,17 @@
 //! March every ray ([`super::march::march`]), evaluate the field at every
 //! sample ([`field_forward`]: hash encoding, density MLP, glue, SH, colour
 //! MLP, each through its own oracle), composite ([`super::composite::composite_forward`]).
-//! The fused kernel must give the same pixels as this chain.
+//! The fused kernel must give the same pixels as this chain. With a
+//! footprint-weighted grid ([`render_fused_footprint`]) each sample's
+//! footprint comes from its ray's cone ([`super::sample_footprint`]) and the
+//! hash encoding weights its levels by it.
 
 use super::composite::{composite_forward, RaySamples};
 use super::field_glue::field_glue_forward;
-use super::hash_encode::hash_encode_forward;
+use super::hash_encode::hash_encode_forward_footprint;
 use super::march::{march, MarchParams};
 use super::mlp::mlp_forward;
+use super::sample_footprint::{grid_units_per_world, sample_footprint};
 use super::sh_encode::sh_encode_forward;
 use crate::config::ModelConfig;
 
@@ -25,15 +29,18 @@ pub struct FieldParams<'a> {
 }
 
 /// `(sigma [S], rgb [S, 3])` of the field at `positions` (`[S, 3]`, in the
-/// march domain's `[0, 1]^3`) seen along `dirs` (`[S, 3]`, unit).
+/// march domain's `[0, 1]^3`) seen along `dirs` (`[S, 3]`, unit), the hash
+/// levels weighted by `footprint` (`[S]`, grid units) where it is given.
 pub fn field_forward(
     config: &ModelConfig,
     params: &FieldParams,
     positions: &[f32],
+    footprint: Option<&[f32]>,
     dirs: &[f32],
 ) -> (Vec<f32>, Vec<f32>) {
     let n = positions.len() / 3;
-    let encoded = hash_encode_forward(&config.encoding, positions, params.table);
+    let encoded =
+        hash_encode_forward_footprint(&config.encoding, positions, footprint, params.table);
     let (density_out, _) = mlp_forward(&config.network, params.density, &encoded, n);
     let sh = sh_encode_forward(config.dir_encoding.degree, dirs);
     let glue = field_glue_forward(&config.glue(), &density_out, &sh);
@@ -72,8 +79,49 @@ pub fn render_fused(
     background: [f32; 3],
     threshold: f32,
 ) -> RenderOutput {
+    render_fused_footprint(
+        config,
+        params,
+        march_params,
+        bitfield,
+        origins,
+        dirs,
+        None,
+        background,
+        threshold,
+    )
+}
+
+/// [`render_fused`] with the rays' cones `radius` (`[n]`, the base radius
+/// per unit distance) for a footprint-weighted grid: each sample's footprint
+/// is [`sample_footprint`]'s, `radius * grid_units_per_world * t`.
+#[allow(clippy::too_many_arguments)]
+pub fn render_fused_footprint(
+    config: &ModelConfig,
+    params: &FieldParams,
+    march_params: &MarchParams,
+    bitfield: &[u32],
+    origins: &[f32],
+    dirs: &[f32],
+    radius: Option<&[f32]>,
+    background: [f32; 3],
+    threshold: f32,
+) -> RenderOutput {
     let marched = march(march_params, bitfield, origins, dirs, None, u32::MAX);
-    let (sigma, rgb) = field_forward(config, params, &marched.positions, &marched.dirs);
+    let footprint = radius.map(|radius| {
+        let rays: Vec<u32> = marched.rays.iter().flatten().copied().collect();
+        let mut fp = vec![0f32; marched.t.len()];
+        let scale = grid_units_per_world(march_params);
+        sample_footprint(&rays, &marched.t, radius, scale, radius.len(), &mut fp);
+        fp
+    });
+    let (sigma, rgb) = field_forward(
+        config,
+        params,
+        &marched.positions,
+        footprint.as_deref(),
+        &marched.dirs,
+    );
     let n_rays = origins.len() / 3;
     let bg = background.repeat(n_rays);
     let out = composite_forward(
