@@ -920,9 +920,9 @@ fn oracle_footprint_forward_weights_each_level() {
     let got = hash_encode_forward_footprint(&cfg, &pos, Some(&fp), &table);
     let width = cfg.n_output_dims();
     let (mut faded, mut kept) = (0, 0);
-    for i in 0..n {
+    for (i, &sigma) in fp.iter().enumerate() {
         for (l, level) in lv.iter().enumerate() {
-            let s = fp[i] as f64;
+            let s = sigma as f64;
             let n_l = level.scale as f64;
             let w = if s == 0.0 {
                 1.0

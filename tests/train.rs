@@ -3,7 +3,7 @@
 
 mod common;
 
-use vknerf::data::{load_blender, Split};
+use vknerf::data::{load_blender, Dataset, Split};
 use vknerf::eval::metrics::psnr;
 use vknerf::nerf::config::ModelConfig;
 use vknerf::nerf::trainer::Trainer;
@@ -21,9 +21,10 @@ fn tiny_config() -> ModelConfig {
     cfg
 }
 
-#[test]
-fn training_a_tiny_scene_reaches_a_psnr_floor_on_held_out_views() {
-    let dir = std::env::temp_dir().join(format!("vknerf-train-test-{}", std::process::id()));
+/// The tiny scene (40 views of 48 pixels) generated into a fresh folder
+/// named by `tag`: the folder and its train and test splits.
+fn tiny_scene(tag: &str) -> (std::path::PathBuf, Dataset, Dataset) {
+    let dir = std::env::temp_dir().join(format!("vknerf-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     generate(
         &dir,
@@ -36,6 +37,28 @@ fn training_a_tiny_scene_reaches_a_psnr_floor_on_held_out_views() {
     .unwrap();
     let train = load_blender(&dir, Split::Train, 1).unwrap();
     let test = load_blender(&dir, Split::Test, 1).unwrap();
+    (dir, train, test)
+}
+
+/// Mean PSNR of `trainer`'s renders of every test view, and of the white
+/// background, on white.
+fn mean_test_psnr(trainer: &Trainer, test: &Dataset) -> (f64, f64) {
+    let (mut sum, mut baseline) = (0.0, 0.0);
+    for (i, frame) in test.frames.iter().enumerate() {
+        let out = trainer.render(&frame.camera, [1.0; 3]).unwrap();
+        let truth = test.rgb_f32(i);
+        let p = psnr(&out.rgb, &truth);
+        baseline += psnr(&vec![1.0f32; truth.len()], &truth);
+        eprintln!("test view {i}: {p:.2} dB");
+        sum += p;
+    }
+    let n = test.frames.len() as f64;
+    (sum / n, baseline / n)
+}
+
+#[test]
+fn training_a_tiny_scene_reaches_a_psnr_floor_on_held_out_views() {
+    let (dir, train, test) = tiny_scene("train-test");
     let ctx = common::context();
     let cfg = tiny_config();
     let mut trainer = Trainer::new(&ctx, &train, &cfg, 7).unwrap();
@@ -53,19 +76,7 @@ fn training_a_tiny_scene_reaches_a_psnr_floor_on_held_out_views() {
         }
     }
     assert!(last.is_some());
-    let mut sum = 0.0;
-    let mut baseline = 0.0;
-    for (i, frame) in test.frames.iter().enumerate() {
-        let out = trainer.render(&frame.camera, [1.0, 1.0, 1.0]).unwrap();
-        let truth = test.rgb_f32(i);
-        let p = psnr(&out.rgb, &truth);
-        let white = vec![1.0f32; truth.len()];
-        baseline += psnr(&white, &truth);
-        eprintln!("test view {i}: {p:.2} dB");
-        sum += p;
-    }
-    let n = test.frames.len() as f64;
-    let (mean, baseline) = (sum / n, baseline / n);
+    let (mean, baseline) = mean_test_psnr(&trainer, &test);
     eprintln!("mean test PSNR {mean:.2} dB, white-background baseline {baseline:.2} dB");
     // The floor: predicting the white background everywhere scores about
     // 13 dB here; this model reached 26 dB at this seed on lavapipe. 22 dB
@@ -216,23 +227,12 @@ fn precompiling_on_threads_dispatches_each_kernel_once() {
 /// At the training resolution the footprint is a pixel's, and the levels it
 /// fades are those finer than a pixel, which a 48-pixel view cannot show:
 /// the weighting must cost the model no more than the plain run's 4 dB
-/// margin. Measured on lavapipe at this seed: see the test's output
-/// (`mean test PSNR`), 25-26 dB as the plain model.
+/// margin. Measured on lavapipe at this seed: 26.24 dB (baseline 12.97 dB),
+/// as the plain model's 26 dB; the footprints ran 1.2e-2 to 2.7e-2 grid
+/// units, fading the finest level (N_max 256) to weights of 0.06 to 0.12.
 #[test]
 fn instant_ngp_mip_trains_and_round_trips_a_checkpoint() {
-    let dir = std::env::temp_dir().join(format!("vknerf-train-mip-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    generate(
-        &dir,
-        &GenerateOptions {
-            views: 40,
-            size: 48,
-            seed: 3,
-        },
-    )
-    .unwrap();
-    let train = load_blender(&dir, Split::Train, 1).unwrap();
-    let test = load_blender(&dir, Split::Test, 1).unwrap();
+    let (dir, train, test) = tiny_scene("train-mip");
     let sized = ModelConfig::preset_for("instant_ngp_mip", &train).unwrap();
     let plain = ModelConfig::preset_for("instant_ngp", &train).unwrap();
     assert_eq!(sized.preset, "instant_ngp_mip");
@@ -270,15 +270,7 @@ fn instant_ngp_mip_trains_and_round_trips_a_checkpoint() {
         }
     }
     assert!(last.is_some());
-    let (mut sum, mut baseline) = (0.0, 0.0);
-    for (i, frame) in test.frames.iter().enumerate() {
-        let out = trainer.render(&frame.camera, [1.0; 3]).unwrap();
-        let truth = test.rgb_f32(i);
-        sum += psnr(&out.rgb, &truth);
-        baseline += psnr(&vec![1.0f32; truth.len()], &truth);
-    }
-    let n = test.frames.len() as f64;
-    let (mean, baseline) = (sum / n, baseline / n);
+    let (mean, baseline) = mean_test_psnr(&trainer, &test);
     eprintln!("instant_ngp_mip: mean test PSNR {mean:.2} dB, white baseline {baseline:.2} dB");
     assert!(
         baseline < 16.0,

@@ -263,12 +263,15 @@ pub fn corner(grid: [u32; 3], frac: [f32; 3], c: u32) -> ([u32; 3], f32, [f32; 3
 /// 7.1.26 (Handbook of Mathematical Functions, 1964): `erf(x) = 1 - (a1 t + a2
 /// t^2 + a3 t^3 + a4 t^4 + a5 t^5) exp(-x^2)`, `t = 1 / (1 + p x)`, absolute
 /// error at most 1.5e-7 in exact arithmetic. The same coefficients and
-/// operations in `f32` as `erf_as` in `glsl/common/erf.glsl` (GLSL has no erf).
+/// operations in `f32` as `erf_as` in `glsl/common/erf.glsl` (GLSL has no erf);
+/// the literals here are the shortest that round to the same `f32` as the
+/// book's 9-digit coefficients there (p = 0.3275911, a1..a5 = 0.254829592,
+/// -0.284496736, 1.421413741, -1.453152027, 1.061405429).
 pub fn erf(x: f32) -> f32 {
     let t = 1.0 / (1.0 + 0.3275911 * x);
     let poly = t
-        * (0.254829592
-            + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429))));
+        * (0.254_829_6
+            + t * (-0.284_496_72 + t * (1.421_413_8 + t * (-1.453_152_1 + t * 1.061_405_4))));
     1.0 - poly * (-(x * x)).exp()
 }
 
@@ -281,7 +284,7 @@ pub fn erf(x: f32) -> f32 {
 /// negative) gives exactly 1, the unweighted grid. As `footprint_weight` in
 /// `glsl/common/hash_grid.glsl`.
 pub fn footprint_weight(sigma: f32, scale: f32) -> f32 {
-    let u = 2.82842712 * sigma * scale;
+    let u = 2.828_427 * sigma * scale;
     erf(1.0 / u.max(0.125))
 }
 
