@@ -434,7 +434,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                         serde_json::to_string(&cfg).expect("plain data")
                     );
                 } else {
-                    println!("{name:<12} {about}");
+                    println!("{name:<16} {about}");
                 }
             }
             Ok(true)
