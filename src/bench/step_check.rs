@@ -300,6 +300,14 @@ impl OracleScene {
                     .into(),
             ));
         }
+        if config.encoding.footprint_weighting {
+            return Err(Error::Invalid(
+                "step check: the oracle step has no footprint-weighted hash grid \
+                 (instant_ngp_mip); check a model without it \
+                 (encoding.footprint_weighting = false)"
+                    .into(),
+            ));
+        }
         let cameras = dataset
             .frames
             .iter()
