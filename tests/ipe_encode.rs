@@ -346,7 +346,7 @@ fn an_identity_is_refused() {
 
 #[test]
 fn integrated_position_encoding_config_has_the_ipe_width_and_round_trips() {
-    use vknerf::nerf::config::{ModelConfig, PositionEncoding};
+    use vknerf::nerf::config::{HierarchicalMode, ModelConfig, PositionEncoding};
     // NeRF's preset with Mip-NeRF's encoding swapped in: L = 16, 96 features.
     let mut cfg = ModelConfig::preset("nerf").unwrap();
     let dense = cfg.dense.as_mut().unwrap();
@@ -359,6 +359,10 @@ fn integrated_position_encoding_config_has_the_ipe_width_and_round_trips() {
     );
     dense.position_encoding = ipe;
     dense.trunk.n_input = 96;
+    // Intervals are what the encoding reads: NeRF's point samples are refused.
+    let err = cfg.validate().unwrap_err().to_string();
+    assert!(err.contains("mip_nerf"), "{err}");
+    cfg.dense.as_mut().unwrap().hierarchical = HierarchicalMode::MipNerf;
     cfg.validate().unwrap();
     let json = serde_json::to_string(&cfg).unwrap();
     let back: ModelConfig = serde_json::from_str(&json).unwrap();

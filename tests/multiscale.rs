@@ -96,3 +96,49 @@ fn train_and_eval_report_every_scale() {
     assert_ne!(code, Some(0));
     assert_contains(&text, &["render --multiscale", "--data"]);
 }
+
+/// `vknerf-bench quality --multiscale`: each point carries PSNR and SSIM per
+/// scale (four), and its PSNR is their average.
+#[test]
+fn quality_bench_reports_every_scale() {
+    let dir = TempDir::new("multiscale_quality");
+    let scene = dir.path().join("scene");
+    let gen = vknerf::scene::generator::GenerateOptions {
+        views: 8,
+        size: 32,
+        seed: 6,
+    };
+    vknerf::scene::generator::generate(&scene, &gen).unwrap();
+    let json = dir.path().join("quality.json");
+    let o = Command::new(env!("CARGO_BIN_EXE_vknerf-bench"))
+        .args(["quality", "--presets", "demo", "--batch-samples", "8192"])
+        .args(["--seconds", "2", "--fractions", "1", "--eval-views", "1"])
+        .arg("--multiscale")
+        .arg("--data")
+        .arg(&scene)
+        .arg("--charts")
+        .arg(dir.path().join("q"))
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    let text =
+        String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{text}");
+    assert_contains(&text, &["PSNR (SSIM) per scale", " 1/8: "]);
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let point = &doc["runs"][0]["points"][0];
+    let scales = point["scales"].as_array().expect("scales in each point");
+    let got: Vec<u64> = scales
+        .iter()
+        .map(|s| s["scale"].as_u64().unwrap())
+        .collect();
+    assert_eq!(got, [1, 2, 4, 8]);
+    let avg = scales
+        .iter()
+        .map(|s| s["psnr"]["median"].as_f64().unwrap())
+        .sum::<f64>()
+        / 4.0;
+    assert!((point["psnr"]["median"].as_f64().unwrap() - avg).abs() < 1e-9);
+}
