@@ -888,3 +888,62 @@ fn multiscale_copies_are_box_filtered_and_share_the_draw() {
     assert!(err.contains("multiscale") && err.contains(".png"), "{err}");
     assert!(multiscale(&base, 0).is_err());
 }
+
+/// D-NeRF's per-frame `time`: read into `Frame::time`; `warp_id` numbers the
+/// train split's sorted distinct times, val/test frames take the code of the
+/// training time they match (or the nearest, with a warning); a static
+/// dataset has neither and no warp codes.
+#[test]
+fn blender_times_give_warp_ids_from_the_train_split() {
+    let (dir, mut doc) = blender_folder("times", 4);
+    let static_train = load_blender(dir.path(), Split::Train, 1).unwrap();
+    assert_eq!(static_train.n_warp_codes(), 0);
+    assert!(static_train
+        .frames
+        .iter()
+        .all(|f| f.time.is_none() && f.warp_id.is_none() && f.appearance_id.is_none()));
+    // Times out of order and repeated: codes follow the sorted distinct times.
+    let times = [0.5, 0.0, 1.0, 0.5];
+    for (f, t) in doc["frames"].as_array_mut().unwrap().iter_mut().zip(times) {
+        f["time"] = json!(t);
+    }
+    write_json(&train_json(&dir), &doc);
+    let train = load_blender(dir.path(), Split::Train, 1).unwrap();
+    let ids: Vec<_> = train.frames.iter().map(|f| f.warp_id).collect();
+    assert_eq!(ids, [Some(1), Some(0), Some(2), Some(1)]);
+    assert_eq!(train.frames[2].time, Some(1.0));
+    assert_eq!(train.n_warp_codes(), 3);
+    assert!(train.warnings.is_empty(), "{:?}", train.warnings);
+    // A val split: one frame at a training instant, one between two.
+    let mut val = doc.clone();
+    val["frames"] = json!([doc["frames"][0].clone(), doc["frames"][1].clone()]);
+    val["frames"][0]["time"] = json!(1.0);
+    val["frames"][1]["time"] = json!(0.3);
+    write_json(&dir.path().join("transforms_val.json"), &val);
+    let v = load_blender(dir.path(), Split::Val, 1).unwrap();
+    let ids: Vec<_> = v.frames.iter().map(|f| f.warp_id).collect();
+    assert_eq!(ids, [Some(2), Some(1)], "0.3 is nearest 0.5");
+    assert_eq!(v.warnings.len(), 1, "{:?}", v.warnings);
+    assert!(v.warnings[0].contains("frames[1]") && v.warnings[0].contains("0.3"));
+}
+
+/// A bad `time` names the file and the field; so does a split where only
+/// some frames have one.
+#[test]
+fn blender_bad_times_name_the_field() {
+    for (bad, words) in [
+        (json!("soon"), vec!["frames[1].time", "a number"]),
+        (json!(1.5), vec!["frames[1].time", "[0, 1]"]),
+        (json!(-0.1), vec!["frames[1].time", "[0, 1]"]),
+    ] {
+        let (dir, mut doc) = blender_folder("badtime", 2);
+        doc["frames"][0]["time"] = json!(0.0);
+        doc["frames"][1]["time"] = bad;
+        write_json(&train_json(&dir), &doc);
+        expect_error(&dir, &words);
+    }
+    let (dir, mut doc) = blender_folder("sometimes", 3);
+    doc["frames"][1]["time"] = json!(0.2);
+    write_json(&train_json(&dir), &doc);
+    expect_error(&dir, &["frames[0].time", "every frame needs one"]);
+}

@@ -70,6 +70,9 @@ fn frames(rng: &mut Rng, n: usize, w: u32, h: u32, alpha: bool, distorted: bool)
                 depth_file: None,
                 bounds: None,
                 scale: 1,
+                time: None,
+                warp_id: None,
+                appearance_id: None,
             }
         })
         .collect()

@@ -948,6 +948,9 @@ pub fn ray_batch(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>>
                 depth_file: None,
                 bounds: None,
                 scale: 1,
+                time: None,
+                warp_id: None,
+                appearance_id: None,
             }
         })
         .collect();

@@ -33,6 +33,17 @@
 //!   `scene_aabb` defaults to the NDC box [`NDC_AABB`];
 //! - per frame `bounds: [near, far]`, the view's near and far z-depth (world
 //!   units), with `0 < near < far`.
+//!
+//! Moving scenes (D-NeRF's key, which vknerf's `generate --motion` writes):
+//! a frame's optional `time`, a number in `[0, 1]`, is its capture time
+//! ([`Frame::time`]); either every frame of a split has one or none does.
+//! [`Frame::warp_id`] is then the index of the frame's time among the sorted
+//! distinct times of the **train** split (`transforms_train.json` is read
+//! for its times when loading val or test), so a view at the same instant as
+//! a training frame shares its deformation code. A val/test time that no
+//! training time matches within [`TIME_MATCH`] takes the nearest one's id,
+//! with a warning; without a train file a split indexes its own times, with
+//! a warning.
 
 use std::path::Path;
 
@@ -47,6 +58,10 @@ use super::{
 
 /// The scene box of the NeRF-synthetic scenes: `[-1.5, 1.5]^3`.
 pub const BLENDER_AABB: Aabb = Aabb::new(Vec3::splat(-1.5), Vec3::splat(1.5));
+
+/// How close (in normalised time) a val/test frame's `time` must be to a
+/// training frame's to share its warp code without a warning.
+pub const TIME_MATCH: f32 = 1e-6;
 
 /// Loads one split of a Blender-format folder; `downscale` >= 1.
 pub fn load_blender(dir: &Path, split: Split, downscale: u32) -> Result<Dataset, DatasetError> {
@@ -131,6 +146,9 @@ pub fn load_blender(dir: &Path, split: Split, downscale: u32) -> Result<Dataset,
         None => [1.0; 3],
     };
     let entries = j.frames(&root, split)?;
+    let mut warnings = Vec::new();
+    let times = read_times(&j, entries.iter().map(|e| (e.index, e.value)))?;
+    let warp_ids = warp_ids(dir, &path, split, &times, &mut warnings)?;
     let mut pending = Vec::with_capacity(entries.len());
     let mut bounds = Vec::with_capacity(entries.len());
     for e in entries {
@@ -161,7 +179,6 @@ pub fn load_blender(dir: &Path, split: Split, downscale: u32) -> Result<Dataset,
     }
     let images = decode_all(&pending)?;
     let (w0, h0) = (images[0].width, images[0].height);
-    let mut warnings = Vec::new();
     let images = check_sizes_and_downscale(&path, &pending, images, downscale, &mut warnings)?;
     let full = Intrinsics::from_fov_x(w0, h0, angle as f32);
     let intrinsics = full.downscaled(downscale);
@@ -176,13 +193,17 @@ pub fn load_blender(dir: &Path, split: Split, downscale: u32) -> Result<Dataset,
         .into_iter()
         .zip(images)
         .zip(bounds)
-        .map(|((p, image), bounds)| Frame {
+        .zip(times.iter().zip(&warp_ids))
+        .map(|(((p, image), bounds), (&time, &warp_id))| Frame {
             camera: Camera::new(intrinsics, p.c2w),
             image,
             file: p.image_path,
             depth_file: p.depth_file,
             bounds,
             scale: 1,
+            time,
+            warp_id,
+            appearance_id: None,
         })
         .collect();
     let description = format!(
@@ -214,7 +235,134 @@ pub fn load_blender(dir: &Path, split: Split, downscale: u32) -> Result<Dataset,
         height: intrinsics.height,
         downscale,
         warnings,
+        background_points: Vec::new(),
     })
+}
+
+/// The `time` of each frame (`(index, object)` of the `frames` array): all
+/// `None` when no frame has one; a number in `[0, 1]` each when any has one.
+fn read_times<'v>(
+    j: &Json<'_>,
+    frames: impl Iterator<Item = (usize, &'v Value)>,
+) -> Result<Vec<Option<f32>>, DatasetError> {
+    let mut times = Vec::new();
+    let mut first_with: Option<usize> = None;
+    let mut first_without: Option<usize> = None;
+    for (i, f) in frames {
+        let field = format!("frames[{i}].time");
+        match j.get(f, "time") {
+            None => {
+                first_without.get_or_insert(i);
+                times.push(None);
+            }
+            Some(v) => {
+                first_with.get_or_insert(i);
+                let t = j.number(v, &field)?;
+                if !(0.0..=1.0).contains(&t) {
+                    return Err(j.invalid(
+                        &field,
+                        format!("{t} is not a capture time normalised to [0, 1]"),
+                    ));
+                }
+                times.push(Some(t as f32));
+            }
+        }
+        if let (Some(with), Some(without)) = (first_with, first_without) {
+            return Err(j.missing(
+                &format!("frames[{without}].time"),
+                &format!(" (frames[{with}] has a time: in a moving scene every frame needs one)"),
+            ));
+        }
+    }
+    Ok(times)
+}
+
+/// The sorted distinct values of `times` (those present).
+fn distinct_times(times: &[Option<f32>]) -> Vec<f32> {
+    let mut d: Vec<f32> = times.iter().flatten().copied().collect();
+    d.sort_by(f32::total_cmp);
+    d.dedup();
+    d
+}
+
+/// Each frame's warp id: the index of its time among the train split's
+/// sorted distinct times (see the module documentation); all `None` for a
+/// static split.
+fn warp_ids(
+    dir: &Path,
+    path: &Path,
+    split: Split,
+    times: &[Option<f32>],
+    warnings: &mut Vec<String>,
+) -> Result<Vec<Option<u32>>, DatasetError> {
+    if times.iter().all(Option::is_none) {
+        return Ok(vec![None; times.len()]);
+    }
+    let codes = if split == Split::Train {
+        distinct_times(times)
+    } else {
+        let train = dir.join("transforms_train.json");
+        if train.is_file() {
+            let root = read_json(&train, "Blender transforms file (train split)")?;
+            let tj = Json { path: &train };
+            let frames = tj
+                .get(&root, "frames")
+                .ok_or_else(|| tj.missing("frames", ""))?;
+            let frames = tj.array(frames, "frames")?;
+            let train_times = read_times(&tj, frames.iter().enumerate())?;
+            if train_times.iter().all(Option::is_none) {
+                return Err(tj.missing(
+                    "frames[0].time",
+                    &format!(
+                        " ({} has times, so the train split needs them to number the warp codes)",
+                        path.display()
+                    ),
+                ));
+            }
+            distinct_times(&train_times)
+        } else {
+            super::warn(
+                warnings,
+                format!(
+                    "{}: no transforms_train.json beside it: warp ids index this split's own \
+                     distinct times, not the training codes",
+                    path.display()
+                ),
+            );
+            distinct_times(times)
+        }
+    };
+    let mut unmatched = Vec::new();
+    let ids = times
+        .iter()
+        .enumerate()
+        .map(|(i, t)| {
+            let t = t.expect("read_times: all or none");
+            let (k, gap) = codes
+                .iter()
+                .enumerate()
+                .map(|(k, &c)| (k, (c - t).abs()))
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .expect("a moving split has at least one time");
+            if gap > TIME_MATCH {
+                unmatched.push(format!("frames[{i}] (time {t}, nearest {})", codes[k]));
+            }
+            Some(k as u32)
+        })
+        .collect();
+    if !unmatched.is_empty() {
+        super::warn(
+            warnings,
+            format!(
+                "{}: {} frame(s) match no training time within {TIME_MATCH}; each takes the \
+                 nearest training time's warp code: {}",
+                path.display(),
+                unmatched.len(),
+                unmatched.join(", ")
+            ),
+        );
+    }
+    Ok(ids)
 }
 
 /// The `ndc` object: `near`, `fx_ndc`, `fy_ndc`, each finite and positive,

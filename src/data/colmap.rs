@@ -1528,6 +1528,9 @@ pub fn load_colmap(dir: &Path, split: Split, opts: &LoadOptions) -> Result<Datas
             depth_file: None,
             bounds: b.map(|b| b.map(|x| x * t.scale)),
             scale: 1,
+            time: None,
+            warp_id: None,
+            appearance_id: None,
         })
         .collect();
     let world_points = model

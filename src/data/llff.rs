@@ -290,6 +290,9 @@ pub fn load_llff(dir: &Path, split: Split, opts: &LoadOptions) -> Result<Dataset
             depth_file: None,
             bounds: Some(bounds[i].map(|b| b * t.scale)),
             scale: 1,
+            time: None,
+            warp_id: None,
+            appearance_id: None,
         })
         .collect();
     let capture = Capture {

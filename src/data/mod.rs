@@ -244,6 +244,18 @@ pub struct Frame {
     /// multiscale protocol, each pixel an `scale x scale` block of the
     /// loaded image's).
     pub scale: u32,
+    /// The capture time of a moving scene, normalised to `[0, 1]` (D-NeRF's
+    /// per-frame `"time"`, Nerfies' metadata `time`); `None` for a static
+    /// dataset.
+    pub time: Option<f32>,
+    /// Which deformation latent code the frame uses (row of the warp-code
+    /// table, Nerfies' `warp_id`); `None` for a static dataset. For the
+    /// Blender format it is the index of the frame's time among the sorted
+    /// distinct times of the train split.
+    pub warp_id: Option<u32>,
+    /// Which appearance latent code the frame uses (Nerfies'
+    /// `appearance_id`); `None` when the format gives none.
+    pub appearance_id: Option<u32>,
 }
 
 /// One split of a dataset, loaded.
@@ -292,6 +304,11 @@ pub struct Dataset {
     pub downscale: u32,
     /// Every warning the loader printed (also written to stderr).
     pub warnings: Vec<String>,
+    /// Points known to lie on surfaces that do not move (Nerfies'
+    /// `points.npy`, or vknerf's `background_points.npy` beside a Blender
+    /// dataset's JSONs), in this dataset's world (after the loader's
+    /// normalisation of the cameras); empty when the dataset has none.
+    pub background_points: Vec<Vec3>,
 }
 
 impl Dataset {
@@ -315,6 +332,19 @@ impl Dataset {
     pub fn with_aabb(mut self, aabb: Aabb) -> Self {
         self.aabb = aabb;
         self
+    }
+
+    /// How many deformation latent codes the train split uses: one more than
+    /// the largest `warp_id` of the train split's frames (the rows of the
+    /// warp-code table), 0 for a static dataset (no frame has a `warp_id`).
+    /// Call it on the train split; a val/test split's ids index the same
+    /// table (their loaders map them onto the train split's codes).
+    pub fn n_warp_codes(&self) -> u32 {
+        self.frames
+            .iter()
+            .filter_map(|f| f.warp_id)
+            .max()
+            .map_or(0, |m| m + 1)
     }
 
     /// Frame `i`'s float RGB composited on the dataset's background.
@@ -1176,6 +1206,7 @@ pub(crate) fn capture_dataset(c: Capture, norm: &Normalization, downscale: u32) 
         height,
         downscale,
         warnings: c.warnings,
+        background_points: Vec::new(),
     }
 }
 

@@ -72,6 +72,9 @@ pub fn multiscale(dataset: &Dataset, levels: u32) -> Result<Dataset, DatasetErro
                 depth_file: None,
                 bounds: f.bounds,
                 scale: f.scale * n,
+                time: f.time,
+                warp_id: f.warp_id,
+                appearance_id: f.appearance_id,
             });
         }
     }

@@ -236,6 +236,9 @@ pub fn load_ngp(path: &Path, split: Split, downscale: u32) -> Result<Dataset, Da
                 depth_file: None,
                 bounds,
                 scale: 1,
+                time: None,
+                warp_id: None,
+                appearance_id: None,
             }
         })
         .collect();
@@ -278,6 +281,7 @@ pub fn load_ngp(path: &Path, split: Split, downscale: u32) -> Result<Dataset, Da
         height,
         downscale,
         warnings,
+        background_points: Vec::new(),
     })
 }
 
