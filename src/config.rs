@@ -12,6 +12,8 @@ use crate::oracle::fourier_encode::FourierConfig;
 use crate::oracle::hash_encode::HashGridConfig;
 pub use crate::oracle::hierarchical::HierarchicalMode;
 use crate::oracle::mlp::{MlpConfig, OutputActivation};
+pub use crate::oracle::deform_encode::DeformEncodeConfig;
+pub use crate::oracle::se3_warp::WarpMode;
 
 /// How a dense field encodes its input position (in the box's `[0, 1]^3`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -347,6 +349,150 @@ pub struct AppearanceConfig {
     pub images: u32,
 }
 
+/// Nerfies' deformation field (Park et al. 2021): every training image has
+/// a learned warp code; a deformation MLP over the windowed positional
+/// encoding of a sample's position and its image's code outputs an SE(3)
+/// screw (or a translation, the paper's ablation) that moves the sample
+/// from the image's instant into one canonical (template) field, the hash
+/// grid. Regularised by the elastic loss (Geman-McClure on the log singular
+/// values of the warp's Jacobian, by finite differences) and the
+/// background loss (static points stay put), and made coarse-to-fine by
+/// the encoding's window, whose alpha grows linearly from 0 to `n_freqs`
+/// over `alpha_steps` steps (Nerfies eq. 8).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DeformationConfig {
+    /// SE(3) (Nerfies) or a translation field (the paper's ablation).
+    pub mode: WarpMode,
+    /// The position's windowed encoding and the code width (Nerfies: 8
+    /// frequencies, 8-d codes).
+    pub encoding: DeformEncodeConfig,
+    /// The deformation network: `encoding.width()` inputs, 6 outputs
+    /// (SE(3): rotation `r`, translation `v`) or 3 (translation), no output
+    /// activation.
+    pub network: MlpConfig,
+    /// Training images, one warp code each (set from the training split).
+    pub images: u32,
+    /// Steps over which the window's alpha grows from 0 to `n_freqs`; 0: the
+    /// whole encoding from the start (no coarse-to-fine).
+    pub alpha_steps: u32,
+    /// Weight of the elastic loss (0: off).
+    pub elastic_weight: f32,
+    /// Geman-McClure scale of the elastic loss (Nerfies: 0.03).
+    pub elastic_scale: f32,
+    /// Points a step whose warp Jacobian the elastic loss sees.
+    pub elastic_probes: u32,
+    /// Finite-difference step of the Jacobian, in the scene box's units.
+    pub elastic_step: f32,
+    /// Weight of the background loss (0: off; it needs static points, which
+    /// the dataset may not have).
+    pub background_weight: f32,
+    /// Geman-McClure scale of the background loss, box units (Nerfies: 0.001).
+    pub background_scale: f32,
+    /// Static points a step for the background loss.
+    pub background_points: u32,
+}
+
+/// Warp-code width of the `nerfies` preset (Nerfies' `num_warp_features`).
+pub const DEFAULT_WARP_CODE_DIMS: u32 = 8;
+
+impl DeformationConfig {
+    /// Nerfies' warp field for `images` training images: SE(3), the
+    /// position encoded with 8 frequencies, 8-d codes; elastic weight 1e-3
+    /// and scale 0.03, background weight 1 and scale 1e-3 (Nerfies'
+    /// `gpu_vrig_paper.gin`). Smaller than Nerfies' 6 x 128 trunk with a
+    /// skip: 3 hidden layers of 64 (no skip), so that the warp costs a
+    /// fraction of a step on a CPU device (`BENCHMARKS.md`). The window
+    /// opens over 200 steps (Nerfies: 80k of 250k steps, about a third of
+    /// training; a third of what 2 CPU cores train in a few minutes).
+    pub fn nerfies(images: u32) -> Self {
+        let encoding = DeformEncodeConfig {
+            n_freqs: 8,
+            code_dims: DEFAULT_WARP_CODE_DIMS,
+        };
+        DeformationConfig {
+            mode: WarpMode::Se3,
+            encoding,
+            network: MlpConfig::new(
+                encoding.width(),
+                64,
+                3,
+                6,
+                OutputActivation::None,
+            ),
+            images,
+            alpha_steps: 200,
+            elastic_weight: 1e-3,
+            elastic_scale: 0.03,
+            elastic_probes: 1024,
+            elastic_step: 1e-3,
+            background_weight: 1.0,
+            background_scale: 1e-3,
+            background_points: 1024,
+        }
+    }
+
+    /// This configuration with warp `mode`, the network's output resized.
+    pub fn with_mode(mut self, mode: WarpMode) -> Self {
+        self.mode = mode;
+        self.network.n_output = mode.n_params();
+        self
+    }
+
+    /// The window's alpha at `step` (1-based): `n_freqs * min(step /
+    /// alpha_steps, 1)`, or `n_freqs` with `alpha_steps = 0`.
+    pub fn alpha(&self, step: u32) -> f32 {
+        let full = self.encoding.n_freqs as f32;
+        if self.alpha_steps == 0 {
+            return full;
+        }
+        full * (step as f32 / self.alpha_steps as f32).min(1.0)
+    }
+
+    /// Checks the shape; the message says what to change.
+    pub fn validate(&self) -> Result<()> {
+        self.encoding.validate().map_err(Error::Invalid)?;
+        let width = self.encoding.width();
+        if self.network.n_input != width {
+            return Err(Error::Invalid(format!(
+                "deformation.network.n_input_dims is {} but 3 + 6 n_freqs + code_dims is {width}",
+                self.network.n_input
+            )));
+        }
+        let out = self.mode.n_params();
+        if self.network.n_output != out {
+            return Err(Error::Invalid(format!(
+                "deformation.network.n_output_dims is {}; a {:?} warp takes {out}",
+                self.network.n_output, self.mode
+            )));
+        }
+        self.network.validate()?;
+        if self.images == 0 {
+            return Err(Error::Invalid(
+                "deformation.images is 0; set it to the number of training images".into(),
+            ));
+        }
+        if !(self.elastic_step > 0.0 && self.elastic_step.is_finite()) {
+            return Err(Error::Invalid(format!(
+                "deformation.elastic_step is {}; use a small positive distance (box units)",
+                self.elastic_step
+            )));
+        }
+        for (name, v) in [
+            ("elastic_weight", self.elastic_weight),
+            ("elastic_scale", self.elastic_scale),
+            ("background_weight", self.background_weight),
+            ("background_scale", self.background_scale),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err(Error::Invalid(format!(
+                    "deformation.{name} is {v}; use a finite value >= 0"
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// The whole model: what `vknerf train --preset` selects and a checkpoint stores.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ModelConfig {
@@ -393,6 +539,10 @@ pub struct ModelConfig {
     /// [`ModelConfig::with_appearance`].
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub appearance: Option<AppearanceConfig>,
+    /// Nerfies' deformation field before the hash grid (preset `nerfies`):
+    /// each sample warped by its image's code into the canonical field.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub deformation: Option<DeformationConfig>,
 }
 
 impl ModelConfig {
@@ -455,6 +605,7 @@ impl ModelConfig {
             contraction_box: 1.0,
             dense: None,
             appearance: None,
+            deformation: None,
         }
     }
 
@@ -470,6 +621,18 @@ impl ModelConfig {
         let mut cfg = Self::instant_ngp(max_resolution);
         cfg.preset = "instant_ngp_mip".into();
         cfg.encoding.footprint_weighting = true;
+        cfg
+    }
+
+    /// Nerfies (Park et al. 2021) on Instant-NGP's field: `instant_ngp`'s
+    /// hash grid as the canonical template, behind
+    /// [`DeformationConfig::nerfies`]'s warp for `images` training images.
+    /// Nerfies' appearance codes are [`ModelConfig::with_appearance`]
+    /// (`--appearance`), off by default.
+    pub fn nerfies(max_resolution: u32, images: u32) -> Self {
+        let mut cfg = Self::instant_ngp(max_resolution);
+        cfg.preset = "nerfies".into();
+        cfg.deformation = Some(DeformationConfig::nerfies(images));
         cfg
     }
 
@@ -688,6 +851,7 @@ impl ModelConfig {
         vec![
             ("instant_ngp", "Instant-NGP: hash grid (16 levels, T = 2^19, N_max sized to the images), 64-wide fused MLPs, SH directions, occupancy grid (default)"),
             ("instant_ngp_mip", "Instant-NGP with Zip-NeRF's anti-aliased hash grid: each level weighted by erf(1/sqrt(8 sigma^2 n^2)) of the sample's cone footprint (bounded scenes)"),
+            ("nerfies", "Nerfies: a per-image warp code and an SE(3) deformation MLP (windowed encoding, elastic and background losses) in front of Instant-NGP's hash grid, for subjects that move"),
             ("demo", "Instant-NGP sized to the built-in 128-pixel scene (T = 2^17, N_max 512, 64^3 grid)"),
             ("nerf", "NeRF: positional encoding L=10/4, 8x256 ReLU with a skip at layer 5, 256-d feature -> 128 -> RGB, 64 coarse + 128 fine samples"),
             ("mip_nerf", "Mip-NeRF: integrated positional encoding L=16 of conical frustums, NeRF's 8x256 network shared by both passes, 128 + 128 intervals resampled from blurred weights, coarse loss x0.1"),
@@ -782,6 +946,20 @@ impl ModelConfig {
         if let Some(a) = &self.appearance {
             out += &format!("; appearance codes of {} dims", a.dims);
         }
+        if let Some(d) = &self.deformation {
+            out += &format!(
+                "; {:?} deformation of {} codes x {} dims, {}x{} MLP, window over {} steps, \
+                 elastic {}, background {}",
+                d.mode,
+                d.images,
+                d.encoding.code_dims,
+                d.network.n_neurons,
+                d.network.n_hidden_layers,
+                d.alpha_steps,
+                d.elastic_weight,
+                d.background_weight
+            );
+        }
         if s.near > 0.0 {
             out += &format!("; rays start {:.3} from the camera", s.near);
         }
@@ -818,7 +996,7 @@ impl ModelConfig {
             1.0
         };
         let mut cfg = match name {
-            "instant_ngp" | "instant_ngp_mip" => {
+            "instant_ngp" | "instant_ngp_mip" | "nerfies" => {
                 // A contracted grid holds the uncontracted box in its middle
                 // half: N_max doubles (not scaled up with the box as well,
                 // see contraction_box_for). The scene box spans
@@ -829,10 +1007,10 @@ impl ModelConfig {
                     1u32 << (dataset.cascades.clamp(1, 8) - 1)
                 };
                 let n_max = n_max_for_image(dataset.width.max(dataset.height)) * reach;
-                if name == "instant_ngp_mip" {
-                    Self::instant_ngp_mip(n_max)
-                } else {
-                    Self::instant_ngp(n_max)
+                match name {
+                    "instant_ngp_mip" => Self::instant_ngp_mip(n_max),
+                    "nerfies" => Self::nerfies(n_max, dataset.frames.len().max(1) as u32),
+                    _ => Self::instant_ngp(n_max),
                 }
             }
             other => Self::preset(other)?,
@@ -872,6 +1050,7 @@ impl ModelConfig {
         match name {
             "instant_ngp" => Ok(Self::instant_ngp(2048)),
             "instant_ngp_mip" => Ok(Self::instant_ngp_mip(2048)),
+            "nerfies" => Ok(Self::nerfies(2048, 1)),
             "demo" => Ok(Self::demo()),
             "nerf" => Ok(Self::nerf()),
             "mip_nerf" => Ok(Self::mip_nerf()),
@@ -888,6 +1067,7 @@ impl ModelConfig {
     pub const PRESETS: &'static [&'static str] = &[
         "instant_ngp",
         "instant_ngp_mip",
+        "nerfies",
         "demo",
         "nerf",
         "mip_nerf",
@@ -897,6 +1077,17 @@ impl ModelConfig {
 
     /// Checks that the pieces fit together; the message says what to change.
     pub fn validate(&self) -> Result<()> {
+        if let Some(d) = &self.deformation {
+            if self.dense.is_some() || self.contraction {
+                return Err(Error::Invalid(format!(
+                    "preset '{}': the deformation field (Nerfies) goes in front of the hash \
+                     grid of a bounded scene; it does not combine with a dense model or with \
+                     scene contraction",
+                    self.preset
+                )));
+            }
+            d.validate()?;
+        }
         if let Some(d) = &self.dense {
             if self.appearance.is_some() {
                 return Err(Error::Invalid(format!(

@@ -300,6 +300,13 @@ impl OracleScene {
                     .into(),
             ));
         }
+        if config.deformation.is_some() {
+            return Err(Error::Invalid(
+                "step check: the oracle step has no deformation field (nerfies; its kernels \
+                 are checked one by one against their oracles in tests/); run with --no-check"
+                    .into(),
+            ));
+        }
         if config.encoding.footprint_weighting {
             return Err(Error::Invalid(
                 "step check: the oracle step has no footprint-weighted hash grid \

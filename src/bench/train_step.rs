@@ -33,6 +33,11 @@ fn field_forward(cfg: &ModelConfig, n: u64, train: bool) -> [Work; 4] {
     if cfg.contraction {
         hash = hash + work::scene_contract(n);
     }
+    if let (Some(d), false) = (&cfg.deformation, train) {
+        // The compaction's inference warps every marched sample first
+        // (a training forward has the warp's own stage).
+        hash = hash + work::mlp_forward(&d.network, n, false);
+    }
     [
         hash,
         work::mlp_forward(&cfg.network, n, train),
@@ -94,6 +99,19 @@ pub fn stage_work(
         ),
         stages::ENCODE_HASH_BACKWARD => other(work::hash_encode(&cfg.encoding, s)),
         stages::ADAM => other(work::adam(parameters)),
+        stages::DEFORMATION => {
+            let d = cfg.deformation.as_ref()?;
+            network(work::mlp_forward(&d.network, s, true))
+        }
+        stages::DEFORMATION_BACKWARD => {
+            let d = cfg.deformation.as_ref()?;
+            network(work::mlp_backward(&d.network, s))
+        }
+        stages::DEFORMATION_REGULARISERS => {
+            let d = cfg.deformation.as_ref()?;
+            let rows = 4 * d.elastic_probes as u64 + d.background_points as u64;
+            network(work::mlp_forward(&d.network, rows, true) + work::mlp_backward(&d.network, rows))
+        }
         _ => None,
     }
 }

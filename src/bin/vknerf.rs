@@ -57,6 +57,24 @@ impl FormatArgs {
     }
 }
 
+/// `--warp`: the deformation field's kind.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum WarpArg {
+    /// Nerfies' SE(3) field.
+    Se3,
+    /// A translation field (Nerfies' ablation).
+    Translation,
+}
+
+impl WarpArg {
+    fn mode(self) -> vknerf::nerf::config::WarpMode {
+        match self {
+            WarpArg::Se3 => vknerf::nerf::config::WarpMode::Se3,
+            WarpArg::Translation => vknerf::nerf::config::WarpMode::Translation,
+        }
+    }
+}
+
 /// What `render` and `eval` take.
 #[derive(clap::Args)]
 struct ViewArgs {
@@ -68,10 +86,16 @@ struct ViewArgs {
     /// training cameras.
     #[arg(long)]
     data: Option<PathBuf>,
+    /// A moving scene's instant: the index N of the training frame whose
+    /// instant a deformable model (nerfies) renders (`render`: every view;
+    /// `eval`: every view, instead of each view's own instant). Also takes
+    /// `world` or `capture`, as --coords (the older spelling).
+    #[arg(long)]
+    frame: Option<FrameArg>,
     /// Coordinates of the camera path `render --split orbit` writes beside its
     /// frames: world (vknerf's normalised scene) or capture (the capture's own).
-    #[arg(long, default_value = "world")]
-    frame: ExportFrame,
+    #[arg(long)]
+    coords: Option<ExportFrame>,
     /// test or val (and, for `render`, orbit or train).
     #[arg(long, default_value = "test")]
     split: String,
@@ -95,7 +119,49 @@ struct ViewArgs {
     read: FormatArgs,
 }
 
+/// `--frame`: a training frame's index, or (the older meaning) the
+/// coordinates of written camera paths.
+#[derive(Debug, Clone, Copy)]
+enum FrameArg {
+    /// A training frame's index.
+    Index(u32),
+    /// `world` or `capture`.
+    Coords(ExportFrame),
+}
+
+impl std::str::FromStr for FrameArg {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.parse::<u32>() {
+            Ok(n) => Ok(FrameArg::Index(n)),
+            Err(_) => s.parse::<ExportFrame>().map(FrameArg::Coords).map_err(|_| {
+                format!(
+                    "'{s}': --frame takes a training frame's index (0, 1, ...) or world / \
+                     capture (the camera path's coordinates, as --coords)"
+                )
+            }),
+        }
+    }
+}
+
 impl ViewArgs {
+    /// The camera path's coordinates (--coords, or --frame world|capture).
+    fn coords(&self) -> ExportFrame {
+        match (self.coords, self.frame) {
+            (Some(c), _) => c,
+            (None, Some(FrameArg::Coords(c))) => c,
+            _ => ExportFrame::World,
+        }
+    }
+
+    /// The training frame --frame names, if it names one.
+    fn frame_index(&self) -> Option<u32> {
+        match self.frame {
+            Some(FrameArg::Index(n)) => Some(n),
+            _ => None,
+        }
+    }
+
     /// The model of `checkpoint` over `dataset`, rendering by `render_path`.
     fn model<'c>(
         &self,
@@ -141,6 +207,13 @@ struct RenderArgs {
     /// installs it; VKNERF_FFMPEG names another program) [default: auto].
     #[arg(long)]
     video: Option<VideoFormat>,
+    /// A moving scene's instant as a time in [0, 1]: the training frame
+    /// nearest it (instead of --frame N).
+    #[arg(long, conflicts_with = "frame")]
+    time: Option<f32>,
+    /// --split timelapse: the training camera it is seen from [default: 0].
+    #[arg(long)]
+    camera: Option<usize>,
 }
 
 #[derive(Subcommand)]
@@ -221,6 +294,21 @@ enum Command {
         /// does).
         #[arg(long)]
         multiscale: bool,
+        /// nerfies: the warp field, se3 (Nerfies) or translation (its
+        /// ablation) [default: se3].
+        #[arg(long)]
+        warp: Option<WarpArg>,
+        /// nerfies: weight of the elastic regulariser (0: off) [default: 0.001].
+        #[arg(long)]
+        elastic: Option<f32>,
+        /// nerfies: weight of the background regulariser (0: off; it needs
+        /// the dataset's static points) [default: 1].
+        #[arg(long)]
+        background_loss: Option<f32>,
+        /// nerfies: steps over which the deformation's encoding window opens
+        /// (coarse-to-fine; 0: the whole encoding from the start) [default: 200].
+        #[arg(long)]
+        warp_window_steps: Option<u32>,
     },
     /// Render a split (PNG, depth EXR and preview per view) or an orbit (those
     /// per frame, and an MP4, WebM or GIF video).
@@ -469,6 +557,10 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             distortion,
             appearance,
             multiscale,
+            warp,
+            elastic,
+            background_loss,
+            warp_window_steps,
         } => {
             let ctx = open(cli)?;
             println!("{}", ctx.info().name);
@@ -511,6 +603,33 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             }
             if *appearance > 0 {
                 cfg = cfg.with_appearance(*appearance, train.frames.len() as u32);
+            }
+            match cfg.deformation.as_mut() {
+                Some(d) => {
+                    if let Some(w) = warp {
+                        *d = d.with_mode(w.mode());
+                    }
+                    d.elastic_weight = elastic.unwrap_or(d.elastic_weight);
+                    d.background_weight = background_loss.unwrap_or(d.background_weight);
+                    d.alpha_steps = warp_window_steps.unwrap_or(d.alpha_steps);
+                    if d.background_weight > 0.0 && train.background_points.is_empty() {
+                        println!(
+                            "deformation: the dataset has no static points (Nerfies' points.npy), \
+                             so the background regulariser is off"
+                        );
+                    }
+                }
+                None if warp.is_some()
+                    || elastic.is_some()
+                    || background_loss.is_some()
+                    || warp_window_steps.is_some() =>
+                {
+                    return Err(vknerf::Error::Invalid(format!(
+                        "--warp, --elastic, --background-loss and --warp-window-steps apply to \
+                         the deformable preset (nerfies), not to '{preset}'"
+                    )));
+                }
+                None => {}
             }
             let ckpt = out.join("checkpoint.safetensors");
             let mut trainer = if *resume {
@@ -575,20 +694,35 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 ..
             } = args;
             let orbit = split == "orbit";
-            if !orbit && (render.frames.is_some() || render.fps.is_some() || render.video.is_some())
+            let timelapse = split == "timelapse";
+            let video_split = orbit || timelapse;
+            if !video_split
+                && (render.frames.is_some() || render.fps.is_some() || render.video.is_some())
             {
                 return Err(vknerf::Error::Invalid(format!(
-                    "--frames, --fps and --video apply to --split orbit, not {split}"
+                    "--frames, --fps and --video apply to --split orbit or timelapse, not {split}"
                 )));
+            }
+            if !timelapse && render.camera.is_some() {
+                return Err(vknerf::Error::Invalid(
+                    "--camera applies to --split timelapse".into(),
+                ));
             }
             if render.width == Some(0) {
                 return Err(vknerf::Error::Invalid(
                     "--width must be at least 1 pixel".into(),
                 ));
             }
+            if let Some(t) = render.time {
+                if !(0.0..=1.0).contains(&t) {
+                    return Err(vknerf::Error::Invalid(format!(
+                        "--time is {t}; a capture's times run from 0 to 1"
+                    )));
+                }
+            }
             let frames = render.frames.unwrap_or(36);
             let fps = render.fps.unwrap_or(12.0);
-            if orbit && frames == 0 {
+            if video_split && frames == 0 {
                 return Err(vknerf::Error::Invalid("--frames must be at least 1".into()));
             }
             if !(fps.is_finite() && fps > 0.0) {
@@ -598,7 +732,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             }
             // The video's format first: asking for MP4 without ffmpeg fails
             // before anything renders.
-            let video = if orbit {
+            let video = if video_split {
                 let choice = render
                     .video
                     .unwrap_or_default()
@@ -608,7 +742,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             } else {
                 None
             };
-            if args.multiscale && (orbit || args.data.is_none()) {
+            if args.multiscale && (video_split || args.data.is_none()) {
                 return Err(vknerf::Error::Invalid(
                     "render --multiscale renders a dataset split's views at every scale: give \
                      --data and --split test, val or train"
@@ -618,38 +752,107 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             let ctx = open(cli)?;
             let opts = args.read.options(*downscale);
             // The model and the cameras: from the dataset's split, or, with
-            // no --data, from the checkpoint (orbit or its training cameras).
-            let (trainer, cameras, background) = match (&args.data, split.as_str()) {
-                (Some(data), "orbit") => {
+            // no --data, from the checkpoint (orbit, time-lapse or its
+            // training cameras). `own`: each view's own instant, where the
+            // views are of the capture (a moving scene's views).
+            let (trainer, cameras, own, background) = match (&args.data, split.as_str()) {
+                (Some(data), "orbit" | "timelapse") => {
                     let d = load(data, Split::Train, &opts)?;
                     let m = args.model(&ctx, &d)?;
-                    (m, run::orbit_cameras(&d, frames)?, d.background)
+                    (m, run::orbit_cameras(&d, frames)?, None, d.background)
                 }
                 (Some(data), other) => {
                     let d = with_scales(load_named(data, other, &opts)?, args.multiscale)?;
                     let m = args.model(&ctx, &d)?;
-                    (m, d.frames.iter().map(|f| f.camera).collect(), d.background)
+                    let own = d
+                        .frames
+                        .iter()
+                        .map(|f| m.frame_of(f))
+                        .collect::<vknerf::Result<Vec<_>>>()?;
+                    (m, d.frames.iter().map(|f| f.camera).collect(), Some(own), d.background)
                 }
-                (None, "orbit" | "train") => {
+                (None, "orbit" | "train" | "timelapse") => {
                     let ck = vknerf::nerf::checkpoint::Checkpoint::load(&args.checkpoint)?;
                     let m = model::model_for_rendering(&ctx, &ck)?;
                     m.set_render_path(&ctx, &args.render_path)?;
                     let scene = m.scene();
-                    let cameras = if split == "orbit" {
-                        scene.video_path(frames)?
-                    } else {
-                        scene.cameras()
+                    let (cameras, own) = match split.as_str() {
+                        "train" => {
+                            let cams = scene.cameras();
+                            let own = (0..cams.len() as u32).map(Some).collect();
+                            (cams, Some(own))
+                        }
+                        _ => (scene.video_path(frames)?, None),
                     };
                     let bg = scene.background;
-                    (m, cameras, bg)
+                    (m, cameras, own, bg)
                 }
                 (None, other) => {
                     return Err(vknerf::Error::Invalid(format!(
                         "render --split {other} needs --data (the checkpoint stores only the \
-                         scene and its training cameras: --split orbit or train works without it)"
+                         scene and its training cameras: --split orbit, timelapse or train \
+                         works without it)"
                     )))
                 }
             };
+            let deformable = trainer.config().deformation.is_some();
+            let scene = trainer.scene();
+            let chosen = match (args.frame_index(), render.time) {
+                (Some(n), _) => Some(n),
+                (None, Some(t)) => Some(scene.training_frame_at(t).ok_or_else(|| {
+                    vknerf::Error::Invalid(
+                        "--time: the model's scene is static (its training views have no times)"
+                            .into(),
+                    )
+                })?),
+                (None, None) => None,
+            };
+            if chosen.is_some() && !deformable {
+                println!(
+                    "note: '{}' is a static model; it renders the same scene at every frame",
+                    trainer.config().preset
+                );
+            }
+            let n_train = scene.cameras.len();
+            let (cameras, at): (Vec<_>, Vec<Option<u32>>) = if timelapse {
+                let k = render.camera.unwrap_or(0);
+                let cams = scene.cameras();
+                let cam = *cams.get(k).ok_or_else(|| {
+                    vknerf::Error::Invalid(format!(
+                        "--camera {k}: the model has {} training cameras",
+                        cams.len()
+                    ))
+                })?;
+                // Every training instant in time order, or `--frames` of
+                // them evenly spread.
+                let mut order: Vec<u32> = (0..n_train as u32).collect();
+                if scene.times.len() == n_train {
+                    order.sort_by(|a, b| scene.times[*a as usize].total_cmp(&scene.times[*b as usize]));
+                }
+                let count = render.frames.unwrap_or(n_train).min(n_train).max(1);
+                let picked: Vec<Option<u32>> = (0..count)
+                    .map(|i| Some(order[i * n_train / count]))
+                    .collect();
+                (vec![cam; picked.len()], picked)
+            } else {
+                let at = match (chosen, own) {
+                    (Some(n), _) => vec![Some(n); cameras.len()],
+                    (None, Some(own)) => own,
+                    // An orbit of a moving scene: its first frame's instant.
+                    (None, None) if deformable => {
+                        println!("rendering training frame 0's instant (--frame N or --time T for another)");
+                        vec![Some(0); cameras.len()]
+                    }
+                    (None, None) => vec![None; cameras.len()],
+                };
+                (cameras, at)
+            };
+            if let Some(bad) = at.iter().flatten().find(|&&k| deformable && k as usize >= n_train) {
+                return Err(vknerf::Error::Invalid(format!(
+                    "--frame {bad}: the model has {n_train} training frames (0 to {})",
+                    n_train.saturating_sub(1)
+                )));
+            }
             let mut cameras = cameras;
             if let Some(w) = render.width {
                 for c in &mut cameras {
@@ -657,12 +860,21 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 }
             }
             if let Some(video) = &video {
-                let report =
-                    run::render_video(trainer.as_ref(), &cameras, background, out, video, fps)?;
+                let stem = if timelapse { "timelapse" } else { "orbit" };
+                let report = run::render_video_at(
+                    trainer.as_ref(),
+                    stem,
+                    &cameras,
+                    &at,
+                    background,
+                    out,
+                    video,
+                    fps,
+                )?;
                 let scene = trainer.scene();
                 let path: Vec<vknerf::data::Camera> = cameras
                     .iter()
-                    .map(|c| scene.camera_to(c, args.frame))
+                    .map(|c| scene.camera_to(c, args.coords()))
                     .collect();
                 let json = out.join("camera_path.json");
                 run::write_camera_path(&json, &path, fps)?;
@@ -673,7 +885,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 let mut written = 0usize;
                 for (i, camera) in cameras.iter().enumerate().step_by(args.every.max(1)) {
                     let start = std::time::Instant::now();
-                    let r = trainer.render(camera, background)?;
+                    let r = trainer.render_at(camera, background, at[i])?;
                     seconds += start.elapsed().as_secs_f64();
                     run::write_view(out, &format!("{i:03}"), &r)?;
                     written += 1;
@@ -706,7 +918,8 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 .collect();
             let dataset = with_scales(dataset, args.multiscale)?;
             let trainer = args.model(&ctx, &dataset)?;
-            let summary = run::evaluate(trainer.as_ref(), &dataset, Some(out))?;
+            let summary =
+                run::evaluate_at(trainer.as_ref(), &dataset, Some(out), args.frame_index())?;
             for v in &summary.views {
                 println!(
                     "{:>4}  {:6.2} dB  SSIM {:.4}  1/{}  {}",
@@ -724,7 +937,29 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     "  (average over scales)"
                 }
             );
-            write_metrics(out, &run::metrics_json(&ctx, None, Some(&summary)))?;
+            let mut json = run::metrics_json(&ctx, None, Some(&summary));
+            // Depth against the exact depth the generator writes, where every
+            // view names one (each view at its own instant).
+            let exact = !dataset.frames.is_empty()
+                && dataset.frames.iter().all(|f| f.depth_file.is_some())
+                && *downscale == 1
+                && !args.multiscale
+                && args.frame_index().is_none();
+            if exact {
+                let e = vknerf::geometry::depth_errors(
+                    trainer.as_ref(),
+                    &dataset,
+                    vknerf::geometry::points::DepthKind::Expected,
+                    0.5,
+                )?;
+                println!(
+                    "depth (expected, opacity >= 0.5) against the exact depth: RMSE {:.4}, \
+                     abs rel {:.4} over {} pixels ({} missed, {} spurious)",
+                    e.rmse, e.abs_rel, e.pixels, e.missed, e.spurious
+                );
+                json["depth"] = serde_json::to_value(&e).expect("plain data");
+            }
+            write_metrics(out, &json)?;
             Ok(true)
         }
         Command::Demo { out, seconds } => {

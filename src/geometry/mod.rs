@@ -205,7 +205,7 @@ pub fn write_mesh(path: &Path, mesh: &Mesh, format: files::PlyFormat) -> Result<
 /// files its frames name (z-depth, `+inf` for background), both foreground
 /// where the render's opacity is at least `min_opacity`.
 pub fn depth_errors(
-    trainer: &Trainer<'_>,
+    trainer: &dyn crate::nerf::model::Model,
     dataset: &Dataset,
     kind: DepthKind,
     min_opacity: f32,
@@ -229,7 +229,8 @@ pub fn depth_errors(
                 k.height
             )));
         }
-        let r = trainer.render(&frame.camera, dataset.background)?;
+        let at = trainer.frame_of(frame)?;
+        let r = trainer.render_at(&frame.camera, dataset.background, at)?;
         let ray = points::ray_depth(&r, kind, min_opacity);
         let z = points::ray_to_z_depth(&frame.camera, &ray);
         views.push(DepthErrors::of(&z, &truth));

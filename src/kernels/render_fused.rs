@@ -173,6 +173,13 @@ pub fn check_supported(config: &ModelConfig) -> std::result::Result<(), String> 
                 .into(),
         );
     }
+    if config.deformation.is_some() {
+        return Err(
+            "render_fused: the fused kernel has no deformation field (nerfies); render with the \
+             staged path (--render-path staged, or auto, which picks it for such models)"
+                .into(),
+        );
+    }
     if let Some(a) = config.appearance {
         return Err(format!(
             "render_fused: the fused kernel has no per-image appearance codes (the model has \

@@ -16,6 +16,7 @@ use crate::kernels::scene_contract::SceneContract;
 use crate::kernels::sh_encode::SphericalHarmonics;
 use crate::kernels::BatchLayout;
 use crate::nerf::config::ModelConfig;
+use crate::nerf::deformation::Deformation;
 use crate::nerf::stages;
 use crate::oracle::adam::AdamConfig;
 use crate::oracle::mlp::MlpConfig;
@@ -39,7 +40,12 @@ impl Network {
 
     /// `input`: the layout of the input it reads ([`BatchLayout::Quads`] only
     /// for the generated kernels).
-    fn new(ctx: &Context, cfg: &MlpConfig, capacity: u32, input: BatchLayout) -> Result<Self> {
+    pub(crate) fn new(
+        ctx: &Context,
+        cfg: &MlpConfig,
+        capacity: u32,
+        input: BatchLayout,
+    ) -> Result<Self> {
         if Self::generated_on(ctx) {
             let tuning = GradTuning::for_network(ctx, Some(cfg));
             let mut m = GeneratedMlp::with_input_layout(ctx, cfg, tuning, input)?;
@@ -55,7 +61,7 @@ impl Network {
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn record_forward<'a>(
+    pub(crate) fn record_forward<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
         input: &'a Buffer,
@@ -72,7 +78,7 @@ impl Network {
     }
 
     #[allow(clippy::too_many_arguments)]
-    fn record_backward<'a>(
+    pub(crate) fn record_backward<'a>(
         &'a self,
         rec: &mut Recorder<'a>,
         input: &'a Buffer,
@@ -157,7 +163,12 @@ pub enum Appearance<'a> {
     },
     /// Every sample gets the mean code (row `images` of the table): novel
     /// views, the occupancy grid's density pass, the compaction's inference.
+    /// A deformable model (`nerfies`) does not warp: the canonical field.
     Mean,
+    /// Every sample belongs to training frame `k`: a deformable model warps
+    /// it by frame `k`'s warp code (the scene as it was at that frame's
+    /// instant); appearance codes are the mean, as for [`Appearance::Mean`].
+    Frame(u32),
 }
 
 /// Per-image appearance codes: the table (a parameter group), each sample's
@@ -237,6 +248,8 @@ pub struct Field {
     pub color_weights: ParamGroup,
     /// Per-image appearance codes, where the model has them.
     pub appearance: Option<AppearanceCodes>,
+    /// Nerfies' deformation field, where the model has one.
+    pub deformation: Option<Deformation>,
     /// Scratch for one batch.
     pub scratch: FieldScratch,
 }
@@ -304,6 +317,9 @@ impl Field {
                     d_weights: &self.density_weights.grads,
                 },
             ));
+        }
+        if let Some(d) = self.deformation.as_ref().and_then(|d| d.generated_network()) {
+            out.push(d);
         }
         out
     }
@@ -452,6 +468,16 @@ impl Field {
             "color weights",
             &config.rgb_network.init_params(&mut rng),
         )?;
+        let deformation = match config.deformation {
+            Some(_) => Some(Deformation::new(
+                ctx,
+                config,
+                capacity,
+                train_capacity,
+                &mut rng,
+            )?),
+            None => None,
+        };
         let s = capacity as u64;
         let appearance = match config.appearance {
             Some(a) => Some(AppearanceCodes {
@@ -526,6 +552,7 @@ impl Field {
             density_weights,
             color_weights,
             appearance,
+            deformation,
             scratch,
         })
     }
@@ -543,6 +570,9 @@ impl Field {
             ("density_weights", &self.density_weights),
             ("color_weights", &self.color_weights),
         ];
+        if let Some(d) = &self.deformation {
+            groups.extend(d.groups());
+        }
         if let Some(a) = &self.appearance {
             groups.push(("appearance_codes", &a.codes));
         }
@@ -586,7 +616,7 @@ impl Field {
                         .into(),
                 ))
             }
-            Appearance::Mean => rec.fill(&a.sample_image, a.images),
+            Appearance::Mean | Appearance::Frame(_) => rec.fill(&a.sample_image, a.images),
             Appearance::Training {
                 rays,
                 pixel,
@@ -637,6 +667,31 @@ impl Field {
         }
     }
 
+    /// The positions the canonical field reads: `positions` itself, or for a
+    /// deformable model warped by the samples' frames ([`Appearance`]: the
+    /// training rays' images, one frame, or none for the canonical field).
+    fn record_deform<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        positions: &'a Buffer,
+        appearance: Appearance<'a>,
+        n: u32,
+        train: bool,
+    ) -> Result<&'a Buffer> {
+        match &self.deformation {
+            Some(d) if d.record_warp(rec, positions, appearance, n, train)? => Ok(&d.warped),
+            _ => Ok(positions),
+        }
+    }
+
+    /// Sets the training step (1-based) of the next forward and backward: a
+    /// deformable model's coarse-to-fine window and regulariser draw.
+    pub fn set_step(&self, step: u32) {
+        if let Some(d) = &self.deformation {
+            d.set_step(step);
+        }
+    }
+
     /// Zeroes the first `n` samples' footprints ([`FieldScratch::footprint`]):
     /// points without a cone (a mesh's vertices), which a footprint-weighted
     /// grid then evaluates at every level, as the plain grid does. Nothing
@@ -660,8 +715,24 @@ impl Field {
         positions: &'a Buffer,
         n: u32,
     ) -> Result<()> {
+        self.record_density_at(rec, positions, Appearance::Mean, n)
+    }
+
+    /// [`Field::record_density`] of the scene at `frame`'s instant
+    /// ([`Appearance::Frame`]): a deformable model warps the points first
+    /// (the occupancy grid of a moving scene, in the space rays march
+    /// through); others ignore it.
+    pub fn record_density_at<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        positions: &'a Buffer,
+        frame: Appearance<'a>,
+        n: u32,
+    ) -> Result<()> {
+        self.check(n, false)?;
         self.record_point_footprint(rec, n)?;
         let s = &self.scratch;
+        let positions = self.record_deform(rec, positions, frame, n, false)?;
         let positions = self.record_contract(rec, positions, n)?;
         self.hash.record_forward_footprint(
             rec,
@@ -702,6 +773,7 @@ impl Field {
         self.check(n, train)?;
         let s = &self.scratch;
         let codes = self.record_codes(rec, appearance, n)?;
+        let positions = self.record_deform(rec, positions, appearance, n, train)?;
         rec.begin_scope(stages::ENCODE_HASH)?;
         let positions = self.record_contract(rec, positions, n)?;
         self.hash.record_forward_footprint(
@@ -761,6 +833,9 @@ impl Field {
         if let Some(a) = &self.appearance {
             rec.fill(&a.codes.grads, 0);
         }
+        if let Some(d) = &self.deformation {
+            d.record_zero_grads(rec);
+        }
         rec.begin_scope(stages::COLOR_MLP_BACKWARD)?;
         self.color.record_backward(
             rec,
@@ -818,18 +893,42 @@ impl Field {
         )?;
         rec.end_scope()?;
         rec.begin_scope(stages::ENCODE_HASH_BACKWARD)?;
-        // The positions the forward's hash grid read: contracted ones where
-        // the model contracts (the forward of this batch wrote them).
-        let positions = s.contracted.as_ref().unwrap_or(positions);
+        // The positions the forward's hash grid read: warped ones for a
+        // deformable model's training rays, contracted ones where the model
+        // contracts (the forward of this batch wrote them).
+        let warped = match (&self.deformation, appearance) {
+            (Some(d), Appearance::Training { .. }) => Some(d),
+            _ => None,
+        };
+        let read = match warped {
+            Some(d) => &d.warped,
+            None => s.contracted.as_ref().unwrap_or(positions),
+        };
         self.hash.record_backward_table_footprint(
             rec,
-            positions,
+            read,
             s.footprint.as_ref(),
             &s.d_encoded,
             &self.table.grads,
             n,
         )?;
-        rec.end_scope()
+        if let Some(d) = warped {
+            self.hash.record_backward_position_footprint(
+                rec,
+                read,
+                s.footprint.as_ref(),
+                &self.table.values,
+                &s.d_encoded,
+                &d.d_warped,
+                n,
+            )?;
+        }
+        rec.end_scope()?;
+        if let Some(d) = warped {
+            d.record_backward(rec, positions, n)?;
+            d.record_regularisers(rec, positions, n)?;
+        }
+        Ok(())
     }
 
     /// One Adam step (1-based) on every parameter group, the learning rate
@@ -857,6 +956,9 @@ impl Field {
             self.adam.record(
                 rec, &table_cfg, step, 1.0, g.len, &g.values, &g.grads, &g.m, &g.v,
             )?;
+        }
+        if let Some(d) = &self.deformation {
+            d.record_adam(rec, &self.adam, &cfg, &table_cfg, step)?;
         }
         Ok(())
     }

@@ -3,6 +3,7 @@
 
 pub mod checkpoint;
 pub mod dense_field;
+pub mod deformation;
 pub mod dense_trainer;
 pub mod depth;
 pub mod field;

@@ -3,8 +3,8 @@
 //! [`DenseTrainer`], chosen by the configuration (`ModelConfig::dense`).
 
 use crate::data::camera::Camera;
-use crate::data::Dataset;
-use crate::error::Result;
+use crate::data::{Dataset, Frame};
+use crate::error::{Error, Result};
 use crate::kernels::render_fused::RenderPath;
 use crate::nerf::checkpoint::Checkpoint;
 use crate::nerf::config::ModelConfig;
@@ -23,8 +23,40 @@ pub trait Model {
     fn step(&mut self, read_loss: bool) -> Result<StepStats>;
     /// Steps taken.
     fn step_count(&self) -> u32;
-    /// Renders `camera` over `background`.
+    /// Renders `camera` over `background` (a deformable model: its canonical
+    /// template).
     fn render(&self, camera: &Camera, background: [f32; 3]) -> Result<Rendered>;
+    /// Renders `camera` over `background` with the scene as it was at
+    /// training frame `frame`'s instant (a deformable model warps by its
+    /// code; a static model renders the one scene it has, whatever the
+    /// frame; `None`: as [`Model::render`]).
+    fn render_at(
+        &self,
+        camera: &Camera,
+        background: [f32; 3],
+        frame: Option<u32>,
+    ) -> Result<Rendered> {
+        let _ = frame;
+        self.render(camera, background)
+    }
+    /// The training frame whose instant `frame` (a view of a dataset) shows:
+    /// the training view with the same warp id, for a deformable model;
+    /// `None` for a static model or a view without a warp id (rendered
+    /// canonical). An error where the view's warp id matches no training
+    /// view.
+    fn frame_of(&self, frame: &Frame) -> Result<Option<u32>> {
+        let (Some(_), Some(w)) = (&self.config().deformation, frame.warp_id) else {
+            return Ok(None);
+        };
+        self.scene().training_frame_of(w).map(Some).ok_or_else(|| {
+            Error::Invalid(format!(
+                "{}: warp id {w} matches no training view's (the model knows {} training \
+                 instants); evaluate on views of the capture the model was trained on",
+                frame.file.display(),
+                self.scene().warp_ids.len()
+            ))
+        })
+    }
     /// Parameters, optimiser state and configuration.
     fn checkpoint(&self) -> Result<Checkpoint>;
     /// Restores from a checkpoint of the same configuration.
@@ -61,6 +93,14 @@ impl Model for Trainer<'_> {
     }
     fn render(&self, camera: &Camera, background: [f32; 3]) -> Result<Rendered> {
         Trainer::render(self, camera, background)
+    }
+    fn render_at(
+        &self,
+        camera: &Camera,
+        background: [f32; 3],
+        frame: Option<u32>,
+    ) -> Result<Rendered> {
+        Trainer::render_at(self, camera, background, frame)
     }
     fn checkpoint(&self) -> Result<Checkpoint> {
         Trainer::checkpoint(self)

@@ -303,19 +303,35 @@ pub fn trainer_for_rendering<'c>(ctx: &'c Context, ck: &Checkpoint) -> Result<Tr
 /// on the dataset's background, writes `out/NNN.png`, `out/NNN_depth.exr`
 /// and a depth preview when `out` is given, and returns the summary.
 pub fn evaluate(trainer: &dyn Model, dataset: &Dataset, out: Option<&Path>) -> Result<Summary> {
+    evaluate_at(trainer, dataset, out, None)
+}
+
+/// [`evaluate`], each view rendered at its own instant (a moving scene's
+/// views: [`Model::frame_of`]) or, with `frame`, every view at training
+/// frame `frame`'s.
+pub fn evaluate_at(
+    trainer: &dyn Model,
+    dataset: &Dataset,
+    out: Option<&Path>,
+    frame: Option<u32>,
+) -> Result<Summary> {
     let mut views = Vec::new();
-    for (i, frame) in dataset.frames.iter().enumerate() {
-        let r = trainer.render(&frame.camera, dataset.background)?;
+    for (i, view) in dataset.frames.iter().enumerate() {
+        let at = match frame {
+            Some(k) => Some(k),
+            None => trainer.frame_of(view)?,
+        };
+        let r = trainer.render_at(&view.camera, dataset.background, at)?;
         let truth = dataset.rgb_f32(i);
         if let Some(dir) = out {
             write_view(dir, &format!("{i:03}"), &r)?;
         }
         views.push(PerView {
             index: i,
-            file: frame.file.display().to_string(),
+            file: view.file.display().to_string(),
             psnr: psnr(&r.rgb, &truth),
             ssim: ssim(&r.rgb, &truth, r.width, r.height),
-            scale: frame.scale,
+            scale: view.scale,
         });
     }
     Ok(Summary::from_views(views))
@@ -461,15 +477,43 @@ pub fn render_video(
     video: &VideoChoice,
     fps: f64,
 ) -> Result<VideoReport> {
+    let frames = vec![None; cameras.len()];
+    render_video_at(
+        trainer, "orbit", cameras, &frames, background, out, video, fps,
+    )
+}
+
+/// [`render_video`] with each view at an instant: view `i` renders
+/// `cameras[i]` at training frame `frames[i]` ([`Model::render_at`]: a
+/// moving scene's orbit at one instant, or a time-lapse from one camera),
+/// the files named `{stem}_NNN.*` and `{stem}.mp4` (or `.webm`, `.gif`).
+#[allow(clippy::too_many_arguments)]
+pub fn render_video_at(
+    trainer: &dyn Model,
+    stem: &str,
+    cameras: &[Camera],
+    frames: &[Option<u32>],
+    background: [f32; 3],
+    out: &Path,
+    video: &VideoChoice,
+    fps: f64,
+) -> Result<VideoReport> {
     if cameras.is_empty() {
         return Err(Error::Invalid("render_video: no cameras".into()));
+    }
+    if frames.len() != cameras.len() {
+        return Err(Error::Invalid(format!(
+            "render_video: {} cameras but {} frames",
+            cameras.len(),
+            frames.len()
+        )));
     }
     if !(fps.is_finite() && fps > 0.0) {
         return Err(Error::Invalid(format!(
             "frames per second must be positive, got {fps}"
         )));
     }
-    let path = out.join(video.file_name("orbit"));
+    let path = out.join(video.file_name(stem));
     let mut sink = match (video.format, &video.ffmpeg) {
         (VideoFormat::Gif, _) => VideoSink::Gif(Vec::new()),
         (VideoFormat::Mp4 | VideoFormat::Webm, Some(_)) => VideoSink::Ffmpeg(None),
@@ -492,9 +536,9 @@ pub fn render_video(
     bar.enable_steady_tick(std::time::Duration::from_secs(1));
     let start = Instant::now();
     let (mut width, mut height) = (0, 0);
-    for (i, cam) in cameras.iter().enumerate() {
-        let r = trainer.render(cam, background)?;
-        write_view(out, &format!("orbit_{i:03}"), &r)?;
+    for (i, (cam, frame)) in cameras.iter().zip(frames).enumerate() {
+        let r = trainer.render_at(cam, background, *frame)?;
+        write_view(out, &format!("{stem}_{i:03}"), &r)?;
         (width, height) = (r.width, r.height);
         let rgb = output::to_rgb8(&r.rgb);
         match &mut sink {

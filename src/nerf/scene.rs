@@ -97,6 +97,15 @@ pub struct SceneInfo {
     /// Per training view, the near / far depth bounds, where the data has them.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub bounds: Vec<[f32; 2]>,
+    /// Per training view, its capture time in `[0, 1]` (moving scenes;
+    /// empty for a static one).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub times: Vec<f32>,
+    /// Per training view, its warp id (moving scenes: Nerfies' `warp_id`;
+    /// empty for a static one). A view elsewhere with the same warp id was
+    /// taken at the same instant.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub warp_ids: Vec<u32>,
 }
 
 impl SceneInfo {
@@ -115,7 +124,30 @@ impl SceneInfo {
                 .map(|f| StoredCamera::of(&f.camera))
                 .collect(),
             bounds: dataset.frames.iter().filter_map(|f| f.bounds).collect(),
+            times: dataset.frames.iter().filter_map(|f| f.time).collect(),
+            warp_ids: dataset.frames.iter().filter_map(|f| f.warp_id).collect(),
         }
+    }
+
+    /// The training view taken at the instant of warp id `warp_id` (the
+    /// first with it): the row of a deformable model's warp codes a view
+    /// with that id renders with. `None` where no training view has it, or
+    /// the scene is static.
+    pub fn training_frame_of(&self, warp_id: u32) -> Option<u32> {
+        self.warp_ids
+            .iter()
+            .position(|&w| w == warp_id)
+            .map(|i| i as u32)
+    }
+
+    /// The training view whose time is nearest `time` (`None` for a static
+    /// scene).
+    pub fn training_frame_at(&self, time: f32) -> Option<u32> {
+        self.times
+            .iter()
+            .enumerate()
+            .min_by(|a, b| (a.1 - time).abs().total_cmp(&(b.1 - time).abs()))
+            .map(|(i, _)| i as u32)
     }
 
     /// The scene box.

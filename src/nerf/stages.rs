@@ -38,3 +38,11 @@ pub const DENSITY_MLP_BACKWARD: &str = "density MLP backward (+ glue)";
 pub const ENCODE_HASH_BACKWARD: &str = "encode backward (hash)";
 /// Adam over every parameter group.
 pub const ADAM: &str = "adam";
+/// A deformable model's warp of the samples (their images, the windowed
+/// encoding, the deformation MLP, the SE(3) warp).
+pub const DEFORMATION: &str = "deformation (encode + MLP + warp)";
+/// The warp's backward: SE(3), the deformation MLP, the codes.
+pub const DEFORMATION_BACKWARD: &str = "deformation backward";
+/// The elastic and background regularisers: their points, forward, losses
+/// and backward.
+pub const DEFORMATION_REGULARISERS: &str = "deformation regularisers (elastic + background)";

@@ -171,13 +171,27 @@ impl<'c> Trainer<'c> {
         if dataset.frames.is_empty() {
             return Err(Error::Invalid("trainer: the dataset has no frames".into()));
         }
-        Self::build(
+        let mut t = Self::build(
             ctx,
             SceneInfo::of(dataset),
             Some(&dataset.frames),
             config,
             seed,
-        )
+        )?;
+        if let Some(d) = t.field.deformation.as_mut() {
+            // The background loss's static points, in the field's [0, 1]^3
+            // (positions normalised to the march domain, as the marcher's).
+            let domain = t.scene.domain();
+            let (min, size) = (domain.min, domain.size());
+            let points: Vec<[f32; 3]> = dataset
+                .background_points
+                .iter()
+                .map(|p| ((*p - min) / size).to_array())
+                .filter(|p| p.iter().all(|c| (0.0..=1.0).contains(c)))
+                .collect();
+            d.set_static_points(ctx, &points)?;
+        }
+        Ok(t)
     }
 
     /// A model of `scene` that renders but does not train (no training
@@ -407,6 +421,17 @@ impl<'c> Trainer<'c> {
             .min(self.cells_indices.size() as u32 / 4);
         // One update over every batch: the splat is cleared once and the
         // grid decays once (`record_update_finish`), as in Instant-NGP.
+        // A moving scene's grid holds where anything is at any instant: each
+        // refresh sees the density at one training frame's instant, drawn
+        // at random, and the grid's decay (a cell stays occupied for many
+        // refreshes after it was last dense) keeps the union of recent ones.
+        let frame = match &self.field.deformation {
+            Some(d) => Appearance::Frame(
+                (self.seed ^ self.step.wrapping_mul(0x85EB_CA6B)).wrapping_mul(0x9E37_79B9)
+                    % d.config.images,
+            ),
+            None => Appearance::Mean,
+        };
         let mut rec = self.ctx.recorder();
         self.grid.record_update_begin(&mut rec);
         self.ctx.submit(rec)?;
@@ -431,7 +456,7 @@ impl<'c> Trainer<'c> {
                 &self.cells_indices,
             )?;
             self.field
-                .record_density(&mut rec, &self.cells_positions, n)?;
+                .record_density_at(&mut rec, &self.cells_positions, frame, n)?;
             self.grid.record_update_splat(
                 &mut rec,
                 &self.cells_indices,
@@ -505,9 +530,23 @@ impl<'c> Trainer<'c> {
     /// (marching in rounds, each round's samples through the field's batched
     /// kernels and composited onto per-ray state) or the fused per-ray kernel.
     pub fn render(&self, camera: &Camera, background: [f32; 3]) -> Result<Rendered> {
+        self.render_at(camera, background, None)
+    }
+
+    /// [`Trainer::render`] of the scene at training frame `frame`'s instant:
+    /// a deformable model (`nerfies`) warps by that frame's code (`None`:
+    /// its canonical template); a static model renders the same scene
+    /// whatever the frame.
+    pub fn render_at(
+        &self,
+        camera: &Camera,
+        background: [f32; 3],
+        frame: Option<u32>,
+    ) -> Result<Rendered> {
         self.field.refresh_mean_code(self.ctx)?;
+        let frame = frame.filter(|_| self.field.deformation.is_some());
         let table = CameraTable::with_ndc(self.ctx, std::slice::from_ref(camera), self.scene.ndc)?;
-        let mut out = self.render_table(&table, camera, background)?;
+        let mut out = self.render_table(&table, camera, background, frame)?;
         if let Some(ndc) = &self.scene.ndc {
             crate::nerf::scene::ndc_depth_to_world(ndc, camera, &mut out);
         }
@@ -521,6 +560,7 @@ impl<'c> Trainer<'c> {
         table: &CameraTable,
         camera: &Camera,
         background: [f32; 3],
+        frame: Option<u32>,
     ) -> Result<Rendered> {
         let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
         let pixels = w * h;
@@ -605,7 +645,7 @@ impl<'c> Trainer<'c> {
                 out.samples_evaluated += used;
             } else {
                 out.add_stages(self.ctx.submit(rec)?);
-                self.render_rounds(&rays, n_rays, background, &mut out)?;
+                self.render_rounds(&rays, n_rays, background, frame, &mut out)?;
             }
             first += n_rays;
         }
@@ -622,8 +662,10 @@ impl<'c> Trainer<'c> {
         rays: &MarchRays<'_>,
         n_rays: u32,
         background: [f32; 3],
+        frame: Option<u32>,
         out: &mut Rendered,
     ) -> Result<()> {
+        let appearance = frame.map_or(Appearance::Mean, Appearance::Frame);
         let round = match self.round.get() {
             Some(r) => r,
             None => {
@@ -674,7 +716,7 @@ impl<'c> Trainer<'c> {
                 &mut rec,
                 &s.positions,
                 &s.dirs,
-                Appearance::Mean,
+                appearance,
                 n,
                 false,
             )?;
@@ -802,6 +844,7 @@ impl<'c> Trainer<'c> {
             }
         }
         self.step += 1;
+        self.field.set_step(self.step);
         let sampling = self.field.config.sampling;
         let mut stages = Vec::new();
         if self.step == 1 || self.step.is_multiple_of(sampling.update_interval.max(1)) {
@@ -850,17 +893,29 @@ impl<'c> Trainer<'c> {
         let wanted = totals[1];
         let samples = self.sample_buffers();
         let fwd = self.forward_buffers();
+        let appearance = Appearance::Training {
+            rays: &s.rays,
+            pixel: rb.pixel,
+            n_rays,
+        };
         let mut n = marched;
         if self.compact && marched > 0 {
             // Inference over every marched sample, composite to find where
             // each ray terminates, re-march keeping the samples in front.
+            // A deformable model warps them by their images (where each ray
+            // ends depends on the instant); others use the mean appearance.
+            let inference = if self.field.deformation.is_some() {
+                appearance
+            } else {
+                Appearance::Mean
+            };
             let mut rec = self.ctx.recorder();
             rec.begin_scope(stages::COMPACTION)?;
             self.field.record_forward(
                 &mut rec,
                 &s.positions,
                 &s.dirs,
-                Appearance::Mean,
+                inference,
                 marched,
                 false,
             )?;
@@ -895,11 +950,6 @@ impl<'c> Trainer<'c> {
             d_sigma: &sc.d_sigma,
             d_rgb: &sc.d_rgb,
             loss: &self.loss,
-        };
-        let appearance = Appearance::Training {
-            rays: &s.rays,
-            pixel: rb.pixel,
-            n_rays,
         };
         if n > 0 {
             self.field
