@@ -1,8 +1,8 @@
 #version 460
 // appearance_backward_cas: appearance_backward.comp for devices without
 // float atomics: each add is a compare-and-swap loop on the float's bits
-// (after the sample loop, not inside it). Bindings, mapping and spec
-// constants: glsl/common/appearance_backward.glsl.
+// (after the sample loop, not inside it; glsl/common/atomic_add_cas.glsl).
+// Bindings, mapping and spec constants: glsl/common/appearance_backward.glsl.
 // Oracle: src/oracle/appearance.rs (appearance_backward).
 #extension GL_GOOGLE_include_directive : require
 
@@ -13,17 +13,4 @@
 void atomic_add_cas(uint index, float value);
 
 #include "appearance_backward.glsl"
-
-// Adds value to the float whose bits are d_codes[index]. A plain read gives
-// the first guess; each failed swap returns the current bits, the next guess.
-void atomic_add_cas(uint index, float value) {
-    uint expected = d_codes[index];
-    while (true) {
-        uint desired = floatBitsToUint(uintBitsToFloat(expected) + value);
-        uint found = atomicCompSwap(d_codes[index], expected, desired);
-        if (found == expected) {
-            break;
-        }
-        expected = found;
-    }
-}
+#include "atomic_add_cas.glsl"

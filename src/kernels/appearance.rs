@@ -46,6 +46,20 @@ impl CodeGradVariant {
             CodeGradVariant::CompareSwap
         }
     }
+
+    /// An [`Error::Limit`] naming `kernel` when this variant cannot run on
+    /// `ctx`'s device ([`CodeGradVariant::FloatAtomic`] without float atomics).
+    pub fn check(self, ctx: &Context, kernel: &str) -> Result<()> {
+        let info = ctx.info();
+        if self == CodeGradVariant::FloatAtomic && !info.float_atomic_add {
+            return Err(Error::Limit(format!(
+                "{kernel}: {} has no float atomic add (shaderBufferFloat32AtomicAdd); use \
+                 CodeGradVariant::CompareSwap",
+                info.name
+            )));
+        }
+        Ok(())
+    }
 }
 
 /// The expand and backward kernels for one glue shape (`n_appearance > 0`).
@@ -75,13 +89,7 @@ impl AppearanceKernels {
                 cfg.n_appearance
             )));
         }
-        if variant == CodeGradVariant::FloatAtomic && !info.float_atomic_add {
-            return Err(Error::Limit(format!(
-                "appearance: {} has no float atomic add (shaderBufferFloat32AtomicAdd); use \
-                 CodeGradVariant::CompareSwap",
-                info.name
-            )));
-        }
+        variant.check(ctx, "appearance")?;
         // One ray per invocation with loops of uneven length, as the marcher.
         let wg = info
             .max_workgroup_invocations

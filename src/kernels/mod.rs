@@ -6,6 +6,7 @@ pub mod adam;
 pub mod appearance;
 pub mod composite;
 pub mod conical_frustum;
+pub mod deform_encode;
 pub mod dense;
 pub mod dense_field_glue;
 pub mod density_grid;
@@ -23,6 +24,7 @@ pub mod reduce;
 pub mod render_fused;
 pub mod sample_footprint;
 pub mod scene_contract;
+pub mod se3_warp;
 pub mod sh_encode;
 
 pub use crate::codegen::BatchLayout;
