@@ -103,6 +103,7 @@ fn appearance_codes_absorb_per_image_exposure() {
             views: 24,
             size: 40,
             seed: 5,
+            motion: None,
         },
     )
     .unwrap();

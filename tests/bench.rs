@@ -24,6 +24,7 @@ fn scene() -> PathBuf {
                 views: 12,
                 size: 24,
                 seed: 5,
+                motion: None,
             },
         )
         .unwrap();

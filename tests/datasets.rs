@@ -376,6 +376,7 @@ fn test_only_folder_loads_test() {
         views: 4,
         size: 24,
         seed: 3,
+        motion: None,
     };
     generate(dir.path(), &opts).unwrap();
     for s in ["train", "val"] {
@@ -820,6 +821,7 @@ fn multiscale_copies_are_box_filtered_and_share_the_draw() {
         views: 6,
         size: 64,
         seed: 5,
+        motion: None,
     };
     generate(dir.path(), &opts).unwrap();
     let base = load(dir.path(), Split::Train, 1).unwrap();

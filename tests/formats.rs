@@ -22,6 +22,7 @@ fn small() -> GenerateOptions {
         views: 8,
         size: 32,
         seed: 3,
+        motion: None,
     }
 }
 

@@ -19,6 +19,7 @@ fn generator_is_deterministic_from_the_seed() {
         views: 8,
         size: 40,
         seed: 7,
+        motion: None,
     };
     let ga = generate(&a.0, &opts).unwrap();
     generate(&b.0, &opts).unwrap();

@@ -661,6 +661,7 @@ fn tiny_scene_geometry_is_accurate() {
             views: 40,
             size: 48,
             seed: 3,
+            motion: None,
         },
     )
     .unwrap();

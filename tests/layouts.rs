@@ -46,7 +46,12 @@ fn object_layout_writes_what_it_always_did() {
         ((8, 40, 7), 27, 0x4f43_888b_73b5_0360),
     ];
     for ((views, size, seed), count, hash) in pinned {
-        let opts = GenerateOptions { views, size, seed };
+        let opts = GenerateOptions {
+            views,
+            size,
+            seed,
+            motion: None,
+        };
         let (a, b) = (
             TempDir::new("layouts-object-a"),
             TempDir::new("layouts-object-b"),
@@ -120,6 +125,7 @@ fn forward_layout_is_an_llff_rig_in_the_average_camera_frame() {
         views: 12,
         size: 32,
         seed: 5,
+        motion: None,
     };
     let g = generate_layout(&dir.0, &opts, SceneKind::Forward).unwrap();
     assert_eq!(
@@ -192,6 +198,7 @@ fn unbounded_layout_walks_around_and_its_sky_fits_the_cascades() {
         views: 8,
         size: 32,
         seed: 2,
+        motion: None,
     };
     let g = generate_layout(&dir.0, &opts, SceneKind::Unbounded).unwrap();
     let inner = Aabb::cube(Vec3::ZERO, 2.0 * UNBOUNDED_BOX_HALF);
@@ -269,6 +276,7 @@ fn layouts_are_deterministic_and_render_in_memory_as_written() {
         views: 3,
         size: 16,
         seed: 9,
+        motion: None,
     };
     for kind in [SceneKind::Forward, SceneKind::Unbounded] {
         let (a, b) = (TempDir::new("layouts-det-a"), TempDir::new("layouts-det-b"));

@@ -32,6 +32,7 @@ fn train_and_eval_report_every_scale() {
         views: 8,
         size: 32,
         seed: 4,
+        motion: None,
     };
     vknerf::scene::generator::generate(&scene, &gen).unwrap();
     let out = dir.path().join("train");
@@ -107,6 +108,7 @@ fn quality_bench_reports_every_scale() {
         views: 8,
         size: 32,
         seed: 6,
+        motion: None,
     };
     vknerf::scene::generator::generate(&scene, &gen).unwrap();
     let json = dir.path().join("quality.json");

@@ -49,6 +49,7 @@ fn scene(tag: &str) -> std::path::PathBuf {
             views: 40,
             size: 32,
             seed: 3,
+            motion: None,
         },
     )
     .unwrap();

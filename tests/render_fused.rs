@@ -312,6 +312,7 @@ fn trainer_fused_and_staged(footprint: bool) {
             views: 8,
             size: 32,
             seed: 1,
+            motion: None,
         },
     )
     .unwrap();

@@ -32,6 +32,7 @@ fn tiny_scene(tag: &str) -> (std::path::PathBuf, Dataset, Dataset) {
             views: 40,
             size: 48,
             seed: 3,
+            motion: None,
         },
     )
     .unwrap();
@@ -137,6 +138,7 @@ fn warm_up_leaves_the_model_as_it_was() {
             views: 8,
             size: 24,
             seed: 5,
+            motion: None,
         },
     )
     .unwrap();
@@ -192,6 +194,7 @@ fn precompiling_on_threads_dispatches_each_kernel_once() {
             views: 4,
             size: 16,
             seed: 5,
+            motion: None,
         },
     )
     .unwrap();

@@ -112,6 +112,7 @@ fn train_layout(kind: SceneKind, views: usize, steps: u32) -> (f64, f64, f64) {
             views,
             size: 40,
             seed: 5,
+            motion: None,
         },
         kind,
     )

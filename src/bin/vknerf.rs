@@ -251,9 +251,22 @@ enum Command {
         /// Output folder.
         #[arg(long)]
         out: PathBuf,
-        /// blender, colmap-text, colmap-bin or llff.
+        /// blender, colmap-text, colmap-bin, llff or nerfies (nerfies needs
+        /// --motion).
         #[arg(long, default_value = "blender")]
         format: vknerf::scene::SceneFormat,
+        /// The moving scene (issue 20): a box that slides and turns, a torus
+        /// that breathes, a monocular orbiting train camera and a validation
+        /// rig 35 degrees beside it at the same instants (test: every 4th
+        /// instant); frames carry their time, static background points
+        /// are written. Amplitude 1 unless --motion-amplitude says.
+        #[arg(long)]
+        motion: bool,
+        /// How far the moving scene moves (implies --motion): 0 (the static
+        /// scene written as a moving one, the control) to 2; 1 moves the box
+        /// by 0.25 units and 40 degrees.
+        #[arg(long)]
+        motion_amplitude: Option<f32>,
         /// COLMAP: one camera shared by every image (default: one per image).
         #[arg(long)]
         shared_camera: bool,
@@ -400,6 +413,8 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             out,
             format,
             shared_camera,
+            motion,
+            motion_amplitude,
             views,
             size,
             seed,
@@ -408,6 +423,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 views: *views,
                 size: *size,
                 seed: *seed,
+                motion: motion_amplitude.or(motion.then_some(1.0)),
             };
             let start = std::time::Instant::now();
             let how = vknerf::scene::GeneratedFormat {
@@ -428,7 +444,17 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 g.size,
                 start.elapsed().as_secs_f64()
             );
-            if *format != vknerf::scene::SceneFormat::Blender {
+            if let Some(a) = g.motion {
+                println!(
+                    "moving scene, amplitude {a}: the box slides and turns, the torus breathes; \
+                     test = the validation rig at every 4th instant; {} static background points",
+                    g.background_points.len()
+                );
+            }
+            if !matches!(
+                format,
+                vknerf::scene::SceneFormat::Blender | vknerf::scene::SceneFormat::Nerfies
+            ) {
                 println!(
                     "an object on a transparent background, seen from all around: train it with \
                      --scene object (vknerf would take a capture like this for an unbounded scene)"

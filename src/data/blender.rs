@@ -44,6 +44,12 @@
 //! training time matches within [`TIME_MATCH`] takes the nearest one's id,
 //! with a warning; without a train file a split indexes its own times, with
 //! a warning.
+//!
+//! Static background points (a vknerf extension, Nerfies' `points.npy` under
+//! another name): `background_points.npy` beside the JSONs, float `[P, 3]`
+//! world points on surfaces that never move, loaded into
+//! [`Dataset::background_points`] (the Blender world is the dataset's
+//! world); a wrong shape or a non-finite value is an error naming the file.
 
 use std::path::Path;
 
@@ -58,6 +64,10 @@ use super::{
 
 /// The scene box of the NeRF-synthetic scenes: `[-1.5, 1.5]^3`.
 pub const BLENDER_AABB: Aabb = Aabb::new(Vec3::splat(-1.5), Vec3::splat(1.5));
+
+/// The static background points beside a Blender dataset's JSONs (see the
+/// module documentation).
+pub const BACKGROUND_POINTS_FILE: &str = "background_points.npy";
 
 /// How close (in normalised time) a val/test frame's `time` must be to a
 /// training frame's to share its warp code without a warning.
@@ -206,6 +216,12 @@ pub fn load_blender(dir: &Path, split: Split, downscale: u32) -> Result<Dataset,
             appearance_id: None,
         })
         .collect();
+    let points_path = dir.join(BACKGROUND_POINTS_FILE);
+    let background_points = if points_path.is_file() {
+        super::npy::read_points(&points_path, "vknerf background_points.npy")?
+    } else {
+        Vec::new()
+    };
     let description = format!(
         "Blender {} ({} frames, {}x{}{})",
         path.display(),
@@ -235,7 +251,7 @@ pub fn load_blender(dir: &Path, split: Split, downscale: u32) -> Result<Dataset,
         height: intrinsics.height,
         downscale,
         warnings,
-        background_points: Vec::new(),
+        background_points,
     })
 }
 

@@ -1,6 +1,7 @@
 //! Posed image datasets: the NeRF-synthetic ("Blender") format, the
 //! Instant-NGP / nerfstudio `transforms.json` format, COLMAP sparse models
-//! ([`colmap`]) and LLFF's `poses_bounds.npy` ([`llff`]).
+//! ([`colmap`]), LLFF's `poses_bounds.npy` ([`llff`]) and Nerfies' captures
+//! ([`nerfies`]: `dataset.json`, `metadata.json`, `camera/*.json`).
 //!
 //! Every loader returns a [`Dataset`] of one [`Split`]: frames (camera + 8-bit
 //! image + file), the scene box and the background colour. All cameras use
@@ -11,7 +12,7 @@
 //!
 //! [`load_with`] tells the format from what the folder holds, in this order
 //! (the first that matches wins; [`LoadOptions::format`] overrides it):
-//! `transforms.json` (Instant-NGP), `transforms_{train,val,test}.json`
+//! `dataset.json` with `metadata.json` (Nerfies), `transforms.json` (Instant-NGP), `transforms_{train,val,test}.json`
 //! (Blender), `poses_bounds.npy` (LLFF: the released LLFF scenes also hold a
 //! COLMAP model, and NeRF reads their bounds), then a COLMAP model in
 //! `sparse/0/`, `sparse/` or the folder itself (`cameras.{bin,txt}`). Real
@@ -31,9 +32,10 @@ pub mod images;
 pub mod import;
 pub mod llff;
 pub mod multiscale;
+pub mod nerfies;
 pub mod ngp;
 pub mod normalize;
-mod npy;
+pub(crate) mod npy;
 
 use std::path::{Path, PathBuf};
 
@@ -46,6 +48,7 @@ pub use colmap::{load_colmap, ColmapModel};
 pub use images::Image;
 pub use import::import;
 pub use llff::load_llff;
+pub use nerfies::load_nerfies;
 pub use ngp::{load_ngp, NGP_DEFAULT_OFFSET, NGP_DEFAULT_SCALE, NGP_HOLDOUT_EVERY};
 pub use normalize::{Ndc, Normalization, SceneKind, SceneTransform, SparsePoint};
 
@@ -151,16 +154,21 @@ pub enum Format {
     Colmap,
     /// LLFF: `poses_bounds.npy` beside `images*/`.
     Llff,
+    /// Nerfies: `dataset.json`, `metadata.json`, `scene.json`,
+    /// `camera/{id}.json`, `rgb/{s}x/{id}.png`.
+    Nerfies,
 }
 
 impl Format {
-    /// `"blender"`, `"ngp"`, `"colmap"` or `"llff"` (as `--format` takes it).
+    /// `"blender"`, `"ngp"`, `"colmap"`, `"llff"` or `"nerfies"` (as
+    /// `--format` takes it).
     pub fn name(self) -> &'static str {
         match self {
             Format::Blender => "blender",
             Format::Ngp => "ngp",
             Format::Colmap => "colmap",
             Format::Llff => "llff",
+            Format::Nerfies => "nerfies",
         }
     }
 }
@@ -179,8 +187,9 @@ impl std::str::FromStr for Format {
             "ngp" => Ok(Format::Ngp),
             "colmap" => Ok(Format::Colmap),
             "llff" => Ok(Format::Llff),
+            "nerfies" => Ok(Format::Nerfies),
             _ => Err(format!(
-                "unknown dataset format '{s}' (blender, ngp, colmap or llff)"
+                "unknown dataset format '{s}' (blender, ngp, colmap, llff or nerfies)"
             )),
         }
     }
@@ -384,9 +393,10 @@ pub fn load_with(path: &Path, split: Split, opts: &LoadOptions) -> Result<Datase
         Format::Ngp => load_ngp(dir, split, opts.downscale)?,
         Format::Colmap => load_colmap(dir, split, opts)?,
         Format::Llff => load_llff(dir, split, opts)?,
+        Format::Nerfies => load_nerfies(dir, split, opts.downscale)?,
     };
     if let Some(k) = opts.scene {
-        if matches!(format, Format::Blender | Format::Ngp) && k != d.kind {
+        if matches!(format, Format::Blender | Format::Ngp | Format::Nerfies) && k != d.kind {
             let message = format!(
                 "{}: --scene {k} is ignored: a {format} dataset states its own kind ({})",
                 d.source.display(),
@@ -399,7 +409,7 @@ pub fn load_with(path: &Path, split: Split, opts: &LoadOptions) -> Result<Datase
 }
 
 /// What [`detect`] looks for, in order, as the error lists it.
-pub const DETECTED_FILES: &str = "transforms.json (Instant-NGP), transforms_{train,val,test}.json \
+pub const DETECTED_FILES: &str = "dataset.json with metadata.json (Nerfies), transforms.json (Instant-NGP), transforms_{train,val,test}.json \
      (Blender), poses_bounds.npy (LLFF), sparse/0/cameras.{bin,txt}, sparse/cameras.{bin,txt} or \
      cameras.{bin,txt} (COLMAP)";
 
@@ -413,6 +423,7 @@ pub fn detect(path: &Path) -> Result<Format, DatasetError> {
     if path.is_file() {
         let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
         return match name {
+            "dataset.json" | "metadata.json" | "scene.json" => Ok(Format::Nerfies),
             n if n.starts_with("transforms_") && n.ends_with(".json") => Ok(Format::Blender),
             n if n.ends_with(".json") => Ok(Format::Ngp),
             "poses_bounds.npy" => Ok(Format::Llff),
@@ -425,6 +436,9 @@ pub fn detect(path: &Path) -> Result<Format, DatasetError> {
             path: path.to_path_buf(),
             what: "the dataset folder does not exist".into(),
         });
+    }
+    if path.join("dataset.json").is_file() && path.join("metadata.json").is_file() {
+        return Ok(Format::Nerfies);
     }
     if path.join("transforms.json").is_file() {
         return Ok(Format::Ngp);
@@ -603,7 +617,7 @@ pub enum DatasetError {
         size: u64,
     },
     /// A folder holding no dataset format vknerf can tell.
-    #[error("{}: cannot tell the dataset format: looked for {looked_for}; name it with --format blender|ngp|colmap|llff (or --colmap-model PATH)", .path.display())]
+    #[error("{}: cannot tell the dataset format: looked for {looked_for}; name it with --format blender|ngp|colmap|llff|nerfies (or --colmap-model PATH)", .path.display())]
     UnknownFormat {
         /// The folder.
         path: PathBuf,

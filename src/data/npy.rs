@@ -1,5 +1,5 @@
-//! The little of NumPy's `.npy` format that LLFF's `poses_bounds.npy` needs:
-//! a 2-D array of floats in C order.
+//! The little of NumPy's `.npy` format that LLFF's `poses_bounds.npy` and
+//! Nerfies' `points.npy` need: a 2-D array of floats in C order.
 //!
 //! Layout (NumPy's format spec, versions 1.0 to 3.0): the magic
 //! `\x93NUMPY`, a major and a minor version byte, the header's length
@@ -30,12 +30,18 @@ pub(crate) struct Array2 {
     pub data: Vec<f64>,
 }
 
-/// Reads a 2-D float array from the `.npy` file `path`.
+/// Reads a 2-D float array from LLFF's `poses_bounds.npy` at `path`.
 pub(crate) fn read_f64_2d(path: &Path) -> Result<Array2, DatasetError> {
+    read_2d(path, "LLFF poses_bounds.npy")
+}
+
+/// Reads a 2-D float array from the `.npy` file `path`; `what` names it in
+/// the error when it is missing.
+pub(crate) fn read_2d(path: &Path, what: &str) -> Result<Array2, DatasetError> {
     let bytes = std::fs::read(path).map_err(|source| match source.kind() {
         std::io::ErrorKind::NotFound => DatasetError::MissingFile {
             path: path.to_path_buf(),
-            what: "LLFF poses_bounds.npy".into(),
+            what: what.into(),
         },
         _ => DatasetError::Io {
             path: path.to_path_buf(),
@@ -218,25 +224,72 @@ fn dict_value<'a>(header: &'a str, key: &str) -> Option<&'a str> {
     None
 }
 
+/// Reads a `[P, 3]` float array of points (`what` names the file in
+/// errors): a wrong shape or a non-finite coordinate is an error naming the
+/// file and the field (`shape`, `data[row][column]`).
+pub(crate) fn read_points(path: &Path, what: &str) -> Result<Vec<glam::Vec3>, DatasetError> {
+    let a = read_2d(path, what)?;
+    if a.cols != 3 {
+        return Err(DatasetError::InvalidValue {
+            path: path.to_path_buf(),
+            field: "shape".into(),
+            message: format!(
+                "({}, {}) is not (P, 3): {what} holds one x, y, z point per row",
+                a.rows, a.cols
+            ),
+        });
+    }
+    a.data
+        .chunks_exact(3)
+        .enumerate()
+        .map(|(r, c)| {
+            if let Some(k) = c.iter().position(|x| !x.is_finite()) {
+                return Err(DatasetError::NonFinite {
+                    path: path.to_path_buf(),
+                    field: "data".into(),
+                    row: r,
+                    column: k,
+                    value: c[k].to_string(),
+                });
+            }
+            Ok(glam::Vec3::new(c[0] as f32, c[1] as f32, c[2] as f32))
+        })
+        .collect()
+}
+
 /// A version 1.0 `.npy` file of the `rows x cols` float64 array `data`
 /// (row-major, little-endian).
 pub(crate) fn encode_f64_2d(rows: usize, cols: usize, data: &[f64]) -> Vec<u8> {
+    encode_2d("<f8", rows, cols, data.iter().flat_map(|x| x.to_le_bytes()))
+}
+
+/// A version 1.0 `.npy` file of the `rows x cols` float32 array `data`
+/// (row-major, little-endian: NumPy's `'<f4'`).
+pub(crate) fn encode_f32_2d(rows: usize, cols: usize, data: &[f32]) -> Vec<u8> {
     assert_eq!(data.len(), rows * cols, "npy: data length");
+    encode_2d("<f4", rows, cols, data.iter().flat_map(|x| x.to_le_bytes()))
+}
+
+/// The header of a `rows x cols` array of dtype `descr`, then `bytes`.
+fn encode_2d(descr: &str, rows: usize, cols: usize, bytes: impl Iterator<Item = u8>) -> Vec<u8> {
     let mut header =
-        format!("{{'descr': '<f8', 'fortran_order': False, 'shape': ({rows}, {cols}), }}");
+        format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': ({rows}, {cols}), }}");
     // Pad so that magic (6) + version (2) + length (2) + header ends on a
     // 64-byte boundary, the newline last.
     let total = 10 + header.len() + 1;
     header.push_str(&" ".repeat((64 - total % 64) % 64));
     header.push('\n');
-    let mut out = Vec::with_capacity(10 + header.len() + data.len() * 8);
+    let mut out = Vec::with_capacity(10 + header.len() + rows * cols * 8);
     out.extend_from_slice(MAGIC);
     out.extend_from_slice(&[1, 0]);
     out.extend_from_slice(&(header.len() as u16).to_le_bytes());
     out.extend_from_slice(header.as_bytes());
-    for x in data {
-        out.extend_from_slice(&x.to_le_bytes());
-    }
+    out.extend(bytes);
+    assert_eq!(
+        out.len() - 10 - header.len(),
+        rows * cols * if descr == "<f8" { 8 } else { 4 },
+        "npy: data length"
+    );
     out
 }
 
@@ -253,6 +306,17 @@ mod tests {
         assert_eq!(bytes[header_end - 1], b'\n');
         let a = parse(Path::new("x.npy"), &bytes).unwrap();
         assert_eq!((a.rows, a.cols, a.data), (2, 17, data));
+    }
+
+    #[test]
+    fn f32_points_round_trip() {
+        let data: Vec<f32> = (0..12).map(|i| i as f32 * 0.25 - 1.0).collect();
+        let bytes = encode_f32_2d(4, 3, &data);
+        assert_eq!((bytes.len() - 4 * 3 * 4) % 64, 0);
+        let a = parse(Path::new("p.npy"), &bytes).unwrap();
+        assert_eq!((a.rows, a.cols), (4, 3));
+        let back: Vec<f32> = a.data.iter().map(|&x| x as f32).collect();
+        assert_eq!(back, data);
     }
 
     #[test]

@@ -26,17 +26,35 @@
 //!
 //! The capture's coordinates are the generated scene's world, so a loader's
 //! `transform.c2w_to_capture` gives back the Blender copy's cameras.
+//!
+//! **Nerfies** ([`SceneFormat::Nerfies`], the moving scene only, object
+//! layout: [`super::motion`]): rendered directly (no staging), ids
+//! `cam0_<step>` (the train camera at time step `step`, five digits) and
+//! `cam1_<step>` (the validation rig); `train_ids` every `cam0_`, `val_ids`
+//! the rig at the Blender copy's **test** steps (every 4th: Nerfies' val and
+//! test split are the same, so both load as the Blender test split; the
+//! Blender val steps are not written). `metadata.json`: `warp_id` =
+//! `appearance_id` = the time step (what the Blender loader derives from the
+//! times), `camera_id` 0 or 1, `time`. `camera/<id>.json` the exact cameras;
+//! `scene.json`: scale 1, centre 0 (the scene frame is the generator's
+//! world), `near` / `far` the least and greatest depth seen (times 0.9 and
+//! 1.5), and vknerf's `scene_aabb` (`[-1, 1]^3`), `scene_kind` (`object`),
+//! `cascades` (1); `rgb/1x/<id>.png` (RGBA), `depth/1x/<id>.exr` and
+//! `points.npy` (the static background points, float32 `[P, 3]`).
 
 use std::path::{Path, PathBuf};
 
 use glam::Vec3;
 
-use super::generator::read_depth_exr;
+use super::generator::{generated, read_depth_exr, render, write_depth_exr};
 use super::{generate_layout, GenerateOptions, GeneratedScene, Ray};
 use crate::data::colmap::{
     ColmapCamera, ColmapImage, ColmapModel, ColmapPoint, Observation, TrackElement,
 };
 use crate::data::llff::{write_poses_bounds, LlffView};
+use crate::data::nerfies::{
+    write_nerfies_files, NerfiesCamera, NerfiesFiles, NerfiesMetadata, NerfiesScene,
+};
 use crate::data::{load_blender, Camera, SceneKind, Split};
 use crate::error::{Error, Result};
 use crate::rng::Rng;
@@ -52,17 +70,21 @@ pub enum SceneFormat {
     ColmapBinary,
     /// LLFF's `poses_bounds.npy`.
     Llff,
+    /// Nerfies' layout (`dataset.json`, `metadata.json`, `camera/*.json`,
+    /// `rgb/1x/*.png`): the moving scene only ([`GenerateOptions::motion`]).
+    Nerfies,
 }
 
 impl SceneFormat {
-    /// `"blender"`, `"colmap-text"`, `"colmap-bin"` or `"llff"` (as
-    /// `vknerf generate --format` takes it).
+    /// `"blender"`, `"colmap-text"`, `"colmap-bin"`, `"llff"` or
+    /// `"nerfies"` (as `vknerf generate --format` takes it).
     pub fn name(self) -> &'static str {
         match self {
             SceneFormat::Blender => "blender",
             SceneFormat::ColmapText => "colmap-text",
             SceneFormat::ColmapBinary => "colmap-bin",
             SceneFormat::Llff => "llff",
+            SceneFormat::Nerfies => "nerfies",
         }
     }
 }
@@ -75,8 +97,9 @@ impl std::str::FromStr for SceneFormat {
             "colmap-text" => Ok(SceneFormat::ColmapText),
             "colmap-bin" => Ok(SceneFormat::ColmapBinary),
             "llff" => Ok(SceneFormat::Llff),
+            "nerfies" => Ok(SceneFormat::Nerfies),
             _ => Err(format!(
-                "unknown format '{s}' (blender, colmap-text, colmap-bin or llff)"
+                "unknown format '{s}' (blender, colmap-text, colmap-bin, llff or nerfies)"
             )),
         }
     }
@@ -124,6 +147,9 @@ pub fn generate_as(
 ) -> Result<GeneratedScene> {
     if how.format == SceneFormat::Blender {
         return generate_layout(out, opts, how.layout);
+    }
+    if how.format == SceneFormat::Nerfies {
+        return generate_nerfies(out, opts, how.layout);
     }
     let images_dir = out.join("images");
     if std::fs::read_dir(&images_dir).is_ok_and(|mut d| d.next().is_some()) {
@@ -205,7 +231,7 @@ pub fn generate_as(
             write_poses_bounds(&path, &rows)?;
             files.push(path);
         }
-        SceneFormat::Blender => unreachable!("handled above"),
+        SceneFormat::Blender | SceneFormat::Nerfies => unreachable!("handled above"),
     }
     std::fs::remove_dir_all(&staging).map_err(io(&staging))?;
     g.dir = out.to_path_buf();
@@ -304,4 +330,112 @@ fn visible(g: &GeneratedScene, camera: &Camera, p: Vec3) -> Option<glam::Vec2> {
         dir: (p - o).normalize(),
     })?;
     ((hit.t - dist).abs() <= 1e-4 * dist.max(1.0)).then_some(px)
+}
+
+/// Renders the moving scene and writes it in Nerfies' layout (see the module
+/// documentation).
+fn generate_nerfies(
+    out: &Path,
+    opts: &GenerateOptions,
+    layout: SceneKind,
+) -> Result<GeneratedScene> {
+    if opts.motion.is_none() {
+        return Err(Error::Invalid(
+            "generate: --format nerfies writes the moving scene: add --motion (or \
+             --motion-amplitude 0 for the static scene with times)"
+                .into(),
+        ));
+    }
+    let rendered = render(opts, layout)?;
+    let id = |v: &crate::scene::RenderedView| {
+        let step = v.step.expect("a moving scene's view has its time step");
+        match v.split {
+            Split::Train => format!("cam0_{step:05}"),
+            _ => format!("cam1_{step:05}"),
+        }
+    };
+    let kept: Vec<_> = rendered
+        .views
+        .iter()
+        .filter(|v| v.split != Split::Val)
+        .collect();
+    crate::data::parallel_map(&kept, |v| {
+        let name = id(v);
+        crate::io::write_atomic(&out.join(format!("rgb/1x/{name}.png")), &v.image.to_png())?;
+        write_depth_exr(
+            &out.join(format!("depth/1x/{name}.exr")),
+            v.image.width,
+            v.image.height,
+            &v.depth,
+        )
+    })?;
+    let mut files: Vec<PathBuf> = kept
+        .iter()
+        .flat_map(|v| {
+            let name = id(v);
+            [
+                out.join(format!("rgb/1x/{name}.png")),
+                out.join(format!("depth/1x/{name}.exr")),
+            ]
+        })
+        .collect();
+    let (near, far) = kept
+        .iter()
+        .filter_map(|v| v.bounds)
+        .fold((f32::INFINITY, 0f32), |(n, f), b| {
+            (n.min(b[0]), f.max(b[1]))
+        });
+    let (near, far) = if near < far {
+        (0.9 * near as f64, 1.5 * far as f64)
+    } else {
+        (0.1, 2.0 * crate::scene::generator::CAMERA_RADIUS as f64)
+    };
+    let p = &rendered.placement;
+    let items = kept
+        .iter()
+        .map(|v| {
+            let step = v.step.expect("a moving scene's view has its time step") as u32;
+            (
+                id(v),
+                NerfiesMetadata {
+                    warp_id: step,
+                    appearance_id: step,
+                    camera_id: u32::from(v.split != Split::Train),
+                    time: v.time,
+                },
+                NerfiesCamera::from_camera(&v.camera),
+            )
+        })
+        .collect::<Vec<_>>();
+    let ids: Vec<String> = items.iter().map(|i| i.0.clone()).collect();
+    let nerfies = NerfiesFiles {
+        train_ids: ids
+            .iter()
+            .filter(|i| i.starts_with("cam0_"))
+            .cloned()
+            .collect(),
+        val_ids: ids
+            .iter()
+            .filter(|i| i.starts_with("cam1_"))
+            .cloned()
+            .collect(),
+        ids,
+        items,
+        scene: NerfiesScene {
+            scale: 1.0,
+            center: [0.0; 3],
+            near,
+            far,
+            aabb: Some(p.aabb),
+            kind: Some(p.kind),
+            cascades: Some(p.cascades),
+        },
+        points: rendered.background_points.clone(),
+    };
+    files.extend(write_nerfies_files(out, &nerfies)?);
+    let n_val = nerfies.val_ids.len();
+    let mut g = generated(out, opts, rendered, files);
+    g.val = n_val;
+    g.test = n_val;
+    Ok(g)
 }

@@ -49,7 +49,8 @@ use std::path::{Path, PathBuf};
 use glam::Vec3;
 use serde_json::json;
 
-use super::{layout, Hit, Ray, Scene};
+use super::{layout, motion, Hit, Ray, Scene};
+use crate::data::blender::BACKGROUND_POINTS_FILE;
 use crate::data::normalize::{Ndc, Normalization};
 use crate::data::{
     parallel_map, Aabb, Camera, Image, Intrinsics, SceneKind, SceneTransform, Split,
@@ -75,23 +76,33 @@ pub const PIXEL_SAMPLES: [(f32, f32); 5] = [
 ];
 
 /// What to generate.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct GenerateOptions {
-    /// Train views; val and test get `max(1, views / 4)` each.
+    /// Train views; val and test get `max(1, views / 4)` each. With
+    /// `motion`, the time steps: test gets the validation rig at every 4th,
+    /// val at those halfway between ([`motion::steps`]).
     pub views: usize,
     /// Image side in pixels (square images).
     pub size: u32,
-    /// Seed of the camera poses.
+    /// Seed of the camera poses (and, with `motion`, of the background
+    /// points).
     pub seed: u64,
+    /// The moving scene's amplitude ([`motion`]; `vknerf generate --motion`
+    /// is 1, `--motion-amplitude A` is `A`, from 0 to
+    /// [`motion::MAX_AMPLITUDE`]), or `None` for the static scene. `Some(0.0)`
+    /// is the static scene written as a moving one (times, the validation
+    /// rig, background points): the control.
+    pub motion: Option<f32>,
 }
 
 impl Default for GenerateOptions {
-    /// 100 train views (25 val, 25 test) at 128 x 128, seed 0.
+    /// 100 train views (25 val, 25 test) at 128 x 128, seed 0, static.
     fn default() -> Self {
         GenerateOptions {
             views: 100,
             size: 128,
             seed: 0,
+            motion: None,
         }
     }
 }
@@ -99,6 +110,9 @@ impl Default for GenerateOptions {
 impl GenerateOptions {
     /// Number of views of a split.
     pub fn count(&self, split: Split) -> usize {
+        if self.motion.is_some() {
+            return motion::steps(self.views, split).len();
+        }
         match split {
             Split::Train => self.views,
             Split::Val | Split::Test => (self.views / 4).max(1),
@@ -137,29 +151,57 @@ pub struct GeneratedScene {
     pub transform: SceneTransform,
     /// Every file written (JSON, PNG, EXR), in order.
     pub files: Vec<PathBuf>,
+    /// The moving scene's amplitude ([`GenerateOptions::motion`]); `None`
+    /// for a static scene.
+    pub motion: Option<f32>,
+    /// The static background points written (`background_points.npy`,
+    /// Nerfies' `points.npy`), dataset world; empty for a static scene.
+    pub background_points: Vec<Vec3>,
 }
 
 impl GeneratedScene {
     /// The first surface a world-space ray meets (`t`, point and normal in
-    /// the dataset's world).
+    /// the dataset's world); for a moving scene, at its rest pose (`t = 0`).
     pub fn intersect(&self, ray: &Ray) -> Option<Hit> {
-        let t = &self.transform;
-        if t.is_identity() {
-            return self.scene.intersect(ray);
-        }
-        let r = t.rotation_matrix();
-        let local = Ray {
-            origin: t.to_capture(ray.origin),
-            dir: r.transpose() * ray.dir,
-        };
-        let hit = self.scene.intersect(&local)?;
-        Some(Hit {
-            t: hit.t * t.scale,
-            point: t.to_world(hit.point),
-            normal: r * hit.normal,
-            ..hit
-        })
+        intersect_placed(&self.scene, &self.transform, ray)
     }
+
+    /// The true scene at capture time `time` (a frame's [`Frame::time`],
+    /// `[0, 1]`), in its own frame: [`Scene::at_time`] for a moving scene,
+    /// the scene itself for a static one.
+    ///
+    /// [`Frame::time`]: crate::data::Frame::time
+    pub fn scene_at(&self, time: f32) -> Scene {
+        match self.motion {
+            Some(a) => Scene::at_time(time as f64, a as f64),
+            None => self.scene.clone(),
+        }
+    }
+
+    /// The first surface a world-space ray meets at capture time `time`
+    /// ([`Self::scene_at`]), in the dataset's world.
+    pub fn intersect_at(&self, ray: &Ray, time: f32) -> Option<Hit> {
+        intersect_placed(&self.scene_at(time), &self.transform, ray)
+    }
+}
+
+/// The first hit of the world ray `ray` on `scene` placed by `t`.
+fn intersect_placed(scene: &Scene, t: &SceneTransform, ray: &Ray) -> Option<Hit> {
+    if t.is_identity() {
+        return scene.intersect(ray);
+    }
+    let r = t.rotation_matrix();
+    let local = Ray {
+        origin: t.to_capture(ray.origin),
+        dir: r.transpose() * ray.dir,
+    };
+    let hit = scene.intersect(&local)?;
+    Some(Hit {
+        t: hit.t * t.scale,
+        point: t.to_world(hit.point),
+        normal: r * hit.normal,
+        ..hit
+    })
 }
 
 /// The random stream of one split's cameras, from the seed.
@@ -257,6 +299,12 @@ pub struct RenderedView {
     /// The least and greatest finite value of `depth` (`None` when the view
     /// sees nothing).
     pub bounds: Option<[f32; 2]>,
+    /// The capture time of a moving scene's view ([`motion::step_time`]),
+    /// `None` for a static scene.
+    pub time: Option<f32>,
+    /// Its time step (the train frame index it shares its instant with), for
+    /// a moving scene.
+    pub step: Option<usize>,
 }
 
 /// A layout's views rendered into memory, before any writer (the Blender
@@ -275,6 +323,10 @@ pub struct Rendered {
     pub camera_angle_x: f32,
     /// Every view: train, then val, then test, each in index order.
     pub views: Vec<RenderedView>,
+    /// The static background points of a moving scene
+    /// ([`motion::background_points`], dataset world); empty for a static
+    /// scene.
+    pub background_points: Vec<Vec3>,
 }
 
 impl Rendered {
@@ -298,15 +350,40 @@ pub fn render(opts: &GenerateOptions, kind: SceneKind) -> Result<Rendered> {
             opts.size
         )));
     }
-    let scene = layout::scene(kind);
-    let mut jobs = Vec::new();
-    for split in [Split::Train, Split::Val, Split::Test] {
-        for (i, cam) in layout::cameras(kind, opts, split).into_iter().enumerate() {
-            jobs.push((split, i, cam));
+    if let Some(a) = opts.motion {
+        motion::check_amplitude(a)?;
+        if kind != SceneKind::Object {
+            return Err(Error::Invalid(format!(
+                "generate: the moving scene (--motion) has the object layout only, not {kind}"
+            )));
         }
     }
-    let images = parallel_map(&jobs, |(_, _, cam)| {
-        Ok::<_, Error>(render_view(&scene, cam))
+    let scene = layout::scene(kind);
+    let mut jobs = Vec::new();
+    let mut steps = Vec::new();
+    for split in [Split::Train, Split::Val, Split::Test] {
+        if opts.motion.is_some() {
+            for (i, (cam, step)) in motion::cameras(opts, split).into_iter().enumerate() {
+                jobs.push((split, i, cam));
+                steps.push(Some(step));
+            }
+        } else {
+            for (i, cam) in layout::cameras(kind, opts, split).into_iter().enumerate() {
+                jobs.push((split, i, cam));
+                steps.push(None);
+            }
+        }
+    }
+    let times: Vec<Option<f32>> = steps
+        .iter()
+        .map(|s| s.map(|i| motion::step_time(i, opts.views)))
+        .collect();
+    let work: Vec<_> = jobs.iter().zip(&times).collect();
+    let images = parallel_map(&work, |((_, _, cam), time)| {
+        Ok::<_, Error>(match (opts.motion, time) {
+            (Some(a), Some(t)) => render_view(&Scene::at_time(*t as f64, a as f64), cam),
+            _ => render_view(&scene, cam),
+        })
     })?;
     let bounds: Vec<Option<[f32; 2]>> = images
         .iter()
@@ -329,36 +406,51 @@ pub fn render(opts: &GenerateOptions, kind: SceneKind) -> Result<Rendered> {
         .into_iter()
         .zip(images)
         .zip(bounds)
-        .map(|(((split, index, camera), (image, mut depth)), bounds)| {
-            if t.is_identity() {
-                // The cameras as drawn, bit for bit.
-                return RenderedView {
+        .zip(times.into_iter().zip(steps))
+        .map(
+            |((((split, index, camera), (image, mut depth)), bounds), (time, step))| {
+                if t.is_identity() {
+                    // The cameras as drawn, bit for bit.
+                    return RenderedView {
+                        split,
+                        index,
+                        camera,
+                        image,
+                        depth,
+                        bounds,
+                        time,
+                        step,
+                    };
+                }
+                // The similarity keeps the camera's axes unit, so z-depths scale.
+                depth.iter_mut().for_each(|z| *z *= t.scale);
+                RenderedView {
                     split,
                     index,
-                    camera,
+                    camera: Camera::new(camera.intrinsics, t.c2w_to_world(&camera.c2w)),
                     image,
                     depth,
-                    bounds,
-                };
-            }
-            // The similarity keeps the camera's axes unit, so z-depths scale.
-            depth.iter_mut().for_each(|z| *z *= t.scale);
-            RenderedView {
-                split,
-                index,
-                camera: Camera::new(camera.intrinsics, t.c2w_to_world(&camera.c2w)),
-                image,
-                depth,
-                bounds: bounds.map(|b| b.map(|z| z * t.scale)),
-            }
-        })
+                    bounds: bounds.map(|b| b.map(|z| z * t.scale)),
+                    time,
+                    step,
+                }
+            },
+        )
         .collect();
+    let background_points = match opts.motion {
+        Some(a) => motion::background_points(a as f64, opts.seed, motion::BACKGROUND_POINTS)
+            .into_iter()
+            .map(|p| t.to_world(p))
+            .collect(),
+        None => Vec::new(),
+    };
     Ok(Rendered {
         options: opts.clone(),
         scene,
         placement,
         camera_angle_x: CAMERA_ANGLE_X,
         views,
+        background_points,
     })
 }
 
@@ -399,6 +491,9 @@ pub fn write_blender(out: &Path, rendered: &Rendered) -> Result<Vec<PathBuf>> {
                 if let (true, Some(b)) = (layered, v.bounds) {
                     frame["bounds"] = json!(b.map(f64::from));
                 }
+                if let Some(t) = v.time {
+                    frame["time"] = json!(t as f64);
+                }
                 frame
             })
             .collect();
@@ -430,12 +525,33 @@ pub fn write_blender(out: &Path, rendered: &Rendered) -> Result<Vec<PathBuf>> {
             g["scene_transform"] = json!(p.transform);
             g["bounds"] = json!("per frame: the least and greatest finite depth of the view");
         }
+        if let Some(a) = opts.motion {
+            doc["generator"]["motion"] = json!({
+                "amplitude": a as f64,
+                "time": "per frame: the capture time, train frame i of N at i / (N - 1); val and test: the validation rig at train instants",
+                "background_points": BACKGROUND_POINTS_FILE,
+            });
+        }
         let text = serde_json::to_string_pretty(&doc).expect("JSON of plain values");
         let path = out.join(format!("transforms_{}.json", split.name()));
         write_atomic(&path, text.as_bytes())?;
         files.push(path);
     }
+    if opts.motion.is_some() {
+        let path = out.join(BACKGROUND_POINTS_FILE);
+        write_points_npy(&path, &rendered.background_points)?;
+        files.push(path);
+    }
     Ok(files)
+}
+
+/// Writes `points` as a float32 `[P, 3]` `.npy` file, atomically.
+pub fn write_points_npy(path: &Path, points: &[Vec3]) -> Result<()> {
+    let data: Vec<f32> = points.iter().flat_map(|p| p.to_array()).collect();
+    write_atomic(
+        path,
+        &crate::data::npy::encode_f32_2d(points.len(), 3, &data),
+    )
 }
 
 /// Renders the built-in scene into `out` (created if needed) in the Blender
@@ -454,8 +570,18 @@ pub fn generate_layout(
 ) -> Result<GeneratedScene> {
     let rendered = render(opts, kind)?;
     let files = write_blender(out, &rendered)?;
+    Ok(generated(out, opts, rendered, files))
+}
+
+/// What a writer of `rendered` into `out` (the `files`) reports.
+pub(crate) fn generated(
+    out: &Path,
+    opts: &GenerateOptions,
+    rendered: Rendered,
+    files: Vec<PathBuf>,
+) -> GeneratedScene {
     let p = rendered.placement;
-    Ok(GeneratedScene {
+    GeneratedScene {
         dir: out.to_path_buf(),
         scene: rendered.scene,
         kind: p.kind,
@@ -469,10 +595,12 @@ pub fn generate_layout(
         ndc: p.ndc,
         transform: p.transform,
         files,
-    })
+        motion: opts.motion,
+        background_points: rendered.background_points,
+    }
 }
 
-fn image_rel(split: Split, i: usize) -> String {
+pub(crate) fn image_rel(split: Split, i: usize) -> String {
     format!("{}/r_{i}.png", split.name())
 }
 

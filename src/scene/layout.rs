@@ -99,6 +99,7 @@ pub fn scene(kind: SceneKind) -> Scene {
                 center: DVec3::new(0.0, 0.0, floor_z),
                 rotation: yaw,
                 material: mottled([0.55, 0.5, 0.4], [0.3, 0.36, 0.25], 1.25, 0.05),
+                rest: None,
             });
             scene.primitives.push(Primitive {
                 shape: Shape::Cuboid {
@@ -107,6 +108,7 @@ pub fn scene(kind: SceneKind) -> Scene {
                 center: h * (FORWARD_WALL_DISTANCE + 0.5) + DVec3::new(0.0, 0.0, 19.0),
                 rotation: yaw,
                 material: mottled([0.78, 0.62, 0.5], [0.42, 0.3, 0.28], 0.5, 0.0),
+                rest: None,
             });
         }
         SceneKind::Unbounded => {
@@ -118,12 +120,14 @@ pub fn scene(kind: SceneKind) -> Scene {
                 center: DVec3::new(0.0, 0.0, floor_z),
                 rotation: DMat3::IDENTITY,
                 material: mottled([0.5, 0.45, 0.33], [0.28, 0.34, 0.22], 1.0, 0.05),
+                rest: None,
             });
             scene.primitives.push(Primitive {
                 shape: Shape::Shell { radius: SKY_RADIUS },
                 center: DVec3::ZERO,
                 rotation: DMat3::IDENTITY,
                 material: mottled([0.6, 0.72, 0.9], [0.88, 0.88, 0.84], 0.4, 0.0),
+                rest: None,
             });
         }
     }

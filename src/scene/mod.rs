@@ -16,6 +16,7 @@
 pub mod formats;
 pub mod generator;
 pub mod layout;
+pub mod motion;
 
 pub use formats::{generate_as, GeneratedFormat, SceneFormat};
 pub use generator::{
@@ -165,9 +166,65 @@ pub struct Primitive {
     pub rotation: DMat3,
     /// Appearance.
     pub material: Material,
+    /// The shape at rest, for a primitive deformed away from it (the moving
+    /// scene's non-rigid part, [`motion`]): the texture is evaluated at the
+    /// rest-shape point each local point comes from ([`Primitive::rest_point`]),
+    /// so it stays on the material as the shape changes. `None`: the shape is
+    /// its own rest shape.
+    pub rest: Option<Shape>,
 }
 
 impl Primitive {
+    /// Where the local point `p` of the posed shape lies on the rest shape
+    /// ([`Primitive::rest`]): `p` itself without one. Spheres, boxes and
+    /// cylinders scale per axis (radius and half extents), a torus maps its
+    /// tube: the angle around Z and the point's position across the tube
+    /// (relative to the minor radius) are kept.
+    pub fn rest_point(&self, p: DVec3) -> DVec3 {
+        let Some(rest) = self.rest else {
+            return p;
+        };
+        match (self.shape, rest) {
+            (Shape::Sphere { radius: r }, Shape::Sphere { radius: r0 })
+            | (Shape::Shell { radius: r }, Shape::Shell { radius: r0 }) => p * (r0 / r),
+            (Shape::Cuboid { half }, Shape::Cuboid { half: h0 }) => p * h0 / half,
+            (
+                Shape::Cylinder {
+                    radius,
+                    half_height,
+                },
+                Shape::Cylinder {
+                    radius: r0,
+                    half_height: h0,
+                },
+            ) => DVec3::new(p.x * r0 / radius, p.y * r0 / radius, p.z * h0 / half_height),
+            (
+                Shape::Torus { major, minor },
+                Shape::Torus {
+                    major: m0,
+                    minor: n0,
+                },
+            ) => {
+                let rho = DVec2::new(p.x, p.y).length();
+                let dir = if rho > 1e-12 {
+                    DVec2::new(p.x, p.y) / rho
+                } else {
+                    DVec2::X
+                };
+                let across = (rho - major) * (n0 / minor);
+                let ring = dir * (m0 + across);
+                DVec3::new(ring.x, ring.y, p.z * n0 / minor)
+            }
+            // A rest shape of another kind: no correspondence, the local point.
+            _ => p,
+        }
+    }
+
+    /// The albedo at the local point `p` (the texture at its rest point).
+    fn albedo(&self, p: DVec3) -> [f32; 3] {
+        texture(&self.material.texture, self.rest_point(p))
+    }
+
     /// Signed distance from the world point `p` to this primitive's surface.
     pub fn sdf(&self, p: Vec3) -> f32 {
         shape_sdf(
@@ -211,6 +268,7 @@ impl Scene {
             center: DVec3::from(center),
             rotation,
             material,
+            rest: None,
         };
         let primitives = vec![
             prim(
@@ -329,7 +387,7 @@ impl Scene {
             t: t as f32,
             point: p.as_vec3(),
             normal: n.as_vec3(),
-            albedo: texture(&prim.material.texture, local),
+            albedo: prim.albedo(local),
             primitive: k,
         })
     }
@@ -371,10 +429,7 @@ impl Scene {
         }
         let p = o + d * t;
         let prim = &self.primitives[k];
-        let albedo = texture(
-            &prim.material.texture,
-            prim.rotation.transpose() * (p - prim.center),
-        );
+        let albedo = prim.albedo(prim.rotation.transpose() * (p - prim.center));
         let encode = |v: f64| v.clamp(0.0, 1.0).powf(1.0 / 2.2) as f32;
         if !prim.shape.casts_shadow() {
             // A sky shines with its own colour.
@@ -857,6 +912,7 @@ mod tests {
                 specular: 0.5,
                 shininess: 8.0,
             },
+            rest: None,
         });
         // The objects look as they did: the sky shadows nothing.
         for (i, before) in lit_before.iter().enumerate() {

@@ -73,7 +73,16 @@ pub fn tiny_config() -> vknerf::nerf::config::ModelConfig {
 /// `size` pixels, cameras from `seed`), its training split loaded.
 pub fn generated_train(dir: &Path, views: usize, size: u32, seed: u64) -> vknerf::data::Dataset {
     use vknerf::scene::generator::{generate, GenerateOptions};
-    generate(dir, &GenerateOptions { views, size, seed }).unwrap();
+    generate(
+        dir,
+        &GenerateOptions {
+            views,
+            size,
+            seed,
+            motion: None,
+        },
+    )
+    .unwrap();
     vknerf::data::load_blender(dir, vknerf::data::Split::Train, 1).unwrap()
 }
 
