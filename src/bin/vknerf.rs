@@ -32,8 +32,8 @@ struct Cli {
 /// `import` take besides `--data`.
 #[derive(clap::Args, Clone)]
 struct FormatArgs {
-    /// Dataset format: blender, ngp, colmap or llff (default: told from the
-    /// folder's files).
+    /// Dataset format: blender, ngp, colmap, llff or nerfies (default: told
+    /// from the folder's files).
     #[arg(long)]
     format: Option<Format>,
     /// A COLMAP model folder (cameras, images, points3D .bin or .txt), instead
@@ -241,7 +241,8 @@ enum Command {
     },
     /// Render the built-in procedural scene into a posed dataset (Blender
     /// format: transforms_{train,val,test}.json, RGBA PNGs, exact depth as EXR;
-    /// or a COLMAP model or LLFF poses_bounds.npy beside images/).
+    /// or a COLMAP model or LLFF poses_bounds.npy beside images/; with
+    /// --motion, a moving scene, also in Nerfies' format).
     Generate {
         /// object (the objects alone, cameras all around), forward (a
         /// forward-facing rig in a room, as LLFF captures) or unbounded (a
@@ -255,7 +256,7 @@ enum Command {
         /// --motion).
         #[arg(long, default_value = "blender")]
         format: vknerf::scene::SceneFormat,
-        /// The moving scene (issue 20): a box that slides and turns, a torus
+        /// The moving scene: a box that slides and turns, a torus
         /// that breathes, a monocular orbiting train camera and a validation
         /// rig 35 degrees beside it at the same instants (test: every 4th
         /// instant); frames carry their time, static background points
