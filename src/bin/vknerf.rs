@@ -32,8 +32,8 @@ struct Cli {
 /// `import` take besides `--data`.
 #[derive(clap::Args, Clone)]
 struct FormatArgs {
-    /// Dataset format: blender, ngp, colmap or llff (default: told from the
-    /// folder's files).
+    /// Dataset format: blender, ngp, colmap, llff or nerfies (default: told
+    /// from the folder's files).
     #[arg(long)]
     format: Option<Format>,
     /// A COLMAP model folder (cameras, images, points3D .bin or .txt), instead
@@ -329,7 +329,8 @@ enum Command {
     },
     /// Render the built-in procedural scene into a posed dataset (Blender
     /// format: transforms_{train,val,test}.json, RGBA PNGs, exact depth as EXR;
-    /// or a COLMAP model or LLFF poses_bounds.npy beside images/).
+    /// or a COLMAP model or LLFF poses_bounds.npy beside images/; with
+    /// --motion, a moving scene, also in Nerfies' format).
     Generate {
         /// object (the objects alone, cameras all around), forward (a
         /// forward-facing rig in a room, as LLFF captures) or unbounded (a
@@ -339,9 +340,22 @@ enum Command {
         /// Output folder.
         #[arg(long)]
         out: PathBuf,
-        /// blender, colmap-text, colmap-bin or llff.
+        /// blender, colmap-text, colmap-bin, llff or nerfies (nerfies needs
+        /// --motion).
         #[arg(long, default_value = "blender")]
         format: vknerf::scene::SceneFormat,
+        /// The moving scene: a box that slides and turns, a torus
+        /// that breathes, a monocular orbiting train camera and a validation
+        /// rig 35 degrees beside it at the same instants (test: every 4th
+        /// instant); frames carry their time, static background points
+        /// are written. Amplitude 1 unless --motion-amplitude says.
+        #[arg(long)]
+        motion: bool,
+        /// How far the moving scene moves (implies --motion): 0 (the static
+        /// scene written as a moving one, the control) to 2; 1 moves the box
+        /// by 0.25 units and 40 degrees.
+        #[arg(long)]
+        motion_amplitude: Option<f32>,
         /// COLMAP: one camera shared by every image (default: one per image).
         #[arg(long)]
         shared_camera: bool,
@@ -488,6 +502,8 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             out,
             format,
             shared_camera,
+            motion,
+            motion_amplitude,
             views,
             size,
             seed,
@@ -496,6 +512,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 views: *views,
                 size: *size,
                 seed: *seed,
+                motion: motion_amplitude.or(motion.then_some(1.0)),
             };
             let start = std::time::Instant::now();
             let how = vknerf::scene::GeneratedFormat {
@@ -516,7 +533,17 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 g.size,
                 start.elapsed().as_secs_f64()
             );
-            if *format != vknerf::scene::SceneFormat::Blender {
+            if let Some(a) = g.motion {
+                println!(
+                    "moving scene, amplitude {a}: the box slides and turns, the torus breathes; \
+                     test = the validation rig at every 4th instant; {} static background points",
+                    g.background_points.len()
+                );
+            }
+            if !matches!(
+                format,
+                vknerf::scene::SceneFormat::Blender | vknerf::scene::SceneFormat::Nerfies
+            ) {
                 println!(
                     "an object on a transparent background, seen from all around: train it with \
                      --scene object (vknerf would take a capture like this for an unbounded scene)"
