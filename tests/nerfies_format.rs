@@ -560,3 +560,33 @@ fn unknown_val_warp_ids_and_unnormalised_times() {
     assert_eq!(times, [0.0, 0.5, 1.0]);
     assert!(t.description.contains("times mapped"), "{}", t.description);
 }
+
+/// A static scene (no `motion`) is written as before: no times, no
+/// background points, no warp codes; `Some(0.0)` is the static geometry
+/// written as a moving capture.
+#[test]
+fn a_static_scene_has_no_times_and_amplitude_zero_is_the_control() {
+    let (s, z) = (TempDir::new("mo-static"), TempDir::new("mo-zero"));
+    let opts = GenerateOptions {
+        views: 4,
+        size: 12,
+        seed: 5,
+        motion: None,
+    };
+    let g = generate(s.path(), &opts).unwrap();
+    assert!(g.motion.is_none() && g.background_points.is_empty());
+    assert!(!s.path().join("background_points.npy").exists());
+    let doc = read(&s.path().join("transforms_train.json"));
+    assert!(doc["frames"][0].get("time").is_none());
+    assert!(doc["generator"].get("motion").is_none());
+    let d = load_blender(s.path(), Split::Train, 1).unwrap();
+    assert_eq!(d.n_warp_codes(), 0);
+    assert!(d.background_points.is_empty());
+    let gz = generate(z.path(), &moving(4, 12, 0.0)).unwrap();
+    for t in [0.0, 0.3, 1.0] {
+        assert_eq!(gz.scene_at(t), Scene::builtin());
+    }
+    let dz = load_blender(z.path(), Split::Train, 1).unwrap();
+    assert_eq!(dz.n_warp_codes(), 4);
+    assert!(!dz.background_points.is_empty());
+}

@@ -238,3 +238,80 @@ pub fn background_points(amplitude: f64, seed: u64, count: usize) -> Vec<Vec3> {
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// At amplitude 1 and t = 1 the box has moved by exactly the stated
+    /// translation and turn, the torus is at rest again (sin 2 pi = 0), and
+    /// at t = 1/4 the torus has its largest ring; the rest never moves.
+    #[test]
+    fn the_motion_is_what_the_documentation_states() {
+        let rest = Scene::builtin();
+        let end = Scene::at_time(1.0, 1.0);
+        let (b0, b1) = (&rest.primitives[RIGID], &end.primitives[RIGID]);
+        let moved = b1.center - b0.center;
+        assert!((moved.length() - RIGID_TRANSLATION).abs() < 1e-12);
+        assert!(
+            moved
+                .normalize()
+                .dot(DVec3::from(RIGID_DIRECTION).normalize())
+                > 1.0 - 1e-12
+        );
+        let turn = b1.rotation * b0.rotation.transpose();
+        let angle = ((turn.x_axis.x + turn.y_axis.y + turn.z_axis.z - 1.0) / 2.0).acos();
+        assert!(
+            (angle.to_degrees() - RIGID_ROTATION_DEG).abs() < 1e-9,
+            "{angle}"
+        );
+        let axis = DVec3::from(RIGID_AXIS).normalize();
+        assert!(
+            (turn * axis - axis).length() < 1e-12,
+            "the turn is about RIGID_AXIS"
+        );
+        let quarter = Scene::at_time(0.25, 1.0);
+        let Shape::Torus { major, minor } = quarter.primitives[NON_RIGID].shape else {
+            panic!("the torus stays a torus");
+        };
+        let g = NON_RIGID_GROWTH.exp();
+        assert!((major - 0.28 * g).abs() < 1e-12 && (minor - 0.08 / g).abs() < 1e-12);
+        for s in [&end, &quarter, &Scene::at_time(0.6, 2.0)] {
+            for (k, (p, q)) in s.primitives.iter().zip(&rest.primitives).enumerate() {
+                if k != RIGID && k != NON_RIGID {
+                    assert_eq!(p, q, "primitive {k} moved");
+                }
+            }
+        }
+        // Half the amplitude moves the box half as far.
+        let half = Scene::at_time(1.0, 0.5);
+        let d = (half.primitives[RIGID].center - b0.center).length();
+        assert!((d - 0.5 * RIGID_TRANSLATION).abs() < 1e-12);
+    }
+
+    /// Splits: test every 4th step from 0, val halfway between, and the
+    /// background points keep clear of both moving parts at all times.
+    #[test]
+    fn splits_and_background_points() {
+        assert_eq!(steps(10, Split::Test), [0, 4, 8]);
+        assert_eq!(steps(10, Split::Val), [2, 6]);
+        assert_eq!(steps(2, Split::Val), [1]);
+        assert_eq!(steps(1, Split::Test), [0]);
+        assert_eq!(
+            (step_time(0, 5), step_time(4, 5), step_time(0, 1)),
+            (0.0, 1.0, 0.0)
+        );
+        let pts = background_points(1.0, 3, 500);
+        assert_eq!(pts.len(), 500);
+        let rest = Scene::builtin();
+        for t in [0.0, 0.37, 0.5, 0.81, 1.0] {
+            let s = Scene::at_time(t, 1.0);
+            for p in &pts {
+                assert!(rest.sdf(*p).abs() < 1e-5, "{p} is on the static surface");
+                for k in [RIGID, NON_RIGID] {
+                    assert!(s.primitives[k].sdf(*p) > 0.015, "{p} near part {k} at {t}");
+                }
+            }
+        }
+    }
+}
