@@ -633,6 +633,15 @@ impl ModelConfig {
         let mut cfg = Self::instant_ngp(max_resolution);
         cfg.preset = "nerfies".into();
         cfg.deformation = Some(DeformationConfig::nerfies(images));
+        // The occupancy grid of a moving scene is refreshed at one random
+        // instant per refresh through the warp, whose MLP costs more per
+        // cell than the canonical field: 64^3 cells instead of 128^3 (0.9 s
+        // instead of 7 s a warm-up refresh on 2 lavapipe cores, generated
+        // scene at 128 px). Compaction's inference pass would warp four
+        // times the batch as well: off (on the same scene for 60 s, 50
+        // steps and 19.36 dB without it, 38 steps and 19.44 dB with it).
+        cfg.sampling.grid_resolution = 64;
+        cfg.sampling.compact_samples = false;
         cfg
     }
 

@@ -14,7 +14,7 @@
 //!   forward, the two losses, their backward), all accumulating into the
 //!   same gradients; [`Deformation::record_adam`].
 
-use std::cell::Cell;
+use std::sync::atomic::{AtomicU32, Ordering};
 
 use crate::error::{Error, Result};
 use crate::kernels::adam::Adam;
@@ -72,16 +72,19 @@ pub struct Deformation {
     /// The regularisers' points `[probes * 4 + background, 3]` and images.
     reg_points: Buffer,
     reg_image: Buffer,
-    /// `[probes + background]` f32: each probe's elastic loss, then each
-    /// static point's background loss (weighted), of the last step.
-    pub reg_loss: Buffer,
+    /// `[probes]` f32: each elastic probe's loss (weighted) of the last step.
+    pub elastic_loss: Buffer,
+    /// `[background points]` f32: each static point's background loss
+    /// (weighted) of the last step.
+    pub background_loss: Buffer,
     /// Static points in the field's `[0, 1]^3` (the background loss's
     /// pool), with their count; `None` until [`Deformation::set_static_points`].
     pool: Option<(Buffer, u32)>,
-    /// The window's alpha for the next forward.
-    alpha: Cell<f32>,
+    /// The window's alpha for the next forward (f32 bits: the field is
+    /// shared with the precompile threads).
+    alpha: AtomicU32,
     /// Seed of the next regulariser batch.
-    seed: Cell<u32>,
+    seed: AtomicU32,
     capacity: u32,
     train_capacity: u32,
 }
@@ -133,7 +136,15 @@ impl Deformation {
             elastic: ElasticLoss::new(ctx)?,
             background: BackgroundLoss::new(ctx)?,
             probe: DeformProbe::new(ctx)?,
-            expand: AppearanceKernels::new(ctx, &model.glue())?,
+            // Only the expand is used (each sample's image); its backward,
+            // which needs a code width, never runs.
+            expand: AppearanceKernels::new(
+                ctx,
+                &crate::oracle::field_glue::GlueConfig {
+                    n_appearance: config.encoding.code_dims.max(1),
+                    ..model.glue()
+                },
+            )?,
             weights: ParamGroup::new(ctx, "deformation weights", &init)?,
             codes: ParamGroup::new(
                 ctx,
@@ -150,13 +161,17 @@ impl Deformation {
             d_input: ctx.create_buffer("d deformation input", 4 * t * width)?,
             reg_points: ctx.create_buffer("regulariser points", 12 * reg.max(1) as u64)?,
             reg_image: ctx.create_buffer("regulariser images", 4 * reg.max(1) as u64)?,
-            reg_loss: ctx.create_buffer(
-                "regulariser loss",
-                4 * (config.elastic_probes + config.background_points).max(1) as u64,
+            elastic_loss: ctx.create_buffer(
+                "elastic loss",
+                4 * config.elastic_probes.max(1) as u64,
+            )?,
+            background_loss: ctx.create_buffer(
+                "background loss",
+                4 * config.background_points.max(1) as u64,
             )?,
             pool: None,
-            alpha: Cell::new(config.alpha(1)),
-            seed: Cell::new(0),
+            alpha: AtomicU32::new(config.alpha(1).to_bits()),
+            seed: AtomicU32::new(0),
             config,
             capacity,
             train_capacity,
@@ -186,13 +201,15 @@ impl Deformation {
     /// Sets the step (1-based) the next forward and backward belong to: the
     /// window's alpha and the regularisers' seed.
     pub fn set_step(&self, step: u32) {
-        self.alpha.set(self.config.alpha(step));
-        self.seed.set(step.wrapping_mul(0x9E37_79B9));
+        self.alpha
+            .store(self.config.alpha(step).to_bits(), Ordering::Relaxed);
+        self.seed
+            .store(step.wrapping_mul(0x9E37_79B9), Ordering::Relaxed);
     }
 
     /// The window's alpha the next forward uses.
     pub fn alpha(&self) -> f32 {
-        self.alpha.get()
+        f32::from_bits(self.alpha.load(Ordering::Relaxed))
     }
 
     /// The parameter groups with their checkpoint names.
@@ -272,7 +289,7 @@ impl Deformation {
             points,
             image,
             &self.codes.values,
-            self.alpha.get(),
+            self.alpha(),
             &self.input,
             n,
         )?;
@@ -357,7 +374,8 @@ impl Deformation {
     /// its scratch): elastic probes at `n` training samples of `positions`
     /// (with their images, [`Deformation::sample_image`]) and static points
     /// at random training images; their losses into
-    /// [`Deformation::reg_loss`] and their gradients added to the weights'
+    /// [`Deformation::elastic_loss`] and [`Deformation::background_loss`] and
+    /// their gradients added to the weights'
     /// and codes'. Each loss is a mean over its points times its weight.
     pub fn record_regularisers<'a>(
         &'a self,
@@ -391,7 +409,7 @@ impl Deformation {
             pool_len,
             statics,
             c.images,
-            self.seed.get(),
+            self.seed.load(Ordering::Relaxed),
             &self.reg_points,
             &self.reg_image,
         )?;
@@ -405,7 +423,7 @@ impl Deformation {
                 c.elastic_step,
                 c.elastic_scale,
                 c.elastic_weight / probes as f32,
-                &self.reg_loss,
+                &self.elastic_loss,
                 &self.d_warped,
             )?;
         }
@@ -418,8 +436,7 @@ impl Deformation {
                 statics,
                 c.background_scale,
                 c.background_weight / statics as f32,
-                &self.reg_loss,
-                probes,
+                &self.background_loss,
                 &self.d_warped,
             )?;
         }
