@@ -7,11 +7,12 @@
 
 use crate::error::{Error, Result};
 pub use crate::kernels::appearance::CodeGradVariant;
+use crate::kernels::ItemPipeline;
 use crate::oracle::deform_encode::check_alpha;
 pub use crate::oracle::deform_encode::DeformEncodeConfig;
 use crate::push_constants;
 use crate::shaders;
-use crate::vk::{Bind, Buffer, Context, Pipeline, PipelineDesc, Recorder, Spec};
+use crate::vk::{Bind, Buffer, Context, Recorder, Spec};
 
 push_constants! {
     /// Mirrors `Push` in `glsl/deform_encode.comp`.
@@ -34,10 +35,8 @@ push_constants! {
 pub struct DeformEncode {
     config: DeformEncodeConfig,
     variant: CodeGradVariant,
-    forward: Pipeline,
-    backward: Pipeline,
-    /// `maxComputeWorkGroupCount[0]` of the device.
-    max_groups: u32,
+    forward: ItemPipeline,
+    backward: ItemPipeline,
 }
 
 impl DeformEncode {
@@ -56,20 +55,14 @@ impl DeformEncode {
     ) -> Result<Self> {
         config.validate().map_err(Error::Invalid)?;
         variant.check(ctx, "deform_encode")?;
-        let info = ctx.info();
-        let wg = info
-            .max_workgroup_invocations
-            .min(info.max_workgroup_size[0])
-            .min(256);
         let spec = [
             (3, Spec::U32(config.n_freqs)),
             (4, Spec::U32(config.code_dims)),
         ];
-        let forward = ctx.create_pipeline(
-            &PipelineDesc::new("deform_encode", shaders::DEFORM_ENCODE, 4)
-                .push::<DeformEncodePush>()
-                .local_size([wg, 1, 1])
-                .spec(&spec),
+        let forward = ItemPipeline::new::<DeformEncodePush>(
+            ctx,
+            ("deform_encode", shaders::DEFORM_ENCODE, 4),
+            &spec,
         )?;
         let (name, spirv) = match variant {
             CodeGradVariant::FloatAtomic => {
@@ -80,18 +73,12 @@ impl DeformEncode {
                 shaders::DEFORM_ENCODE_BACKWARD_CAS,
             ),
         };
-        let backward = ctx.create_pipeline(
-            &PipelineDesc::new(name, spirv, 3)
-                .push::<DeformEncodeBackwardPush>()
-                .local_size([wg, 1, 1])
-                .spec(&spec),
-        )?;
+        let backward = ItemPipeline::new::<DeformEncodeBackwardPush>(ctx, (name, spirv, 3), &spec)?;
         Ok(DeformEncode {
             config: *config,
             variant,
             forward,
             backward,
-            max_groups: info.max_workgroup_count[0],
         })
     }
 
@@ -138,19 +125,16 @@ impl DeformEncode {
         image.require(k, "image", 4 * n as u64)?;
         let rows = self.code_rows(k, codes)?;
         out.require(k, "out", 4 * n as u64 * self.config.width() as u64)?;
-        let groups = self
-            .forward
-            .groups_within(n as u64, "points", self.max_groups)?;
-        rec.dispatch(
-            &self.forward,
+        self.forward.dispatch(
+            rec,
             &[
                 Bind::Read(positions),
                 Bind::Read(image),
                 Bind::Read(codes),
                 Bind::Write(out),
             ],
-            bytemuck::bytes_of(&DeformEncodePush { n, rows, alpha }),
-            [groups, 1, 1],
+            &DeformEncodePush { n, rows, alpha },
+            (n, "points"),
         )
     }
 
@@ -174,18 +158,15 @@ impl DeformEncode {
         d_out.require(k, "d_out", 4 * n as u64 * self.config.width() as u64)?;
         image.require(k, "image", 4 * n as u64)?;
         let rows = self.code_rows(k, code_grads)?;
-        let groups = self
-            .backward
-            .groups_within(n as u64, "points", self.max_groups)?;
-        rec.dispatch(
-            &self.backward,
+        self.backward.dispatch(
+            rec,
             &[
                 Bind::Read(d_out),
                 Bind::Read(image),
                 Bind::ReadWrite(code_grads),
             ],
-            bytemuck::bytes_of(&DeformEncodeBackwardPush { n, rows }),
-            [groups, 1, 1],
+            &DeformEncodeBackwardPush { n, rows },
+            (n, "points"),
         )
     }
 }

@@ -6,10 +6,11 @@
 //! [`crate::oracle::se3_warp`].
 
 use crate::error::{Error, Result};
+use crate::kernels::ItemPipeline;
 pub use crate::oracle::se3_warp::WarpMode;
 use crate::push_constants;
 use crate::shaders;
-use crate::vk::{Bind, Buffer, Context, Pipeline, PipelineDesc, Recorder, Spec};
+use crate::vk::{Bind, Buffer, Context, Recorder, Spec};
 
 push_constants! {
     /// Mirrors `Push` in `glsl/se3_warp*.comp`.
@@ -22,34 +23,26 @@ push_constants! {
 /// The warp's forward and backward pipelines for one [`WarpMode`].
 pub struct Se3Warp {
     mode: WarpMode,
-    forward: Pipeline,
-    backward: Pipeline,
-    /// `maxComputeWorkGroupCount[0]` of the device.
-    max_groups: u32,
+    forward: ItemPipeline,
+    backward: ItemPipeline,
 }
 
 impl Se3Warp {
     /// Builds both pipelines for `mode`, one invocation per point.
     pub fn new(ctx: &Context, mode: WarpMode) -> Result<Self> {
-        let info = ctx.info();
-        let wg = info
-            .max_workgroup_invocations
-            .min(info.max_workgroup_size[0])
-            .min(256);
         let spec = [(3, Spec::Bool(mode == WarpMode::Se3))];
-        let pipeline = |name: &str, spirv: &[u8], bindings: u32| {
-            ctx.create_pipeline(
-                &PipelineDesc::new(name, spirv, bindings)
-                    .push::<Se3WarpPush>()
-                    .local_size([wg, 1, 1])
-                    .spec(&spec),
-            )
-        };
         Ok(Se3Warp {
             mode,
-            forward: pipeline("se3_warp", shaders::SE3_WARP, 3)?,
-            backward: pipeline("se3_warp_backward", shaders::SE3_WARP_BACKWARD, 4)?,
-            max_groups: info.max_workgroup_count[0],
+            forward: ItemPipeline::new::<Se3WarpPush>(
+                ctx,
+                ("se3_warp", shaders::SE3_WARP, 3),
+                &spec,
+            )?,
+            backward: ItemPipeline::new::<Se3WarpPush>(
+                ctx,
+                ("se3_warp_backward", shaders::SE3_WARP_BACKWARD, 4),
+                &spec,
+            )?,
         })
     }
 
@@ -58,20 +51,18 @@ impl Se3Warp {
         self.mode
     }
 
-    /// Checks the shared arguments of both passes and returns the workgroups.
+    /// Checks the arguments both passes share.
     fn check(
         &self,
-        pipeline: &Pipeline,
+        kernel: &str,
         positions: &Buffer,
         params: &Buffer,
         stride: u32,
         n: u32,
-    ) -> Result<u32> {
+    ) -> Result<()> {
         self.mode.check_stride(stride).map_err(Error::Invalid)?;
-        let k = pipeline.name();
-        positions.require(k, "positions", 12 * n as u64)?;
-        params.require(k, "params", 4 * n as u64 * stride as u64)?;
-        pipeline.groups_within(n as u64, "points", self.max_groups)
+        positions.require(kernel, "positions", 12 * n as u64)?;
+        params.require(kernel, "params", 4 * n as u64 * stride as u64)
     }
 
     /// Records the forward pass: `positions` `[n, 3]` f32 (box units) and
@@ -90,17 +81,17 @@ impl Se3Warp {
         if n == 0 {
             return Ok(());
         }
-        let groups = self.check(&self.forward, positions, params, stride, n)?;
+        self.check("se3_warp", positions, params, stride, n)?;
         warped.require("se3_warp", "warped", 12 * n as u64)?;
-        rec.dispatch(
-            &self.forward,
+        self.forward.dispatch(
+            rec,
             &[
                 Bind::Read(positions),
                 Bind::Read(params),
                 Bind::Write(warped),
             ],
-            bytemuck::bytes_of(&Se3WarpPush { n, stride }),
-            [groups, 1, 1],
+            &Se3WarpPush { n, stride },
+            (n, "points"),
         )
     }
 
@@ -122,20 +113,20 @@ impl Se3Warp {
         if n == 0 {
             return Ok(());
         }
-        let groups = self.check(&self.backward, positions, params, stride, n)?;
         let k = "se3_warp_backward";
+        self.check(k, positions, params, stride, n)?;
         d_warped.require(k, "d_warped", 12 * n as u64)?;
         d_params.require(k, "d_params", 4 * n as u64 * stride as u64)?;
-        rec.dispatch(
-            &self.backward,
+        self.backward.dispatch(
+            rec,
             &[
                 Bind::Read(positions),
                 Bind::Read(params),
                 Bind::Read(d_warped),
                 Bind::Write(d_params),
             ],
-            bytemuck::bytes_of(&Se3WarpPush { n, stride }),
-            [groups, 1, 1],
+            &Se3WarpPush { n, stride },
+            (n, "points"),
         )
     }
 }

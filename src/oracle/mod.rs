@@ -3,12 +3,14 @@
 
 pub mod adam;
 pub mod appearance;
+pub mod background_loss;
 pub mod composite;
 pub mod conical_frustum;
 pub mod deform_encode;
 pub mod dense;
 pub mod dense_field_glue;
 pub mod density_grid;
+pub mod elastic_loss;
 pub mod field_glue;
 pub mod fourier_encode;
 pub mod gradcheck;
