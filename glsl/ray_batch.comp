@@ -15,13 +15,13 @@
 // Push: n_rays, seed, step, n_images, flags (bit 0: jitter, bit 1: random
 //       background), bg (fixed background).
 // Random numbers: key = H(H(H(seed) ^ step) ^ ray), draw k = H(key + k *
-//   0x9E3779B9) with H the PCG hash (PCG-RXS-M-XS 32, Jarzynski & Olano
-//   2020). Draw 0: image = mulhi(draw, n_images); 1: pixel = mulhi(draw, w h)
-//   with that image's w and h,
-//   x = pixel % w, y = pixel / w; 2, 3: jitter (draw >> 8) / 2^24 in [0, 1)
+//   0x9E3779B9) with H the PCG hash (glsl/common/pcg.glsl). Draw 0: image =
+//   mulhi(draw, n_images); 1: pixel = mulhi(draw, w h) with that image's w
+//   and h, x = pixel % w, y = pixel / w; 2, 3: jitter (draw >> 8) / 2^24 in [0, 1)
 //   (0.5 without jitter); 4, 5, 6: background r, g, b likewise.
 // Mapping: one invocation per ray. Oracle: src/oracle/ray_batch.rs (ray_batch).
 #include "camera.glsl"
+#include "pcg.glsl"
 
 layout(local_size_x_id = 0, local_size_y_id = 1, local_size_z_id = 2) in;
 
@@ -47,22 +47,6 @@ layout(push_constant) uniform Push {
     float bg_g;
     float bg_b;
 } pc;
-
-uint pcg_hash(uint v) {
-    uint state = v * 747796405u + 2891336453u;
-    uint word = ((state >> ((state >> 28u) + 4u)) ^ state) * 277803737u;
-    return (word >> 22u) ^ word;
-}
-
-uint draw(uint key, uint k) {
-    return pcg_hash(key + k * 0x9E3779B9u);
-}
-
-uint below(uint r, uint n) {
-    uint hi, lo;
-    umulExtended(r, n, hi, lo);
-    return hi;
-}
 
 float unit_float(uint r) {
     return float(r >> 8u) * (1.0 / 16777216.0);

@@ -8,6 +8,7 @@ pub mod background_loss;
 pub mod composite;
 pub mod conical_frustum;
 pub mod deform_encode;
+pub mod deform_probe;
 pub mod dense;
 pub mod dense_field_glue;
 pub mod density_grid;
