@@ -1016,6 +1016,9 @@ pub fn run_filtered(
         ("mlp", mlp),
         ("mlp_generated", mlp_generated),
         ("dense", dense),
+        ("deform_encode", deform_encode),
+        ("se3_warp", se3_warp),
+        ("elastic_loss", elastic_loss),
     ];
     let mut rows = Vec::new();
     for (name, stage) in stages {
@@ -1133,4 +1136,182 @@ pub fn dense(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
         );
     }
     Ok(rows)
+}
+
+/// Relative tolerance of the deformation kernels that call `sin` / `cos`:
+/// Vulkan's 2^-11 bound on them, relative to values of order 1.
+const DEFORM_TOL: f64 = 5e-4;
+
+/// Nerfies' deformation input (L = 8, an 8-wide code: 59 columns) of 2^18
+/// points over 100 images at the full window, and its code gradient
+/// (the device's variant). Tolerance of the gradient: f32 sums of `K`
+/// (about 2600) values per entry in any order are within `K 2^-24` of their
+/// absolute sum (about `K / 2`), against entries of about `sqrt(K)`: `K^1.5
+/// 2^-24` relative.
+pub fn deform_encode(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
+    use crate::kernels::deform_encode::{DeformEncode, DeformEncodeConfig};
+    use crate::oracle::deform_encode as enc_oracle;
+    let n = ((1u64 << 18) / opts.size_divisor).max(1) as usize;
+    let cfg = DeformEncodeConfig::nerfies();
+    let (w, cd) = (cfg.width() as usize, cfg.code_dims as usize);
+    let rows = 100u32;
+    let mut rng = Rng::new(90);
+    let positions = rng.vec(3 * n, 0.0, 1.0);
+    let image: Vec<u32> = (0..n).map(|_| rng.below(rows)).collect();
+    let codes = rng.vec(rows as usize * cd, -1.0, 1.0);
+    let d_out = rng.vec(n * w, -1.0, 1.0);
+    let alpha = cfg.n_freqs as f32;
+    let enc = DeformEncode::new(ctx, &cfg)?;
+    let p = ctx.buffer_from("deform positions", &positions)?;
+    let i = ctx.buffer_from("deform image", &image)?;
+    let c = ctx.buffer_from("deform codes", &codes)?;
+    let out = ctx.create_buffer("deform encoded", 4 * (n * w) as u64)?;
+    let g = ctx.buffer_from("deform d_encoded", &d_out)?;
+    let dc = ctx.create_buffer("deform d_codes", 4 * codes.len() as u64)?;
+    let timing = time_stage(ctx, opts, |rec| {
+        enc.record_forward(rec, &p, &i, &c, alpha, &out, n as u32)
+    })?;
+    let (want, fwd_ms) =
+        timed(|| enc_oracle::deform_encode_forward(&cfg, &positions, &image, &codes, alpha));
+    let errors = [compare(&ctx.download::<f32>(&out)?, &want)];
+    let mut report = vec![StageReport::new(
+        "deform_encode_fwd",
+        "points",
+        timing,
+        work::deform_encode(cfg.n_freqs, cfg.code_dims, n as u64),
+        &errors,
+        DEFORM_TOL,
+    )
+    .with_oracle_ms(fwd_ms)];
+    let timing = time_stage(ctx, opts, |rec| {
+        rec.fill(&dc, 0);
+        enc.record_backward_codes(rec, &g, &i, &dc, n as u32)
+    })?;
+    let mut want = vec![0.0; codes.len()];
+    let ((), bwd_ms) =
+        timed(|| enc_oracle::deform_encode_backward_codes(&cfg, &d_out, &image, &mut want));
+    let errors = [compare(&ctx.download::<f32>(&dc)?, &want)];
+    let per_entry = n as f64 / rows as f64;
+    report.push(
+        StageReport::new(
+            "deform_encode_bwd_codes",
+            "points",
+            timing,
+            work::deform_encode_backward_codes(cfg.code_dims, n as u64),
+            &errors,
+            (per_entry * 2f64.powi(-24) * per_entry.sqrt()).max(1e-6),
+        )
+        .with_oracle_ms(bwd_ms)
+        .with_variant(format!("{:?}", enc.variant())),
+    );
+    Ok(report)
+}
+
+/// Nerfies' SE(3) warp of 2^18 points (params rows of 8: the deformation
+/// MLP's output padded to a multiple of 4), angles up to 3, forward and
+/// backward.
+pub fn se3_warp(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
+    use crate::kernels::se3_warp::{Se3Warp, WarpMode};
+    use crate::oracle::se3_warp as warp_oracle;
+    let n = ((1u64 << 18) / opts.size_divisor).max(1) as usize;
+    let stride = 8usize;
+    let mut rng = Rng::new(91);
+    let positions = rng.vec(3 * n, 0.0, 1.0);
+    let mut params = rng.vec(n * stride, -0.3, 0.3);
+    let axes = rng.unit_vectors(n);
+    for k in 0..n {
+        let theta = rng.range(0.0, 3.0);
+        for a in 0..3 {
+            params[k * stride + a] = axes[3 * k + a] * theta;
+        }
+    }
+    let d_warped = rng.vec(3 * n, -1.0, 1.0);
+    let warp = Se3Warp::new(ctx, WarpMode::Se3)?;
+    let x = ctx.buffer_from("se3 positions", &positions)?;
+    let pb = ctx.buffer_from("se3 params", &params)?;
+    let y = ctx.create_buffer("se3 warped", 12 * n as u64)?;
+    let g = ctx.buffer_from("se3 d_warped", &d_warped)?;
+    let dp = ctx.create_buffer("se3 d_params", 4 * (n * stride) as u64)?;
+    let s = stride as u32;
+    let timing = time_stage(ctx, opts, |rec| {
+        warp.record_forward(rec, &x, &pb, s, &y, n as u32)
+    })?;
+    let (want, fwd_ms) =
+        timed(|| warp_oracle::se3_warp_forward(WarpMode::Se3, &positions, &params, stride));
+    let errors = [compare(&ctx.download::<f32>(&y)?, &want)];
+    let mut report = vec![StageReport::new(
+        "se3_warp_fwd",
+        "points",
+        timing,
+        work::se3_warp_forward(s, n as u64),
+        &errors,
+        DEFORM_TOL,
+    )
+    .with_oracle_ms(fwd_ms)];
+    let timing = time_stage(ctx, opts, |rec| {
+        warp.record_backward(rec, &x, &pb, s, &g, &dp, n as u32)
+    })?;
+    let (want, bwd_ms) = timed(|| {
+        warp_oracle::se3_warp_backward(WarpMode::Se3, &positions, &params, stride, &d_warped)
+    });
+    let errors = [compare(&ctx.download::<f32>(&dp)?, &want)];
+    report.push(
+        StageReport::new(
+            "se3_warp_bwd",
+            "points",
+            timing,
+            work::se3_warp_backward(s, n as u64),
+            &errors,
+            DEFORM_TOL,
+        )
+        .with_oracle_ms(bwd_ms),
+    );
+    Ok(report)
+}
+
+/// Nerfies' elastic loss of 2^14 probes (Jacobians near the identity and
+/// strongly deformed ones, h = 1e-2, c = 0.03). Tolerance 1e-3 relative:
+/// f32 eigenvalues of `J^T J` against the f64 oracle's, whose error bound
+/// `tests/elastic_loss.rs` derives probe by probe.
+pub fn elastic_loss(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
+    use crate::kernels::elastic_loss::{ElasticLoss, NERFIES_ELASTIC_SCALE};
+    let m = ((1u64 << 14) / opts.size_divisor).max(1) as usize;
+    let h = 1e-2f32;
+    let mut rng = Rng::new(92);
+    let mut warped = Vec::with_capacity(12 * m);
+    for p in 0..m {
+        let spread = if p % 2 == 0 { 0.05 } else { 0.5 };
+        let w0 = rng.vec(3, 0.0, 1.0);
+        warped.extend_from_slice(&w0);
+        for k in 0..3 {
+            for (a, &x) in w0.iter().enumerate() {
+                let j = if a == k { 1.0 } else { 0.0 } + spread * rng.range(-1.0, 1.0);
+                warped.push(x + h * j);
+            }
+        }
+    }
+    let kernel = ElasticLoss::new(ctx)?;
+    let wb = ctx.buffer_from("elastic warped", &warped)?;
+    let loss = ctx.create_buffer("elastic loss", 4 * m as u64)?;
+    let dw = ctx.create_buffer("elastic d_warped", 4 * warped.len() as u64)?;
+    let c = NERFIES_ELASTIC_SCALE;
+    let timing = time_stage(ctx, opts, |rec| {
+        kernel.record(rec, &wb, 0, m as u32, h, c, 1.0, &loss, &dw)
+    })?;
+    let mut want_d = vec![0.0; warped.len()];
+    let (want, oracle_ms) =
+        timed(|| oracle::elastic_loss::elastic_loss(&warped, 0, m, (h, c, 1.0), &mut want_d));
+    let errors = [
+        compare(&ctx.download::<f32>(&loss)?, &want),
+        compare(&ctx.download::<f32>(&dw)?, &want_d),
+    ];
+    Ok(vec![StageReport::new(
+        "elastic_loss",
+        "probes",
+        timing,
+        work::elastic_loss(m as u64),
+        &errors,
+        1e-3,
+    )
+    .with_oracle_ms(oracle_ms)])
 }

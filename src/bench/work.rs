@@ -48,6 +48,23 @@
 //!   phase, variance and functions, the two chain factors and `5 d` for the
 //!   two gradients), reading `d_out` and writing both gradients too (`16 d
 //!   + 8 m` bytes).
+//! - the deformation's windowed encoding with `L` frequencies and a
+//!   `code_dims` code: per point `6 + 15 L` flop (`u = 2 x - 1`; per
+//!   frequency and axis the phase, the window's two products, `sin` and
+//!   `cos` counted one each), the position and image index read (16 bytes),
+//!   the code row read and the row written (`4 code_dims + 4 width`); its
+//!   code gradient a flop and 4 bytes read per code column per point (the
+//!   table's adds stay in cache);
+//! - the SE(3) warp: forward about 90 flop per point (the three
+//!   coefficients 12, four cross products 36, six scaled sums 36, the
+//!   centring 6), the position and the params row read and the warped
+//!   point written (`24 + 4 stride` bytes); backward about 170 (the
+//!   coefficients and their derivatives 20, five cross products 45, seven
+//!   dot products 35, the scaled sums of the two gradients 70), reading
+//!   `d_warped` too and writing the gradient row (`24 + 8 stride`);
+//! - the elastic loss: about 800 flop per probe (the Jacobian 18, `J^T J`
+//!   30, 15 Jacobi rotations of about 40, `M` and `J M` 90, the rest 60),
+//!   four points read and written and the loss written (100 bytes).
 
 use super::Work;
 use crate::oracle::field_glue::GlueConfig;
@@ -203,4 +220,31 @@ pub fn ipe_forward(d: u64, m: u64, n: u64) -> Work {
 pub fn ipe_backward(d: u64, m: u64, n: u64) -> Work {
     let (d, m) = (d as f64, m as f64);
     each(n, Some(m * (10.0 * d + 13.0)), 16.0 * d + 8.0 * m)
+}
+
+/// The deformation's windowed encoding of `n` points, forward.
+pub fn deform_encode(n_freqs: u32, code_dims: u32, n: u64) -> Work {
+    let (l, cd) = (n_freqs as f64, code_dims as f64);
+    let width = 3.0 + 6.0 * l + cd;
+    each(n, Some(6.0 + 15.0 * l), 16.0 + 4.0 * cd + 4.0 * width)
+}
+
+/// Its code gradient.
+pub fn deform_encode_backward_codes(code_dims: u32, n: u64) -> Work {
+    each(n, Some(code_dims as f64), 4.0 + 4.0 * code_dims as f64)
+}
+
+/// The SE(3) warp of `n` points with params rows of `stride` floats.
+pub fn se3_warp_forward(stride: u32, n: u64) -> Work {
+    each(n, Some(90.0), 24.0 + 4.0 * stride as f64)
+}
+
+/// Its gradient to the params rows.
+pub fn se3_warp_backward(stride: u32, n: u64) -> Work {
+    each(n, Some(170.0), 24.0 + 8.0 * stride as f64)
+}
+
+/// The elastic loss of `m` probes.
+pub fn elastic_loss(m: u64) -> Work {
+    each(m, Some(800.0), 100.0)
 }

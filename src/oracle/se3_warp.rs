@@ -44,9 +44,9 @@
 //! (`A' = (C - B) / 2`, `B' = (A - 2 B) / (2 s)`, `C' = (B - 3 C) / (2 s)`):
 //!
 //! - `d_v = g - B (r x g) + C r x (r x g)` (`[r]x^T = -[r]x`);
-//! - `d_r = 2 r (A' g.(r x u) + B' (g.[r]x^2 u + g.(r x v)) + C' g.[r]x^2 v)
-//!   + A (u x g) + B (g (r.u) + u (g.r) - 2 r (g.u)) + B (v x g)
-//!   + C (g (r.v) + v (g.r) - 2 r (g.v))`,
+//! - `d_r = 2 r (A' g.(r x u) + B' (g.[r]x^2 u + g.(r x v)) + C' g.[r]x^2 v) +
+//!   A (u x g) + B (g (r.u) + u (g.r) - 2 r (g.u)) + B (v x g) +
+//!   C (g (r.v) + v (g.r) - 2 r (g.v))`,
 //!
 //! from `g.[r]x^2 w = (g.r)(r.w) - s (g.w)`. Translation: `d_t = g`.
 //! `tests/se3_warp.rs` checks both against central differences.
