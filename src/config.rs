@@ -13,6 +13,8 @@ use crate::oracle::hash_encode::HashGridConfig;
 pub use crate::oracle::hierarchical::HierarchicalMode;
 use crate::oracle::mlp::{MlpConfig, OutputActivation};
 pub use crate::oracle::deform_encode::DeformEncodeConfig;
+use crate::oracle::background_loss::NERFIES_BACKGROUND_SCALE;
+use crate::oracle::elastic_loss::NERFIES_ELASTIC_SCALE;
 pub use crate::oracle::se3_warp::WarpMode;
 
 /// How a dense field encodes its input position (in the box's `[0, 1]^3`).
@@ -375,6 +377,17 @@ pub struct DeformationConfig {
     /// Steps over which the window's alpha grows from 0 to `n_freqs`; 0: the
     /// whole encoding from the start (no coarse-to-fine).
     pub alpha_steps: u32,
+    /// Steps over which the canonical hash grid opens coarse-to-fine (0:
+    /// off): every sample's hash levels weighted as by Zip-NeRF's footprint
+    /// (`erf(1 / sqrt(8 sigma^2 n_l^2))`) with one footprint for all,
+    /// `sigma = 1 / (sqrt(8) n_c)`, the cut-off resolution `n_c` growing
+    /// geometrically from the grid's coarsest to its finest level
+    /// ([`DeformationConfig::canonical_footprint`]), then `sigma = 0` (every
+    /// level). Not in Nerfies, whose canonical field is an MLP that learns
+    /// coarse to fine by itself: a hash grid fits each instant's detail (a
+    /// ghost of everything that moves) before the warp can move it, and its
+    /// fine levels' position gradient is too noisy to guide the warp.
+    pub canonical_window_steps: u32,
     /// Weight of the elastic loss (0: off).
     pub elastic_weight: f32,
     /// Geman-McClure scale of the elastic loss (Nerfies: 0.03).
@@ -386,24 +399,32 @@ pub struct DeformationConfig {
     /// Weight of the background loss (0: off; it needs static points, which
     /// the dataset may not have).
     pub background_weight: f32,
-    /// Geman-McClure scale of the background loss, box units (Nerfies: 0.001).
+    /// Geman-McClure scale of the background loss, box units (Nerfies: 0.03).
     pub background_scale: f32,
     /// Static points a step for the background loss.
     pub background_points: u32,
 }
+
+/// Nerfies' elastic loss weight (`elastic_init_weight`, `gpu_vrig_paper.gin`).
+pub const NERFIES_ELASTIC_WEIGHT: f32 = 1e-3;
+/// Nerfies' background loss weight (`background_loss_weight`).
+pub const NERFIES_BACKGROUND_WEIGHT: f32 = 1.0;
 
 /// Warp-code width of the `nerfies` preset (Nerfies' `num_warp_features`).
 pub const DEFAULT_WARP_CODE_DIMS: u32 = 8;
 
 impl DeformationConfig {
     /// Nerfies' warp field for `images` training images: SE(3), the
-    /// position encoded with 8 frequencies, 8-d codes; elastic weight 1e-3
-    /// and scale 0.03, background weight 1 and scale 1e-3 (Nerfies'
-    /// `gpu_vrig_paper.gin`). Smaller than Nerfies' 6 x 128 trunk with a
-    /// skip: 3 hidden layers of 64 (no skip), so that the warp costs a
+    /// position encoded with 8 frequencies, 8-d codes; the elastic and the
+    /// background loss with Geman-McClure scale 0.03 and Nerfies' weights
+    /// (`gpu_vrig_paper.gin`: elastic 1e-3, background 1), converted to
+    /// this project's form `weight c^2 rho` from Nerfies' `lambda c rho`
+    /// (`weight = lambda / c`). Smaller than Nerfies' 6 x 128 trunk with a
+    /// skip: 2 hidden layers of 64 (no skip), so that the warp costs a
     /// fraction of a step on a CPU device (`BENCHMARKS.md`). The window
     /// opens over 200 steps (Nerfies: 80k of 250k steps, about a third of
-    /// training; a third of what 2 CPU cores train in a few minutes).
+    /// training; here about a third of what 2 CPU cores train in a few
+    /// minutes).
     pub fn nerfies(images: u32) -> Self {
         let encoding = DeformEncodeConfig {
             n_freqs: 8,
@@ -415,18 +436,19 @@ impl DeformationConfig {
             network: MlpConfig::new(
                 encoding.width(),
                 64,
-                3,
+                2,
                 6,
                 OutputActivation::None,
             ),
             images,
             alpha_steps: 200,
-            elastic_weight: 1e-3,
-            elastic_scale: 0.03,
+            canonical_window_steps: 200,
+            elastic_weight: NERFIES_ELASTIC_WEIGHT / NERFIES_ELASTIC_SCALE,
+            elastic_scale: NERFIES_ELASTIC_SCALE,
             elastic_probes: 1024,
             elastic_step: 1e-3,
-            background_weight: 1.0,
-            background_scale: 1e-3,
+            background_weight: NERFIES_BACKGROUND_WEIGHT / NERFIES_BACKGROUND_SCALE,
+            background_scale: NERFIES_BACKGROUND_SCALE,
             background_points: 1024,
         }
     }
@@ -446,6 +468,22 @@ impl DeformationConfig {
             return full;
         }
         full * (step as f32 / self.alpha_steps as f32).min(1.0)
+    }
+
+    /// The footprint (grid units) every sample of the canonical hash grid
+    /// gets at `step` (1-based) for a grid of resolutions `n_min` to
+    /// `n_max`: `1 / (sqrt(8) n_c)` with `n_c = n_min (n_max / n_min)^(step
+    /// / canonical_window_steps)`, so a level of resolution `n_l` is weighted
+    /// `erf(n_c / n_l)` (0.84 at the cut-off, 0.52 an octave finer); 0 (every
+    /// level whole) from `canonical_window_steps` on, or with the window off.
+    pub fn canonical_footprint(&self, step: u32, n_min: f32, n_max: f32) -> f32 {
+        let k = self.canonical_window_steps;
+        if k == 0 || step >= k {
+            return 0.0;
+        }
+        let f = step as f32 / k as f32;
+        let n_c = n_min * (n_max / n_min).max(1.0).powf(f);
+        1.0 / (8f32.sqrt() * n_c)
     }
 
     /// Checks the shape; the message says what to change.

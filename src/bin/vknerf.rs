@@ -298,11 +298,12 @@ enum Command {
         /// ablation) [default: se3].
         #[arg(long)]
         warp: Option<WarpArg>,
-        /// nerfies: weight of the elastic regulariser (0: off) [default: 0.001].
+        /// nerfies: weight of the elastic regulariser (0: off; the loss is
+        /// weight c^2 rho, Nerfies' 1e-3 c rho being 1e-3 / 0.03) [default: 0.0333].
         #[arg(long)]
         elastic: Option<f32>,
         /// nerfies: weight of the background regulariser (0: off; it needs
-        /// the dataset's static points) [default: 1].
+        /// the dataset's static points; Nerfies' 1 c rho being 1 / 0.03) [default: 33.3].
         #[arg(long)]
         background_loss: Option<f32>,
         /// nerfies: steps over which the deformation's encoding window opens

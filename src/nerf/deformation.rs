@@ -405,7 +405,8 @@ impl Deformation {
             n,
             probes,
             c.elastic_step,
-            pool,
+            // Without static points nothing reads the pool: bind the samples.
+            pool.unwrap_or(positions),
             pool_len,
             statics,
             c.images,

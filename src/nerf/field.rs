@@ -250,6 +250,10 @@ pub struct Field {
     pub appearance: Option<AppearanceCodes>,
     /// Nerfies' deformation field, where the model has one.
     pub deformation: Option<Deformation>,
+    /// The canonical grid's coarse-to-fine footprint (f32 bits) the next
+    /// training forward gives every sample (a deformable model with
+    /// `canonical_window_steps`; 0: every level).
+    canonical_footprint: std::sync::atomic::AtomicU32,
     /// Scratch for one batch.
     pub scratch: FieldScratch,
 }
@@ -443,9 +447,18 @@ impl Field {
         config.validate()?;
         let mapping = Mapping::for_device(ctx, &config.encoding);
         let encoded_layout = Self::encoded_layout_for(ctx, config);
+        // A deformable model's canonical grid opens coarse-to-fine through
+        // the footprint weighting (one footprint for every sample).
+        let window = config
+            .deformation
+            .is_some_and(|d| d.canonical_window_steps > 0);
+        let encoding = crate::oracle::hash_encode::HashGridConfig {
+            footprint_weighting: config.encoding.footprint_weighting || window,
+            ..config.encoding
+        };
         let hash = HashEncoding::with_output_layout(
             ctx,
-            &config.encoding,
+            &encoding,
             TableGradVariant::for_device(ctx),
             mapping,
             encoded_layout,
@@ -523,7 +536,7 @@ impl Field {
             } else {
                 None
             },
-            footprint: if config.encoding.footprint_weighting {
+            footprint: if encoding.footprint_weighting {
                 Some(f("sample footprint", 1)?)
             } else {
                 None
@@ -553,6 +566,7 @@ impl Field {
             color_weights,
             appearance,
             deformation,
+            canonical_footprint: std::sync::atomic::AtomicU32::new(0),
             scratch,
         })
     }
@@ -689,6 +703,33 @@ impl Field {
     pub fn set_step(&self, step: u32) {
         if let Some(d) = &self.deformation {
             d.set_step(step);
+            let e = &self.config.encoding;
+            let n_max = e.base_resolution as f32 * e.per_level_scale.powi(e.n_levels as i32 - 1);
+            let sigma = d
+                .config
+                .canonical_footprint(step, e.base_resolution as f32, n_max);
+            self.canonical_footprint
+                .store(sigma.to_bits(), std::sync::atomic::Ordering::Relaxed);
+        }
+    }
+
+    /// Writes the canonical grid's coarse-to-fine footprint into the first
+    /// `n` samples' footprints (a deformable model with a canonical window;
+    /// nothing otherwise, or where the trainer writes the cones' footprints).
+    fn record_canonical_footprint<'a>(&'a self, rec: &mut Recorder<'a>) {
+        let window = self
+            .deformation
+            .as_ref()
+            .is_some_and(|d| d.config.canonical_window_steps > 0);
+        if let (true, false, Some(f)) = (
+            window,
+            self.config.encoding.footprint_weighting,
+            &self.scratch.footprint,
+        ) {
+            let bits = self
+                .canonical_footprint
+                .load(std::sync::atomic::Ordering::Relaxed);
+            rec.fill(f, bits);
         }
     }
 
@@ -773,6 +814,7 @@ impl Field {
         self.check(n, train)?;
         let s = &self.scratch;
         let codes = self.record_codes(rec, appearance, n)?;
+        self.record_canonical_footprint(rec);
         let positions = self.record_deform(rec, positions, appearance, n, train)?;
         rec.begin_scope(stages::ENCODE_HASH)?;
         let positions = self.record_contract(rec, positions, n)?;

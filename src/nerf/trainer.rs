@@ -817,6 +817,9 @@ impl<'c> Trainer<'c> {
         self.grid.record_bitfield(&mut rec)?;
         self.ctx.submit(rec)?;
         self.step = ck.step as u32;
+        // What the step sets in the field (a deformable model's windows),
+        // as they were when the checkpoint was written.
+        self.field.set_step(self.step.max(1));
         if let Some(r) = ck.metadata.get("rays").and_then(|r| r.parse::<u32>().ok()) {
             self.rays = r.clamp(1, self.max_rays);
         }
