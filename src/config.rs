@@ -6,15 +6,15 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::oracle::adam::AdamConfig;
+use crate::oracle::background_loss::NERFIES_BACKGROUND_SCALE;
+pub use crate::oracle::deform_encode::DeformEncodeConfig;
 use crate::oracle::dense::{DenseActivation, DenseConfig};
 use crate::oracle::dense_field_glue::{DenseGlueConfig, SigmaActivation};
+use crate::oracle::elastic_loss::NERFIES_ELASTIC_SCALE;
 use crate::oracle::fourier_encode::FourierConfig;
 use crate::oracle::hash_encode::HashGridConfig;
 pub use crate::oracle::hierarchical::HierarchicalMode;
 use crate::oracle::mlp::{MlpConfig, OutputActivation};
-pub use crate::oracle::deform_encode::DeformEncodeConfig;
-use crate::oracle::background_loss::NERFIES_BACKGROUND_SCALE;
-use crate::oracle::elastic_loss::NERFIES_ELASTIC_SCALE;
 pub use crate::oracle::se3_warp::WarpMode;
 
 /// How a dense field encodes its input position (in the box's `[0, 1]^3`).
@@ -377,6 +377,9 @@ pub struct DeformationConfig {
     /// Steps over which the window's alpha grows from 0 to `n_freqs`; 0: the
     /// whole encoding from the start (no coarse-to-fine).
     pub alpha_steps: u32,
+    /// Adam's learning rate for the deformation network and the warp codes
+    /// (the field's schedule scales it like the rest; Nerfies: 1e-3).
+    pub learning_rate: f32,
     /// Steps over which the canonical hash grid opens coarse-to-fine (0:
     /// off): every sample's hash levels weighted as by Zip-NeRF's footprint
     /// (`erf(1 / sqrt(8 sigma^2 n_l^2))`) with one footprint for all,
@@ -433,15 +436,10 @@ impl DeformationConfig {
         DeformationConfig {
             mode: WarpMode::Se3,
             encoding,
-            network: MlpConfig::new(
-                encoding.width(),
-                64,
-                2,
-                6,
-                OutputActivation::None,
-            ),
+            network: MlpConfig::new(encoding.width(), 64, 2, 6, OutputActivation::None),
             images,
             alpha_steps: 200,
+            learning_rate: 1e-3,
             canonical_window_steps: 200,
             elastic_weight: NERFIES_ELASTIC_WEIGHT / NERFIES_ELASTIC_SCALE,
             elastic_scale: NERFIES_ELASTIC_SCALE,

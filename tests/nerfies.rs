@@ -216,15 +216,22 @@ fn nerfies_beats_the_static_model_on_the_validation_camera() {
 /// forward: `L = sum_i a_i sigma_i + b_i . rgb_i` for fixed random `a`, `b`,
 /// on 64 samples of 8 images (each sample its own ray). The regularisers
 /// are off (their kernels have their own checks). Tolerance: 5% of the
-/// gradient's scale plus the f32 noise of the differences (forward sums
-/// of ~64 terms at a step of 1e-2).
+/// largest gradient plus 2e-3 (the f32 noise of a difference of two sums of
+/// ~64 terms, divided by the step of 1e-3).
 #[test]
 fn the_warp_gradient_matches_finite_differences() {
     use vknerf::nerf::field::{Appearance, Field};
     let (_dir, train_set, _test) = moving_scene("nerfies-gradcheck", 1.0);
     let mut cfg = tiny_config("nerfies", &train_set);
+    // A coarse grid (4 levels up to 32 cells): the hash grid is piecewise
+    // trilinear, and a finite difference that crosses a cell boundary of a
+    // fine level measures a kink, not the gradient.
+    cfg.encoding =
+        vknerf::oracle::hash_encode::HashGridConfig::from_max_resolution(4, 2, 15, 4, 32);
+    cfg.network.n_input = cfg.encoding.n_output_dims() as u32;
     {
         let d = cfg.deformation.as_mut().unwrap();
+        d.canonical_window_steps = 0;
         d.images = 8;
         d.elastic_weight = 0.0;
         d.background_weight = 0.0;
@@ -290,8 +297,12 @@ fn the_warp_gradient_matches_finite_differences() {
     let d = field.deformation.as_ref().unwrap();
     let g_codes: Vec<f32> = ctx.download(&d.codes.grads).unwrap();
     let g_weights: Vec<f32> = ctx.download(&d.weights.grads).unwrap();
-    let h = std::env::var("VKNERF_FD_H").ok().and_then(|v| v.parse().ok()).unwrap_or(1e-3f32);
-    let check = |name: &str, buf: &vknerf::vk::Buffer, values: &[f32], grads: &[f32], idx: &[usize]| {
+    let h = 1e-3f32;
+    let check = |name: &str,
+                 buf: &vknerf::vk::Buffer,
+                 values: &[f32],
+                 grads: &[f32],
+                 idx: &[usize]| {
         let scale = grads.iter().fold(0f32, |m, g| m.max(g.abs())) as f64;
         assert!(scale > 0.0, "{name}: every gradient is zero");
         for &k in idx {
@@ -315,7 +326,13 @@ fn the_warp_gradient_matches_finite_differences() {
     let code_idx: Vec<usize> = (0..g_codes.len()).step_by(5).collect();
     check("warp code", &d.codes.values, &codes, &g_codes, &code_idx);
     let w_idx: Vec<usize> = (0..g_weights.len()).step_by(g_weights.len() / 12).collect();
-    check("deformation weight", &d.weights.values, &weights, &g_weights, &w_idx);
+    check(
+        "deformation weight",
+        &d.weights.values,
+        &weights,
+        &g_weights,
+        &w_idx,
+    );
     drop(field);
     common::finish(ctx);
 }

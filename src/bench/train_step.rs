@@ -110,7 +110,9 @@ pub fn stage_work(
         stages::DEFORMATION_REGULARISERS => {
             let d = cfg.deformation.as_ref()?;
             let rows = 4 * d.elastic_probes as u64 + d.background_points as u64;
-            network(work::mlp_forward(&d.network, rows, true) + work::mlp_backward(&d.network, rows))
+            network(
+                work::mlp_forward(&d.network, rows, true) + work::mlp_backward(&d.network, rows),
+            )
         }
         _ => None,
     }

@@ -310,6 +310,10 @@ enum Command {
         /// (coarse-to-fine; 0: the whole encoding from the start) [default: 200].
         #[arg(long)]
         warp_window_steps: Option<u32>,
+        /// nerfies: Adam's learning rate of the deformation network and the
+        /// warp codes [default: 0.001, Nerfies'].
+        #[arg(long)]
+        warp_lr: Option<f32>,
     },
     /// Render a split (PNG, depth EXR and preview per view) or an orbit (those
     /// per frame, and an MP4, WebM or GIF video).
@@ -589,6 +593,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             elastic,
             background_loss,
             warp_window_steps,
+            warp_lr,
         } => {
             let ctx = open(cli)?;
             println!("{}", ctx.info().name);
@@ -640,6 +645,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     d.elastic_weight = elastic.unwrap_or(d.elastic_weight);
                     d.background_weight = background_loss.unwrap_or(d.background_weight);
                     d.alpha_steps = warp_window_steps.unwrap_or(d.alpha_steps);
+                    d.learning_rate = warp_lr.unwrap_or(d.learning_rate);
                     if d.background_weight > 0.0 && train.background_points.is_empty() {
                         println!(
                             "deformation: the dataset has no static points (Nerfies' points.npy), \
@@ -648,12 +654,13 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     }
                 }
                 None if warp.is_some()
+                    || warp_lr.is_some()
                     || elastic.is_some()
                     || background_loss.is_some()
                     || warp_window_steps.is_some() =>
                 {
                     return Err(vknerf::Error::Invalid(format!(
-                        "--warp, --elastic, --background-loss and --warp-window-steps apply to \
+                        "--warp, --warp-lr, --elastic, --background-loss and --warp-window-steps apply to \
                          the deformable preset (nerfies), not to '{preset}'"
                     )));
                 }
@@ -797,7 +804,12 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                         .iter()
                         .map(|f| m.frame_of(f))
                         .collect::<vknerf::Result<Vec<_>>>()?;
-                    (m, d.frames.iter().map(|f| f.camera).collect(), Some(own), d.background)
+                    (
+                        m,
+                        d.frames.iter().map(|f| f.camera).collect(),
+                        Some(own),
+                        d.background,
+                    )
                 }
                 (None, "orbit" | "train" | "timelapse") => {
                     let ck = vknerf::nerf::checkpoint::Checkpoint::load(&args.checkpoint)?;
@@ -855,7 +867,9 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 // them evenly spread.
                 let mut order: Vec<u32> = (0..n_train as u32).collect();
                 if scene.times.len() == n_train {
-                    order.sort_by(|a, b| scene.times[*a as usize].total_cmp(&scene.times[*b as usize]));
+                    order.sort_by(|a, b| {
+                        scene.times[*a as usize].total_cmp(&scene.times[*b as usize])
+                    });
                 }
                 let count = render.frames.unwrap_or(n_train).min(n_train).max(1);
                 let picked: Vec<Option<u32>> = (0..count)
@@ -875,7 +889,11 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 };
                 (cameras, at)
             };
-            if let Some(bad) = at.iter().flatten().find(|&&k| deformable && k as usize >= n_train) {
+            if let Some(bad) = at
+                .iter()
+                .flatten()
+                .find(|&&k| deformable && k as usize >= n_train)
+            {
                 return Err(vknerf::Error::Invalid(format!(
                     "--frame {bad}: the model has {n_train} training frames (0 to {})",
                     n_train.saturating_sub(1)

@@ -161,10 +161,8 @@ impl Deformation {
             d_input: ctx.create_buffer("d deformation input", 4 * t * width)?,
             reg_points: ctx.create_buffer("regulariser points", 12 * reg.max(1) as u64)?,
             reg_image: ctx.create_buffer("regulariser images", 4 * reg.max(1) as u64)?,
-            elastic_loss: ctx.create_buffer(
-                "elastic loss",
-                4 * config.elastic_probes.max(1) as u64,
-            )?,
+            elastic_loss: ctx
+                .create_buffer("elastic loss", 4 * config.elastic_probes.max(1) as u64)?,
             background_loss: ctx.create_buffer(
                 "background loss",
                 4 * config.background_points.max(1) as u64,

@@ -322,7 +322,11 @@ impl Field {
                 },
             ));
         }
-        if let Some(d) = self.deformation.as_ref().and_then(|d| d.generated_network()) {
+        if let Some(d) = self
+            .deformation
+            .as_ref()
+            .and_then(|d| d.generated_network())
+        {
             out.push(d);
         }
         out
@@ -1000,7 +1004,19 @@ impl Field {
             )?;
         }
         if let Some(d) = &self.deformation {
-            d.record_adam(rec, &self.adam, &cfg, &table_cfg, step)?;
+            // Nerfies' rate, under the same schedule.
+            let rate = d.config.learning_rate * self.config.schedule.factor(step.saturating_sub(1));
+            let (w, c) = (
+                AdamConfig {
+                    learning_rate: rate,
+                    ..cfg
+                },
+                AdamConfig {
+                    learning_rate: rate,
+                    ..table_cfg
+                },
+            );
+            d.record_adam(rec, &self.adam, &w, &c, step)?;
         }
         Ok(())
     }

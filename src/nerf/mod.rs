@@ -2,8 +2,8 @@
 //! key names) and its checkpoint format.
 
 pub mod checkpoint;
-pub mod dense_field;
 pub mod deformation;
+pub mod dense_field;
 pub mod dense_trainer;
 pub mod depth;
 pub mod field;

@@ -712,14 +712,8 @@ impl<'c> Trainer<'c> {
             }
             out.samples_evaluated += n as u64;
             let mut rec = self.ctx.recorder();
-            self.field.record_forward(
-                &mut rec,
-                &s.positions,
-                &s.dirs,
-                appearance,
-                n,
-                false,
-            )?;
+            self.field
+                .record_forward(&mut rec, &s.positions, &s.dirs, appearance, n, false)?;
             rec.begin_scope("composite (rounds)")?;
             round.record(&mut rec, &self.sample_buffers(), &state, &t_state, n_rays)?;
             rec.end_scope()?;
