@@ -56,18 +56,21 @@ pub fn run(
     let base = orbit
         .first()
         .ok_or_else(|| Error::Invalid("render: no orbit camera".into()))?;
+    // A deformable model renders an instant (the first training frame's),
+    // warp included, as its views are rendered.
+    let frame = trainer.field.deformation.is_some().then_some(0);
     let mut rows = Vec::new();
     for &w in widths {
         let camera = scaled(base, w);
         let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
         for _ in 0..warmup {
-            trainer.render(&camera, dataset.background)?;
+            trainer.render_at(&camera, dataset.background, frame)?;
         }
         let mut ms = Vec::new();
         let mut last = None;
         for _ in 0..repeats.max(1) {
             let start = Instant::now();
-            let r = trainer.render(&camera, dataset.background)?;
+            let r = trainer.render_at(&camera, dataset.background, frame)?;
             ms.push(start.elapsed().as_secs_f64() * 1e3);
             last = Some(r);
         }

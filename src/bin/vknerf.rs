@@ -1003,7 +1003,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                      abs rel {:.4} over {} pixels ({} missed, {} spurious)",
                     e.rmse, e.abs_rel, e.pixels, e.missed, e.spurious
                 );
-                json["depth"] = serde_json::to_value(&e).expect("plain data");
+                json["depth"] = serde_json::to_value(e).expect("plain data");
             }
             write_metrics(out, &json)?;
             Ok(true)
