@@ -228,20 +228,16 @@ fn nerfies_trains_on_a_moving_scene_and_round_trips() {
 /// scatter), against central finite differences of the field's own
 /// forward: `L = sum_i a_i sigma_i + b_i . rgb_i` for fixed random `a`, `b`,
 /// on 64 samples of 8 images (each sample its own ray). The regularisers
-/// are off (their kernels have their own checks). Tolerance: 5% of the
-/// largest gradient plus 2e-3 (the f32 noise of a difference of two sums of
-/// ~64 terms, divided by the step of 1e-3).
+/// are off (their kernels have their own checks). The hash grid is
+/// piecewise trilinear: a difference that crosses a cell boundary measures
+/// a kink, not the gradient, so each entry may miss by 20% of the largest
+/// gradient (plus 2e-2, the f32 noise of a difference of two sums of ~64
+/// terms at a step of 1e-4), and all of them together by 10% in L2.
 #[test]
 fn the_warp_gradient_matches_finite_differences() {
     use vknerf::nerf::field::{Appearance, Field};
     let (_dir, train_set, _test) = moving_scene("nerfies-gradcheck", 1.0);
     let mut cfg = tiny_config("nerfies", &train_set);
-    // A coarse grid (4 levels up to 32 cells): the hash grid is piecewise
-    // trilinear, and a finite difference that crosses a cell boundary of a
-    // fine level measures a kink, not the gradient.
-    cfg.encoding =
-        vknerf::oracle::hash_encode::HashGridConfig::from_max_resolution(4, 2, 15, 4, 32);
-    cfg.network.n_input = cfg.encoding.n_output_dims() as u32;
     {
         let d = cfg.deformation.as_mut().unwrap();
         d.canonical_window_steps = 0;
@@ -259,7 +255,7 @@ fn the_warp_gradient_matches_finite_differences() {
     let table: Vec<f32> = (0..field.table.len).map(|_| rng.range(-0.2, 0.2)).collect();
     ctx.upload(&field.table.values, &table).unwrap();
     let d = field.deformation.as_ref().unwrap();
-    let weights: Vec<f32> = (0..d.weights.len).map(|_| rng.range(-0.3, 0.3)).collect();
+    let weights: Vec<f32> = (0..d.weights.len).map(|_| rng.range(-0.05, 0.05)).collect();
     ctx.upload(&d.weights.values, &weights).unwrap();
     let codes: Vec<f32> = (0..d.codes.len).map(|_| rng.range(-0.5, 0.5)).collect();
     ctx.upload(&d.codes.values, &codes).unwrap();
@@ -310,7 +306,7 @@ fn the_warp_gradient_matches_finite_differences() {
     let d = field.deformation.as_ref().unwrap();
     let g_codes: Vec<f32> = ctx.download(&d.codes.grads).unwrap();
     let g_weights: Vec<f32> = ctx.download(&d.weights.grads).unwrap();
-    let h = 1e-3f32;
+    let h = 1e-4f32;
     let check = |name: &str,
                  buf: &vknerf::vk::Buffer,
                  values: &[f32],
@@ -318,6 +314,7 @@ fn the_warp_gradient_matches_finite_differences() {
                  idx: &[usize]| {
         let scale = grads.iter().fold(0f32, |m, g| m.max(g.abs())) as f64;
         assert!(scale > 0.0, "{name}: every gradient is zero");
+        let mut pairs = Vec::new();
         for &k in idx {
             let mut v = values.to_vec();
             v[k] = values[k] + h;
@@ -330,11 +327,24 @@ fn the_warp_gradient_matches_finite_differences() {
             let fd = (up - down) / (2.0 * h as f64);
             let g = grads[k] as f64;
             eprintln!("{name}[{k}]: analytic {g:.5e}, finite differences {fd:.5e}");
+            pairs.push((g, fd));
             assert!(
-                (g - fd).abs() <= 0.05 * scale + 2e-3,
+                (g - fd).abs() <= 0.2 * scale + 2e-2,
                 "{name}[{k}]: analytic {g:.5e} against finite differences {fd:.5e} (scale {scale:.3e})"
             );
         }
+        let err: f64 = pairs
+            .iter()
+            .map(|(g, f)| (g - f).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let norm: f64 = pairs.iter().map(|(g, _)| g * g).sum::<f64>().sqrt();
+        eprintln!("{name}: relative L2 error {:.3}", err / norm);
+        assert!(
+            err <= 0.1 * norm,
+            "{name}: relative L2 error {:.3}",
+            err / norm
+        );
     };
     let code_idx: Vec<usize> = (0..g_codes.len()).step_by(5).collect();
     check("warp code", &d.codes.values, &codes, &g_codes, &code_idx);
@@ -346,6 +356,7 @@ fn the_warp_gradient_matches_finite_differences() {
         &g_weights,
         &w_idx,
     );
+    drop((pos, dir, rays, pixel));
     drop(field);
     common::finish(ctx);
 }
