@@ -191,11 +191,6 @@ impl Deformation {
         Ok(())
     }
 
-    /// Whether the background loss runs (a weight and static points).
-    pub fn has_background_loss(&self) -> bool {
-        self.config.background_weight > 0.0 && self.pool.is_some()
-    }
-
     /// Sets the step (1-based) the next forward and backward belong to: the
     /// window's alpha and the regularisers' seed.
     pub fn set_step(&self, step: u32) {
