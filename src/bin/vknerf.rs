@@ -10,8 +10,9 @@ use vknerf::eval::video::{Ffmpeg, VideoFormat};
 use vknerf::geometry;
 use vknerf::nerf::config::ModelConfig;
 use vknerf::nerf::model::{self, Model};
-use vknerf::nerf::run::{self, Budget};
+use vknerf::nerf::run::{self, Budget, TrainObserver};
 use vknerf::nerf::scene::ExportFrame;
+use vknerf::nerf::train_log::TrainLog;
 use vknerf::nerf::trainer::Trainer;
 use vknerf::vk::{Context, DeviceArgs};
 
@@ -256,6 +257,14 @@ enum Command {
         /// Continue from out/checkpoint.safetensors.
         #[arg(long)]
         resume: bool,
+        /// Write out/checkpoint.safetensors every this many seconds of
+        /// training (and at the end).
+        #[arg(long, default_value_t = 60.0)]
+        checkpoint_every: f64,
+        /// Append a row to out/train_log.csv (step, loss, samples/s, resident
+        /// memory, device memory) every this many seconds (0: no log).
+        #[arg(long, default_value_t = 10.0)]
+        log_every: f64,
         /// Seed for initialisation and sampling.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -580,6 +589,8 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             preset,
             batch_samples,
             resume,
+            checkpoint_every,
+            log_every,
             seed,
             eval_every,
             coarse_samples,
@@ -681,7 +692,31 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 (Some(s), None) => Budget::Seconds(*s),
                 (None, None) => Budget::Seconds(120.0),
             };
-            let report = run::train(trainer.as_mut(), budget, out, 60.0, true)?;
+            if !(*checkpoint_every > 0.0) {
+                return Err(vknerf::Error::Invalid(format!(
+                    "--checkpoint-every must be a positive number of seconds, not {checkpoint_every}"
+                )));
+            }
+            std::fs::create_dir_all(out).map_err(|source| vknerf::Error::Io {
+                path: out.clone(),
+                source,
+            })?;
+            let mut log = match *log_every {
+                e if e > 0.0 => Some(TrainLog::open(&ctx, &out.join("train_log.csv"), e)?),
+                _ => None,
+            };
+            let mut observers: Vec<&mut dyn TrainObserver> = Vec::new();
+            if let Some(l) = log.as_mut() {
+                observers.push(l);
+            }
+            let report = run::train_observed(
+                trainer.as_mut(),
+                budget,
+                out,
+                *checkpoint_every,
+                true,
+                &mut observers,
+            )?;
             print_stages(&report);
             println!(
                 "{} steps in {:.1} s (after {:.1} s compiling kernels), {:.0} samples/s; checkpoint {}",

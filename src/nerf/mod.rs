@@ -11,6 +11,7 @@ pub mod model;
 pub mod run;
 pub mod scene;
 pub mod stages;
+pub mod train_log;
 pub mod trainer;
 
 /// The model's configuration, [`crate::config`]: it lies below the kernels,

@@ -130,6 +130,73 @@ pub fn train(
     checkpoint_every: f64,
     progress: bool,
 ) -> Result<TrainReport> {
+    train_observed(trainer, budget, out, checkpoint_every, progress, &mut [])
+}
+
+/// What a training run tells its observers after each step.
+#[derive(Debug, Clone, Copy)]
+pub struct StepEvent {
+    /// The model's step count after this step (a resumed run's earlier
+    /// steps included).
+    pub step: u32,
+    /// Steps this run has taken.
+    pub run_steps: u32,
+    /// The loss read back at this step (every 25th step), if any.
+    pub loss: Option<f32>,
+    /// The last loss read back in this run.
+    pub last_loss: Option<f32>,
+    /// Seconds of training in this run (from the first step).
+    pub elapsed: f64,
+    /// The fraction of the budget spent, in [0, 1].
+    pub fraction: f64,
+    /// Samples trained per second over this run.
+    pub samples_per_second: f64,
+    /// Rays per second over this run.
+    pub rays_per_second: f64,
+    /// Samples per ray at this step.
+    pub samples_per_ray: f64,
+}
+
+impl StepEvent {
+    /// Seconds left at this run's pace.
+    pub fn eta_seconds(&self) -> f64 {
+        (self.elapsed / self.fraction.max(1e-9) - self.elapsed).max(0.0)
+    }
+}
+
+/// What an observer asks of the training loop after a step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Control {
+    /// Go on.
+    Continue,
+    /// Write the checkpoint now, then go on.
+    Checkpoint,
+    /// Stop training (the final checkpoint is written as at the budget's end).
+    Stop,
+}
+
+/// Something that watches a training run between steps: a log, a viewer, a
+/// watchdog. It runs on the training thread, so whatever it does (a render,
+/// a pause that blocks) is time the steps do not get.
+pub trait TrainObserver {
+    /// Called after every step with the model and what the step did.
+    fn after_step(&mut self, model: &dyn Model, event: &StepEvent) -> Result<Control>;
+    /// Called once after the last step, before the final checkpoint.
+    fn finish(&mut self, _model: &dyn Model, _event: &StepEvent) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// [`train`], calling each of `observers` after every step (in order) and
+/// doing what they ask: the earliest [`Control::Stop`] wins.
+pub fn train_observed(
+    trainer: &mut dyn Model,
+    budget: Budget,
+    out: &Path,
+    checkpoint_every: f64,
+    progress: bool,
+    observers: &mut [&mut dyn TrainObserver],
+) -> Result<TrainReport> {
     let ckpt = out.join("checkpoint.safetensors");
     let wall = Instant::now();
     if progress {
@@ -147,6 +214,17 @@ pub fn train(
     let (mut samples, mut rays, mut marched, mut steps) = (0u64, 0u64, 0u64, 0u32);
     let mut last_loss = None;
     let mut stage_sum: Vec<(String, f64, u32)> = Vec::new();
+    let mut event = StepEvent {
+        step: trainer.step_count(),
+        run_steps: 0,
+        loss: None,
+        last_loss: None,
+        elapsed: 0.0,
+        fraction: 0.0,
+        samples_per_second: 0.0,
+        rays_per_second: 0.0,
+        samples_per_ray: 0.0,
+    };
     loop {
         let elapsed = start.elapsed().as_secs_f64();
         let done = match budget {
@@ -198,10 +276,41 @@ pub fn train(
                 );
             }
         }
-        if last_save.elapsed().as_secs_f64() >= checkpoint_every {
+        let elapsed = start.elapsed().as_secs_f64();
+        event = StepEvent {
+            step: st.step,
+            run_steps: steps,
+            loss: st.loss,
+            last_loss,
+            elapsed,
+            fraction: match budget {
+                Budget::Seconds(s) => elapsed / s.max(1e-9),
+                Budget::Steps(n) => steps as f64 / n.max(1) as f64,
+            }
+            .clamp(0.0, 1.0),
+            samples_per_second: samples as f64 / elapsed.max(1e-9),
+            rays_per_second: rays as f64 / elapsed.max(1e-9),
+            samples_per_ray: st.samples as f64 / st.rays.max(1) as f64,
+        };
+        let mut save = last_save.elapsed().as_secs_f64() >= checkpoint_every;
+        let mut stop = false;
+        for o in observers.iter_mut() {
+            match o.after_step(&*trainer, &event)? {
+                Control::Continue => {}
+                Control::Checkpoint => save = true,
+                Control::Stop => stop = true,
+            }
+        }
+        if save {
             trainer.checkpoint()?.save(&ckpt)?;
             last_save = Instant::now();
         }
+        if stop {
+            break;
+        }
+    }
+    for o in observers.iter_mut() {
+        o.finish(&*trainer, &event)?;
     }
     if progress {
         eprintln!();

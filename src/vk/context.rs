@@ -119,6 +119,16 @@ pub struct Context {
     pub(crate) force_staging: bool,
 }
 
+/// Device memory held by a context's allocator ([`Context::memory_in_use`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct MemoryInUse {
+    /// Bytes in live allocations.
+    pub allocated_bytes: u64,
+    /// Bytes in the device memory blocks the allocator has taken from the
+    /// driver (live allocations and the free space between them).
+    pub capacity_bytes: u64,
+}
+
 /// What the validation layer said over a context's whole life.
 #[derive(Debug, Clone)]
 pub struct ValidationReport {
@@ -389,6 +399,21 @@ impl Context {
     /// The chosen device's properties.
     pub fn info(&self) -> &DeviceInfo {
         &self.info
+    }
+
+    /// Device memory this context's allocator holds: bytes in live
+    /// allocations and bytes in the memory blocks they are carved from.
+    pub fn memory_in_use(&self) -> MemoryInUse {
+        let allocator = self
+            .inner
+            .allocator
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        let report = allocator.generate_report();
+        MemoryInUse {
+            allocated_bytes: report.total_allocated_bytes,
+            capacity_bytes: report.total_capacity_bytes,
+        }
     }
 
     /// Whether the validation layer is loaded.

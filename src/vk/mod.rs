@@ -10,7 +10,7 @@ mod reflect;
 mod validation;
 
 pub use buffer::{Buffer, BUFFER_PAD};
-pub use context::{cache_dir, Context, ContextOptions, DeviceArgs, ValidationReport};
+pub use context::{cache_dir, Context, ContextOptions, DeviceArgs, MemoryInUse, ValidationReport};
 pub use device::DeviceInfo;
 pub use pipeline::{Descriptor, Pipeline, PipelineDesc, Spec};
 pub use profiler::{ScopeTiming, MAX_SCOPES};
