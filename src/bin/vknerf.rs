@@ -692,7 +692,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 (Some(s), None) => Budget::Seconds(*s),
                 (None, None) => Budget::Seconds(120.0),
             };
-            if !(*checkpoint_every > 0.0) {
+            if checkpoint_every.is_nan() || *checkpoint_every <= 0.0 {
                 return Err(vknerf::Error::Invalid(format!(
                     "--checkpoint-every must be a positive number of seconds, not {checkpoint_every}"
                 )));
