@@ -106,17 +106,25 @@ fn render_both(png: &Path, svg: &Path, size: (u32, u32), chart: &impl Draw) -> R
     crate::io::write_atomic(svg, text.as_bytes())
 }
 
-struct PsnrChart<'a> {
+/// Lines of (x, y) points with labelled axes.
+struct LineChart<'a> {
     title: &'a str,
+    x_desc: &'a str,
+    y_desc: &'a str,
     lines: &'a [Line],
+    /// A dot at every point (few points: PSNR checkpoints).
+    dots: bool,
+    /// The y axis from 0 (memory, loss), or around the data +- 1 (PSNR).
+    y_from_zero: bool,
+    legend: SeriesLabelPosition,
 }
 
-impl Draw for PsnrChart<'_> {
+impl Draw for LineChart<'_> {
     fn draw<DB: DrawingBackend>(
         &self,
         root: &DrawingArea<DB, Shift>,
     ) -> std::result::Result<(), String> {
-        psnr_draw(root, self.title, self.lines)
+        line_draw(root, self)
     }
 }
 
@@ -161,21 +169,21 @@ pub(crate) fn color(i: usize) -> RGBColor {
 }
 
 /// Generic over the backend (plotters' error types differ per backend).
-fn psnr_draw<DB: DrawingBackend>(
+fn line_draw<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
-    title: &str,
-    lines: &[Line],
+    c: &LineChart,
 ) -> std::result::Result<(), String> {
+    let (title, lines) = (c.title, c.lines);
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     root.fill(&WHITE).map_err(e)?;
     let pts = lines.iter().flat_map(|l| l.points.iter());
     let x_max = pts.clone().map(|p| p.0).fold(1.0f64, f64::max) * 1.05;
     let y_min = pts.clone().map(|p| p.1).fold(f64::INFINITY, f64::min);
     let y_max = pts.map(|p| p.1).fold(f64::NEG_INFINITY, f64::max);
-    let (y_min, y_max) = if y_min.is_finite() {
-        ((y_min - 1.0).floor(), (y_max + 1.0).ceil())
-    } else {
-        (0.0, 40.0)
+    let (y_min, y_max) = match (y_min.is_finite(), c.y_from_zero) {
+        (true, false) => ((y_min - 1.0).floor(), (y_max + 1.0).ceil()),
+        (true, true) => (0.0, (y_max * 1.15).max(1e-9)),
+        (false, _) => (0.0, 40.0),
     };
     let mut chart = ChartBuilder::on(root)
         .caption(title, ("sans-serif", 18))
@@ -186,12 +194,13 @@ fn psnr_draw<DB: DrawingBackend>(
         .map_err(e)?;
     chart
         .configure_mesh()
-        .x_desc("training time (s, evaluation excluded)")
-        .y_desc("held-out PSNR (dB)")
+        .x_desc(c.x_desc)
+        .y_desc(c.y_desc)
         .label_style(("sans-serif", 15))
         .axis_desc_style(("sans-serif", 16))
         .draw()
         .map_err(e)?;
+    let (dots, legend) = (c.dots, c.legend.clone());
     for (i, l) in lines.iter().enumerate() {
         let c = color(i);
         chart
@@ -199,13 +208,15 @@ fn psnr_draw<DB: DrawingBackend>(
             .map_err(e)?
             .label(l.label.clone())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
-        chart
-            .draw_series(l.points.iter().map(|&p| Circle::new(p, 4, c.filled())))
-            .map_err(e)?;
+        if dots {
+            chart
+                .draw_series(l.points.iter().map(|&p| Circle::new(p, 4, c.filled())))
+                .map_err(e)?;
+        }
     }
     chart
         .configure_series_labels()
-        .position(SeriesLabelPosition::LowerRight)
+        .position(legend)
         .label_font(("sans-serif", 15))
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
@@ -315,7 +326,39 @@ fn stages_draw<DB: DrawingBackend>(
 /// PSNR against training time, one line per run, as `stem.png` and `stem.svg`.
 pub fn psnr_chart(stem: &Path, title: &str, lines: &[Line]) -> Result<(PathBuf, PathBuf)> {
     let (png, svg) = (stem.with_extension("png"), stem.with_extension("svg"));
-    render_both(&png, &svg, (900, 560), &PsnrChart { title, lines })?;
+    let chart = LineChart {
+        title,
+        x_desc: "training time (s, evaluation excluded)",
+        y_desc: "held-out PSNR (dB)",
+        lines,
+        dots: true,
+        y_from_zero: false,
+        legend: SeriesLabelPosition::LowerRight,
+    };
+    render_both(&png, &svg, (900, 560), &chart)?;
+    Ok((png, svg))
+}
+
+/// A plain line chart (y from 0, no dots: many points, such as a training
+/// log's), as `stem.png` and `stem.svg`.
+pub fn line_chart(
+    stem: &Path,
+    title: &str,
+    x_desc: &str,
+    y_desc: &str,
+    lines: &[Line],
+) -> Result<(PathBuf, PathBuf)> {
+    let (png, svg) = (stem.with_extension("png"), stem.with_extension("svg"));
+    let chart = LineChart {
+        title,
+        x_desc,
+        y_desc,
+        lines,
+        dots: false,
+        y_from_zero: true,
+        legend: SeriesLabelPosition::LowerRight,
+    };
+    render_both(&png, &svg, (900, 480), &chart)?;
     Ok((png, svg))
 }
 

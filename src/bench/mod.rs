@@ -9,6 +9,7 @@ pub mod kernels;
 pub mod quality;
 pub mod render;
 pub mod roofline;
+pub mod soak;
 pub mod step_check;
 pub mod train_step;
 pub mod work;

@@ -208,6 +208,24 @@ enum Command {
         #[arg(long, default_value = "quality")]
         charts: PathBuf,
     },
+    /// The soak's report from a long run's `train_log.csv` (`vknerf train
+    /// --seconds 3600` writes one): the resident set's and the device
+    /// memory's slope after warm-up, whether the loss stayed finite, and
+    /// charts of both.
+    SoakReport {
+        /// The `train_log.csv` of one run.
+        #[arg(long)]
+        log: PathBuf,
+        /// Seconds of warm-up left out of the slopes.
+        #[arg(long, default_value_t = 300.0)]
+        warmup_seconds: f64,
+        /// Charts go to PREFIX_memory.{png,svg} and PREFIX_loss.{png,svg}.
+        #[arg(long, default_value = "soak")]
+        charts: PathBuf,
+        /// The charts' title.
+        #[arg(long, default_value = "soak")]
+        title: String,
+    },
     /// List the Vulkan devices vknerf can use, best first.
     Devices,
 }
@@ -452,6 +470,51 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 write_json(path, &ctx, "render", body)?;
             }
             Ok(no_messages(&ctx))
+        }
+        Command::SoakReport {
+            log,
+            warmup_seconds,
+            charts,
+            title,
+        } => {
+            let rows = vknerf::nerf::train_log::read_train_log(log)?;
+            let s = bench::soak::summarize(log, &rows, *warmup_seconds)?;
+            println!(
+                "{:.2} h, {} steps, {} rows; after {:.0} s of warm-up:",
+                s.hours, s.steps, s.rows, s.warmup_seconds
+            );
+            match (s.rss_mib, s.rss_slope_mib_per_hour) {
+                (Some((a, b)), Some(k)) => {
+                    println!("  resident set {a:.1} -> {b:.1} MiB, slope {k:+.2} MiB/h")
+                }
+                _ => println!("  resident set: not in the log"),
+            }
+            println!(
+                "  device memory allocated {:.1} -> {:.1} MiB, slope {:+.2} MiB/h",
+                s.device_allocated_mib.0,
+                s.device_allocated_mib.1,
+                s.device_slope_mib_per_hour.unwrap_or(0.0)
+            );
+            println!(
+                "  loss: {} readings, {}{}",
+                s.losses,
+                if s.loss_finite {
+                    "all finite"
+                } else {
+                    "NOT all finite"
+                },
+                s.loss_first_last
+                    .map(|(a, b)| format!(", {a:.5} -> {b:.5}"))
+                    .unwrap_or_default()
+            );
+            println!(
+                "{}",
+                serde_json::to_string(&s).map_err(|e| vknerf::Error::Invalid(e.to_string()))?
+            );
+            for f in bench::soak::write_charts(charts, title, &rows)? {
+                println!("wrote {}", f.display());
+            }
+            Ok(s.loss_finite)
         }
         Command::Charts { from, charts } => {
             let text = std::fs::read_to_string(from).map_err(|e| {
