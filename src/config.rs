@@ -323,6 +323,24 @@ fn one_f32() -> f32 {
 /// ([`ModelConfig::for_device`]).
 pub const CPU_BATCH_SAMPLES: u32 = 1 << 16;
 
+/// The smallest workgroup (invocations along x) of vknerf's per-sample
+/// kernels, which dispatch one invocation per sample along x: a batch needs
+/// samples / this many workgroups within `maxComputeWorkGroupCount[0]`.
+pub const SAMPLE_WORKGROUP: u32 = 64;
+
+/// The largest batches a hash-grid model fits on a device
+/// ([`ModelConfig::batch_fit`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BatchFit {
+    /// Trained samples: the activations and gradients fit.
+    pub trained: u32,
+    /// Marched samples: the inference pass's buffers fit.
+    pub marched: u32,
+    /// Trained samples with room for the sample compaction (twice the
+    /// batch marched).
+    pub compacted: u32,
+}
+
 /// Instant-NGP's cone angle for scenes larger than the unit box
 /// (`aabb_scale > 1`): steps grow as `t / 256`, so a ray's samples spread
 /// evenly in log-distance through the outer cascades.
@@ -954,11 +972,88 @@ impl ModelConfig {
     /// with 2^16 against 30.35 dB with 2^18 (BENCHMARKS.md, "Lego in 10
     /// minutes at the defaults"). GPUs keep 2^18, which they need to fill.
     /// The dense presets and batches already at most that are unchanged.
+    ///
+    /// A hash-grid preset's batch is also lowered (to a multiple of 256)
+    /// where it would not fit the device: [`Self::batch_fit`] (the storage
+    /// range, the heap, the workgroup count, with room for the sample
+    /// compaction); [`Self::batch_fit_note`] says why.
     pub fn for_device(mut self, info: &crate::vk::DeviceInfo) -> Self {
         if info.device_type == "CPU" && self.dense.is_none() {
             self.batch_samples = self.batch_samples.min(CPU_BATCH_SAMPLES);
         }
+        if self.dense.is_none() {
+            let fit = self.batch_fit(info);
+            if self.batch_samples > fit.compacted {
+                self.batch_samples = (fit.compacted / 256 * 256).max(256);
+            }
+        }
         self
+    }
+
+    /// Floats per trained sample of a hash-grid model's widest per-sample
+    /// buffer (all the hidden layers' activations of a network, the
+    /// encoding, the colour network's input); and per marched sample (which
+    /// the sample compaction's inference pass sees several times more of).
+    pub fn floats_per_sample(&self) -> (u64, u64) {
+        let enc = self.encoding.n_output_dims() as u64;
+        let marched = [
+            enc,
+            self.network.n_output as u64,
+            self.rgb_network.n_input as u64,
+            self.dir_encoding.degree.pow(2) as u64,
+        ]
+        .into_iter()
+        .max()
+        .unwrap_or(1)
+        .max(1);
+        let trained = [
+            marched,
+            self.network.n_neurons as u64 * self.network.n_hidden_layers as u64,
+            self.rgb_network.n_neurons as u64 * self.rgb_network.n_hidden_layers as u64,
+        ]
+        .into_iter()
+        .max()
+        .unwrap_or(1);
+        (trained, marched)
+    }
+
+    /// The largest batches (trained samples) a hash-grid model fits on the
+    /// device `info` describes: each per-sample buffer within
+    /// `maxStorageBufferRange` and the largest heap, and one workgroup of
+    /// [`SAMPLE_WORKGROUP`] invocations per sample within
+    /// `maxComputeWorkGroupCount[0]`.
+    pub fn batch_fit(&self, info: &crate::vk::DeviceInfo) -> BatchFit {
+        let (trained, marched) = self.floats_per_sample();
+        let bytes = match info.max_heap_bytes {
+            0 => info.max_storage_buffer_range,
+            h => info.max_storage_buffer_range.min(h),
+        };
+        let groups = info.max_workgroup_count[0] as u64 * SAMPLE_WORKGROUP as u64;
+        let cap = |v: u64| v.min(u32::MAX as u64) as u32;
+        let marched_fit = (bytes / (4 * marched)).min(groups);
+        BatchFit {
+            trained: cap((bytes / (4 * trained)).min(groups)),
+            marched: cap(marched_fit),
+            compacted: cap((bytes / (4 * trained)).min(marched_fit / 2)),
+        }
+    }
+
+    /// Why [`Self::for_device`] lowered the batch below `asked` for the
+    /// device's limits, if it did (for the CLI to print).
+    pub fn batch_fit_note(&self, asked: u32, info: &crate::vk::DeviceInfo) -> Option<String> {
+        let fit = self.batch_fit(info);
+        (self.dense.is_none() && asked.min(CPU_BATCH_SAMPLES) > fit.compacted).then(|| {
+            format!(
+                "batch: {} samples, lowered to fit this device (maxStorageBufferRange {} MiB, \
+                 largest heap {} MiB, maxComputeWorkGroupCount[0] {}: at most {} samples a \
+                 batch with sample compaction); --batch-samples sets it",
+                self.batch_samples,
+                info.max_storage_buffer_range >> 20,
+                info.max_heap_bytes >> 20,
+                info.max_workgroup_count[0],
+                fit.compacted
+            )
+        })
     }
 
     /// One line on what the model is: its encoding, grid, sampling and

@@ -48,6 +48,19 @@ pub fn rename_into_place(tmp: &Path, path: &Path) -> Result<()> {
     })
 }
 
+/// Fault injection for the kill-and-resume test (`tests/resume.rs`):
+/// `VKNERF_FAULT_PAUSE_BEFORE_EVAL_MS=N` makes `vknerf train` sleep N ms
+/// after its final checkpoint, before the held-out evaluation.
+pub const FAULT_PAUSE_BEFORE_EVAL_ENV: &str = "VKNERF_FAULT_PAUSE_BEFORE_EVAL_MS";
+
+/// Sleeps for the milliseconds the environment variable `var` names, if it
+/// is set to a number (the fault-injection switches; docs/reliability.md).
+pub fn fault_pause(var: &str) {
+    if let Some(ms) = std::env::var(var).ok().and_then(|v| v.parse::<u64>().ok()) {
+        std::thread::sleep(std::time::Duration::from_millis(ms));
+    }
+}
+
 /// The current UTC time as `YYYY-MM-DDTHH:MM:SSZ`.
 pub fn utc_now() -> String {
     let secs = std::time::SystemTime::now()

@@ -8,6 +8,7 @@ use vknerf::bench::{self, BenchOptions};
 use vknerf::data::{Dataset, Format, LoadOptions, SceneKind, Split};
 use vknerf::eval::video::{Ffmpeg, VideoFormat};
 use vknerf::geometry;
+use vknerf::nerf::checkpoint::Checkpoint;
 use vknerf::nerf::config::ModelConfig;
 use vknerf::nerf::model::{self, Model};
 use vknerf::nerf::run::{self, Budget, TrainObserver};
@@ -619,7 +620,9 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 None => {
                     let before = cfg.batch_samples;
                     cfg = cfg.for_device(ctx.info());
-                    if cfg.batch_samples != before {
+                    if let Some(note) = cfg.batch_fit_note(before, ctx.info()) {
+                        println!("{note}");
+                    } else if cfg.batch_samples != before {
                         println!(
                             "batch: {} samples, the default on CPU devices (a CPU's step time \
                              grows with the batch: more, smaller steps train faster in a time \
@@ -678,8 +681,19 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 None => {}
             }
             let ckpt = out.join("checkpoint.safetensors");
+            // A resumed run continues the budget: --steps N counts the
+            // checkpoint's steps, --seconds S its training seconds.
+            let mut prior_seconds = 0.0;
             let mut trainer = if *resume {
-                model::model_from_checkpoint(&ctx, &train, &ckpt)?
+                let (ck, from) = Checkpoint::load_or_previous(&ckpt)?;
+                prior_seconds = run::checkpoint_train_seconds(&ck);
+                println!(
+                    "resuming from {} at step {} ({:.1} s trained)",
+                    from.display(),
+                    ck.step,
+                    prior_seconds
+                );
+                model::model_from(&ctx, &train, &ck)?
             } else {
                 model::new_model(&ctx, &train, &cfg, *seed)?
             };
@@ -687,10 +701,11 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             if let Some(sizes) = trainer.sizes_summary() {
                 println!("sizes {sizes} (--batch-samples changes the batch)");
             }
+            let done = trainer.step_count();
             let budget = match (seconds, steps) {
-                (_, Some(n)) => Budget::Steps(*n),
-                (Some(s), None) => Budget::Seconds(*s),
-                (None, None) => Budget::Seconds(120.0),
+                (_, Some(n)) => Budget::Steps(n.saturating_sub(done)),
+                (Some(s), None) => Budget::Seconds((s - prior_seconds).max(0.0)),
+                (None, None) => Budget::Seconds((120.0 - prior_seconds).max(0.0)),
             };
             if checkpoint_every.is_nan() || *checkpoint_every <= 0.0 {
                 return Err(vknerf::Error::Invalid(format!(
@@ -709,13 +724,14 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             if let Some(l) = log.as_mut() {
                 observers.push(l);
             }
-            let report = run::train_observed(
+            let report = run::train_resumed(
                 trainer.as_mut(),
                 budget,
                 out,
                 *checkpoint_every,
                 true,
                 &mut observers,
+                prior_seconds,
             )?;
             print_stages(&report);
             println!(
@@ -726,6 +742,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 report.samples_per_second,
                 report.checkpoint.display()
             );
+            vknerf::io::fault_pause(vknerf::io::FAULT_PAUSE_BEFORE_EVAL_ENV);
             let summary = match *eval_every {
                 0 => None,
                 every => held_out(data, &opts)
@@ -847,7 +864,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     )
                 }
                 (None, "orbit" | "train" | "timelapse") => {
-                    let ck = vknerf::nerf::checkpoint::Checkpoint::load(&args.checkpoint)?;
+                    let ck = Checkpoint::load_or_previous(&args.checkpoint)?.0;
                     let m = model::model_for_rendering(&ctx, &ck)?;
                     m.set_render_path(&ctx, &args.render_path)?;
                     let scene = m.scene();
@@ -1117,7 +1134,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             preview_width,
         } => {
             let ctx = open(cli)?;
-            let ck = vknerf::nerf::checkpoint::Checkpoint::load(checkpoint)?;
+            let ck = Checkpoint::load_or_previous(checkpoint)?.0;
             // The cameras: the dataset's split, or the checkpoint's training cameras.
             let (trainer, cameras, background) = match data {
                 Some(data) => {

@@ -148,8 +148,9 @@ impl FusedMlp {
             if wg <= min_sg {
                 return Err(Error::Limit(format!(
                     "the fused MLP needs {} bytes of shared memory per subgroup for a layer \
-                     input of width {widest_input}, the device has {} bytes in all; use a \
-                     smaller n_neurons or n_input_dims",
+                     input of width {widest_input}, the device has {} bytes in all \
+                     (maxComputeSharedMemorySize); use a smaller n_neurons or n_input_dims \
+                     (the preset's network)",
                     widest_input * 4 * 2,
                     info.max_shared_memory
                 )));
@@ -207,6 +208,10 @@ impl FusedMlp {
         )?;
         let row_bytes = config.n_params() as u64 * 4;
         let budget = PARTIALS_BUDGET_BYTES.min(info.max_storage_buffer_range);
+        let budget = match info.max_heap_bytes {
+            0 => budget,
+            h => budget.min(h),
+        };
         let partial_groups = (budget / row_bytes)
             .clamp(1, MAX_PARTIAL_GROUPS)
             .min(info.max_workgroup_count[0] as u64) as u32;

@@ -506,7 +506,17 @@ impl GeneratedMlp {
             })
             .collect();
         let sum_partials = take(sum_partials);
-        let max_groups = tuning.max_groups.clamp(1, info.max_workgroup_count[0]);
+        // One row of partial gradients per workgroup, all within a storage
+        // buffer's range and the largest heap.
+        let room = match info.max_heap_bytes {
+            0 => info.max_storage_buffer_range,
+            h => info.max_storage_buffer_range.min(h),
+        };
+        let rows_fit = (room / (shape.n_params() as u64 * 4)).clamp(1, u32::MAX as u64) as u32;
+        let max_groups = tuning
+            .max_groups
+            .clamp(1, info.max_workgroup_count[0])
+            .min(rows_fit);
         let partials = ctx.create_buffer(
             "mlp_fast partial weight gradients",
             max_groups as u64 * shape.n_params() as u64 * 4,

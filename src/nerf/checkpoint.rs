@@ -4,9 +4,19 @@
 //! the model configuration (JSON) and training state in `__metadata__`, so a
 //! checkpoint carries everything needed to rebuild the model. Written to a
 //! temporary file and renamed, so a crash never leaves half a checkpoint.
+//!
+//! Integrity: `__metadata__.checksum` is `crc32:XXXXXXXX`, the CRC-32 (IEEE)
+//! of the header serialized as canonical JSON without the checksum field
+//! (keys sorted, no whitespace) followed by the tensor data; [`Checkpoint::
+//! from_bytes`] verifies it and refuses a file whose bytes disagree.
+//! Checkpoints written before the checksum (no such field) still load,
+//! unverified. [`Checkpoint::save_keeping_previous`] keeps the last good
+//! checkpoint as `NAME.prev.safetensors` and [`Checkpoint::load_or_previous`]
+//! falls back to it (docs/reliability.md, "Kill and resume").
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::io::Write;
+use std::path::{Path, PathBuf};
 
 use serde_json::{json, Value};
 
@@ -39,6 +49,43 @@ fn invalid(path: &Path, what: impl std::fmt::Display) -> Error {
     Error::Invalid(format!("{}: {what}", path.display()))
 }
 
+/// The metadata key of the checksum.
+const CHECKSUM_KEY: &str = "checksum";
+
+/// Fault injection for the kill-and-resume test (`tests/resume.rs`):
+/// `VKNERF_FAULT_SLOW_CHECKPOINT_MS=N` sleeps N ms between the two halves of
+/// the temporary file and again between keeping the previous checkpoint and
+/// renaming the new one into place, so a kill can land inside a write.
+pub const FAULT_SLOW_CHECKPOINT_ENV: &str = "VKNERF_FAULT_SLOW_CHECKPOINT_MS";
+
+/// CRC-32 of `header` (with `__metadata__.checksum` removed) as canonical
+/// JSON, followed by `data`, as `crc32:XXXXXXXX`.
+fn checksum(header: &serde_json::Map<String, Value>, data: &[u8]) -> Result<String> {
+    let mut header = header.clone();
+    if let Some(Value::Object(meta)) = header.get_mut("__metadata__") {
+        meta.remove(CHECKSUM_KEY);
+    }
+    let canonical = serde_json::to_vec(&Value::Object(header))
+        .map_err(|e| Error::Invalid(format!("checkpoint header: {e}")))?;
+    let mut crc = crc32fast::Hasher::new();
+    crc.update(&canonical);
+    crc.update(data);
+    Ok(format!("crc32:{:08x}", crc.finalize()))
+}
+
+/// The previous checkpoint kept beside `path`: `NAME.prev.safetensors` for
+/// `NAME.safetensors` (`NAME.prev` for a name without that extension).
+pub fn previous_path(path: &Path) -> PathBuf {
+    let name = path
+        .file_name()
+        .map_or_else(|| "checkpoint".into(), |n| n.to_string_lossy().into_owned());
+    let prev = match name.strip_suffix(".safetensors") {
+        Some(stem) => format!("{stem}.prev.safetensors"),
+        None => format!("{name}.prev"),
+    };
+    path.with_file_name(prev)
+}
+
 impl Checkpoint {
     /// Encodes the checkpoint as safetensors bytes.
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
@@ -54,6 +101,7 @@ impl Checkpoint {
         }
         header.insert("__metadata__".into(), Value::Object(meta));
         let mut offset = 0usize;
+        let mut data = Vec::new();
         for (name, t) in &self.tensors {
             let n: usize = t.shape.iter().product();
             if n != t.data.len() {
@@ -68,6 +116,14 @@ impl Checkpoint {
                 json!({ "dtype": "F32", "shape": t.shape, "data_offsets": [offset, offset + 4 * n] }),
             );
             offset += 4 * n;
+            data.reserve(4 * n);
+            for v in &t.data {
+                data.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+        let sum = checksum(&header, &data)?;
+        if let Some(Value::Object(meta)) = header.get_mut("__metadata__") {
+            meta.insert(CHECKSUM_KEY.into(), Value::String(sum));
         }
         let mut head = serde_json::to_vec(&Value::Object(header))
             .map_err(|e| Error::Invalid(format!("checkpoint header: {e}")))?;
@@ -78,17 +134,89 @@ impl Checkpoint {
         let mut out = Vec::with_capacity(8 + head.len() + offset);
         out.extend_from_slice(&(head.len() as u64).to_le_bytes());
         out.extend_from_slice(&head);
-        for t in self.tensors.values() {
-            for v in &t.data {
-                out.extend_from_slice(&v.to_le_bytes());
-            }
-        }
+        out.extend_from_slice(&data);
         Ok(out)
     }
 
     /// Writes the checkpoint atomically (temporary file, then rename).
     pub fn save(&self, path: &Path) -> Result<()> {
         crate::io::write_atomic(path, &self.to_bytes()?)
+    }
+
+    /// Writes the checkpoint to `path` and keeps the one it replaces, if that
+    /// one is intact, as [`previous_path`] (`NAME.prev.safetensors`), so that
+    /// a kill at any instant leaves at least one valid checkpoint:
+    /// 1. the new bytes go to a temporary file beside `path`, flushed to
+    ///    disk (a kill here leaves `path` and the previous one as they were);
+    /// 2. the current `path`, if its checksum verifies, is renamed to the
+    ///    previous one (a kill here leaves the previous one; `path` is
+    ///    missing and [`Self::load_or_previous`] falls back);
+    /// 3. the temporary file is renamed to `path`.
+    ///
+    /// A corrupt current file is not kept: it is replaced and the previous
+    /// good one stays. Stale temporary files of killed runs are removed.
+    pub fn save_keeping_previous(&self, path: &Path) -> Result<()> {
+        let bytes = self.to_bytes()?;
+        let tmp = crate::io::temp_beside(path)?;
+        remove_stale_temps(path, &tmp);
+        let io = |source| Error::Io {
+            path: tmp.clone(),
+            source,
+        };
+        {
+            let mut f = std::fs::File::create(&tmp).map_err(io)?;
+            let half = bytes.len() / 2;
+            f.write_all(&bytes[..half]).map_err(io)?;
+            crate::io::fault_pause(FAULT_SLOW_CHECKPOINT_ENV);
+            f.write_all(&bytes[half..]).map_err(io)?;
+            f.sync_all().map_err(io)?;
+        }
+        if path.exists() && Self::verify_file(path).is_ok() {
+            let prev = previous_path(path);
+            std::fs::rename(path, &prev).map_err(|source| Error::Io { path: prev, source })?;
+            crate::io::fault_pause(FAULT_SLOW_CHECKPOINT_ENV);
+        }
+        crate::io::rename_into_place(&tmp, path)
+    }
+
+    /// Checks that the file at `path` is a whole checkpoint whose checksum
+    /// (where it has one) matches its bytes, without decoding its tensors.
+    pub fn verify_file(path: &Path) -> Result<()> {
+        let bytes = std::fs::read(path).map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let (header, data) = split(path, &bytes)?;
+        verify(path, &header, data)
+    }
+
+    /// [`Self::load`] `path`, or where it is missing or fails to load (a
+    /// kill between the two renames of [`Self::save_keeping_previous`], a
+    /// corrupt file), the previous checkpoint beside it, saying so on stderr.
+    /// Returns the checkpoint and the file it came from. Errors (neither
+    /// loads) name both files.
+    pub fn load_or_previous(path: &Path) -> Result<(Self, PathBuf)> {
+        let latest = match Self::load(path) {
+            Ok(ck) => return Ok((ck, path.to_path_buf())),
+            Err(e) => e,
+        };
+        let prev = previous_path(path);
+        if !prev.exists() {
+            return Err(latest);
+        }
+        match Self::load(&prev) {
+            Ok(ck) => {
+                eprintln!(
+                    "warning: {latest}\nwarning: using the previous checkpoint {} (step {}) instead",
+                    prev.display(),
+                    ck.step
+                );
+                Ok((ck, prev))
+            }
+            Err(e) => Err(Error::Invalid(format!(
+                "no usable checkpoint: {latest}; and the previous one: {e}"
+            ))),
+        }
     }
 
     /// Reads a checkpoint; errors name the file and the field at fault.
@@ -100,30 +228,12 @@ impl Checkpoint {
         Self::from_bytes(path, &bytes)
     }
 
-    /// Decodes safetensors bytes (`path` is only used in error messages).
+    /// Decodes safetensors bytes (`path` is only used in error messages),
+    /// verifying the checksum where the file has one.
     pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Self> {
-        if bytes.len() < 8 {
-            return Err(invalid(
-                path,
-                "not a safetensors file (shorter than its 8-byte header length)",
-            ));
-        }
-        let head_len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
-        let data_start = 8usize
-            .checked_add(head_len)
-            .filter(|&e| e <= bytes.len())
-            .ok_or_else(|| {
-                invalid(
-                    path,
-                    format!("header length {head_len} runs past the end of the file"),
-                )
-            })?;
-        let header: Value = serde_json::from_slice(&bytes[8..data_start])
-            .map_err(|e| invalid(path, format!("header is not JSON: {e}")))?;
-        let header = header
-            .as_object()
-            .ok_or_else(|| invalid(path, "header is not a JSON object"))?;
-        let data = &bytes[data_start..];
+        let (header, data) = split(path, bytes)?;
+        verify(path, &header, data)?;
+        let header = &header;
         let meta = header
             .get("__metadata__")
             .and_then(Value::as_object)
@@ -148,7 +258,7 @@ impl Checkpoint {
             .map_err(|e| invalid(path, format!("field __metadata__.step: {e}")))?;
         let metadata = meta
             .iter()
-            .filter(|(k, _)| !matches!(k.as_str(), "config" | "step" | "format"))
+            .filter(|(k, _)| !matches!(k.as_str(), "config" | "step" | "format" | CHECKSUM_KEY))
             .filter_map(|(k, v)| v.as_str().map(|s| (k.clone(), s.to_string())))
             .collect();
         let mut tensors = BTreeMap::new();
@@ -204,5 +314,78 @@ impl Checkpoint {
                 self.tensors.keys().cloned().collect::<Vec<_>>().join(", ")
             ))
         })
+    }
+}
+
+/// The header (a JSON object) and the data of safetensors `bytes`.
+fn split<'b>(path: &Path, bytes: &'b [u8]) -> Result<(serde_json::Map<String, Value>, &'b [u8])> {
+    if bytes.len() < 8 {
+        return Err(invalid(
+            path,
+            "not a safetensors file (shorter than its 8-byte header length)",
+        ));
+    }
+    let head_len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let data_start = 8usize
+        .checked_add(head_len)
+        .filter(|&e| e <= bytes.len())
+        .ok_or_else(|| {
+            invalid(
+                path,
+                format!("header length {head_len} runs past the end of the file"),
+            )
+        })?;
+    let header: Value = serde_json::from_slice(&bytes[8..data_start])
+        .map_err(|e| invalid(path, format!("header is not JSON: {e}")))?;
+    match header {
+        Value::Object(h) => Ok((h, &bytes[data_start..])),
+        _ => Err(invalid(path, "header is not a JSON object")),
+    }
+}
+
+/// Checks `__metadata__.checksum`, where present, against the header and
+/// `data`; checkpoints written before the checksum have none and pass.
+fn verify(path: &Path, header: &serde_json::Map<String, Value>, data: &[u8]) -> Result<()> {
+    let Some(stored) = header.get("__metadata__").and_then(|m| m.get(CHECKSUM_KEY)) else {
+        return Ok(());
+    };
+    let stored = stored
+        .as_str()
+        .ok_or_else(|| invalid(path, "field __metadata__.checksum is not a string"))?;
+    let actual = checksum(header, data)?;
+    if stored != actual {
+        return Err(invalid(
+            path,
+            format!(
+                "corrupt checkpoint: field __metadata__.checksum is {stored} but the header and \
+                 data give {actual} (the file was truncated or overwritten)"
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Removes the temporary files that killed runs left beside `path`
+/// (`.NAME.tmpPID` of another process), keeping `current`.
+fn remove_stale_temps(path: &Path, current: &Path) {
+    let (Some(dir), Some(name)) = (path.parent(), path.file_name()) else {
+        return;
+    };
+    let dir = if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    };
+    let prefix = format!(".{}.tmp", name.to_string_lossy());
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let p = e.path();
+        let stale = e.file_name().to_string_lossy().starts_with(&prefix)
+            && p.file_name() != current.file_name();
+        if stale {
+            let _ = std::fs::remove_file(&p);
+        }
     }
 }

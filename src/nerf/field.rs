@@ -394,6 +394,7 @@ impl Field {
             validation: false,
             device: Some(ctx.info().index.to_string()),
             force_staging: false,
+            limit_overrides: ctx.limit_overrides().cloned(),
         };
         let (capacity, train_capacity) = (self.scratch.capacity, self.scratch.train_capacity);
         std::thread::scope(|scope| {

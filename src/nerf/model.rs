@@ -87,6 +87,7 @@ impl Model for Trainer<'_> {
     }
     fn step(&mut self, read_loss: bool) -> Result<StepStats> {
         Trainer::step(self, read_loss)
+            .map_err(|e| crate::nerf::trainer::with_batch_hint(e, self.field.config.batch_samples))
     }
     fn step_count(&self) -> u32 {
         Trainer::step_count(self)
@@ -240,11 +241,13 @@ fn checkpoint_seed(ck: &Checkpoint) -> u64 {
         .unwrap_or(0)
 }
 
-/// [`model_from`] a checkpoint file.
+/// [`model_from`] a checkpoint file, or where it is missing or corrupt the
+/// previous checkpoint kept beside it, saying so on stderr
+/// ([`Checkpoint::load_or_previous`]).
 pub fn model_from_checkpoint<'c>(
     ctx: &'c Context,
     dataset: &Dataset,
     path: &std::path::Path,
 ) -> Result<Box<dyn Model + 'c>> {
-    model_from(ctx, dataset, &Checkpoint::load(path)?)
+    model_from(ctx, dataset, &Checkpoint::load_or_previous(path)?.0)
 }

@@ -197,7 +197,53 @@ pub fn train_observed(
     progress: bool,
     observers: &mut [&mut dyn TrainObserver],
 ) -> Result<TrainReport> {
+    train_resumed(
+        trainer,
+        budget,
+        out,
+        checkpoint_every,
+        progress,
+        observers,
+        0.0,
+    )
+}
+
+/// The metadata key of a checkpoint's training seconds, summed over the
+/// runs that trained it (a resumed `--seconds` budget counts them).
+pub const TRAIN_SECONDS_KEY: &str = "train_seconds";
+
+/// The training seconds a checkpoint records ([`TRAIN_SECONDS_KEY`]; 0 for
+/// checkpoints written before vknerf recorded them).
+pub fn checkpoint_train_seconds(ck: &Checkpoint) -> f64 {
+    ck.metadata
+        .get(TRAIN_SECONDS_KEY)
+        .and_then(|s| s.parse::<f64>().ok())
+        .filter(|s| s.is_finite() && *s >= 0.0)
+        .unwrap_or(0.0)
+}
+
+/// [`train_observed`] for a run that continues one that trained
+/// `prior_seconds` before: its checkpoints record `prior_seconds` plus this
+/// run's training seconds. Each checkpoint write keeps the one before
+/// ([`Checkpoint::save_keeping_previous`]).
+pub fn train_resumed(
+    trainer: &mut dyn Model,
+    budget: Budget,
+    out: &Path,
+    checkpoint_every: f64,
+    progress: bool,
+    observers: &mut [&mut dyn TrainObserver],
+    prior_seconds: f64,
+) -> Result<TrainReport> {
     let ckpt = out.join("checkpoint.safetensors");
+    let write_checkpoint = |trainer: &dyn Model, seconds: f64| -> Result<()> {
+        let mut ck = trainer.checkpoint()?;
+        ck.metadata.insert(
+            TRAIN_SECONDS_KEY.into(),
+            format!("{:.3}", prior_seconds + seconds),
+        );
+        ck.save_keeping_previous(&ckpt)
+    };
     let wall = Instant::now();
     if progress {
         eprint!(
@@ -302,7 +348,7 @@ pub fn train_observed(
             }
         }
         if save {
-            trainer.checkpoint()?.save(&ckpt)?;
+            write_checkpoint(&*trainer, start.elapsed().as_secs_f64())?;
             last_save = Instant::now();
         }
         if stop {
@@ -317,7 +363,7 @@ pub fn train_observed(
     }
     let secs = start.elapsed().as_secs_f64();
     let per_step = steps.max(1) as f64;
-    trainer.checkpoint()?.save(&ckpt)?;
+    write_checkpoint(&*trainer, secs)?;
     Ok(TrainReport {
         steps: trainer.step_count(),
         train_seconds: secs,

@@ -220,27 +220,21 @@ impl<'c> Trainer<'c> {
             )));
         }
         let capacity = config.batch_samples;
+        check_batch(config, ctx.info())?;
         // With compaction the marcher and the network's inference pass see
         // every marched sample, several times the trained ones, as far as
-        // the widest per-sample scratch buffer fits a storage buffer.
-        // (Activations and gradients are sized to the trained samples alone.)
-        let widest = [
-            config.encoding.n_output_dims() as u64,
-            config.network.n_output as u64,
-            config.rgb_network.n_input as u64,
-        ]
-        .into_iter()
-        .max()
-        .unwrap_or(1)
-        .max(1);
-        let fits = (ctx.info().max_storage_buffer_range / (4 * widest)).min(u32::MAX as u64) as u32;
+        // the widest per-sample scratch buffer fits a storage buffer (and
+        // the heap, and the workgroup count). (Activations and gradients
+        // are sized to the trained samples alone.)
+        let fits = config.batch_fit(ctx.info()).marched;
         let march_capacity = capacity
             .saturating_mul(COMPACT_HEADROOM)
             .min(fits)
             .max(capacity);
         let compact = config.sampling.compact_samples && march_capacity >= 2 * capacity;
         let march_capacity = if compact { march_capacity } else { capacity };
-        let field = Field::with_capacities(ctx, config, march_capacity, capacity, seed)?;
+        let field = Field::with_capacities(ctx, config, march_capacity, capacity, seed)
+            .map_err(|e| with_batch_hint(e, capacity))?;
         let s = &config.sampling;
         let layout = GridLayout::new(s.grid_resolution, s.cascades).ok_or_else(|| {
             Error::Invalid(format!(
@@ -1003,5 +997,57 @@ impl<'c> Trainer<'c> {
             loss,
             stages,
         })
+    }
+}
+
+/// An explicit batch the device cannot hold ([`ModelConfig::batch_fit`]):
+/// an [`Error::Limit`] naming the limit, the size asked for and
+/// `--batch-samples`, before anything is allocated.
+fn check_batch(config: &ModelConfig, info: &crate::vk::DeviceInfo) -> Result<()> {
+    let n = config.batch_samples as u64;
+    let (floats, _) = config.floats_per_sample();
+    let bytes = 4 * floats * n;
+    let fit = config.batch_fit(info);
+    let most = fit.trained;
+    let over = |limit: String| {
+        Err(Error::Limit(format!(
+            "a batch of {n} samples needs a buffer of {bytes} bytes ({floats} floats a sample) \
+             and {} workgroups of {}; {limit}: at most {most} samples a batch fit; lower \
+             --batch-samples",
+            n.div_ceil(crate::nerf::config::SAMPLE_WORKGROUP as u64),
+            crate::nerf::config::SAMPLE_WORKGROUP
+        )))
+    };
+    if bytes > info.max_storage_buffer_range {
+        return over(format!(
+            "the device's maxStorageBufferRange is {} bytes",
+            info.max_storage_buffer_range
+        ));
+    }
+    if info.max_heap_bytes > 0 && bytes > info.max_heap_bytes {
+        return over(format!(
+            "the device's largest memory heap is {} bytes",
+            info.max_heap_bytes
+        ));
+    }
+    if n > most as u64 {
+        return over(format!(
+            "the device's maxComputeWorkGroupCount[0] is {}",
+            info.max_workgroup_count[0]
+        ));
+    }
+    Ok(())
+}
+
+/// `e`, where it is an [`Error::Limit`] that a smaller batch may avoid,
+/// with the flag that sets the batch.
+pub(crate) fn with_batch_hint(e: Error, batch: u32) -> Error {
+    match e {
+        Error::Limit(m) if !m.contains("no option changes") && !m.contains("--batch-samples") => {
+            Error::Limit(format!(
+                "{m} (with a batch of {batch} samples; --batch-samples sets it)"
+            ))
+        }
+        e => e,
     }
 }

@@ -146,6 +146,15 @@ impl Drop for Buffer {
 impl Context {
     fn make_buffer(&self, name: &str, bytes: u64, location: MemoryLocation) -> Result<Buffer> {
         let size = bytes.max(4).next_multiple_of(BUFFER_PAD);
+        let heap = self.info().max_heap_bytes;
+        if heap > 0 && size > heap {
+            return Err(Error::Limit(format!(
+                "buffer '{name}' of {bytes} bytes ({} MiB) exceeds the device's largest memory \
+                 heap (VkMemoryHeap size {heap} bytes, {} MiB)",
+                bytes >> 20,
+                heap >> 20
+            )));
+        }
         let device = &self.inner.device;
         let info = vk::BufferCreateInfo::default()
             .size(size)

@@ -28,6 +28,10 @@ pub struct ContextOptions {
     /// buffers and copies, the path discrete GPUs take.
     #[doc(hidden)]
     pub force_staging: bool,
+    /// Test switch: lower the device's limits to these after the device is
+    /// queried ([`super::device::LimitOverrides`]).
+    #[doc(hidden)]
+    pub limit_overrides: Option<super::device::LimitOverrides>,
 }
 
 impl ContextOptions {
@@ -40,6 +44,7 @@ impl ContextOptions {
             validation,
             device: std::env::var("VKNERF_DEVICE").ok(),
             force_staging: false,
+            limit_overrides: None,
         }
     }
 }
@@ -117,6 +122,7 @@ pub struct Context {
     log: Arc<ValidationLog>,
     validation: bool,
     pub(crate) force_staging: bool,
+    limit_overrides: Option<super::device::LimitOverrides>,
 }
 
 /// Device memory held by a context's allocator ([`Context::memory_in_use`]).
@@ -216,7 +222,12 @@ impl Context {
         let chosen = match device::candidates(&instance)
             .and_then(|list| device::choose(list, options.device.as_deref()))
         {
-            Ok(c) => c,
+            Ok(mut c) => {
+                if let Some(o) = &options.limit_overrides {
+                    o.apply(&mut c.info);
+                }
+                c
+            }
             Err(e) => {
                 destroy_instance(debug);
                 return Err(e);
@@ -232,6 +243,7 @@ impl Context {
         );
         match opened.map(|mut ctx| {
             ctx.force_staging = options.force_staging;
+            ctx.limit_overrides = options.limit_overrides.clone();
             ctx
         }) {
             Ok(ctx) => Ok(ctx),
@@ -393,7 +405,15 @@ impl Context {
             log,
             validation,
             force_staging: false,
+            limit_overrides: None,
         })
+    }
+
+    /// The limit overrides this context was opened with (a test switch:
+    /// [`ContextOptions::limit_overrides`]).
+    #[doc(hidden)]
+    pub fn limit_overrides(&self) -> Option<&super::device::LimitOverrides> {
+        self.limit_overrides.as_ref()
     }
 
     /// The chosen device's properties.

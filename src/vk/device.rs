@@ -42,6 +42,9 @@ pub struct DeviceInfo {
     pub max_texel_buffer_elements: u64,
     /// `maxPushConstantsSize` in bytes.
     pub max_push_constants: u32,
+    /// The size of the largest device-local memory heap (`VkMemoryHeap::size`)
+    /// in bytes: no one buffer can be larger.
+    pub max_heap_bytes: u64,
     /// Nanoseconds per timestamp tick.
     pub timestamp_period_ns: f32,
     /// Whether the compute queue writes timestamps.
@@ -176,6 +179,13 @@ pub(crate) fn candidates(instance: &ash::Instance) -> Result<Vec<Candidate>> {
         }
         unsafe { instance.get_physical_device_features2(physical, &mut feats) };
         let limits = props.limits;
+        let memory = unsafe { instance.get_physical_device_memory_properties(physical) };
+        let max_heap_bytes = memory.memory_heaps[..memory.memory_heap_count as usize]
+            .iter()
+            .filter(|h| h.flags.contains(vk::MemoryHeapFlags::DEVICE_LOCAL))
+            .map(|h| h.size)
+            .max()
+            .unwrap_or(0);
         let stages_ok = subgroup
             .supported_stages
             .contains(vk::ShaderStageFlags::COMPUTE);
@@ -205,6 +215,7 @@ pub(crate) fn candidates(instance: &ash::Instance) -> Result<Vec<Candidate>> {
             max_uniform_buffer_range: limits.max_uniform_buffer_range as u64,
             max_texel_buffer_elements: limits.max_texel_buffer_elements as u64,
             max_push_constants: limits.max_push_constants_size,
+            max_heap_bytes,
             timestamp_period_ns: limits.timestamp_period,
             timestamps: fam.timestamp_valid_bits > 0,
             float_atomic_add: has_atomic_float
@@ -268,5 +279,48 @@ pub(crate) fn choose(mut list: Vec<Candidate>, selector: Option<&str>) -> Result
             "VKNERF_DEVICE={sel} matches none of: {}",
             names.join(", ")
         ))),
+    }
+}
+
+/// Limits to lower a device's to (a test switch: `tests/limits.rs` checks
+/// each limit's error and the defaults' adaptation on a device whose limits
+/// it lowered). Each set field replaces the device's value where it is
+/// smaller; the device itself is unchanged, so this only tests vknerf's own
+/// checks.
+#[doc(hidden)]
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LimitOverrides {
+    /// `maxStorageBufferRange` in bytes.
+    pub max_storage_buffer_range: Option<u64>,
+    /// `maxComputeWorkGroupCount`.
+    pub max_workgroup_count: Option<[u32; 3]>,
+    /// `maxComputeSharedMemorySize` in bytes.
+    pub max_shared_memory: Option<u32>,
+    /// `maxPushConstantsSize` in bytes.
+    pub max_push_constants: Option<u32>,
+    /// The largest device-local heap in bytes.
+    pub max_heap_bytes: Option<u64>,
+}
+
+impl LimitOverrides {
+    /// `info` with each overridden limit lowered to the override.
+    pub fn apply(&self, info: &mut DeviceInfo) {
+        if let Some(r) = self.max_storage_buffer_range {
+            info.max_storage_buffer_range = info.max_storage_buffer_range.min(r);
+        }
+        if let Some(c) = self.max_workgroup_count {
+            for (m, c) in info.max_workgroup_count.iter_mut().zip(c) {
+                *m = (*m).min(c);
+            }
+        }
+        if let Some(s) = self.max_shared_memory {
+            info.max_shared_memory = info.max_shared_memory.min(s);
+        }
+        if let Some(p) = self.max_push_constants {
+            info.max_push_constants = info.max_push_constants.min(p);
+        }
+        if let Some(h) = self.max_heap_bytes {
+            info.max_heap_bytes = info.max_heap_bytes.min(h);
+        }
     }
 }

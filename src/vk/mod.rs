@@ -11,7 +11,7 @@ mod validation;
 
 pub use buffer::{Buffer, BUFFER_PAD};
 pub use context::{cache_dir, Context, ContextOptions, DeviceArgs, MemoryInUse, ValidationReport};
-pub use device::DeviceInfo;
+pub use device::{DeviceInfo, LimitOverrides};
 pub use pipeline::{Descriptor, Pipeline, PipelineDesc, Spec};
 pub use profiler::{ScopeTiming, MAX_SCOPES};
 pub use recorder::{Bind, Recorder};

@@ -297,13 +297,15 @@ impl Context {
                 .any(|(&a, b)| a > b)
         {
             return Err(Error::Limit(format!(
-                "{}: workgroup size {:?} exceeds the device's limits ({:?}, {} invocations)",
+                "{}: workgroup size {:?} exceeds the device's maxComputeWorkGroupSize {:?} \
+                 or maxComputeWorkGroupInvocations {}",
                 desc.name, desc.local_size, info.max_workgroup_size, info.max_workgroup_invocations
             )));
         }
         if desc.push_constant_bytes > info.max_push_constants {
             return Err(Error::Limit(format!(
-                "{}: {} bytes of push constants, the device allows {}",
+                "{}: {} bytes of push constants, the device's maxPushConstantsSize is {}; no \
+                 option changes a kernel's push constants: this device cannot run vknerf",
                 desc.name, desc.push_constant_bytes, info.max_push_constants
             )));
         }

@@ -216,7 +216,8 @@ impl<'a> Recorder<'a> {
             .any(|(&g, m)| g > m)
         {
             return Err(Error::Limit(format!(
-                "{}: {:?} workgroups exceed the device's maximum {:?}; split the work",
+                "{}: {:?} workgroups exceed the device's maxComputeWorkGroupCount {:?}; split \
+                 the work",
                 pipeline.name(),
                 groups,
                 info.max_workgroup_count
@@ -235,10 +236,13 @@ impl<'a> Recorder<'a> {
             match kind {
                 Descriptor::Storage if buf.size() > info.max_storage_buffer_range => {
                     return Err(Error::Limit(format!(
-                        "{}: buffer '{}' ({} MiB) exceeds the device's storage-buffer range ({} MiB); chunk it",
+                        "{}: buffer '{}' of {} bytes ({} MiB) exceeds the device's storage-buffer \
+                         range (maxStorageBufferRange {} bytes, {} MiB); chunk it",
                         pipeline.name(),
                         buf.name(),
+                        buf.size(),
                         buf.size() >> 20,
+                        info.max_storage_buffer_range,
                         info.max_storage_buffer_range >> 20
                     )));
                 }
