@@ -50,45 +50,53 @@ fn adapted(info: &DeviceInfo) -> (u32, Option<String>) {
     (cfg.batch_samples, cfg.batch_fit_note(asked, info))
 }
 
-#[test]
-fn storage_buffer_range() {
-    let dir = common::TempDir::new("range");
+/// A batch limit lowered by `lower`: an explicit batch of 2^14 samples
+/// is refused with an error containing `wants`; the default batch adapts
+/// below 8192 with a note containing `note`. Returns the adapted batch and
+/// the context.
+fn batch_limit(
+    name: &str,
+    lower: impl FnOnce(&mut LimitOverrides),
+    wants: &[&str],
+    note: &str,
+) -> (u32, Context) {
+    let dir = common::TempDir::new(name);
     let train = common::generated_train(dir.path(), 4, 16, 1);
-    let ctx = lowered(LimitOverrides {
-        max_storage_buffer_range: Some(1 << 20),
-        ..Default::default()
-    });
+    let mut overrides = LimitOverrides::default();
+    lower(&mut overrides);
+    let ctx = lowered(overrides);
     let err = build_error(&ctx, &train, 1 << 14);
+    common::assert_contains(&err, wants);
     common::assert_contains(
         &err,
         &[
-            "maxStorageBufferRange is 1048576 bytes",
             "a batch of 16384 samples needs a buffer of",
             "--batch-samples",
         ],
     );
-    let (batch, note) = adapted(ctx.info());
+    let (batch, got) = adapted(ctx.info());
+    assert!(batch < 1 << 13, "{batch}");
+    common::assert_contains(&got.unwrap(), &[note]);
+    (batch, ctx)
+}
+
+#[test]
+fn storage_buffer_range() {
+    let wants = ["maxStorageBufferRange is 1048576 bytes"];
+    let range = |o: &mut LimitOverrides| o.max_storage_buffer_range = Some(1 << 20);
+    let (batch, ctx) = batch_limit("range", range, &wants, "maxStorageBufferRange 1 MiB");
     let fit = tiny(batch).batch_fit(ctx.info());
     let (floats, _) = tiny(batch).floats_per_sample();
-    assert!(batch < 1 << 13 && batch <= fit.compacted, "{batch} {fit:?}");
+    assert!(batch <= fit.compacted, "{batch} {fit:?}");
     assert!(4 * floats * batch as u64 <= 1 << 20);
-    common::assert_contains(&note.unwrap(), &["maxStorageBufferRange 1 MiB"]);
     common::finish(ctx);
 }
 
 #[test]
 fn memory_heap() {
-    let dir = common::TempDir::new("heap");
-    let train = common::generated_train(dir.path(), 4, 16, 1);
-    let ctx = lowered(LimitOverrides {
-        max_heap_bytes: Some(1 << 20),
-        ..Default::default()
-    });
-    let err = build_error(&ctx, &train, 1 << 14);
-    common::assert_contains(
-        &err,
-        &["largest memory heap is 1048576 bytes", "--batch-samples"],
-    );
+    let wants = ["largest memory heap is 1048576 bytes"];
+    let heap = |o: &mut LimitOverrides| o.max_heap_bytes = Some(1 << 20);
+    let (_, ctx) = batch_limit("heap", heap, &wants, "largest heap 1 MiB");
     // Any one buffer over the heap: refused before allocating, named.
     let err = ctx
         .create_buffer("too big", 3 << 20)
@@ -99,32 +107,15 @@ fn memory_heap() {
         &err,
         &["buffer 'too big' of 3145728 bytes", "largest memory heap"],
     );
-    let (batch, note) = adapted(ctx.info());
-    assert!(batch < 1 << 13, "{batch}");
-    common::assert_contains(&note.unwrap(), &["largest heap 1 MiB"]);
     common::finish(ctx);
 }
 
 #[test]
 fn workgroup_count() {
-    let dir = common::TempDir::new("groups");
-    let train = common::generated_train(dir.path(), 4, 16, 1);
-    let ctx = lowered(LimitOverrides {
-        max_workgroup_count: Some([64, 65535, 65535]),
-        ..Default::default()
-    });
-    let err = build_error(&ctx, &train, 1 << 14);
-    common::assert_contains(
-        &err,
-        &[
-            "maxComputeWorkGroupCount[0] is 64",
-            "256 workgroups of 64",
-            "--batch-samples",
-        ],
-    );
-    let (batch, note) = adapted(ctx.info());
+    let wants = ["maxComputeWorkGroupCount[0] is 64", "256 workgroups of 64"];
+    let groups = |o: &mut LimitOverrides| o.max_workgroup_count = Some([64, 65535, 65535]);
+    let (batch, ctx) = batch_limit("groups", groups, &wants, "maxComputeWorkGroupCount[0] 64");
     assert!(batch <= 64 * 64 / 2, "{batch}");
-    common::assert_contains(&note.unwrap(), &["maxComputeWorkGroupCount[0] 64"]);
     common::finish(ctx);
 }
 

@@ -373,7 +373,7 @@ fn checkpoints_without_a_checksum_still_load() {
     let meta = header["__metadata__"].as_object_mut().unwrap();
     assert!(meta.remove("checksum").is_some(), "{meta:?}");
     let mut json = serde_json::to_vec(&header).unwrap();
-    while json.len() % 8 != 0 {
+    while !json.len().is_multiple_of(8) {
         json.push(b' ');
     }
     let mut old = (json.len() as u64).to_le_bytes().to_vec();

@@ -727,11 +727,11 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             let report = run::train_resumed(
                 trainer.as_mut(),
                 budget,
+                prior_seconds,
                 out,
                 *checkpoint_every,
                 true,
                 &mut observers,
-                prior_seconds,
             )?;
             print_stages(&report);
             println!(

@@ -158,7 +158,7 @@ impl AppearanceKernels {
         let groups = pipeline.groups_for(n_rays as u64);
         if groups > self.max_groups {
             return Err(Error::Limit(format!(
-                "{}: {n_rays} rays need {groups} workgroups, the device allows {}; split the batch",
+                "{}: {n_rays} rays need {groups} workgroups, the device's maxComputeWorkGroupCount allows {}; split the batch",
                 pipeline.name(),
                 self.max_groups
             )));

@@ -160,7 +160,7 @@ impl Compositor {
             let max = self.max_groups;
             let most = max as u64 * pipeline.local_size()[0] as u64;
             return Err(Error::Limit(format!(
-                "{}: {n_rays} rays need {groups} workgroups, the device allows {max} \
+                "{}: {n_rays} rays need {groups} workgroups, the device's maxComputeWorkGroupCount allows {max} \
                  (at most {most} rays per call); split the batch",
                 pipeline.name()
             )));

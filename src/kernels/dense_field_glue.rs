@@ -69,7 +69,7 @@ impl DenseFieldGlue {
     fn groups(&self, p: &Pipeline, elements: u64) -> Result<[u32; 3]> {
         p.grid_for(elements, self.max_groups).ok_or_else(|| {
             Error::Limit(format!(
-                "{}: {elements} elements need more workgroups than the device allows \
+                "{}: {elements} elements need more workgroups than the device's maxComputeWorkGroupCount allows \
                  ({:?}); use smaller batches",
                 p.name(),
                 self.max_groups

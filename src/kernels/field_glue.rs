@@ -189,7 +189,7 @@ impl FieldGlue {
             let max = self.max_groups;
             let most = max as u64 * pipeline.local_size()[0] as u64;
             return Err(Error::Limit(format!(
-                "{}: {n} samples need {groups} workgroups, the device allows {max} \
+                "{}: {n} samples need {groups} workgroups, the device's maxComputeWorkGroupCount allows {max} \
                  (at most {most} samples per call); split the batch",
                 pipeline.name()
             )));

@@ -283,7 +283,7 @@ impl FusedMlp {
         if bytes > self.max_storage_range {
             return Err(Error::Limit(format!(
                 "mlp: {groups} partial groups need {bytes} bytes of scratch, more than the \
-                 device's storage-buffer range of {} bytes; use fewer",
+                 device's storage-buffer range (maxStorageBufferRange) of {} bytes; use fewer",
                 self.max_storage_range
             )));
         }
@@ -327,13 +327,13 @@ impl FusedMlp {
         if bytes > self.max_storage_range {
             return Err(Error::Limit(format!(
                 "mlp {what} {shape} needs {bytes} bytes for n = {n}, more than the device's \
-                 storage-buffer range of {} bytes; split the batch",
+                 storage-buffer range (maxStorageBufferRange) of {} bytes; split the batch",
                 self.max_storage_range
             )));
         }
         if buffer.size() > self.max_storage_range {
             return Err(Error::Limit(format!(
-                "mlp {what}: buffer '{}' of {} bytes exceeds the device's storage-buffer range \
+                "mlp {what}: buffer '{}' of {} bytes exceeds the device's maxStorageBufferRange \
                  of {} bytes; use a smaller buffer",
                 buffer.name(),
                 buffer.size(),

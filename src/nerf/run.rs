@@ -200,11 +200,11 @@ pub fn train_observed(
     train_resumed(
         trainer,
         budget,
+        0.0,
         out,
         checkpoint_every,
         progress,
         observers,
-        0.0,
     )
 }
 
@@ -229,11 +229,11 @@ pub fn checkpoint_train_seconds(ck: &Checkpoint) -> f64 {
 pub fn train_resumed(
     trainer: &mut dyn Model,
     budget: Budget,
+    prior_seconds: f64,
     out: &Path,
     checkpoint_every: f64,
     progress: bool,
     observers: &mut [&mut dyn TrainObserver],
-    prior_seconds: f64,
 ) -> Result<TrainReport> {
     let ckpt = out.join("checkpoint.safetensors");
     let write_checkpoint = |trainer: &dyn Model, seconds: f64| -> Result<()> {
