@@ -179,15 +179,22 @@ impl Checkpoint {
         crate::io::rename_into_place(&tmp, path)
     }
 
-    /// Checks that the file at `path` is a whole checkpoint whose checksum
-    /// (where it has one) matches its bytes, without decoding its tensors.
+    /// Checks that the file at `path` is a whole checkpoint: its checksum
+    /// matches its bytes (without decoding its tensors), or for a checkpoint
+    /// written before the checksum, it decodes.
     pub fn verify_file(path: &Path) -> Result<()> {
         let bytes = std::fs::read(path).map_err(|source| Error::Io {
             path: path.to_path_buf(),
             source,
         })?;
         let (header, data) = split(path, &bytes)?;
-        verify(path, &header, data)
+        let summed = header
+            .get("__metadata__")
+            .is_some_and(|m| m.get(CHECKSUM_KEY).is_some());
+        match summed {
+            true => verify(path, &header, data),
+            false => Self::from_bytes(path, &bytes).map(|_| ()),
+        }
     }
 
     /// [`Self::load`] `path`, or where it is missing or fails to load (a
@@ -229,10 +236,10 @@ impl Checkpoint {
     }
 
     /// Decodes safetensors bytes (`path` is only used in error messages),
-    /// verifying the checksum where the file has one.
+    /// verifying the checksum where the file has one (after the fields, so
+    /// that a field that does not parse is named).
     pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Self> {
         let (header, data) = split(path, bytes)?;
-        verify(path, &header, data)?;
         let header = &header;
         let meta = header
             .get("__metadata__")
@@ -298,6 +305,9 @@ impl Checkpoint {
                 },
             );
         }
+        // Last, so that a damaged field is named as such; what parses but
+        // differs from what was written is caught here.
+        verify(path, header, data)?;
         Ok(Checkpoint {
             config,
             step,
