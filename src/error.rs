@@ -52,6 +52,11 @@ pub enum Error {
         /// Its exit status and standard error, or why it could not run.
         detail: String,
     },
+    /// Training stopped because a watchdog saw it fail (a collapse, a
+    /// non-finite loss or parameter, a streak of skipped steps); the
+    /// message says what failed and what to change (`nerf::watchdog`).
+    #[error("training failed: {0}")]
+    Training(String),
     /// A file could not be read or written.
     #[error("{path}: {source}")]
     Io {

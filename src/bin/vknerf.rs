@@ -14,6 +14,7 @@ use vknerf::nerf::run::{self, Budget, TrainObserver};
 use vknerf::nerf::scene::ExportFrame;
 use vknerf::nerf::train_log::TrainLog;
 use vknerf::nerf::trainer::Trainer;
+use vknerf::nerf::watchdog::{WatchdogConfig, Watchdogs};
 use vknerf::vk::{Context, DeviceArgs};
 
 #[derive(Parser)]
@@ -74,6 +75,31 @@ impl WarpArg {
             WarpArg::Translation => vknerf::nerf::config::WarpMode::Translation,
         }
     }
+}
+
+/// `--watchdogs`: what the training watchdogs do when one fires.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum WatchdogArg {
+    /// Stop with an error on a collapse (the non-finite watchdogs always stop).
+    Stop,
+    /// Warn and go on after a collapse.
+    Warn,
+    /// No watchdogs (the trainer still skips steps with non-finite gradients
+    /// and never writes a non-finite checkpoint).
+    Off,
+}
+
+/// `--perturb-poses DEG,PCT`.
+fn parse_perturb(s: &str) -> Result<(f32, f32), String> {
+    let (a, b) = s.split_once(',').ok_or_else(|| {
+        format!("'{s}': give DEG,PCT (rotation degrees, translation % of the camera distance)")
+    })?;
+    let num = |t: &str, what: &str| {
+        t.trim()
+            .parse::<f32>()
+            .map_err(|e| format!("'{s}': {what} '{t}': {e}"))
+    };
+    Ok((num(a, "degrees")?, num(b, "percent")?))
 }
 
 /// What `render` and `eval` take.
@@ -323,6 +349,24 @@ enum Command {
         /// warp codes [default: 0.001, Nerfies'].
         #[arg(long)]
         warp_lr: Option<f32>,
+        /// Noise on the training cameras (a stability study, as BARF's):
+        /// each one turned by exactly DEG degrees about a random axis and
+        /// moved by PCT% of its distance to the scene centre in a random
+        /// direction, drawn from --seed (docs/watchdogs.md).
+        #[arg(long, value_name = "DEG,PCT", value_parser = parse_perturb)]
+        perturb_poses: Option<(f32, f32)>,
+        /// Train on N of the split's views, evenly spread over its order
+        /// (the offset drawn from --seed).
+        #[arg(long, value_name = "N")]
+        train_views: Option<usize>,
+        /// Adam's learning rate of the field [default: the preset's].
+        #[arg(long)]
+        lr: Option<f32>,
+        /// The training watchdogs (colour and density collapse, a rising or
+        /// non-finite loss, non-finite gradients and parameters): stop on a
+        /// failure, warn and go on, or off.
+        #[arg(long, value_enum, default_value_t = WatchdogArg::Stop)]
+        watchdogs: WatchdogArg,
     },
     /// Render a split (PNG, depth EXR and preview per view) or an orbit (those
     /// per frame, and an MP4, WebM or GIF video).
@@ -605,12 +649,36 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             background_loss,
             warp_window_steps,
             warp_lr,
+            perturb_poses,
+            train_views,
+            lr,
+            watchdogs,
         } => {
             let ctx = open(cli)?;
             println!("{}", ctx.info().name);
             let opts = read.options(*downscale);
-            let train = with_scales(load(data, Split::Train, &opts)?, *multiscale)?;
+            let mut base = load(data, Split::Train, &opts)?;
+            if let Some(n) = train_views {
+                let kept = vknerf::data::subset_views(&mut base, *n, *seed)?;
+                println!("training on {n} views: {kept:?}");
+            }
+            if let Some((deg, pct)) = perturb_poses {
+                vknerf::data::perturb_poses(&mut base, *deg, *pct, *seed)?;
+                println!(
+                    "training cameras perturbed: {deg} degrees about a random axis, {pct}% of \
+                     the camera distance in a random direction (seed {seed})"
+                );
+            }
+            let train = with_scales(base, *multiscale)?;
             let mut cfg = ModelConfig::preset_for_with(preset, &train, *contraction)?;
+            if let Some(r) = lr {
+                if !(r.is_finite() && *r > 0.0) {
+                    return Err(vknerf::Error::Invalid(format!(
+                        "--lr must be a positive number, not {r}"
+                    )));
+                }
+                cfg.optimizer.learning_rate = *r;
+            }
             if let Some(d) = distortion {
                 cfg.sampling.distortion = *d;
             }
@@ -705,18 +773,50 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 e if e > 0.0 => Some(TrainLog::open(&ctx, &out.join("train_log.csv"), e)?),
                 _ => None,
             };
-            let mut observers: Vec<&mut dyn TrainObserver> = Vec::new();
-            if let Some(l) = log.as_mut() {
-                observers.push(l);
-            }
-            let report = run::train_observed(
-                trainer.as_mut(),
-                budget,
-                out,
-                *checkpoint_every,
-                true,
-                &mut observers,
-            )?;
+            let mut watch = (*watchdogs != WatchdogArg::Off).then(|| {
+                Watchdogs::new(
+                    &train,
+                    WatchdogConfig {
+                        stop_on_collapse: *watchdogs == WatchdogArg::Stop,
+                        ..WatchdogConfig::default()
+                    },
+                )
+            });
+            let result = {
+                let mut observers: Vec<&mut dyn TrainObserver> = Vec::new();
+                if let Some(l) = log.as_mut() {
+                    observers.push(l);
+                }
+                if let Some(w) = watch.as_mut() {
+                    observers.push(w);
+                }
+                run::train_observed(
+                    trainer.as_mut(),
+                    budget,
+                    out,
+                    *checkpoint_every,
+                    true,
+                    &mut observers,
+                )
+            };
+            let stability = serde_json::json!({
+                "watchdogs": watch.as_ref().map(Watchdogs::to_json),
+                "perturb_poses": perturb_poses.map(|(d, p)| serde_json::json!({"degrees": d, "percent": p})),
+                "train_views": train_views,
+            });
+            let report = match result {
+                Ok(r) => r,
+                Err(e) => {
+                    // The run failed (a watchdog, a refused checkpoint):
+                    // metrics.json still says what was watched and why.
+                    eprintln!();
+                    let mut m = run::metrics_json(&ctx, None, None);
+                    merge(&mut m, &stability);
+                    m["error"] = serde_json::Value::String(e.to_string());
+                    write_metrics(out, &m)?;
+                    return Err(e);
+                }
+            };
             print_stages(&report);
             println!(
                 "{} steps in {:.1} s (after {:.1} s compiling kernels), {:.0} samples/s; checkpoint {}",
@@ -749,10 +849,9 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     }
                 );
             }
-            write_metrics(
-                out,
-                &run::metrics_json(&ctx, Some(&report), summary.as_ref()),
-            )?;
+            let mut m = run::metrics_json(&ctx, Some(&report), summary.as_ref());
+            merge(&mut m, &stability);
+            write_metrics(out, &m)?;
             Ok(true)
         }
         Command::Render(render) => {
@@ -1389,6 +1488,15 @@ fn print_stages(report: &run::TrainReport) {
     println!("per step (device ms, mean):");
     for (name, ms) in &report.stage_ms {
         println!("  {name:<32} {ms:>9.2}");
+    }
+}
+
+/// Adds `extra`'s keys to the object `m`.
+fn merge(m: &mut serde_json::Value, extra: &serde_json::Value) {
+    if let (Some(m), Some(e)) = (m.as_object_mut(), extra.as_object()) {
+        for (k, v) in e {
+            m.insert(k.clone(), v.clone());
+        }
     }
 }
 

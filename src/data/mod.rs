@@ -36,6 +36,7 @@ pub mod nerfies;
 pub mod ngp;
 pub mod normalize;
 pub(crate) mod npy;
+pub mod views;
 
 use std::path::{Path, PathBuf};
 
@@ -51,6 +52,7 @@ pub use llff::load_llff;
 pub use nerfies::load_nerfies;
 pub use ngp::{load_ngp, NGP_DEFAULT_OFFSET, NGP_DEFAULT_SCALE, NGP_HOLDOUT_EVERY};
 pub use normalize::{Ndc, Normalization, SceneKind, SceneTransform, SparsePoint};
+pub use views::{perturb_poses, subset_views};
 
 /// Which part of a dataset.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

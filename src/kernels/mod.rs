@@ -14,6 +14,7 @@ pub mod dense_field_glue;
 pub mod density_grid;
 pub mod elastic_loss;
 pub mod field_glue;
+pub mod finite_check;
 pub mod fourier_encode;
 pub mod hash_encode;
 pub mod hierarchical;

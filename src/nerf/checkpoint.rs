@@ -206,3 +206,24 @@ impl Checkpoint {
         })
     }
 }
+
+impl Checkpoint {
+    /// An error naming the first tensor that holds an infinite or NaN value
+    /// (how many, and the first one's index), so that a checkpoint is never
+    /// written with one ([`crate::nerf::run::save_finite`] calls it before
+    /// every save of a training run).
+    pub fn check_finite(&self) -> Result<()> {
+        for (name, t) in &self.tensors {
+            let bad = t.data.iter().filter(|v| !v.is_finite()).count();
+            if let Some(first) = t.data.iter().position(|v| !v.is_finite()) {
+                return Err(Error::Invalid(format!(
+                    "checkpoint tensor '{name}' holds {bad} non-finite value(s) (the first at \
+                     index {first}: {}); the previous checkpoint is kept; lower the learning \
+                     rate (--lr) and resume from it",
+                    t.data[first]
+                )));
+            }
+        }
+        Ok(())
+    }
+}

@@ -510,6 +510,7 @@ impl<'c> DenseTrainer<'c> {
             marched: samples,
             loss,
             stages,
+            ..Default::default()
         })
     }
 

@@ -13,6 +13,7 @@ pub mod scene;
 pub mod stages;
 pub mod train_log;
 pub mod trainer;
+pub mod watchdog;
 
 /// The model's configuration, [`crate::config`]: it lies below the kernels,
 /// which generate the fused renderer from it, and is re-exported here.

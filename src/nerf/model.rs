@@ -76,6 +76,12 @@ pub trait Model {
     fn sizes_summary(&self) -> Option<String>;
     /// Trainable parameters (every parameter group's length).
     fn parameter_count(&self) -> u64;
+    /// The parameter groups' names, in the order of the bits of
+    /// `StepStats::nonfinite_gradients` (empty for a model without the
+    /// trainer's finite check).
+    fn parameter_group_names(&self) -> Vec<&'static str> {
+        Vec::new()
+    }
 }
 
 impl Model for Trainer<'_> {
@@ -123,6 +129,9 @@ impl Model for Trainer<'_> {
     }
     fn parameter_count(&self) -> u64 {
         self.field.parameter_count()
+    }
+    fn parameter_group_names(&self) -> Vec<&'static str> {
+        self.field.groups().iter().map(|(n, _)| *n).collect()
     }
 }
 

@@ -15,7 +15,7 @@ use crate::eval::output;
 use crate::eval::video::{VideoChoice, VideoEncoder, VideoFormat};
 use crate::nerf::checkpoint::Checkpoint;
 use crate::nerf::model::Model;
-use crate::nerf::trainer::{Rendered, Trainer};
+use crate::nerf::trainer::{BatchStats, Rendered, Trainer};
 use crate::vk::Context;
 
 /// When training stops.
@@ -155,6 +155,14 @@ pub struct StepEvent {
     pub rays_per_second: f64,
     /// Samples per ray at this step.
     pub samples_per_ray: f64,
+    /// The batch's statistics, read back with the loss (Instant-NGP models).
+    pub batch: Option<BatchStats>,
+    /// Parameter groups (bits, [`Model::parameter_group_names`]' order)
+    /// whose gradients were not finite: the step was not applied.
+    pub nonfinite_gradients: u32,
+    /// Parameter groups (bits) holding a non-finite value after the step,
+    /// checked when the loss is read.
+    pub nonfinite_parameters: u32,
 }
 
 impl StepEvent {
@@ -181,6 +189,12 @@ pub enum Control {
 pub trait TrainObserver {
     /// Called after every step with the model and what the step did.
     fn after_step(&mut self, model: &dyn Model, event: &StepEvent) -> Result<Control>;
+    /// Whether the step that brings the model's step count to `step`
+    /// should read the loss (and the batch's statistics) back; the loop
+    /// reads it every 25th step in any case.
+    fn wants_readback(&self, _step: u32) -> bool {
+        false
+    }
     /// Called once after the last step, before the final checkpoint.
     fn finish(&mut self, _model: &dyn Model, _event: &StepEvent) -> Result<()> {
         Ok(())
@@ -224,6 +238,9 @@ pub fn train_observed(
         samples_per_second: 0.0,
         rays_per_second: 0.0,
         samples_per_ray: 0.0,
+        batch: None,
+        nonfinite_gradients: 0,
+        nonfinite_parameters: 0,
     };
     loop {
         let elapsed = start.elapsed().as_secs_f64();
@@ -234,7 +251,8 @@ pub fn train_observed(
         if done {
             break;
         }
-        let read = steps % 25 == 24;
+        let next = trainer.step_count() + 1;
+        let read = steps % 25 == 24 || observers.iter().any(|o| o.wants_readback(next));
         let st = trainer.step(read)?;
         steps += 1;
         for t in &st.stages {
@@ -291,6 +309,9 @@ pub fn train_observed(
             samples_per_second: samples as f64 / elapsed.max(1e-9),
             rays_per_second: rays as f64 / elapsed.max(1e-9),
             samples_per_ray: st.samples as f64 / st.rays.max(1) as f64,
+            batch: st.batch,
+            nonfinite_gradients: st.nonfinite_gradients,
+            nonfinite_parameters: st.nonfinite_parameters,
         };
         let mut save = last_save.elapsed().as_secs_f64() >= checkpoint_every;
         let mut stop = false;
@@ -302,7 +323,7 @@ pub fn train_observed(
             }
         }
         if save {
-            trainer.checkpoint()?.save(&ckpt)?;
+            save_finite(&*trainer, &ckpt)?;
             last_save = Instant::now();
         }
         if stop {
@@ -317,7 +338,7 @@ pub fn train_observed(
     }
     let secs = start.elapsed().as_secs_f64();
     let per_step = steps.max(1) as f64;
-    trainer.checkpoint()?.save(&ckpt)?;
+    save_finite(&*trainer, &ckpt)?;
     Ok(TrainReport {
         steps: trainer.step_count(),
         train_seconds: secs,
@@ -342,6 +363,16 @@ pub fn train_observed(
             .map(|(n, ms, _)| (n, ms / per_step))
             .collect(),
     })
+}
+
+/// Writes `model`'s checkpoint to `path` unless a value in it is not
+/// finite ([`Checkpoint::check_finite`]: the error names the tensor, and the
+/// checkpoint already there is kept).
+pub fn save_finite(model: &dyn Model, path: &Path) -> Result<()> {
+    let ck = model.checkpoint()?;
+    ck.check_finite()
+        .map_err(|e| Error::Training(format!("not writing {}: {e}", path.display())))?;
+    ck.save(path)
 }
 
 /// A trainer rebuilt from a checkpoint, over `dataset`'s frames (used for

@@ -36,6 +36,9 @@ pub const APPEARANCE_BACKWARD: &str = "appearance backward";
 pub const DENSITY_MLP_BACKWARD: &str = "density MLP backward (+ glue)";
 /// The hash encoding's backward to the table.
 pub const ENCODE_HASH_BACKWARD: &str = "encode backward (hash)";
+/// The guard before Adam: every gradient (and, on the steps that read the
+/// loss, every parameter) tested for infinite or NaN values.
+pub const FINITE_CHECK: &str = "finite check";
 /// Adam over every parameter group.
 pub const ADAM: &str = "adam";
 /// A deformable model's warp of the samples (their images, the windowed

@@ -12,6 +12,7 @@ use crate::kernels::composite::{
     CompositeRound, Compositor, DistortionLoss, ForwardBuffers, GradientBuffers, Loss,
     SampleBuffers, ROUND_STATE,
 };
+use crate::kernels::finite_check::FiniteCheck;
 use crate::kernels::march::{MarchBuffers, MarchParams, Marcher, RayBuffers as MarchRays};
 use crate::kernels::occupancy::{CellSelection, GridLayout, OccupancyConfig, OccupancyGrid};
 use crate::kernels::ray_batch::CameraTable;
@@ -108,6 +109,89 @@ pub struct StepStats {
     pub loss: Option<f32>,
     /// Device time of each stage of the step (timestamp scopes).
     pub stages: Vec<crate::vk::ScopeTiming>,
+    /// What the batch's rays rendered against their targets, read back with
+    /// the loss (`None` on other steps, and for models that do not read it).
+    pub batch: Option<BatchStats>,
+    /// The parameter groups ([`crate::nerf::model::Model::parameter_group_names`]'s
+    /// order, bit `i` for group `i`) whose gradients held an infinite or NaN
+    /// value this step: when not 0, Adam was not applied (the step is
+    /// skipped; the step count still advances).
+    pub nonfinite_gradients: u32,
+    /// The parameter groups (bits as `nonfinite_gradients`) holding an
+    /// infinite or NaN value after this step, checked when the loss is read.
+    pub nonfinite_parameters: u32,
+}
+
+/// Statistics of a training batch's rendered rays against their targets,
+/// for the watchdogs ([`crate::nerf::watchdog`]): a few numbers from a
+/// readback of the batch's colours, opacities and backgrounds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct BatchStats {
+    /// Rays in the batch.
+    pub rays: u32,
+    /// Rays with opacity above 0.5: those the colour spreads are over.
+    pub opaque_rays: u32,
+    /// Spread of the predicted surface colours over the opaque rays: each
+    /// ray's colour with its background's share taken out,
+    /// `(c - (1 - a) bg) / a`, the standard deviation over rays of each
+    /// channel, averaged over the three channels.
+    pub color_spread: f32,
+    /// The same of the targets' colours over the same rays (as they are:
+    /// the target's alpha is not in the batch).
+    pub target_spread: f32,
+    /// Mean opacity (1 - the final transmittance) over the rays.
+    pub mean_opacity: f32,
+    /// Fraction of rays with opacity above 0.5.
+    pub opaque_fraction: f32,
+    /// Fraction of rays with opacity above 0.99.
+    pub solid_fraction: f32,
+}
+
+impl BatchStats {
+    /// The statistics of `n` rays: `color`, `target`, `background`:
+    /// `[n, 3]` f32 (at least), `opacity`: `[n]` f32 (at least).
+    pub fn of(
+        n: usize,
+        color: &[f32],
+        target: &[f32],
+        opacity: &[f32],
+        background: &[f32],
+    ) -> Self {
+        let o = &opacity[..n];
+        let opaque: Vec<usize> = (0..n).filter(|&r| o[r] > 0.5).collect();
+        let spread = |value: &dyn Fn(usize, usize) -> f64| -> f32 {
+            if opaque.is_empty() {
+                return 0.0;
+            }
+            let k = opaque.len() as f64;
+            let mut total = 0.0f64;
+            for c in 0..3 {
+                let (mut s, mut s2) = (0.0f64, 0.0f64);
+                for &r in &opaque {
+                    let v = value(r, c);
+                    s += v;
+                    s2 += v * v;
+                }
+                let mean = s / k;
+                total += (s2 / k - mean * mean).max(0.0).sqrt();
+            }
+            (total / 3.0) as f32
+        };
+        let surface = |r: usize, c: usize| {
+            let a = o[r] as f64;
+            (color[3 * r + c] as f64 - (1.0 - a) * background[3 * r + c] as f64) / a
+        };
+        let frac = |t: f32| o.iter().filter(|&&a| a > t).count() as f32 / n.max(1) as f32;
+        BatchStats {
+            rays: n as u32,
+            opaque_rays: opaque.len() as u32,
+            color_spread: spread(&surface),
+            target_spread: spread(&|r, c| target[3 * r + c] as f64),
+            mean_opacity: (o.iter().map(|&a| a as f64).sum::<f64>() / n.max(1) as f64) as f32,
+            opaque_fraction: frac(0.5),
+            solid_fraction: frac(0.99),
+        }
+    }
 }
 
 /// Per-sample buffers of the marcher.
@@ -158,6 +242,15 @@ pub struct Trainer<'c> {
     render_path: std::cell::Cell<RenderPath>,
     fused: std::sync::OnceLock<FusedRenderer>,
     round: std::sync::OnceLock<CompositeRound>,
+    /// The guard: checks the gradients before Adam (and the parameters when
+    /// the loss is read) for infinite or NaN values.
+    finite: FiniteCheck,
+    /// `[1]` u32: bit `i` for a non-finite gradient of group `i`, bit
+    /// `16 + i` for a non-finite parameter.
+    finite_flag: Buffer,
+    /// Test hook ([`Trainer::inject_gradient_fault`]): the group whose
+    /// gradients the next step overwrites with NaN.
+    fault: Option<usize>,
 }
 
 impl<'c> Trainer<'c> {
@@ -326,6 +419,9 @@ impl<'c> Trainer<'c> {
             render_path: std::cell::Cell::new(RenderPath::for_model(ctx, config)),
             fused: std::sync::OnceLock::new(),
             round: std::sync::OnceLock::new(),
+            finite: FiniteCheck::new(ctx)?,
+            finite_flag: ctx.create_buffer("finite flag", 4)?,
+            fault: None,
         })
     }
 
@@ -820,7 +916,26 @@ impl<'c> Trainer<'c> {
         Ok(())
     }
 
-    /// One training step; reads the loss back when `read_loss`.
+    /// Test hook for the watchdogs: the next step overwrites every gradient
+    /// of the parameter group `group` (a name of [`Field::groups`]) with NaN
+    /// between the backward pass and the guard, as a numerical blow-up
+    /// would, so the guard must skip that step's Adam.
+    pub fn inject_gradient_fault(&mut self, group: &str) -> Result<()> {
+        let names: Vec<&str> = self.field.groups().iter().map(|(n, _)| *n).collect();
+        let i = names.iter().position(|n| *n == group).ok_or_else(|| {
+            Error::Invalid(format!(
+                "inject_gradient_fault: no parameter group '{group}' (the model has {})",
+                names.join(", ")
+            ))
+        })?;
+        self.fault = Some(i);
+        Ok(())
+    }
+
+    /// One training step; reads the loss back when `read_loss`, with the
+    /// batch's [`BatchStats`] and the parameters' finiteness. A step whose
+    /// gradients hold an infinite or NaN value is not applied (no Adam:
+    /// [`StepStats::nonfinite_gradients`]).
     pub fn step(&mut self, read_loss: bool) -> Result<StepStats> {
         let images = self.images.as_ref().ok_or_else(|| {
             Error::Invalid(
@@ -842,6 +957,7 @@ impl<'c> Trainer<'c> {
         }
         self.step += 1;
         self.field.set_step(self.step);
+        let fault = self.fault.take();
         let sampling = self.field.config.sampling;
         let mut stages = Vec::new();
         if self.step == 1 || self.step.is_multiple_of(sampling.update_interval.max(1)) {
@@ -966,22 +1082,64 @@ impl<'c> Trainer<'c> {
             n_rays,
         )?;
         rec.end_scope()?;
+        let groups = self.field.groups();
         if n > 0 {
             self.field
                 .record_backward(&mut rec, &s.positions, appearance, n)?;
-            rec.begin_scope(stages::ADAM)?;
-            self.field.record_adam(&mut rec, self.step)?;
-            rec.end_scope()?;
+            if let Some(i) = fault {
+                rec.fill(&groups[i].1.grads, f32::NAN.to_bits());
+            }
         }
+        // The guard: every gradient (and, when the loss is read, every
+        // parameter) tested for inf / NaN into one flag word, read back
+        // before Adam is recorded.
+        let mut checked: Vec<(&Buffer, u32)> = Vec::new();
+        if n > 0 {
+            checked.extend(groups.iter().map(|(_, g)| (&g.grads, g.len)));
+        }
+        let params_bit = 16;
+        rec.begin_scope(stages::FINITE_CHECK)?;
+        self.finite
+            .record_all(&mut rec, &checked, &self.finite_flag)?;
+        if read_loss {
+            for (i, (_, g)) in groups.iter().enumerate() {
+                self.finite.record(
+                    &mut rec,
+                    &g.values,
+                    g.len,
+                    1 << (params_bit + i),
+                    &self.finite_flag,
+                )?;
+            }
+        }
+        rec.end_scope()?;
         if read_loss {
             self.reduce
                 .record(&mut rec, &self.loss, n_rays, &self.loss_sum)?;
         }
         stages.extend(self.ctx.submit(rec)?);
-        let loss = if read_loss {
-            Some(self.ctx.download::<f32>(&self.loss_sum)?[0])
+        let flag = self.ctx.download::<u32>(&self.finite_flag)?[0];
+        let nonfinite_gradients = flag & ((1 << params_bit) - 1);
+        let nonfinite_parameters = flag >> params_bit;
+        if n > 0 && nonfinite_gradients == 0 {
+            let mut rec = self.ctx.recorder();
+            rec.begin_scope(stages::ADAM)?;
+            self.field.record_adam(&mut rec, self.step)?;
+            rec.end_scope()?;
+            stages.extend(self.ctx.submit(rec)?);
+        }
+        let (loss, batch_stats) = if read_loss {
+            let k = n_rays as usize;
+            let color: Vec<f32> = self.ctx.download(&self.fwd[0])?;
+            let opacity: Vec<f32> = self.ctx.download(&self.fwd[1])?;
+            let target: Vec<f32> = self.ctx.download(rb.target)?;
+            let background: Vec<f32> = self.ctx.download(rb.background)?;
+            (
+                Some(self.ctx.download::<f32>(&self.loss_sum)?[0]),
+                Some(BatchStats::of(k, &color, &target, &opacity, &background)),
+            )
         } else {
-            None
+            (None, None)
         };
         // Aim the next batch at the target sample count (instant-ngp adapts
         // its ray count the same way), within the marcher's capacity.
@@ -1002,6 +1160,9 @@ impl<'c> Trainer<'c> {
             marched,
             loss,
             stages,
+            batch: batch_stats,
+            nonfinite_gradients,
+            nonfinite_parameters,
         })
     }
 }
