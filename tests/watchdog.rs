@@ -169,38 +169,55 @@ fn cameras_that_look_away_fire_the_density_collapse_watchdog() {
     common::finish(ctx);
 }
 
-/// A learning rate raised far too high (1.0, after 100 good steps at the
-/// preset's 0.01): the loss climbs above its minimum and stays there; the
-/// loss watchdog warns (its policy) and names --lr.
+/// A learning rate raised far too high (1.0, after 60 good steps at the
+/// preset's 0.01) on a forward-facing capture (opaque images: a field that
+/// falls apart renders the random background, far from the targets): the
+/// loss climbs above twice its minimum and stays there; the loss watchdog
+/// warns (its policy) and names --lr.
 #[test]
 fn a_learning_rate_far_too_high_fires_the_rising_loss_watchdog() {
+    use vknerf::scene::generator::{generate_layout, GenerateOptions};
     let dir = TempDir::new("rising");
-    let ds = scene(&dir);
+    let opts = GenerateOptions {
+        views: 12,
+        size: 32,
+        seed: 5,
+        motion: None,
+    };
+    generate_layout(dir.path(), &opts, vknerf::data::SceneKind::Forward).unwrap();
+    let ds = vknerf::data::load_blender(dir.path(), vknerf::data::Split::Train, 1).unwrap();
+    let mut cfg = vknerf::nerf::config::ModelConfig::preset_for("instant_ngp", &ds).unwrap();
+    let tiny = common::tiny_config();
+    cfg.encoding = tiny.encoding;
+    cfg.network.n_input = tiny.network.n_input;
+    cfg.batch_samples = tiny.batch_samples;
+    cfg.sampling.grid_resolution = tiny.sampling.grid_resolution;
+    cfg.sampling.warmup_steps = tiny.sampling.warmup_steps;
     let ctx = common::context();
-    let mut t = Trainer::new(&ctx, &ds, &common::tiny_config(), 1).unwrap();
-    let cfg = WatchdogConfig {
+    let mut t = Trainer::new(&ctx, &ds, &cfg, 1).unwrap();
+    let wcfg = WatchdogConfig {
         stop_on_collapse: false,
         ..test_config()
     };
-    let mut w = Watchdogs::new(&ds, cfg).verbose(false);
+    let mut w = Watchdogs::new(&ds, wcfg).verbose(false);
     let names = t.parameter_group_names();
     let mut losses = Vec::new();
-    for i in 0..220 {
-        if i == 100 {
+    for i in 0..130 {
+        if i == 60 {
             t.field.config.optimizer.learning_rate = 1.0;
         }
         let st = t.step(w.wants_readback(t.step_count() + 1)).unwrap();
         losses.extend(st.loss);
-        match w.observe(&names, &event(&st)) {
-            Ok(_) => {}
-            Err(e) => panic!("stopped at step {}: {e}", st.step),
+        if let Err(e) = w.observe(&names, &event(&st)) {
+            panic!("stopped at step {}: {e}", st.step);
         }
     }
     eprintln!("losses {losses:?}");
     let json = w.to_json();
     let detail = firing(&json, "loss_rising");
     common::assert_contains(&detail, &["the loss has risen for 8 readings", "--lr"]);
-    assert!(json["loss_rising"]["step"].as_u64().unwrap() > 100);
+    assert!(json["loss_rising"]["step"].as_u64().unwrap() > 60);
+    assert_eq!(json["loss_not_finite"], serde_json::Value::Null);
     drop(t);
     common::finish(ctx);
 }
