@@ -86,6 +86,17 @@ fn a_healthy_run_leaves_every_watchdog_silent() {
     let report = train_watched(&mut t, &mut w, 300, dir.path()).unwrap();
     let json = w.to_json();
     eprintln!("{json:#}");
+    // The guard's share of a step (BENCHMARKS.md, "Watchdogs").
+    let total: f64 = report.stage_ms_per_step.iter().map(|(_, ms)| ms).sum();
+    for (name, ms) in &report.stage_ms_per_step {
+        eprintln!("stage {name}: {ms:.3} ms per step of {total:.3}");
+    }
+    eprintln!(
+        "{} steps in {:.2} s: {:.2} ms per step (wall)",
+        report.run_steps,
+        report.train_seconds,
+        1e3 * report.train_seconds / report.run_steps as f64
+    );
     assert!(w.silent(), "a watchdog fired on a healthy run: {json:#}");
     assert_eq!(json["skipped_steps"], 0);
     assert_eq!(json["colour_collapse"], serde_json::Value::Null);
