@@ -34,6 +34,8 @@
 //! 8. `geometry`: depth maps, point clouds and meshes of a trained field
 //! 9. `bench`: the timing harness behind `vknerf-bench`
 //! 10. `fit_image`: `vknerf fit-image` (it draws with `bench::charts`)
+//! 11. `fuzz`: the fuzz targets (every file parser, fed bytes) and the
+//!     mutation loop behind `vknerf-fuzz`
 
 pub mod bench;
 pub mod codegen;
@@ -43,6 +45,7 @@ pub mod data;
 pub mod error;
 pub mod eval;
 pub mod fit_image;
+pub mod fuzz;
 pub mod geometry;
 pub mod io;
 pub mod kernels;

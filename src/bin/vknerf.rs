@@ -679,7 +679,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             }
             let ckpt = out.join("checkpoint.safetensors");
             let mut trainer = if *resume {
-                model::model_from_checkpoint(&ctx, &train, &ckpt)?
+                model::resume_from_checkpoint(&ctx, &train, &ckpt, preset)?
             } else {
                 model::new_model(&ctx, &train, &cfg, *seed)?
             };

@@ -58,8 +58,9 @@ use serde_json::Value;
 
 use super::normalize::{Ndc, MIN_UNBOUNDED_CASCADES, NDC_AABB};
 use super::{
-    check_sizes_and_downscale, decode_all, read_json, resolve_image, Aabb, Camera, Dataset,
-    DatasetError, Format, Frame, Intrinsics, Json, PendingFrame, SceneKind, Split,
+    check_relative, check_sizes_and_downscale, check_unique, decode_all, parse_json, read_json,
+    read_text, resolve_image, Aabb, Camera, Dataset, DatasetError, Format, Frame, Intrinsics, Json,
+    PendingFrame, SceneKind, Split,
 };
 
 /// The scene box of the NeRF-synthetic scenes: `[-1.5, 1.5]^3`.
@@ -98,73 +99,17 @@ pub fn load_blender(dir: &Path, split: Split, downscale: u32) -> Result<Dataset,
         };
         return Err(DatasetError::MissingFile { path, what });
     }
-    let root = read_json(&path, "Blender transforms file")?;
-    let j = Json { path: &path };
-    if !root.is_object() {
-        return Err(j.wrong("(top level)", "an object", &root));
-    }
-    let angle = match j.get(&root, "camera_angle_x") {
-        None => {
-            return Err(j.missing(
-                "camera_angle_x",
-                " (the horizontal field of view in radians)",
-            ))
-        }
-        Some(v) => j.number(v, "camera_angle_x")?,
-    };
-    if !(angle.is_finite() && angle > 0.0 && angle < std::f64::consts::PI) {
-        return Err(j.invalid(
-            "camera_angle_x",
-            format!("{angle} is not a field of view in (0, pi) radians"),
-        ));
-    }
-    let kind = match j.get(&root, "scene_kind") {
-        Some(v) => j
-            .string(v, "scene_kind")?
-            .parse::<SceneKind>()
-            .map_err(|e| j.invalid("scene_kind", e))?,
-        None => SceneKind::Object,
-    };
-    let cascades = match j.get(&root, "cascades") {
-        Some(v) => {
-            let c = j.number(v, "cascades")?;
-            if !((1.0..=8.0).contains(&c) && c.fract() == 0.0) {
-                return Err(j.invalid(
-                    "cascades",
-                    format!(
-                        "{c} is not a whole number from 1 to 8 (the field spans scene_aabb \
-                         scaled by 2^(cascades - 1))"
-                    ),
-                ));
-            }
-            c as u32
-        }
-        None if kind == SceneKind::Unbounded => MIN_UNBOUNDED_CASCADES,
-        None => 1,
-    };
-    let ndc = match j.get(&root, "ndc") {
-        Some(v) => Some(read_ndc(&j, v, kind)?),
-        None => None,
-    };
-    let aabb = match j.get(&root, "scene_aabb") {
-        Some(v) => j.aabb(v, "scene_aabb")?,
-        None if kind == SceneKind::Forward => NDC_AABB,
-        None => BLENDER_AABB,
-    };
-    let background = match j.get(&root, "background") {
-        Some(v) => j.vec3(v, "background")?.to_array(),
-        None => [1.0; 3],
-    };
-    let entries = j.frames(&root, split)?;
+    let text = read_text(&path, "Blender transforms file")?;
+    let file = parse_blender(&path, &text, split)?;
     let mut warnings = Vec::new();
-    let times = read_times(&j, entries.iter().map(|e| (e.index, e.value)))?;
-    let warp_ids = warp_ids(dir, &path, split, &times, &mut warnings)?;
-    let mut pending = Vec::with_capacity(entries.len());
-    let mut bounds = Vec::with_capacity(entries.len());
-    for e in entries {
-        let (i, f, fp, c2w) = (e.index, e.value, e.file_path, e.c2w);
-        let prefix = format!("frames[{i}]");
-        let fp_field = format!("{prefix}.file_path");
+    let warp_ids = warp_ids(dir, &path, split, &file.times, &mut warnings)?;
+    let (angle, kind, ndc, times) = (file.camera_angle_x, file.kind, file.ndc, file.times);
+    let (cascades, aabb, background) = (file.cascades, file.aabb, file.background);
+    let mut pending = Vec::with_capacity(file.frames.len());
+    let mut bounds = Vec::with_capacity(file.frames.len());
+    for f in file.frames {
+        let fp_field = format!("frames[{}].file_path", f.index);
+        let fp = f.file_path.as_str();
         let image_path =
             resolve_image(dir, fp, &[".png"]).map_err(|tried| DatasetError::MissingImage {
                 json: path.clone(),
@@ -172,19 +117,12 @@ pub fn load_blender(dir: &Path, split: Split, downscale: u32) -> Result<Dataset,
                 image: dir.join(fp),
                 tried,
             })?;
-        let depth_file = match j.get(f, "depth_file_path") {
-            Some(v) => Some(dir.join(j.string(v, &format!("{prefix}.depth_file_path"))?)),
-            None => None,
-        };
-        bounds.push(match j.get(f, "bounds") {
-            Some(v) => Some(read_bounds(&j, v, &format!("{prefix}.bounds"))?),
-            None => None,
-        });
+        bounds.push(f.bounds);
         pending.push(PendingFrame {
             image_path,
             field: fp_field,
-            c2w,
-            depth_file,
+            c2w: f.c2w,
+            depth_file: f.depth_file_path.map(|d| dir.join(d)),
         });
     }
     let images = decode_all(&pending)?;
@@ -252,6 +190,149 @@ pub fn load_blender(dir: &Path, split: Split, downscale: u32) -> Result<Dataset,
         downscale,
         warnings,
         background_points,
+    })
+}
+
+/// What a Blender transforms file says, read and checked before any image
+/// is opened (see [`parse_blender`]).
+#[derive(Debug, Clone)]
+pub struct BlenderFile {
+    /// `camera_angle_x`, radians, in `(0, pi)`.
+    pub camera_angle_x: f64,
+    /// `scene_kind` (object when absent).
+    pub kind: SceneKind,
+    /// `cascades`, 1 to 8.
+    pub cascades: u32,
+    /// `ndc`, forward scenes only.
+    pub ndc: Option<Ndc>,
+    /// `scene_aabb`, or the default box of the kind.
+    pub aabb: Aabb,
+    /// `background` (white when absent).
+    pub background: [f32; 3],
+    /// The `frames`, in file order.
+    pub frames: Vec<BlenderFrame>,
+    /// Each frame's `time` (all `None` for a static scene).
+    pub times: Vec<Option<f32>>,
+}
+
+/// One entry of a Blender file's `frames`, checked.
+#[derive(Debug, Clone)]
+pub struct BlenderFrame {
+    /// Its index in `frames`.
+    pub index: usize,
+    /// `file_path`, relative to the folder and inside it (see
+    /// [`super::check_relative`]).
+    pub file_path: String,
+    /// `transform_matrix`, camera-to-world.
+    pub c2w: glam::Mat4,
+    /// `depth_file_path`, relative to the folder and inside it, when present.
+    pub depth_file_path: Option<String>,
+    /// `bounds: [near, far]`, when present.
+    pub bounds: Option<[f32; 2]>,
+}
+
+/// Parses and checks the text of a Blender transforms file (`path` names
+/// it in errors; nothing is read from disk): every field the loader uses
+/// and the paths it names (relative, inside the folder, no image twice),
+/// but not the images.
+pub fn parse_blender(path: &Path, text: &str, split: Split) -> Result<BlenderFile, DatasetError> {
+    let root = parse_json(path, text)?;
+    let j = Json { path };
+    if !root.is_object() {
+        return Err(j.wrong("(top level)", "an object", &root));
+    }
+    let angle = match j.get(&root, "camera_angle_x") {
+        None => {
+            return Err(j.missing(
+                "camera_angle_x",
+                " (the horizontal field of view in radians)",
+            ))
+        }
+        Some(v) => j.number(v, "camera_angle_x")?,
+    };
+    if !(angle.is_finite() && angle > 0.0 && angle < std::f64::consts::PI) {
+        return Err(j.invalid(
+            "camera_angle_x",
+            format!("{angle} is not a field of view in (0, pi) radians"),
+        ));
+    }
+    let kind = match j.get(&root, "scene_kind") {
+        Some(v) => j
+            .string(v, "scene_kind")?
+            .parse::<SceneKind>()
+            .map_err(|e| j.invalid("scene_kind", e))?,
+        None => SceneKind::Object,
+    };
+    let cascades = match j.get(&root, "cascades") {
+        Some(v) => {
+            let c = j.number(v, "cascades")?;
+            if !((1.0..=8.0).contains(&c) && c.fract() == 0.0) {
+                return Err(j.invalid(
+                    "cascades",
+                    format!(
+                        "{c} is not a whole number from 1 to 8 (the field spans scene_aabb \
+                         scaled by 2^(cascades - 1))"
+                    ),
+                ));
+            }
+            c as u32
+        }
+        None if kind == SceneKind::Unbounded => MIN_UNBOUNDED_CASCADES,
+        None => 1,
+    };
+    let ndc = match j.get(&root, "ndc") {
+        Some(v) => Some(read_ndc(&j, v, kind)?),
+        None => None,
+    };
+    let aabb = match j.get(&root, "scene_aabb") {
+        Some(v) => j.aabb(v, "scene_aabb")?,
+        None if kind == SceneKind::Forward => NDC_AABB,
+        None => BLENDER_AABB,
+    };
+    let background = match j.get(&root, "background") {
+        Some(v) => j.vec3(v, "background")?.to_array(),
+        None => [1.0; 3],
+    };
+    let entries = j.frames(&root, split)?;
+    let times = read_times(&j, entries.iter().map(|e| (e.index, e.value)))?;
+    let mut seen = std::collections::HashMap::new();
+    let mut frames = Vec::with_capacity(entries.len());
+    for e in entries {
+        let (i, f) = (e.index, e.value);
+        let prefix = format!("frames[{i}]");
+        let fp_field = format!("{prefix}.file_path");
+        check_relative(path, &fp_field, e.file_path)?;
+        check_unique(path, &mut seen, &fp_field, e.file_path)?;
+        let depth_file_path = match j.get(f, "depth_file_path") {
+            Some(v) => {
+                let field = format!("{prefix}.depth_file_path");
+                let d = j.string(v, &field)?;
+                check_relative(path, &field, d)?;
+                Some(d.to_string())
+            }
+            None => None,
+        };
+        let bounds = match j.get(f, "bounds") {
+            Some(v) => Some(read_bounds(&j, v, &format!("{prefix}.bounds"))?),
+            None => None,
+        };
+        frames.push(BlenderFrame {
+            index: i,
+            file_path: e.file_path.to_string(),
+            c2w: e.c2w,
+            depth_file_path,
+            bounds,
+        });
+    }
+    Ok(BlenderFile {
+        camera_angle_x: angle,
+        kind,
+        cascades,
+        ndc,
+        aabb,
+        background,
+        frames,
+        times,
     })
 }
 

@@ -151,17 +151,24 @@ pub struct ColmapCamera {
 impl ColmapCamera {
     /// The camera as vknerf intrinsics, or why it cannot be one.
     pub fn intrinsics(&self) -> Result<Intrinsics, String> {
+        self.intrinsics_or_field().map_err(|(_, m)| m)
+    }
+
+    /// [`ColmapCamera::intrinsics`], an error also naming the record's
+    /// fields at fault (`MODEL`, `WIDTH HEIGHT` or `PARAMS`).
+    pub(crate) fn intrinsics_or_field(&self) -> Result<Intrinsics, (&'static str, String)> {
         let p = &self.params;
+        let params = |m: String| ("PARAMS", m);
         if p.len() != self.model.num_params {
-            return Err(format!(
+            return Err(params(format!(
                 "{} takes {} parameters, the camera has {}",
                 self.model.name,
                 self.model.num_params,
                 p.len()
-            ));
+            )));
         }
         if let Some(x) = p.iter().find(|x| !x.is_finite()) {
-            return Err(format!("parameter {x} is not finite"));
+            return Err(params(format!("parameter {x} is not finite")));
         }
         let (fx, fy, cx, cy, d) = match self.model.name {
             "SIMPLE_PINHOLE" => (p[0], p[0], p[1], p[2], [0.0; 4]),
@@ -170,22 +177,30 @@ impl ColmapCamera {
             "RADIAL" => (p[0], p[0], p[1], p[2], [p[3], p[4], 0.0, 0.0]),
             "OPENCV" => (p[0], p[1], p[2], p[3], [p[4], p[5], p[6], p[7]]),
             other => {
-                return Err(format!(
-                "camera {} uses the {other} model, which vknerf does not support; supported: {} \
-                     (`colmap image_undistorter` turns any model into PINHOLE)",
-                self.id,
-                SUPPORTED_MODELS.join(", ")
-            ))
+                return Err((
+                    "MODEL",
+                    format!(
+                        "camera {} uses the {other} model, which vknerf does not support; \
+                         supported: {} (`colmap image_undistorter` turns any model into PINHOLE)",
+                        self.id,
+                        SUPPORTED_MODELS.join(", ")
+                    ),
+                ))
             }
         };
         if !(fx > 0.0 && fy > 0.0) {
-            return Err(format!("focal length ({fx}, {fy}) must be positive"));
+            return Err(params(format!(
+                "focal length ({fx}, {fy}) must be positive"
+            )));
         }
         let size_ok = |s: u64| (1..=u32::MAX as u64).contains(&s);
         if !(size_ok(self.width) && size_ok(self.height)) {
-            return Err(format!(
-                "size {}x{} is not a positive pixel count",
-                self.width, self.height
+            return Err((
+                "WIDTH HEIGHT",
+                format!(
+                    "size {}x{} is not a positive pixel count",
+                    self.width, self.height
+                ),
             ));
         }
         let dist = Distortion {
@@ -436,6 +451,11 @@ impl ColmapModel {
     /// Writes the model as `cameras.txt`, `images.txt`, `points3D.txt` into
     /// `dir` (created if needed), atomically; returns the files written.
     pub fn write_text(&self, dir: &Path) -> crate::Result<Vec<PathBuf>> {
+        write_files(dir, "txt", self.text_bytes())
+    }
+
+    /// The contents of `cameras.txt`, `images.txt` and `points3D.txt`.
+    pub fn text_bytes(&self) -> [Vec<u8>; 3] {
         let mut cams = String::from(
             "# Camera list with one line of data per camera:\n\
              #   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n",
@@ -499,16 +519,17 @@ impl ColmapModel {
             }
             pts.push('\n');
         }
-        write_files(
-            dir,
-            "txt",
-            [cams.into_bytes(), imgs.into_bytes(), pts.into_bytes()],
-        )
+        [cams.into_bytes(), imgs.into_bytes(), pts.into_bytes()]
     }
 
     /// Writes the model as `cameras.bin`, `images.bin`, `points3D.bin` into
     /// `dir` (created if needed), atomically; returns the files written.
     pub fn write_binary(&self, dir: &Path) -> crate::Result<Vec<PathBuf>> {
+        write_files(dir, "bin", self.binary_bytes())
+    }
+
+    /// The contents of `cameras.bin`, `images.bin` and `points3D.bin`.
+    pub fn binary_bytes(&self) -> [Vec<u8>; 3] {
         let mut cams = Vec::new();
         cams.extend((self.cameras.len() as u64).to_le_bytes());
         for c in &self.cameras {
@@ -552,7 +573,7 @@ impl ColmapModel {
                 pts.extend(t.point2d_idx.to_le_bytes());
             }
         }
-        write_files(dir, "bin", [cams, imgs, pts])
+        [cams, imgs, pts]
     }
 }
 
@@ -570,16 +591,7 @@ fn write_files(dir: &Path, ext: &str, contents: [Vec<u8>; 3]) -> crate::Result<V
 // Reading.
 
 fn read_file(path: &Path, what: &str) -> Result<Vec<u8>, DatasetError> {
-    std::fs::read(path).map_err(|source| match source.kind() {
-        std::io::ErrorKind::NotFound => DatasetError::MissingFile {
-            path: path.to_path_buf(),
-            what: what.to_string(),
-        },
-        _ => DatasetError::Io {
-            path: path.to_path_buf(),
-            source,
-        },
-    })
+    super::read_bytes(path, what)
 }
 
 /// Reads and cross-checks the model in `dir`, keeping where each record was.
@@ -606,24 +618,58 @@ pub(crate) fn read_located(dir: &Path) -> Result<(ColmapModel, Located), Dataset
     } else {
         None
     };
+    let points = pts_bytes.as_deref().map(|b| (points_file.as_path(), b));
+    parse_located(
+        encoding,
+        (&cameras_file, &cam_bytes),
+        (&images_file, &img_bytes),
+        points,
+    )
+}
+
+/// Parses and cross-checks a model from the bytes of its files (each
+/// `(path, bytes)`, the path named in errors only; `points3D` optional).
+pub(crate) fn parse_located(
+    encoding: ModelEncoding,
+    cameras: (&Path, &[u8]),
+    images: (&Path, &[u8]),
+    points: Option<(&Path, &[u8])>,
+) -> Result<(ColmapModel, Located), DatasetError> {
     let mut model = ColmapModel::default();
     let (camera_at, image_at, point_at);
-    (model.cameras, camera_at) = records(encoding, &cameras_file, &cam_bytes, CAMERAS, camera)?;
-    (model.images, image_at) = records(encoding, &images_file, &img_bytes, IMAGES, image)?;
-    (model.points3d, point_at) = match &pts_bytes {
-        Some(b) => records(encoding, &points_file, b, POINTS, point)?,
+    (model.cameras, camera_at) = records(encoding, cameras.0, cameras.1, CAMERAS, camera)?;
+    (model.images, image_at) = records(encoding, images.0, images.1, IMAGES, image)?;
+    (model.points3d, point_at) = match points {
+        Some((path, b)) => records(encoding, path, b, POINTS, point)?,
         None => (Vec::new(), Vec::new()),
     };
     let located = Located {
         encoding,
-        cameras_file,
-        images_file,
-        points_file: pts_bytes.is_some().then_some(points_file),
+        cameras_file: cameras.0.to_path_buf(),
+        images_file: images.0.to_path_buf(),
+        points_file: points.map(|p| p.0.to_path_buf()),
         camera_at,
         image_at,
     };
     validate(&model, &located, &point_at)?;
     Ok((model, located))
+}
+
+/// Parses one record file of a model alone (`which`: `"cameras"`,
+/// `"images"` or `"points3D"`), without the cross-checks of
+/// [`parse_located`]; returns the number of records. The fuzz targets use
+/// it so that each file's parser sees bytes the others would refuse.
+pub(crate) fn parse_records(
+    encoding: ModelEncoding,
+    which: &str,
+    path: &Path,
+    bytes: &[u8],
+) -> Result<usize, DatasetError> {
+    Ok(match which {
+        "cameras" => records(encoding, path, bytes, CAMERAS, camera)?.0.len(),
+        "images" => records(encoding, path, bytes, IMAGES, image)?.0.len(),
+        _ => records(encoding, path, bytes, POINTS, point)?.0.len(),
+    })
 }
 
 /// Every id unique, every reference resolving, every pose finite and every
@@ -645,6 +691,7 @@ fn validate(m: &ColmapModel, at: &Located, point_at: &[String]) -> Result<(), Da
         }
     }
     let mut images = HashMap::new();
+    let mut names = HashMap::new();
     for (i, img) in m.images.iter().enumerate() {
         if images.insert(img.id, i).is_some() {
             return Err(invalid(
@@ -653,6 +700,9 @@ fn validate(m: &ColmapModel, at: &Located, point_at: &[String]) -> Result<(), Da
                 "the image id appears twice".into(),
             ));
         }
+        let field = format!("images[IMAGE_ID={}].NAME{}", img.id, at.image_at[i]);
+        super::check_relative(&at.images_file, &field, &img.name)?;
+        super::check_unique(&at.images_file, &mut names, &field, &img.name)?;
     }
     let mut points = HashMap::new();
     if let Some(pf) = &at.points_file {
@@ -1400,13 +1450,13 @@ pub fn load_colmap(dir: &Path, split: Split, opts: &LoadOptions) -> Result<Datas
     let mut views = Vec::with_capacity(order.len());
     for img in &order {
         let cam = cameras[&img.camera_id];
-        let k = cam
-            .intrinsics()
-            .map_err(|message| DatasetError::Unsupported {
-                path: at.cameras_file.clone(),
-                field: at.camera_field(&model, cam.id, "MODEL"),
-                message,
-            })?;
+        let k =
+            cam.intrinsics_or_field()
+                .map_err(|(field, message)| DatasetError::Unsupported {
+                    path: at.cameras_file.clone(),
+                    field: at.camera_field(&model, cam.id, field),
+                    message,
+                })?;
         let file = find_image(&folder, &img.name, factor.is_some()).ok_or_else(|| {
             DatasetError::MissingImage {
                 json: at.images_file.clone(),

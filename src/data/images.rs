@@ -5,6 +5,14 @@ use std::path::Path;
 
 use super::DatasetError;
 
+/// The largest image side the loaders decode, in pixels: a header that
+/// declares more is refused before anything is allocated for it.
+pub const MAX_IMAGE_SIDE: u32 = 16384;
+
+/// The most memory one image decode may allocate (the `image` crate's
+/// `max_alloc`): 1 GiB, a 16384 x 16384 RGBA8 image.
+pub const MAX_IMAGE_BYTES: u64 = 1 << 30;
+
 /// An 8-bit image, RGB or RGBA (straight, not premultiplied, alpha), rows
 /// top to bottom, channels interleaved.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -50,9 +58,51 @@ impl Image {
         })
     }
 
-    /// Decodes an encoded PNG or JPEG held in memory.
+    /// Decodes an encoded PNG or JPEG held in memory, refusing one whose
+    /// header declares a side over [`MAX_IMAGE_SIDE`] or that would need
+    /// more than [`MAX_IMAGE_BYTES`] to decode, before allocating for it.
     pub fn decode_bytes(bytes: &[u8]) -> Result<Image, String> {
-        let img = image::load_from_memory(bytes).map_err(|e| e.to_string())?;
+        Self::decode_bytes_within(bytes, MAX_IMAGE_SIDE, MAX_IMAGE_BYTES)
+    }
+
+    /// [`Image::decode_bytes`] with other limits: at most `max_side` pixels
+    /// a side and `max_bytes` allocated by the decoder (the `image` crate's
+    /// [`image::Limits`]).
+    pub fn decode_bytes_within(
+        bytes: &[u8],
+        max_side: u32,
+        max_bytes: u64,
+    ) -> Result<Image, String> {
+        let reader = || {
+            image::ImageReader::new(std::io::Cursor::new(bytes))
+                .with_guessed_format()
+                .map_err(|e| e.to_string())
+        };
+        // The header alone first, so the error can say what size it declares.
+        let (w, h) = reader()?.into_dimensions().map_err(|e| e.to_string())?;
+        if w > max_side || h > max_side {
+            return Err(format!(
+                "the header declares {w} x {h} pixels; vknerf decodes images of at most \
+                 {max_side} pixels a side (downscale it before loading)"
+            ));
+        }
+        if w == 0 || h == 0 {
+            return Err(format!(
+                "the header declares {w} x {h} pixels: an empty image"
+            ));
+        }
+        let mut limits = image::Limits::default();
+        limits.max_image_width = Some(max_side);
+        limits.max_image_height = Some(max_side);
+        limits.max_alloc = Some(max_bytes);
+        let mut r = reader()?;
+        r.limits(limits);
+        let img = r.decode().map_err(|e| match e {
+            image::ImageError::Limits(l) => {
+                format!("{w} x {h} pixels would need more than {max_bytes} bytes to decode ({l})")
+            }
+            other => other.to_string(),
+        })?;
         let (width, height) = (img.width(), img.height());
         if img.color().has_alpha() {
             Ok(Image::new(width, height, 4, img.into_rgba8().into_raw()))

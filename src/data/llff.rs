@@ -77,7 +77,14 @@ impl LlffView {
 /// Reads `poses_bounds.npy` (see the module documentation), checking shape,
 /// finiteness, rotations, `hwf` and bounds.
 pub fn read_poses_bounds(path: &Path) -> Result<Vec<LlffView>, DatasetError> {
-    let a = npy::read_f64_2d(path)?;
+    let bytes = super::read_bytes(path, "LLFF poses_bounds.npy")?;
+    parse_poses_bounds(path, &bytes)
+}
+
+/// Parses and checks the bytes of a `poses_bounds.npy` (`path` names it in
+/// errors; nothing is read from disk).
+pub fn parse_poses_bounds(path: &Path, bytes: &[u8]) -> Result<Vec<LlffView>, DatasetError> {
+    let a = npy::parse(path, bytes)?;
     if a.cols != 17 || a.rows == 0 {
         return Err(DatasetError::InvalidValue {
             path: path.to_path_buf(),

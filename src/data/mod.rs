@@ -652,28 +652,127 @@ impl From<DatasetError> for crate::Error {
 
 /// Reads and parses a JSON file.
 pub(crate) fn read_json(path: &Path, what: &str) -> Result<Value, DatasetError> {
-    let text = match std::fs::read_to_string(path) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
-            return Err(DatasetError::MissingFile {
-                path: path.to_path_buf(),
-                what: what.to_string(),
-            })
-        }
-        Err(source) => {
-            return Err(DatasetError::Io {
-                path: path.to_path_buf(),
-                source,
-            })
-        }
+    parse_json(path, &read_text(path, what)?)
+}
+
+/// Reads a text file (`what` names it when it is missing).
+pub(crate) fn read_text(path: &Path, what: &str) -> Result<String, DatasetError> {
+    let bytes = read_bytes(path, what)?;
+    String::from_utf8(bytes).map_err(|e| DatasetError::InvalidValue {
+        path: path.to_path_buf(),
+        field: format!("byte {}", e.utf8_error().valid_up_to()),
+        message: "the file is not UTF-8 text".into(),
+    })
+}
+
+/// Reads a file (`what` names it when it is missing).
+pub(crate) fn read_bytes(path: &Path, what: &str) -> Result<Vec<u8>, DatasetError> {
+    std::fs::read(path).map_err(|source| match source.kind() {
+        std::io::ErrorKind::NotFound => DatasetError::MissingFile {
+            path: path.to_path_buf(),
+            what: what.to_string(),
+        },
+        _ => DatasetError::Io {
+            path: path.to_path_buf(),
+            source,
+        },
+    })
+}
+
+/// Checks a path that the dataset file `file` gives in `field`: it must be
+/// relative to the dataset folder and stay inside it. Absolute paths
+/// (`/x`, `C:\x`, `\\server\x`) are refused, and so is a path whose
+/// `..` components climb above the folder (`../x`, `a/../../x`), counted
+/// on the text alone (`/` and `\` both separate; `.` and empty parts are
+/// skipped), so `./images/x.png`, `images/x.png` and `a/../images/x.png`
+/// are accepted. A symbolic link inside the folder is followed: the rule is
+/// about what the file says, not where the link points.
+pub fn check_relative(file: &Path, field: &str, given: &str) -> Result<(), DatasetError> {
+    check_path(file, field, given, false)
+}
+
+/// [`check_relative`], or with `allow_up` (an Instant-NGP file's
+/// `allow_paths_outside: true`) only refusing absolute paths.
+pub(crate) fn check_path(
+    file: &Path,
+    field: &str,
+    given: &str,
+    allow_up: bool,
+) -> Result<(), DatasetError> {
+    let refuse = |why: &str| DatasetError::InvalidValue {
+        path: file.to_path_buf(),
+        field: field.to_string(),
+        message: format!(
+            "{given:?} {why}: paths in a dataset file are relative to its folder and stay \
+             inside it; move the file under the dataset folder and name it from there (an \
+             Instant-NGP transforms.json may set \"allow_paths_outside\": true to use `..`)"
+        ),
     };
-    match serde_json::from_str(&text) {
+    let text = given.replace('\\', "/");
+    let bytes = text.as_bytes();
+    let drive = bytes.len() >= 2 && bytes[0].is_ascii_alphabetic() && bytes[1] == b':';
+    if text.starts_with('/') || drive {
+        return Err(refuse("is an absolute path"));
+    }
+    if allow_up {
+        return Ok(());
+    }
+    let mut depth = 0i64;
+    for part in text.split('/') {
+        match part {
+            "" | "." => {}
+            ".." => {
+                depth -= 1;
+                if depth < 0 {
+                    return Err(refuse("leaves the dataset folder"));
+                }
+            }
+            _ => depth += 1,
+        }
+    }
+    Ok(())
+}
+
+/// Errors when `given` (the path in `field` of `file`) was already named by
+/// an earlier field (recorded in `seen`): a dataset lists each image once.
+/// Paths are compared after dropping `./` parts and turning `\` into `/`.
+pub(crate) fn check_unique(
+    file: &Path,
+    seen: &mut std::collections::HashMap<String, String>,
+    field: &str,
+    given: &str,
+) -> Result<(), DatasetError> {
+    let norm = given.replace('\\', "/");
+    let parts: Vec<&str> = norm
+        .split('/')
+        .filter(|p| !p.is_empty() && *p != ".")
+        .collect();
+    let key = parts.join("/");
+    if let Some(first) = seen.get(&key) {
+        return Err(DatasetError::InvalidValue {
+            path: file.to_path_buf(),
+            field: field.to_string(),
+            message: format!(
+                "{given:?} is the same image as `{first}`: each image is listed once (remove \
+                 the duplicate frame)"
+            ),
+        });
+    }
+    seen.insert(key, field.to_string());
+    Ok(())
+}
+
+/// Parses the JSON `text` of the file `path` (named in errors only): bare
+/// `NaN` / `Infinity` tokens parse as markers that [`Json::number`] and
+/// [`Json::matrix`] refuse naming the field.
+pub(crate) fn parse_json(path: &Path, text: &str) -> Result<Value, DatasetError> {
+    match serde_json::from_str(text) {
         Ok(v) => Ok(v),
         Err(e) => {
             // Python's json module writes NaN / Infinity as bare tokens, which
             // JSON forbids. Re-read them as markers so the error can name the
             // field holding them; any other syntax error is reported as is.
-            if let Some(fixed) = mark_non_finite(&text) {
+            if let Some(fixed) = mark_non_finite(text) {
                 if let Ok(v) = serde_json::from_str(&fixed) {
                     return Ok(v);
                 }

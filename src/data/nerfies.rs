@@ -65,9 +65,9 @@ use serde_json::{json, Value};
 
 use super::normalize::MIN_UNBOUNDED_CASCADES;
 use super::{
-    decode_all, downscale_each, npy, read_json, resize_intrinsics, warn, Aabb, Camera, Dataset,
-    DatasetError, Distortion, Format, Frame, Image, Intrinsics, Json, PendingFrame, SceneKind,
-    SceneTransform, Split,
+    decode_all, downscale_each, npy, parse_json, read_json, read_text, resize_intrinsics, warn,
+    Aabb, Camera, Dataset, DatasetError, Distortion, Format, Frame, Image, Intrinsics, Json,
+    PendingFrame, SceneKind, SceneTransform, Split,
 };
 use crate::io::write_atomic;
 
@@ -158,7 +158,13 @@ impl NerfiesCamera {
 
     /// Reads and checks `camera/{id}.json` at `path`.
     pub fn read(path: &Path, what: &str) -> Result<Self, DatasetError> {
-        let (root, j) = (read_object(path, what, "an object")?, Json { path });
+        Self::parse(path, &read_text(path, what)?)
+    }
+
+    /// Parses and checks the text of a camera file (`path` names it in
+    /// errors; nothing is read from disk).
+    pub fn parse(path: &Path, text: &str) -> Result<Self, DatasetError> {
+        let (root, j) = (parse_object(path, text, "an object")?, Json { path });
         let req = |key: &str| {
             j.get(&root, key)
                 .ok_or_else(|| j.missing(key, " (a Nerfies camera file)"))
@@ -314,10 +320,10 @@ impl NerfiesCamera {
     }
 }
 
-/// The JSON object in the file `path` (`what` names a missing file,
-/// `expected` a top level that is not an object).
-fn read_object(path: &Path, what: &str, expected: &str) -> Result<Value, DatasetError> {
-    let root = read_json(path, what)?;
+/// The JSON object in `text`, the content of `path` (`expected` names a
+/// top level that is not an object).
+fn parse_object(path: &Path, text: &str, expected: &str) -> Result<Value, DatasetError> {
+    let root = parse_json(path, text)?;
     if !root.is_object() {
         return Err(Json { path }.wrong("(top level)", expected, &root));
     }
@@ -388,7 +394,13 @@ impl NerfiesScene {
 
     fn read(path: &Path) -> Result<Self, DatasetError> {
         let what = "Nerfies scene.json (scale, center, near, far)";
-        let (root, j) = (read_object(path, what, "an object")?, Json { path });
+        Self::parse(path, &read_text(path, what)?)
+    }
+
+    /// Parses and checks the text of a `scene.json` (`path` names it in
+    /// errors).
+    pub(crate) fn parse(path: &Path, text: &str) -> Result<Self, DatasetError> {
+        let (root, j) = (parse_object(path, text, "an object")?, Json { path });
         let req = |key: &str| {
             j.get(&root, key)
                 .ok_or_else(|| j.missing(key, " (scene.json has scale, center, near, far)"))
@@ -528,15 +540,95 @@ pub fn write_nerfies_files(out: &Path, f: &NerfiesFiles) -> crate::Result<Vec<Pa
     Ok(files)
 }
 
+/// Parses and checks the text of a `scene.json` (`path` names it in
+/// errors; nothing is read from disk).
+pub(crate) fn parse_scene(path: &Path, text: &str) -> Result<(), DatasetError> {
+    NerfiesScene::parse(path, text).map(drop)
+}
+
+/// The id lists of a Nerfies `dataset.json`.
+pub(crate) struct NerfiesIds {
+    /// `ids`: every frame.
+    pub ids: Vec<String>,
+    /// `train_ids`.
+    pub train_ids: Vec<String>,
+    /// `val_ids`.
+    pub val_ids: Vec<String>,
+}
+
+/// Parses and checks the text of a `dataset.json` (`path` names it in
+/// errors): three lists of ids, each id a file name (it names
+/// `camera/{id}.json` and `rgb/{s}x/{id}.png`), listed once, the train and
+/// val ids among `ids`, `count` and `num_exemplars` matching when given.
+pub(crate) fn parse_dataset(path: &Path, text: &str) -> Result<NerfiesIds, DatasetError> {
+    let ds = parse_object(path, text, "an object")?;
+    let dj = Json { path };
+    let all = ids(&dj, &ds, "ids")?;
+    let train_ids = ids(&dj, &ds, "train_ids")?;
+    let val_ids = ids(&dj, &ds, "val_ids")?;
+    let known: std::collections::HashSet<&str> = all.iter().copied().collect();
+    for (key, list) in [("train_ids", &train_ids), ("val_ids", &val_ids)] {
+        if let Some(i) = list.iter().position(|id| !known.contains(id)) {
+            return Err(dj.invalid(
+                &format!("{key}[{i}]"),
+                format!("id {:?} is not in `ids`", list[i]),
+            ));
+        }
+    }
+    for (key, want) in [("count", all.len()), ("num_exemplars", train_ids.len())] {
+        if let Some(v) = dj.get(&ds, key) {
+            let n = index(&dj, v, key)?;
+            if n as usize != want {
+                return Err(dj.invalid(
+                    key,
+                    format!(
+                        "is {n}, but the file lists {want} ({})",
+                        match key {
+                            "count" => "ids",
+                            _ => "train_ids",
+                        }
+                    ),
+                ));
+            }
+        }
+    }
+    let owned = |v: Vec<&str>| v.into_iter().map(str::to_string).collect();
+    Ok(NerfiesIds {
+        ids: owned(all),
+        train_ids: owned(train_ids),
+        val_ids: owned(val_ids),
+    })
+}
+
 /// The ids listed at `root[key]` (an array of strings).
 fn ids<'v>(j: &Json<'_>, root: &'v Value, key: &str) -> Result<Vec<&'v str>, DatasetError> {
     let v = j
         .get(root, key)
         .ok_or_else(|| j.missing(key, " (dataset.json lists ids, train_ids and val_ids)"))?;
+    let mut seen = HashMap::new();
     j.array(v, key)?
         .iter()
         .enumerate()
-        .map(|(i, x)| j.string(x, &format!("{key}[{i}]")))
+        .map(|(i, x)| {
+            let field = format!("{key}[{i}]");
+            let id = j.string(x, &field)?;
+            if id.is_empty() || id == "." || id == ".." || id.contains(['/', '\\', '\0']) {
+                return Err(j.invalid(
+                    &field,
+                    format!(
+                        "{id:?} is not a file name: an id names camera/{{id}}.json and \
+                         rgb/{{s}}x/{{id}}.png inside the capture folder"
+                    ),
+                ));
+            }
+            if let Some(first) = seen.insert(id, i) {
+                return Err(j.invalid(
+                    &field,
+                    format!("id {id:?} is listed twice (also {key}[{first}])"),
+                ));
+            }
+            Ok(id)
+        })
         .collect()
 }
 
@@ -582,41 +674,11 @@ pub fn load_nerfies(dir: &Path, split: Split, downscale: u32) -> Result<Dataset,
         });
     }
     let ds_path = dir.join("dataset.json");
-    let ds = read_object(
-        &ds_path,
-        "Nerfies dataset.json (ids, train_ids, val_ids)",
-        "an object",
-    )?;
-    let dj = Json { path: &ds_path };
-    let all = ids(&dj, &ds, "ids")?;
-    let train_ids = ids(&dj, &ds, "train_ids")?;
-    let val_ids = ids(&dj, &ds, "val_ids")?;
-    let known: std::collections::HashSet<&str> = all.iter().copied().collect();
-    for (key, list) in [("train_ids", &train_ids), ("val_ids", &val_ids)] {
-        if let Some(i) = list.iter().position(|id| !known.contains(id)) {
-            return Err(dj.invalid(
-                &format!("{key}[{i}]"),
-                format!("id {:?} is not in `ids`", list[i]),
-            ));
-        }
-    }
-    for (key, want) in [("count", all.len()), ("num_exemplars", train_ids.len())] {
-        if let Some(v) = dj.get(&ds, key) {
-            let n = index(&dj, v, key)?;
-            if n as usize != want {
-                return Err(dj.invalid(
-                    key,
-                    format!(
-                        "is {n}, but the file lists {want} ({})",
-                        match key {
-                            "count" => "ids",
-                            _ => "train_ids",
-                        }
-                    ),
-                ));
-            }
-        }
-    }
+    let ds_text = read_text(&ds_path, "Nerfies dataset.json (ids, train_ids, val_ids)")?;
+    let ds = parse_dataset(&ds_path, &ds_text)?;
+    let all: Vec<&str> = ds.ids.iter().map(String::as_str).collect();
+    let train_ids: Vec<&str> = ds.train_ids.iter().map(String::as_str).collect();
+    let val_ids: Vec<&str> = ds.val_ids.iter().map(String::as_str).collect();
     let (list_key, list) = match split {
         Split::Train => ("train_ids", &train_ids),
         Split::Val | Split::Test => ("val_ids", &val_ids),

@@ -65,9 +65,9 @@ use serde_json::Value;
 
 use super::camera::focal_from_fov;
 use super::{
-    decode_all, downscale_each, holdout, read_json, resolve_image, warn, Aabb, Camera, Dataset,
-    DatasetError, Distortion, Format, Frame, Intrinsics, Json, Ndc, PendingFrame, SceneKind,
-    SceneTransform, Split,
+    check_path, check_unique, decode_all, downscale_each, holdout, parse_json, read_text,
+    resolve_image, warn, Aabb, Camera, Dataset, DatasetError, Distortion, Format, Frame,
+    Intrinsics, Json, Ndc, PendingFrame, SceneKind, SceneTransform, Split,
 };
 use crate::io::write_atomic;
 
@@ -91,63 +91,26 @@ pub fn load_ngp(path: &Path, split: Split, downscale: u32) -> Result<Dataset, Da
         .parent()
         .map(Path::to_path_buf)
         .unwrap_or_else(|| PathBuf::from("."));
-    let root = read_json(&json_path, "Instant-NGP transforms.json")?;
+    let text = read_text(&json_path, "Instant-NGP transforms.json")?;
+    let file = parse_ngp(&json_path, &text, split)?;
     let j = Json { path: &json_path };
-    if !root.is_object() {
-        return Err(j.wrong("(top level)", "an object", &root));
-    }
-
-    // World transform and scene box.
-    let mut scale = j
-        .opt_number(&root, "scale", "")?
-        .map(|s| s as f32)
-        .unwrap_or(NGP_DEFAULT_SCALE);
-    if scale.is_nan() || scale <= 0.0 {
-        return Err(j.invalid("scale", "must be positive"));
-    }
-    let mut offset = match j.get(&root, "offset") {
-        None => Vec3::from(NGP_DEFAULT_OFFSET),
-        Some(v) if v.is_number() => Vec3::splat(j.number(v, "offset")? as f32),
-        Some(v) => j.vec3(v, "offset")?,
-    };
-    if let Some(v) = j.get(&root, "aabb") {
-        let b = j.aabb(v, "aabb")?;
-        scale = 1.0 / b.size().max_element();
-        offset = Vec3::splat(0.5) - b.center() * scale;
-    }
-    if !offset.is_finite() {
-        return Err(j.invalid("offset", "must be finite"));
-    }
-    let aabb_scale = j.opt_number(&root, "aabb_scale", "")?.unwrap_or(1.0);
-    if !((1.0..=128.0).contains(&aabb_scale)
-        && aabb_scale.fract() == 0.0
-        && (aabb_scale as u32).is_power_of_two())
-    {
-        return Err(j.invalid(
-            "aabb_scale",
-            format!("{aabb_scale} is not a power of two from 1 to 128 (instant-ngp's rule)"),
-        ));
-    }
-    // instant-ngp's unit cube, with aabb_scale's cascades; vknerf's
-    // extension keys (written by `vknerf import`) override both.
-    let ext = extensions(&j, &root)?;
-    let aabb = ext.aabb.unwrap_or(Aabb::cube(Vec3::splat(0.5), 1.0));
-    let cascades = ext
-        .cascades
-        .unwrap_or((aabb_scale as u32).trailing_zeros() + 1);
-    check_lens(&j, &root, "")?;
-
-    // Frames, sorted by file_path, those without an image skipped.
-    let entries = j.frames(&root, split)?;
-    let n_frames = entries.len();
-    let mut listed = Vec::with_capacity(n_frames);
-    for e in entries {
-        let (i, f, fp, c2w) = (e.index, e.value, e.file_path, e.c2w);
-        let prefix = format!("frames[{i}]");
-        check_lens(&j, f, &format!("{prefix}."))?;
-        listed.push((i, fp, f, c2w));
-    }
-    listed.sort_by(|a, b| a.1.cmp(b.1));
+    let (root, scale, offset, aabb, cascades, ext) = (
+        &file.root,
+        file.scale,
+        file.offset,
+        file.aabb,
+        file.cascades,
+        file.ext,
+    );
+    let n_frames = file.n_frames;
+    let listed: Vec<(usize, &str, &Value, Mat4)> = file
+        .frames
+        .iter()
+        .map(|&(i, c2w)| {
+            let f = &root["frames"][i];
+            (i, f["file_path"].as_str().unwrap_or_default(), f, c2w)
+        })
+        .collect();
     let mut kept = Vec::with_capacity(listed.len());
     let mut missing = Vec::new();
     for (i, fp, f, c2w) in listed {
@@ -210,7 +173,20 @@ pub fn load_ngp(path: &Path, split: Split, downscale: u32) -> Result<Dataset, Da
     // Per-frame intrinsics, from the image size where w/h are absent.
     let mut intrinsics = Vec::with_capacity(selected.len());
     for ((i, _, f, _), (pf, img)) in selected.iter().zip(pending.iter().zip(&images)) {
-        let k = frame_intrinsics(&j, &root, f, *i, img, pf)?;
+        let found = [img.width, img.height];
+        let declared = declared_size(&j, root, f, *i)?;
+        let size = [0, 1].map(|a| declared[a].unwrap_or(found[a]));
+        if size != found {
+            return Err(DatasetError::ImageSize {
+                json: j.path.to_path_buf(),
+                field: pf.field.clone(),
+                image: pf.image_path.clone(),
+                found: (img.width, img.height),
+                expected: (size[0], size[1]),
+                reference: "the JSON's `w` x `h`".into(),
+            });
+        }
+        let k = frame_intrinsics(&j, root, f, *i, found)?;
         intrinsics.push(k);
     }
     let mut bounds = Vec::with_capacity(selected.len());
@@ -282,6 +258,121 @@ pub fn load_ngp(path: &Path, split: Split, downscale: u32) -> Result<Dataset, Da
         downscale,
         warnings,
         background_points: Vec::new(),
+    })
+}
+
+/// vknerf's extension key of a transforms.json that lets its frames'
+/// `file_path`s climb out of its folder with `..` (absolute paths stay
+/// refused): `"allow_paths_outside": true`, which `vknerf import` writes
+/// when its JSON points at the source's images elsewhere.
+pub const ALLOW_PATHS_OUTSIDE: &str = "allow_paths_outside";
+
+/// What an Instant-NGP transforms file says, read and checked before any
+/// image is opened (see [`parse_ngp`]).
+pub(crate) struct NgpFile {
+    /// The parsed JSON (the loader reads each frame's intrinsics from it).
+    root: Value,
+    scale: f32,
+    offset: Vec3,
+    aabb: Aabb,
+    cascades: u32,
+    ext: Extensions,
+    n_frames: usize,
+    /// `(index in frames, camera-to-world)`, sorted by `file_path`.
+    frames: Vec<(usize, Mat4)>,
+}
+
+/// Parses and checks the text of an Instant-NGP / nerfstudio transforms
+/// file (`path` names it in errors; nothing is read from disk): the world
+/// transform, the scene box, every frame's camera, lens and intrinsics keys
+/// (with the size the JSON declares), its `file_path` (relative, inside the
+/// folder, no image twice), but not the images.
+pub(crate) fn parse_ngp(path: &Path, text: &str, split: Split) -> Result<NgpFile, DatasetError> {
+    let root = parse_json(path, text)?;
+    let j = Json { path };
+    if !root.is_object() {
+        return Err(j.wrong("(top level)", "an object", &root));
+    }
+
+    // World transform and scene box.
+    let mut scale = j
+        .opt_number(&root, "scale", "")?
+        .map(|s| s as f32)
+        .unwrap_or(NGP_DEFAULT_SCALE);
+    if scale.is_nan() || scale <= 0.0 {
+        return Err(j.invalid("scale", "must be positive"));
+    }
+    let mut offset = match j.get(&root, "offset") {
+        None => Vec3::from(NGP_DEFAULT_OFFSET),
+        Some(v) if v.is_number() => Vec3::splat(j.number(v, "offset")? as f32),
+        Some(v) => j.vec3(v, "offset")?,
+    };
+    if let Some(v) = j.get(&root, "aabb") {
+        let b = j.aabb(v, "aabb")?;
+        scale = 1.0 / b.size().max_element();
+        offset = Vec3::splat(0.5) - b.center() * scale;
+    }
+    if !offset.is_finite() {
+        return Err(j.invalid("offset", "must be finite"));
+    }
+    let aabb_scale = j.opt_number(&root, "aabb_scale", "")?.unwrap_or(1.0);
+    if !((1.0..=128.0).contains(&aabb_scale)
+        && aabb_scale.fract() == 0.0
+        && (aabb_scale as u32).is_power_of_two())
+    {
+        return Err(j.invalid(
+            "aabb_scale",
+            format!("{aabb_scale} is not a power of two from 1 to 128 (instant-ngp's rule)"),
+        ));
+    }
+    // instant-ngp's unit cube, with aabb_scale's cascades; vknerf's
+    // extension keys (written by `vknerf import`) override both.
+    let ext = extensions(&j, &root)?;
+    let aabb = ext.aabb.unwrap_or(Aabb::cube(Vec3::splat(0.5), 1.0));
+    let cascades = ext
+        .cascades
+        .unwrap_or((aabb_scale as u32).trailing_zeros() + 1);
+    check_lens(&j, &root, "")?;
+
+    // Frames, sorted by file_path, those without an image skipped.
+    let entries = j.frames(&root, split)?;
+    let n_frames = entries.len();
+    let outside = match j.get(&root, ALLOW_PATHS_OUTSIDE) {
+        None => false,
+        Some(v) => v
+            .as_bool()
+            .ok_or_else(|| j.wrong(ALLOW_PATHS_OUTSIDE, "true or false", v))?,
+    };
+    let mut listed = Vec::with_capacity(n_frames);
+    let mut seen = std::collections::HashMap::new();
+    for e in entries {
+        let (i, f, fp, c2w) = (e.index, e.value, e.file_path, e.c2w);
+        let prefix = format!("frames[{i}]");
+        check_lens(&j, f, &format!("{prefix}."))?;
+        let fp_field = format!("{prefix}.file_path");
+        check_path(path, &fp_field, fp, outside)?;
+        check_unique(path, &mut seen, &fp_field, fp)?;
+        // The intrinsics once with the size the JSON declares (or 1),
+        // to refuse bad keys before any image is read; the loader derives
+        // them again with the image's size.
+        let declared = declared_size(&j, &root, f, i)?.map(|s| s.unwrap_or(1));
+        frame_intrinsics(&j, &root, f, i, declared)?;
+        if let Some(v) = j.get(f, "bounds") {
+            near_far(&j, v, &format!("{prefix}.bounds"))?;
+        }
+        listed.push((i, fp, f, c2w));
+    }
+    listed.sort_by(|a, b| a.1.cmp(b.1));
+    let frames = listed.iter().map(|&(i, _, _, c2w)| (i, c2w)).collect();
+    Ok(NgpFile {
+        root,
+        scale,
+        offset,
+        aabb,
+        cascades,
+        ext,
+        n_frames,
+        frames,
     })
 }
 
@@ -448,6 +539,15 @@ pub fn write_ngp(path: &Path, d: &Dataset) -> crate::Result<()> {
         },
         "frames": frames,
     });
+    let outside = doc["frames"].as_array().is_some_and(|f| {
+        f.iter()
+            .any(|f| f["file_path"].as_str().is_some_and(|p| p.starts_with("..")))
+    });
+    if outside {
+        // The images stay where they were: say so, or the loader refuses
+        // paths that leave the folder (`super::check_relative`).
+        doc[ALLOW_PATHS_OUTSIDE] = serde_json::json!(true);
+    }
     if let Some(n) = d.ndc {
         doc["ndc"] = serde_json::json!({
             "near": n.near as f64, "fx_ndc": n.fx_ndc as f64, "fy_ndc": n.fy_ndc as f64,
@@ -549,33 +649,35 @@ fn lookup(
     Ok(j.opt_number(root, key, "")?.map(|x| (x, key.to_string())))
 }
 
-fn frame_intrinsics(
+/// The `w` and `h` the JSON gives frame `i` (the frame's, else the top
+/// level's), each when given; each a positive whole number.
+fn declared_size(
     j: &Json,
     root: &Value,
     frame: &Value,
     i: usize,
-    img: &super::Image,
-    pf: &PendingFrame,
-) -> Result<Intrinsics, DatasetError> {
-    let mut size = [img.width, img.height];
+) -> Result<[Option<u32>; 2], DatasetError> {
+    let mut size = [None, None];
     for (axis, key) in ["w", "h"].iter().enumerate() {
         if let Some((x, field)) = lookup(j, root, frame, i, key)? {
             if !(x >= 1.0 && x.fract() == 0.0 && x <= u32::MAX as f64) {
                 return Err(j.invalid(&field, format!("{x} is not a positive whole pixel count")));
             }
-            size[axis] = x as u32;
+            size[axis] = Some(x as u32);
         }
     }
-    if size != [img.width, img.height] {
-        return Err(DatasetError::ImageSize {
-            json: j.path.to_path_buf(),
-            field: pf.field.clone(),
-            image: pf.image_path.clone(),
-            found: (img.width, img.height),
-            expected: (size[0], size[1]),
-            reference: "the JSON's `w` x `h`".into(),
-        });
-    }
+    Ok(size)
+}
+
+/// Frame `i`'s intrinsics for an image of `size` (checked against the
+/// `w` / `h` keys by the caller).
+fn frame_intrinsics(
+    j: &Json,
+    root: &Value,
+    frame: &Value,
+    i: usize,
+    size: [u32; 2],
+) -> Result<Intrinsics, DatasetError> {
     let (w, h) = (size[0], size[1]);
     // Focal lengths: the frame's keys if it has any, else the top level's.
     let focal = |obj: &Value, prefix: &str| -> Result<[Option<f32>; 2], DatasetError> {

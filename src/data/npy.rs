@@ -30,28 +30,14 @@ pub(crate) struct Array2 {
     pub data: Vec<f64>,
 }
 
-/// Reads a 2-D float array from LLFF's `poses_bounds.npy` at `path`.
-pub(crate) fn read_f64_2d(path: &Path) -> Result<Array2, DatasetError> {
-    read_2d(path, "LLFF poses_bounds.npy")
-}
-
 /// Reads a 2-D float array from the `.npy` file `path`; `what` names it in
 /// the error when it is missing.
 pub(crate) fn read_2d(path: &Path, what: &str) -> Result<Array2, DatasetError> {
-    let bytes = std::fs::read(path).map_err(|source| match source.kind() {
-        std::io::ErrorKind::NotFound => DatasetError::MissingFile {
-            path: path.to_path_buf(),
-            what: what.into(),
-        },
-        _ => DatasetError::Io {
-            path: path.to_path_buf(),
-            source,
-        },
-    })?;
-    parse(path, &bytes)
+    parse(path, &super::read_bytes(path, what)?)
 }
 
-fn parse(path: &Path, bytes: &[u8]) -> Result<Array2, DatasetError> {
+/// Parses the bytes of a `.npy` file (`path` names it in errors).
+pub(crate) fn parse(path: &Path, bytes: &[u8]) -> Result<Array2, DatasetError> {
     let size = bytes.len() as u64;
     let truncated = |field: &str, offset: usize, needed: usize| DatasetError::Truncated {
         path: path.to_path_buf(),

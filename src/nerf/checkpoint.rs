@@ -35,6 +35,10 @@ pub struct Checkpoint {
     pub tensors: BTreeMap<String, Tensor>,
 }
 
+/// The checkpoint format this build writes (`__metadata__.format` is
+/// `vknerf-{FORMAT_VERSION}`) and the newest it reads.
+pub const FORMAT_VERSION: u32 = 1;
+
 fn invalid(path: &Path, what: impl std::fmt::Display) -> Error {
     Error::Invalid(format!("{}: {what}", path.display()))
 }
@@ -48,7 +52,10 @@ impl Checkpoint {
             .map_err(|e| Error::Invalid(format!("checkpoint config: {e}")))?;
         meta.insert("config".into(), Value::String(config));
         meta.insert("step".into(), Value::String(self.step.to_string()));
-        meta.insert("format".into(), Value::String("vknerf-1".into()));
+        meta.insert(
+            "format".into(),
+            Value::String(format!("vknerf-{FORMAT_VERSION}")),
+        );
         for (k, v) in &self.metadata {
             meta.insert(k.clone(), Value::String(v.clone()));
         }
@@ -108,9 +115,10 @@ impl Checkpoint {
                 "not a safetensors file (shorter than its 8-byte header length)",
             ));
         }
-        let head_len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
-        let data_start = 8usize
-            .checked_add(head_len)
+        let head_len = u64::from_le_bytes(bytes[..8].try_into().expect("8 bytes"));
+        let data_start = usize::try_from(head_len)
+            .ok()
+            .and_then(|h| h.checked_add(8))
             .filter(|&e| e <= bytes.len())
             .ok_or_else(|| {
                 invalid(
@@ -138,6 +146,32 @@ impl Checkpoint {
                 .and_then(Value::as_str)
                 .ok_or_else(|| invalid(path, format!("missing field __metadata__.{key}")))
         };
+        // The format first: a newer file's config may not parse here.
+        if let Some(v) = meta.get("format") {
+            let f = v.as_str().unwrap_or_default();
+            match f
+                .strip_prefix("vknerf-")
+                .and_then(|n| n.parse::<u32>().ok())
+            {
+                Some(n) if (1..=FORMAT_VERSION).contains(&n) => {}
+                Some(n) if n > FORMAT_VERSION => {
+                    return Err(invalid(
+                        path,
+                        format!(
+                            "field __metadata__.format: the checkpoint is format {f}, newer \
+                             than this vknerf reads (up to vknerf-{FORMAT_VERSION}); use the \
+                             vknerf that wrote it, or a newer one"
+                        ),
+                    ))
+                }
+                _ => {
+                    return Err(invalid(
+                        path,
+                        format!("field __metadata__.format: {v} is not vknerf-N"),
+                    ))
+                }
+            }
+        }
         let config: ModelConfig = serde_json::from_str(meta_str("config")?)
             .map_err(|e| invalid(path, format!("field __metadata__.config: {e}")))?;
         config
@@ -169,16 +203,19 @@ impl Checkpoint {
                 .and_then(|a| a.iter().map(|v| v.as_u64().map(|x| x as usize)).collect())
                 .filter(|o: &Vec<usize>| o.len() == 2)
                 .ok_or_else(|| field("data_offsets"))?;
-            let n: usize = shape.iter().product();
+            let n = shape
+                .iter()
+                .try_fold(4usize, |a, &d| a.checked_mul(d))
+                .ok_or_else(|| field("shape (its size overflows)"))?;
             let (begin, end) = (offsets[0], offsets[1]);
-            if end < begin || end - begin != 4 * n || end > data.len() {
+            if end < begin || end - begin != n || end > data.len() {
                 return Err(field(
                     "data_offsets (do not match the shape or the file size)",
                 ));
             }
             let values = data[begin..end]
                 .chunks_exact(4)
-                .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+                .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
                 .collect();
             tensors.insert(
                 name.clone(),

@@ -240,11 +240,44 @@ fn checkpoint_seed(ck: &Checkpoint) -> u64 {
         .unwrap_or(0)
 }
 
-/// [`model_from`] a checkpoint file.
+/// [`model_from`] a checkpoint file; an error restoring it names the file.
 pub fn model_from_checkpoint<'c>(
     ctx: &'c Context,
     dataset: &Dataset,
     path: &std::path::Path,
 ) -> Result<Box<dyn Model + 'c>> {
-    model_from(ctx, dataset, &Checkpoint::load(path)?)
+    model_from(ctx, dataset, &Checkpoint::load(path)?).map_err(|e| match e {
+        Error::Invalid(m) if !m.starts_with(&path.display().to_string()) => {
+            Error::Invalid(format!("{}: {m}", path.display()))
+        }
+        other => other,
+    })
+}
+
+/// Checks that the checkpoint `ck` (read from `path`) can resume a run of
+/// `preset`: training resumes with the checkpoint's own configuration, so a
+/// `--preset` naming another one is an error (naming the file, the field
+/// and both presets) rather than silently ignored.
+pub fn check_resume(path: &std::path::Path, ck: &Checkpoint, preset: &str) -> Result<()> {
+    if ck.config.preset != preset {
+        return Err(Error::Invalid(format!(
+            "{}: field __metadata__.config.preset: the checkpoint was trained with preset '{}', \
+             but --preset is '{preset}'; resume with --preset {}, or train afresh without --resume",
+            path.display(),
+            ck.config.preset,
+            ck.config.preset
+        )));
+    }
+    Ok(())
+}
+
+/// [`check_resume`], then [`model_from_checkpoint`]: `vknerf train --resume`.
+pub fn resume_from_checkpoint<'c>(
+    ctx: &'c Context,
+    dataset: &Dataset,
+    path: &std::path::Path,
+    preset: &str,
+) -> Result<Box<dyn Model + 'c>> {
+    check_resume(path, &Checkpoint::load(path)?, preset)?;
+    model_from_checkpoint(ctx, dataset, path)
 }

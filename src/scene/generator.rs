@@ -610,6 +610,11 @@ fn depth_rel(split: Split, i: usize) -> String {
 
 /// Writes a one-channel (`Z`, f32) EXR, ZIP-compressed, atomically.
 pub fn write_depth_exr(path: &Path, width: u32, height: u32, depth: &[f32]) -> Result<()> {
+    write_atomic(path, &depth_exr_bytes(path, width, height, depth)?)
+}
+
+/// The bytes [`write_depth_exr`] writes (`path` names the file in errors).
+pub fn depth_exr_bytes(path: &Path, width: u32, height: u32, depth: &[f32]) -> Result<Vec<u8>> {
     use exr::prelude as ex;
     use exr::prelude::WritableImage;
     let w = width as usize;
@@ -636,18 +641,42 @@ pub fn write_depth_exr(path: &Path, width: u32, height: u32, depth: &[f32]) -> R
         .non_parallel()
         .to_buffered(&mut buf)
         .map_err(|e| Error::Invalid(format!("{}: encoding EXR: {e}", path.display())))?;
-    write_atomic(path, &buf.into_inner())
+    Ok(buf.into_inner())
 }
 
 /// Reads a depth EXR written by [`write_depth_exr`] (channel `Z`):
 /// `(width, height, row-major values)`.
 pub fn read_depth_exr(path: &Path) -> Result<(u32, u32, Vec<f32>)> {
-    use exr::prelude as ex;
-    use exr::prelude::{ReadChannels, ReadLayers, ReadSpecificChannel};
     let bytes = std::fs::read(path).map_err(|source| Error::Io {
         path: path.to_path_buf(),
         source,
     })?;
+    parse_depth_exr(path, &bytes)
+}
+
+/// Decodes the bytes of a depth EXR (`path` names it in errors): a size
+/// over [`crate::data::images::MAX_IMAGE_SIDE`] a side is refused before
+/// the depth buffer is allocated.
+pub fn parse_depth_exr(path: &Path, bytes: &[u8]) -> Result<(u32, u32, Vec<f32>)> {
+    use exr::prelude as ex;
+    use exr::prelude::{ReadChannels, ReadLayers, ReadSpecificChannel};
+    let max = crate::data::images::MAX_IMAGE_SIDE as usize;
+    // The header first: a declared size over the limit is refused before
+    // the decoder sizes its tables and buffers by it.
+    let meta = exr::meta::MetaData::read_from_buffered(std::io::Cursor::new(bytes), false)
+        .map_err(|e| Error::Invalid(format!("{}: reading depth EXR: {e}", path.display())))?;
+    for h in meta.headers.iter() {
+        let size = h.layer_size;
+        if size.width() > max || size.height() > max {
+            return Err(Error::Invalid(format!(
+                "{}: field `dataWindow`: the depth EXR declares {} x {} pixels; vknerf reads \
+                 at most {max} a side",
+                path.display(),
+                size.width(),
+                size.height()
+            )));
+        }
+    }
     let image = ex::read()
         .no_deep_data()
         .largest_resolution_level()
@@ -655,10 +684,18 @@ pub fn read_depth_exr(path: &Path) -> Result<(u32, u32, Vec<f32>)> {
         .required("Z")
         .collect_pixels(
             |res: ex::Vec2<usize>, _: &(ex::ChannelDescription,)| {
-                (res.width(), vec![0f32; res.width() * res.height()])
+                // Too large: an empty buffer, refused below.
+                let n = if res.width() <= max && res.height() <= max {
+                    res.width() * res.height()
+                } else {
+                    0
+                };
+                (res.width(), vec![0f32; n])
             },
             |s: &mut (usize, Vec<f32>), p: ex::Vec2<usize>, (z,): (f32,)| {
-                s.1[p.y() * s.0 + p.x()] = z
+                if let Some(v) = s.1.get_mut(p.y() * s.0 + p.x()) {
+                    *v = z;
+                }
             },
         )
         .first_valid_layer()
@@ -668,5 +705,14 @@ pub fn read_depth_exr(path: &Path) -> Result<(u32, u32, Vec<f32>)> {
         .map_err(|e| Error::Invalid(format!("{}: reading depth EXR: {e}", path.display())))?;
     let size = image.layer_data.size;
     let (_, values) = image.layer_data.channel_data.pixels;
+    if values.len() != size.width() * size.height() {
+        return Err(Error::Invalid(format!(
+            "{}: field `dataWindow`: the depth EXR declares {} x {} pixels; vknerf reads at most \
+             {max} a side",
+            path.display(),
+            size.width(),
+            size.height()
+        )));
+    }
     Ok((size.width() as u32, size.height() as u32, values))
 }

@@ -20,8 +20,8 @@ pub mod motion;
 
 pub use formats::{generate_as, GeneratedFormat, SceneFormat};
 pub use generator::{
-    generate, generate_layout, read_depth_exr, render, write_blender, GenerateOptions,
-    GeneratedScene, Rendered, RenderedView,
+    depth_exr_bytes, generate, generate_layout, parse_depth_exr, read_depth_exr, render,
+    write_blender, GenerateOptions, GeneratedScene, Rendered, RenderedView,
 };
 
 use glam::{DMat3, DVec2, DVec3, Vec3};
