@@ -745,8 +745,8 @@ fn ngp_errors_name_file_and_field() {
     check(&|d| d["frames"] = json!([]), &["no frames"]);
     check(
         &|d| {
-            for f in d["frames"].as_array_mut().unwrap() {
-                f["file_path"] = json!("images/none.png");
+            for (i, f) in d["frames"].as_array_mut().unwrap().iter_mut().enumerate() {
+                f["file_path"] = json!(format!("images/none{i}.png"));
             }
         },
         &["none of the 3 frames has an image file"],

@@ -4,11 +4,13 @@
 //! ```text
 //! vknerf-fuzz list
 //! vknerf-fuzz run TARGET|all [--execs N] [--seed S] [--hang-seconds T] [--out DIR]
+//! vknerf-fuzz replay TARGET FILE
 //! ```
 //!
 //! On top of the library's crashes (panics, errors not naming their file)
-//! it catches two more: an execution running longer than `--hang-seconds`
-//! (a watchdog thread) and a single allocation over [`ALLOC_CAP`] (a global
+//! it catches two more: an execution taking more than `--hang-seconds` of
+//! CPU time (a watchdog thread; CPU time, not wall time, so a starved run on
+//! a loaded machine is no hang) and a single allocation over [`ALLOC_CAP`] (a global
 //! allocator that parks the thread asking for it). Both abort the process after writing the
 //! input to `DIR/TARGET-hang.bin` or `DIR/TARGET-alloc.bin`; panics are
 //! written to `DIR/TARGET-crash-N.bin`. It prints one line per target:
@@ -68,7 +70,7 @@ static ALLOCATOR: Capped = Capped;
 fn usage() -> ! {
     eprintln!(
         "usage: vknerf-fuzz list\n       vknerf-fuzz run TARGET|all [--execs N] [--seed S] \
-         [--hang-seconds T] [--out DIR]"
+         [--hang-seconds T] [--out DIR]\n       vknerf-fuzz replay TARGET FILE"
     );
     std::process::exit(2)
 }
@@ -80,6 +82,15 @@ fn main() {
         Some("list") => {
             for t in &targets {
                 println!("{:<14} {}", t.name, t.about);
+            }
+        }
+        Some("replay") => {
+            let (Some(which), Some(file)) = (args.get(1), args.get(2)) else {
+                usage()
+            };
+            match targets.iter().find(|t| t.name == which) {
+                Some(t) => replay(t, file),
+                None => usage(),
             }
         }
         Some("run") => {
@@ -122,6 +133,39 @@ fn main() {
     }
 }
 
+/// The CPU time this process has used, seconds (user + system, from
+/// `/proc/self/stat`; 0 where it cannot be read).
+fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    // The fields after the command name's closing parenthesis: utime and
+    // stime are the 12th and 13th of them, in clock ticks (100 a second).
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<f64> = rest
+        .split_whitespace()
+        .skip(11)
+        .take(2)
+        .map(|x| x.parse().unwrap_or(0.0))
+        .collect();
+    f.iter().sum::<f64>() / 100.0
+}
+
+/// Parses the file `path` with `t` once, printing the outcome and the time
+/// it took (to look at a crash's input).
+fn replay(t: &vknerf::fuzz::Target, path: &str) {
+    let bytes = std::fs::read(path).unwrap_or_else(|e| {
+        eprintln!("{path}: {e}");
+        std::process::exit(2)
+    });
+    let start = Instant::now();
+    let r = (t.parse)(&bytes);
+    println!(
+        "{}: {:?} in {:.3} s",
+        t.name,
+        r,
+        start.elapsed().as_secs_f64()
+    );
+}
+
 /// Runs one target with the watchdog and the allocation cap; returns its
 /// crash count.
 fn run_one(
@@ -130,22 +174,28 @@ fn run_one(
     hang: f64,
     out: &PathBuf,
 ) -> u64 {
-    // The input now running and when it started (ms since `t0`).
+    // The input now running and its index.
     let current: Arc<Mutex<Vec<u8>>> = Arc::new(Mutex::new(Vec::new()));
     let started = Arc::new(AtomicU64::new(u64::MAX));
-    let t0 = Instant::now();
     let done = Arc::new(AtomicBool::new(false));
     let watchdog = {
         let (current, started, done, out) =
             (current.clone(), started.clone(), done.clone(), out.clone());
         let name = t.name;
         std::thread::spawn(move || {
+            // The CPU time the process spent on the execution now running
+            // (the loop is its only busy thread), so that a run starved by
+            // a loaded machine is not taken for a hang.
+            let (mut seen, mut cpu_at_start) = (u64::MAX, cpu_seconds());
             while !done.load(Ordering::SeqCst) {
                 std::thread::sleep(Duration::from_millis(200));
                 let s = started.load(Ordering::SeqCst);
-                let now = t0.elapsed().as_millis() as u64;
+                let cpu = cpu_seconds();
+                if s != seen {
+                    (seen, cpu_at_start) = (s, cpu);
+                }
                 let over = OVER_CAP.load(Ordering::SeqCst);
-                if over || (s != u64::MAX && now.saturating_sub(s) as f64 > hang * 1000.0) {
+                if over || (s != u64::MAX && cpu - cpu_at_start > hang) {
                     let what = if over { "alloc" } else { "hang" };
                     let input = current.lock().map(|c| c.clone()).unwrap_or_default();
                     let _ = std::fs::create_dir_all(&out);
@@ -156,7 +206,7 @@ fn run_one(
                         if over {
                             format!("an allocation over {ALLOC_CAP} bytes")
                         } else {
-                            format!("an execution ran over {hang} s")
+                            format!("an execution took over {hang} s of CPU time")
                         },
                         file.display()
                     );
@@ -166,12 +216,12 @@ fn run_one(
         })
     };
     let start = Instant::now();
-    let report = vknerf::fuzz::run(t, opts, |_, input| {
+    let report = vknerf::fuzz::run(t, opts, |exec, input| {
         if let Ok(mut c) = current.lock() {
             c.clear();
             c.extend_from_slice(input);
         }
-        started.store(t0.elapsed().as_millis() as u64, Ordering::SeqCst);
+        started.store(exec, Ordering::SeqCst);
     });
     let secs = start.elapsed().as_secs_f64();
     done.store(true, Ordering::SeqCst);
