@@ -252,7 +252,7 @@ pub fn run(target: &Target, opts: &Options, mut before: impl FnMut(u64, &[u8])) 
                 (!message.contains(target.file))
                     .then(|| format!("the error does not name {}: {message}", target.file))
             }
-            Err(payload) => Some(format!("panic: {}", panic_message(&payload))),
+            Err(payload) => Some(format!("panic: {}", panic_message(&*payload))),
         };
         if let Some(reason) = crash {
             report.crash_count += 1;
@@ -282,7 +282,7 @@ fn shape_of(message: &str) -> String {
         .collect()
 }
 
-fn panic_message(payload: &Box<dyn std::any::Any + Send>) -> String {
+fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
     if let Some(s) = payload.downcast_ref::<&str>() {
         s.to_string()
     } else if let Some(s) = payload.downcast_ref::<String>() {

@@ -41,6 +41,11 @@ fn write_json(p: &Path, v: &Value) {
     std::fs::write(p, serde_json::to_vec_pretty(v).unwrap()).unwrap();
 }
 
+/// A case that sets one JSON field: its name, the words its error must
+/// hold, the field's JSON pointer, the value, and the bare token (`NaN`)
+/// that replaces the string `"MARK"` in the written file, if any.
+type FieldCase<'a> = (&'a str, &'a [&'a str], &'a str, Value, Option<&'a str>);
+
 /// Sets the value at the JSON pointer `pointer` (its parent must exist).
 fn put(v: &mut Value, pointer: &str, value: Value) {
     let (parent, key) = pointer.rsplit_once('/').unwrap();
@@ -266,7 +271,7 @@ fn blender_and_image_corpus() {
     );
     // One field set to a value (a JSON pointer; a bare token such as NaN,
     // which JSON cannot hold, replaces the string "MARK"), each a case.
-    let fields: &[(&str, &[&str], &str, Value, Option<&str>)] = &[
+    let fields: &[FieldCase] = &[
         (
             "frames is an object",
             &["`frames`", "an array"],

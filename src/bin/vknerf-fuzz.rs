@@ -17,7 +17,7 @@
 //! executions, seconds, executions per second, crashes.
 
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -172,15 +172,19 @@ fn run_one(
     t: &vknerf::fuzz::Target,
     opts: &vknerf::fuzz::Options,
     hang: f64,
-    out: &PathBuf,
+    out: &Path,
 ) -> u64 {
     // The input now running and its index.
     let current: Arc<Mutex<Vec<u8>>> = Arc::new(Mutex::new(Vec::new()));
     let started = Arc::new(AtomicU64::new(u64::MAX));
     let done = Arc::new(AtomicBool::new(false));
     let watchdog = {
-        let (current, started, done, out) =
-            (current.clone(), started.clone(), done.clone(), out.clone());
+        let (current, started, done, out) = (
+            current.clone(),
+            started.clone(),
+            done.clone(),
+            out.to_path_buf(),
+        );
         let name = t.name;
         std::thread::spawn(move || {
             // The CPU time the process spent on the execution now running
