@@ -753,7 +753,8 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             // checkpoint's steps, --seconds S its training seconds.
             let mut prior_seconds = 0.0;
             let mut trainer = if *resume {
-                let (ck, from) = Checkpoint::load_or_previous(&ckpt)?;
+                let (model, ck, from) =
+                    model::resume_from_checkpoint(&ctx, &train, &ckpt, preset)?;
                 prior_seconds = run::checkpoint_train_seconds(&ck);
                 println!(
                     "resuming from {} at step {} ({:.1} s trained)",
@@ -761,7 +762,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     ck.step,
                     prior_seconds
                 );
-                model::model_from(&ctx, &train, &ck)?
+                model
             } else {
                 model::new_model(&ctx, &train, &cfg, *seed)?
             };

@@ -252,11 +252,55 @@ fn checkpoint_seed(ck: &Checkpoint) -> u64 {
 
 /// [`model_from`] a checkpoint file, or where it is missing or corrupt the
 /// previous checkpoint kept beside it, saying so on stderr
-/// ([`Checkpoint::load_or_previous`]).
+/// ([`Checkpoint::load_or_previous`]); an error restoring it names the file.
 pub fn model_from_checkpoint<'c>(
     ctx: &'c Context,
     dataset: &Dataset,
     path: &std::path::Path,
 ) -> Result<Box<dyn Model + 'c>> {
-    model_from(ctx, dataset, &Checkpoint::load_or_previous(path)?.0)
+    let (ck, from) = Checkpoint::load_or_previous(path)?;
+    model_from(ctx, dataset, &ck).map_err(|e| naming_file(&from, e))
+}
+
+/// `e` with `path` in front of its message where it does not name it yet.
+pub fn naming_file(path: &std::path::Path, e: Error) -> Error {
+    match e {
+        Error::Invalid(m) if !m.starts_with(&path.display().to_string()) => {
+            Error::Invalid(format!("{}: {m}", path.display()))
+        }
+        other => other,
+    }
+}
+
+/// Checks that the checkpoint `ck` (read from `path`) can resume a run of
+/// `preset`: training resumes with the checkpoint's own configuration, so a
+/// `--preset` naming another one is an error (naming the file, the field
+/// and both presets) rather than silently ignored.
+pub fn check_resume(path: &std::path::Path, ck: &Checkpoint, preset: &str) -> Result<()> {
+    if ck.config.preset != preset {
+        return Err(Error::Invalid(format!(
+            "{}: field __metadata__.config.preset: the checkpoint was trained with preset '{}', \
+             but --preset is '{preset}'; resume with --preset {}, or train afresh without --resume",
+            path.display(),
+            ck.config.preset,
+            ck.config.preset
+        )));
+    }
+    Ok(())
+}
+
+/// `vknerf train --resume`: the checkpoint at `path` (or the previous one
+/// kept beside it), checked against `preset` ([`check_resume`]), and the
+/// model rebuilt from it; returns the checkpoint too (its step and
+/// training seconds) and the file it came from.
+pub fn resume_from_checkpoint<'c>(
+    ctx: &'c Context,
+    dataset: &Dataset,
+    path: &std::path::Path,
+    preset: &str,
+) -> Result<(Box<dyn Model + 'c>, Checkpoint, std::path::PathBuf)> {
+    let (ck, from) = Checkpoint::load_or_previous(path)?;
+    check_resume(&from, &ck, preset)?;
+    let model = model_from(ctx, dataset, &ck).map_err(|e| naming_file(&from, e))?;
+    Ok((model, ck, from))
 }
