@@ -579,6 +579,16 @@ pub struct ModelConfig {
     /// each sample warped by its image's code into the canonical field.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub deformation: Option<DeformationConfig>,
+    /// Reproducible training (`vknerf train --deterministic`): every
+    /// gradient reduction runs in a fixed order (no float atomics, partial
+    /// copies added in a fixed order, their count fixed per device type
+    /// rather than by the CPU's thread count), so two runs of the same steps
+    /// from the same seed on the same device and driver give bit-identical
+    /// checkpoints (docs/reliability.md, "Reproducible training"). Kept in
+    /// checkpoints, so a resumed run stays reproducible. Off: the fastest
+    /// reductions the device has (float atomics), whose order varies.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub deterministic: bool,
 }
 
 impl ModelConfig {
@@ -642,6 +652,7 @@ impl ModelConfig {
             dense: None,
             appearance: None,
             deformation: None,
+            deterministic: false,
         }
     }
 
@@ -1120,8 +1131,49 @@ impl ModelConfig {
         "fourier",
     ];
 
+    /// The parts [`ModelConfig::deterministic`] covers: the hash-grid
+    /// presets' table, networks and optimiser. Refused, naming the kernel that
+    /// has only float atomics: a dense model (its weight gradient), appearance
+    /// codes and the deformation's warp codes (their gradients).
+    fn validate_deterministic(&self) -> Result<()> {
+        let unsupported = if self.dense.is_some() {
+            Some((
+                format!("the dense preset '{}'", self.preset),
+                "the dense MLP's weight gradient (kernels::dense)",
+            ))
+        } else if self.deformation.is_some() {
+            Some((
+                format!("the deformable preset '{}'", self.preset),
+                "the warp codes' gradient (glsl/deform_encode_backward.comp)",
+            ))
+        } else if self.appearance.is_some() {
+            Some((
+                "appearance codes".to_string(),
+                "the appearance codes' gradient (glsl/appearance_backward.comp)",
+            ))
+        } else {
+            None
+        };
+        match unsupported {
+            Some((what, kernel)) => Err(Error::Invalid(format!(
+                "deterministic training does not cover {what} yet: {kernel} adds with float \
+                 atomics, whose order varies from run to run; train without --deterministic \
+                 (ModelConfig.deterministic = false){}",
+                if self.appearance.is_some() && self.dense.is_none() {
+                    " or without --appearance"
+                } else {
+                    ""
+                }
+            ))),
+            None => Ok(()),
+        }
+    }
+
     /// Checks that the pieces fit together; the message says what to change.
     pub fn validate(&self) -> Result<()> {
+        if self.deterministic {
+            self.validate_deterministic()?;
+        }
         if let Some(d) = &self.deformation {
             if self.dense.is_some() || self.contraction {
                 return Err(Error::Invalid(format!(

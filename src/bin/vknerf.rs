@@ -268,6 +268,14 @@ enum Command {
         /// Seed for initialisation and sampling.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Reproducible training: gradients summed in a fixed order (no float
+        /// atomics), so two runs of the same --steps with the same --seed on
+        /// the same device and driver write bit-identical checkpoints (a
+        /// --seconds budget is not reproducible: the step count varies).
+        /// Slower; hash-grid presets without --appearance only. Stored in the
+        /// checkpoint (--resume keeps it).
+        #[arg(long)]
+        deterministic: bool,
         /// Score every N-th held-out view after training (0: none).
         #[arg(long, default_value_t = 1)]
         eval_every: usize,
@@ -592,6 +600,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             checkpoint_every,
             log_every,
             seed,
+            deterministic,
             eval_every,
             coarse_samples,
             fine_samples,
@@ -677,12 +686,20 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 }
                 None => {}
             }
+            cfg.deterministic = *deterministic;
             let ckpt = out.join("checkpoint.safetensors");
             let mut trainer = if *resume {
                 model::model_from_checkpoint(&ctx, &train, &ckpt)?
             } else {
                 model::new_model(&ctx, &train, &cfg, *seed)?
             };
+            if *deterministic && !trainer.config().deterministic {
+                return Err(vknerf::Error::Invalid(format!(
+                    "--deterministic: {} was trained without it, and --resume keeps the \
+                     checkpoint's setting; drop --deterministic or start a new run",
+                    ckpt.display()
+                )));
+            }
             println!("model {}", trainer.config().summary());
             if let Some(sizes) = trainer.sizes_summary() {
                 println!("sizes {sizes} (--batch-samples changes the batch)");

@@ -209,6 +209,21 @@ fn default_partial_groups(info: &crate::vk::DeviceInfo) -> u32 {
     threads.clamp(1, PARTIALS_MAX_GROUPS)
 }
 
+/// Partial copies per level block of [`HashEncoding::deterministic`]: fixed
+/// per device type, not taken from the thread count (`LP_NUM_THREADS`, the
+/// core count) nor from `VKNERF_HASH_PARTIALS`, because the number of copies
+/// sets which samples are added together first and so the rounding of the
+/// sums. On a CPU device 4 (lavapipe, 2 threads, Instant-NGP's grid: 506 ms
+/// against 446 ms for 2 copies, see [`default_partial_groups`]), elsewhere
+/// [`PARTIALS_MAX_GROUPS`] (a GPU needs many workgroups).
+pub fn deterministic_partial_groups(info: &crate::vk::DeviceInfo) -> u32 {
+    if info.device_type == "CPU" {
+        4
+    } else {
+        PARTIALS_MAX_GROUPS
+    }
+}
+
 /// One lane-per-sample level block of [`TableGradVariant::Partials`].
 #[derive(Debug, Clone, Copy)]
 struct PartialBlock {
@@ -350,6 +365,36 @@ impl HashEncoding {
             variant,
             Mapping::LanePerSample,
             (block, default_partial_groups(ctx.info())),
+            output,
+        )
+    }
+
+    /// The reproducible encoding (`ModelConfig::deterministic`):
+    /// [`TableGradVariant::Partials`] on the lane-per-sample mapping (on any
+    /// device, a GPU included: the level-per-invocation kernels have only
+    /// atomic scatters), the forward writing in `output` layout, with
+    /// [`deterministic_partial_groups`] copies per block, so the order of
+    /// every addition into the table's gradient is fixed by the batch alone.
+    /// Fails, naming what is missing, where the configuration or the device
+    /// does not allow the lane mapping or the partials kernel.
+    pub fn deterministic(
+        ctx: &Context,
+        config: &HashGridConfig,
+        output: BatchLayout,
+    ) -> Result<Self> {
+        if !Mapping::lane_supports(config) {
+            return Err(Error::Invalid(format!(
+                "deterministic training: the hash grid's fixed-order gradient runs on the                  lane-per-sample kernels, which need n_features_per_level = 2 and n_levels <=                  {LANE_MAX_LEVELS} (got {} and {}); train without --deterministic",
+                config.n_features_per_level, config.n_levels
+            )));
+        }
+        let info = ctx.info();
+        Self::build(
+            ctx,
+            config,
+            TableGradVariant::Partials,
+            Mapping::LanePerSample,
+            (lane_block(info), deterministic_partial_groups(info)),
             output,
         )
     }

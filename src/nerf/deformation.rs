@@ -115,7 +115,13 @@ impl Deformation {
         let train_capacity = train_capacity.min(capacity).max(reg);
         let capacity = capacity.max(train_capacity);
         let net = &config.network;
-        let network = Network::new(ctx, net, train_capacity, BatchLayout::Rows)?;
+        let network = Network::new(
+            ctx,
+            net,
+            train_capacity,
+            BatchLayout::Rows,
+            model.deterministic,
+        )?;
         let mut init = net.init_params(rng);
         let last = net.layer_offset(net.n_layers() - 1);
         let bound = {

@@ -5,12 +5,13 @@
 //! `record_forward` (encode, density MLP, glue, colour MLP),
 //! `record_backward` (the same in reverse), `record_adam`.
 
+use crate::codegen::mlp::GradVariant;
 use crate::error::{Error, Result};
 use crate::kernels::adam::Adam;
 use crate::kernels::appearance::AppearanceKernels;
 use crate::kernels::field_glue::{CodeBuffers, FieldGlue};
 use crate::kernels::hash_encode::{HashEncoding, Mapping, TableGradVariant};
-use crate::kernels::mlp::FusedMlp;
+use crate::kernels::mlp::{FusedMlp, GradReduction};
 use crate::kernels::mlp_fast::{GeneratedMlp, GradTuning, MlpBuffers};
 use crate::kernels::scene_contract::SceneContract;
 use crate::kernels::sh_encode::SphericalHarmonics;
@@ -39,20 +40,30 @@ impl Network {
     }
 
     /// `input`: the layout of the input it reads ([`BatchLayout::Quads`] only
-    /// for the generated kernels).
+    /// for the generated kernels). `deterministic`: the weight gradient summed
+    /// from per-workgroup partials in a fixed order, not with float atomics
+    /// ([`ModelConfig::deterministic`]).
     pub(crate) fn new(
         ctx: &Context,
         cfg: &MlpConfig,
         capacity: u32,
         input: BatchLayout,
+        deterministic: bool,
     ) -> Result<Self> {
         if Self::generated_on(ctx) {
             let tuning = GradTuning::for_network(ctx, Some(cfg));
             let mut m = GeneratedMlp::with_input_layout(ctx, cfg, tuning, input)?;
             m.reserve(ctx, capacity)?;
+            if deterministic {
+                m.set_grad_variant(GradVariant::Partials)?;
+            }
             Ok(Network::Generated(Box::new(m)))
         } else if input == BatchLayout::Rows {
-            Ok(Network::Fused(Box::new(FusedMlp::new(ctx, cfg)?)))
+            let mut m = FusedMlp::new(ctx, cfg)?;
+            if deterministic {
+                m.set_grad_reduction(ctx, GradReduction::Partials)?;
+            }
+            Ok(Network::Fused(Box::new(m)))
         } else {
             Err(Error::Invalid(format!(
                 "field: the fused MLP reads its input in rows, not {input:?}"
@@ -460,16 +471,21 @@ impl Field {
             footprint_weighting: config.encoding.footprint_weighting || window,
             ..config.encoding
         };
-        let hash = HashEncoding::with_output_layout(
-            ctx,
-            &encoding,
-            TableGradVariant::for_device(ctx),
-            mapping,
-            encoded_layout,
-        )?;
+        let hash = if config.deterministic {
+            HashEncoding::deterministic(ctx, &encoding, encoded_layout)?
+        } else {
+            HashEncoding::with_output_layout(
+                ctx,
+                &encoding,
+                TableGradVariant::for_device(ctx),
+                mapping,
+                encoded_layout,
+            )?
+        };
         let train_n = train_capacity.min(capacity);
-        let density = Network::new(ctx, &config.network, train_n, encoded_layout)?;
-        let color = Network::new(ctx, &config.rgb_network, train_n, BatchLayout::Rows)?;
+        let det = config.deterministic;
+        let density = Network::new(ctx, &config.network, train_n, encoded_layout, det)?;
+        let color = Network::new(ctx, &config.rgb_network, train_n, BatchLayout::Rows, det)?;
         let sh = SphericalHarmonics::new(ctx, config.dir_encoding.degree)?;
         let n_sh = config.dir_encoding.degree.pow(2);
         let glue = FieldGlue::new(ctx, config.glue())?;
