@@ -11,8 +11,8 @@ use vknerf::oracle::gradcheck::{assert_gradients, central_difference, weighted_s
 use vknerf::oracle::hash_encode::{
     self as oracle, erf, footprint_weight, grid_hash, hash_encode_backward_position,
     hash_encode_backward_position_footprint, hash_encode_backward_table,
-    hash_encode_backward_table_footprint, hash_encode_forward, hash_encode_forward_footprint,
-    levels,
+    hash_encode_backward_table_fixed, hash_encode_backward_table_footprint, hash_encode_forward,
+    hash_encode_forward_footprint, levels,
 };
 use vknerf::rng::Rng;
 use vknerf::vk::{Buffer, Context};
@@ -476,6 +476,74 @@ fn backward_table_partials_matches_oracle() {
                     .all(|(a, b)| a.to_bits() == b.to_bits()),
                 "{what}: a second run differs"
             );
+        }
+    }
+    common::finish(ctx);
+}
+
+/// The fixed-point variant ([`TableGradVariant::FixedPoint`], reproducible
+/// training) on both mappings, against the float oracle with
+/// the atomic variants' tolerance and against its own oracle
+/// (`hash_encode_backward_table_fixed`: the same integer sums) within the
+/// fixed-point rounding: the final f32 rounding of the sum and of its
+/// addition to `d_table` (2 u of the entry's sum of |terms|), the lane
+/// kernel's float merge of up to 8 lanes' terms (8 u) and the kernel's corner
+/// weights against Rust's (a few u), so 2^-20 of the sum of |terms|, plus
+/// 2^-49 for each term below 2^-25 (at most n * 8 terms per entry). The
+/// result must not change from run to run, and a second run must find the
+/// accumulators zeroed again.
+#[test]
+fn backward_table_fixed_point_matches_oracle() {
+    let ctx = common::context();
+    assert!(
+        ctx.info().int64_atomics,
+        "lavapipe has 64-bit buffer atomics"
+    );
+    let mut rng = Rng::new(44);
+    // F = 2 on every mapping and size; F = 1 and 4 (level per invocation
+    // only) on the smaller sizes, to keep the test short.
+    for features in [1, 2, 4] {
+        let cfg = test_config(features);
+        let sizes: &[usize] = if features == 2 {
+            &common::ODD_SIZES
+        } else {
+            &common::ODD_SIZES[..3]
+        };
+        for enc in encodings(&ctx, &cfg, TableGradVariant::FixedPoint) {
+            assert_eq!(enc.variant(), TableGradVariant::FixedPoint);
+            for &n in sizes {
+                let pos = positions(&mut rng, n);
+                let d_out = rng.vec(n * enc.n_output_dims(), -1.0, 1.0);
+                let start = start_table(&mut rng, n, enc.n_params());
+                let got = backward_table(&ctx, &enc, &pos, &d_out, &start);
+                let what = format!(
+                    "d_table FixedPoint {:?}/{} F={features} n={n}",
+                    enc.mapping(),
+                    enc.lane_block()
+                );
+                check_table_gradient(&what, &cfg, &pos, &d_out, &start, &got);
+                let mut want = start.clone();
+                hash_encode_backward_table_fixed(&cfg, &pos, None, &d_out, &mut want);
+                let abs_d_out: Vec<f32> = d_out.iter().map(|v| v.abs()).collect();
+                let mut abs_sum: Vec<f32> = start.iter().map(|v| v.abs()).collect();
+                hash_encode_backward_table(&cfg, &pos, &abs_d_out, &mut abs_sum);
+                let atol = 8.0 * n as f64 * 2f64.powi(-49);
+                for (i, ((&g, &w), &s)) in got.iter().zip(&want).zip(&abs_sum).enumerate() {
+                    let d = (g as f64 - w as f64).abs();
+                    assert!(
+                        d <= 2f64.powi(-20) * s as f64 + atol,
+                        "{what}: [{i}] got {g}, fixed-point oracle {w}, |diff| {d:.3e} > \
+                         2^-20 * {s} + {atol:.1e}"
+                    );
+                }
+                let again = backward_table(&ctx, &enc, &pos, &d_out, &start);
+                assert!(
+                    got.iter()
+                        .zip(&again)
+                        .all(|(a, b)| a.to_bits() == b.to_bits()),
+                    "{what}: a second run differs"
+                );
+            }
         }
     }
     common::finish(ctx);

@@ -80,6 +80,16 @@ push_constants! {
     }
 }
 
+push_constants! {
+    /// Mirrors `Push` in `glsl/hash_encode_bwd_fixed_sum.comp`.
+    pub struct HashEncodeFixedSumPush {
+        /// First value of the dispatch.
+        pub base: u32,
+        /// Values in total (`n_params`).
+        pub count: u32,
+    }
+}
+
 /// How invocations map to the work.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Mapping {
@@ -172,7 +182,20 @@ pub enum TableGradVariant {
     /// from run to run. [`Mapping::LanePerSample`] only. G is a tuning knob
     /// ([`HashEncoding::with_partial_groups`], `VKNERF_HASH_PARTIALS`).
     Partials,
+    /// 64-bit fixed-point integer atomics (`shaderBufferInt64Atomics`): each
+    /// contribution scaled by 2^48 and rounded (glsl/common/fixed_point.glsl),
+    /// added with `atomicAdd` on int64 accumulators the encoding owns, then
+    /// converted and added into `d_table` (`glsl/hash_encode_bwd_fixed_sum.comp`).
+    /// Integer addition is associative, so the sum does not depend on the
+    /// order the invocations run in: the same from run to run, on either
+    /// mapping. Contributions below 2^-25 in magnitude are rounded by at most
+    /// 2^-49 each; the sum's range is +-2^15 (see the GLSL).
+    FixedPoint,
 }
+
+/// Fixed-point scale of [`TableGradVariant::FixedPoint`]: values are stored
+/// as `round(v * 2^FIXED_BITS)` (`FIXED_BITS` in glsl/common/fixed_point.glsl).
+pub use crate::oracle::hash_encode::FIXED_BITS;
 
 /// Most partial copies (workgroups) per level block of [`TableGradVariant::Partials`].
 pub const PARTIALS_MAX_GROUPS: u32 = 64;
@@ -255,14 +278,16 @@ impl TableGradVariant {
     /// interleaved runs) it took 385-430 ms against FloatAtomic's 337-360 ms
     /// when the atomics ran at their best, though FloatAtomic also spent whole
     /// runs at 625-700 ms where Partials stayed at 400-500 ms; CompareSwap
-    /// took 810-1000 ms. `VKNERF_HASH_GRAD=atomic|cas|partials` overrides it
-    /// (for tuning runs; `atomic` only where the device has float atomics).
+    /// took 810-1000 ms. `VKNERF_HASH_GRAD=atomic|cas|partials|fixed` overrides it
+    /// (for tuning runs; `atomic` only where the device has float atomics,
+    /// `fixed` where it has 64-bit buffer atomics).
     pub fn for_device(ctx: &Context) -> Self {
         let atomic = ctx.info().float_atomic_add;
         match std::env::var("VKNERF_HASH_GRAD").as_deref() {
             Ok("atomic") if atomic => return TableGradVariant::FloatAtomic,
             Ok("cas") => return TableGradVariant::CompareSwap,
             Ok("partials") => return TableGradVariant::Partials,
+            Ok("fixed") if ctx.info().int64_atomics => return TableGradVariant::FixedPoint,
             _ => {}
         }
         if atomic {
@@ -291,6 +316,10 @@ pub struct HashEncoding {
     max_groups: u32,
     /// [`TableGradVariant::Partials`] only.
     partials: Option<PartialTables>,
+    /// [`TableGradVariant::FixedPoint`] only: the int64 accumulators
+    /// `[n_params]` (zero between uses) and the kernel that adds them into
+    /// `d_table`.
+    fixed: Option<(Buffer, Pipeline)>,
     /// What the footprint binding holds for a plain grid (never read there).
     no_footprint: Buffer,
 }
@@ -369,26 +398,39 @@ impl HashEncoding {
         )
     }
 
-    /// The reproducible encoding (`ModelConfig::deterministic`):
-    /// [`TableGradVariant::Partials`] on the lane-per-sample mapping (on any
-    /// device, a GPU included: the level-per-invocation kernels have only
-    /// atomic scatters), the forward writing in `output` layout, with
-    /// [`deterministic_partial_groups`] copies per block, so the order of
-    /// every addition into the table's gradient is fixed by the batch alone.
-    /// Fails, naming what is missing, where the configuration or the device
-    /// does not allow the lane mapping or the partials kernel.
+    /// The reproducible encoding (`ModelConfig::deterministic`), the forward
+    /// writing in `output` layout: [`TableGradVariant::FixedPoint`] on the
+    /// device's mapping where it has 64-bit buffer atomics, else
+    /// [`TableGradVariant::Partials`] on the lane-per-sample mapping with
+    /// [`deterministic_partial_groups`] copies per block. Either way the
+    /// table's gradient does not depend on the order the invocations run in.
+    /// Fails, naming what is missing, where neither is possible.
     pub fn deterministic(
         ctx: &Context,
         config: &HashGridConfig,
         output: BatchLayout,
     ) -> Result<Self> {
+        let info = ctx.info();
+        if info.int64_atomics {
+            return Self::build(
+                ctx,
+                config,
+                TableGradVariant::FixedPoint,
+                Mapping::for_device(ctx, config),
+                (lane_block(info), default_partial_groups(info)),
+                output,
+            );
+        }
         if !Mapping::lane_supports(config) {
-            return Err(Error::Invalid(format!(
-                "deterministic training: the hash grid's fixed-order gradient runs on the                  lane-per-sample kernels, which need n_features_per_level = 2 and n_levels <=                  {LANE_MAX_LEVELS} (got {} and {}); train without --deterministic",
-                config.n_features_per_level, config.n_levels
+            return Err(Error::Limit(format!(
+                "deterministic training: {} has no 64-bit buffer atomics \
+                 (shaderBufferInt64Atomics) for the fixed-point table gradient, and the \
+                 fixed-order partials need the lane-per-sample kernels, which need \
+                 n_features_per_level = 2 and n_levels <= {LANE_MAX_LEVELS} (got {} and {}); \
+                 train without --deterministic",
+                info.name, config.n_features_per_level, config.n_levels
             )));
         }
-        let info = ctx.info();
         Self::build(
             ctx,
             config,
@@ -456,6 +498,25 @@ impl HashEncoding {
                 info.name
             )));
         }
+        if variant == TableGradVariant::FixedPoint {
+            if !info.int64_atomics {
+                return Err(Error::Limit(format!(
+                    "hash encoding: {} has no 64-bit buffer atomics (shaderBufferInt64Atomics), \
+                     which TableGradVariant::FixedPoint needs; use TableGradVariant::Partials",
+                    info.name
+                )));
+            }
+            let bytes = 8 * config.n_params() as u64;
+            if bytes > info.max_storage_buffer_range {
+                return Err(Error::Limit(format!(
+                    "hash encoding: TableGradVariant::FixedPoint's accumulators take {bytes} bytes \
+                     (8 per table value), over the device's storage-buffer range \
+                     (maxStorageBufferRange, {} bytes); lower log2_hashmap_size or use \
+                     TableGradVariant::Partials",
+                    info.max_storage_buffer_range
+                )));
+            }
+        }
         if config.n_levels > info.max_workgroup_count[1] {
             return Err(Error::Limit(format!(
                 "hash encoding: {} levels exceed the device's {} workgroups along y",
@@ -514,6 +575,9 @@ impl HashEncoding {
                     TableGradVariant::CompareSwap => {
                         pipeline("hash_encode_bwd_cas", shaders::HASH_ENCODE_BWD_CAS, 5)?
                     }
+                    TableGradVariant::FixedPoint => {
+                        pipeline("hash_encode_bwd_fixed", shaders::HASH_ENCODE_BWD_FIXED, 5)?
+                    }
                     TableGradVariant::Partials => unreachable!("rejected above"),
                 }],
                 vec![pipeline(
@@ -568,6 +632,11 @@ impl HashEncoding {
                         TableGradVariant::CompareSwap => lane(
                             "hash_encode_bwd_cas_lane",
                             shaders::HASH_ENCODE_BWD_CAS_LANE,
+                            4,
+                        )?,
+                        TableGradVariant::FixedPoint => lane(
+                            "hash_encode_bwd_fixed_lane",
+                            shaders::HASH_ENCODE_BWD_FIXED_LANE,
                             4,
                         )?,
                         TableGradVariant::Partials => {
@@ -654,6 +723,28 @@ impl HashEncoding {
         } else {
             None
         };
+        let fixed = if variant == TableGradVariant::FixedPoint {
+            let buffer = ctx.create_buffer(
+                "hash_encode fixed-point accumulators",
+                8 * config.n_params() as u64,
+            )?;
+            // Zero once; the sum kernel zeroes what it consumes.
+            let mut rec = ctx.recorder();
+            rec.fill(&buffer, 0);
+            ctx.submit(rec)?;
+            let sum = ctx.create_pipeline(
+                &PipelineDesc::new(
+                    "hash_encode_bwd_fixed_sum",
+                    shaders::HASH_ENCODE_BWD_FIXED_SUM,
+                    2,
+                )
+                .push::<HashEncodeFixedSumPush>()
+                .local_size([wg, 1, 1]),
+            )?;
+            Some((buffer, sum))
+        } else {
+            None
+        };
         Ok(HashEncoding {
             config: *config,
             levels,
@@ -667,6 +758,7 @@ impl HashEncoding {
             backward_position,
             max_groups: info.max_workgroup_count[0],
             partials,
+            fixed,
             no_footprint: ctx.create_buffer("hash_encode no footprint", 16)?,
         })
     }
@@ -860,6 +952,9 @@ impl HashEncoding {
         self.check("positions", positions, 3 * n as u64)?;
         self.check("d_out", d_out, n as u64 * self.n_output_dims() as u64)?;
         self.check("d_table", d_table, self.n_params() as u64)?;
+        if let Some((acc, sum)) = &self.fixed {
+            return self.record_fixed(rec, (acc, sum), positions, fp, d_out, d_table, n);
+        }
         match self.mapping {
             Mapping::LevelPerInvocation => self.dispatch_chunks(
                 rec,
@@ -890,6 +985,59 @@ impl HashEncoding {
                 ),
             },
         }
+    }
+
+    /// [`TableGradVariant::FixedPoint`]: the scatter into the int64
+    /// accumulators, then their sum into `d_table` (which zeroes them again).
+    #[allow(clippy::too_many_arguments)]
+    fn record_fixed<'a>(
+        &'a self,
+        rec: &mut Recorder<'a>,
+        (acc, sum): (&'a Buffer, &'a Pipeline),
+        positions: &'a Buffer,
+        footprint: &'a Buffer,
+        d_out: &'a Buffer,
+        d_table: &'a Buffer,
+        n: u32,
+    ) -> Result<()> {
+        if n == 0 {
+            return Ok(());
+        }
+        let binds = match self.mapping {
+            Mapping::LevelPerInvocation => vec![
+                Bind::Read(&self.level_buffer),
+                Bind::Read(positions),
+                Bind::Read(d_out),
+                Bind::ReadWrite(acc),
+                Bind::Read(footprint),
+            ],
+            Mapping::LanePerSample => vec![
+                Bind::Read(positions),
+                Bind::Read(d_out),
+                Bind::ReadWrite(acc),
+                Bind::Read(footprint),
+            ],
+        };
+        self.dispatch_chunks(rec, &self.backward_table, n, &binds)?;
+        let count = self.n_params() as u64;
+        let wg = sum.local_size()[0] as u64;
+        let per_dispatch = wg * self.max_groups as u64;
+        let mut base = 0u64;
+        while base < count {
+            let chunk = (count - base).min(per_dispatch);
+            let push = HashEncodeFixedSumPush {
+                base: base as u32,
+                count: count as u32,
+            };
+            rec.dispatch(
+                sum,
+                &[Bind::ReadWrite(acc), Bind::ReadWrite(d_table)],
+                bytemuck::bytes_of(&push),
+                [chunk.div_ceil(wg) as u32, 1, 1],
+            )?;
+            base += chunk;
+        }
+        Ok(())
     }
 
     /// [`TableGradVariant::Partials`]: per level block, the scatter into the

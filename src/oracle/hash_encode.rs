@@ -420,6 +420,76 @@ pub fn hash_encode_backward_table_footprint(
     }
 }
 
+/// Scale of the fixed-point table gradient (`TableGradVariant::FixedPoint`,
+/// glsl/common/fixed_point.glsl): a value is stored as `round(v * 2^48)`.
+pub const FIXED_BITS: u32 = 48;
+
+/// Largest magnitude [`to_fixed`] converts (larger values are clamped), 2^14.
+pub const FIXED_MAX: f32 = 16384.0;
+
+/// `v` as a fixed-point integer, as `to_fixed` in glsl/common/fixed_point.glsl:
+/// clamped to +-[`FIXED_MAX`], times 2^[`FIXED_BITS`], rounded to nearest
+/// (ties to even). Exact for |v| >= 2^-25; smaller values are rounded by at
+/// most 2^-49.
+pub fn to_fixed(v: f32) -> i64 {
+    let scaled = v.clamp(-FIXED_MAX, FIXED_MAX) * (1u64 << FIXED_BITS) as f32;
+    scaled.round_ties_even() as i64
+}
+
+/// A fixed-point sum back as a float (one rounding), as `from_fixed` in the GLSL.
+pub fn from_fixed(x: i64) -> f32 {
+    x as f32 * (1.0 / (1u64 << FIXED_BITS) as f32)
+}
+
+/// [`hash_encode_backward_table_footprint`] as the fixed-point kernels add it
+/// (`glsl/hash_encode_bwd_fixed{,_lane}.comp`, then
+/// `glsl/hash_encode_bwd_fixed_sum.comp`): each term `weight * d` converted
+/// by [`to_fixed`] and summed as integers (so in any order), the sum converted
+/// back by [`from_fixed`] and added to `d_table`. (The lane kernel adds the
+/// terms of lanes sharing a cell as floats before converting them, which
+/// this oracle does not: up to 8 terms, a few f32 roundings.)
+pub fn hash_encode_backward_table_fixed(
+    cfg: &HashGridConfig,
+    positions: &[f32],
+    footprint: Option<&[f32]>,
+    d_out: &[f32],
+    d_table: &mut [f32],
+) {
+    let levels = levels(cfg);
+    let f_count = cfg.n_features_per_level as usize;
+    let width = levels.len() * f_count;
+    let n = positions.len() / 3;
+    assert_eq!(d_out.len(), n * width, "d_out size");
+    assert_eq!(
+        d_table.len(),
+        total_entries(&levels) as usize * f_count,
+        "d_table size"
+    );
+    check_footprint(footprint, n);
+    let mut acc = vec![0i64; d_table.len()];
+    for i in 0..n {
+        let p = sample(positions, i);
+        let lw = level_weights(&levels, footprint, i);
+        for (l, level) in levels.iter().enumerate() {
+            let (grid, frac) = locate(p, level);
+            for c in 0..8 {
+                let (g, weight, _) = corner(grid, frac, c);
+                let row = level.entry(g) as usize * f_count;
+                for f in 0..f_count {
+                    let v = d_out[i * width + l * f_count + f];
+                    let d = if footprint.is_some() { v * lw[l] } else { v };
+                    acc[row + f] = acc[row + f].wrapping_add(to_fixed(weight * d));
+                }
+            }
+        }
+    }
+    for (t, a) in d_table.iter_mut().zip(acc) {
+        if a != 0 {
+            *t += from_fixed(a);
+        }
+    }
+}
+
 /// Backward pass to the positions. `positions`: [n, 3]; `table`: [entries, F];
 /// `d_out`: [n, L * F]. Returns `d_pos`: [n, 3], `d_pos[i, d] = sum over levels
 /// of scale_l * sum over corners of (sum over f of d_out * table) * d weight /

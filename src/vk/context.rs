@@ -276,6 +276,7 @@ impl Context {
         let mut f12 = vk::PhysicalDeviceVulkan12Features::default()
             .buffer_device_address(true)
             .shader_float16(info.float16)
+            .shader_buffer_int64_atomics(info.int64_atomics)
             .scalar_block_layout(true)
             .host_query_reset(true);
         let mut f11 =

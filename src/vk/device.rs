@@ -56,6 +56,10 @@ pub struct DeviceInfo {
     pub subgroup_shuffle: bool,
     /// `shaderFloat16`.
     pub float16: bool,
+    /// `shaderBufferInt64Atomics` (Vulkan 1.2): 64-bit integer atomics on
+    /// storage buffers, which the fixed-point reductions of reproducible
+    /// training use (`TableGradVariant::FixedPoint`).
+    pub int64_atomics: bool,
     /// `pipelineCacheUUID` in hex: names the persisted pipeline cache.
     pub pipeline_cache_uuid: String,
 }
@@ -220,6 +224,7 @@ pub(crate) fn candidates(instance: &ash::Instance) -> Result<Vec<Candidate>> {
                     .supported_operations
                     .contains(vk::SubgroupFeatureFlags::SHUFFLE),
             float16: f12.shader_float16 == vk::TRUE,
+            int64_atomics: f12.shader_buffer_int64_atomics == vk::TRUE,
             pipeline_cache_uuid: props
                 .pipeline_cache_uuid
                 .iter()
