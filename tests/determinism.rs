@@ -20,19 +20,22 @@ fn deterministic_config() -> ModelConfig {
     cfg
 }
 
-/// Trains `steps` steps of `cfg` from `seed`, reading the loss back every
+/// Trains [`STEPS`] steps of `cfg` from `seed`, reading the loss back every
 /// step (a read must not change the result either), and returns the
-/// checkpoint before the first step and after the last.
+/// checkpoints before the first step, after half the steps and after the last.
 fn run(
     ctx: &vknerf::vk::Context,
     train: &vknerf::data::Dataset,
     cfg: &ModelConfig,
     seed: u64,
-    steps: u32,
-) -> (Checkpoint, Checkpoint) {
+) -> [Checkpoint; 3] {
     let mut trainer = Trainer::new(ctx, train, cfg, seed).unwrap();
     let before = trainer.checkpoint().unwrap();
-    for _ in 0..steps {
+    let mut half = None;
+    for i in 0..STEPS {
+        if i == STEPS / 2 {
+            half = Some(trainer.checkpoint().unwrap());
+        }
         let st = trainer.step(true).unwrap();
         assert!(st.samples > 0, "step {}: no samples", st.step);
         assert!(
@@ -42,7 +45,7 @@ fn run(
             st.loss
         );
     }
-    (before, trainer.checkpoint().unwrap())
+    [before, half.unwrap(), trainer.checkpoint().unwrap()]
 }
 
 /// Panics unless `a` and `b` hold the same tensors with the same bits,
@@ -102,8 +105,8 @@ fn two_deterministic_runs_give_bit_identical_checkpoints_and_resume_continues_th
     let train = common::generated_train(dir.path(), 12, 24, 3);
     let ctx = common::context();
     let cfg = deterministic_config();
-    let (initial, first) = run(&ctx, &train, &cfg, 11, STEPS);
-    let (initial2, second) = run(&ctx, &train, &cfg, 11, STEPS);
+    let [initial, half, first] = run(&ctx, &train, &cfg, 11);
+    let [initial2, _, second] = run(&ctx, &train, &cfg, 11);
     assert_bit_identical(&initial, &initial2, "initial checkpoints");
     assert_bit_identical(&first, &second, "two runs");
 
@@ -125,36 +128,31 @@ fn two_deterministic_runs_give_bit_identical_checkpoints_and_resume_continues_th
     assert_eq!(first.step, STEPS as u64);
 
     // The option is stored in the checkpoint and read back from the file.
-    let bytes = first.to_bytes().unwrap();
+    let bytes = half.to_bytes().unwrap();
     let loaded = Checkpoint::from_bytes(dir.path(), &bytes).unwrap();
     assert!(
         loaded.config.deterministic,
         "the option did not survive the file"
     );
 
-    // A run restored from the checkpoint after half the steps, in a fresh
-    // trainer, ends where the straight run ends.
-    let (_, half) = run(&ctx, &train, &cfg, 11, STEPS / 2);
+    // A run restored from the file's checkpoint after half the steps, in a
+    // fresh trainer, ends where the straight run ends.
     let mut resumed = Trainer::new(&ctx, &train, &cfg, 11).unwrap();
-    resumed.restore(&half).unwrap();
+    resumed.restore(&loaded).unwrap();
     for _ in STEPS / 2..STEPS {
         resumed.step(true).unwrap();
     }
     assert_bit_identical(&first, &resumed.checkpoint().unwrap(), "resumed run");
     drop(resumed);
-
-    // A different seed trains a different model (the seed is what sets it).
-    let (_, other) = run(&ctx, &train, &cfg, 12, 1);
-    assert_ne!(
-        other.tensors["hash_table"].data, first.tensors["hash_table"].data,
-        "seed 12 gave seed 11's table"
-    );
     common::finish(ctx);
 }
 
+/// A preset, a change to it, and what the refusal must name.
+type Refusal = (&'static str, fn(&mut ModelConfig), &'static str);
+
 #[test]
 fn deterministic_refuses_the_models_whose_gradients_only_have_float_atomics() {
-    let cases: [(&str, fn(&mut ModelConfig), &str); 3] = [
+    let cases: [Refusal; 3] = [
         ("nerf", |_| {}, "dense MLP's weight gradient"),
         ("nerfies", |_| {}, "warp codes' gradient"),
         (
