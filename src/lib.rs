@@ -31,7 +31,9 @@
 //!    renderer's oracle, which composes the stages' oracles by a `ModelConfig`
 //! 7. `nerf`: fields, trainers, renderers, checkpoints, the train / eval /
 //!    render jobs
-//! 8. `geometry`: depth maps, point clouds and meshes of a trained field
+//! 8. `geometry`, `viewer`: depth maps, point clouds and meshes of a
+//!    trained field; the browser viewer (its HTTP server, page and training
+//!    observer)
 //! 9. `bench`: the timing harness behind `vknerf-bench`
 //! 10. `fit_image`: `vknerf fit-image` (it draws with `bench::charts`)
 
@@ -50,6 +52,7 @@ pub mod nerf;
 pub mod oracle;
 pub mod rng;
 pub mod scene;
+pub mod viewer;
 pub mod vk;
 
 pub use error::{Error, Result};

@@ -3,7 +3,8 @@
 # the Vulkan loader and headers, Mesa's lavapipe (a CPU Vulkan driver), the
 # Khronos validation layers, Debian's shaderc/glslang/SPIRV-Tools libraries
 # (linked statically by build.rs; no from-source shaderc build, no cmake), and
-# ffmpeg (orbit videos: vknerf runs the program, it does not link it).
+# ffmpeg (orbit videos: vknerf runs the program, it does not link it) and
+# Chromium (the viewer's browser test runs it headless).
 # Safe to rerun: it installs only what is missing and says what it installs.
 set -euo pipefail
 
@@ -15,6 +16,7 @@ packages=(
   vulkan-tools                   # vulkaninfo, for debugging
   fonts-dejavu-core              # the font of vknerf-bench quality's charts (read at run time)
   ffmpeg                         # orbit videos as MP4 / WebM (render --video; the video tests)
+  chromium                       # headless browser of the viewer's test (tests/viewer.rs)
   pkg-config g++                 # shaderc-sys probes with pkg-config; links libstdc++
 )
 

@@ -185,6 +185,45 @@ impl ViewArgs {
     }
 }
 
+/// How the viewer's server listens (`view`, `train --view`).
+#[derive(clap::Args, Clone)]
+struct ServeArgs {
+    /// The viewer's TCP port (on 127.0.0.1 unless --bind-any).
+    #[arg(long, default_value_t = vknerf::viewer::DEFAULT_PORT)]
+    port: u16,
+    /// Listen on every network interface (0.0.0.0), not only this machine's
+    /// loopback: anyone who can reach the port sees the model and can pause
+    /// training.
+    #[arg(long)]
+    bind_any: bool,
+}
+
+impl ServeArgs {
+    /// Starts the viewer for `model`, printing where it listens.
+    fn start(&self, model: &dyn Model, training: bool) -> vknerf::Result<vknerf::viewer::Viewer> {
+        let options = vknerf::viewer::ViewerOptions {
+            port: self.port,
+            bind_any: self.bind_any,
+            ..Default::default()
+        };
+        let scene = vknerf::viewer::SceneJson::of(model.scene(), &model.config().preset, training);
+        let viewer = vknerf::viewer::Viewer::start(&options, &scene)?;
+        if self.bind_any {
+            println!(
+                "viewer: listening on every interface ({}): other machines can reach it; open {}",
+                viewer.addr(),
+                viewer.url()
+            );
+        } else {
+            println!(
+                "viewer: open {} (this machine only; --bind-any for others)",
+                viewer.url()
+            );
+        }
+        Ok(viewer)
+    }
+}
+
 /// What `render` takes besides [`ViewArgs`].
 #[derive(clap::Args)]
 struct RenderArgs {
@@ -215,6 +254,13 @@ struct RenderArgs {
     /// --split timelapse: the training camera it is seen from [default: 0].
     #[arg(long)]
     camera: Option<usize>,
+    /// A nerfstudio camera path (camera_path.json from the viewer's "Save
+    /// camera path", or from a render): its frames at its render_width x
+    /// render_height (--width rescales) and a video at its fps (--fps
+    /// overrides), as camera_path_NNN.png and camera_path.mp4 / .gif.
+    /// Coordinates as --coords (default world).
+    #[arg(long, conflicts_with_all = ["frames", "time", "camera", "multiscale"])]
+    camera_path: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -323,6 +369,35 @@ enum Command {
         /// warp codes [default: 0.001, Nerfies'].
         #[arg(long)]
         warp_lr: Option<f32>,
+        /// Serve the browser viewer while training: watch the scene appear,
+        /// the loss and PSNR live; pause, resume, save a checkpoint. Renders
+        /// take at most a quarter of the wall time (docs/viewer.md).
+        #[arg(long)]
+        view: bool,
+        #[command(flatten)]
+        serve: ServeArgs,
+    },
+    /// Fly through a trained model in a browser: serves the viewer's page
+    /// (progressive renders, training cameras, depth, PNG and camera-path
+    /// export) until interrupted.
+    View {
+        /// checkpoint.safetensors from `train`.
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// The dataset (for its cameras); without it, the checkpoint's scene
+        /// and training cameras.
+        #[arg(long)]
+        data: Option<PathBuf>,
+        #[command(flatten)]
+        read: FormatArgs,
+        /// auto (fused kernel on GPUs, staged kernels on CPU devices), fused or staged.
+        #[arg(long, default_value = "auto")]
+        render_path: String,
+        /// Stop serving after this many seconds (default: until interrupted).
+        #[arg(long)]
+        seconds: Option<f64>,
+        #[command(flatten)]
+        serve: ServeArgs,
     },
     /// Render a split (PNG, depth EXR and preview per view) or an orbit (those
     /// per frame, and an MP4, WebM or GIF video).
@@ -605,6 +680,8 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             background_loss,
             warp_window_steps,
             warp_lr,
+            view,
+            serve,
         } => {
             let ctx = open(cli)?;
             println!("{}", ctx.info().name);
@@ -705,9 +782,19 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 e if e > 0.0 => Some(TrainLog::open(&ctx, &out.join("train_log.csv"), e)?),
                 _ => None,
             };
+            let mut viewer = match view {
+                true => Some(serve.start(trainer.as_ref(), true)?),
+                false => None,
+            };
+            let mut watcher = viewer
+                .as_mut()
+                .map(|v| vknerf::viewer::TrainViewer::new(v, ckpt.clone()));
             let mut observers: Vec<&mut dyn TrainObserver> = Vec::new();
             if let Some(l) = log.as_mut() {
                 observers.push(l);
+            }
+            if let Some(w) = watcher.as_mut() {
+                observers.push(w);
             }
             let report = run::train_observed(
                 trainer.as_mut(),
@@ -718,6 +805,16 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 &mut observers,
             )?;
             print_stages(&report);
+            if let Some(w) = &watcher {
+                println!(
+                    "viewer: {:.1} s of renders; the viewer stops now (vknerf view --checkpoint {} \
+                     serves the trained model)",
+                    w.render_seconds(),
+                    report.checkpoint.display()
+                );
+            }
+            drop(watcher);
+            drop(viewer);
             println!(
                 "{} steps in {:.1} s (after {:.1} s compiling kernels), {:.0} samples/s; checkpoint {}",
                 report.steps,
@@ -756,6 +853,9 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             Ok(true)
         }
         Command::Render(render) => {
+            if let Some(path) = &render.camera_path {
+                return render_camera_path(cli, render, path);
+            }
             let args = &render.view;
             let ViewArgs {
                 split,
@@ -980,6 +1080,43 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     1e3 * seconds / written.max(1) as f64
                 );
             }
+            Ok(true)
+        }
+        Command::View {
+            checkpoint,
+            data,
+            read,
+            render_path,
+            seconds,
+            serve,
+        } => {
+            if seconds.is_some_and(|s| s.is_nan() || s <= 0.0) {
+                return Err(vknerf::Error::Invalid(
+                    "--seconds must be a positive number".into(),
+                ));
+            }
+            let ctx = open(cli)?;
+            let ck = vknerf::nerf::checkpoint::Checkpoint::load(checkpoint)?;
+            let m = match data {
+                Some(d) => model::model_from(&ctx, &load(d, Split::Train, &read.options(1))?, &ck)?,
+                None => model::model_for_rendering(&ctx, &ck)?,
+            };
+            m.set_render_path(&ctx, render_path)?;
+            println!("model {} (step {})", m.config().summary(), m.step_count());
+            let mut viewer = serve.start(m.as_ref(), false)?;
+            println!(
+                "the first frames compile the render kernels (on a CPU device up to a minute the \
+                 first time); Ctrl-C stops"
+            );
+            let start = std::time::Instant::now();
+            viewer.serve(m.as_ref(), |_| {
+                seconds.is_some_and(|s| start.elapsed().as_secs_f64() >= s)
+            })?;
+            let c = viewer.counters();
+            println!(
+                "served {} camera requests: {} levels rendered, {} cancelled, {} refused",
+                c.requests, c.rendered, c.cancelled, c.refused
+            );
             Ok(true)
         }
         Command::Eval(args) => {
@@ -1314,6 +1451,77 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             Ok(pass)
         }
     }
+}
+
+/// `render --camera-path F`: the path's cameras rendered to frames and a
+/// video (`camera_path_NNN.png`, `camera_path.mp4` or `.gif`).
+fn render_camera_path(
+    cli: &Cli,
+    render: &RenderArgs,
+    file: &std::path::Path,
+) -> vknerf::Result<bool> {
+    let args = &render.view;
+    if args.split != "test" {
+        return Err(vknerf::Error::Invalid(format!(
+            "--camera-path renders the path's cameras; drop --split {}",
+            args.split
+        )));
+    }
+    if render.width == Some(0) {
+        return Err(vknerf::Error::Invalid(
+            "--width must be at least 1 pixel".into(),
+        ));
+    }
+    let path = run::read_camera_path(file)?;
+    let fps = render.fps.unwrap_or(path.fps);
+    let video = render
+        .video
+        .unwrap_or_default()
+        .choose(&Ffmpeg::from_env())?;
+    println!("{video}");
+    let ctx = open(cli)?;
+    let m = match &args.data {
+        Some(d) => args.model(
+            &ctx,
+            &load(d, Split::Train, &args.read.options(args.downscale))?,
+        )?,
+        None => {
+            let ck = vknerf::nerf::checkpoint::Checkpoint::load(&args.checkpoint)?;
+            let m = model::model_for_rendering(&ctx, &ck)?;
+            m.set_render_path(&ctx, &args.render_path)?;
+            m
+        }
+    };
+    let scene = m.scene();
+    let cameras: Vec<vknerf::data::Camera> = path
+        .cameras
+        .iter()
+        .map(|c| {
+            let mut c = match args.coords() {
+                ExportFrame::World => *c,
+                ExportFrame::Capture => {
+                    vknerf::data::Camera::new(c.intrinsics, scene.transform.c2w_to_world(&c.c2w))
+                }
+            };
+            if let Some(w) = render.width {
+                c.intrinsics = c.intrinsics.scaled_to_width(w);
+            }
+            c
+        })
+        .collect();
+    let at = vec![args.frame_index(); cameras.len()];
+    let report = run::render_video_at(
+        m.as_ref(),
+        "camera_path",
+        &cameras,
+        &at,
+        scene.background,
+        &args.out,
+        &video,
+        fps,
+    )?;
+    println!("{} (from {})", report.summary(), file.display());
+    Ok(true)
 }
 
 /// Loads a split, turning the loader's error (which names file and field)

@@ -174,6 +174,16 @@ pub fn write_depth_preview(
             path.display()
         )));
     }
+    let bytes = depth_preview_rgb8(depth, opacity, near, far);
+    encode_png(path, width, height, &bytes, ExtendedColorType::Rgb8)
+}
+
+/// The 8-bit RGB pixels of [`write_depth_preview`]: `depth` mapped from
+/// `near` (yellow) to `far` (dark purple) through [`viridis`], clamped;
+/// background pixels (opacity below 0.5 where `opacity` is given, any
+/// non-finite depth) [`DEPTH_BACKGROUND`]. `opacity`, when given, is as long
+/// as `depth`.
+pub fn depth_preview_rgb8(depth: &[f32], opacity: Option<&[f32]>, near: f32, far: f32) -> Vec<u8> {
     let mut bytes = Vec::with_capacity(depth.len() * 3);
     for (i, &d) in depth.iter().enumerate() {
         let background = !d.is_finite() || opacity.is_some_and(|a| a[i] < 0.5);
@@ -184,7 +194,7 @@ pub fn write_depth_preview(
             bytes.extend(viridis(t).map(to_u8));
         }
     }
-    encode_png(path, width, height, &bytes, ExtendedColorType::Rgb8)
+    bytes
 }
 
 /// Writes an animated GIF that loops forever: `frames` are

@@ -730,6 +730,86 @@ pub fn write_camera_path(path: &Path, cameras: &[Camera], fps: f64) -> Result<()
     crate::io::write_atomic(path, text.as_bytes())
 }
 
+/// A camera path as [`read_camera_path`] reads it.
+#[derive(Debug, Clone)]
+pub struct CameraPath {
+    /// One camera per frame, `render_width` x `render_height`.
+    pub cameras: Vec<Camera>,
+    /// The frames per second the file asks for.
+    pub fps: f64,
+}
+
+/// Reads a nerfstudio camera path (what [`write_camera_path`] and the
+/// viewer's page write): every `camera_path` entry's `camera_to_world` (16
+/// numbers, row-major) and `fov` (vertical, degrees) as a centred pinhole
+/// of `render_width` x `render_height` with square pixels, as nerfstudio's
+/// renderer reads it (`aspect` and `keyframes` are not used); `fps` as
+/// given. Errors name the file and the field.
+pub fn read_camera_path(path: &Path) -> Result<CameraPath> {
+    let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let bad = |what: String| Error::Invalid(format!("{}: {what}", path.display()));
+    let doc: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| bad(format!("not JSON: {e}")))?;
+    let size = |key: &str| -> Result<u32> {
+        doc[key]
+            .as_u64()
+            .filter(|&v| v >= 1 && v <= u32::MAX as u64)
+            .map(|v| v as u32)
+            .ok_or_else(|| bad(format!("{key} must be a positive whole number of pixels")))
+    };
+    let (width, height) = (size("render_width")?, size("render_height")?);
+    let fps = doc["fps"]
+        .as_f64()
+        .filter(|f| f.is_finite() && *f > 0.0)
+        .ok_or_else(|| bad("fps must be a positive number".into()))?;
+    let entries = doc["camera_path"]
+        .as_array()
+        .filter(|a| !a.is_empty())
+        .ok_or_else(|| bad("camera_path must be a list of one camera at least".into()))?;
+    let cameras = entries
+        .iter()
+        .enumerate()
+        .map(|(i, e)| {
+            let m: Vec<f32> = e["camera_to_world"]
+                .as_array()
+                .filter(|m| m.len() == 16)
+                .and_then(|m| m.iter().map(|v| v.as_f64().map(|v| v as f32)).collect())
+                .filter(|m: &Vec<f32>| m.iter().all(|v| v.is_finite()))
+                .ok_or_else(|| {
+                    bad(format!(
+                        "camera_path[{i}].camera_to_world must be 16 finite numbers (row-major 4x4)"
+                    ))
+                })?;
+            let fov = e["fov"]
+                .as_f64()
+                .filter(|f| f.is_finite() && *f > 0.0 && *f < 180.0)
+                .ok_or_else(|| {
+                    bad(format!(
+                        "camera_path[{i}].fov must be a vertical field of view in degrees, in (0, 180)"
+                    ))
+                })?;
+            let f = (0.5 * height as f64 / (0.5 * fov.to_radians()).tan()) as f32;
+            let intrinsics = crate::data::Intrinsics {
+                width,
+                height,
+                fx: f,
+                fy: f,
+                cx: 0.5 * width as f32,
+                cy: 0.5 * height as f32,
+                distortion: None,
+            };
+            Ok(Camera::new(
+                intrinsics,
+                glam::Mat4::from_cols_slice(&m).transpose(),
+            ))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok(CameraPath { cameras, fps })
+}
+
 /// The `metrics.json` every measuring command writes.
 pub fn metrics_json(
     ctx: &Context,
