@@ -319,11 +319,12 @@ impl Viewer {
                 if self.job.take().is_some() {
                     self.shared.lock().counters.cancelled += 1;
                 }
-                self.job = Some(Job {
-                    id,
-                    request,
-                    next: 0,
-                });
+                let next = if request.progressive {
+                    0
+                } else {
+                    LEVELS.len() - 1
+                };
+                self.job = Some(Job { id, request, next });
             }
             Msg::Control(a) => actions.push(a),
         }
@@ -460,7 +461,8 @@ fn encode_view(r: &Rendered, output: Output) -> Result<Vec<u8>> {
                     far = far.max(*d);
                 }
             }
-            if !(far > near) {
+            // No opaque pixel, or one depth only: any range draws it.
+            if far.partial_cmp(&near) != Some(std::cmp::Ordering::Greater) {
                 (near, far) = (0.0, 1.0);
             }
             depth_preview_rgb8(&depth, Some(&r.opacity), near, far)

@@ -34,7 +34,7 @@ pub enum Output {
 /// A camera the page asks to see (`POST /api/camera`), as JSON:
 /// `{"c2w": [16 numbers, row-major camera-to-world, OpenGL axes],
 /// "fov_y": vertical field of view in degrees, "width": px, "height": px,
-/// "output": "rgb" | "depth"}`.
+/// "output": "rgb" | "depth", "progressive": true | false}`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ViewRequest {
@@ -49,6 +49,15 @@ pub struct ViewRequest {
     /// Colour or depth.
     #[serde(default)]
     pub output: Output,
+    /// Render the coarse levels first (the default); `false` renders the
+    /// full resolution only (the page's refresh of an unchanged camera
+    /// while the model trains).
+    #[serde(default = "yes")]
+    pub progressive: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 impl ViewRequest {
@@ -178,6 +187,7 @@ impl ViewRequest {
             width: k.width,
             height: k.height,
             output,
+            progressive: true,
         }
     }
 }
@@ -318,7 +328,7 @@ mod tests {
             ("fov_y", serde_json::json!({"fov_y": 0.0})),
             ("cap", serde_json::json!({"width": 4096})),
             ("at least 1", serde_json::json!({"height": 0})),
-            ("16 numbers", serde_json::json!({"c2w": [1, 2, 3]})),
+            ("takes 16", serde_json::json!({"c2w": [1, 2, 3]})),
             (
                 "orthonormal",
                 serde_json::json!({"c2w": [2, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]}),
