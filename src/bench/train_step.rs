@@ -99,6 +99,7 @@ pub fn stage_work(
         ),
         stages::ENCODE_HASH_BACKWARD => other(work::hash_encode(&cfg.encoding, s)),
         stages::ADAM => other(work::adam(parameters)),
+        stages::FINITE_CHECK => other(work::finite_check(parameters)),
         stages::DEFORMATION => {
             let d = cfg.deformation.as_ref()?;
             network(work::mlp_forward(&d.network, s, true))

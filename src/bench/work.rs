@@ -171,6 +171,12 @@ pub fn adam(params: u64) -> Work {
     each(params, Some(14.0), 28.0)
 }
 
+/// The finite check of `params` gradients: each read once and tested (no
+/// flops counted; an isinf/isnan test is a compare).
+pub fn finite_check(params: u64) -> Work {
+    each(params, None, 4.0)
+}
+
 /// The scene contraction of `n` positions.
 pub fn scene_contract(n: u64) -> Work {
     each(n, None, 24.0)

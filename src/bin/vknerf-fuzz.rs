@@ -168,12 +168,7 @@ fn replay(t: &vknerf::fuzz::Target, path: &str) {
 
 /// Runs one target with the watchdog and the allocation cap; returns its
 /// crash count.
-fn run_one(
-    t: &vknerf::fuzz::Target,
-    opts: &vknerf::fuzz::Options,
-    hang: f64,
-    out: &Path,
-) -> u64 {
+fn run_one(t: &vknerf::fuzz::Target, opts: &vknerf::fuzz::Options, hang: f64, out: &Path) -> u64 {
     // The input now running and its index.
     let current: Arc<Mutex<Vec<u8>>> = Arc::new(Mutex::new(Vec::new()));
     let started = Arc::new(AtomicU64::new(u64::MAX));

@@ -840,8 +840,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             // checkpoint's steps, --seconds S its training seconds.
             let mut prior_seconds = 0.0;
             let mut trainer = if *resume {
-                let (model, ck, from) =
-                    model::resume_from_checkpoint(&ctx, &train, &ckpt, preset)?;
+                let (model, ck, from) = model::resume_from_checkpoint(&ctx, &train, &ckpt, preset)?;
                 prior_seconds = run::checkpoint_train_seconds(&ck);
                 println!(
                     "resuming from {} at step {} ({:.1} s trained)",
