@@ -35,11 +35,18 @@ fn main() {
     if let Some(dir) = git(&["rev-parse", "--absolute-git-dir"]) {
         println!("cargo:rerun-if-changed={dir}/HEAD");
     }
-    if let Some(common) = git(&["rev-parse", "--git-common-dir"]) {
-        println!(
-            "cargo:rerun-if-changed={}",
-            root.join(common).join("refs/heads").display()
-        );
+    // Only this checkout's branch: watching all of `refs/heads` rebuilt
+    // every worktree whenever any branch moved.
+    if let (Some(common), Some(branch)) = (
+        git(&["rev-parse", "--git-common-dir"]),
+        git(&["symbolic-ref", "-q", "HEAD"]),
+    ) {
+        let common = root.join(common);
+        let loose = common.join(&branch);
+        let packed = common.join("packed-refs");
+        for path in [loose, packed].iter().filter(|p| p.is_file()) {
+            println!("cargo:rerun-if-changed={}", path.display());
+        }
     }
     println!("cargo:rerun-if-changed=glsl");
     println!("cargo:rerun-if-changed=glsl/common");

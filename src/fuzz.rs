@@ -1,5 +1,5 @@
 //! Fuzzing every file parser vknerf has: a seeded mutation loop on stable
-//! Rust, behind `vknerf-fuzz` (and a short smoke run in `tests/corpus.rs`).
+//! Rust, behind `vknerf-fuzz` (and a short smoke run in `tests/suite/corpus.rs`).
 //! See `docs/reliability.md`, "Fuzzing".
 //!
 //! A [`Target`] is one parser fed bytes in memory (no file is opened per

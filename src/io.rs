@@ -48,7 +48,7 @@ pub fn rename_into_place(tmp: &Path, path: &Path) -> Result<()> {
     })
 }
 
-/// Fault injection for the kill-and-resume test (`tests/resume.rs`):
+/// Fault injection for the kill-and-resume test (`tests/suite/resume.rs`):
 /// `VKNERF_FAULT_PAUSE_BEFORE_EVAL_MS=N` makes `vknerf train` sleep N ms
 /// after its final checkpoint, before the held-out evaluation.
 pub const FAULT_PAUSE_BEFORE_EVAL_ENV: &str = "VKNERF_FAULT_PAUSE_BEFORE_EVAL_MS";

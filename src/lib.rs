@@ -12,7 +12,7 @@
 //! The modules in layers, lowest first. A module uses only modules of the
 //! layers below its own; the modules of one layer do not use each other. A
 //! submodule named on its own line (`vk::profiler`, `oracle::render_fused`)
-//! has that layer instead of its parent's. `tests/layers.rs` reads this list
+//! has that layer instead of its parent's. `tests/suite/layers.rs` reads this list
 //! and checks every `crate::` path (and every `super::` path to a sibling
 //! file) in `src/` against it, naming the file and line that breaks it; the
 //! binaries, tests and benches use the library from above all of them.

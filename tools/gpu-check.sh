@@ -51,8 +51,8 @@ if ((quick)); then
   render_args=(--sizes 200 --warmup 0 --repeats 1)
   kernels_args=(--filter adam --repeats 2 --warmup 1)
   bench_args=(--steps 2 --warmup 1 --repeats 1 --check-rays 32)
-  tests=(--test bench the_step_model)
-  test_binaries=(--test bench)
+  tests=(--test suite bench::the_step_model)
+  test_binaries=(--test suite)
 else
   train_seconds=300 train_downscale=1 eval_every=5
   render_args=(--sizes 800)

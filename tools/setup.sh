@@ -16,7 +16,7 @@ packages=(
   vulkan-tools                   # vulkaninfo, for debugging
   fonts-dejavu-core              # the font of vknerf-bench quality's charts (read at run time)
   ffmpeg                         # orbit videos as MP4 / WebM (render --video; the video tests)
-  chromium                       # headless browser of the viewer's test (tests/viewer.rs)
+  chromium                       # headless browser of the viewer's test (tests/suite/viewer.rs)
   pkg-config g++                 # shaderc-sys probes with pkg-config; links libstdc++
 )
 

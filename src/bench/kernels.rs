@@ -1275,7 +1275,7 @@ pub fn se3_warp(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> 
 /// Nerfies' elastic loss of 2^14 probes (Jacobians near the identity and
 /// strongly deformed ones, h = 1e-2, c = 0.03). Tolerance 1e-3 relative:
 /// f32 eigenvalues of `J^T J` against the f64 oracle's, whose error bound
-/// `tests/elastic_loss.rs` derives probe by probe.
+/// `tests/suite/elastic_loss.rs` derives probe by probe.
 pub fn elastic_loss(ctx: &Context, opts: &BenchOptions) -> Result<Vec<StageReport>> {
     use crate::kernels::elastic_loss::{ElasticLoss, NERFIES_ELASTIC_SCALE};
     let m = ((1u64 << 14) / opts.size_divisor).max(1) as usize;

@@ -25,7 +25,7 @@
 //! mean over scales of each scale's mean pixel loss, with less variance
 //! than reweighting a uniform pixel draw. The per-pixel weight that gives
 //! Mip-NeRF's objective under this draw is therefore 1, and none is
-//! applied; `tests/datasets.rs` checks that each scale gets its share.
+//! applied; `tests/suite/datasets.rs` checks that each scale gets its share.
 
 use super::{Dataset, DatasetError, Frame};
 

@@ -271,6 +271,28 @@ struct PartialTables {
     groups: u32,
 }
 
+/// A scratch buffer of `bytes` that a sum kernel (`kernel`: name and
+/// SPIR-V, push constants `P`, `wg` lanes) folds into the table gradient:
+/// zeroed once here, then by the sum kernel as it consumes it.
+fn accumulators<P: crate::vk::PushConstants>(
+    ctx: &Context,
+    name: &str,
+    bytes: u64,
+    kernel: (&str, &[u8]),
+    wg: u32,
+) -> Result<(Buffer, Pipeline)> {
+    let buffer = ctx.create_buffer(name, bytes)?;
+    let mut rec = ctx.recorder();
+    rec.fill(&buffer, 0);
+    ctx.submit(rec)?;
+    let sum = ctx.create_pipeline(
+        &PipelineDesc::new(kernel.0, kernel.1, 2)
+            .push::<P>()
+            .local_size([wg, 1, 1]),
+    )?;
+    Ok((buffer, sum))
+}
+
 impl TableGradVariant {
     /// The variant a device supports best: float atomics where it has them,
     /// else the compare-and-swap loop. [`TableGradVariant::Partials`] is not
@@ -699,19 +721,15 @@ impl HashEncoding {
                 .map(|b| b.groups as u64 * 8 * (b.entries + partial_lanes) as u64)
                 .max()
                 .unwrap_or(8);
-            let buffer = ctx.create_buffer("hash_encode partials", bytes)?;
-            // Zero once; the sum kernel zeroes what it consumes.
-            let mut rec = ctx.recorder();
-            rec.fill(&buffer, 0);
-            ctx.submit(rec)?;
-            let sum = ctx.create_pipeline(
-                &PipelineDesc::new(
+            let (buffer, sum) = accumulators::<HashEncodePartialsSumPush>(
+                ctx,
+                "hash_encode partials",
+                bytes,
+                (
                     "hash_encode_bwd_partials_sum",
                     shaders::HASH_ENCODE_BWD_PARTIALS_SUM,
-                    2,
-                )
-                .push::<HashEncodePartialsSumPush>()
-                .local_size([wg, 1, 1]),
+                ),
+                wg,
             )?;
             Some(PartialTables {
                 buffer,
@@ -724,24 +742,16 @@ impl HashEncoding {
             None
         };
         let fixed = if variant == TableGradVariant::FixedPoint {
-            let buffer = ctx.create_buffer(
+            Some(accumulators::<HashEncodeFixedSumPush>(
+                ctx,
                 "hash_encode fixed-point accumulators",
                 8 * config.n_params() as u64,
-            )?;
-            // Zero once; the sum kernel zeroes what it consumes.
-            let mut rec = ctx.recorder();
-            rec.fill(&buffer, 0);
-            ctx.submit(rec)?;
-            let sum = ctx.create_pipeline(
-                &PipelineDesc::new(
+                (
                     "hash_encode_bwd_fixed_sum",
                     shaders::HASH_ENCODE_BWD_FIXED_SUM,
-                    2,
-                )
-                .push::<HashEncodeFixedSumPush>()
-                .local_size([wg, 1, 1]),
-            )?;
-            Some((buffer, sum))
+                ),
+                wg,
+            )?)
         } else {
             None
         };

@@ -56,7 +56,7 @@ fn invalid(path: &Path, what: impl std::fmt::Display) -> Error {
 /// The metadata key of the checksum.
 const CHECKSUM_KEY: &str = "checksum";
 
-/// Fault injection for the kill-and-resume test (`tests/resume.rs`):
+/// Fault injection for the kill-and-resume test (`tests/suite/resume.rs`):
 /// `VKNERF_FAULT_SLOW_CHECKPOINT_MS=N` sleeps N ms between the two halves of
 /// the temporary file and again between keeping the previous checkpoint and
 /// renaming the new one into place, so a kill can land inside a write.

@@ -34,7 +34,7 @@
 //! These are the exact mean and per-axis variance of a point drawn
 //! uniformly from the frustum's volume (`t` with density proportional to
 //! `t^2` on `[t0, t1]`, uniform over the disc of radius `radius * t`);
-//! `tests/conical_frustum.rs` checks that by Monte Carlo. Written with `q`,
+//! `tests/suite/conical_frustum.rs` checks that by Monte Carlo. Written with `q`,
 //! the form needs no `(3 mu^2 + hw^2)^2` (which underflows for tiny
 //! intervals) and `q` lies in `[0, 1]`; the one division is guarded: `q =
 //! hw^2 / max(3 mu^2 + hw^2, f32::MIN_POSITIVE)`, so a zero-width sample at

@@ -25,7 +25,7 @@
 //! `dF = tr(F' dS) = 2 tr(F' J^T dJ)`, so
 //! `d r^2 / d J = 2 J F' = J M`, `M = V diag(log lambda_i / lambda_i) V^T`,
 //! with 0 in place of `log lambda_i / lambda_i` for a clamped eigenvalue
-//! (the clamp's derivative). `tests/elastic_loss.rs` checks it against
+//! (the clamp's derivative). `tests/suite/elastic_loss.rs` checks it against
 //! central differences.
 //!
 //! The floor, `lambda >= 1e-6` (singular values `>= 1e-3`), sits above
@@ -56,7 +56,7 @@
 //! Jacobi converges quadratically; after 5 sweeps the off-diagonal part of
 //! the rotated matrix is below `1e-15 |S|` in f64 on every test matrix
 //! (near-identity, strongly deformed, repeated and near-singular spectra:
-//! `tests/elastic_loss.rs`), so in the kernel's f32 the error is f32
+//! `tests/suite/elastic_loss.rs`), so in the kernel's f32 the error is f32
 //! rounding. This oracle runs the same algorithm in f64.
 
 /// The floor on `J^T J`'s eigenvalues (`ELASTIC_LAMBDA_FLOOR` in

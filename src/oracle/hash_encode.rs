@@ -389,13 +389,35 @@ pub fn hash_encode_backward_table_footprint(
     d_out: &[f32],
     d_table: &mut [f32],
 ) {
+    for_each_table_term(
+        cfg,
+        positions,
+        footprint,
+        d_out,
+        d_table.len(),
+        |k, term| d_table[k] += term,
+    );
+}
+
+/// The terms of the table gradient in sample order: `add(k, weight * d)`
+/// for each sample, level, corner and feature, `k` the index into
+/// `d_table` (`d_table_len` values, checked), `d` the sample's `d_out`
+/// times its level's [`footprint_weight`] where there is a footprint.
+fn for_each_table_term(
+    cfg: &HashGridConfig,
+    positions: &[f32],
+    footprint: Option<&[f32]>,
+    d_out: &[f32],
+    d_table_len: usize,
+    mut add: impl FnMut(usize, f32),
+) {
     let levels = levels(cfg);
     let f_count = cfg.n_features_per_level as usize;
     let width = levels.len() * f_count;
     let n = positions.len() / 3;
     assert_eq!(d_out.len(), n * width, "d_out size");
     assert_eq!(
-        d_table.len(),
+        d_table_len,
         total_entries(&levels) as usize * f_count,
         "d_table size"
     );
@@ -412,8 +434,8 @@ pub fn hash_encode_backward_table_footprint(
             for c in 0..8 {
                 let (g, weight, _) = corner(grid, frac, c);
                 let row = level.entry(g) as usize * f_count;
-                for f in 0..f_count {
-                    d_table[row + f] += weight * d[f];
+                for (f, &df) in d.iter().enumerate() {
+                    add(row + f, weight * df);
                 }
             }
         }
@@ -455,34 +477,15 @@ pub fn hash_encode_backward_table_fixed(
     d_out: &[f32],
     d_table: &mut [f32],
 ) {
-    let levels = levels(cfg);
-    let f_count = cfg.n_features_per_level as usize;
-    let width = levels.len() * f_count;
-    let n = positions.len() / 3;
-    assert_eq!(d_out.len(), n * width, "d_out size");
-    assert_eq!(
-        d_table.len(),
-        total_entries(&levels) as usize * f_count,
-        "d_table size"
-    );
-    check_footprint(footprint, n);
     let mut acc = vec![0i64; d_table.len()];
-    for i in 0..n {
-        let p = sample(positions, i);
-        let lw = level_weights(&levels, footprint, i);
-        for (l, level) in levels.iter().enumerate() {
-            let (grid, frac) = locate(p, level);
-            for c in 0..8 {
-                let (g, weight, _) = corner(grid, frac, c);
-                let row = level.entry(g) as usize * f_count;
-                for f in 0..f_count {
-                    let v = d_out[i * width + l * f_count + f];
-                    let d = if footprint.is_some() { v * lw[l] } else { v };
-                    acc[row + f] = acc[row + f].wrapping_add(to_fixed(weight * d));
-                }
-            }
-        }
-    }
+    for_each_table_term(
+        cfg,
+        positions,
+        footprint,
+        d_out,
+        d_table.len(),
+        |k, term| acc[k] = acc[k].wrapping_add(to_fixed(term)),
+    );
     for (t, a) in d_table.iter_mut().zip(acc) {
         if a != 0 {
             *t += from_fixed(a);

@@ -287,7 +287,7 @@ pub(crate) fn choose(mut list: Vec<Candidate>, selector: Option<&str>) -> Result
     }
 }
 
-/// Limits to lower a device's to (a test switch: `tests/limits.rs` checks
+/// Limits to lower a device's to (a test switch: `tests/suite/limits.rs` checks
 /// each limit's error and the defaults' adaptation on a device whose limits
 /// it lowered). Each set field replaces the device's value where it is
 /// smaller; the device itself is unchanged, so this only tests vknerf's own

@@ -1,0 +1,180 @@
+//! End to end on the generator's real-capture layouts, under validation: a
+//! forward-facing rig (rays in normalised device coordinates) and an
+//! unbounded 360-degree walk (occupancy cascades out to the surroundings,
+//! steps growing with distance) train to held-out PSNR floors; the forward
+//! rig's renders report world depths that agree with the exact depth maps.
+//! A model rebuilt from each checkpoint alone renders bit for bit the same.
+
+use crate::common;
+
+use vknerf::data::{load, SceneKind, Split};
+use vknerf::eval::metrics::psnr;
+use vknerf::nerf::config::ModelConfig;
+use vknerf::nerf::trainer::Trainer;
+use vknerf::scene::generator::{generate_layout, GenerateOptions};
+
+/// The tiny model of tests/suite/train.rs (8 levels, T = 2^15, a 32^3 grid),
+/// sized to the dataset by `preset_for` (cascades, cone angle, N_max).
+fn tiny_config(dataset: &vknerf::data::Dataset) -> ModelConfig {
+    let mut cfg = ModelConfig::preset_for("instant_ngp", dataset).unwrap();
+    // As preset_for sizes N_max: the box spans half a contracted grid.
+    let n_max = if cfg.contraction { 512 } else { 256 };
+    cfg.encoding =
+        vknerf::oracle::hash_encode::HashGridConfig::from_max_resolution(8, 2, 15, 8, n_max);
+    cfg.network.n_input = cfg.encoding.n_output_dims() as u32;
+    cfg.batch_samples = 1 << 15;
+    cfg.sampling.grid_resolution = 32;
+    cfg.sampling.warmup_steps = 64;
+    cfg
+}
+
+/// The checkpoint alone rebuilds a model (its scene and cameras stored) that
+/// renders what the trainer renders, bit for bit, with no dataset.
+fn check_render_only(
+    ctx: &vknerf::vk::Context,
+    trainer: &Trainer<'_>,
+    camera: &vknerf::data::Camera,
+) {
+    let ck = trainer.checkpoint().unwrap();
+    let scene = vknerf::nerf::scene::SceneInfo::from_metadata(&ck.metadata)
+        .unwrap()
+        .unwrap();
+    assert_eq!(scene, trainer.scene);
+    let alone = vknerf::nerf::model::model_for_rendering(ctx, &ck).unwrap();
+    let a = trainer.render(camera, scene.background).unwrap();
+    let b = alone.render(camera, scene.background).unwrap();
+    assert!(
+        a.rgb
+            .iter()
+            .zip(&b.rgb)
+            .all(|(x, y)| x.to_bits() == y.to_bits()),
+        "a model rebuilt from its checkpoint alone renders differently"
+    );
+    assert_eq!(a.median_depth, b.median_depth);
+}
+
+/// Mean held-out PSNR of `trainer`, the PSNR of predicting every pixel as
+/// the training images' mean colour (the floor's baseline), and the median
+/// relative error of the rendered median depth against the exact depth
+/// (z-depth converted to distance along each pixel's ray), over pixels the
+/// model finds opaque.
+fn score(
+    trainer: &Trainer<'_>,
+    train: &vknerf::data::Dataset,
+    test: &vknerf::data::Dataset,
+) -> (f64, f64, f64) {
+    let mut mean_rgb = [0f64; 3];
+    let mut count = 0f64;
+    for i in 0..train.len() {
+        for p in train.rgb_f32(i).chunks_exact(3) {
+            for k in 0..3 {
+                mean_rgb[k] += p[k] as f64;
+            }
+            count += 1.0;
+        }
+    }
+    let mean_rgb = mean_rgb.map(|v| (v / count) as f32);
+    let (mut sum, mut base) = (0.0, 0.0);
+    let mut rel = Vec::new();
+    for (i, frame) in test.frames.iter().enumerate() {
+        let r = trainer.render(&frame.camera, test.background).unwrap();
+        let truth = test.rgb_f32(i);
+        sum += psnr(&r.rgb, &truth);
+        let flat: Vec<f32> = (0..truth.len() / 3).flat_map(|_| mean_rgb).collect();
+        base += psnr(&flat, &truth);
+        let depth =
+            vknerf::scene::generator::read_depth_exr(frame.depth_file.as_ref().unwrap()).unwrap();
+        let k = frame.camera.intrinsics;
+        for (p, z) in depth.2.iter().enumerate() {
+            let (x, y) = (
+                (p as u32 % k.width) as f32 + 0.5,
+                (p as u32 / k.width) as f32 + 0.5,
+            );
+            let (_, d) = frame.camera.ray(x, y);
+            // The exact depth is in the capture's units; the model's in the
+            // normalised frame's.
+            let dist = z / d.dot(frame.camera.forward()) * test.transform.scale;
+            if z.is_finite() && r.opacity[p] > 0.95 && r.median_depth[p].is_finite() {
+                rel.push(((r.median_depth[p] - dist) / dist).abs() as f64);
+            }
+        }
+    }
+    rel.sort_by(f64::total_cmp);
+    let n = test.len() as f64;
+    (sum / n, base / n, rel[rel.len() / 2])
+}
+
+fn train_layout(kind: SceneKind, views: usize, steps: u32) -> (f64, f64, f64) {
+    let dir = common::TempDir::new(&format!("train-{kind}"));
+    generate_layout(
+        &dir.0,
+        &GenerateOptions {
+            views,
+            size: 40,
+            seed: 5,
+            motion: None,
+        },
+        kind,
+    )
+    .unwrap();
+    let train = load(&dir.0, Split::Train, 1).unwrap();
+    let test = load(&dir.0, Split::Test, 1).unwrap();
+    assert_eq!(train.kind, kind);
+    let ctx = common::context();
+    let cfg = tiny_config(&train);
+    let mut trainer = Trainer::new(&ctx, &train, &cfg, 11).unwrap();
+    for i in 0..steps {
+        let stats = trainer.step(i % 50 == 49).unwrap();
+        assert!(stats.samples > 0, "step {}: no samples marched", stats.step);
+        if let Some(l) = stats.loss {
+            assert!(l.is_finite(), "loss {l} at step {}", stats.step);
+        }
+    }
+    let s = score(&trainer, &train, &test);
+    check_render_only(&ctx, &trainer, &test.frames[0].camera);
+    eprintln!(
+        "{kind}: held-out PSNR {:.2} dB, mean-colour baseline {:.2} dB, median relative depth \
+         error {:.3}",
+        s.0, s.1, s.2
+    );
+    drop(trainer);
+    common::finish(ctx);
+    s
+}
+
+/// The forward rig trains in NDC. Floors: predicting the mean colour scores
+/// the baseline (19.3 dB here: the wall behind the objects is most of every
+/// view); the model reached 25.03 and 25.10 dB in two runs (+5.7 dB), with
+/// a median depth error of 0.148 to 0.151. The floors, baseline + 4 dB and a
+/// depth error under 25 %, leave 1.7 dB and 10 points for the atomics'
+/// run-to-run noise (about 0.5 dB) and stay far above a model that learned
+/// only the mean colour or a flat backdrop (whose depth error against the
+/// objects in front of the wall is over 50 %).
+#[test]
+fn forward_facing_rig_trains_in_ndc() {
+    let (psnr, base, depth) = train_layout(SceneKind::Forward, 20, 300);
+    assert!(
+        psnr > base + 4.0,
+        "PSNR {psnr:.2} dB, baseline {base:.2} dB"
+    );
+    assert!(depth < 0.25, "median relative depth error {depth:.3}");
+}
+
+/// The unbounded walk trains with cascades out to its sky, the scene
+/// contraction and a near distance. Floor: the model reached 19.74 dB
+/// against the mean colour's 16.27 dB (+3.5 dB; 18.70 and 18.71 dB with the
+/// contraction's box the scene box and no near distance, 18.96 dB with the
+/// box grown to hold the cameras); baseline + 2 dB leaves 1.5 dB for noise
+/// and fails a model that learned only the mean colour or the sky. No depth
+/// floor: at 40 pixels and 32 views this tiny model still puts a haze
+/// between the near distance and the surfaces that renders each camera's
+/// own photo (median relative depth error, printed: 0.63 here, 0.84 before
+/// the near distance).
+#[test]
+fn unbounded_walk_trains_with_cascades() {
+    let (psnr, base, _depth) = train_layout(SceneKind::Unbounded, 32, 300);
+    assert!(
+        psnr > base + 2.0,
+        "PSNR {psnr:.2} dB, baseline {base:.2} dB"
+    );
+}
