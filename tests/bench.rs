@@ -390,6 +390,7 @@ fn the_step_report_holds_the_work_against_the_mean_ceilings() {
     let run = |adam_ms: f64| TrainReport {
         steps: 10,
         train_seconds: 0.05,
+        held: Default::default(),
         compile_seconds: 0.0,
         wall_seconds: 0.0,
         samples_per_second: 0.0,

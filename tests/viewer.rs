@@ -2,23 +2,24 @@
 //! on a tiny trained model (the frame the page shows against `vknerf render
 //! --camera-path` and `Model::render` of the same camera; a camera move
 //! changes the image and cancels the stale request); the server's refusals
-//! of malformed requests; the camera-path JSON round trip. Fails (never
-//! skips) without Chromium: tools/setup.sh installs it.
+//! of malformed requests; a pause from the page leaves a seconds budget
+//! whole; the camera-path JSON round trip. Fails (never skips) without
+//! Chromium: tools/setup.sh installs it.
 
 mod common;
 
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use vknerf::data::{Camera, Intrinsics};
 use vknerf::eval::output::to_rgb8;
 use vknerf::nerf::model::Model;
-use vknerf::nerf::run;
+use vknerf::nerf::run::{self, Budget, TrainObserver};
 use vknerf::nerf::trainer::Trainer;
-use vknerf::viewer::{SceneJson, Viewer, ViewerOptions, LEVELS, MAX_PIXELS, MAX_SIDE};
+use vknerf::viewer::{SceneJson, TrainViewer, Viewer, ViewerOptions, LEVELS, MAX_PIXELS, MAX_SIDE};
 
 /// Chromium: `VKNERF_CHROMIUM`, else `chromium` or `chromium-browser` on
 /// PATH. Panics, saying to run tools/setup.sh, when there is none.
@@ -61,6 +62,9 @@ fn diff(a: &[u8], b: &[u8]) -> (u8, f64) {
 /// show, so that a camera move changes the image).
 const STEPS: usize = 24;
 
+/// The browser test; then, on the same model (its kernels compiled once,
+/// which is most of the test's time), the pause check
+/// ([`a_pause_from_the_page_does_not_spend_a_seconds_budget`]).
 #[test]
 fn the_page_in_headless_chromium_shows_the_model_and_a_camera_move_cancels_the_stale_request() {
     let browser = chromium();
@@ -152,7 +156,13 @@ fn the_page_in_headless_chromium_shows_the_model_and_a_camera_move_cancels_the_s
             .iter()
             .map(|s| to_rgb8(&trainer.render(&s.camera.camera(1), bg).unwrap().rgb))
             .collect();
-        (snapshots, viewer.counters(), renders, cli_render)
+        let counters = viewer.counters();
+        drop(viewer);
+        // On the same model, its kernels compiled once: while the render
+        // process works, a pause from the page during a seconds budget.
+        let pause_out = dir.path().join("pause");
+        a_pause_from_the_page_does_not_spend_a_seconds_budget(&ctx, &mut trainer, &pause_out);
+        (snapshots, counters, renders, cli_render)
     };
     common::finish(ctx);
 
@@ -255,6 +265,97 @@ fn the_page_in_headless_chromium_shows_the_model_and_a_camera_move_cancels_the_s
     );
     assert!(counters.rendered >= 2 * LEVELS.len() as u64, "{counters:?}");
     assert_eq!(counters.refused, 0, "{counters:?}");
+}
+
+/// The pause check's budget (seconds of training) and the seconds the
+/// page holds training paused: longer than the budget, so that a run whose
+/// clock counted the pause would stop at its first step.
+const BUDGET_SECONDS: f64 = 1.0;
+const PAUSE_SECONDS: f64 = 2.0;
+
+/// A pause from the page does not spend a seconds budget: `trainer` trains
+/// for [`BUDGET_SECONDS`] under a [`TrainViewer`] (its checkpoints into
+/// `out`) while another thread, as the page does, presses Pause, waits
+/// [`PAUSE_SECONDS`] once the status says paused, and presses Resume. The
+/// run trains on after the pause until the budget is spent, and reports
+/// the pause apart (`TrainReport::held`, `metrics.json`'s
+/// `paused_seconds`, the checkpoint's training seconds without it).
+fn a_pause_from_the_page_does_not_spend_a_seconds_budget(
+    ctx: &vknerf::vk::Context,
+    trainer: &mut Trainer,
+    out: &Path,
+) {
+    let scene = SceneJson::of(trainer.scene(), "tiny", true);
+    let options = ViewerOptions {
+        port: 0,
+        ..Default::default()
+    };
+    let mut viewer = Viewer::start(&options, &scene).unwrap();
+    let addr = viewer.addr();
+    let page = std::thread::spawn(move || {
+        let pause = http(addr, "POST", "/api/control", "{\"action\": \"pause\"}");
+        assert_eq!(pause.0, 200, "{pause:?}");
+        let asked = Instant::now();
+        loop {
+            let (_, status) = http(addr, "GET", "/api/status", "");
+            let status: serde_json::Value = serde_json::from_str(&status).unwrap();
+            if status["stats"]["paused"] == true {
+                break;
+            }
+            assert!(
+                asked.elapsed() < Duration::from_secs(120),
+                "training never paused: {status}"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        std::thread::sleep(Duration::from_secs_f64(PAUSE_SECONDS));
+        let resume = http(addr, "POST", "/api/control", "{\"action\": \"resume\"}");
+        assert_eq!(resume.0, 200, "{resume:?}");
+    });
+    let report = {
+        let mut watcher = TrainViewer::new(&mut viewer, out.join("checkpoint.safetensors"));
+        let mut observers: [&mut dyn TrainObserver; 1] = [&mut watcher];
+        run::train_observed(
+            trainer,
+            Budget::Seconds(BUDGET_SECONDS),
+            out,
+            1e9,
+            false,
+            &mut observers,
+        )
+        .unwrap()
+    };
+    page.join().unwrap();
+    eprintln!(
+        "pause: {} steps, {:.2} s of training, held {:?}, {:.1} s wall",
+        report.run_steps, report.train_seconds, report.held, report.wall_seconds,
+    );
+    assert!(
+        report.held.paused >= PAUSE_SECONDS - 0.05,
+        "paused {:?}",
+        report.held
+    );
+    assert_eq!(report.held.working, 0.0, "no camera, no renders");
+    assert!(
+        report.run_steps >= 2,
+        "the pause spent the budget: {} step(s)",
+        report.run_steps
+    );
+    assert!(report.train_seconds >= BUDGET_SECONDS, "{report:?}");
+    assert!(
+        report.wall_seconds >= report.compile_seconds + report.train_seconds + report.held.paused,
+        "{report:?}"
+    );
+    let metrics = run::metrics_json(ctx, Some(&report), None);
+    assert_eq!(metrics["paused_seconds"], report.held.paused, "{metrics}");
+    assert_eq!(metrics["observer_seconds"], 0.0, "{metrics}");
+    let ck = vknerf::nerf::checkpoint::Checkpoint::load(&report.checkpoint).unwrap();
+    let recorded = run::checkpoint_train_seconds(&ck);
+    assert!(
+        (recorded - report.train_seconds).abs() < 2e-3,
+        "the checkpoint records {recorded} s, the run trained {} s",
+        report.train_seconds
+    );
 }
 
 /// One HTTP/1.1 request over a fresh connection: the status code and body.

@@ -940,9 +940,11 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             print_stages(&report);
             if let Some(w) = &watcher {
                 println!(
-                    "viewer: {:.1} s of renders; the viewer stops now (vknerf view --checkpoint {} \
-                     serves the trained model)",
+                    "viewer: {:.1} s of renders, {:.1} s paused (neither counted as training \
+                     time); the viewer stops now (vknerf view --checkpoint {} serves the trained \
+                     model)",
                     w.render_seconds(),
+                    w.paused_seconds(),
                     report.checkpoint.display()
                 );
             }

@@ -21,7 +21,9 @@ use crate::vk::Context;
 /// When training stops.
 #[derive(Debug, Clone, Copy)]
 pub enum Budget {
-    /// Wall-clock seconds of training.
+    /// Seconds of training: wall-clock seconds from the first step, less
+    /// the seconds observers held the loop for something else (a pause,
+    /// a viewer's renders: [`TrainObserver::held`]).
     Seconds(f64),
     /// Training steps.
     Steps(u32),
@@ -33,14 +35,19 @@ pub struct TrainReport {
     /// Steps taken (in total, a resumed run included).
     pub steps: u32,
     /// Seconds spent in this run's steps (the budget of
-    /// [`Budget::Seconds`]; the kernels' compile is not in it).
+    /// [`Budget::Seconds`]; the kernels' compile is not in it, nor the
+    /// seconds observers held the loop: `held`).
     pub train_seconds: f64,
+    /// The seconds observers held the loop between steps, summed over
+    /// them ([`TrainObserver::held`]): paused, and at other work (the
+    /// viewer's renders). Neither is in `train_seconds`.
+    pub held: HeldSeconds,
     /// Seconds [`warm_up`] took before the first step: on drivers that
     /// compile at the first dispatch (lavapipe) the kernels' compile, a
     /// fraction of a second once Mesa's shader cache holds them.
     pub compile_seconds: f64,
-    /// Seconds from the call to the last checkpoint written (compile, steps
-    /// and checkpoints).
+    /// Seconds from the call to the last checkpoint written (compile, steps,
+    /// checkpoints and the seconds observers held the loop).
     pub wall_seconds: f64,
     /// Samples evaluated per second.
     pub samples_per_second: f64,
@@ -145,7 +152,8 @@ pub struct StepEvent {
     pub loss: Option<f32>,
     /// The last loss read back in this run.
     pub last_loss: Option<f32>,
-    /// Seconds of training in this run (from the first step).
+    /// Seconds of training in this run: from the first step, less the
+    /// seconds observers held the loop ([`TrainObserver::held`]).
     pub elapsed: f64,
     /// The fraction of the budget spent, in [0, 1].
     pub fraction: f64,
@@ -166,7 +174,8 @@ pub struct StepEvent {
 }
 
 impl StepEvent {
-    /// Seconds left at this run's pace.
+    /// Seconds of training left at this run's pace (pauses and other held
+    /// time to come not included).
     pub fn eta_seconds(&self) -> f64 {
         (self.elapsed / self.fraction.max(1e-9) - self.elapsed).max(0.0)
     }
@@ -183,9 +192,38 @@ pub enum Control {
     Stop,
 }
 
+/// Seconds an observer held the training loop between steps for something
+/// other than training (totals since the run began).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct HeldSeconds {
+    /// Paused: the loop waited on the observer and took no steps (the
+    /// viewer's Pause button).
+    pub paused: f64,
+    /// At other work between steps (the viewer's renders for its page).
+    pub working: f64,
+}
+
+impl HeldSeconds {
+    /// Paused and working, together.
+    pub fn total(&self) -> f64 {
+        self.paused + self.working
+    }
+}
+
+impl std::ops::Add for HeldSeconds {
+    type Output = HeldSeconds;
+    fn add(self, o: HeldSeconds) -> HeldSeconds {
+        HeldSeconds {
+            paused: self.paused + o.paused,
+            working: self.working + o.working,
+        }
+    }
+}
+
 /// Something that watches a training run between steps: a log, a viewer, a
 /// watchdog. It runs on the training thread, so whatever it does (a render,
-/// a pause that blocks) is time the steps do not get.
+/// a pause that blocks) is time the steps do not get; what it reports in
+/// [`TrainObserver::held`] the run's clock leaves out.
 pub trait TrainObserver {
     /// Called after every step with the model and what the step did.
     fn after_step(&mut self, model: &dyn Model, event: &StepEvent) -> Result<Control>;
@@ -194,6 +232,16 @@ pub trait TrainObserver {
     /// reads it every 25th step in any case.
     fn wants_readback(&self, _step: u32) -> bool {
         false
+    }
+    /// The seconds this observer has held the loop so far for something
+    /// other than training (a pause, renders for a viewer): the run's clock
+    /// ([`Budget::Seconds`], [`StepEvent::elapsed`], samples per second,
+    /// the checkpoints' training seconds) leaves them out, so that a pause
+    /// does not spend the budget. Asked after every `after_step`; a total
+    /// that never goes down. Work that belongs to training (a watchdog's
+    /// checks, a log's rows) is not held time: the default, none.
+    fn held(&self) -> HeldSeconds {
+        HeldSeconds::default()
     }
     /// Called once after the last step, before the final checkpoint.
     fn finish(&mut self, _model: &dyn Model, _event: &StepEvent) -> Result<()> {
@@ -270,6 +318,16 @@ pub fn train_resumed(
         eprintln!(" {compile_seconds:.1} s");
     }
     let start = Instant::now();
+    // The run's clock: seconds since the first step less what the observers
+    // held the loop for ([`TrainObserver::held`]).
+    let held = |observers: &[&mut dyn TrainObserver]| {
+        observers
+            .iter()
+            .fold(HeldSeconds::default(), |h, o| h + o.held())
+    };
+    let clock = |observers: &[&mut dyn TrainObserver]| {
+        (start.elapsed().as_secs_f64() - held(observers).total()).max(0.0)
+    };
     let mut last_save = Instant::now();
     let (mut samples, mut rays, mut marched, mut steps) = (0u64, 0u64, 0u64, 0u32);
     let mut last_loss = None;
@@ -289,7 +347,7 @@ pub fn train_resumed(
         nonfinite_parameters: 0,
     };
     loop {
-        let elapsed = start.elapsed().as_secs_f64();
+        let elapsed = clock(observers);
         let done = match budget {
             Budget::Seconds(s) => elapsed >= s,
             Budget::Steps(n) => steps >= n,
@@ -316,7 +374,7 @@ pub fn train_resumed(
         if let Some(l) = st.loss {
             last_loss = Some(l);
             if progress {
-                let elapsed = start.elapsed().as_secs_f64();
+                let elapsed = clock(observers);
                 let frac = match budget {
                     Budget::Seconds(s) => elapsed / s,
                     Budget::Steps(n) => steps as f64 / n as f64,
@@ -340,7 +398,7 @@ pub fn train_resumed(
                 );
             }
         }
-        let elapsed = start.elapsed().as_secs_f64();
+        let elapsed = clock(observers);
         event = StepEvent {
             step: st.step,
             run_steps: steps,
@@ -369,7 +427,7 @@ pub fn train_resumed(
             }
         }
         if save {
-            write_checkpoint(&*trainer, start.elapsed().as_secs_f64())?;
+            write_checkpoint(&*trainer, clock(observers))?;
             last_save = Instant::now();
         }
         if stop {
@@ -382,12 +440,13 @@ pub fn train_resumed(
     if progress {
         eprintln!();
     }
-    let secs = start.elapsed().as_secs_f64();
+    let secs = clock(observers);
     let per_step = steps.max(1) as f64;
     write_checkpoint(&*trainer, secs)?;
     Ok(TrainReport {
         steps: trainer.step_count(),
         train_seconds: secs,
+        held: held(observers),
         compile_seconds,
         wall_seconds: wall.elapsed().as_secs_f64(),
         samples_per_second: samples as f64 / secs.max(1e-9),
@@ -896,6 +955,8 @@ pub fn metrics_json(
         "psnr": summary.map(|s| json_f64(s.mean_psnr)),
         "ssim": summary.map(|s| json_f64(s.mean_ssim)),
         "train_seconds": report.map(|r| r.train_seconds),
+        "paused_seconds": report.map(|r| r.held.paused),
+        "observer_seconds": report.map(|r| r.held.working),
         "compile_seconds": report.map(|r| r.compile_seconds),
         "wall_seconds": report.map(|r| r.wall_seconds),
         "steps": report.map(|r| r.steps),

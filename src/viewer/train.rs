@@ -9,6 +9,12 @@
 //! that starts within the budget finishes (a level cannot be split), so the
 //! share can be overrun by one level, which the following steps pay back.
 //! While paused, training takes no time and every level is rendered at once.
+//!
+//! Neither counts against the run's time budget: the observer reports its
+//! paused seconds and its render seconds ([`TrainObserver::held`]) and the
+//! loop's clock leaves them out, so `--seconds 600` trains 600 s whether
+//! the page watches or not (the run's wall time grows by the pauses and by
+//! at most the render share).
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -16,7 +22,7 @@ use std::time::{Duration, Instant};
 use super::{Action, Viewer};
 use crate::error::Result;
 use crate::nerf::model::Model;
-use crate::nerf::run::{Control, StepEvent, TrainObserver};
+use crate::nerf::run::{Control, HeldSeconds, StepEvent, TrainObserver};
 
 /// The training loop's observer that serves a [`Viewer`] (see the module
 /// documentation for the time policy).
@@ -50,6 +56,12 @@ impl<'v> TrainViewer<'v> {
     /// Seconds spent rendering for the page so far (pauses excluded).
     pub fn render_seconds(&self) -> f64 {
         self.render_seconds
+    }
+
+    /// Seconds the page has held training paused so far (renders and
+    /// saves while paused included).
+    pub fn paused_seconds(&self) -> f64 {
+        self.paused_seconds
     }
 
     fn apply(
@@ -107,6 +119,13 @@ impl TrainObserver for TrainViewer<'_> {
             self.paused_seconds += t.elapsed().as_secs_f64();
         }
         Ok(control)
+    }
+
+    fn held(&self) -> HeldSeconds {
+        HeldSeconds {
+            paused: self.paused_seconds,
+            working: self.render_seconds,
+        }
     }
 
     fn finish(&mut self, _model: &dyn Model, event: &StepEvent) -> Result<()> {
