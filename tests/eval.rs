@@ -14,8 +14,9 @@ use image::AnimationDecoder;
 use vknerf::eval::metrics::{gaussian_window, mse, SSIM_K1, SSIM_K2};
 use vknerf::eval::video::{video_size, Ffmpeg, VideoEncoder, VideoFormat};
 use vknerf::eval::{
-    json_f64, psnr, ssim, viridis, write_depth_exr, write_depth_preview, write_gif,
-    write_metrics_json, write_png_rgb, write_png_rgba, PerView, Summary, DEPTH_BACKGROUND,
+    depth_preview_range, json_f64, psnr, ssim, viridis, write_depth_exr, write_depth_preview,
+    write_gif, write_metrics_json, write_png_rgb, write_png_rgba, PerView, Summary,
+    DEPTH_BACKGROUND,
 };
 use vknerf::rng::Rng;
 use vknerf::scene::read_depth_exr;
@@ -498,6 +499,23 @@ fn depth_preview_colours_near_far_and_background() {
 
     let err = write_depth_preview(&path, w, h, &depth, None, 6.0, 2.0).unwrap_err();
     assert!(err.to_string().contains("near < far"), "{err}");
+
+    // The range a preview spans: over the pixels it draws (not the
+    // infinite one; with opacity, not the one below 0.5).
+    assert_eq!(
+        depth_preview_range(&depth, Some(&opacity)),
+        Some((1.0, 9.0))
+    );
+    assert_eq!(depth_preview_range(&depth, None), Some((1.0, 9.0)));
+    let mut nearer = depth;
+    nearer[6] = 0.5;
+    assert_eq!(
+        depth_preview_range(&nearer, Some(&opacity)),
+        Some((1.0, 9.0))
+    );
+    assert_eq!(depth_preview_range(&nearer, None), Some((0.5, 9.0)));
+    assert_eq!(depth_preview_range(&[3.0, 3.0, f32::INFINITY], None), None);
+    assert_eq!(depth_preview_range(&[], None), None);
 }
 
 #[test]

@@ -17,7 +17,7 @@ pub mod video;
 
 pub use metrics::{json_f64, psnr, ssim, PerView, ScaleSummary, Summary};
 pub use output::{
-    to_rgb8, unpremultiply, viridis, write_depth_exr, write_depth_preview, write_gif,
-    write_metrics_json, write_png_rgb, write_png_rgba, DEPTH_BACKGROUND,
+    depth_preview_range, to_rgb8, unpremultiply, viridis, write_depth_exr, write_depth_preview,
+    write_gif, write_metrics_json, write_png_rgb, write_png_rgba, DEPTH_BACKGROUND,
 };
 pub use video::{Ffmpeg, VideoChoice, VideoEncoder, VideoFormat, FFMPEG_ENV};

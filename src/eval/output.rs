@@ -197,6 +197,21 @@ pub fn depth_preview_rgb8(depth: &[f32], opacity: Option<&[f32]>, near: f32, far
     bytes
 }
 
+/// The range a depth preview of `depth` spans: the nearest and the
+/// farthest of the depths [`depth_preview_rgb8`] draws (finite, and where
+/// `opacity` is given at least 0.5 opaque), or `None` when it draws none or
+/// all at one depth (no range to map).
+pub fn depth_preview_range(depth: &[f32], opacity: Option<&[f32]>) -> Option<(f32, f32)> {
+    let (mut near, mut far) = (f32::INFINITY, f32::NEG_INFINITY);
+    for (i, &d) in depth.iter().enumerate() {
+        if d.is_finite() && opacity.is_none_or(|a| a[i] >= 0.5) {
+            near = near.min(d);
+            far = far.max(d);
+        }
+    }
+    (far > near).then_some((near, far))
+}
+
 /// Writes an animated GIF that loops forever: `frames` are
 /// `(width, height, rgba bytes)`, all of one size (at most 65535 a side),
 /// each shown `delay_ms` milliseconds (GIF stores centiseconds: rounded

@@ -26,6 +26,17 @@ impl std::str::FromStr for DepthKind {
     }
 }
 
+/// The least opacity [`expected_depth`] divides by.
+pub const EXPECTED_DEPTH_MIN_OPACITY: f32 = 1e-3;
+
+/// The expected depth of each pixel (`sum w t / opacity`), `+inf` where the
+/// opacity is below [`EXPECTED_DEPTH_MIN_OPACITY`] (nothing to divide by):
+/// what the render job writes as `NAME_depth.exr` and previews, and what
+/// the viewer's depth toggle shows.
+pub fn expected_depth(r: &Rendered) -> Vec<f32> {
+    ray_depth(r, DepthKind::Expected, EXPECTED_DEPTH_MIN_OPACITY)
+}
+
 /// Distance along each pixel's unit ray, `+inf` where the pixel is background
 /// (opacity below `min_opacity`, or below 0.5 for the median, which exists
 /// only there).

@@ -585,13 +585,7 @@ pub fn evaluate_at(
 /// `NAME_median_depth.exr` and `NAME_depth.png` (a preview of the expected depth).
 pub fn write_view(dir: &Path, name: &str, r: &Rendered) -> Result<()> {
     output::write_png_rgb(&dir.join(format!("{name}.png")), r.width, r.height, &r.rgb)?;
-    // Expected depth is opacity-weighted; divide it out where the ray hit.
-    let depth: Vec<f32> = r
-        .depth
-        .iter()
-        .zip(&r.opacity)
-        .map(|(&d, &a)| if a > 1e-3 { d / a } else { f32::INFINITY })
-        .collect();
+    let depth = crate::nerf::depth::expected_depth(r);
     output::write_depth_exr(
         &dir.join(format!("{name}_depth.exr")),
         r.width,
@@ -607,10 +601,7 @@ pub fn write_view(dir: &Path, name: &str, r: &Rendered) -> Result<()> {
         r.height,
         &median,
     )?;
-    let finite: Vec<f32> = depth.iter().copied().filter(|d| d.is_finite()).collect();
-    let near = finite.iter().copied().fold(f32::INFINITY, f32::min);
-    let far = finite.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    if near.is_finite() && far > near {
+    if let Some((near, far)) = output::depth_preview_range(&depth, Some(&r.opacity)) {
         output::write_depth_preview(
             &dir.join(format!("{name}_depth.png")),
             r.width,

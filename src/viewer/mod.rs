@@ -40,7 +40,8 @@ use serde::Serialize;
 use tiny_http::{Header, Method, Request, Response};
 
 use crate::error::{Error, Result};
-use crate::eval::output::{depth_preview_rgb8, to_rgb8};
+use crate::eval::output::{depth_preview_range, depth_preview_rgb8, to_rgb8};
+use crate::nerf::depth::expected_depth;
 use crate::nerf::model::Model;
 use crate::nerf::run::StepEvent;
 use crate::nerf::trainer::Rendered;
@@ -448,23 +449,9 @@ fn encode_view(r: &Rendered, output: Output) -> Result<Vec<u8>> {
     let pixels = match output {
         Output::Rgb => to_rgb8(&r.rgb),
         Output::Depth => {
-            let depth: Vec<f32> = r
-                .depth
-                .iter()
-                .zip(&r.opacity)
-                .map(|(&d, &a)| if a > 1e-3 { d / a } else { f32::INFINITY })
-                .collect();
-            let (mut near, mut far) = (f32::INFINITY, f32::NEG_INFINITY);
-            for (d, a) in depth.iter().zip(&r.opacity) {
-                if d.is_finite() && *a >= 0.5 {
-                    near = near.min(*d);
-                    far = far.max(*d);
-                }
-            }
+            let depth = expected_depth(r);
             // No opaque pixel, or one depth only: any range draws it.
-            if far.partial_cmp(&near) != Some(std::cmp::Ordering::Greater) {
-                (near, far) = (0.0, 1.0);
-            }
+            let (near, far) = depth_preview_range(&depth, Some(&r.opacity)).unwrap_or((0.0, 1.0));
             depth_preview_rgb8(&depth, Some(&r.opacity), near, far)
         }
     };
