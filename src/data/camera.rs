@@ -139,6 +139,28 @@ impl Intrinsics {
         }
     }
 
+    /// A centred pinhole with square pixels from the vertical field of view
+    /// (radians), as nerfstudio's camera paths give it: `fx = fy = 0.5 H /
+    /// tan(0.5 fov_y)`.
+    pub fn from_fov_y(width: u32, height: u32, fov_y: f32) -> Self {
+        let f = focal_from_fov(height, fov_y);
+        Intrinsics {
+            width,
+            height,
+            fx: f,
+            fy: f,
+            cx: 0.5 * width as f32,
+            cy: 0.5 * height as f32,
+            distortion: None,
+        }
+    }
+
+    /// The vertical field of view in radians, `2 atan(0.5 H / fy)` (the
+    /// inverse of [`Intrinsics::from_fov_y`] for a centred pinhole).
+    pub fn fov_y(&self) -> f64 {
+        2.0 * (0.5 * self.height as f64 / self.fy as f64).atan()
+    }
+
     /// The intrinsics of the image downscaled by `n` (an `n x n` area filter;
     /// a size not divisible by `n` is cropped at the right and bottom, which
     /// leaves the principal point where it was): focal lengths and principal
@@ -186,7 +208,8 @@ impl Intrinsics {
     }
 }
 
-/// `0.5 * width / tan(0.5 * angle)`, computed in f64.
+/// `0.5 * width / tan(0.5 * angle)`, computed in f64: the focal length in
+/// pixels of a side of `width` pixels that sees `angle` radians.
 pub fn focal_from_fov(width: u32, angle: f32) -> f32 {
     (0.5 * width as f64 / (0.5 * angle as f64).tan()) as f32
 }
@@ -306,6 +329,21 @@ mod tests {
             let (u2, v2) = d.undistort(ud, vd);
             assert!((u2 - u).abs() < 1e-10 && (v2 - v).abs() < 1e-10, "{u} {v}");
         }
+    }
+
+    #[test]
+    fn a_vertical_field_of_view_round_trips() {
+        let k = Intrinsics::from_fov_y(160, 90, 0.6);
+        assert_eq!((k.cx, k.cy, k.distortion), (80.0, 45.0, None));
+        assert_eq!(k.fx, k.fy);
+        // The top edge's ray is 0.3 rad above the axis.
+        let d = k.pixel_to_camera(80.0, 0.0);
+        assert!((d.y.atan2(-d.z) - 0.3).abs() < 1e-6, "{d}");
+        assert!((k.fov_y() - 0.6).abs() < 1e-6, "{}", k.fov_y());
+        // A NeRF camera's vertical field of view, from its horizontal one.
+        let x = Intrinsics::from_fov_x(100, 50, 0.8);
+        let want = 2.0 * (0.5 * (0.4f64).tan()).atan();
+        assert!((x.fov_y() - want).abs() < 1e-6);
     }
 
     #[test]

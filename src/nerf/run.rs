@@ -836,10 +836,9 @@ pub fn write_camera_path(path: &Path, cameras: &[Camera], fps: f64) -> Result<()
             let rows = c.transform_rows();
             let flat: Vec<f64> = rows.iter().flatten().map(|&v| v as f64).collect();
             let k = c.intrinsics;
-            let fov = 2.0 * (0.5 * k.height as f64 / k.fy as f64).atan();
             json!({
                 "camera_to_world": flat,
-                "fov": fov.to_degrees(),
+                "fov": k.fov_y().to_degrees(),
                 "aspect": k.width as f64 / k.height as f64,
             })
         })
@@ -917,18 +916,8 @@ pub fn read_camera_path(path: &Path) -> Result<CameraPath> {
                         "camera_path[{i}].fov must be a vertical field of view in degrees, in (0, 180)"
                     ))
                 })?;
-            let f = (0.5 * height as f64 / (0.5 * fov.to_radians()).tan()) as f32;
-            let intrinsics = crate::data::Intrinsics {
-                width,
-                height,
-                fx: f,
-                fy: f,
-                cx: 0.5 * width as f32,
-                cy: 0.5 * height as f32,
-                distortion: None,
-            };
             Ok(Camera::new(
-                intrinsics,
+                crate::data::Intrinsics::from_fov_y(width, height, fov.to_radians() as f32),
                 glam::Mat4::from_cols_slice(&m).transpose(),
             ))
         })

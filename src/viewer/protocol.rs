@@ -159,17 +159,7 @@ impl ViewRequest {
     /// of view.
     pub fn camera(&self, level: u32) -> Camera {
         let (w, h) = level_size(self.width, self.height, level);
-        let fy = 0.5 * h as f64 / (0.5 * self.fov_y.to_radians()).tan();
-        // Square pixels: fx = fy, the principal point at the centre.
-        let intrinsics = Intrinsics {
-            width: w,
-            height: h,
-            fx: fy as f32,
-            fy: fy as f32,
-            cx: 0.5 * w as f32,
-            cy: 0.5 * h as f32,
-            distortion: None,
-        };
+        let intrinsics = Intrinsics::from_fov_y(w, h, self.fov_y.to_radians() as f32);
         Camera::new(intrinsics, self.matrix())
     }
 
@@ -183,7 +173,7 @@ impl ViewRequest {
                 .flatten()
                 .map(|&v| v as f64)
                 .collect(),
-            fov_y: vertical_fov_degrees(&k),
+            fov_y: k.fov_y().to_degrees(),
             width: k.width,
             height: k.height,
             output,
@@ -196,11 +186,6 @@ impl ViewRequest {
 pub fn level_size(width: u32, height: u32, level: u32) -> (u32, u32) {
     let level = level.max(1);
     ((width / level).max(1), (height / level).max(1))
-}
-
-/// The vertical field of view of `k` in degrees: `2 atan(h / 2 fy)`.
-pub fn vertical_fov_degrees(k: &Intrinsics) -> f64 {
-    (2.0 * (0.5 * k.height as f64 / k.fy as f64).atan()).to_degrees()
 }
 
 /// One training camera as the page draws it.
