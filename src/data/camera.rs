@@ -127,23 +127,19 @@ impl Intrinsics {
     /// A centred pinhole from the horizontal field of view (radians), as the
     /// NeRF `camera_angle_x`: `fx = fy = 0.5 W / tan(0.5 angle)`.
     pub fn from_fov_x(width: u32, height: u32, camera_angle_x: f32) -> Self {
-        let f = focal_from_fov(width, camera_angle_x);
-        Intrinsics {
-            width,
-            height,
-            fx: f,
-            fy: f,
-            cx: 0.5 * width as f32,
-            cy: 0.5 * height as f32,
-            distortion: None,
-        }
+        Self::centred(width, height, focal_from_fov(width, camera_angle_x))
     }
 
     /// A centred pinhole with square pixels from the vertical field of view
     /// (radians), as nerfstudio's camera paths give it: `fx = fy = 0.5 H /
     /// tan(0.5 fov_y)`.
     pub fn from_fov_y(width: u32, height: u32, fov_y: f32) -> Self {
-        let f = focal_from_fov(height, fov_y);
+        Self::centred(width, height, focal_from_fov(height, fov_y))
+    }
+
+    /// A pinhole of focal length `f` pixels (square pixels), the principal
+    /// point at the image centre, no distortion.
+    fn centred(width: u32, height: u32, f: f32) -> Self {
         Intrinsics {
             width,
             height,
