@@ -312,7 +312,8 @@ enum Command {
         /// Output folder: checkpoint.safetensors, metrics.json.
         #[arg(long)]
         out: PathBuf,
-        /// Train for this many seconds...
+        /// Train for this many seconds (of training: pauses and the
+        /// viewer's renders are not counted)...
         #[arg(long, conflicts_with = "steps")]
         seconds: Option<f64>,
         /// ...or this many steps (default: 120 seconds).
@@ -424,7 +425,8 @@ enum Command {
         watchdogs: WatchdogArg,
         /// Serve the browser viewer while training: watch the scene appear,
         /// the loss and PSNR live; pause, resume, save a checkpoint. Renders
-        /// take at most a quarter of the wall time (docs/viewer.md).
+        /// take at most a quarter of the wall time; neither they nor pauses
+        /// spend --seconds (docs/viewer.md).
         #[arg(long)]
         view: bool,
         #[command(flatten)]
