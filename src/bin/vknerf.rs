@@ -312,7 +312,8 @@ enum Command {
         /// Output folder: checkpoint.safetensors, metrics.json.
         #[arg(long)]
         out: PathBuf,
-        /// Train for this many seconds...
+        /// Train for this many seconds (of training: pauses and the
+        /// viewer's renders are not counted)...
         #[arg(long, conflicts_with = "steps")]
         seconds: Option<f64>,
         /// ...or this many steps (default: 120 seconds).
@@ -424,7 +425,8 @@ enum Command {
         watchdogs: WatchdogArg,
         /// Serve the browser viewer while training: watch the scene appear,
         /// the loss and PSNR live; pause, resume, save a checkpoint. Renders
-        /// take at most a quarter of the wall time (docs/viewer.md).
+        /// take at most a quarter of the wall time; neither they nor pauses
+        /// spend --seconds (docs/viewer.md).
         #[arg(long)]
         view: bool,
         #[command(flatten)]
@@ -940,9 +942,11 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             print_stages(&report);
             if let Some(w) = &watcher {
                 println!(
-                    "viewer: {:.1} s of renders; the viewer stops now (vknerf view --checkpoint {} \
-                     serves the trained model)",
+                    "viewer: {:.1} s of renders, {:.1} s paused (neither counted as training \
+                     time); the viewer stops now (vknerf view --checkpoint {} serves the trained \
+                     model)",
                     w.render_seconds(),
+                    w.paused_seconds(),
                     report.checkpoint.display()
                 );
             }
