@@ -19,7 +19,7 @@ use vknerf::vk::Context;
 const DIMS: u32 = 8;
 
 /// Training steps of each run.
-const STEPS: u32 = 800;
+const STEPS: u32 = 500;
 
 /// tests/suite/train.rs's small model with 32-wide networks and 2^13 samples per
 /// batch, so that two runs fit the test's time (building the 64-wide colour
@@ -40,7 +40,7 @@ fn tiny_config() -> ModelConfig {
 /// Image `i` of `n`'s brightness factor: the values 0.6 + 0.8 (j + 0.5) / n,
 /// evenly spread over [0.6, 1.4] (mean 1), dealt out of order (j = 7 i mod n).
 fn factor(i: usize, n: usize) -> f32 {
-    0.6 + 0.8 * (((7 * i) % n) as f32 + 0.5) / n as f32
+    0.4 + 1.2 * (((7 * i) % n) as f32 + 0.5) / n as f32
 }
 
 /// Scales each training image's colour (not its alpha) by its factor, in

@@ -149,9 +149,9 @@ fn generated_image_has_sharp_edges_and_loads_back() {
 /// minute on lavapipe with validation on.
 fn test_options() -> FitOptions {
     FitOptions {
-        steps: 300,
+        steps: 200,
         batch: 1 << 11,
-        eval_every: 150,
+        eval_every: 100,
         width: 64,
         depth: 3,
         hash_width: 32,
@@ -181,7 +181,7 @@ fn every_method_fits_the_generated_image_in_the_known_order() {
             "{m}: {host} vs {}",
             r.final_psnr
         );
-        assert_eq!(r.curve.len(), 3, "{m}: evaluations at 0, 150, 300");
+        assert_eq!(r.curve.len(), 3, "{m}: evaluations at 0, 100, 200");
         reports.push(r);
     }
     let psnr = |m: Method| reports.iter().find(|r| r.method == m).unwrap().final_psnr;

@@ -10,7 +10,6 @@ use crate::common;
 use std::collections::HashMap;
 
 use glam::Vec3;
-use vknerf::data::{load_blender, Split};
 use vknerf::geometry::accuracy::{sample_mesh, visible_surface_points, SurfaceErrors};
 use vknerf::geometry::files::{read_obj, read_ply, write_obj, write_ply, PlyFormat};
 use vknerf::geometry::knn::{statistical_inliers, HashGrid};
@@ -21,11 +20,8 @@ use vknerf::geometry::marching::{
 use vknerf::geometry::points::DepthKind;
 use vknerf::geometry::{self, MeshOptions, PointOptions};
 use vknerf::kernels::density_grid::DensityGrid;
-use vknerf::nerf::config::ModelConfig;
-use vknerf::nerf::trainer::Trainer;
 use vknerf::oracle::density_grid::grid_positions;
 use vknerf::rng::Rng;
-use vknerf::scene::generator::{generate, GenerateOptions};
 use vknerf::scene::Scene;
 
 fn temp_dir(name: &str) -> std::path::PathBuf {
@@ -633,60 +629,27 @@ fn density_grid_kernel_matches_oracle() {
     common::finish(ctx);
 }
 
-/// Training steps of the end-to-end test.
-const STEPS: u32 = 200;
-
-/// A small model (as tests/suite/train.rs trains) so the scene trains in well under
-/// a minute on lavapipe.
-fn small_config() -> ModelConfig {
-    let mut cfg = ModelConfig::instant_ngp(256);
-    cfg.encoding =
-        vknerf::oracle::hash_encode::HashGridConfig::from_max_resolution(8, 2, 15, 8, 256);
-    cfg.network.n_input = cfg.encoding.n_output_dims() as u32;
-    cfg.batch_samples = 1 << 15;
-    cfg.sampling.grid_resolution = 32;
-    cfg.sampling.warmup_steps = 64;
-    cfg
-}
-
-/// End to end on a tiny generated scene (40 views of 48 px, 200 steps):
-/// held-out depth, the point cloud from the training views and the mesh
-/// against the true geometry, then the mesh and cloud files read back.
+/// End to end on the shared tiny model ([`common::trained_tiny`]: 40 views
+/// of 48 px, 300 steps): held-out depth, the point cloud from the training
+/// views and the mesh against the true geometry, then the mesh and cloud
+/// files read back.
 #[test]
 fn tiny_scene_geometry_is_accurate() {
     let dir = temp_dir("scene");
-    generate(
-        &dir,
-        &GenerateOptions {
-            views: 40,
-            size: 48,
-            seed: 3,
-            motion: None,
-        },
-    )
-    .unwrap();
-    let train = load_blender(&dir, Split::Train, 1).unwrap();
-    let test = load_blender(&dir, Split::Test, 1).unwrap();
+    std::fs::create_dir_all(&dir).unwrap();
+    let (train, test) = (&common::trained_tiny().train, &common::trained_tiny().test);
     let ctx = common::context();
-    let mut trainer = Trainer::new(&ctx, &train, &small_config(), 7).unwrap();
-    let start = std::time::Instant::now();
-    for _ in 0..STEPS {
-        trainer.step(false).unwrap();
-    }
-    eprintln!(
-        "trained {STEPS} steps in {:.1} s",
-        start.elapsed().as_secs_f64()
-    );
+    let trainer = common::trained_tiny_trainer(&ctx);
 
     let start = std::time::Instant::now();
-    let expected = geometry::depth_errors(&trainer, &test, DepthKind::Expected, 0.5).unwrap();
-    let median = geometry::depth_errors(&trainer, &test, DepthKind::Median, 0.5).unwrap();
+    let expected = geometry::depth_errors(&trainer, test, DepthKind::Expected, 0.5).unwrap();
+    let median = geometry::depth_errors(&trainer, test, DepthKind::Median, 0.5).unwrap();
     eprintln!("held-out depth: expected {expected:?}\n                median {median:?}");
     // Every other training view: 20 views of 48 px cover the scene.
     let every_other: Vec<usize> = (0..train.frames.len()).step_by(2).collect();
     let cloud = geometry::point_cloud(
         &trainer,
-        &train,
+        train,
         &PointOptions {
             views: Some(every_other),
             ..PointOptions::default()

@@ -31,6 +31,9 @@ use vknerf::oracle::dense::DenseActivation;
 use vknerf::oracle::fourier_encode::FourierConfig;
 use vknerf::scene::generator::{generate, GenerateOptions};
 
+/// Training steps of each preset's run.
+const STEPS: u32 = 150;
+
 const SMALL: DenseShape = DenseShape {
     width: 64,
     depth: 3,
@@ -207,7 +210,7 @@ fn full_size_presets_have_the_papers_shapes() {
 fn nerf_preset_trains_on_a_tiny_scene() {
     assert_floor(
         "nerf",
-        train_and_score("nerf", ModelConfig::nerf_with(SMALL), 200),
+        train_and_score("nerf", ModelConfig::nerf_with(SMALL), STEPS),
     );
 }
 
@@ -220,7 +223,7 @@ fn nerf_preset_coarse_only_trains_on_a_tiny_scene() {
     };
     assert_floor(
         "nerf coarse-only",
-        train_and_score("coarse", ModelConfig::nerf_with(shape), 200),
+        train_and_score("coarse", ModelConfig::nerf_with(shape), STEPS),
     );
 }
 
@@ -228,7 +231,7 @@ fn nerf_preset_coarse_only_trains_on_a_tiny_scene() {
 fn siren_preset_trains_on_a_tiny_scene() {
     assert_floor(
         "siren",
-        train_and_score("siren", ModelConfig::siren_with(SMALL), 200),
+        train_and_score("siren", ModelConfig::siren_with(SMALL), STEPS),
     );
 }
 
@@ -236,7 +239,7 @@ fn siren_preset_trains_on_a_tiny_scene() {
 fn fourier_preset_trains_on_a_tiny_scene() {
     assert_floor(
         "fourier",
-        train_and_score("fourier", ModelConfig::fourier_with(SMALL), 200),
+        train_and_score("fourier", ModelConfig::fourier_with(SMALL), STEPS),
     );
 }
 
@@ -270,7 +273,7 @@ fn nerf_with_mip_sampling_and_one_network_trains_on_a_tiny_scene() {
     let _ = std::fs::remove_dir_all(&dir);
     assert_floor(
         "nerf, Mip-NeRF sampling, one network",
-        train_and_score("shared", cfg, 200),
+        train_and_score("shared", cfg, STEPS),
     );
 }
 
@@ -278,7 +281,7 @@ fn nerf_with_mip_sampling_and_one_network_trains_on_a_tiny_scene() {
 fn mip_nerf_preset_trains_on_a_tiny_scene() {
     assert_floor(
         "mip_nerf",
-        train_and_score("mip", ModelConfig::mip_nerf_with(SMALL), 200),
+        train_and_score("mip", ModelConfig::mip_nerf_with(SMALL), STEPS),
     );
 }
 

@@ -9,38 +9,6 @@ use vknerf::nerf::config::ModelConfig;
 use vknerf::nerf::trainer::Trainer;
 use vknerf::scene::generator::{generate, GenerateOptions};
 
-/// A small model so the test compiles and trains in seconds on lavapipe.
-fn tiny_config() -> ModelConfig {
-    let mut cfg = ModelConfig::instant_ngp(256);
-    cfg.encoding =
-        vknerf::oracle::hash_encode::HashGridConfig::from_max_resolution(8, 2, 15, 8, 256);
-    cfg.network.n_input = cfg.encoding.n_output_dims() as u32;
-    cfg.batch_samples = 1 << 15;
-    cfg.sampling.grid_resolution = 32;
-    cfg.sampling.warmup_steps = 64;
-    cfg
-}
-
-/// The tiny scene (40 views of 48 pixels) generated into a fresh folder
-/// named by `tag`: the folder and its train and test splits.
-fn tiny_scene(tag: &str) -> (std::path::PathBuf, Dataset, Dataset) {
-    let dir = std::env::temp_dir().join(format!("vknerf-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    generate(
-        &dir,
-        &GenerateOptions {
-            views: 40,
-            size: 48,
-            seed: 3,
-            motion: None,
-        },
-    )
-    .unwrap();
-    let train = load_blender(&dir, Split::Train, 1).unwrap();
-    let test = load_blender(&dir, Split::Test, 1).unwrap();
-    (dir, train, test)
-}
-
 /// Mean PSNR of `trainer`'s renders of every test view, and of the white
 /// background, on white.
 fn mean_test_psnr(trainer: &Trainer, test: &Dataset) -> (f64, f64) {
@@ -57,27 +25,17 @@ fn mean_test_psnr(trainer: &Trainer, test: &Dataset) -> (f64, f64) {
     (sum / n, baseline / n)
 }
 
+/// The shared tiny model ([`common::trained_tiny`], 300 steps, every loss
+/// finite): its held-out PSNR floor and its checkpoint round trip.
 #[test]
 fn training_a_tiny_scene_reaches_a_psnr_floor_on_held_out_views() {
-    let (dir, train, test) = tiny_scene("train-test");
+    let t = common::trained_tiny();
+    assert_eq!(t.losses.len(), 6, "a loss read every 50 steps");
+    let (train, test) = (&t.train, &t.test);
+    let dir = common::TempDir::new("train-test");
     let ctx = common::context();
-    let cfg = tiny_config();
-    let mut trainer = Trainer::new(&ctx, &train, &cfg, 7).unwrap();
-    let mut last = None;
-    for i in 0..300 {
-        let stats = trainer.step(i % 50 == 49).unwrap();
-        assert!(stats.samples > 0, "step {}: no samples marched", stats.step);
-        if let Some(l) = stats.loss {
-            assert!(l.is_finite(), "loss {l} at step {}", stats.step);
-            eprintln!(
-                "step {} rays {} samples {} loss {l}",
-                stats.step, stats.rays, stats.samples
-            );
-            last = Some(l);
-        }
-    }
-    assert!(last.is_some());
-    let (mean, baseline) = mean_test_psnr(&trainer, &test);
+    let mut trainer = common::trained_tiny_trainer(&ctx);
+    let (mean, baseline) = mean_test_psnr(&trainer, test);
     eprintln!("mean test PSNR {mean:.2} dB, white-background baseline {baseline:.2} dB");
     // The floor: predicting the white background everywhere scores about
     // 13 dB here; this model reached 26 dB at this seed on lavapipe. 22 dB
@@ -95,10 +53,10 @@ fn training_a_tiny_scene_reaches_a_psnr_floor_on_held_out_views() {
     // A checkpoint saved and loaded renders the same image, bit for bit: the
     // parameters and the grid are stored exactly (f32), the bitfield is
     // rebuilt from the grid by the same kernel, and rendering is deterministic.
-    let ckpt = dir.join("out/checkpoint.safetensors");
+    let ckpt = dir.path().join("out/checkpoint.safetensors");
     trainer.checkpoint().unwrap().save(&ckpt).unwrap();
     let before = trainer.render(&test.frames[0].camera, [1.0; 3]).unwrap();
-    let restored = vknerf::nerf::run::trainer_from_checkpoint(&ctx, &train, &ckpt).unwrap();
+    let restored = vknerf::nerf::run::trainer_from_checkpoint(&ctx, train, &ckpt).unwrap();
     assert_eq!(restored.step_count(), trainer.step_count());
     let after = restored.render(&test.frames[0].camera, [1.0; 3]).unwrap();
     assert!(
@@ -121,7 +79,6 @@ fn training_a_tiny_scene_reaches_a_psnr_floor_on_held_out_views() {
     vknerf::compare::assert_close("table after a resumed step", &b, &a, 0.0, 1e-4);
     drop((trainer, restored));
     common::finish(ctx);
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 /// `run::warm_up` dispatches a training step and a render to compile their
@@ -144,7 +101,7 @@ fn warm_up_leaves_the_model_as_it_was() {
     .unwrap();
     let train = load_blender(&dir, Split::Train, 1).unwrap();
     let ctx = common::context();
-    let mut trainer = Trainer::new(&ctx, &train, &tiny_config(), 3).unwrap();
+    let mut trainer = Trainer::new(&ctx, &train, &common::small_config(), 3).unwrap();
     // A few steps first, so that the moments and the grid are not all zero.
     for _ in 0..3 {
         trainer.step(false).unwrap();
@@ -200,7 +157,7 @@ fn precompiling_on_threads_dispatches_each_kernel_once() {
     .unwrap();
     let train = load_blender(&dir, Split::Train, 1).unwrap();
     let ctx = common::context();
-    let trainer = Trainer::new(&ctx, &train, &tiny_config(), 3).unwrap();
+    let trainer = Trainer::new(&ctx, &train, &common::small_config(), 3).unwrap();
     let total = trainer.field.precompile_kernels();
     assert_eq!(trainer.precompile(1).unwrap(), total);
     assert_eq!(trainer.precompile(2).unwrap(), total);
@@ -235,7 +192,8 @@ fn precompiling_on_threads_dispatches_each_kernel_once() {
 /// units, fading the finest level (N_max 256) to weights of 0.06 to 0.12.
 #[test]
 fn instant_ngp_mip_trains_and_round_trips_a_checkpoint() {
-    let (dir, train, test) = tiny_scene("train-mip");
+    let (train, test) = common::tiny_scene("train-mip");
+    let dir = common::TempDir::new("train-mip");
     let sized = ModelConfig::preset_for("instant_ngp_mip", &train).unwrap();
     let plain = ModelConfig::preset_for("instant_ngp", &train).unwrap();
     assert_eq!(sized.preset, "instant_ngp_mip");
@@ -244,7 +202,7 @@ fn instant_ngp_mip_trains_and_round_trips_a_checkpoint() {
         sized.encoding.per_level_scale,
         plain.encoding.per_level_scale
     );
-    let mut cfg = tiny_config();
+    let mut cfg = common::small_config();
     cfg.preset = sized.preset.clone();
     cfg.encoding.footprint_weighting = true;
     let ctx = common::context();
@@ -283,7 +241,7 @@ fn instant_ngp_mip_trains_and_round_trips_a_checkpoint() {
         mean > 22.0,
         "mean test PSNR {mean:.2} dB (baseline {baseline:.2} dB)"
     );
-    let ckpt = dir.join("out/checkpoint.safetensors");
+    let ckpt = dir.path().join("out/checkpoint.safetensors");
     trainer.checkpoint().unwrap().save(&ckpt).unwrap();
     let before = trainer.render(&test.frames[0].camera, [1.0; 3]).unwrap();
     let restored = vknerf::nerf::run::trainer_from_checkpoint(&ctx, &train, &ckpt).unwrap();
@@ -300,5 +258,4 @@ fn instant_ngp_mip_trains_and_round_trips_a_checkpoint() {
     );
     drop((trainer, restored));
     common::finish(ctx);
-    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -86,6 +86,105 @@ pub fn generated_train(dir: &Path, views: usize, size: u32, seed: u64) -> vknerf
     vknerf::data::load_blender(dir, vknerf::data::Split::Train, 1).unwrap()
 }
 
+/// The small model of the end-to-end tests (8 hash levels, 2^15 table,
+/// 32^3 occupancy grid, 2^15 samples a batch) on the tiny scene (40 views
+/// of 48 px, cameras from seed 3), trained once per test process and shared
+/// by the tests that need a trained model (`train::`, `geometry::`).
+pub struct TrainedTiny {
+    /// The scene's training split.
+    pub train: vknerf::data::Dataset,
+    /// Its held-out split.
+    pub test: vknerf::data::Dataset,
+    /// The model's configuration.
+    pub config: vknerf::nerf::config::ModelConfig,
+    /// Its state after [`TRAINED_TINY_STEPS`] steps from seed 7.
+    pub checkpoint: vknerf::nerf::checkpoint::Checkpoint,
+    /// The losses read back (every 50th step), each checked finite.
+    pub losses: Vec<f32>,
+}
+
+/// The steps of [`trained_tiny`].
+pub const TRAINED_TINY_STEPS: u32 = 300;
+
+/// The configuration of [`TrainedTiny`].
+pub fn small_config() -> vknerf::nerf::config::ModelConfig {
+    let mut cfg = vknerf::nerf::config::ModelConfig::instant_ngp(256);
+    cfg.encoding =
+        vknerf::oracle::hash_encode::HashGridConfig::from_max_resolution(8, 2, 15, 8, 256);
+    cfg.network.n_input = cfg.encoding.n_output_dims() as u32;
+    cfg.batch_samples = 1 << 15;
+    cfg.sampling.grid_resolution = 32;
+    cfg.sampling.warmup_steps = 64;
+    cfg
+}
+
+/// The tiny scene generated under a fresh folder named by `tag`: its
+/// train and test splits (the folder is removed).
+pub fn tiny_scene(tag: &str) -> (vknerf::data::Dataset, vknerf::data::Dataset) {
+    use vknerf::scene::generator::{generate, GenerateOptions};
+    let dir = TempDir::new(tag);
+    generate(
+        dir.path(),
+        &GenerateOptions {
+            views: 40,
+            size: 48,
+            seed: 3,
+            motion: None,
+        },
+    )
+    .unwrap();
+    let load = |split| vknerf::data::load_blender(dir.path(), split, 1).unwrap();
+    (
+        load(vknerf::data::Split::Train),
+        load(vknerf::data::Split::Test),
+    )
+}
+
+/// [`TrainedTiny`], trained (under validation, in a context of its own) by
+/// the first test that asks; every step must march samples and every loss
+/// read back be finite.
+pub fn trained_tiny() -> &'static TrainedTiny {
+    static MODEL: std::sync::OnceLock<TrainedTiny> = std::sync::OnceLock::new();
+    MODEL.get_or_init(|| {
+        let (train, test) = tiny_scene("trained-tiny");
+        let config = small_config();
+        let ctx = context();
+        let mut trainer = vknerf::nerf::trainer::Trainer::new(&ctx, &train, &config, 7).unwrap();
+        let mut losses = Vec::new();
+        for i in 0..TRAINED_TINY_STEPS {
+            let stats = trainer.step(i % 50 == 49).unwrap();
+            assert!(stats.samples > 0, "step {}: no samples marched", stats.step);
+            if let Some(l) = stats.loss {
+                assert!(l.is_finite(), "loss {l} at step {}", stats.step);
+                eprintln!(
+                    "trained_tiny step {} rays {} samples {} loss {l}",
+                    stats.step, stats.rays, stats.samples
+                );
+                losses.push(l);
+            }
+        }
+        let checkpoint = trainer.checkpoint().unwrap();
+        drop(trainer);
+        finish(ctx);
+        TrainedTiny {
+            train,
+            test,
+            config,
+            checkpoint,
+            losses,
+        }
+    })
+}
+
+/// A trainer on `ctx` holding [`trained_tiny`]'s model.
+pub fn trained_tiny_trainer(ctx: &Context) -> vknerf::nerf::trainer::Trainer<'_> {
+    let t = trained_tiny();
+    let mut trainer = vknerf::nerf::trainer::Trainer::new(ctx, &t.train, &t.config, 7).unwrap();
+    trainer.restore(&t.checkpoint).unwrap();
+    assert_eq!(trainer.step_count(), TRAINED_TINY_STEPS);
+    trainer
+}
+
 /// Panics unless `text` contains every one of `wants`, naming the first
 /// missing one and printing `text`.
 pub fn assert_contains(text: &str, wants: &[&str]) {
