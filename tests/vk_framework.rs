@@ -12,8 +12,12 @@ use vknerf::push_constants;
 use vknerf::vk::{reflect, Bind, Descriptor, PipelineDesc, Spec};
 
 /// Adam writes `params`, then the reduction reads them: a read-after-write
-/// hazard that only the recorder's barrier prevents.
-fn write_then_read(omit_barriers: bool) -> (Vec<String>, usize) {
+/// hazard that only the recorder's barrier prevents. Returns the validation
+/// report, the barriers recorded and `metrics.json`'s `validation_messages`
+/// as the run left it.
+fn write_then_read(
+    omit_barriers: bool,
+) -> (vknerf::vk::ValidationReport, usize, serde_json::Value) {
     let ctx = common::context();
     let n = 4096u32;
     let adam = Adam::new(&ctx).unwrap();
@@ -54,24 +58,45 @@ fn write_then_read(omit_barriers: bool) -> (Vec<String>, usize) {
     .unwrap();
     let barriers = rec.barrier_count();
     ctx.submit(rec).unwrap();
+    let metrics = vknerf::nerf::run::metrics_json(&ctx, None, None)["validation_messages"].clone();
     drop((adam, reduce, params, grads, m, v, out));
     let report = ctx.finish().unwrap();
-    (report.messages, barriers)
+    (report, barriers, metrics)
 }
 
 #[test]
 fn synchronization_validation_reports_a_missing_barrier() {
-    let (messages, barriers) = write_then_read(true);
+    let (report, barriers, metrics) = write_then_read(true);
+    let messages = &report.messages;
     assert_eq!(barriers, 0);
     assert!(
         messages.iter().any(|m| m.contains("SYNC-HAZARD")),
         "expected a SYNC-HAZARD report without barriers, got: {messages:#?}"
     );
+    // Every message is counted, by severity, and metrics.json says so.
+    let hazards = messages.iter().filter(|m| m.contains("ERROR")).count() as u64;
+    assert_eq!(report.counts.count, messages.len() as u64);
+    assert_eq!(report.counts.errors, hazards);
+    assert_eq!(
+        report.counts.errors + report.counts.warnings,
+        report.counts.count
+    );
+    assert!(metrics["count"].as_u64().unwrap() >= 1, "{metrics}");
+    assert!(
+        metrics["count"].as_u64() <= Some(report.counts.count),
+        "{metrics}"
+    );
+    assert!(metrics["errors"].as_u64().unwrap() >= 1, "{metrics}");
 }
 
 #[test]
 fn derived_barriers_satisfy_synchronization_validation() {
-    let (messages, barriers) = write_then_read(false);
+    let (report, barriers, metrics) = write_then_read(false);
+    let messages = &report.messages;
+    assert_eq!(
+        metrics,
+        serde_json::json!({"count": 0, "errors": 0, "warnings": 0})
+    );
     // params RAW before the reduction; params WAR and m, v WAW before the second Adam step.
     assert!(
         barriers >= 4,
@@ -407,4 +432,40 @@ fn staging_uploads_and_downloads_match_the_mapped_path() {
         out
     };
     assert_eq!(run(true), run(false));
+}
+
+/// Submissions share one command buffer and one descriptor pool, reset each
+/// time and grown when a submission needs more sets than it holds: a run of
+/// submissions of 1, 150, 2 and 400 dispatches gives the right sums and no
+/// validation message (a set used after its pool was reset, or a command
+/// buffer re-recorded while pending, would be one).
+#[test]
+fn submissions_reuse_a_command_buffer_and_a_growing_descriptor_pool() {
+    let ctx = common::context();
+    let n = 1000u32;
+    let reduce = ReduceSum::new(&ctx, n as u64).unwrap();
+    let x: Vec<f32> = (0..n).map(|i| (i % 7) as f32).collect();
+    let want: f32 = x.iter().sum();
+    let input = ctx.buffer_from("x", &x).unwrap();
+    let outs: Vec<_> = (0..400)
+        .map(|i| ctx.create_buffer(&format!("sum{i}"), 8).unwrap())
+        .collect();
+    for &dispatches in &[1usize, 150, 2, 400, 1] {
+        let mut rec = ctx.recorder();
+        for out in &outs[..dispatches] {
+            reduce.record(&mut rec, &input, n, out).unwrap();
+        }
+        ctx.submit(rec).unwrap();
+        for out in &outs[..dispatches] {
+            let got = ctx.download::<f32>(out).unwrap();
+            assert_eq!(got[0], want, "{dispatches} dispatches");
+        }
+        for out in &outs[..dispatches] {
+            let mut rec = ctx.recorder();
+            rec.fill(out, 0);
+            ctx.submit(rec).unwrap();
+        }
+    }
+    drop((reduce, input, outs));
+    common::finish(ctx);
 }

@@ -1,6 +1,7 @@
 //! The soak's report: what a long run's `train_log.csv` says about memory
-//! (the resident set's and the device memory's slope after warm-up) and the
-//! loss (finite throughout), with two charts (`vknerf-bench soak-report`).
+//! (the resident set's and the device memory's slope after warm-up), the
+//! loss (finite throughout) and the validation layer (messages over the
+//! run), with two charts (`vknerf-bench soak-report`).
 
 use std::path::{Path, PathBuf};
 
@@ -33,6 +34,9 @@ pub struct SoakSummary {
     pub losses: usize,
     /// The first and the last loss read back.
     pub loss_first_last: Option<(f64, f64)>,
+    /// Validation messages over the run (the last row's count); `None`
+    /// when the run had the validation layer off.
+    pub validation_messages: Option<u64>,
 }
 
 /// Summarises `rows` (one run's log, `seconds` increasing), treating the
@@ -77,6 +81,7 @@ pub fn summarize(path: &Path, rows: &[LogRow], warmup_seconds: f64) -> Result<So
         loss_finite: losses.iter().all(|l| l.is_finite()),
         losses: losses.len(),
         loss_first_last: losses.first().copied().zip(losses.last().copied()),
+        validation_messages: last.validation_messages,
     })
 }
 
@@ -151,6 +156,7 @@ mod tests {
             rss_mib: Some(rss),
             device_allocated_mib: 100.0,
             device_capacity_mib: 128.0,
+            validation_messages: None,
         }
     }
 
@@ -164,6 +170,10 @@ mod tests {
         assert!((s.rss_slope_mib_per_hour.unwrap() - 600.0).abs() < 1e-6);
         assert_eq!(s.device_slope_mib_per_hour, Some(0.0));
         assert!(s.loss_finite);
+        assert_eq!(s.validation_messages, None, "validation off");
+        rows.last_mut().unwrap().validation_messages = Some(3);
+        let s = summarize(Path::new("log"), &rows, 120.0).unwrap();
+        assert_eq!(s.validation_messages, Some(3), "the last row's count");
         rows.push(row(1800.0, 800.0, Some(f64::NAN)));
         assert!(
             !summarize(Path::new("log"), &rows, 120.0)

@@ -210,8 +210,9 @@ enum Command {
     },
     /// The soak's report from a long run's `train_log.csv` (`vknerf train
     /// --seconds 3600` writes one): the resident set's and the device
-    /// memory's slope after warm-up, whether the loss stayed finite, and
-    /// charts of both.
+    /// memory's slope after warm-up, whether the loss stayed finite, the
+    /// validation messages over the run, and charts of memory and loss.
+    /// Fails if a loss was not finite or the layer said anything.
     SoakReport {
         /// The `train_log.csv` of one run.
         #[arg(long)]
@@ -507,6 +508,10 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     .map(|(a, b)| format!(", {a:.5} -> {b:.5}"))
                     .unwrap_or_default()
             );
+            match s.validation_messages {
+                Some(n) => println!("  validation messages over the run: {n}"),
+                None => println!("  validation: off in this run (VKNERF_VALIDATION=1 turns it on)"),
+            }
             println!(
                 "{}",
                 serde_json::to_string(&s).map_err(|e| vknerf::Error::Invalid(e.to_string()))?
@@ -514,7 +519,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             for f in bench::soak::write_charts(charts, title, &rows)? {
                 println!("wrote {}", f.display());
             }
-            Ok(s.loss_finite)
+            Ok(s.loss_finite && s.validation_messages.unwrap_or(0) == 0)
         }
         Command::Charts { from, charts } => {
             let text = std::fs::read_to_string(from).map_err(|e| {

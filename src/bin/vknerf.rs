@@ -956,6 +956,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 report.samples_per_second,
                 report.checkpoint.display()
             );
+            print_validation(&ctx);
             vknerf::io::fault_pause(vknerf::io::FAULT_PAUSE_BEFORE_EVAL_ENV);
             let summary = match *eval_every {
                 0 => None,
@@ -1747,6 +1748,22 @@ fn write_metrics(out: &std::path::Path, value: &serde_json::Value) -> vknerf::Re
     vknerf::eval::output::write_metrics_json(&path, value)?;
     println!("wrote {}", path.display());
     Ok(())
+}
+
+/// With the validation layer on, says how many messages it reported so far
+/// (and the first of them; `VKNERF_VALIDATION_PRINT=1` prints each as it
+/// comes).
+fn print_validation(ctx: &Context) {
+    let Some(c) = ctx.validation_counts() else {
+        return;
+    };
+    println!(
+        "validation: {} message(s) ({} errors, {} warnings)",
+        c.count, c.errors, c.warnings
+    );
+    if let Some(first) = ctx.validation_messages().first() {
+        println!("  first: {first}");
+    }
 }
 
 fn main() -> ExitCode {

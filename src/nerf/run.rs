@@ -886,7 +886,9 @@ pub fn read_camera_path(path: &Path) -> Result<CameraPath> {
     Ok(CameraPath { cameras, fps })
 }
 
-/// The `metrics.json` every measuring command writes.
+/// The `metrics.json` every measuring command writes. With the validation
+/// layer on, `validation_messages` counts what it said so far (`count`,
+/// `errors`, `warnings`); off, it is null.
 pub fn metrics_json(
     ctx: &Context,
     report: Option<&TrainReport>,
@@ -908,5 +910,6 @@ pub fn metrics_json(
         "git_commit": crate::io::GIT_COMMIT,
         "date": crate::io::utc_now(),
         "views": summary.map(|s| s.to_json()),
+        "validation_messages": ctx.validation_counts(),
     })
 }

@@ -1,8 +1,9 @@
 //! The training log: a CSV row every few seconds of a run with the step, the
-//! loss, the speed and the memory in use (the process's resident set and the
-//! device memory its allocator holds), so that a long run can be checked for
-//! leaks and divergence afterwards (`vknerf train` writes `train_log.csv`;
-//! `--log-every` sets the interval).
+//! loss, the speed, the memory in use (the process's resident set and the
+//! device memory its allocator holds) and, with the validation layer on, the
+//! validation messages so far, so that a long run can be checked for leaks,
+//! divergence and API misuse afterwards (`vknerf train` writes
+//! `train_log.csv`; `--log-every` sets the interval).
 
 use std::fs::{File, OpenOptions};
 use std::io::Write;
@@ -15,7 +16,12 @@ use crate::error::{Error, Result};
 use crate::vk::Context;
 
 /// The CSV header of `train_log.csv`.
-pub const TRAIN_LOG_HEADER: &str =
+pub const TRAIN_LOG_HEADER: &str = "seconds,step,loss,samples_per_second,rss_mib,\
+     device_allocated_mib,device_capacity_mib,validation_messages";
+
+/// The header of logs written before the `validation_messages` column
+/// (read as logs without validation).
+const TRAIN_LOG_HEADER_V1: &str =
     "seconds,step,loss,samples_per_second,rss_mib,device_allocated_mib,device_capacity_mib";
 
 /// A [`TrainObserver`] that appends a row to a CSV file every `every` seconds
@@ -63,16 +69,21 @@ impl<'c> TrainLog<'c> {
         let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
         let loss = event.last_loss.map_or(String::new(), |l| format!("{l:.6}"));
         let rss = resident_set_bytes().map_or(String::new(), |b| format!("{:.1}", mib(b)));
+        let validation = self
+            .ctx
+            .validation_counts()
+            .map_or(String::new(), |c| c.count.to_string());
         writeln!(
             self.file,
-            "{:.1},{},{},{:.0},{},{:.1},{:.1}",
+            "{:.1},{},{},{:.0},{},{:.1},{:.1},{}",
             self.start.elapsed().as_secs_f64(),
             event.step,
             loss,
             event.samples_per_second,
             rss,
             mib(mem.allocated_bytes),
-            mib(mem.capacity_bytes)
+            mib(mem.capacity_bytes),
+            validation
         )
         .and_then(|_| self.file.flush())
         .map_err(|source| Error::Io {
@@ -126,27 +137,32 @@ pub struct LogRow {
     pub device_allocated_mib: f64,
     /// Device memory in the allocator's blocks, MiB.
     pub device_capacity_mib: f64,
+    /// Validation messages reported so far in the run (`None`: the layer
+    /// was off, or the log predates the column).
+    pub validation_messages: Option<u64>,
 }
 
 /// Reads a `train_log.csv`; an error names the file, the line and the column.
 /// A resumed run's rows follow the earlier run's (each run's `seconds`
-/// restarts at 0).
+/// restarts at 0). Logs without the `validation_messages` column (written
+/// before it) are read too.
 pub fn read_train_log(path: &Path) -> Result<Vec<LogRow>> {
     let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
         path: path.to_path_buf(),
         source,
     })?;
     let mut lines = text.lines().enumerate();
-    match lines.next() {
-        Some((_, h)) if h.trim() == TRAIN_LOG_HEADER => {}
+    let header = match lines.next() {
+        Some((_, h)) if h.trim() == TRAIN_LOG_HEADER => TRAIN_LOG_HEADER,
+        Some((_, h)) if h.trim() == TRAIN_LOG_HEADER_V1 => TRAIN_LOG_HEADER_V1,
         _ => {
             return Err(Error::Invalid(format!(
                 "{}: line 1 is not the training log's header '{TRAIN_LOG_HEADER}'",
                 path.display()
             )))
         }
-    }
-    let names: Vec<&str> = TRAIN_LOG_HEADER.split(',').collect();
+    };
+    let names: Vec<&str> = header.split(',').collect();
     let mut rows = Vec::new();
     for (i, line) in lines {
         if line.trim().is_empty() {
@@ -194,6 +210,10 @@ pub fn read_train_log(path: &Path) -> Result<Vec<LogRow>> {
             rss_mib: num(4)?,
             device_allocated_mib: need(5)?,
             device_capacity_mib: need(6)?,
+            validation_messages: match names.len() > 7 {
+                true => num(7)?.map(|n| n as u64),
+                false => None,
+            },
         });
     }
     Ok(rows)
@@ -232,7 +252,7 @@ mod tests {
         let p = dir.join("train_log.csv");
         std::fs::write(
             &p,
-            format!("{TRAIN_LOG_HEADER}\n1.5,3,,100,10.0,2.0,4.0\n2.5,4,0.01,120,,2.0,4.0\n"),
+            format!("{TRAIN_LOG_HEADER}\n1.5,3,,100,10.0,2.0,4.0,0\n2.5,4,0.01,120,,2.0,4.0,7\n"),
         )
         .unwrap();
         let rows = read_train_log(&p).unwrap();
@@ -241,7 +261,20 @@ mod tests {
         assert_eq!(rows[1].loss, Some(0.01));
         assert_eq!(rows[1].rss_mib, None);
         assert_eq!(rows[1].step, 4);
-        std::fs::write(&p, format!("{TRAIN_LOG_HEADER}\n1.5,x,,100,10.0,2.0,4.0\n")).unwrap();
+        assert_eq!(rows[0].validation_messages, Some(0));
+        assert_eq!(rows[1].validation_messages, Some(7));
+        // A log from before the validation column: no count.
+        std::fs::write(
+            &p,
+            format!("{TRAIN_LOG_HEADER_V1}\n1.5,3,,100,10.0,2.0,4.0\n"),
+        )
+        .unwrap();
+        assert_eq!(read_train_log(&p).unwrap()[0].validation_messages, None);
+        std::fs::write(
+            &p,
+            format!("{TRAIN_LOG_HEADER}\n1.5,x,,100,10.0,2.0,4.0,\n"),
+        )
+        .unwrap();
         let e = read_train_log(&p).unwrap_err().to_string();
         assert!(e.contains("line 2") && e.contains("'step'"), "{e}");
         let _ = std::fs::remove_dir_all(&dir);

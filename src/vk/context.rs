@@ -10,7 +10,7 @@ use gpu_allocator::vulkan::{Allocator, AllocatorCreateDesc};
 
 use super::device::{self, DeviceInfo};
 use super::profiler::Profiler;
-use super::validation::{messenger_info, ValidationLog};
+use super::validation::{messenger_info, ValidationCounts, ValidationLog};
 use crate::error::{Error, Result, VkCall};
 
 const VALIDATION_LAYER: &CStr = c"VK_LAYER_KHRONOS_validation";
@@ -110,6 +110,12 @@ pub(crate) struct Submitter {
     pub queue: vk::Queue,
     pub pool: vk::CommandPool,
     pub fence: vk::Fence,
+    /// The one command buffer every submission records into, re-recorded
+    /// each time (allocated on the first submission).
+    pub cmd: vk::CommandBuffer,
+    /// The descriptor pool every submission's sets come from, reset before
+    /// each submission and grown when one needs more.
+    pub descriptors: super::recorder::DescriptorArena,
 }
 
 /// A Vulkan compute context. Create one per thread of work; buffers and
@@ -140,8 +146,11 @@ pub struct MemoryInUse {
 pub struct ValidationReport {
     /// Whether the layer was loaded at all.
     pub enabled: bool,
-    /// Every warning and error, teardown (leaked objects) included.
+    /// Every warning and error, teardown (leaked objects) included (the
+    /// first [`super::MAX_KEPT_MESSAGES`] in full).
     pub messages: Vec<String>,
+    /// All of them counted, by severity.
+    pub counts: ValidationCounts,
 }
 
 impl Context {
@@ -400,7 +409,13 @@ impl Context {
             })?;
         Ok(Context {
             inner,
-            submitter: Mutex::new(Submitter { queue, pool, fence }),
+            submitter: Mutex::new(Submitter {
+                queue,
+                pool,
+                fence,
+                cmd: vk::CommandBuffer::null(),
+                descriptors: Default::default(),
+            }),
             profiler,
             info,
             log,
@@ -442,7 +457,8 @@ impl Context {
         self.validation
     }
 
-    /// Validation messages reported so far (empty when the layer is off).
+    /// Validation messages kept so far (the first
+    /// [`super::MAX_KEPT_MESSAGES`]; empty when the layer is off).
     pub fn validation_messages(&self) -> Vec<String> {
         self.log.messages()
     }
@@ -450,6 +466,12 @@ impl Context {
     /// Removes and returns the validation messages reported so far.
     pub fn take_validation_messages(&self) -> Vec<String> {
         self.log.take()
+    }
+
+    /// How many validation messages were reported so far, by severity
+    /// (taken ones included); `None` when the layer is off.
+    pub fn validation_counts(&self) -> Option<ValidationCounts> {
+        self.validation.then(|| self.log.counts())
     }
 
     /// Tears the context down and returns everything the validation layer said,
@@ -470,6 +492,7 @@ impl Context {
         Ok(ValidationReport {
             enabled,
             messages: log.take(),
+            counts: log.counts(),
         })
     }
 
@@ -500,6 +523,7 @@ impl Drop for Context {
             let _ = self.inner.device.device_wait_idle();
             self.profiler.destroy(&self.inner.device);
             let s = self.submitter.get_mut().unwrap_or_else(|e| e.into_inner());
+            s.descriptors.destroy(&self.inner.device);
             self.inner.device.destroy_fence(s.fence, None);
             self.inner.device.destroy_command_pool(s.pool, None);
         }

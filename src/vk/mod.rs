@@ -16,3 +16,4 @@ pub use pipeline::{Descriptor, Pipeline, PipelineDesc, Spec};
 pub use profiler::{ScopeTiming, MAX_SCOPES};
 pub use recorder::{Bind, Recorder};
 pub use reflect::{reflect, PushConstants, Reflection};
+pub use validation::{ValidationCounts, MAX_KEPT_MESSAGES};

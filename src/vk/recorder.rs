@@ -365,6 +365,110 @@ impl<'a> Recorder<'a> {
     }
 }
 
+/// Descriptor sets and descriptors of each type.
+#[derive(Debug, Default, Clone, PartialEq, Eq)]
+pub(crate) struct DescriptorCounts {
+    sets: u32,
+    types: Vec<(vk::DescriptorType, u32)>,
+}
+
+impl DescriptorCounts {
+    fn add(&mut self, ty: vk::DescriptorType, n: u32) {
+        match self.types.iter_mut().find(|(t, _)| *t == ty) {
+            Some((_, c)) => *c += n,
+            None => self.types.push((ty, n)),
+        }
+    }
+
+    fn get(&self, ty: vk::DescriptorType) -> u32 {
+        self.types
+            .iter()
+            .find(|(t, _)| *t == ty)
+            .map_or(0, |&(_, c)| c)
+    }
+
+    /// Whether a pool of these counts holds `need`.
+    fn holds(&self, need: &DescriptorCounts) -> bool {
+        self.sets >= need.sets && need.types.iter().all(|&(t, c)| self.get(t) >= c)
+    }
+}
+
+/// The descriptor pool a context's submissions share: reset (not destroyed)
+/// before each submission, and replaced by one twice as large when a
+/// submission needs more than it holds, so that a training run of thousands
+/// of steps creates a handful of pools, not one per submission.
+#[derive(Debug, Default)]
+pub(crate) struct DescriptorArena {
+    pool: vk::DescriptorPool,
+    capacity: DescriptorCounts,
+}
+
+impl DescriptorArena {
+    /// Returns an empty pool that holds `need` (the previous submission's
+    /// sets are released: it has completed).
+    fn prepare(
+        &mut self,
+        device: &ash::Device,
+        need: &DescriptorCounts,
+    ) -> Result<vk::DescriptorPool> {
+        if self.pool != vk::DescriptorPool::null() && self.capacity.holds(need) {
+            unsafe {
+                device.reset_descriptor_pool(self.pool, vk::DescriptorPoolResetFlags::empty())
+            }
+            .call("vkResetDescriptorPool")?;
+            return Ok(self.pool);
+        }
+        // Grow to twice what is asked (at least 64 sets), keeping every type
+        // the old pool held.
+        let mut capacity = DescriptorCounts {
+            sets: (2 * need.sets).max(self.capacity.sets).max(64),
+            types: self.capacity.types.clone(),
+        };
+        for &(t, c) in &need.types {
+            let want = (2 * c).max(64);
+            match capacity.types.iter_mut().find(|(ty, _)| *ty == t) {
+                Some((_, have)) => *have = (*have).max(want),
+                None => capacity.types.push((t, want)),
+            }
+        }
+        if capacity.types.is_empty() {
+            capacity
+                .types
+                .push((vk::DescriptorType::STORAGE_BUFFER, 64));
+        }
+        let sizes: Vec<vk::DescriptorPoolSize> = capacity
+            .types
+            .iter()
+            .map(|&(ty, descriptor_count)| vk::DescriptorPoolSize {
+                ty,
+                descriptor_count,
+            })
+            .collect();
+        let pool = unsafe {
+            device.create_descriptor_pool(
+                &vk::DescriptorPoolCreateInfo::default()
+                    .max_sets(capacity.sets)
+                    .pool_sizes(&sizes),
+                None,
+            )
+        }
+        .call("vkCreateDescriptorPool")?;
+        self.destroy(device);
+        self.pool = pool;
+        self.capacity = capacity;
+        Ok(pool)
+    }
+
+    /// Destroys the pool (the context's teardown).
+    pub(crate) fn destroy(&mut self, device: &ash::Device) {
+        if self.pool != vk::DescriptorPool::null() {
+            unsafe { device.destroy_descriptor_pool(self.pool, None) };
+            self.pool = vk::DescriptorPool::null();
+            self.capacity = DescriptorCounts::default();
+        }
+    }
+}
+
 impl Context {
     /// Starts a recording.
     pub fn recorder(&self) -> Recorder<'_> {
@@ -381,76 +485,44 @@ impl Context {
             )));
         }
         let device = self.device();
-        let sub = self.submitter.lock().unwrap_or_else(|e| e.into_inner());
+        let mut guard = self.submitter.lock().unwrap_or_else(|e| e.into_inner());
+        let sub = &mut *guard;
         let timestamps = self.profiler.enabled && !rec.scope_names.is_empty();
 
-        let n_sets = rec
-            .cmds
-            .iter()
-            .filter(|c| matches!(c, Cmd::Dispatch { .. }))
-            .count() as u32;
-        let mut counts: Vec<vk::DescriptorPoolSize> = Vec::new();
+        // The descriptors this submission needs, by type.
+        let mut need = DescriptorCounts::default();
         for c in &rec.cmds {
             let Cmd::Dispatch { buffers, .. } = c else {
                 continue;
             };
+            need.sets += 1;
             for (_, kind) in buffers {
-                let ty = kind.descriptor_type();
-                match counts.iter_mut().find(|p| p.ty == ty) {
-                    Some(p) => p.descriptor_count += 1,
-                    None => counts.push(vk::DescriptorPoolSize {
-                        ty,
-                        descriptor_count: 1,
-                    }),
-                }
+                need.add(kind.descriptor_type(), 1);
             }
         }
-        let pool_sizes = if counts.is_empty() {
-            vec![vk::DescriptorPoolSize {
-                ty: vk::DescriptorType::STORAGE_BUFFER,
-                descriptor_count: 1,
-            }]
-        } else {
-            counts
-        };
-        let desc_pool = unsafe {
-            device.create_descriptor_pool(
-                &vk::DescriptorPoolCreateInfo::default()
-                    .max_sets(n_sets.max(1))
-                    .pool_sizes(&pool_sizes),
-                None,
-            )
+        let desc_pool = sub.descriptors.prepare(device, &need)?;
+        if sub.cmd == vk::CommandBuffer::null() {
+            let alloc = vk::CommandBufferAllocateInfo::default()
+                .command_pool(sub.pool)
+                .level(vk::CommandBufferLevel::PRIMARY)
+                .command_buffer_count(1);
+            sub.cmd = unsafe { device.allocate_command_buffers(&alloc) }
+                .call("vkAllocateCommandBuffers")?[0];
         }
-        .call("vkCreateDescriptorPool")?;
+        let cmd = sub.cmd;
         // Buffer views of the uniform texel bindings, made per dispatch and
         // destroyed once the submission has completed (or failed).
         let mut views: Vec<vk::BufferView> = Vec::new();
-        let cleanup = |cmd: Option<vk::CommandBuffer>, views: &[vk::BufferView]| unsafe {
-            if let Some(cmd) = cmd {
-                device.free_command_buffers(sub.pool, &[cmd]);
-            }
+        let cleanup = |views: &[vk::BufferView]| unsafe {
             for &view in views {
                 device.destroy_buffer_view(view, None);
-            }
-            device.destroy_descriptor_pool(desc_pool, None);
-        };
-
-        let alloc = vk::CommandBufferAllocateInfo::default()
-            .command_pool(sub.pool)
-            .level(vk::CommandBufferLevel::PRIMARY)
-            .command_buffer_count(1);
-        let cmd = match unsafe { device.allocate_command_buffers(&alloc) } {
-            Ok(c) => c[0],
-            Err(result) => {
-                cleanup(None, &[]);
-                return Err(Error::Vulkan {
-                    call: "vkAllocateCommandBuffers",
-                    result,
-                });
             }
         };
         let result = (|| -> Result<()> {
             unsafe {
+                // The pool's RESET_COMMAND_BUFFER flag lets this begin reset
+                // the previous submission's recording (it has completed:
+                // every submission waits for its fence).
                 device
                     .begin_command_buffer(
                         cmd,
@@ -623,7 +695,7 @@ impl Context {
                 waited
             }
         })();
-        cleanup(Some(cmd), &views);
+        cleanup(&views);
         result?;
         if timestamps {
             self.profiler.read(device, &rec.scope_names)

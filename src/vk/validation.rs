@@ -5,31 +5,67 @@ use std::sync::Mutex;
 
 use ash::vk;
 
-/// Every warning and error the validation layer (or the loader) reported.
+/// Messages a [`ValidationLog`] keeps the text of; later ones are only
+/// counted, so that a layer repeating a message every submission cannot grow
+/// the process without bound over a long run.
+pub const MAX_KEPT_MESSAGES: usize = 256;
+
+/// How many messages the validation layer (or the loader) reported, by
+/// severity.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct ValidationCounts {
+    /// Every message (errors and warnings).
+    pub count: u64,
+    /// Messages of severity error.
+    pub errors: u64,
+    /// Messages of severity warning.
+    pub warnings: u64,
+}
+
+#[derive(Debug, Default)]
+struct LogState {
+    messages: Vec<String>,
+    counts: ValidationCounts,
+}
+
+/// Every warning and error the validation layer (or the loader) reported: the
+/// first [`MAX_KEPT_MESSAGES`] in full, all of them counted.
 #[derive(Debug, Default)]
 pub struct ValidationLog {
-    messages: Mutex<Vec<String>>,
+    state: Mutex<LogState>,
 }
 
 impl ValidationLog {
-    /// Messages collected so far.
+    fn lock(&self) -> std::sync::MutexGuard<'_, LogState> {
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Messages kept so far.
     pub fn messages(&self) -> Vec<String> {
-        self.messages
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .clone()
+        self.lock().messages.clone()
     }
 
-    /// Removes and returns the messages collected so far.
+    /// Removes and returns the messages kept so far (the counts stay).
     pub fn take(&self) -> Vec<String> {
-        std::mem::take(&mut *self.messages.lock().unwrap_or_else(|e| e.into_inner()))
+        std::mem::take(&mut self.lock().messages)
     }
 
-    fn push(&self, message: String) {
-        self.messages
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .push(message);
+    /// Messages reported so far, by severity (those taken included).
+    pub fn counts(&self) -> ValidationCounts {
+        self.lock().counts
+    }
+
+    fn push(&self, severity: vk::DebugUtilsMessageSeverityFlagsEXT, message: String) {
+        let mut state = self.lock();
+        state.counts.count += 1;
+        if severity.contains(vk::DebugUtilsMessageSeverityFlagsEXT::ERROR) {
+            state.counts.errors += 1;
+        } else {
+            state.counts.warnings += 1;
+        }
+        if state.messages.len() < MAX_KEPT_MESSAGES {
+            state.messages.push(message);
+        }
     }
 }
 
@@ -56,7 +92,7 @@ pub(crate) unsafe extern "system" fn debug_callback(
     if std::env::var_os("VKNERF_VALIDATION_PRINT").is_some() {
         eprintln!("vknerf validation: {message}");
     }
-    log.push(message);
+    log.push(severity, message);
     vk::FALSE
 }
 
@@ -76,4 +112,31 @@ pub(crate) fn messenger_info(
         )
         .pfn_user_callback(Some(debug_callback))
         .user_data(log as *mut c_void)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counts_every_message_by_severity_and_keeps_a_bounded_number() {
+        let log = ValidationLog::default();
+        let n = MAX_KEPT_MESSAGES + 10;
+        for i in 0..n {
+            let severity = if i % 2 == 0 {
+                vk::DebugUtilsMessageSeverityFlagsEXT::ERROR
+            } else {
+                vk::DebugUtilsMessageSeverityFlagsEXT::WARNING
+            };
+            log.push(severity, format!("message {i}"));
+        }
+        let counts = log.counts();
+        assert_eq!(counts.count, n as u64);
+        assert_eq!(counts.errors + counts.warnings, n as u64);
+        assert_eq!(counts.errors, n.div_ceil(2) as u64);
+        assert_eq!(log.messages().len(), MAX_KEPT_MESSAGES);
+        assert_eq!(log.take().len(), MAX_KEPT_MESSAGES);
+        assert!(log.messages().is_empty());
+        assert_eq!(log.counts(), counts, "taking the messages keeps the counts");
+    }
 }
