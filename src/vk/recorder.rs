@@ -518,6 +518,7 @@ impl Context {
                 device.destroy_buffer_view(view, None);
             }
         };
+        let mut submitted = false;
         let result = (|| -> Result<()> {
             unsafe {
                 // The pool's RESET_COMMAND_BUFFER flag lets this begin reset
@@ -688,6 +689,7 @@ impl Context {
                 device
                     .queue_submit(sub.queue, &submit, sub.fence)
                     .call("vkQueueSubmit")?;
+                submitted = true;
                 let waited = device
                     .wait_for_fences(&[sub.fence], true, u64::MAX)
                     .call("vkWaitForFences");
@@ -696,6 +698,13 @@ impl Context {
             }
         })();
         cleanup(&views);
+        if result.is_err() && !submitted {
+            // A recording that failed half-way leaves the command buffer in
+            // the recording state, where it cannot be begun again: free it,
+            // and the next submission allocates a fresh one.
+            unsafe { device.free_command_buffers(sub.pool, &[cmd]) };
+            sub.cmd = vk::CommandBuffer::null();
+        }
         result?;
         if timestamps {
             self.profiler.read(device, &rec.scope_names)
