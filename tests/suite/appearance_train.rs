@@ -37,15 +37,15 @@ fn tiny_config() -> ModelConfig {
     cfg
 }
 
-/// Image `i` of `n`'s brightness factor: the values 0.6 + 0.8 (j + 0.5) / n,
-/// evenly spread over [0.6, 1.4] (mean 1), dealt out of order (j = 7 i mod n).
+/// Image `i` of `n`'s brightness factor: the values 0.4 + 1.2 (j + 0.5) / n,
+/// evenly spread over [0.4, 1.6] (mean 1), dealt out of order (j = 7 i mod n).
 fn factor(i: usize, n: usize) -> f32 {
     0.4 + 1.2 * (((7 * i) % n) as f32 + 0.5) / n as f32
 }
 
 /// Scales each training image's colour (not its alpha) by its factor, in
-/// 8 bits as a camera would write it (clipped at 255: 0.6 % of the channels
-/// here).
+/// 8 bits as a camera would write it (clipped at 255, as an overexposed
+/// photo is).
 fn scale_exposures(train: &mut Dataset) {
     let n = train.frames.len();
     for (i, frame) in train.frames.iter_mut().enumerate() {
@@ -127,13 +127,13 @@ fn appearance_codes_absorb_per_image_exposure() {
     // the view dependence of its colour, which held-out directions then get
     // wrong; with them it learns one colour per point and renders novel views
     // with the mean code (the mean exposure, 1). The gain grows with training
-    // (the baseline needs long to bake the exposures in): measured on
-    // lavapipe under validation, 400 steps gave +0.49 dB (CI) and +0.49 dB
-    // (here), 800 steps +1.56 and +1.77 dB (the trainer's compaction on; an
-    // earlier trainer gave +1.1 to +2.3 dB at 400 steps over four seeds).
-    // Runs of one seed differ by up to 0.5 dB (the atomics' order), so 0.5 dB
-    // is the floor: a gain a model with working codes clears by 1 dB and that
-    // noise alone does not reach.
+    // (the baseline needs long to bake the exposures in). Measured on
+    // lavapipe under validation: exposures over [0.6, 1.4], 400 steps gave
+    // +0.49 dB and 800 steps +1.56 and +1.77 dB; over [0.4, 1.6] (kept: a
+    // wider spread shows the gain sooner), 500 steps gave +1.13 dB (21.31
+    // against 22.44 dB, 2026-12-24). Runs of one seed differ by up to 0.5 dB
+    // (the atomics' order), so 0.5 dB is the floor: a gain a model with
+    // working codes clears and that noise alone does not reach.
     assert!(
         with > without + 0.5,
         "with codes {with:.2} dB, without {without:.2} dB"

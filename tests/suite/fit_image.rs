@@ -189,10 +189,11 @@ fn every_method_fits_the_generated_image_in_the_known_order() {
     // Floors. Predicting the mean colour scores `floor` (10.0 dB on this
     // image). The ReLU MLP on raw coordinates learns only the low frequencies
     // (the spectral bias that motivates the encodings): it must beat the mean,
-    // if only a little (11.6 dB measured). Everything else resolves the
-    // checkerboard, rings and edges: measured 22 (pe) to 41 (hash) dB, so
-    // 5 dB over the mean and 3 dB over the ReLU MLP leave a wide margin for
-    // other devices' rounding while still failing a blurry fit.
+    // if only a little (11.2 dB measured at 200 steps, 11.6 at 300).
+    // Everything else resolves the checkerboard, rings and edges: measured
+    // 20.1 (pe), 20.7 (siren), 27.5 (fourier) and 36.2 (hash) dB at 200 steps
+    // (2026-12-24), so 5 dB over the mean and 3 dB over the ReLU MLP leave a
+    // wide margin for other devices' rounding while still failing a blurry fit.
     assert!(
         psnr(Method::Relu) > floor + 0.3,
         "relu {}",

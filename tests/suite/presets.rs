@@ -13,13 +13,12 @@
 //! must beat the better of the two by 4 dB, which it cannot do without
 //! placing the object's silhouette and its colours. Measured on lavapipe at
 //! these seeds (white 13.18 dB, mean colour 14.06 dB, so the floor is 18.06
-//! dB), two runs each: nerf 21.10 / 21.13, nerf coarse-only 20.74 / 20.73,
-//! siren 21.22 / 21.21, fourier 21.07 / 21.02, mip_nerf 22.22 / 22.21, nerf
-//! with Mip-NeRF's sampling and one network 20.73 / 20.65 dB: the floor
-//! leaves 2.6 to 4.2 dB for run-to-run differences (atomic summation order;
-//! 0.08 dB at most between these runs). `mip_nerf` is held to the same
-//! floor as `nerf`: at the same shape and 200 steps it scores 1.1 dB above
-//! it.
+//! dB) after 150 steps (2026-12-24): nerf 20.32, nerf coarse-only 20.24,
+//! siren 20.19, fourier 19.85, mip_nerf 21.42, nerf with Mip-NeRF's sampling
+//! and one network 20.25 dB: the floor leaves 1.8 to 3.4 dB for run-to-run
+//! differences (atomic summation order; 0.08 dB at most between two runs at
+//! 200 steps, where the same models scored 20.7 to 22.2 dB). `mip_nerf` is
+//! held to the same floor as `nerf`.
 
 use crate::common;
 
