@@ -691,7 +691,9 @@ fn tiny_scene_geometry_is_accurate() {
     // Bounds. Measured at this seed on lavapipe (200 steps): depth RMSE
     // 0.128 (expected) / 0.131 (median), AbsRel 0.021 / 0.020; point cloud
     // Chamfer 0.048, F-score 0.75; mesh Chamfer 0.045, F-score 0.80 (tau
-    // 0.057); 240 steps gave the same within 7%. The bounds leave about
+    // 0.057); on the shared 300-step model (2026-12-24) RMSE 0.110 / 0.119,
+    // AbsRel 0.018 / 0.017, cloud Chamfer 0.045, F-score 0.79, mesh 0.041,
+    // 0.84 (200 and 240 steps agreed within 7%). The bounds leave about
     // 1.5x for run-to-run differences (other devices sum atomics in another
     // order), and still catch real faults: treating the ray distance
     // as z-depth adds 1/cos - 1 to AbsRel (1.9% averaged over a central

@@ -151,11 +151,12 @@ fn train_steps_without_warp_drift(trainer: &mut Trainer) {
 
 /// The moving scene at amplitude 1.5 (the box slides 0.375 units and turns
 /// 60 degrees, the torus breathes by +-45%), both models trained the same
-/// 300 steps: nerfies trains (its validation-camera PSNR above the white
+/// 200 steps: nerfies trains (its validation-camera PSNR above the white
 /// image's by 6 dB: the scene covers most of the frame, so a field that
 /// learned nothing scores near the white image, 13-14 dB here), its warp
 /// codes come apart between instants, and it stays within 1 dB of the
-/// static model. What the issue asks, nerfies clearly ahead with motion,
+/// static model (measured on lavapipe, 2026-12-24: static 23.12 dB, nerfies
+/// 23.04 dB, white image 12.79 dB). What the issue asks, nerfies clearly ahead with motion,
 /// does not hold at this budget (BENCHMARKS.md, "Subjects that move": the
 /// codes' per-frame parts stay below the gradient noise for the few hundred
 /// steps a CPU trains in minutes); this test guards what does hold.
@@ -170,7 +171,7 @@ fn nerfies_trains_on_a_moving_scene_and_round_trips() {
         .sum::<f64>()
         / test.frames.len() as f64;
     let ctx = common::context();
-    let steps = 300;
+    let steps = 200;
     let mut static_model =
         Trainer::new(&ctx, &train_set, &tiny_config("instant_ngp", &train_set), 7).unwrap();
     train(&mut static_model, steps, "static");

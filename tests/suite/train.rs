@@ -192,8 +192,7 @@ fn precompiling_on_threads_dispatches_each_kernel_once() {
 /// units, fading the finest level (N_max 256) to weights of 0.06 to 0.12.
 #[test]
 fn instant_ngp_mip_trains_and_round_trips_a_checkpoint() {
-    let (train, test) = common::tiny_scene("train-mip");
-    let dir = common::TempDir::new("train-mip");
+    let (dir, train, test) = common::tiny_scene("train-mip");
     let sized = ModelConfig::preset_for("instant_ngp_mip", &train).unwrap();
     let plain = ModelConfig::preset_for("instant_ngp", &train).unwrap();
     assert_eq!(sized.preset, "instant_ngp_mip");

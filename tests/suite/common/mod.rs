@@ -91,6 +91,9 @@ pub fn generated_train(dir: &Path, views: usize, size: u32, seed: u64) -> vknerf
 /// of 48 px, cameras from seed 3), trained once per test process and shared
 /// by the tests that need a trained model (`train::`, `geometry::`).
 pub struct TrainedTiny {
+    /// The scene's folder, kept for the process (a static is never dropped,
+    /// so it stays in the temp dir after the run).
+    pub dir: TempDir,
     /// The scene's training split.
     pub train: vknerf::data::Dataset,
     /// Its held-out split.
@@ -118,9 +121,10 @@ pub fn small_config() -> vknerf::nerf::config::ModelConfig {
     cfg
 }
 
-/// The tiny scene generated under a fresh folder named by `tag`: its
-/// train and test splits (the folder is removed).
-pub fn tiny_scene(tag: &str) -> (vknerf::data::Dataset, vknerf::data::Dataset) {
+/// The tiny scene generated under a fresh folder named by `tag`: the folder
+/// (removed on drop; the splits read their depth maps from it) and its train
+/// and test splits.
+pub fn tiny_scene(tag: &str) -> (TempDir, vknerf::data::Dataset, vknerf::data::Dataset) {
     use vknerf::scene::generator::{generate, GenerateOptions};
     let dir = TempDir::new(tag);
     generate(
@@ -134,10 +138,11 @@ pub fn tiny_scene(tag: &str) -> (vknerf::data::Dataset, vknerf::data::Dataset) {
     )
     .unwrap();
     let load = |split| vknerf::data::load_blender(dir.path(), split, 1).unwrap();
-    (
+    let (train, test) = (
         load(vknerf::data::Split::Train),
         load(vknerf::data::Split::Test),
-    )
+    );
+    (dir, train, test)
 }
 
 /// [`TrainedTiny`], trained (under validation, in a context of its own) by
@@ -146,7 +151,7 @@ pub fn tiny_scene(tag: &str) -> (vknerf::data::Dataset, vknerf::data::Dataset) {
 pub fn trained_tiny() -> &'static TrainedTiny {
     static MODEL: std::sync::OnceLock<TrainedTiny> = std::sync::OnceLock::new();
     MODEL.get_or_init(|| {
-        let (train, test) = tiny_scene("trained-tiny");
+        let (dir, train, test) = tiny_scene("trained-tiny");
         let config = small_config();
         let ctx = context();
         let mut trainer = vknerf::nerf::trainer::Trainer::new(&ctx, &train, &config, 7).unwrap();
@@ -167,6 +172,7 @@ pub fn trained_tiny() -> &'static TrainedTiny {
         drop(trainer);
         finish(ctx);
         TrainedTiny {
+            dir,
             train,
             test,
             config,
