@@ -3,11 +3,10 @@
 
 use crate::common;
 
-use vknerf::data::{load_blender, Dataset, Split};
+use vknerf::data::Dataset;
 use vknerf::eval::metrics::psnr;
 use vknerf::nerf::config::ModelConfig;
 use vknerf::nerf::trainer::Trainer;
-use vknerf::scene::generator::{generate, GenerateOptions};
 
 /// Mean PSNR of `trainer`'s renders of every test view, and of the white
 /// background, on white.
@@ -87,19 +86,8 @@ fn training_a_tiny_scene_reaches_a_psnr_floor_on_held_out_views() {
 /// come back bit for bit, so a timed run after it is the run without it.
 #[test]
 fn warm_up_leaves_the_model_as_it_was() {
-    let dir = std::env::temp_dir().join(format!("vknerf-warm-up-test-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    generate(
-        &dir,
-        &GenerateOptions {
-            views: 8,
-            size: 24,
-            seed: 5,
-            motion: None,
-        },
-    )
-    .unwrap();
-    let train = load_blender(&dir, Split::Train, 1).unwrap();
+    let dir = common::TempDir::new("warm-up");
+    let train = common::generated_train(dir.path(), 8, 24, 5);
     let ctx = common::context();
     let mut trainer = Trainer::new(&ctx, &train, &common::small_config(), 3).unwrap();
     // A few steps first, so that the moments and the grid are not all zero.
@@ -117,14 +105,10 @@ fn warm_up_leaves_the_model_as_it_was() {
         before.tensors.keys().collect::<Vec<_>>()
     );
     for (name, t) in &before.tensors {
-        let u = &after.tensors[name];
-        assert!(
-            t.data.len() == u.data.len()
-                && t.data
-                    .iter()
-                    .zip(&u.data)
-                    .all(|(a, b)| a.to_bits() == b.to_bits()),
-            "tensor {name} differs after the warm-up"
+        common::assert_bits_equal(
+            &format!("tensor {name} after the warm-up"),
+            &t.data,
+            &after.tensors[name].data,
         );
     }
     // The step it took did change the model (so the comparison above can fail).
@@ -136,26 +120,14 @@ fn warm_up_leaves_the_model_as_it_was() {
     );
     drop(trainer);
     common::finish(ctx);
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 /// `Field::precompile_parallel` dispatches each network kernel once, however
 /// many threads (each on a device of its own) share the list.
 #[test]
 fn precompiling_on_threads_dispatches_each_kernel_once() {
-    let dir = std::env::temp_dir().join(format!("vknerf-precompile-test-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    generate(
-        &dir,
-        &GenerateOptions {
-            views: 4,
-            size: 16,
-            seed: 5,
-            motion: None,
-        },
-    )
-    .unwrap();
-    let train = load_blender(&dir, Split::Train, 1).unwrap();
+    let dir = common::TempDir::new("precompile");
+    let train = common::generated_train(dir.path(), 4, 16, 5);
     let ctx = common::context();
     let trainer = Trainer::new(&ctx, &train, &common::small_config(), 3).unwrap();
     let total = trainer.field.precompile_kernels();
@@ -171,7 +143,6 @@ fn precompiling_on_threads_dispatches_each_kernel_once() {
     }
     drop(trainer);
     common::finish(ctx);
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 /// The `instant_ngp_mip` preset (Zip-NeRF's footprint-weighted hash grid)

@@ -125,23 +125,9 @@ pub fn small_config() -> vknerf::nerf::config::ModelConfig {
 /// (removed on drop; the splits read their depth maps from it) and its train
 /// and test splits.
 pub fn tiny_scene(tag: &str) -> (TempDir, vknerf::data::Dataset, vknerf::data::Dataset) {
-    use vknerf::scene::generator::{generate, GenerateOptions};
     let dir = TempDir::new(tag);
-    generate(
-        dir.path(),
-        &GenerateOptions {
-            views: 40,
-            size: 48,
-            seed: 3,
-            motion: None,
-        },
-    )
-    .unwrap();
-    let load = |split| vknerf::data::load_blender(dir.path(), split, 1).unwrap();
-    let (train, test) = (
-        load(vknerf::data::Split::Train),
-        load(vknerf::data::Split::Test),
-    );
+    let train = generated_train(dir.path(), 40, 48, 3);
+    let test = vknerf::data::load_blender(dir.path(), vknerf::data::Split::Test, 1).unwrap();
     (dir, train, test)
 }
 
