@@ -475,13 +475,7 @@ impl DeformationConfig {
     /// `erf(n_c / n_l)` (0.84 at the cut-off, 0.52 an octave finer); 0 (every
     /// level whole) from `canonical_window_steps` on, or with the window off.
     pub fn canonical_footprint(&self, step: u32, n_min: f32, n_max: f32) -> f32 {
-        let k = self.canonical_window_steps;
-        if k == 0 || step >= k {
-            return 0.0;
-        }
-        let f = step as f32 / k as f32;
-        let n_c = n_min * (n_max / n_min).max(1.0).powf(f);
-        1.0 / (8f32.sqrt() * n_c)
+        coarse_to_fine_footprint(step, [0, self.canonical_window_steps], n_min, n_max)
     }
 
     /// Checks the shape; the message says what to change.
@@ -579,6 +573,99 @@ pub struct ModelConfig {
     /// each sample warped by its image's code into the canonical field.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub deformation: Option<DeformationConfig>,
+    /// Camera pose refinement (`vknerf train --refine-poses`): a learned
+    /// correction of every training camera's pose, with BARF's
+    /// coarse-to-fine opening of the hash levels.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose_refinement: Option<PoseRefineConfig>,
+}
+
+/// Camera pose refinement, as nerfstudio's camera optimiser (SO3xR3) and
+/// BARF (Lin et al. 2021): each training camera `c` gets `(omega, tau)`,
+/// its rays `o' = o + tau`, `d' = exp(omega) d`
+/// ([`crate::oracle::pose_refine`]), optimised with Adam together with the
+/// field from the samples' position gradient. See `docs/pose_refinement.md`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PoseRefineConfig {
+    /// Training cameras (one correction each).
+    pub cameras: u32,
+    /// Adam's learning rate at step 1 (BARF's 1e-3).
+    pub learning_rate: f32,
+    /// The rate it decays to, exponentially, at `decay_steps` (BARF's 1e-5),
+    /// and stays at.
+    pub final_learning_rate: f32,
+    /// Steps of the decay.
+    pub decay_steps: u32,
+    /// BARF's coarse-to-fine window over the hash levels, in steps: until
+    /// `coarse_to_fine[0]` the grid's coarsest resolution dominates, the
+    /// cut-off resolution then grows geometrically (the levels open one
+    /// after the other, linearly in the level index, as BARF's frequency
+    /// bands) until every level is whole at `coarse_to_fine[1]`
+    /// ([`coarse_to_fine_footprint`]). `[0, 0]`: no window.
+    pub coarse_to_fine: [u32; 2],
+}
+
+impl PoseRefineConfig {
+    /// The defaults for `cameras` training cameras: lr 1e-3 decaying to
+    /// 1e-5 over 2000 steps (BARF's rates, over the steps a few minutes on a
+    /// CPU take), the levels opening from step 50 to step 500.
+    pub fn new(cameras: u32) -> Self {
+        PoseRefineConfig {
+            cameras,
+            learning_rate: 1e-3,
+            final_learning_rate: 1e-5,
+            decay_steps: 2000,
+            coarse_to_fine: [50, 500],
+        }
+    }
+
+    /// The learning rate at `step` (1-based).
+    pub fn rate(&self, step: u32) -> f32 {
+        let f = (step.saturating_sub(1) as f32 / self.decay_steps.max(1) as f32).min(1.0);
+        self.learning_rate * (self.final_learning_rate / self.learning_rate).powf(f)
+    }
+
+    /// Checks the values; the message says what to change.
+    pub fn validate(&self) -> Result<()> {
+        if self.cameras == 0 {
+            return Err(Error::Invalid(
+                "pose_refinement.cameras is 0; set it to the number of training images".into(),
+            ));
+        }
+        for (name, v) in [
+            ("learning_rate", self.learning_rate),
+            ("final_learning_rate", self.final_learning_rate),
+        ] {
+            if !(v > 0.0 && v.is_finite()) {
+                return Err(Error::Invalid(format!(
+                    "pose_refinement.{name} is {v}; use a positive rate"
+                )));
+            }
+        }
+        let [a, b] = self.coarse_to_fine;
+        if a > b {
+            return Err(Error::Invalid(format!(
+                "pose_refinement.coarse_to_fine is [{a}, {b}]; the window must end after it starts"
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// The footprint (grid units) every sample of a hash grid of resolutions
+/// `n_min` to `n_max` gets at `step` (1-based) under a coarse-to-fine window
+/// over steps `[start, end]`: `1 / (sqrt(8) n_c)` with `n_c = n_min (n_max /
+/// n_min)^f`, `f = (step - start) / (end - start)` clamped to `[0, 1)`, so a
+/// level of resolution `n_l` is weighted `erf(n_c / n_l)` (0.84 at the
+/// cut-off, 0.52 an octave finer); 0 (every level whole) from `end` on, or
+/// with `end = 0`.
+pub fn coarse_to_fine_footprint(step: u32, [start, end]: [u32; 2], n_min: f32, n_max: f32) -> f32 {
+    if end == 0 || step >= end {
+        return 0.0;
+    }
+    let f = step.saturating_sub(start) as f32 / (end - start).max(1) as f32;
+    let n_c = n_min * (n_max / n_min).max(1.0).powf(f);
+    1.0 / (8f32.sqrt() * n_c)
 }
 
 impl ModelConfig {
@@ -642,6 +729,7 @@ impl ModelConfig {
             dense: None,
             appearance: None,
             deformation: None,
+            pose_refinement: None,
         }
     }
 
@@ -927,6 +1015,17 @@ impl ModelConfig {
         self
     }
 
+    /// Whether the hash grid opens coarse-to-fine over the first steps (a
+    /// deformable model's canonical window, or BARF's window of a model
+    /// whose poses are refined): one footprint for every sample.
+    pub fn coarse_to_fine_window(&self) -> bool {
+        self.deformation
+            .is_some_and(|d| d.canonical_window_steps > 0)
+            || self
+                .pose_refinement
+                .is_some_and(|p| p.coarse_to_fine[1] > 0)
+    }
+
     /// Code columns of the colour network's input (0 without codes).
     pub fn appearance_dims(&self) -> u32 {
         self.appearance.map_or(0, |a| a.dims)
@@ -1003,6 +1102,18 @@ impl ModelConfig {
                 d.alpha_steps,
                 d.elastic_weight,
                 d.background_weight
+            );
+        }
+        if let Some(p) = &self.pose_refinement {
+            out += &format!(
+                "; pose refinement of {} cameras, lr {:e} to {:e} over {} steps, levels open \
+                 over steps {}..{}",
+                p.cameras,
+                p.learning_rate,
+                p.final_learning_rate,
+                p.decay_steps,
+                p.coarse_to_fine[0],
+                p.coarse_to_fine[1]
             );
         }
         if s.near > 0.0 {
@@ -1122,6 +1233,17 @@ impl ModelConfig {
 
     /// Checks that the pieces fit together; the message says what to change.
     pub fn validate(&self) -> Result<()> {
+        if let Some(p) = &self.pose_refinement {
+            if self.dense.is_some() || self.contraction || self.deformation.is_some() {
+                return Err(Error::Invalid(format!(
+                    "preset '{}': pose refinement (--refine-poses) takes its gradient through \
+                     the hash grid of a bounded static scene; it does not combine with a dense \
+                     model, scene contraction or a deformation field",
+                    self.preset
+                )));
+            }
+            p.validate()?;
+        }
         if let Some(d) = &self.deformation {
             if self.dense.is_some() || self.contraction {
                 return Err(Error::Invalid(format!(

@@ -8,8 +8,9 @@ use vknerf::bench::{self, BenchOptions};
 use vknerf::data::{Dataset, Format, LoadOptions, SceneKind, Split};
 use vknerf::eval::video::{Ffmpeg, VideoFormat};
 use vknerf::geometry;
-use vknerf::nerf::config::ModelConfig;
+use vknerf::nerf::config::{ModelConfig, PoseRefineConfig};
 use vknerf::nerf::model::{self, Model};
+use vknerf::nerf::poses;
 use vknerf::nerf::run::{self, Budget, TrainObserver};
 use vknerf::nerf::scene::ExportFrame;
 use vknerf::nerf::train_log::TrainLog;
@@ -323,6 +324,18 @@ enum Command {
         /// warp codes [default: 0.001, Nerfies'].
         #[arg(long)]
         warp_lr: Option<f32>,
+        /// Refine the training cameras' poses with the field (nerfstudio's
+        /// camera optimiser, BARF's coarse-to-fine hash levels; see
+        /// docs/pose_refinement.md): writes out/refined_transforms.json, and
+        /// eval and render align their cameras to the refined ones.
+        #[arg(long)]
+        refine_poses: bool,
+        /// Perturb the training cameras by DEG degrees of rotation and PCT %
+        /// of the camera distance of translation (seeded by --seed; the
+        /// held-out views keep their poses); the pose error against the
+        /// unperturbed poses goes to metrics.json.
+        #[arg(long, value_name = "DEG,PCT")]
+        perturb_poses: Option<String>,
     },
     /// Render a split (PNG, depth EXR and preview per view) or an orbit (those
     /// per frame, and an MP4, WebM or GIF video).
@@ -605,11 +618,24 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             background_loss,
             warp_window_steps,
             warp_lr,
+            refine_poses,
+            perturb_poses,
         } => {
             let ctx = open(cli)?;
             println!("{}", ctx.info().name);
             let opts = read.options(*downscale);
-            let train = with_scales(load(data, Split::Train, &opts)?, *multiscale)?;
+            let mut train = with_scales(load(data, Split::Train, &opts)?, *multiscale)?;
+            let truth = match perturb_poses {
+                Some(text) => {
+                    let (deg, pct) = poses::parse_perturbation(text)?;
+                    println!(
+                        "poses: training cameras perturbed by {deg} degrees and {pct} % of the \
+                         camera distance (seed {seed})"
+                    );
+                    Some(poses::perturb_dataset(&mut train, deg, pct, *seed))
+                }
+                None => None,
+            };
             let mut cfg = ModelConfig::preset_for_with(preset, &train, *contraction)?;
             if let Some(d) = distortion {
                 cfg.sampling.distortion = *d;
@@ -676,6 +702,9 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     )));
                 }
                 None => {}
+            }
+            if *refine_poses {
+                cfg.pose_refinement = Some(PoseRefineConfig::new(train.frames.len() as u32));
             }
             let ckpt = out.join("checkpoint.safetensors");
             let mut trainer = if *resume {
@@ -749,10 +778,11 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     }
                 );
             }
-            write_metrics(
-                out,
-                &run::metrics_json(&ctx, Some(&report), summary.as_ref()),
-            )?;
+            let mut metrics = run::metrics_json(&ctx, Some(&report), summary.as_ref());
+            if let Some(p) = poses::report(trainer.as_ref(), &train, truth.as_deref(), out)? {
+                metrics["pose_refinement"] = p;
+            }
+            write_metrics(out, &metrics)?;
             Ok(true)
         }
         Command::Render(render) => {

@@ -22,6 +22,7 @@ pub mod march;
 pub mod mlp;
 pub mod mlp_fast;
 pub mod occupancy;
+pub mod pose_refine;
 pub mod ray_batch;
 pub mod reduce;
 pub mod render_fused;

@@ -220,6 +220,11 @@ pub struct FieldScratch {
     /// a cone with [`Field::record_point_footprint`]), and the backward reads
     /// the same values.
     pub footprint: Option<Buffer>,
+    /// The loss's gradient with respect to the samples' positions [S, 3]
+    /// (the march domain's [0, 1]^3), written by the backward of a model
+    /// whose camera poses are refined (`pose_refinement`), for
+    /// [`crate::kernels::pose_refine`].
+    pub d_positions: Option<Buffer>,
     /// Samples the inference buffers hold (a forward without `train`, the
     /// density for the occupancy grid).
     pub capacity: u32,
@@ -453,9 +458,8 @@ impl Field {
         let encoded_layout = Self::encoded_layout_for(ctx, config);
         // A deformable model's canonical grid opens coarse-to-fine through
         // the footprint weighting (one footprint for every sample).
-        let window = config
-            .deformation
-            .is_some_and(|d| d.canonical_window_steps > 0);
+        // So does a model whose poses are refined (BARF's window).
+        let window = config.coarse_to_fine_window();
         let encoding = crate::oracle::hash_encode::HashGridConfig {
             footprint_weighting: config.encoding.footprint_weighting || window,
             ..config.encoding
@@ -542,6 +546,11 @@ impl Field {
             },
             footprint: if encoding.footprint_weighting {
                 Some(f("sample footprint", 1)?)
+            } else {
+                None
+            },
+            d_positions: if config.pose_refinement.is_some() {
+                Some(g("d positions", 3)?)
             } else {
                 None
             },
@@ -705,26 +714,26 @@ impl Field {
     /// Sets the training step (1-based) of the next forward and backward: a
     /// deformable model's coarse-to-fine window and regulariser draw.
     pub fn set_step(&self, step: u32) {
-        if let Some(d) = &self.deformation {
+        let e = &self.config.encoding;
+        let n_max = e.base_resolution as f32 * e.per_level_scale.powi(e.n_levels as i32 - 1);
+        let n_min = e.base_resolution as f32;
+        let sigma = if let Some(d) = &self.deformation {
             d.set_step(step);
-            let e = &self.config.encoding;
-            let n_max = e.base_resolution as f32 * e.per_level_scale.powi(e.n_levels as i32 - 1);
-            let sigma = d
-                .config
-                .canonical_footprint(step, e.base_resolution as f32, n_max);
-            self.canonical_footprint
-                .store(sigma.to_bits(), std::sync::atomic::Ordering::Relaxed);
-        }
+            d.config.canonical_footprint(step, n_min, n_max)
+        } else if let Some(p) = &self.config.pose_refinement {
+            crate::config::coarse_to_fine_footprint(step, p.coarse_to_fine, n_min, n_max)
+        } else {
+            return;
+        };
+        self.canonical_footprint
+            .store(sigma.to_bits(), std::sync::atomic::Ordering::Relaxed);
     }
 
     /// Writes the canonical grid's coarse-to-fine footprint into the first
     /// `n` samples' footprints (a deformable model with a canonical window;
     /// nothing otherwise, or where the trainer writes the cones' footprints).
     fn record_canonical_footprint<'a>(&'a self, rec: &mut Recorder<'a>) {
-        let window = self
-            .deformation
-            .as_ref()
-            .is_some_and(|d| d.config.canonical_window_steps > 0);
+        let window = self.config.coarse_to_fine_window();
         if let (true, false, Some(f)) = (
             window,
             self.config.encoding.footprint_weighting,
@@ -958,14 +967,18 @@ impl Field {
             &self.table.grads,
             n,
         )?;
-        if let Some(d) = warped {
+        let d_positions = match warped {
+            Some(d) => Some(&d.d_warped),
+            None => s.d_positions.as_ref(),
+        };
+        if let Some(d_positions) = d_positions {
             self.hash.record_backward_position_footprint(
                 rec,
                 read,
                 s.footprint.as_ref(),
                 &self.table.values,
                 &s.d_encoded,
-                &d.d_warped,
+                d_positions,
                 n,
             )?;
         }

@@ -8,6 +8,7 @@ pub mod dense_trainer;
 pub mod depth;
 pub mod field;
 pub mod model;
+pub mod poses;
 pub mod run;
 pub mod scene;
 pub mod stages;

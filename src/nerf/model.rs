@@ -76,6 +76,11 @@ pub trait Model {
     fn sizes_summary(&self) -> Option<String>;
     /// Trainable parameters (every parameter group's length).
     fn parameter_count(&self) -> u64;
+    /// The refined training cameras, aligned into the dataset's frame, for a
+    /// model that refines its poses (`pose_refinement`); `None` otherwise.
+    fn refined_cameras(&self) -> Result<Option<Vec<Camera>>> {
+        Ok(None)
+    }
 }
 
 impl Model for Trainer<'_> {
@@ -110,6 +115,11 @@ impl Model for Trainer<'_> {
     }
     fn render_path_name(&self) -> String {
         format!("{:?}", self.render_path())
+    }
+    fn refined_cameras(&self) -> Result<Option<Vec<Camera>>> {
+        self.pose_refinement()
+            .map(|p| p.refined_in_dataset_frame(self.context()))
+            .transpose()
     }
     fn set_render_path(&self, ctx: &Context, name: &str) -> Result<()> {
         let path = RenderPath::parse(ctx, &self.field.config, name)?;

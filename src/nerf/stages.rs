@@ -46,3 +46,6 @@ pub const DEFORMATION_BACKWARD: &str = "deformation backward";
 /// The elastic and background regularisers: their points, forward, losses
 /// and backward.
 pub const DEFORMATION_REGULARISERS: &str = "deformation regularisers (elastic + background)";
+/// The training cameras' pose corrections: their gradient and Adam step
+/// (`pose_refinement`; the correction of the rays is in [`RAY_BATCH`]).
+pub const POSE_REFINE: &str = "pose refinement (backward + adam)";

@@ -24,6 +24,7 @@ use crate::kernels::sample_footprint::{grid_units_per_world, SampleFootprint};
 use crate::nerf::checkpoint::{Checkpoint, Tensor};
 use crate::nerf::config::ModelConfig;
 use crate::nerf::field::{Appearance, Field};
+use crate::nerf::poses::PoseRefinement;
 pub use crate::nerf::scene::SceneInfo;
 use crate::nerf::stages;
 use crate::oracle::composite::RayState;
@@ -84,6 +85,10 @@ impl Rendered {
         }
     }
 }
+
+/// The checkpoint tensor of the training cameras' pose corrections
+/// (`[C, 6]`: omega, tau per camera; `pose_refinement`).
+pub const POSE_TENSOR: &str = "pose_corrections";
 
 /// Huber loss threshold on colour residuals.
 pub const HUBER_DELTA: f32 = 0.1;
@@ -158,6 +163,8 @@ pub struct Trainer<'c> {
     render_path: std::cell::Cell<RenderPath>,
     fused: std::sync::OnceLock<FusedRenderer>,
     round: std::sync::OnceLock<CompositeRound>,
+    /// The training cameras' learned pose corrections (`pose_refinement`).
+    poses: Option<PoseRefinement>,
 }
 
 impl<'c> Trainer<'c> {
@@ -285,8 +292,22 @@ impl<'c> Trainer<'c> {
             ctx.create_buffer("ray depth", 4 * r)?,
             ctx.create_buffer("ray samples used", 4 * r)?,
         ];
+        let poses = match config.pose_refinement {
+            Some(p) => {
+                if scene.ndc.is_some() {
+                    return Err(Error::Invalid(
+                        "pose refinement (--refine-poses) corrects world-space rays; this \
+                         forward-facing scene's rays are in NDC, which it does not support yet"
+                            .into(),
+                    ));
+                }
+                Some(PoseRefinement::new(ctx, p, &scene.cameras(), max_rays)?)
+            }
+            None => None,
+        };
         // Cell batches for the occupancy update go through the field's scratch.
         Ok(Trainer {
+            poses,
             ctx,
             images: match images {
                 Some(frames) => Some(TrainImages::from_frames(ctx, frames, scene.ndc)?),
@@ -395,6 +416,16 @@ impl<'c> Trainer<'c> {
     /// Steps taken.
     pub fn step_count(&self) -> u32 {
         self.step
+    }
+
+    /// The device context it trains on.
+    pub fn context(&self) -> &'c Context {
+        self.ctx
+    }
+
+    /// The training cameras' pose refinement, where the model refines them.
+    pub fn pose_refinement(&self) -> Option<&PoseRefinement> {
+        self.poses.as_ref()
     }
 
     /// The occupancy grid.
@@ -545,6 +576,12 @@ impl<'c> Trainer<'c> {
     ) -> Result<Rendered> {
         self.field.refresh_mean_code(self.ctx)?;
         let frame = frame.filter(|_| self.field.deformation.is_some());
+        // A camera of the dataset's frame, in the refined model's.
+        let aligned = match &self.poses {
+            Some(p) => p.to_model(self.ctx)?.apply_camera(camera),
+            None => *camera,
+        };
+        let camera = &aligned;
         let table = CameraTable::with_ndc(self.ctx, std::slice::from_ref(camera), self.scene.ndc)?;
         let mut out = self.render_table(&table, camera, background, frame)?;
         if let Some(ndc) = &self.scene.ndc {
@@ -755,6 +792,12 @@ impl<'c> Trainer<'c> {
             put(&format!("{name}.adam_v"), &g.v)?;
         }
         put("occupancy_grid", self.grid.grid())?;
+        if let Some(p) = &self.poses {
+            let g = &p.corrections;
+            put(POSE_TENSOR, &g.values)?;
+            put(&format!("{POSE_TENSOR}.adam_m"), &g.m)?;
+            put(&format!("{POSE_TENSOR}.adam_v"), &g.v)?;
+        }
         let mut metadata = BTreeMap::new();
         metadata.insert(
             "aabb".into(),
@@ -796,6 +839,14 @@ impl<'c> Trainer<'c> {
             }
         }
         buffers.push(("occupancy_grid".into(), self.grid.grid()));
+        if let Some(p) = &self.poses {
+            let g = &p.corrections;
+            buffers.push((POSE_TENSOR.into(), &g.values));
+            if ck.tensor(&format!("{POSE_TENSOR}.adam_m")).is_ok() {
+                buffers.push((format!("{POSE_TENSOR}.adam_m"), &g.m));
+                buffers.push((format!("{POSE_TENSOR}.adam_v"), &g.v));
+            }
+        }
         for (name, buf) in buffers {
             let t = ck.tensor(&name)?;
             if 4 * t.data.len() as u64 != buf.size() {
@@ -859,15 +910,28 @@ impl<'c> Trainer<'c> {
         let march_out = self.march_buffers();
         let mut rec = self.ctx.recorder();
         rec.begin_scope(stages::RAY_BATCH)?;
+        // With pose refinement the batch is drawn from the given poses and
+        // then corrected by each camera's learned pose.
+        let drawn = match &self.poses {
+            Some(p) => crate::kernels::ray_batch::RayBuffers {
+                origin: &p.raw_origin,
+                direction: &p.raw_direction,
+                ..rb
+            },
+            None => rb,
+        };
         self.raygen.record_batch(
             &mut rec,
             images,
             self.seed,
             self.step,
             &RayBatchOptions::default(),
-            &rb,
+            &drawn,
             n_rays,
         )?;
+        if let Some(p) = &self.poses {
+            p.record_apply(&mut rec, rb.pixel, (rb.origin, rb.direction), n_rays)?;
+        }
         rec.end_scope()?;
         rec.begin_scope(stages::MARCH)?;
         self.marcher.record(
@@ -972,6 +1036,24 @@ impl<'c> Trainer<'c> {
             rec.begin_scope(stages::ADAM)?;
             self.field.record_adam(&mut rec, self.step)?;
             rec.end_scope()?;
+            if let (Some(p), Some(d_positions)) = (&self.poses, &sc.d_positions) {
+                let inv = self.scene.domain().size().recip().to_array();
+                rec.begin_scope(stages::POSE_REFINE)?;
+                p.record_backward_and_step(
+                    &mut rec,
+                    rb.pixel,
+                    &crate::kernels::pose_refine::PoseSampleBuffers {
+                        rays: &s.rays,
+                        t: &s.t,
+                        d_positions,
+                        n_samples: n,
+                        inv_size: inv,
+                    },
+                    n_rays,
+                    (&self.field.config.optimizer, self.step),
+                )?;
+                rec.end_scope()?;
+            }
         }
         if read_loss {
             self.reduce

@@ -21,6 +21,7 @@ pub mod ipe_encode;
 pub mod march;
 pub mod mlp;
 pub mod occupancy;
+pub mod pose_refine;
 pub mod ray_batch;
 pub mod reduce;
 pub mod render_fused;
