@@ -607,15 +607,18 @@ pub struct PoseRefineConfig {
 
 impl PoseRefineConfig {
     /// The defaults for `cameras` training cameras: lr 1e-3 decaying to
-    /// 1e-5 over 2000 steps (BARF's rates, over the steps a few minutes on a
-    /// CPU take), the levels opening from step 50 to step 500.
+    /// 1e-5 over 2000 steps (BARF's rates), the levels opening from step 10
+    /// to step 100 (BARF opens its bands over 10% to 50% of training; 100
+    /// steps are what 5 minutes of lego at 200 px trained on a loaded
+    /// 2-core CPU, a quarter of it unloaded, so the window closes within
+    /// such a run). `vknerf train --pose-window START,END` changes it.
     pub fn new(cameras: u32) -> Self {
         PoseRefineConfig {
             cameras,
             learning_rate: 1e-3,
             final_learning_rate: 1e-5,
             decay_steps: 2000,
-            coarse_to_fine: [50, 500],
+            coarse_to_fine: [10, 100],
         }
     }
 

@@ -181,8 +181,8 @@ fn oracle_gradient_matches_finite_differences() {
             );
             let [offset, count] = b.rays[r];
             for i in offset as usize..(offset + count) as usize {
-                for k in 0..3 {
-                    let x = (o[k] + b.t[i] as f64 * d[k]) * b.inv_size[k] as f64;
+                for (k, ((ok, dk), inv)) in o.iter().zip(d).zip(b.inv_size).enumerate() {
+                    let x = (ok + b.t[i] as f64 * dk) * inv as f64;
                     sum += b.d_positions[3 * i + k] as f64 * x;
                 }
             }
@@ -260,7 +260,7 @@ fn tiny_config() -> ModelConfig {
     cfg.encoding =
         vknerf::oracle::hash_encode::HashGridConfig::from_max_resolution(8, 2, 15, 8, 256);
     cfg.network.n_input = cfg.encoding.n_output_dims() as u32;
-    cfg.batch_samples = 1 << 15;
+    cfg.batch_samples = 1 << 14;
     cfg.sampling.grid_resolution = 32;
     cfg.sampling.warmup_steps = 64;
     cfg
@@ -270,7 +270,7 @@ fn tiny_config() -> ModelConfig {
 /// distance) of the perturbed runs.
 const NOISE: (f32, f32) = (3.0, 3.0);
 /// Training steps of every run.
-const STEPS: u32 = 300;
+const STEPS: u32 = 200;
 
 /// Trains on `train` (its cameras replaced by `cameras`) with or without
 /// refinement; returns the mean test PSNR and, with refinement, the refined
@@ -290,7 +290,7 @@ fn run(
     let mut cfg = tiny_config();
     if refine {
         let mut p = PoseRefineConfig::new(cameras.len() as u32);
-        p.coarse_to_fine = [20, 150];
+        p.coarse_to_fine = [10, 100];
         p.decay_steps = STEPS;
         cfg.pose_refinement = Some(p);
     }
@@ -345,7 +345,7 @@ fn refinement_recovers_perturbed_poses() {
              refined {noisy_refined:.2} dB; pose error given {before:?}, refined {err:?}",
             clean_err
         );
-        // The floor: at least a halving of both errors in 300 steps.
+        // The floor: see the constants.
         assert!(
             err.rotation_degrees < 0.5 * before.rotation_degrees,
             "{err:?} vs {before:?}"

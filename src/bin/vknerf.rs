@@ -330,6 +330,10 @@ enum Command {
         /// eval and render align their cameras to the refined ones.
         #[arg(long)]
         refine_poses: bool,
+        /// With --refine-poses: the steps over which the hash levels open
+        /// coarse-to-fine (BARF's window; 0,0: none) [default: 10,100].
+        #[arg(long, value_name = "START,END")]
+        pose_window: Option<String>,
         /// Perturb the training cameras by DEG degrees of rotation and PCT %
         /// of the camera distance of translation (seeded by --seed; the
         /// held-out views keep their poses); the pose error against the
@@ -620,6 +624,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             warp_lr,
             refine_poses,
             perturb_poses,
+            pose_window,
         } => {
             let ctx = open(cli)?;
             println!("{}", ctx.info().name);
@@ -704,7 +709,15 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 None => {}
             }
             if *refine_poses {
-                cfg.pose_refinement = Some(PoseRefineConfig::new(train.frames.len() as u32));
+                let mut p = PoseRefineConfig::new(train.frames.len() as u32);
+                if let Some(w) = pose_window {
+                    p.coarse_to_fine = poses::parse_window(w)?;
+                }
+                cfg.pose_refinement = Some(p);
+            } else if pose_window.is_some() {
+                return Err(vknerf::Error::Invalid(
+                    "--pose-window applies with --refine-poses".into(),
+                ));
             }
             let ckpt = out.join("checkpoint.safetensors");
             let mut trainer = if *resume {

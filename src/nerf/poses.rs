@@ -123,10 +123,10 @@ fn largest_eigenvector(mut a: [[f64; 4]; 4]) -> [f64; 4] {
                 let t = if theta == 0.0 { 1.0 } else { t };
                 let c = 1.0 / (t * t + 1.0).sqrt();
                 let s = t * c;
-                for k in 0..4 {
-                    let (akp, akq) = (a[k][p], a[k][q]);
-                    a[k][p] = c * akp - s * akq;
-                    a[k][q] = s * akp + c * akq;
+                for row in a.iter_mut() {
+                    let (akp, akq) = (row[p], row[q]);
+                    row[p] = c * akp - s * akq;
+                    row[q] = s * akp + c * akq;
                 }
                 for k in 0..4 {
                     let (apk, aqk) = (a[p][k], a[q][k]);
@@ -162,11 +162,11 @@ pub fn align_similarity(from: &[Vec3], to: &[Vec3]) -> Similarity {
     for (a, b) in from[..n].iter().zip(&to[..n]) {
         let a = (a.as_dvec3() - ma).to_array();
         let b = (b.as_dvec3() - mb).to_array();
-        for i in 0..3 {
-            for j in 0..3 {
-                s[i][j] += a[i] * b[j];
+        for (row, ai) in s.iter_mut().zip(a) {
+            for (x, bj) in row.iter_mut().zip(b) {
+                *x += ai * bj;
             }
-            var_a += a[i] * a[i];
+            var_a += ai * ai;
         }
     }
     if var_a < 1e-20 {
@@ -294,8 +294,10 @@ pub struct PoseRefinement {
 }
 
 impl PoseRefinement {
-    /// Zero corrections for `cameras` (the given training cameras, as many
-    /// as `config.cameras`), for batches of up to `max_rays` rays.
+    /// Zero corrections of `config.cameras` cameras, for batches of up to
+    /// `max_rays` rays; `cameras` are the given training cameras where there
+    /// are as many (a model built over another split, to evaluate, gets
+    /// them from its checkpoint: [`Self::set_given`]).
     pub fn new(
         ctx: &Context,
         config: PoseRefineConfig,
@@ -303,14 +305,11 @@ impl PoseRefinement {
         max_rays: u32,
     ) -> Result<Self> {
         config.validate()?;
-        if cameras.len() != config.cameras as usize {
-            return Err(Error::Invalid(format!(
-                "pose refinement: the model refines {} cameras, the dataset has {} training \
-                 images; train on the split the model was built for",
-                config.cameras,
-                cameras.len()
-            )));
-        }
+        let given = if cameras.len() == config.cameras as usize {
+            cameras.to_vec()
+        } else {
+            Vec::new()
+        };
         let r = max_rays.max(1) as u64;
         Ok(PoseRefinement {
             config,
@@ -321,7 +320,7 @@ impl PoseRefinement {
                 "pose corrections",
                 &vec![0.0; POSE_PARAMS * cameras.len()],
             )?,
-            given: cameras.to_vec(),
+            given,
             raw_origin: ctx.create_buffer("ray origin (given pose)", 12 * r)?,
             raw_direction: ctx.create_buffer("ray direction (given pose)", 12 * r)?,
             ray_grads: ctx.create_buffer("pose ray grads", 4 * POSE_PARAMS as u64 * r)?,
@@ -385,9 +384,29 @@ impl PoseRefinement {
             .record(rec, &cfg, step, 1.0, g.len, &g.values, &g.grads, &g.m, &g.v)
     }
 
-    /// The given training cameras.
+    /// The given training cameras (empty where they are not known yet).
     pub fn given(&self) -> &[Camera] {
         &self.given
+    }
+
+    /// Sets the given training cameras (a checkpoint's stored scene's), as
+    /// many as the model refines.
+    pub fn set_given(&mut self, cameras: &[Camera]) -> Result<()> {
+        self.check_cameras(cameras.len())?;
+        self.given = cameras.to_vec();
+        Ok(())
+    }
+
+    /// An error unless `n` is the number of cameras the model refines.
+    pub fn check_cameras(&self, n: usize) -> Result<()> {
+        if n != self.config.cameras as usize {
+            return Err(Error::Invalid(format!(
+                "pose refinement: the model refines {} training cameras, this dataset has {n} \
+                 training images; train on the split the model was built for",
+                self.config.cameras
+            )));
+        }
+        Ok(())
     }
 
     /// The corrections, `[C, 6]` (read back).
@@ -397,6 +416,7 @@ impl PoseRefinement {
 
     /// The refined training cameras, in the model's frame.
     pub fn refined(&self, ctx: &Context) -> Result<Vec<Camera>> {
+        self.check_cameras(self.given.len())?;
         let c = self.download(ctx)?;
         Ok(self
             .given
@@ -473,6 +493,24 @@ pub fn parse_perturbation(text: &str) -> Result<(f32, f32)> {
             .ok_or_else(bad)
     };
     Ok((parse(a)?, parse(b)?))
+}
+
+/// Parses `START,END` (`vknerf train --pose-window`): the steps of the
+/// coarse-to-fine window, `START <= END`.
+pub fn parse_window(text: &str) -> Result<[u32; 2]> {
+    let bad = || {
+        Error::Invalid(format!(
+            "--pose-window {text}: give START,END, two step counts with START <= END \
+             (0,0: no window), e.g. 10,100"
+        ))
+    };
+    let (a, b) = text.split_once(',').ok_or_else(bad)?;
+    let a: u32 = a.trim().parse().map_err(|_| bad())?;
+    let b: u32 = b.trim().parse().map_err(|_| bad())?;
+    if a > b {
+        return Err(bad());
+    }
+    Ok([a, b])
 }
 
 /// Perturbs the training cameras of `dataset` ([`perturb_cameras`] about

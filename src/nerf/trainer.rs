@@ -861,6 +861,15 @@ impl<'c> Trainer<'c> {
         let mut rec = self.ctx.recorder();
         self.grid.record_bitfield(&mut rec)?;
         self.ctx.submit(rec)?;
+        if let Some(p) = self.poses.as_mut() {
+            // The cameras the corrections are of: the training cameras the
+            // checkpoint stored (this trainer may be built over held-out views).
+            if let Some(scene) = crate::nerf::scene::SceneInfo::from_metadata(&ck.metadata)? {
+                if scene.cameras.len() == p.config.cameras as usize {
+                    p.set_given(&scene.cameras())?;
+                }
+            }
+        }
         self.step = ck.step as u32;
         // What the step sets in the field (a deformable model's windows),
         // as they were when the checkpoint was written.
@@ -890,6 +899,9 @@ impl<'c> Trainer<'c> {
                     images.n_images()
                 )));
             }
+        }
+        if let Some(p) = &self.poses {
+            p.check_cameras(images.n_images() as usize)?;
         }
         self.step += 1;
         self.field.set_step(self.step);

@@ -111,17 +111,17 @@ pub fn pose_refine_backward(
         for i in offset as usize..end {
             let g = row3(samples.d_positions, i);
             let t = samples.t[i] as f64;
-            for k in 0..3 {
-                g_o[k] += g[k] * inv[k];
-                g_d[k] += t * g[k] * inv[k];
+            for (((o, d), gk), ik) in g_o.iter_mut().zip(&mut g_d).zip(g).zip(inv) {
+                *o += gk * ik;
+                *d += t * gk * ik;
             }
         }
         let (omega, _) = pose(poses, cam);
         let (d_omega, _) = se3_apply_backward(omega, [0.0; 3], row3(direction, r), g_d);
         let out = &mut d_poses[POSE_PARAMS * cam..POSE_PARAMS * (cam + 1)];
-        for k in 0..3 {
-            out[k] += d_omega[k];
-            out[3 + k] += g_o[k];
+        for (k, (a, b)) in d_omega.iter().zip(g_o).enumerate() {
+            out[k] += a;
+            out[3 + k] += b;
         }
     }
     d_poses.into_iter().map(|x| x as f32).collect()
