@@ -318,7 +318,7 @@ impl PoseRefinement {
             corrections: ParamGroup::new(
                 ctx,
                 "pose corrections",
-                &vec![0.0; POSE_PARAMS * cameras.len()],
+                &vec![0.0; POSE_PARAMS * config.cameras as usize],
             )?,
             given,
             raw_origin: ctx.create_buffer("ray origin (given pose)", 12 * r)?,
