@@ -128,8 +128,8 @@ fn largest_eigenvector(mut a: [[f64; 4]; 4]) -> [f64; 4] {
                     row[p] = c * akp - s * akq;
                     row[q] = s * akp + c * akq;
                 }
-                for k in 0..4 {
-                    let (apk, aqk) = (a[p][k], a[q][k]);
+                let (rp, rq) = (a[p], a[q]);
+                for (k, (apk, aqk)) in rp.into_iter().zip(rq).enumerate() {
                     a[p][k] = c * apk - s * aqk;
                     a[q][k] = s * apk + c * aqk;
                 }
@@ -260,7 +260,7 @@ pub fn perturb_cameras(
     centre: Vec3,
     seed: u64,
 ) -> Vec<Camera> {
-    let mut rng = crate::rng::Rng::new(seed ^ 0x5EED_0F_9053);
+    let mut rng = crate::rng::Rng::new(seed ^ 0x005E_ED0F_9053);
     cameras
         .iter()
         .map(|c| {
