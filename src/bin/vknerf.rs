@@ -9,8 +9,9 @@ use vknerf::data::{Dataset, Format, LoadOptions, SceneKind, Split};
 use vknerf::eval::video::{Ffmpeg, VideoFormat};
 use vknerf::geometry;
 use vknerf::nerf::checkpoint::Checkpoint;
-use vknerf::nerf::config::ModelConfig;
+use vknerf::nerf::config::{ModelConfig, PoseRefineConfig};
 use vknerf::nerf::model::{self, Model};
+use vknerf::nerf::poses;
 use vknerf::nerf::run::{self, Budget, TrainObserver};
 use vknerf::nerf::scene::ExportFrame;
 use vknerf::nerf::train_log::TrainLog;
@@ -411,6 +412,16 @@ enum Command {
         /// direction, drawn from --seed (docs/watchdogs.md).
         #[arg(long, value_name = "DEG,PCT", value_parser = parse_perturb)]
         perturb_poses: Option<(f32, f32)>,
+        /// Refine the training cameras' poses with the field (nerfstudio's
+        /// camera optimiser, BARF's coarse-to-fine hash levels; see
+        /// docs/pose_refinement.md): writes out/refined_transforms.json, and
+        /// eval and render align their cameras to the refined ones.
+        #[arg(long)]
+        refine_poses: bool,
+        /// With --refine-poses: the steps over which the hash levels open
+        /// coarse-to-fine (BARF's window; 0,0: none) [default: 10,100].
+        #[arg(long, value_name = "START,END")]
+        pose_window: Option<String>,
         /// Train on N of the split's views, evenly spread over its order
         /// (the offset drawn from --seed).
         #[arg(long, value_name = "N")]
@@ -742,6 +753,8 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             watchdogs,
             view,
             serve,
+            refine_poses,
+            pose_window,
         } => {
             let ctx = open(cli)?;
             println!("{}", ctx.info().name);
@@ -751,7 +764,20 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 let kept = vknerf::data::subset_views(&mut base, *n, *seed)?;
                 println!("training on {n} views: {kept:?}");
             }
+            if *refine_poses && *multiscale {
+                return Err(vknerf::Error::Invalid(
+                    "--refine-poses does not combine with --multiscale: the scales of one \
+                     photo would each get a pose correction of their own; train at one scale"
+                        .into(),
+                ));
+            }
+            // The unperturbed training cameras, the truth the given and the
+            // refined poses are scored against (one scale only).
+            let mut truth = None;
             if let Some((deg, pct)) = perturb_poses {
+                if !*multiscale {
+                    truth = Some(base.frames.iter().map(|f| f.camera).collect::<Vec<_>>());
+                }
                 vknerf::data::perturb_poses(&mut base, *deg, *pct, *seed)?;
                 println!(
                     "training cameras perturbed: {deg} degrees about a random axis, {pct}% of \
@@ -837,6 +863,17 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 None => {}
             }
             cfg.deterministic = *deterministic;
+            if *refine_poses {
+                let mut p = PoseRefineConfig::new(train.frames.len() as u32);
+                if let Some(w) = pose_window {
+                    p.coarse_to_fine = poses::parse_window(w)?;
+                }
+                cfg.pose_refinement = Some(p);
+            } else if pose_window.is_some() {
+                return Err(vknerf::Error::Invalid(
+                    "--pose-window applies with --refine-poses".into(),
+                ));
+            }
             let ckpt = out.join("checkpoint.safetensors");
             // A resumed run continues the budget: --steps N counts the
             // checkpoint's steps, --seconds S its training seconds.
@@ -987,6 +1024,9 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             }
             let mut m = run::metrics_json(&ctx, Some(&report), summary.as_ref());
             merge(&mut m, &stability);
+            if let Some(p) = poses::report(trainer.as_ref(), &train, truth.as_deref(), out)? {
+                m["pose_refinement"] = p;
+            }
             write_metrics(out, &m)?;
             Ok(true)
         }

@@ -210,6 +210,14 @@ pub fn focal_from_fov(width: u32, angle: f32) -> f32 {
     (0.5 * width as f64 / (0.5 * angle as f64).tan()) as f32
 }
 
+/// The camera-to-world of a camera whose axes are `rotation`'s columns and
+/// whose centre is `origin`.
+pub fn pose(rotation: Mat3, origin: Vec3) -> Mat4 {
+    let mut c2w = Mat4::from_mat3(rotation);
+    c2w.w_axis = origin.extend(1.0);
+    c2w
+}
+
 /// A posed camera: intrinsics plus camera-to-world (OpenGL convention).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Camera {

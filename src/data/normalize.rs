@@ -180,12 +180,7 @@ impl SceneTransform {
         let r = self.rotation_matrix();
         let axes = r * Mat3::from_mat4(*c2w);
         let o = self.to_world(c2w.w_axis.truncate());
-        Mat4::from_cols(
-            axes.x_axis.extend(0.0),
-            axes.y_axis.extend(0.0),
-            axes.z_axis.extend(0.0),
-            o.extend(1.0),
-        )
+        super::camera::pose(axes, o)
     }
 
     /// A world camera-to-world back in capture coordinates.
@@ -193,12 +188,7 @@ impl SceneTransform {
         let r = self.rotation_matrix().transpose();
         let axes = r * Mat3::from_mat4(*c2w);
         let o = self.to_capture(c2w.w_axis.truncate());
-        Mat4::from_cols(
-            axes.x_axis.extend(0.0),
-            axes.y_axis.extend(0.0),
-            axes.z_axis.extend(0.0),
-            o.extend(1.0),
-        )
+        super::camera::pose(axes, o)
     }
 }
 

@@ -21,8 +21,9 @@
 //! the views are spread evenly over the order (consecutive picks are
 //! `floor(m / n)` or `ceil(m / n)` apart) and one seed always picks the same.
 
-use glam::{Mat3, Mat4, Vec3};
+use glam::{Mat3, Vec3};
 
+use super::camera::Camera;
 use super::{Dataset, DatasetError};
 use crate::rng::Rng;
 
@@ -98,26 +99,39 @@ pub fn perturb_poses(
         ));
     }
     let centre = scene_centre(ds);
-    let mut rng = Rng::new(seed ^ POSE_NOISE_STREAM);
-    for f in &mut ds.frames {
-        let axis = Vec3::from_slice(&rng.unit_vectors(1));
-        let dir = Vec3::from_slice(&rng.unit_vectors(1));
-        let c2w = f.camera.c2w;
-        let rot = Mat3::from_axis_angle(axis, degrees.to_radians()) * Mat3::from_mat4(c2w);
-        let pos = c2w.w_axis.truncate();
-        let pos = pos + (0.01 * percent * (pos - centre).length()) * dir;
-        f.camera.c2w = Mat4::from_cols(
-            rot.x_axis.extend(0.0),
-            rot.y_axis.extend(0.0),
-            rot.z_axis.extend(0.0),
-            pos.extend(1.0),
-        );
+    let mut cameras: Vec<Camera> = ds.frames.iter().map(|f| f.camera).collect();
+    perturb_cameras(&mut cameras, degrees, percent, centre, seed);
+    for (f, c) in ds.frames.iter_mut().zip(cameras) {
+        f.camera = c;
     }
     ds.description.push_str(&format!(
         "; poses perturbed by {degrees} degrees and {percent}% of the camera distance \
          (seed {seed})"
     ));
     Ok(())
+}
+
+/// [`perturb_poses`] on bare cameras: each orientation turned by exactly
+/// `degrees` about a uniformly random axis (about the camera's own centre)
+/// and each centre moved by `percent`% of its distance to `centre` in a
+/// uniformly random direction, drawn from `seed`. Unchecked magnitudes.
+pub fn perturb_cameras(
+    cameras: &mut [Camera],
+    degrees: f32,
+    percent: f32,
+    centre: Vec3,
+    seed: u64,
+) {
+    let mut rng = Rng::new(seed ^ POSE_NOISE_STREAM);
+    for c in cameras {
+        let axis = Vec3::from_slice(&rng.unit_vectors(1));
+        let dir = Vec3::from_slice(&rng.unit_vectors(1));
+        let c2w = c.c2w;
+        let rot = Mat3::from_axis_angle(axis, degrees.to_radians()) * Mat3::from_mat4(c2w);
+        let pos = c2w.w_axis.truncate();
+        let pos = pos + (0.01 * percent * (pos - centre).length()) * dir;
+        c.c2w = super::camera::pose(rot, pos);
+    }
 }
 
 /// The indices [`subset_views`] keeps of `m` views for `n` and `seed`.

@@ -43,6 +43,7 @@ mod multiscale;
 mod nerfies;
 mod nerfies_format;
 mod occupancy;
+mod pose_refine;
 mod presets;
 mod ray_batch;
 mod render_cli;
