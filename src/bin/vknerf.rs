@@ -422,6 +422,11 @@ enum Command {
         /// coarse-to-fine (BARF's window; 0,0: none) [default: 10,100].
         #[arg(long, value_name = "START,END")]
         pose_window: Option<String>,
+        /// With --refine-poses: Adam's learning rate of the pose corrections
+        /// at the first step; it decays exponentially to a hundredth of it
+        /// [default: 0.001, BARF's].
+        #[arg(long, value_name = "LR")]
+        pose_lr: Option<f32>,
         /// Train on N of the split's views, evenly spread over its order
         /// (the offset drawn from --seed).
         #[arg(long, value_name = "N")]
@@ -755,6 +760,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             serve,
             refine_poses,
             pose_window,
+            pose_lr,
         } => {
             let ctx = open(cli)?;
             println!("{}", ctx.info().name);
@@ -868,10 +874,14 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 if let Some(w) = pose_window {
                     p.coarse_to_fine = poses::parse_window(w)?;
                 }
+                if let Some(lr) = pose_lr {
+                    p.final_learning_rate = lr / 100.0;
+                    p.learning_rate = *lr;
+                }
                 cfg.pose_refinement = Some(p);
-            } else if pose_window.is_some() {
+            } else if pose_window.is_some() || pose_lr.is_some() {
                 return Err(vknerf::Error::Invalid(
-                    "--pose-window applies with --refine-poses".into(),
+                    "--pose-window and --pose-lr apply with --refine-poses".into(),
                 ));
             }
             let ckpt = out.join("checkpoint.safetensors");

@@ -1,4 +1,5 @@
-//! Host side of `glsl/finite_check.comp`; oracle: [`crate::oracle::finite_check`].
+//! Host side of `glsl/finite_check.comp` and `glsl/finite_check_lane.comp`;
+//! oracle: [`crate::oracle::finite_check`].
 
 use crate::error::{Error, Result};
 use crate::push_constants;
@@ -21,13 +22,26 @@ const ITEMS: u32 = 4;
 /// `u32` flag word on the device (bit `i`: the `i`-th buffer checked).
 pub struct FiniteCheck {
     pipeline: Pipeline,
+    /// `glsl/finite_check_lane.comp` (one 4-value texel per invocation, whole
+    /// workgroups of quads) for CPU drivers, where a storage-buffer load is a
+    /// loop over the lanes: 4.2x faster on lavapipe (a 2^24-value buffer in
+    /// 64 ms against 270 ms, measured under load); `None` on GPUs.
+    lane: Option<Pipeline>,
+    /// The device's `maxTexelBufferElements`.
+    max_texels: u64,
     /// Most workgroups along x in one dispatch.
     max_groups: u32,
 }
 
 impl FiniteCheck {
-    /// Builds the pipeline (256-wide workgroups, or the device's maximum if lower).
+    /// Builds the pipelines (256-wide workgroups, or the device's maximum if
+    /// lower), with the lane kernel on CPU devices.
     pub fn new(ctx: &Context) -> Result<Self> {
+        Self::with_lanes(ctx, ctx.info().device_type == "CPU")
+    }
+
+    /// [`Self::new`] with the lane kernel (`lanes`) or the per-value one only.
+    pub fn with_lanes(ctx: &Context, lanes: bool) -> Result<Self> {
         let info = ctx.info();
         let wg = info.max_workgroup_invocations.min(256);
         let pipeline = ctx.create_pipeline(
@@ -36,8 +50,22 @@ impl FiniteCheck {
                 .local_size([wg, 1, 1])
                 .spec(&[(3, Spec::U32(ITEMS))]),
         )?;
+        let lane = if lanes {
+            Some(
+                ctx.create_pipeline(
+                    &PipelineDesc::new("finite_check_lane", shaders::FINITE_CHECK_LANE, 2)
+                        .push::<FiniteCheckPush>()
+                        .local_size([wg, 1, 1])
+                        .uniform_texel(0, ash::vk::Format::R32G32B32A32_UINT),
+                )?,
+            )
+        } else {
+            None
+        };
         Ok(FiniteCheck {
             pipeline,
+            lane,
+            max_texels: info.max_texel_buffer_elements,
             max_groups: info.max_workgroup_count[0],
         })
     }
@@ -60,8 +88,31 @@ impl FiniteCheck {
                 values.size()
             )));
         }
-        let per_group = self.pipeline.local_size()[0] * ITEMS;
         let mut first = 0u32;
+        if let Some(lane) = &self.lane {
+            // Whole workgroups of quads through the lane kernel (where the
+            // buffer fits a texel view), the rest below.
+            let wg = lane.local_size()[0];
+            let groups = n / 4 / wg;
+            let mut g0 = 0;
+            while g0 < groups && values.padded_size() / 16 <= self.max_texels {
+                let count = (groups - g0).min(self.max_groups);
+                let push = FiniteCheckPush {
+                    n,
+                    first: g0 * wg,
+                    bit,
+                };
+                rec.dispatch(
+                    lane,
+                    &[Bind::Read(values), Bind::ReadWrite(flag)],
+                    bytemuck::bytes_of(&push),
+                    [count, 1, 1],
+                )?;
+                g0 += count;
+                first = g0 * wg * 4;
+            }
+        }
+        let per_group = self.pipeline.local_size()[0] * ITEMS;
         while first < n {
             let groups = (n - first).div_ceil(per_group).min(self.max_groups);
             let push = FiniteCheckPush { n, first, bit };

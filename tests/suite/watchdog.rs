@@ -352,11 +352,17 @@ fn finite_check_matches_its_oracle() {
     use vknerf::kernels::finite_check::FiniteCheck;
     use vknerf::oracle::finite_check::finite_check;
     let ctx = common::context();
-    let check = FiniteCheck::new(&ctx).unwrap();
     let mut rng = vknerf::rng::Rng::new(11);
     let bad = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -f32::NAN];
     let mut data: Vec<Vec<f32>> = Vec::new();
-    for (i, &n) in common::ODD_SIZES.iter().enumerate() {
+    // The odd sizes, and sizes past whole workgroups of quads (the lane
+    // kernel's part) with the bad value in the lane part or the tail.
+    let sizes: Vec<usize> = common::ODD_SIZES
+        .iter()
+        .copied()
+        .chain([4 * 256 * 3, 4 * 256 * 3 + 5, 4 * 256 * 70 + 3])
+        .collect();
+    for (i, &n) in sizes.iter().enumerate() {
         for case in 0..3 {
             let mut v = rng.vec(n, -1e30, 1e30);
             match case {
@@ -386,15 +392,21 @@ fn finite_check_matches_its_oracle() {
         .zip(&data)
         .map(|(b, v)| (b, v.len() as u32))
         .collect();
-    let mut rec = ctx.recorder();
-    check.record_all(&mut rec, &list, &flag).unwrap();
-    ctx.submit(rec).unwrap();
-    let got = ctx.download::<u32>(&flag).unwrap()[0];
     let slices: Vec<&[f32]> = data.iter().map(|v| v.as_slice()).collect();
-    let want = finite_check(&slices);
-    assert_eq!(got, want, "flag {got:#b}, oracle {want:#b}");
-    assert_ne!(want, 0);
-    drop((buffers, flag, check));
+    // Flag words of 32 buffers each.
+    for lanes in [false, true] {
+        let check = FiniteCheck::with_lanes(&ctx, lanes).unwrap();
+        for (chunk, want_chunk) in list.chunks(32).zip(slices.chunks(32)) {
+            let mut rec = ctx.recorder();
+            check.record_all(&mut rec, chunk, &flag).unwrap();
+            ctx.submit(rec).unwrap();
+            let got = ctx.download::<u32>(&flag).unwrap()[0];
+            let want = finite_check(want_chunk);
+            assert_eq!(got, want, "lanes {lanes}: flag {got:#b}, oracle {want:#b}");
+            assert_ne!(want, 0);
+        }
+    }
+    drop((buffers, flag));
     common::finish(ctx);
 }
 
