@@ -1047,6 +1047,32 @@ impl ModelConfig {
         self
     }
 
+    /// This configuration with the view direction encoded by spherical
+    /// harmonics of `degree` bands (1 to 4: `degree^2` coefficients; `vknerf
+    /// train --sh-degree N`), the colour network's input resized to match.
+    /// Degree 1 is the constant band alone (`Y_0^0 = 0.2821` for every
+    /// direction), so the colour network gets no direction information:
+    /// `--no-view-dirs`. The SH presets only (the dense presets encode the
+    /// direction with frequencies).
+    pub fn with_sh_degree(mut self, degree: u32) -> Result<Self> {
+        if self.dense.is_some() {
+            return Err(Error::Invalid(format!(
+                "--sh-degree and --no-view-dirs apply to the presets with spherical-harmonics \
+                 directions (instant_ngp, instant_ngp_mip, nerfies, demo), not to '{}'",
+                self.preset
+            )));
+        }
+        if !(1..=4).contains(&degree) {
+            return Err(Error::Invalid(format!(
+                "--sh-degree {degree}: spherical harmonics of 1 to 4 bands (1: no direction \
+                 information, 4: the presets' default)"
+            )));
+        }
+        self.dir_encoding.degree = degree;
+        self.rgb_network.n_input = degree.pow(2) + self.network.n_output + self.appearance_dims();
+        Ok(self)
+    }
+
     /// Whether the hash grid opens coarse-to-fine over the first steps (a
     /// deformable model's canonical window, or BARF's window of a model
     /// whose poses are refined): one footprint for every sample.

@@ -368,3 +368,151 @@ pub fn stage_chart(stem: &Path, title: &str, bars: &[Bar]) -> Result<(PathBuf, P
     render_both(&png, &svg, (900, 560), &StageChart { title, bars })?;
     Ok((png, svg))
 }
+
+/// One panel of [`panel_chart`]: a value per category for each series
+/// (`None`: no point there).
+#[derive(Debug, Clone)]
+pub struct Panel {
+    /// The panel's title.
+    pub title: String,
+    /// The x axis' categories, in order.
+    pub categories: Vec<String>,
+    /// (legend label, one value per category).
+    pub series: Vec<(String, Vec<Option<f64>>)>,
+}
+
+struct PanelChart<'a> {
+    title: &'a str,
+    y_desc: &'a str,
+    panels: &'a [Panel],
+}
+
+impl Draw for PanelChart<'_> {
+    fn draw<DB: DrawingBackend>(
+        &self,
+        root: &DrawingArea<DB, Shift>,
+    ) -> std::result::Result<(), String> {
+        panels_draw(root, self)
+    }
+}
+
+fn panels_draw<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    c: &PanelChart,
+) -> std::result::Result<(), String> {
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    let root = root.titled(c.title, ("sans-serif", 20)).map_err(e)?;
+    // One y range for every panel, so the panels compare.
+    let values = c
+        .panels
+        .iter()
+        .flat_map(|p| p.series.iter().flat_map(|s| s.1.iter().flatten()));
+    let y_min = values.clone().copied().fold(f64::INFINITY, f64::min);
+    let y_max = values.copied().fold(f64::NEG_INFINITY, f64::max);
+    let (y_min, y_max) = if y_min.is_finite() {
+        ((y_min - 1.0).floor(), (y_max + 1.0).ceil())
+    } else {
+        (0.0, 40.0)
+    };
+    // Each panel as wide as its categories need (panel_chart's widths).
+    let widths: Vec<u32> = c
+        .panels
+        .iter()
+        .map(|p| 90 + 62 * p.categories.len().max(1) as u32)
+        .collect();
+    let total: u32 = widths.iter().sum::<u32>().max(1);
+    let (w, _) = root.dim_in_pixel();
+    let mut cuts = Vec::new();
+    let mut acc = 0;
+    for wi in widths.iter().take(widths.len().saturating_sub(1)) {
+        acc += wi;
+        cuts.push((acc as u64 * w as u64 / total as u64) as i32);
+    }
+    let areas = root.split_by_breakpoints(&cuts, &[] as &[i32]);
+    for (k, (p, area)) in c.panels.iter().zip(&areas).enumerate() {
+        let n = p.categories.len().max(1);
+        let cats = p.categories.clone();
+        let mut chart = ChartBuilder::on(area)
+            .caption(&p.title, ("sans-serif", 16))
+            .margin(8)
+            .x_label_area_size(40)
+            .y_label_area_size(if k == 0 { 60 } else { 30 })
+            .build_cartesian_2d(-0.5..(n as f64 - 0.5), y_min..y_max)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .x_labels(n)
+            .x_label_formatter(&|x: &f64| {
+                let i = x.round();
+                if (x - i).abs() < 1e-6 && i >= 0.0 {
+                    cats.get(i as usize).cloned().unwrap_or_default()
+                } else {
+                    String::new()
+                }
+            })
+            .y_desc(if k == 0 { c.y_desc } else { "" })
+            .label_style(("sans-serif", 12))
+            .axis_desc_style(("sans-serif", 14))
+            .draw()
+            .map_err(e)?;
+        for (i, (label, vals)) in p.series.iter().enumerate() {
+            let col = color(i);
+            let pts: Vec<(f64, f64)> = vals
+                .iter()
+                .enumerate()
+                .filter_map(|(x, v)| v.map(|v| (x as f64, v)))
+                .collect();
+            chart
+                .draw_series(LineSeries::new(pts.iter().copied(), col.stroke_width(2)))
+                .map_err(e)?
+                .label(label.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], col.stroke_width(2))
+                });
+            chart
+                .draw_series(pts.iter().map(|&q| Circle::new(q, 4, col.filled())))
+                .map_err(e)?;
+        }
+        if k == 0 {
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::LowerLeft)
+                .label_font(("sans-serif", 13))
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .draw()
+                .map_err(e)?;
+        }
+    }
+    Ok(())
+}
+
+/// Panels side by side sharing one y axis range (a line with dots per
+/// series over each panel's categories), as `stem.png` and `stem.svg`.
+pub fn panel_chart(
+    stem: &Path,
+    title: &str,
+    y_desc: &str,
+    panels: &[Panel],
+) -> Result<(PathBuf, PathBuf)> {
+    let (png, svg) = (stem.with_extension("png"), stem.with_extension("svg"));
+    // Room for each category's label (a few characters).
+    let width: u32 = panels
+        .iter()
+        .map(|p| 90 + 62 * p.categories.len().max(1) as u32)
+        .sum::<u32>()
+        .max(600);
+    render_both(
+        &png,
+        &svg,
+        (width, 560),
+        &PanelChart {
+            title,
+            y_desc,
+            panels,
+        },
+    )?;
+    Ok((png, svg))
+}

@@ -10,6 +10,7 @@ pub mod quality;
 pub mod render;
 pub mod roofline;
 pub mod soak;
+pub mod stability;
 pub mod step_check;
 pub mod train_step;
 pub mod work;

@@ -227,6 +227,50 @@ enum Command {
         #[arg(long, default_value = "soak")]
         title: String,
     },
+    /// Where each method breaks: a table of held-out PSNR and SSIM, every
+    /// cell one `vknerf train` run (a child process of the recorded command)
+    /// with the same budget, seed and held-out views, over training views,
+    /// pose noise (with and without --refine-poses), a shiny scene, image
+    /// noise and exposure, and the presets, on lego and the generated
+    /// scene (docs/stability.md). Writes OUT/stability.{json,md,png,svg}.
+    Stability {
+        /// Lego's folder (NeRF synthetic).
+        #[arg(long, default_value = "../shared/data/nerf_synthetic/lego")]
+        lego: PathBuf,
+        /// Training seconds of every cell.
+        #[arg(long, default_value_t = 30.0)]
+        seconds: f64,
+        /// Lego's --downscale (8: 100 x 100 pixels).
+        #[arg(long, default_value_t = 8)]
+        downscale: u32,
+        /// The generated scene's image side in pixels.
+        #[arg(long, default_value_t = 64)]
+        size: u32,
+        /// --seed of every run and of the generated scene's cameras.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Axes, comma-separated: views, poses, specular, appearance, presets.
+        #[arg(long, value_delimiter = ',', default_values_t = vknerf::bench::stability::Axis::ALL.map(|a| a.name().to_string()))]
+        axes: Vec<String>,
+        /// Scenes, comma-separated: lego, generated.
+        #[arg(long, value_delimiter = ',', default_values_t = vknerf::bench::stability::Scene::ALL.map(|a| a.name().to_string()))]
+        scenes: Vec<String>,
+        /// Where stability.json, .md, .png and .svg go.
+        #[arg(long, default_value = "docs/stability")]
+        out: PathBuf,
+        /// Where the generated scenes and the runs (checkpoints, logs,
+        /// metrics.json) go [default: a folder in the temp dir].
+        #[arg(long)]
+        work: Option<PathBuf>,
+        /// Only the cells whose setting contains this (e.g. "refined", or
+        /// "4" with --axes views).
+        #[arg(long)]
+        filter: Option<String>,
+        /// Re-render stability.md and the chart from this stability.json
+        /// (no training).
+        #[arg(long)]
+        markdown_only: Option<PathBuf>,
+    },
     /// List the Vulkan devices vknerf can use, best first.
     Devices,
 }
@@ -520,6 +564,98 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 println!("wrote {}", f.display());
             }
             Ok(s.loss_finite && s.validation_messages.unwrap_or(0) == 0)
+        }
+        Command::Stability {
+            lego,
+            seconds,
+            downscale,
+            size,
+            seed,
+            axes,
+            scenes,
+            out,
+            work,
+            filter,
+            markdown_only,
+        } => {
+            use vknerf::bench::stability as st;
+            if let Some(from) = markdown_only {
+                let text = std::fs::read_to_string(from).map_err(|source| vknerf::Error::Io {
+                    path: from.clone(),
+                    source,
+                })?;
+                let report = st::StabilityReport::from_json(from, &text)?;
+                for f in st::write_outputs(out, &report)? {
+                    println!("wrote {}", f.display());
+                }
+                return Ok(true);
+            }
+            if !(seconds.is_finite() && *seconds > 0.0) {
+                return Err(vknerf::Error::Invalid(format!(
+                    "--seconds must be a positive number, not {seconds}"
+                )));
+            }
+            let work = work.clone().unwrap_or_else(|| {
+                std::env::temp_dir().join(format!("vknerf-stability-{}", std::process::id()))
+            });
+            let mut opts = st::StabilityOptions::new(lego.clone(), work, *seconds);
+            opts.lego_downscale = *downscale;
+            opts.generated_size = *size;
+            opts.seed = *seed;
+            opts.filter = filter.clone();
+            opts.axes = axes
+                .iter()
+                .map(|a| st::Axis::parse(a.trim()))
+                .collect::<vknerf::Result<_>>()?;
+            opts.scenes = scenes
+                .iter()
+                .map(|a| st::Scene::parse(a.trim()))
+                .collect::<vknerf::Result<_>>()?;
+            let exe = std::env::current_exe().map_err(|e| {
+                vknerf::Error::Invalid(format!("cannot find vknerf-bench's own path: {e}"))
+            })?;
+            let vknerf_bin = exe.with_file_name(format!("vknerf{}", std::env::consts::EXE_SUFFIX));
+            if !vknerf_bin.is_file() {
+                return Err(vknerf::Error::Invalid(format!(
+                    "{}: no vknerf binary beside vknerf-bench (cargo build --release --bin vknerf)",
+                    vknerf_bin.display()
+                )));
+            }
+            let plan = st::plan(&opts);
+            println!(
+                "{} cells, {} runs of {seconds} s each; work folder {}",
+                plan.len(),
+                st::distinct_runs(&opts, &plan),
+                opts.work.display()
+            );
+            let report = st::run(&vknerf_bin, &opts, |i, n, r| {
+                let what = match (&r.error, r.psnr) {
+                    (Some(e), _) => format!("FAILED: {e}"),
+                    (None, Some(p)) => format!(
+                        "{p:.2} dB, SSIM {:.4}, {} steps",
+                        r.ssim.unwrap_or(f64::NAN),
+                        r.steps.unwrap_or(0)
+                    ),
+                    (None, None) => "-".into(),
+                };
+                println!(
+                    "[{i}/{n}] {} {} {}: {what} ({:.0} s)",
+                    r.cell.scene.name(),
+                    r.cell.axis.name(),
+                    r.cell.setting,
+                    r.wall_seconds
+                );
+            })?;
+            for f in st::write_outputs(out, &report)? {
+                println!("wrote {}", f.display());
+            }
+            let failed = report.cells.iter().filter(|c| c.error.is_some()).count();
+            println!(
+                "{} cells ({failed} failed) in {:.1} min",
+                report.cells.len(),
+                report.wall_seconds / 60.0
+            );
+            Ok(true)
         }
         Command::Charts { from, charts } => {
             let text = std::fs::read_to_string(from).map_err(|e| {

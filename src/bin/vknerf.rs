@@ -104,6 +104,19 @@ fn parse_perturb(s: &str) -> Result<(f32, f32), String> {
     Ok((num(a, "degrees")?, num(b, "percent")?))
 }
 
+/// `--exposure-spread LO,HI`.
+fn parse_spread(s: &str) -> Result<(f32, f32), String> {
+    let (a, b) = s
+        .split_once(',')
+        .ok_or_else(|| format!("'{s}': give LO,HI (the exposure factors' range, e.g. 0.5,1.5)"))?;
+    let num = |t: &str, what: &str| {
+        t.trim()
+            .parse::<f32>()
+            .map_err(|e| format!("'{s}': {what} '{t}': {e}"))
+    };
+    Ok((num(a, "LO")?, num(b, "HI")?))
+}
+
 /// What `render` and `eval` take.
 #[derive(clap::Args)]
 struct ViewArgs {
@@ -426,6 +439,25 @@ enum Command {
         /// (the offset drawn from --seed).
         #[arg(long, value_name = "N")]
         train_views: Option<usize>,
+        /// Gaussian noise of standard deviation SIGMA (a fraction of the full
+        /// range) on every colour value of the training images, clamped to
+        /// [0, 1], drawn from --seed (docs/stability.md).
+        #[arg(long, value_name = "SIGMA")]
+        image_noise: Option<f32>,
+        /// Each training image's colour scaled by its own factor, drawn
+        /// log-uniformly in [LO, HI] from --seed (an exposure change between
+        /// photos; docs/stability.md).
+        #[arg(long, value_name = "LO,HI", value_parser = parse_spread)]
+        exposure_spread: Option<(f32, f32)>,
+        /// Spherical-harmonics bands of the view direction, 1 to 4 (SH
+        /// presets; default: the preset's, 4).
+        #[arg(long, value_name = "N")]
+        sh_degree: Option<u32>,
+        /// Drop the view direction: SH of one band, the constant Y_0^0, so
+        /// the colour network's direction input is the same for every
+        /// direction (SH presets; the same as --sh-degree 1).
+        #[arg(long, conflicts_with = "sh_degree")]
+        no_view_dirs: bool,
         /// Adam's learning rate of the field [default: the preset's].
         #[arg(long)]
         lr: Option<f32>,
@@ -523,6 +555,10 @@ enum Command {
         /// Random seed for the cameras.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Shiny materials: every surface's highlight raised (the stability
+        /// study's specular scene; docs/stability.md). Same geometry and depth.
+        #[arg(long)]
+        specular: bool,
     },
     /// Geometry out of a trained field: `depth` (EXR + preview per view into
     /// the folder --out), `points` (PLY point cloud) or `mesh` (PLY or OBJ by
@@ -662,12 +698,14 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             views,
             size,
             seed,
+            specular,
         } => {
             let opts = vknerf::scene::generator::GenerateOptions {
                 views: *views,
                 size: *size,
                 seed: *seed,
                 motion: motion_amplitude.or(motion.then_some(1.0)),
+                specular: *specular,
             };
             let start = std::time::Instant::now();
             let how = vknerf::scene::GeneratedFormat {
@@ -749,6 +787,10 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             warp_lr,
             perturb_poses,
             train_views,
+            image_noise,
+            exposure_spread,
+            sh_degree,
+            no_view_dirs,
             lr,
             watchdogs,
             view,
@@ -784,8 +826,26 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                      the camera distance in a random direction (seed {seed})"
                 );
             }
+            if let Some(sigma) = image_noise {
+                vknerf::data::add_image_noise(&mut base, *sigma, *seed)?;
+                println!("training images: Gaussian noise of sigma {sigma} (seed {seed})");
+            }
+            let mut exposures = None;
+            if let Some((lo, hi)) = exposure_spread {
+                let f = vknerf::data::spread_exposures(&mut base, *lo, *hi, *seed)?;
+                println!(
+                    "training images: exposures scaled by factors log-uniform in [{lo}, {hi}] \
+                     (seed {seed})"
+                );
+                exposures = Some(f);
+            }
             let train = with_scales(base, *multiscale)?;
             let mut cfg = ModelConfig::preset_for_with(preset, &train, *contraction)?;
+            if *no_view_dirs {
+                cfg = cfg.with_sh_degree(1)?;
+            } else if let Some(d) = sh_degree {
+                cfg = cfg.with_sh_degree(*d)?;
+            }
             if let Some(r) = lr {
                 if !(r.is_finite() && *r > 0.0) {
                     return Err(vknerf::Error::Invalid(format!(
@@ -962,6 +1022,12 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 "watchdogs": watch.as_ref().map(Watchdogs::to_json),
                 "perturb_poses": perturb_poses.map(|(d, p)| serde_json::json!({"degrees": d, "percent": p})),
                 "train_views": train_views,
+                "image_noise": image_noise,
+                "exposure_spread": exposure_spread.map(|(lo, hi)| serde_json::json!({
+                    "lo": lo, "hi": hi, "distribution": "log-uniform", "factors": exposures,
+                })),
+                "sh_degree": trainer.config().dir_encoding.degree,
+                "no_view_dirs": no_view_dirs,
             });
             let report = match result {
                 Ok(r) => r,

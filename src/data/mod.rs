@@ -52,7 +52,10 @@ pub use llff::load_llff;
 pub use nerfies::load_nerfies;
 pub use ngp::{load_ngp, NGP_DEFAULT_OFFSET, NGP_DEFAULT_SCALE, NGP_HOLDOUT_EVERY};
 pub use normalize::{Ndc, Normalization, SceneKind, SceneTransform, SparsePoint};
-pub use views::{perturb_cameras, perturb_poses, scene_centre, subset_views};
+pub use views::{
+    add_image_noise, perturb_cameras, perturb_poses, scale_exposures, scene_centre,
+    spread_exposures, subset_views,
+};
 
 /// Which part of a dataset.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]

@@ -20,6 +20,17 @@
 //! for `i = 0 .. n`, with one offset `u` in `[0, 1)` drawn from the seed, so
 //! the views are spread evenly over the order (consecutive picks are
 //! `floor(m / n)` or `ceil(m / n)` apart) and one seed always picks the same.
+//!
+//! # Image noise and exposure (`--image-noise SIGMA`, `--exposure-spread LO,HI`)
+//! Edits of the training photos' colour channels (alpha is kept), in 8
+//! bits as a camera writes them: [`add_image_noise`] adds Gaussian noise of
+//! standard deviation `sigma` (in units of the full range, 1 = 255) to every
+//! colour value, independently, rounded and clamped to [0, 1];
+//! [`spread_exposures`] scales each photo's colour by one factor drawn
+//! **log-uniformly** in `[lo, hi]` (`exp(U(ln lo, ln hi))`: equal odds for
+//! each stop of exposure), rounded and clipped at 255 as an overexposed
+//! photo is ([`scale_exposures`] with given factors). Where a pixel's alpha
+//! is 0 its colour is never seen, so the edits show on the object only.
 
 use glam::{Mat3, Vec3};
 
@@ -32,6 +43,10 @@ use crate::rng::Rng;
 const POSE_NOISE_STREAM: u64 = 0x706f_7365_6e6f_6973;
 /// See [`POSE_NOISE_STREAM`].
 const SUBSET_STREAM: u64 = 0x7375_6273_6574_7669;
+/// See [`POSE_NOISE_STREAM`].
+const IMAGE_NOISE_STREAM: u64 = 0x696d_676e_6f69_7365;
+/// See [`POSE_NOISE_STREAM`].
+const EXPOSURE_STREAM: u64 = 0x6578_706f_7375_7265;
 
 fn invalid(ds: &Dataset, field: &str, message: String) -> DatasetError {
     DatasetError::InvalidValue {
@@ -159,4 +174,90 @@ pub fn subset_views(ds: &mut Dataset, n: usize, seed: u64) -> Result<Vec<usize>,
     ds.description
         .push_str(&format!("; {n} of its {m} views kept (seed {seed})"));
     Ok(keep)
+}
+
+/// Adds Gaussian noise of standard deviation `sigma` (fraction of the full
+/// range) to every colour value of every frame of `ds` (use it on the
+/// training split only), rounded and clamped to [0, 255]; alpha is kept.
+/// Drawn from `seed`. `sigma` finite, 0 to 1.
+pub fn add_image_noise(ds: &mut Dataset, sigma: f32, seed: u64) -> Result<(), DatasetError> {
+    if !(sigma.is_finite() && (0.0..=1.0).contains(&sigma)) {
+        return Err(invalid(
+            ds,
+            "image-noise",
+            format!("noise sigma {sigma}; give a fraction of the full range, 0 to 1"),
+        ));
+    }
+    let mut rng = Rng::new(seed ^ IMAGE_NOISE_STREAM);
+    for f in &mut ds.frames {
+        let c = f.image.channels as usize;
+        for px in f.image.pixels.chunks_exact_mut(c) {
+            for v in &mut px[..3] {
+                let x = *v as f32 + 255.0 * sigma * rng.normal();
+                *v = x.round().clamp(0.0, 255.0) as u8;
+            }
+        }
+    }
+    ds.description.push_str(&format!(
+        "; Gaussian noise of sigma {sigma} on the colours (seed {seed})"
+    ));
+    Ok(())
+}
+
+/// The factors [`spread_exposures`] scales `n` images by: log-uniform in
+/// `[lo, hi]`, drawn from `seed`.
+pub fn exposure_factors(n: usize, lo: f32, hi: f32, seed: u64) -> Vec<f32> {
+    let mut rng = Rng::new(seed ^ EXPOSURE_STREAM);
+    let (a, b) = (lo.ln(), hi.ln());
+    (0..n).map(|_| rng.range(a, b).exp()).collect()
+}
+
+/// Scales frame `i`'s colour (not its alpha) by `factors[i]`, in 8 bits
+/// (rounded, clipped at 255). One factor per frame of `ds`.
+pub fn scale_exposures(ds: &mut Dataset, factors: &[f32]) -> Result<(), DatasetError> {
+    if factors.len() != ds.frames.len() {
+        return Err(invalid(
+            ds,
+            "exposure-spread",
+            format!(
+                "{} exposure factors for {} views",
+                factors.len(),
+                ds.frames.len()
+            ),
+        ));
+    }
+    for (f, &k) in ds.frames.iter_mut().zip(factors) {
+        let c = f.image.channels as usize;
+        for px in f.image.pixels.chunks_exact_mut(c) {
+            for v in &mut px[..3] {
+                *v = (*v as f32 * k).round().clamp(0.0, 255.0) as u8;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Scales each frame's colour of `ds` (use it on the training split only)
+/// by its own factor, log-uniform in `[lo, hi]` ([`exposure_factors`] from
+/// `seed`; [`scale_exposures`]); returns the factors. `0 < lo <= hi`,
+/// both finite.
+pub fn spread_exposures(
+    ds: &mut Dataset,
+    lo: f32,
+    hi: f32,
+    seed: u64,
+) -> Result<Vec<f32>, DatasetError> {
+    if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo <= hi) {
+        return Err(invalid(
+            ds,
+            "exposure-spread",
+            format!("exposure factors {lo},{hi}; give LO,HI with 0 < LO <= HI"),
+        ));
+    }
+    let factors = exposure_factors(ds.frames.len(), lo, hi, seed);
+    scale_exposures(ds, &factors)?;
+    ds.description.push_str(&format!(
+        "; each view's exposure scaled by a factor log-uniform in [{lo}, {hi}] (seed {seed})"
+    ));
+    Ok(factors)
 }

@@ -93,16 +93,22 @@ pub struct GenerateOptions {
     /// is the static scene written as a moving one (times, the validation
     /// rig, background points): the control.
     pub motion: Option<f32>,
+    /// Shiny materials ([`Scene::shiny`]; `vknerf generate --specular`): the
+    /// same geometry and depth, a stronger, tighter highlight on every
+    /// surface. Static scenes only.
+    pub specular: bool,
 }
 
 impl Default for GenerateOptions {
-    /// 100 train views (25 val, 25 test) at 128 x 128, seed 0, static.
+    /// 100 train views (25 val, 25 test) at 128 x 128, seed 0, static,
+    /// the default materials.
     fn default() -> Self {
         GenerateOptions {
             views: 100,
             size: 128,
             seed: 0,
             motion: None,
+            specular: false,
         }
     }
 }
@@ -358,7 +364,15 @@ pub fn render(opts: &GenerateOptions, kind: SceneKind) -> Result<Rendered> {
             )));
         }
     }
-    let scene = layout::scene(kind);
+    if opts.specular && opts.motion.is_some() {
+        return Err(Error::Invalid(
+            "generate: --specular is for the static scene; drop --motion or --specular".into(),
+        ));
+    }
+    let mut scene = layout::scene(kind);
+    if opts.specular {
+        scene = scene.shiny();
+    }
     let mut jobs = Vec::new();
     let mut steps = Vec::new();
     for split in [Split::Train, Split::Val, Split::Test] {

@@ -253,7 +253,28 @@ impl Default for Scene {
     }
 }
 
+/// [`Scene::shiny`]'s specular strength (the highlight's peak, added to the
+/// diffuse colour before the sRGB encoding: it saturates to white).
+pub const SHINY_SPECULAR: f32 = 0.8;
+/// [`Scene::shiny`]'s Blinn-Phong exponent (the highlight falls to half at
+/// 8.4 degrees between the normal and the half vector: a polished surface).
+pub const SHINY_SHININESS: f32 = 64.0;
+
 impl Scene {
+    /// This scene with every lit surface shiny: its specular strength raised
+    /// to at least [`SHINY_SPECULAR`] and its exponent to at least
+    /// [`SHINY_SHININESS`] (a sky, which shines with its own colour, is
+    /// kept). Geometry, textures and light are unchanged, so depth is too.
+    pub fn shiny(mut self) -> Scene {
+        for p in &mut self.primitives {
+            if p.shape.casts_shadow() {
+                p.material.specular = p.material.specular.max(SHINY_SPECULAR);
+                p.material.shininess = p.material.shininess.max(SHINY_SHININESS);
+            }
+        }
+        self
+    }
+
     /// vknerf's built-in scene: a checkered slab carrying a striped glossy
     /// sphere, a marble sphere, a rotated checkered box and a ring-striped
     /// cylinder, with a tilted marble torus floating above.

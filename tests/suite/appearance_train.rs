@@ -43,22 +43,6 @@ fn factor(i: usize, n: usize) -> f32 {
     0.4 + 1.2 * (((7 * i) % n) as f32 + 0.5) / n as f32
 }
 
-/// Scales each training image's colour (not its alpha) by its factor, in
-/// 8 bits as a camera would write it (clipped at 255, as an overexposed
-/// photo is).
-fn scale_exposures(train: &mut Dataset) {
-    let n = train.frames.len();
-    for (i, frame) in train.frames.iter_mut().enumerate() {
-        let f = factor(i, n);
-        let c = frame.image.channels as usize;
-        for px in frame.image.pixels.chunks_exact_mut(c) {
-            for v in &mut px[..3] {
-                *v = (*v as f32 * f).round().min(255.0) as u8;
-            }
-        }
-    }
-}
-
 /// Mean PSNR of `trainer`'s renders of `test` over white.
 fn score(trainer: &Trainer<'_>, test: &Dataset) -> f64 {
     let mut sum = 0.0;
@@ -104,12 +88,17 @@ fn appearance_codes_absorb_per_image_exposure() {
             size: 40,
             seed: 5,
             motion: None,
+            specular: false,
         },
     )
     .unwrap();
     let mut train_set = load_blender(&dir, Split::Train, 1).unwrap();
     let test = load_blender(&dir, Split::Test, 1).unwrap();
-    scale_exposures(&mut train_set);
+    // Each photo's colour scaled by its factor, in 8 bits as a camera
+    // would write it (clipped at 255, as an overexposed photo is).
+    let n = train_set.frames.len();
+    let factors: Vec<f32> = (0..n).map(|i| factor(i, n)).collect();
+    vknerf::data::scale_exposures(&mut train_set, &factors).unwrap();
     let ctx = common::context();
     let plain = tiny_config();
     let coded = plain

@@ -25,6 +25,7 @@ fn scene() -> PathBuf {
                 size: 24,
                 seed: 5,
                 motion: None,
+                specular: false,
             },
         )
         .unwrap();

@@ -139,6 +139,7 @@ fn tiny(motion: Option<f32>) -> GenerateOptions {
         size: 8,
         seed: 5,
         motion,
+        specular: false,
     }
 }
 

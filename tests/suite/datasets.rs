@@ -377,6 +377,7 @@ fn test_only_folder_loads_test() {
         size: 24,
         seed: 3,
         motion: None,
+        specular: false,
     };
     generate(dir.path(), &opts).unwrap();
     for s in ["train", "val"] {
@@ -822,6 +823,7 @@ fn multiscale_copies_are_box_filtered_and_share_the_draw() {
         size: 64,
         seed: 5,
         motion: None,
+        specular: false,
     };
     generate(dir.path(), &opts).unwrap();
     let base = load(dir.path(), Split::Train, 1).unwrap();

@@ -23,6 +23,7 @@ fn small() -> GenerateOptions {
         size: 32,
         seed: 3,
         motion: None,
+        specular: false,
     }
 }
 

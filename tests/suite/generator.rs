@@ -20,6 +20,7 @@ fn generator_is_deterministic_from_the_seed() {
         size: 40,
         seed: 7,
         motion: None,
+        specular: false,
     };
     let ga = generate(&a.0, &opts).unwrap();
     generate(&b.0, &opts).unwrap();

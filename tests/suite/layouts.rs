@@ -51,6 +51,7 @@ fn object_layout_writes_what_it_always_did() {
             size,
             seed,
             motion: None,
+            specular: false,
         };
         let (a, b) = (
             TempDir::new("layouts-object-a"),
@@ -126,6 +127,7 @@ fn forward_layout_is_an_llff_rig_in_the_average_camera_frame() {
         size: 32,
         seed: 5,
         motion: None,
+        specular: false,
     };
     let g = generate_layout(&dir.0, &opts, SceneKind::Forward).unwrap();
     assert_eq!(
@@ -199,6 +201,7 @@ fn unbounded_layout_walks_around_and_its_sky_fits_the_cascades() {
         size: 32,
         seed: 2,
         motion: None,
+        specular: false,
     };
     let g = generate_layout(&dir.0, &opts, SceneKind::Unbounded).unwrap();
     let inner = Aabb::cube(Vec3::ZERO, 2.0 * UNBOUNDED_BOX_HALF);
@@ -277,6 +280,7 @@ fn layouts_are_deterministic_and_render_in_memory_as_written() {
         size: 16,
         seed: 9,
         motion: None,
+        specular: false,
     };
     for kind in [SceneKind::Forward, SceneKind::Unbounded] {
         let (a, b) = (TempDir::new("layouts-det-a"), TempDir::new("layouts-det-b"));

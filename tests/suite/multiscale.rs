@@ -33,6 +33,7 @@ fn train_and_eval_report_every_scale() {
         size: 32,
         seed: 4,
         motion: None,
+        specular: false,
     };
     vknerf::scene::generator::generate(&scene, &gen).unwrap();
     let out = dir.path().join("train");
@@ -109,6 +110,7 @@ fn quality_bench_reports_every_scale() {
         size: 32,
         seed: 6,
         motion: None,
+        specular: false,
     };
     vknerf::scene::generator::generate(&scene, &gen).unwrap();
     let json = dir.path().join("quality.json");

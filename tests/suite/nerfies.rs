@@ -26,6 +26,7 @@ fn moving_scene(tag: &str, amplitude: f32) -> (std::path::PathBuf, Dataset, Data
             size: 48,
             seed: 5,
             motion: Some(amplitude),
+            specular: false,
         },
     )
     .unwrap();

@@ -28,6 +28,7 @@ fn moving(views: usize, size: u32, amplitude: f32) -> GenerateOptions {
         size,
         seed: 5,
         motion: Some(amplitude),
+        specular: false,
     }
 }
 
@@ -572,6 +573,7 @@ fn a_static_scene_has_no_times_and_amplitude_zero_is_the_control() {
         size: 12,
         seed: 5,
         motion: None,
+        specular: false,
     };
     let g = generate(s.path(), &opts).unwrap();
     assert!(g.motion.is_none() && g.background_points.is_empty());

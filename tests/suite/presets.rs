@@ -52,6 +52,7 @@ fn scene(tag: &str) -> std::path::PathBuf {
             size: 32,
             seed: 3,
             motion: None,
+            specular: false,
         },
     )
     .unwrap();

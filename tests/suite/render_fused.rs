@@ -313,6 +313,7 @@ fn trainer_fused_and_staged(footprint: bool) {
             size: 32,
             seed: 1,
             motion: None,
+            specular: false,
         },
     )
     .unwrap();

@@ -113,6 +113,7 @@ fn train_layout(kind: SceneKind, views: usize, steps: u32) -> (f64, f64, f64) {
             size: 40,
             seed: 5,
             motion: None,
+            specular: false,
         },
         kind,
     )

@@ -194,6 +194,7 @@ fn a_learning_rate_far_too_high_fires_the_rising_loss_watchdog() {
         size: 32,
         seed: 5,
         motion: None,
+        specular: false,
     };
     generate_layout(dir.path(), &opts, vknerf::data::SceneKind::Forward).unwrap();
     let ds = vknerf::data::load_blender(dir.path(), vknerf::data::Split::Train, 1).unwrap();

@@ -80,6 +80,7 @@ pub fn generated_train(dir: &Path, views: usize, size: u32, seed: u64) -> vknerf
             size,
             seed,
             motion: None,
+            specular: false,
         },
     )
     .unwrap();
