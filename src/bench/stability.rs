@@ -183,8 +183,9 @@ pub struct StabilityOptions {
 impl StabilityOptions {
     /// The defaults with `lego`, `work` and a budget of `seconds`: lego at
     /// `--downscale 8`, the generated scene at 64 px, seed 0, every axis and
-    /// scene, 10 held-out views of lego's 100 (every 10th) and 9 of the
-    /// generated scene's 25 (every 3rd).
+    /// scene, 5 held-out views of lego's 100 (every 20th) and 5 of the
+    /// generated scene's 25 (every 5th): the dense presets' evaluation is
+    /// the study's costliest part (docs/stability.md).
     pub fn new(lego: PathBuf, work: PathBuf, seconds: f64) -> Self {
         StabilityOptions {
             seconds,
@@ -192,13 +193,40 @@ impl StabilityOptions {
             lego_downscale: 8,
             generated_size: 64,
             seed: 0,
-            lego_eval_every: 10,
-            generated_eval_every: 3,
+            lego_eval_every: 20,
+            generated_eval_every: 5,
             axes: Axis::ALL.to_vec(),
             scenes: Scene::ALL.to_vec(),
             filter: None,
             work,
         }
+    }
+
+    /// The `vknerf-bench` arguments that run this study again (the work
+    /// folder aside).
+    pub fn bench_args(&self) -> Vec<String> {
+        let join = |v: Vec<&str>| v.join(",");
+        let mut a = vec![
+            "stability".to_string(),
+            "--seconds".into(),
+            self.seconds.to_string(),
+            "--scenes".into(),
+            join(self.scenes.iter().map(|s| s.name()).collect()),
+            "--axes".into(),
+            join(self.axes.iter().map(|a| a.name()).collect()),
+            "--lego".into(),
+            self.lego.display().to_string(),
+            "--downscale".into(),
+            self.lego_downscale.to_string(),
+            "--size".into(),
+            self.generated_size.to_string(),
+            "--seed".into(),
+            self.seed.to_string(),
+        ];
+        if let Some(f) = &self.filter {
+            a.extend(["--filter".into(), f.clone()]);
+        }
+        a
     }
 
     /// The folder of a data set (lego's own, or the generated one's under
@@ -693,9 +721,9 @@ pub fn format_markdown(r: &StabilityReport) -> String {
         .find_map(|c| c.device.clone())
         .unwrap_or_else(|| "?".into());
     let mut s = format!(
-        "# Stability\n\n`vknerf-bench stability --seconds {}` at {} (commit {}), device {device}: \
+        "# Stability\n\n`{}` at {} (commit {}), device {device}: \
          every cell {} s of training (kernel compiles excluded), seed {}, {:.1} min in all.\n\n",
-        o.seconds,
+        shell_line("vknerf-bench", &o.bench_args()),
         r.date,
         r.git_commit,
         o.seconds,
@@ -811,11 +839,12 @@ pub fn write_outputs(out: &Path, r: &StabilityReport) -> Result<Vec<PathBuf>> {
     Ok(vec![json, md, png, svg])
 }
 
-/// A child process's wall-time limit: ten times the budget plus ten
-/// minutes (kernel compiles, the evaluation, a slow loaded machine); a run
-/// past it is killed and its cell fails.
+/// A child process's wall-time limit: ten times the budget plus half an
+/// hour (kernel compiles, a dense preset's evaluation, which took over ten
+/// minutes for 10 lego views at 100 px on a loaded 2-core CPU, a step that
+/// overruns the budget); a run past it is killed and its cell fails.
 pub fn wall_limit(seconds: f64) -> Duration {
-    Duration::from_secs_f64(10.0 * seconds + 600.0)
+    Duration::from_secs_f64(10.0 * seconds + 1800.0)
 }
 
 /// Runs `program args`, its output into `log`, killed after `limit`.
@@ -1020,7 +1049,7 @@ mod tests {
         assert_eq!(
             line,
             "vknerf train --data /data/lego --out /w/runs/lego/perturb_poses_3_3_refine_poses \
-             --seconds 45 --seed 0 --eval-every 10 --log-every 0 --downscale 8 \
+             --seconds 45 --seed 0 --eval-every 20 --log-every 0 --downscale 8 \
              --perturb-poses 3,3 --refine-poses"
         );
         let g = &cells(Scene::Generated, Axis::Specular)[2];
@@ -1113,6 +1142,14 @@ mod tests {
         assert!(md.contains("Scene: `vknerf generate z`"), "{md}");
         assert!(md.contains("preset nerfies left out"), "{md}");
         assert!(md.contains("device llvmpipe"), "{md}");
+        assert!(
+            md.contains(
+                "`vknerf-bench stability --seconds 45 --scenes lego,generated \
+                 --axes views,poses,specular,appearance,presets --lego /data/lego --downscale 8 \
+                 --size 64 --seed 0` at 2026-12-24T10:00:00Z (commit abc1234)"
+            ),
+            "{md}"
+        );
     }
 
     #[test]

@@ -238,7 +238,7 @@ enum Command {
         #[arg(long, default_value = "../shared/data/nerf_synthetic/lego")]
         lego: PathBuf,
         /// Training seconds of every cell.
-        #[arg(long, default_value_t = 30.0)]
+        #[arg(long, default_value_t = 20.0)]
         seconds: f64,
         /// Lego's --downscale (8: 100 x 100 pixels).
         #[arg(long, default_value_t = 8)]
