@@ -176,6 +176,15 @@ pub struct StabilityOptions {
     pub scenes: Vec<Scene>,
     /// Only the cells whose setting contains this (`None`: every cell).
     pub filter: Option<String>,
+    /// The presets axis' presets (a subset of [`PRESETS`]; empty: all). A
+    /// preset left out is named in the report's notes.
+    #[serde(default)]
+    pub presets: Vec<String>,
+    /// Reuse every run of `work` that already has a `metrics.json` (a run
+    /// of the same options is assumed: use a fresh `work` after changing
+    /// them), so a long study can be stopped and finished later.
+    #[serde(default)]
+    pub resume: bool,
     /// Where the generated scenes and the runs' outputs go.
     pub work: PathBuf,
 }
@@ -198,6 +207,8 @@ impl StabilityOptions {
             axes: Axis::ALL.to_vec(),
             scenes: Scene::ALL.to_vec(),
             filter: None,
+            presets: Vec::new(),
+            resume: false,
             work,
         }
     }
@@ -225,6 +236,9 @@ impl StabilityOptions {
         ];
         if let Some(f) = &self.filter {
             a.extend(["--filter".into(), f.clone()]);
+        }
+        if !self.presets.is_empty() {
+            a.extend(["--presets".into(), self.presets.join(",")]);
         }
         a
     }
@@ -482,7 +496,12 @@ pub fn plan(opts: &StabilityOptions) -> Vec<Cell> {
             out.extend(
                 cells(s, a)
                     .into_iter()
-                    .filter(|c| opts.filter.as_deref().is_none_or(|f| c.setting.contains(f))),
+                    .filter(|c| opts.filter.as_deref().is_none_or(|f| c.setting.contains(f)))
+                    .filter(|c| {
+                        c.axis != Axis::Presets
+                            || opts.presets.is_empty()
+                            || opts.presets.contains(&c.setting)
+                    }),
             );
         }
     }
@@ -673,6 +692,14 @@ pub fn notes(opts: &StabilityOptions) -> Vec<String> {
         .iter()
         .map(|(p, why)| format!("preset {p} left out: {why}"))
         .collect();
+    if opts.axes.contains(&Axis::Presets) && !opts.presets.is_empty() {
+        for p in PRESETS
+            .iter()
+            .filter(|p| !opts.presets.iter().any(|q| q == *p))
+        {
+            n.push(format!("preset {p} not run in this study (--presets)"));
+        }
+    }
     n.push(
         "one baseline run (instant_ngp, every view, clean data) is the views axis' 100 (all), \
          the poses axis' 0 deg, 0%, the specular axis' diffuse reference, the appearance \
@@ -797,9 +824,10 @@ pub fn write_chart(stem: &Path, r: &StabilityReport) -> Result<(PathBuf, PathBuf
                 shorts.push(c.cell.short.clone());
             }
         }
+        // Every scene in every panel (a scene without cells there draws no
+        // line), so each keeps its colour across the panels.
         let series = Scene::ALL
             .iter()
-            .filter(|s| rows.iter().any(|c| c.cell.scene == **s))
             .map(|&s| {
                 let values = settings
                     .iter()
@@ -963,14 +991,20 @@ pub fn run(
                 .join("runs")
                 .join(c.scene.name())
                 .join(c.run_name());
-            let _ = std::fs::remove_dir_all(&out);
             let t = Instant::now();
-            let (ok, last) = run_child(
-                vknerf,
-                &train,
-                &out.with_extension("log"),
-                wall_limit(opts.seconds),
-            )?;
+            let reuse = opts.resume && out.join("metrics.json").is_file();
+            let (ok, last) = if reuse {
+                (true, String::new())
+            } else {
+                let _ = std::fs::remove_dir_all(&out);
+                run_child(
+                    vknerf,
+                    &train,
+                    // Not `with_extension`: run names hold dots (`image_noise_0.05`).
+                    &out.with_file_name(format!("{}.log", c.run_name())),
+                    wall_limit(opts.seconds),
+                )?
+            };
             let wall = t.elapsed().as_secs_f64();
             let metrics = std::fs::read_to_string(out.join("metrics.json"))
                 .ok()
@@ -1011,6 +1045,27 @@ mod tests {
 
     fn opts() -> StabilityOptions {
         StabilityOptions::new("/data/lego".into(), "/w".into(), 45.0)
+    }
+
+    #[test]
+    fn presets_choose_the_presets_axis_cells_and_are_noted() {
+        let mut o = opts();
+        o.presets = vec!["instant_ngp".into(), "demo".into()];
+        let p = plan(&o);
+        // 50 cells, less the 5 presets left out on each scene.
+        assert_eq!(p.len(), 40);
+        assert!(p
+            .iter()
+            .filter(|c| c.axis == Axis::Presets)
+            .all(|c| o.presets.contains(&c.setting)));
+        let n = notes(&o);
+        assert!(n
+            .iter()
+            .any(|l| l == "preset nerf not run in this study (--presets)"));
+        assert!(!n.iter().any(|l| l.contains("preset demo not run")));
+        assert!(o
+            .bench_args()
+            .ends_with(&["--presets".into(), "instant_ngp,demo".into()]));
     }
 
     #[test]

@@ -266,6 +266,15 @@ enum Command {
         /// "4" with --axes views).
         #[arg(long)]
         filter: Option<String>,
+        /// The presets axis' presets, comma-separated [default: every one
+        /// that applies]; those left out are named in the notes.
+        #[arg(long, value_delimiter = ',')]
+        presets: Vec<String>,
+        /// Reuse the runs of --work that already have a metrics.json (made
+        /// with the same options: use a fresh --work after changing them),
+        /// to finish a study that was stopped.
+        #[arg(long)]
+        resume: bool,
         /// Re-render stability.md and the chart from this stability.json
         /// (no training).
         #[arg(long)]
@@ -576,6 +585,8 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             out,
             work,
             filter,
+            presets,
+            resume,
             markdown_only,
         } => {
             use vknerf::bench::stability as st;
@@ -603,6 +614,14 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             opts.generated_size = *size;
             opts.seed = *seed;
             opts.filter = filter.clone();
+            opts.resume = *resume;
+            if let Some(p) = presets.iter().find(|p| !st::PRESETS.contains(&p.as_str())) {
+                return Err(vknerf::Error::Invalid(format!(
+                    "--presets: '{p}' is not one of the study's presets ({})",
+                    st::PRESETS.join(", ")
+                )));
+            }
+            opts.presets = presets.clone();
             opts.axes = axes
                 .iter()
                 .map(|a| st::Axis::parse(a.trim()))
