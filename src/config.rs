@@ -17,6 +17,9 @@ pub use crate::oracle::hierarchical::HierarchicalMode;
 use crate::oracle::mlp::{MlpConfig, OutputActivation};
 pub use crate::oracle::se3_warp::WarpMode;
 
+pub mod sizing;
+pub use sizing::{SceneStats, SizeRequest, Sizing, TableSize};
+
 /// How a dense field encodes its input position (in the box's `[0, 1]^3`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum PositionEncoding {
@@ -636,10 +639,11 @@ pub struct PoseRefineConfig {
 impl PoseRefineConfig {
     /// The defaults for `cameras` training cameras: lr 1e-3 decaying to
     /// 1e-5 over 2000 steps (BARF's rates), the levels opening from step 10
-    /// to step 100 (BARF opens its bands over 10% to 50% of training; 100
-    /// steps are what 5 minutes of lego at 200 px trained on a loaded
-    /// 2-core CPU, a quarter of it unloaded, so the window closes within
-    /// such a run). `vknerf train --pose-window START,END` changes it.
+    /// to step 100 (BARF opens its bands over 10% to 50% of training). On
+    /// lego at 100 px with 3 degrees and 3 % of pose noise, 300 steps
+    /// (BENCHMARKS.md, "Pose refinement"), neither later windows ([20, 200],
+    /// [50, 250]) nor higher rates (3e-3, 1e-2) refined better than these.
+    /// `vknerf train --pose-window START,END` and `--pose-lr` change them.
     pub fn new(cameras: u32) -> Self {
         PoseRefineConfig {
             cameras,

@@ -362,6 +362,199 @@ pub fn line_chart(
     Ok((png, svg))
 }
 
+/// `stem` with `_suffix` added to its file name (`out/lego` and `psnr_time`:
+/// `out/lego_psnr_time`), the stem of one of a bench's charts.
+pub fn suffixed(stem: &Path, suffix: &str) -> PathBuf {
+    let file = format!(
+        "{}_{suffix}",
+        stem.file_name()
+            .map(|f| f.to_string_lossy())
+            .unwrap_or_default()
+    );
+    stem.with_file_name(file)
+}
+
+/// How a point of [`scatter_chart`] is drawn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mark {
+    /// A measured configuration: a dot.
+    Run,
+    /// The configuration a rule chose: a larger ring around its dot.
+    Chosen,
+    /// A figure from elsewhere (a peer's): a grey triangle.
+    Peer,
+}
+
+/// One labelled point of [`scatter_chart`].
+#[derive(Debug, Clone)]
+pub struct Scatter {
+    /// The label drawn beside it.
+    pub label: String,
+    /// Its x (positive: the axis is logarithmic).
+    pub x: f64,
+    /// Its y.
+    pub y: f64,
+    /// How it is drawn.
+    pub mark: Mark,
+}
+
+/// Labelled points over a logarithmic x axis, with a front (points joined
+/// in x order, e.g. a Pareto front) drawn as a line, as `stem.png` and
+/// `stem.svg`.
+pub fn scatter_chart(
+    stem: &Path,
+    title: &str,
+    x_desc: &str,
+    y_desc: &str,
+    points: &[Scatter],
+    front: &[(f64, f64)],
+) -> Result<(PathBuf, PathBuf)> {
+    let (png, svg) = (stem.with_extension("png"), stem.with_extension("svg"));
+    if let Some(p) = points.iter().find(|p| !(p.x > 0.0 && p.x.is_finite())) {
+        return Err(chart_err(
+            &png,
+            format!("'{}' has x = {} (the axis is logarithmic)", p.label, p.x),
+        ));
+    }
+    let chart = ScatterChart {
+        title,
+        x_desc,
+        y_desc,
+        points,
+        front,
+    };
+    render_both(&png, &svg, (900, 560), &chart)?;
+    Ok((png, svg))
+}
+
+struct ScatterChart<'a> {
+    title: &'a str,
+    x_desc: &'a str,
+    y_desc: &'a str,
+    points: &'a [Scatter],
+    front: &'a [(f64, f64)],
+}
+
+impl Draw for ScatterChart<'_> {
+    fn draw<DB: DrawingBackend>(
+        &self,
+        root: &DrawingArea<DB, Shift>,
+    ) -> std::result::Result<(), String> {
+        scatter_draw(root, self)
+    }
+}
+
+fn scatter_draw<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    c: &ScatterChart,
+) -> std::result::Result<(), String> {
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    let xs = c.points.iter().map(|p| p.x);
+    let (x_lo, x_hi) = (
+        xs.clone().fold(f64::INFINITY, f64::min),
+        xs.fold(0.0f64, f64::max),
+    );
+    let (x_lo, x_hi) = if x_lo.is_finite() {
+        (x_lo / 2.0, x_hi * 2.0)
+    } else {
+        (1.0, 10.0)
+    };
+    let ys = c.points.iter().map(|p| p.y);
+    let (y_lo, y_hi) = (
+        ys.clone().fold(f64::INFINITY, f64::min),
+        ys.fold(f64::NEG_INFINITY, f64::max),
+    );
+    let (y_lo, y_hi) = if y_lo.is_finite() {
+        ((y_lo - 1.0).floor(), (y_hi + 1.0).ceil())
+    } else {
+        (0.0, 40.0)
+    };
+    let mut chart = ChartBuilder::on(root)
+        .caption(c.title, ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(44)
+        .y_label_area_size(72)
+        .build_cartesian_2d((x_lo..x_hi).log_scale(), y_lo..y_hi)
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc(c.x_desc)
+        .y_desc(c.y_desc)
+        .x_label_formatter(&|v| {
+            if *v >= 1e6 {
+                format!("{:.0}M", v / 1e6)
+            } else if *v >= 1e3 {
+                format!("{:.0}k", v / 1e3)
+            } else {
+                format!("{v:.0}")
+            }
+        })
+        .label_style(("sans-serif", 15))
+        .axis_desc_style(("sans-serif", 16))
+        .draw()
+        .map_err(e)?;
+    if c.front.len() > 1 {
+        let black = RGBColor(40, 40, 40);
+        chart
+            .draw_series(LineSeries::new(
+                c.front.iter().copied(),
+                black.stroke_width(1),
+            ))
+            .map_err(e)?
+            .label("Pareto front")
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], black));
+    }
+    let text = ("sans-serif", 13)
+        .into_font()
+        .into_text_style(root)
+        .pos(Pos::new(HPos::Left, VPos::Center));
+    for (i, p) in c.points.iter().enumerate() {
+        let at = (p.x, p.y);
+        match p.mark {
+            Mark::Peer => {
+                let grey = RGBColor(110, 110, 110);
+                chart
+                    .draw_series(std::iter::once(TriangleMarker::new(at, 7, grey.filled())))
+                    .map_err(e)?;
+            }
+            Mark::Run | Mark::Chosen => {
+                let col = color(i);
+                chart
+                    .draw_series(std::iter::once(Circle::new(at, 5, col.filled())))
+                    .map_err(e)?;
+                if p.mark == Mark::Chosen {
+                    chart
+                        .draw_series(std::iter::once(Circle::new(
+                            at,
+                            10,
+                            RGBColor(214, 39, 40).stroke_width(2),
+                        )))
+                        .map_err(e)?;
+                }
+            }
+        }
+        chart
+            .draw_series(std::iter::once(Text::new(
+                format!("  {}", p.label),
+                at,
+                text.clone(),
+            )))
+            .map_err(e)?;
+    }
+    if c.front.len() > 1 {
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .label_font(("sans-serif", 14))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()
+            .map_err(e)?;
+    }
+    Ok(())
+}
+
 /// Device time per step by stage, one stacked bar per run, as `stem.png` and `stem.svg`.
 pub fn stage_chart(stem: &Path, title: &str, bars: &[Bar]) -> Result<(PathBuf, PathBuf)> {
     let (png, svg) = (stem.with_extension("png"), stem.with_extension("svg"));

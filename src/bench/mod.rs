@@ -4,6 +4,7 @@
 //! against its CPU oracle.
 
 pub mod charts;
+pub mod frontier;
 pub mod generated_mlp;
 pub mod kernels;
 pub mod quality;

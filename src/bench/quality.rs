@@ -93,6 +93,10 @@ pub struct QualityRun {
     pub samples_per_second: Spread,
     /// Seconds spent evaluating (not counted in the curve), per repeat.
     pub eval_seconds: Spread,
+    /// Milliseconds to render and score one held-out view at the last
+    /// point, per repeat (absent in runs recorded before it was kept).
+    #[serde(default)]
+    pub render_ms: Option<Spread>,
 }
 
 /// The configurations `opts` asks for, sized to `train`'s images
@@ -179,12 +183,26 @@ fn score(model: &dyn Model, eval: &Dataset) -> Result<(f64, ScaleMeans)> {
     Ok((mean, if several { scales } else { Vec::new() }))
 }
 
-/// Trains every configuration and scores it at each point.
+/// Trains every configuration `opts` asks for ([`configurations`]) and
+/// scores it at each point.
 pub fn run(
     ctx: &Context,
     train: &Dataset,
     val: &Dataset,
     opts: &QualityOptions,
+) -> Result<Vec<QualityRun>> {
+    let configs = configurations(opts, train)?;
+    run_configs(ctx, train, val, opts, configs)
+}
+
+/// Trains each of the labelled `configs` (`opts`' presets and sizes
+/// unused) and scores it at each of `opts`' points.
+pub fn run_configs(
+    ctx: &Context,
+    train: &Dataset,
+    val: &Dataset,
+    opts: &QualityOptions,
+    configs: Vec<(String, ModelConfig)>,
 ) -> Result<Vec<QualityRun>> {
     if val.frames.is_empty() {
         return Err(Error::Invalid(
@@ -217,7 +235,7 @@ pub fn run(
     };
     let train = &train;
     let mut runs = Vec::new();
-    for (label, cfg) in configurations(opts, train)? {
+    for (label, cfg) in configs {
         let cfg = match opts.batch_samples {
             Some(_) => cfg,
             None => cfg.for_device(ctx.info()),
@@ -226,11 +244,14 @@ pub fn run(
         let (mut secs, mut steps, mut psnrs) = (vec![vec![]; k], vec![vec![]; k], vec![vec![]; k]);
         let mut by_scale: Vec<Vec<ScaleSamples>> = vec![Vec::new(); k];
         let mut stage_runs: Vec<Vec<(String, f64)>> = Vec::new();
-        let (mut rates, mut evals) = (Vec::new(), Vec::new());
+        let (mut rates, mut evals, mut render_ms) = (Vec::new(), Vec::new(), Vec::new());
         let mut parameters = 0;
         for rep in 0..opts.repeats.max(1) {
-            // Building the trainer compiles the kernels: outside the clock.
+            // Building the trainer and the warm-up step compile the kernels
+            // (lavapipe compiles at first dispatch): outside the clock, as
+            // `vknerf train` keeps them.
             let mut trainer = new_model(ctx, train, &cfg, rep as u64)?;
+            crate::nerf::run::warm_up(trainer.as_mut())?;
             parameters = trainer.parameter_count();
             let (mut trained, mut eval_s) = (0.0f64, 0.0f64);
             let (mut n_steps, mut samples) = (0u32, 0u64);
@@ -253,7 +274,11 @@ pub fn run(
                 }
                 let t0 = Instant::now();
                 let (p, scales) = score(trainer.as_ref(), &eval)?;
-                eval_s += t0.elapsed().as_secs_f64();
+                let took = t0.elapsed().as_secs_f64();
+                eval_s += took;
+                if j + 1 == k {
+                    render_ms.push(1e3 * took / eval.frames.len().max(1) as f64);
+                }
                 eprintln!("quality: {label} run {rep}: {trained:.1} s, {n_steps} steps, {p:.2} dB");
                 secs[j].push(trained);
                 steps[j].push(n_steps as f64);
@@ -310,9 +335,24 @@ pub fn run(
             stage_ms,
             samples_per_second: Spread::of(&rates),
             eval_seconds: Spread::of(&evals),
+            render_ms: Some(Spread::of(&render_ms)),
         });
     }
     Ok(runs)
+}
+
+impl QualityRun {
+    /// Its held-out PSNR against training seconds (medians), as a chart line.
+    pub fn curve(&self) -> Line {
+        Line {
+            label: self.label.clone(),
+            points: self
+                .points
+                .iter()
+                .map(|p| (p.seconds.median, p.psnr.median))
+                .collect(),
+        }
+    }
 }
 
 /// A human-readable table: PSNR at each point, then stage times.
@@ -379,17 +419,7 @@ pub fn write_charts(
     title: &str,
     runs: &[QualityRun],
 ) -> Result<Vec<std::path::PathBuf>> {
-    let lines: Vec<Line> = runs
-        .iter()
-        .map(|r| Line {
-            label: r.label.clone(),
-            points: r
-                .points
-                .iter()
-                .map(|p| (p.seconds.median, p.psnr.median))
-                .collect(),
-        })
-        .collect();
+    let lines: Vec<Line> = runs.iter().map(QualityRun::curve).collect();
     let bars: Vec<Bar> = runs
         .iter()
         .map(|r| Bar {
@@ -397,15 +427,7 @@ pub fn write_charts(
             segments: r.stage_ms.clone(),
         })
         .collect();
-    let name = |suffix: &str| {
-        let file = format!(
-            "{}_{suffix}",
-            stem.file_name()
-                .map(|f| f.to_string_lossy())
-                .unwrap_or_default()
-        );
-        stem.with_file_name(file)
-    };
+    let name = |suffix: &str| charts::suffixed(stem, suffix);
     let (a, b) = charts::psnr_chart(
         &name("psnr_time"),
         &format!("{title}: held-out PSNR against training time"),

@@ -577,6 +577,10 @@ pub struct CellResult {
     pub wall_seconds: f64,
     /// The device the run reported.
     pub device: Option<String>,
+    /// The commit of the binary that ran it (its metrics.json's); absent in
+    /// rows recorded before it was kept, whose commit is the report's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub git_commit: Option<String>,
 }
 
 impl CellResult {
@@ -621,6 +625,10 @@ impl CellResult {
                 .get("device")
                 .and_then(|v| v.as_str())
                 .map(String::from),
+            git_commit: metrics
+                .get("git_commit")
+                .and_then(|v| v.as_str())
+                .map(String::from),
         }
     }
 
@@ -645,6 +653,7 @@ impl CellResult {
             error: Some(error),
             wall_seconds,
             device: None,
+            git_commit: None,
         }
     }
 }
@@ -678,6 +687,77 @@ impl StabilityReport {
                 path.display()
             ))
         })
+    }
+
+    /// Adds `other`'s rows (a study of other cells, e.g. the presets that
+    /// were left out): a row of the same scene, axis and setting is
+    /// replaced, a new one goes after the last row of its scene and axis.
+    /// Each row keeps its own commit (a row without one gets its report's);
+    /// the options' axes, scenes and presets become the union, the notes
+    /// follow them, the date is the later one and the wall time the sum.
+    pub fn merge(&mut self, other: StabilityReport) {
+        for c in &mut self.cells {
+            c.git_commit.get_or_insert_with(|| self.git_commit.clone());
+        }
+        for mut c in other.cells {
+            c.git_commit.get_or_insert_with(|| other.git_commit.clone());
+            let same = |d: &CellResult| {
+                d.cell.scene == c.cell.scene
+                    && d.cell.axis == c.cell.axis
+                    && d.cell.setting == c.cell.setting
+            };
+            if let Some(i) = self.cells.iter().position(same) {
+                self.cells[i] = c;
+                continue;
+            }
+            let at = self
+                .cells
+                .iter()
+                .rposition(|d| d.cell.scene == c.cell.scene && d.cell.axis == c.cell.axis)
+                .or_else(|| {
+                    self.cells
+                        .iter()
+                        .rposition(|d| d.cell.scene == c.cell.scene)
+                })
+                .map_or(self.cells.len(), |i| i + 1);
+            self.cells.insert(at, c);
+        }
+        let o = &mut self.options;
+        for a in other.options.axes {
+            if !o.axes.contains(&a) {
+                o.axes.push(a);
+            }
+        }
+        for sc in other.options.scenes {
+            if !o.scenes.contains(&sc) {
+                o.scenes.push(sc);
+            }
+        }
+        if o.presets.is_empty() || other.options.presets.is_empty() {
+            o.presets.clear();
+        } else {
+            let union: Vec<String> = PRESETS
+                .iter()
+                .filter(|p| {
+                    o.presets
+                        .iter()
+                        .chain(&other.options.presets)
+                        .any(|q| q == *p)
+                })
+                .map(|p| p.to_string())
+                .collect();
+            // Every preset: the default, which the command line leaves out.
+            o.presets = if union.len() == PRESETS.len() {
+                Vec::new()
+            } else {
+                union
+            };
+        }
+        self.notes = notes(&self.options);
+        if other.date > self.date {
+            self.date = other.date;
+        }
+        self.wall_seconds += other.wall_seconds;
     }
 
     /// The report as pretty JSON.
@@ -748,12 +828,32 @@ pub fn format_markdown(r: &StabilityReport) -> String {
         .iter()
         .find_map(|c| c.device.clone())
         .unwrap_or_else(|| "?".into());
+    // The rows' commits, with how many rows each ran (a merged study's
+    // rows come from several).
+    let mut commits: Vec<(String, usize)> = Vec::new();
+    for c in &r.cells {
+        let k = c.git_commit.as_deref().unwrap_or(&r.git_commit);
+        match commits.iter_mut().find(|e| e.0 == k) {
+            Some(e) => e.1 += 1,
+            None => commits.push((k.to_string(), 1)),
+        }
+    }
+    let commit = match commits.as_slice() {
+        [] | [_] => format!("commit {}", r.git_commit),
+        many => format!(
+            "commits {}",
+            many.iter()
+                .map(|(k, n)| format!("{k} ({n} rows)"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    };
     let mut s = format!(
-        "# Stability\n\n`{}` at {} (commit {}), device {device}: \
-         every cell {} s of training (kernel compiles excluded), seed {}, {:.1} min in all.\n\n",
+        "# Stability\n\n`{}` at {} ({commit}), device {device}: \
+         every cell {} s of training (kernel compiles excluded), seed {}, {:.1} min of \
+         runs in the invocations that wrote it (a resumed run's reused cells not counted).\n\n",
         shell_line("vknerf-bench", &o.bench_args()),
         r.date,
-        r.git_commit,
         o.seconds,
         o.seed,
         r.wall_seconds / 60.0
@@ -1223,5 +1323,40 @@ mod tests {
             .to_string()
             .contains("views, poses"));
         assert_eq!(Scene::parse("lego").unwrap(), Scene::Lego);
+    }
+
+    #[test]
+    fn a_merge_adds_rows_after_their_axis_and_keeps_each_commit() {
+        let mut base = report();
+        base.options.presets = vec!["instant_ngp".into()];
+        base.notes = notes(&base.options);
+        let mut other = report();
+        other.git_commit = "def5678".into();
+        other.date = "2026-12-25T10:00:00Z".into();
+        other.options.presets = vec!["nerf".into()];
+        // A replaced row (lego poses 3 deg, 3%, refined) and a new one
+        // (lego poses at another setting).
+        let mut new_row = other.cells[0].clone();
+        new_row.cell.setting = "9 deg, 9%".into();
+        other.cells = vec![other.cells[0].clone(), new_row];
+        other.cells[0].psnr = Some(30.0);
+        base.merge(other);
+        assert_eq!(base.cells.len(), 4);
+        assert_eq!(base.cells[0].psnr, Some(30.0));
+        assert_eq!(base.cells[0].git_commit.as_deref(), Some("def5678"));
+        // The new row after the last lego poses row, before the generated one.
+        assert_eq!(base.cells[2].cell.setting, "9 deg, 9%");
+        assert_eq!(base.cells[3].cell.scene, Scene::Generated);
+        assert_eq!(base.cells[3].git_commit.as_deref(), Some("abc1234"));
+        assert_eq!(base.options.presets, vec!["instant_ngp", "nerf"]);
+        assert!(base.notes.iter().any(|n| n.contains("preset demo not run")));
+        assert!(!base.notes.iter().any(|n| n.contains("preset nerf not run")));
+        assert_eq!(base.date, "2026-12-25T10:00:00Z");
+        assert_eq!(base.wall_seconds, 240.0);
+        let md = format_markdown(&base);
+        assert!(
+            md.contains("(commits def5678 (2 rows), abc1234 (2 rows))"),
+            "{md}"
+        );
     }
 }

@@ -199,6 +199,65 @@ enum Command {
         #[arg(long)]
         multiscale: bool,
     },
+    /// Speed against accuracy against size: a sweep of hash-table sizes
+    /// (and, at `--size auto`'s size, level counts and network widths) and
+    /// presets, each trained for the same --seconds; held-out PSNR against
+    /// training time, parameters and render ms per view, with the automatic
+    /// size and the Pareto front marked and peer figures beside them.
+    /// Writes OUT/NAME.{json,md} and OUT/NAME_psnr_{time,params,render}.{png,svg}.
+    Frontier {
+        /// Dataset folder (train split trained, val split scored).
+        #[arg(long, required_unless_present = "from")]
+        data: Option<PathBuf>,
+        /// Average N x N pixel blocks when loading.
+        #[arg(long, default_value_t = 1)]
+        downscale: u32,
+        /// Presets, comma-separated (hash-grid ones get the size sweep).
+        #[arg(long, value_delimiter = ',', default_values_t = [String::from("instant_ngp")])]
+        presets: Vec<String>,
+        /// log2 hash table sizes of the sweep, comma-separated.
+        #[arg(long, value_delimiter = ',', default_values_t = [13u32, 15, 17, 19])]
+        sizes: Vec<u32>,
+        /// Level counts tried at the automatic size, comma-separated (its own, 16:
+        /// none).
+        #[arg(long, value_delimiter = ',', default_values_t = [8u32])]
+        levels: Vec<u32>,
+        /// Network widths (16, 32, 64, 128) tried at the automatic size (its own,
+        /// 64: none).
+        #[arg(long, value_delimiter = ',', default_values_t = [32u32])]
+        widths: Vec<u32>,
+        /// Training seconds per configuration.
+        #[arg(long, default_value_t = 300.0)]
+        seconds: f64,
+        /// Fractions of --seconds at which the clock stops and the held-out
+        /// views are scored, increasing, the last one 1.
+        #[arg(long, value_delimiter = ',', default_values_t = [0.125, 0.25, 0.5, 1.0])]
+        fractions: Vec<f64>,
+        /// Held-out views scored at each point.
+        #[arg(long, default_value_t = 10)]
+        eval_views: usize,
+        /// Runs per configuration (seeds 0, 1, ...).
+        #[arg(long, default_value_t = 1)]
+        repeats: usize,
+        /// Samples per training batch (default: what `vknerf train` picks).
+        #[arg(long)]
+        batch_samples: Option<u32>,
+        /// Peer figures to draw beside the sweep: a JSON list of {"name",
+        /// "seconds", "psnr", "parameters", "render_ms", "source"} (the last
+        /// three optional).
+        #[arg(long)]
+        peers: Option<PathBuf>,
+        /// Output folder.
+        #[arg(long, default_value = "docs/frontier")]
+        out: PathBuf,
+        /// File stem (default: the dataset folder's name).
+        #[arg(long)]
+        name: Option<String>,
+        /// Redraw the charts and the table of this frontier JSON (with
+        /// --peers, the peers replaced) without training.
+        #[arg(long)]
+        from: Option<PathBuf>,
+    },
     /// Redraw the charts of a `quality --json` file without training again.
     Charts {
         /// The JSON `quality` wrote.
@@ -279,6 +338,12 @@ enum Command {
         /// (no training).
         #[arg(long)]
         markdown_only: Option<PathBuf>,
+        /// With --markdown-only: first add this study's rows (another
+        /// stability.json, e.g. of the presets left out), replacing rows of
+        /// the same scene, axis and setting; repeat for several. The merged
+        /// stability.json goes to --out with the table and chart.
+        #[arg(long, requires = "markdown_only")]
+        merge: Vec<PathBuf>,
     },
     /// List the Vulkan devices vknerf can use, best first.
     Devices,
@@ -588,14 +653,23 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             presets,
             resume,
             markdown_only,
+            merge,
         } => {
             use vknerf::bench::stability as st;
             if let Some(from) = markdown_only {
-                let text = std::fs::read_to_string(from).map_err(|source| vknerf::Error::Io {
-                    path: from.clone(),
-                    source,
-                })?;
-                let report = st::StabilityReport::from_json(from, &text)?;
+                let read = |path: &PathBuf| -> vknerf::Result<st::StabilityReport> {
+                    let text =
+                        std::fs::read_to_string(path).map_err(|source| vknerf::Error::Io {
+                            path: path.clone(),
+                            source,
+                        })?;
+                    st::StabilityReport::from_json(path, &text)
+                };
+                let mut report = read(from)?;
+                for m in merge {
+                    report.merge(read(m)?);
+                    println!("merged {}", m.display());
+                }
                 for f in st::write_outputs(out, &report)? {
                     println!("wrote {}", f.display());
                 }
@@ -755,6 +829,103 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             }
             Ok(no_messages(&ctx))
         }
+        Command::Frontier {
+            data,
+            downscale,
+            presets,
+            sizes,
+            levels,
+            widths,
+            seconds,
+            fractions,
+            eval_views,
+            repeats,
+            batch_samples,
+            peers,
+            out,
+            name,
+            from,
+        } => {
+            let peer_list = match peers {
+                Some(p) => Some(bench::frontier::read_peers(p)?),
+                None => None,
+            };
+            if let Some(from) = from {
+                let bytes = std::fs::read(from).map_err(|source| vknerf::Error::Io {
+                    path: from.clone(),
+                    source,
+                })?;
+                let doc: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| {
+                    vknerf::Error::Invalid(format!("{}: not JSON: {e}", from.display()))
+                })?;
+                let mut frontier: bench::frontier::Frontier =
+                    serde_json::from_value(doc["frontier"].clone()).map_err(|e| {
+                        vknerf::Error::Invalid(format!(
+                            "{}: field 'frontier': {e} (is it a `vknerf-bench frontier` JSON?)",
+                            from.display()
+                        ))
+                    })?;
+                if let Some(p) = peer_list {
+                    frontier =
+                        bench::frontier::Frontier::from_points(frontier.runs, frontier.points, p);
+                }
+                let stem = from.with_extension("");
+                let title = doc["title"].as_str().unwrap_or("frontier").to_string();
+                let command = doc["command"].as_str().unwrap_or("").to_string();
+                write_frontier(&stem, &title, &command, &frontier)?;
+                return Ok(true);
+            }
+            let data = data.as_ref().expect("clap requires --data without --from");
+            let ctx = open(cli)?;
+            println!("{}", ctx.info());
+            use vknerf::data::{load, Split};
+            let train = load(data, Split::Train, *downscale)?;
+            let val = load(data, Split::Val, *downscale)?;
+            let opts = bench::frontier::FrontierOptions {
+                presets: presets.clone(),
+                sizes: sizes.clone(),
+                levels: levels.clone(),
+                widths: widths.clone(),
+                quality: bench::quality::QualityOptions {
+                    presets: Vec::new(),
+                    sizes: Vec::new(),
+                    seconds: *seconds,
+                    fractions: fractions.clone(),
+                    eval_views: *eval_views,
+                    repeats: *repeats,
+                    batch_samples: *batch_samples,
+                    multiscale: false,
+                },
+            };
+            let frontier =
+                bench::frontier::run(&ctx, &train, &val, &opts, peer_list.unwrap_or_default())?;
+            let scene = data
+                .file_name()
+                .map(|f| f.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let stem = out.join(name.clone().unwrap_or_else(|| scene.clone()));
+            let title = format!(
+                "{scene} at 1/{downscale}, {seconds} s ({})",
+                ctx.info().name
+            );
+            let command = std::env::args()
+                .map(|a| if a.contains(' ') { format!("'{a}'") } else { a })
+                .collect::<Vec<_>>()
+                .join(" ");
+            std::fs::create_dir_all(out).map_err(|source| vknerf::Error::Io {
+                path: out.clone(),
+                source,
+            })?;
+            let body = serde_json::json!({
+                "data": data, "downscale": downscale, "seconds": seconds,
+                "eval_views": eval_views, "repeats": repeats, "fractions": fractions,
+                "batch_samples": batch_samples, "title": title, "command": command,
+                "frontier": frontier,
+            });
+            write_json(&stem.with_extension("json"), &ctx, "frontier", body)?;
+            write_frontier(&stem, &title, &command, &frontier)?;
+            Ok(no_messages(&ctx))
+        }
         Command::Roofline { json, repeats } => {
             let ctx = open(cli)?;
             println!("{}", ctx.info());
@@ -855,6 +1026,23 @@ fn no_messages(ctx: &Context) -> bool {
 
 /// Writes a suite's JSON with the fields every suite shares: device, driver,
 /// version, git commit, date.
+/// Writes `stem.md` and the frontier's charts beside it.
+fn write_frontier(
+    stem: &std::path::Path,
+    title: &str,
+    command: &str,
+    f: &bench::frontier::Frontier,
+) -> vknerf::Result<()> {
+    let md = f.markdown(command);
+    print!("{md}");
+    vknerf::io::write_atomic(&stem.with_extension("md"), md.as_bytes())?;
+    println!("wrote {}", stem.with_extension("md").display());
+    for file in f.write_charts(stem, title)? {
+        println!("wrote {}", file.display());
+    }
+    Ok(())
+}
+
 fn write_json(
     path: &std::path::Path,
     ctx: &Context,

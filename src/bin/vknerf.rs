@@ -339,6 +339,19 @@ enum Command {
         /// Model preset (`vknerf presets`).
         #[arg(long, default_value = "instant_ngp")]
         preset: String,
+        /// The hash table: `auto` sizes it from the training images (the
+        /// pixels that see the scene, within the device's memory; the rule
+        /// is in the README), N fixes it at 2^N entries (10 to 24). Default:
+        /// the preset's own table. Hash-grid presets only.
+        #[arg(long)]
+        size: Option<vknerf::config::TableSize>,
+        /// Cap the model at N trainable parameters: the hash table is
+        /// lowered until it fits (an error where a fixed --size does not).
+        #[arg(long)]
+        max_params: Option<u64>,
+        /// Cap the model at M MiB of f32 parameters (M * 2^18 parameters).
+        #[arg(long)]
+        max_mb: Option<f64>,
         /// Samples per training batch.
         #[arg(long)]
         batch_samples: Option<u32>,
@@ -771,6 +784,9 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             steps,
             downscale,
             preset,
+            size,
+            max_params,
+            max_mb,
             batch_samples,
             resume,
             checkpoint_every,
@@ -929,6 +945,24 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 None => {}
             }
             cfg.deterministic = *deterministic;
+            let request = vknerf::config::SizeRequest {
+                table: *size,
+                max_params: vknerf::config::SizeRequest::cap(*max_params, *max_mb)?,
+            };
+            let sized = cfg.sized(
+                &request,
+                &vknerf::config::SceneStats::of(&train),
+                &vknerf::config::sizing::MemoryLimits::of(ctx.info()),
+            )?;
+            cfg = sized.0;
+            let sizing = sized.1;
+            if *resume && (size.is_some() || request.max_params.is_some()) {
+                return Err(vknerf::Error::Invalid(
+                    "--size, --max-params and --max-mb size a new model; --resume keeps the \
+                     checkpoint's (start a new run in another --out to change it)"
+                        .into(),
+                ));
+            }
             if *refine_poses {
                 let mut p = PoseRefineConfig::new(train.frames.len() as u32);
                 if let Some(w) = pose_window {
@@ -969,6 +1003,9 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 )));
             }
             println!("model {}", trainer.config().summary());
+            if !*resume {
+                println!("{}", sizing.summary());
+            }
             if let Some(sizes) = trainer.sizes_summary() {
                 println!("sizes {sizes} (--batch-samples changes the batch)");
             }
@@ -1038,6 +1075,8 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 })),
                 "sh_degree": trainer.config().dir_encoding.degree,
                 "no_view_dirs": no_view_dirs,
+                "parameters": trainer.parameter_count(),
+                "sizing": (!*resume).then_some(&sizing),
             });
             let report = match result {
                 Ok(r) => r,

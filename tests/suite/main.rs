@@ -53,6 +53,7 @@ mod sample_footprint;
 mod scene_contract;
 mod se3_warp;
 mod sh_encode;
+mod sizing;
 mod stability_bench;
 mod stability_edits;
 mod stability_views;
