@@ -731,17 +731,11 @@ fn checkpoint_seeds() -> Vec<Vec<u8>> {
             let mut tensors = std::collections::BTreeMap::new();
             tensors.insert(
                 "a".to_string(),
-                Tensor {
-                    shape: vec![2, 3],
-                    data: vec![0.5, -1.0, 2.0, 0.0, 1e-3, 7.0],
-                },
+                Tensor::new(vec![2, 3], vec![0.5, -1.0, 2.0, 0.0, 1e-3, 7.0]),
             );
             tensors.insert(
                 "b".to_string(),
-                Tensor {
-                    shape: vec![4],
-                    data: vec![1.0, 2.0, 3.0, 4.0],
-                },
+                Tensor::new(vec![4], vec![1.0, 2.0, 3.0, 4.0]),
             );
             let mut metadata = std::collections::BTreeMap::new();
             metadata.insert("seed".to_string(), "7".to_string());

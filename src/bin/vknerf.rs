@@ -8,7 +8,7 @@ use vknerf::bench::{self, BenchOptions};
 use vknerf::data::{Dataset, Format, LoadOptions, SceneKind, Split};
 use vknerf::eval::video::{Ffmpeg, VideoFormat};
 use vknerf::geometry;
-use vknerf::nerf::checkpoint::Checkpoint;
+use vknerf::nerf::checkpoint::{self, Checkpoint, Dtype};
 use vknerf::nerf::config::{ModelConfig, PoseRefineConfig};
 use vknerf::nerf::model::{self, Model};
 use vknerf::nerf::poses;
@@ -567,10 +567,17 @@ enum Command {
     },
     /// Geometry out of a trained field: `depth` (EXR + preview per view into
     /// the folder --out), `points` (PLY point cloud) or `mesh` (PLY or OBJ by
-    /// the extension of each --out).
+    /// the extension of each --out); or `checkpoint`: the model for
+    /// distribution (parameters, configuration, scene and cameras, without
+    /// the optimiser's state; `--half` stores the parameters as F16) into
+    /// the file --out, which render, eval, export and view read.
     Export {
-        /// depth, points or mesh.
+        /// depth, points, mesh or checkpoint.
         what: String,
+        /// checkpoint: store the parameters in half precision (F16; the
+        /// occupancy grid stays F32).
+        #[arg(long)]
+        half: bool,
         /// checkpoint.safetensors from `train`.
         #[arg(long)]
         checkpoint: PathBuf,
@@ -1487,6 +1494,37 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
         }
         Command::Export {
             what,
+            half,
+            data,
+            out,
+            checkpoint,
+            ..
+        } if what == "checkpoint" || *half => {
+            if what != "checkpoint" {
+                return Err(vknerf::Error::Invalid(format!(
+                    "export {what}: --half goes with `export checkpoint`"
+                )));
+            }
+            if data.is_some() {
+                return Err(vknerf::Error::Invalid(
+                    "export checkpoint takes no --data: the checkpoint carries its scene and \
+                     cameras"
+                        .into(),
+                ));
+            }
+            let [out] = out.as_slice() else {
+                return Err(vknerf::Error::Invalid(
+                    "export checkpoint: give exactly one --out (a .safetensors file)".into(),
+                ));
+            };
+            let dtype = if *half { Dtype::F16 } else { Dtype::F32 };
+            let report = checkpoint::export(checkpoint, out, dtype)?;
+            println!("{}", report.summary());
+            Ok(true)
+        }
+        Command::Export {
+            what,
+            half: _,
             checkpoint,
             data,
             read,
@@ -1613,7 +1651,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 }
                 other => {
                     return Err(vknerf::Error::Invalid(format!(
-                        "export '{other}': use depth, points or mesh"
+                        "export '{other}': use depth, points, mesh or checkpoint"
                     )))
                 }
             }

@@ -1,6 +1,7 @@
 //! Checkpoints in the safetensors format: an 8-byte little-endian header
 //! length, a JSON header naming each tensor's dtype, shape and byte range, and
-//! the raw little-endian data. vknerf stores its parameters as F32 tensors and
+//! the raw little-endian data. vknerf stores its parameters as F32 tensors (F16
+//! in a half-precision export, below) and
 //! the model configuration (JSON) and training state in `__metadata__`, so a
 //! checkpoint carries everything needed to rebuild the model. Written to a
 //! temporary file and renamed, so a crash never leaves half a checkpoint.
@@ -13,6 +14,41 @@
 //! unverified. [`Checkpoint::save_keeping_previous`] keeps the last good
 //! checkpoint as `NAME.prev.safetensors` and [`Checkpoint::load_or_previous`]
 //! falls back to it (docs/reliability.md, "Kill and resume").
+//!
+//! Precision: a tensor is stored as `F32`, or as `F16` (IEEE half precision)
+//! in a checkpoint written for distribution ([`Checkpoint::for_distribution`],
+//! `vknerf export checkpoint --half`). [`Checkpoint::from_bytes`] reads both
+//! and widens F16 to f32 (exactly: every f16 is an f32), so the rest of vknerf
+//! sees f32 alone; [`Tensor::dtype`] remembers how the file stored it. A file
+//! with an F16 tensor says `vknerf-2`, so an older vknerf refuses it as newer
+//! than it reads instead of misreading it; a file of F32 tensors alone still
+//! says `vknerf-1`.
+//!
+//! A checkpoint for distribution keeps what `render`, `eval`, `export` and
+//! `view` read: the configuration, the parameter tensors, the occupancy grid
+//! and every metadata field (the scene and its cameras, the box, the seed, the
+//! step, the training seconds; 26 KiB of header for lego's 100 training
+//! cameras). It drops Adam's moments
+//! (`NAME.adam_m`, `NAME.adam_v`: two thirds of a training checkpoint's
+//! parameter bytes), which only training reads, so `vknerf train --resume`
+//! refuses it, naming the file and the missing tensors
+//! ([`Checkpoint::missing_optimiser_state`]): restarting the moments at zero
+//! would not continue the run (`nerf::model::check_optimiser_state`).
+//!
+//! In half precision every parameter is rounded to the nearest f16: a relative
+//! error of at most 2^-11 where |v| >= 2^-14, an absolute one of at most
+//! 2^-25 below (f16's subnormals; the smallest values become zero). A value
+//! that is not finite or lies beyond f16's range (|v| > 65504) is an error
+//! naming the tensor, never saturated to 65504 or infinity. The tensors of
+//! [`EXACT_TENSORS`] stay F32, as they are: the occupancy grid is not a
+//! parameter whose rounding the field absorbs but the state the marcher's
+//! bitfield is rebuilt from on restore, each cell compared with
+//! `min(threshold, mean of cascade 0)`, so rounding the cells near the
+//! threshold would flip them and change which samples are marched. It costs 8
+//! MiB of lego's 28 MiB half-precision file (one 128^3 cascade); its bitfield
+//! alone would be 256 KiB, but a model restored from a bitfield has no grid to
+//! rebuild it from, which the restore does not support yet. Integer-like state (the step, the seed, the ray count)
+//! lives in `__metadata__` as decimal strings and is never rounded.
 
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -23,13 +59,140 @@ use serde_json::{json, Value};
 use super::config::ModelConfig;
 use crate::error::{Error, Result};
 
-/// One named f32 tensor.
+/// How a tensor is stored in the file (in memory it is f32 either way).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Dtype {
+    /// safetensors `F32`: 4 bytes a value, as trained.
+    #[default]
+    F32,
+    /// safetensors `F16`: 2 bytes a value, rounded to nearest on writing,
+    /// widened to f32 (exactly) on reading.
+    F16,
+}
+
+impl Dtype {
+    /// The safetensors name (`F32`, `F16`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Dtype::F32 => "F32",
+            Dtype::F16 => "F16",
+        }
+    }
+
+    /// Bytes a value.
+    pub fn size(self) -> usize {
+        match self {
+            Dtype::F32 => 4,
+            Dtype::F16 => 2,
+        }
+    }
+
+    /// The largest finite magnitude it stores.
+    pub fn max(self) -> f32 {
+        match self {
+            Dtype::F32 => f32::MAX,
+            Dtype::F16 => half::f16::MAX.to_f32(),
+        }
+    }
+
+    /// `v` as this dtype stores it (F16: rounded to the nearest f16).
+    fn round(self, v: f32) -> f32 {
+        match self {
+            Dtype::F32 => v,
+            Dtype::F16 => half::f16::from_f32(v).to_f32(),
+        }
+    }
+
+    fn parse(name: &str) -> Option<Self> {
+        [Dtype::F32, Dtype::F16]
+            .into_iter()
+            .find(|d| d.name() == name)
+    }
+}
+
+impl std::fmt::Display for Dtype {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// One named tensor: f32 values, stored in the file as `dtype`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Tensor {
     /// Shape (row-major).
     pub shape: Vec<usize>,
     /// Values, `shape.iter().product()` of them.
     pub data: Vec<f32>,
+    /// How the file stores it. With [`Dtype::F16`], [`Checkpoint::to_bytes`]
+    /// rounds each value to the nearest f16 and refuses one that f16 cannot
+    /// hold; [`Tensor::to_dtype`] rounds them in memory too, so that the
+    /// tensor equals what a file gives back.
+    pub dtype: Dtype,
+}
+
+impl Tensor {
+    /// An F32 tensor of `shape` holding `data`.
+    pub fn new(shape: Vec<usize>, data: Vec<f32>) -> Self {
+        Tensor {
+            shape,
+            data,
+            dtype: Dtype::F32,
+        }
+    }
+
+    /// Bytes of data in the file.
+    pub fn stored_bytes(&self) -> usize {
+        self.data.len() * self.dtype.size()
+    }
+
+    /// This tensor (named `name` in errors) stored as `dtype`, its values
+    /// rounded as `dtype` stores them; an error naming the tensor, the count
+    /// and the first offending value where a value is not finite or lies
+    /// beyond `dtype`'s range (never saturated).
+    pub fn to_dtype(&self, name: &str, dtype: Dtype) -> Result<Tensor> {
+        check_storable(name, &self.data, dtype)?;
+        Ok(Tensor {
+            shape: self.shape.clone(),
+            data: self.data.iter().map(|&v| dtype.round(v)).collect(),
+            dtype,
+        })
+    }
+}
+
+/// An error naming tensor `name` unless every value of `data` is finite and
+/// within `dtype`'s range.
+fn check_storable(name: &str, data: &[f32], dtype: Dtype) -> Result<()> {
+    let bad = |v: &f32| !v.is_finite() || v.abs() > dtype.max();
+    let Some(first) = data.iter().position(bad) else {
+        return Ok(());
+    };
+    let hint = match dtype {
+        Dtype::F16 => "; keep the checkpoint in full precision (export it without --half)",
+        Dtype::F32 => "; the model diverged: export a checkpoint from before",
+    };
+    Err(Error::Invalid(format!(
+        "checkpoint tensor '{name}': {} value(s) are not finite numbers within {dtype}'s range \
+         (|v| <= {}); the first, at index {first}, is {}{hint}",
+        data.iter().filter(|v| bad(v)).count(),
+        dtype.max(),
+        data[first]
+    )))
+}
+
+/// The tensors a half-precision checkpoint keeps in F32, as they are (the
+/// module doc says why).
+pub const EXACT_TENSORS: &[&str] = &[OCCUPANCY_TENSOR];
+
+/// The occupancy grid's tensor (an Instant-NGP model's).
+pub const OCCUPANCY_TENSOR: &str = "occupancy_grid";
+
+/// The suffixes of the optimiser's tensors: Adam's first and second moments
+/// of the parameter tensor `NAME` are `NAME.adam_m` and `NAME.adam_v`.
+pub const OPTIMISER_SUFFIXES: [&str; 2] = [".adam_m", ".adam_v"];
+
+/// Whether the tensor `name` is optimiser state (a moment of Adam's).
+pub fn is_optimiser_state(name: &str) -> bool {
+    OPTIMISER_SUFFIXES.iter().any(|s| name.ends_with(s))
 }
 
 /// A model's parameters, configuration and training state.
@@ -45,9 +208,14 @@ pub struct Checkpoint {
     pub tensors: BTreeMap<String, Tensor>,
 }
 
-/// The checkpoint format this build writes (`__metadata__.format` is
-/// `vknerf-{FORMAT_VERSION}`) and the newest it reads.
-pub const FORMAT_VERSION: u32 = 1;
+/// The newest checkpoint format this build reads and writes
+/// (`__metadata__.format` is `vknerf-N`): 1, F32 tensors alone (what a
+/// checkpoint without F16 tensors is still written as, so that an older
+/// vknerf reads it); 2, F16 tensors too ([`HALF_FORMAT_VERSION`]).
+pub const FORMAT_VERSION: u32 = 2;
+
+/// The format of a checkpoint that holds an F16 tensor.
+pub const HALF_FORMAT_VERSION: u32 = 2;
 
 fn invalid(path: &Path, what: impl std::fmt::Display) -> Error {
     Error::Invalid(format!("{}: {what}", path.display()))
@@ -99,10 +267,9 @@ impl Checkpoint {
             .map_err(|e| Error::Invalid(format!("checkpoint config: {e}")))?;
         meta.insert("config".into(), Value::String(config));
         meta.insert("step".into(), Value::String(self.step.to_string()));
-        meta.insert(
-            "format".into(),
-            Value::String(format!("vknerf-{FORMAT_VERSION}")),
-        );
+        let half = self.tensors.values().any(|t| t.dtype == Dtype::F16);
+        let format = if half { HALF_FORMAT_VERSION } else { 1 };
+        meta.insert("format".into(), Value::String(format!("vknerf-{format}")));
         for (k, v) in &self.metadata {
             meta.insert(k.clone(), Value::String(v.clone()));
         }
@@ -118,14 +285,25 @@ impl Checkpoint {
                     t.data.len()
                 )));
             }
+            let bytes = t.stored_bytes();
             header.insert(
                 name.clone(),
-                json!({ "dtype": "F32", "shape": t.shape, "data_offsets": [offset, offset + 4 * n] }),
+                json!({ "dtype": t.dtype.name(), "shape": t.shape, "data_offsets": [offset, offset + bytes] }),
             );
-            offset += 4 * n;
-            data.reserve(4 * n);
-            for v in &t.data {
-                data.extend_from_slice(&v.to_le_bytes());
+            offset += bytes;
+            data.reserve(bytes);
+            match t.dtype {
+                Dtype::F32 => {
+                    for v in &t.data {
+                        data.extend_from_slice(&v.to_le_bytes());
+                    }
+                }
+                Dtype::F16 => {
+                    check_storable(name, &t.data, Dtype::F16)?;
+                    for v in &t.data {
+                        data.extend_from_slice(&half::f16::from_f32(*v).to_le_bytes());
+                    }
+                }
             }
         }
         let sum = checksum(&header, &data)?;
@@ -305,9 +483,19 @@ impl Checkpoint {
         for (name, entry) in header.iter().filter(|(k, _)| *k != "__metadata__") {
             let field =
                 |f: &str| invalid(path, format!("tensor '{name}': bad or missing field {f}"));
-            if entry.get("dtype").and_then(Value::as_str) != Some("F32") {
-                return Err(field("dtype (vknerf stores F32)"));
-            }
+            let dtype = entry
+                .get("dtype")
+                .and_then(Value::as_str)
+                .and_then(Dtype::parse)
+                .ok_or_else(|| {
+                    let read = entry
+                        .get("dtype")
+                        .map_or("missing".into(), Value::to_string);
+                    invalid(
+                        path,
+                        format!("tensor '{name}': field dtype is {read}; vknerf reads F32 and F16"),
+                    )
+                })?;
             let shape: Vec<usize> = entry
                 .get("shape")
                 .and_then(Value::as_array)
@@ -321,7 +509,7 @@ impl Checkpoint {
                 .ok_or_else(|| field("data_offsets"))?;
             let n = shape
                 .iter()
-                .try_fold(4usize, |a, &d| a.checked_mul(d))
+                .try_fold(dtype.size(), |a, &d| a.checked_mul(d))
                 .ok_or_else(|| field("shape (its size overflows)"))?;
             let (begin, end) = (offsets[0], offsets[1]);
             if end < begin || end - begin != n || end > data.len() {
@@ -329,15 +517,23 @@ impl Checkpoint {
                     "data_offsets (do not match the shape or the file size)",
                 ));
             }
-            let values = data[begin..end]
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
-                .collect();
+            let bytes = &data[begin..end];
+            let values = match dtype {
+                Dtype::F32 => bytes
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+                    .collect(),
+                Dtype::F16 => bytes
+                    .chunks_exact(2)
+                    .map(|c| half::f16::from_le_bytes([c[0], c[1]]).to_f32())
+                    .collect(),
+            };
             tensors.insert(
                 name.clone(),
                 Tensor {
                     shape,
                     data: values,
+                    dtype,
                 },
             );
         }
@@ -350,6 +546,51 @@ impl Checkpoint {
             metadata,
             tensors,
         })
+    }
+
+    /// This checkpoint for distribution (`vknerf export checkpoint`): the
+    /// same configuration, metadata and step, without the optimiser's
+    /// tensors ([`is_optimiser_state`]), every other tensor stored as
+    /// `dtype` (its values rounded as the file will hold them, so the result
+    /// equals what its bytes load back as) except those of
+    /// [`EXACT_TENSORS`], which stay F32. An error names the first tensor
+    /// holding a value that is not finite or lies beyond `dtype`'s range
+    /// ([`Tensor::to_dtype`]).
+    pub fn for_distribution(&self, dtype: Dtype) -> Result<Checkpoint> {
+        let mut tensors = BTreeMap::new();
+        for (name, t) in &self.tensors {
+            if is_optimiser_state(name) {
+                continue;
+            }
+            let stored = match EXACT_TENSORS.contains(&name.as_str()) {
+                true => Dtype::F32,
+                false => dtype,
+            };
+            tensors.insert(name.clone(), t.to_dtype(name, stored)?);
+        }
+        Ok(Checkpoint {
+            config: self.config.clone(),
+            step: self.step,
+            metadata: self.metadata.clone(),
+            tensors,
+        })
+    }
+
+    /// The parameter tensors (neither optimiser state nor [`EXACT_TENSORS`])
+    /// whose Adam moments (`NAME.adam_m` and `NAME.adam_v`) the checkpoint
+    /// lacks: all of them for one written for distribution, none for one
+    /// that training wrote. Resuming needs the moments.
+    pub fn missing_optimiser_state(&self) -> Vec<&str> {
+        self.tensors
+            .keys()
+            .map(String::as_str)
+            .filter(|n| !is_optimiser_state(n) && !EXACT_TENSORS.contains(n))
+            .filter(|n| {
+                OPTIMISER_SUFFIXES
+                    .iter()
+                    .any(|s| !self.tensors.contains_key(&format!("{n}{s}")))
+            })
+            .collect()
     }
 
     /// The tensor `name`, or an error naming the file's missing tensor.
@@ -456,4 +697,100 @@ impl Checkpoint {
         }
         Ok(())
     }
+}
+
+/// What [`export`] read and wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExportReport {
+    /// The checkpoint file read (the previous one kept beside the one named,
+    /// where that one did not load: [`Checkpoint::load_or_previous`]).
+    pub from: PathBuf,
+    /// The file written.
+    pub to: PathBuf,
+    /// Bytes of the file read.
+    pub bytes_before: u64,
+    /// Bytes of the file written.
+    pub bytes_after: u64,
+    /// The tensors written: name, shape and dtype.
+    pub written: Vec<(String, Vec<usize>, Dtype)>,
+    /// The tensors left out (the optimiser's).
+    pub dropped: Vec<String>,
+}
+
+impl ExportReport {
+    /// Lines for a person: the file read, the file written, each tensor and
+    /// the bytes before and after.
+    pub fn summary(&self) -> String {
+        let mut s = format!(
+            "read {} ({} bytes); wrote {} ({} bytes, {:.1} % of it): {} tensors",
+            self.from.display(),
+            self.bytes_before,
+            self.to.display(),
+            self.bytes_after,
+            100.0 * self.bytes_after as f64 / self.bytes_before.max(1) as f64,
+            self.written.len()
+        );
+        for (name, shape, dtype) in &self.written {
+            let values: usize = shape.iter().product();
+            s += &format!(
+                "\n  {name} {shape:?} {dtype} ({} bytes)",
+                values * dtype.size()
+            );
+        }
+        if !self.dropped.is_empty() {
+            s += &format!(
+                "\n  left out (optimiser state): {}",
+                self.dropped.join(", ")
+            );
+        }
+        s
+    }
+}
+
+/// `vknerf export checkpoint`: the checkpoint at `input` (or the previous one
+/// beside it) written to `out` for distribution
+/// ([`Checkpoint::for_distribution`] with `dtype`), atomically. Refuses an
+/// `out` that is the file read (the export would replace the training
+/// checkpoint).
+pub fn export(input: &Path, out: &Path, dtype: Dtype) -> Result<ExportReport> {
+    let (ck, from) = Checkpoint::load_or_previous(input)?;
+    let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    if same(&from, out) {
+        return Err(invalid(
+            out,
+            "--out is the checkpoint being exported; write the export to another file",
+        ));
+    }
+    let exported = ck.for_distribution(dtype).map_err(|e| match e {
+        Error::Invalid(m) => invalid(&from, m),
+        other => other,
+    })?;
+    let bytes = exported.to_bytes()?;
+    crate::io::write_atomic(out, &bytes)?;
+    let bytes_before = std::fs::metadata(&from)
+        .map_err(|source| Error::Io {
+            path: from.clone(),
+            source,
+        })?
+        .len();
+    Ok(ExportReport {
+        written: exported
+            .tensors
+            .iter()
+            .map(|(n, t)| (n.clone(), t.shape.clone(), t.dtype))
+            .collect(),
+        dropped: ck
+            .tensors
+            .keys()
+            .filter(|n| !exported.tensors.contains_key(*n))
+            .cloned()
+            .collect(),
+        from,
+        to: out.to_path_buf(),
+        bytes_before,
+        bytes_after: bytes.len() as u64,
+    })
 }

@@ -586,10 +586,7 @@ impl<'c> DenseTrainer<'c> {
                 let data: Vec<f32> = self.ctx.download(buf)?;
                 tensors.insert(
                     format!("{name}{suffix}"),
-                    Tensor {
-                        shape: vec![data.len()],
-                        data,
-                    },
+                    Tensor::new(vec![data.len()], data),
                 );
             }
         }

@@ -299,8 +299,34 @@ pub fn check_resume(path: &std::path::Path, ck: &Checkpoint, preset: &str) -> Re
     Ok(())
 }
 
+/// Checks that the checkpoint `ck` (read from `path`) holds the optimiser's
+/// state that resuming continues: a checkpoint written for distribution
+/// (`vknerf export checkpoint`, [`Checkpoint::for_distribution`]) has no
+/// Adam moments. Restarted at zero at step N, where Adam's bias
+/// corrections are near 1, the first update of every parameter with a
+/// gradient is a whole learning rate (`(1 - beta1) g / sqrt((1 - beta2)
+/// g^2)` is 1 for beta1 0.9, beta2 0.99) whatever its history, where the
+/// run's own moments would have damped the noisy ones: not the run it
+/// claims to continue. So it is refused, naming the file and the tensors
+/// whose moments are missing.
+pub fn check_optimiser_state(path: &std::path::Path, ck: &Checkpoint) -> Result<()> {
+    let missing = ck.missing_optimiser_state();
+    if missing.is_empty() {
+        return Ok(());
+    }
+    Err(Error::Invalid(format!(
+        "{}: the checkpoint holds no optimiser state for {} (tensors NAME.adam_m and \
+         NAME.adam_v are missing: it was written for distribution, by `vknerf export \
+         checkpoint`, or without them); --resume continues from a checkpoint that `vknerf \
+         train` wrote: resume from that one, or train afresh without --resume",
+        path.display(),
+        missing.join(", ")
+    )))
+}
+
 /// `vknerf train --resume`: the checkpoint at `path` (or the previous one
-/// kept beside it), checked against `preset` ([`check_resume`]), and the
+/// kept beside it), checked against `preset` ([`check_resume`]) and for its
+/// optimiser state ([`check_optimiser_state`]), and the
 /// model rebuilt from it; returns the checkpoint too (its step and
 /// training seconds) and the file it came from.
 pub fn resume_from_checkpoint<'c>(
@@ -311,6 +337,7 @@ pub fn resume_from_checkpoint<'c>(
 ) -> Result<(Box<dyn Model + 'c>, Checkpoint, std::path::PathBuf)> {
     let (ck, from) = Checkpoint::load_or_previous(path)?;
     check_resume(&from, &ck, preset)?;
+    check_optimiser_state(&from, &ck)?;
     let model = model_from(ctx, dataset, &ck).map_err(|e| naming_file(&from, e))?;
     Ok((model, ck, from))
 }

@@ -22,7 +22,7 @@ use crate::kernels::render_fused::{
     check_supported, FieldBuffers, FusedFootprint, FusedRenderer, RenderBuffers, RenderPath,
 };
 use crate::kernels::sample_footprint::{grid_units_per_world, SampleFootprint};
-use crate::nerf::checkpoint::{Checkpoint, Tensor};
+use crate::nerf::checkpoint::{Checkpoint, Tensor, OCCUPANCY_TENSOR};
 use crate::nerf::config::ModelConfig;
 use crate::nerf::field::{Appearance, Field};
 use crate::nerf::poses::PoseRefinement;
@@ -866,13 +866,7 @@ impl<'c> Trainer<'c> {
         let mut tensors = BTreeMap::new();
         let mut put = |name: &str, buf: &Buffer| -> Result<()> {
             let data: Vec<f32> = self.ctx.download(buf)?;
-            tensors.insert(
-                name.to_string(),
-                Tensor {
-                    shape: vec![data.len()],
-                    data,
-                },
-            );
+            tensors.insert(name.to_string(), Tensor::new(vec![data.len()], data));
             Ok(())
         };
         for (name, g) in self.field.groups() {
@@ -881,7 +875,7 @@ impl<'c> Trainer<'c> {
             put(&format!("{name}.adam_m"), &g.m)?;
             put(&format!("{name}.adam_v"), &g.v)?;
         }
-        put("occupancy_grid", self.grid.grid())?;
+        put(OCCUPANCY_TENSOR, self.grid.grid())?;
         if let Some(p) = &self.poses {
             let g = &p.corrections;
             put(POSE_TENSOR, &g.values)?;
@@ -915,8 +909,9 @@ impl<'c> Trainer<'c> {
         }
         let mut buffers: Vec<(String, &Buffer)> = Vec::new();
         // Adam's moments are optional: a checkpoint without them (written for
-        // inference, or by an older vknerf) restores with zero moments, which
-        // only matters if training resumes.
+        // distribution by `vknerf export checkpoint`, or by an older vknerf)
+        // restores with zero moments, which only matters if training resumes
+        // (and `train --resume` refuses it: model::check_optimiser_state).
         let has_moments = ck.tensor("hash_table.adam_m").is_ok();
         for (name, g) in self.field.groups() {
             buffers.push((name.to_string(), &g.values));
@@ -928,7 +923,7 @@ impl<'c> Trainer<'c> {
                 self.ctx.upload(&g.v, &vec![0f32; g.len as usize])?;
             }
         }
-        buffers.push(("occupancy_grid".into(), self.grid.grid()));
+        buffers.push((OCCUPANCY_TENSOR.into(), self.grid.grid()));
         if let Some(p) = &self.poses {
             let g = &p.corrections;
             buffers.push((POSE_TENSOR.into(), &g.values));

@@ -1058,10 +1058,7 @@ fn checkpoint_corpus() {
     let mut tensors = std::collections::BTreeMap::new();
     tensors.insert(
         "w".to_string(),
-        Tensor {
-            shape: vec![2, 3],
-            data: vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0],
-        },
+        Tensor::new(vec![2, 3], vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]),
     );
     let sample = |preset: &str| Checkpoint {
         config: vknerf::nerf::config::ModelConfig::preset(preset).unwrap(),

@@ -295,18 +295,13 @@ fn small(step: u64) -> Checkpoint {
     };
     ck.tensors.insert(
         "a".into(),
-        Tensor {
-            shape: vec![3, 5],
-            data: (0..15).map(|i| i as f32 * 0.5 + step as f32).collect(),
-        },
+        Tensor::new(
+            vec![3, 5],
+            (0..15).map(|i| i as f32 * 0.5 + step as f32).collect(),
+        ),
     );
-    ck.tensors.insert(
-        "b".into(),
-        Tensor {
-            shape: vec![7],
-            data: vec![-1.25; 7],
-        },
-    );
+    ck.tensors
+        .insert("b".into(), Tensor::new(vec![7], vec![-1.25; 7]));
     ck
 }
 
