@@ -722,11 +722,13 @@ fn npy_seeds() -> Vec<Vec<u8>> {
     ]
 }
 
+/// A checkpoint of each of two presets, in full and in half precision (F16
+/// tensors, format vknerf-2).
 fn checkpoint_seeds() -> Vec<Vec<u8>> {
-    use crate::nerf::checkpoint::{Checkpoint, Tensor};
+    use crate::nerf::checkpoint::{Checkpoint, Dtype, Tensor};
     ["instant_ngp", "nerf"]
         .iter()
-        .map(|preset| {
+        .flat_map(|preset| {
             let config = crate::config::ModelConfig::preset(preset).expect("a preset");
             let mut tensors = std::collections::BTreeMap::new();
             tensors.insert(
@@ -739,14 +741,14 @@ fn checkpoint_seeds() -> Vec<Vec<u8>> {
             );
             let mut metadata = std::collections::BTreeMap::new();
             metadata.insert("seed".to_string(), "7".to_string());
-            Checkpoint {
+            let ck = Checkpoint {
                 config,
                 step: 1234,
                 metadata,
                 tensors,
-            }
-            .to_bytes()
-            .expect("a checkpoint")
+            };
+            let half = ck.for_distribution(Dtype::F16).expect("f16 values");
+            [ck, half].map(|c| c.to_bytes().expect("a checkpoint"))
         })
         .collect()
 }
