@@ -634,3 +634,55 @@ fn half_checkpoint_renders_within_a_stated_psnr_of_the_full_one() {
     );
     common::finish(ctx);
 }
+
+/// `export` (what `vknerf export checkpoint` runs) on a file: the report
+/// names both files, their sizes, every tensor written and every one left
+/// out; it refuses to write over the checkpoint it reads.
+#[test]
+fn export_reports_what_it_wrote_and_keeps_its_input() {
+    use vknerf::nerf::checkpoint::export;
+    let dir = common::TempDir::new("ckpt-export");
+    let input = dir.path().join("checkpoint.safetensors");
+    let out = dir.path().join("sub/half.safetensors");
+    training_sample().save(&input).unwrap();
+    let before = std::fs::read(&input).unwrap();
+    let report = export(&input, &out, Dtype::F16).unwrap();
+    assert_eq!(report.bytes_before, before.len() as u64);
+    assert_eq!(report.bytes_after, std::fs::metadata(&out).unwrap().len());
+    assert_eq!(
+        report.written,
+        [
+            ("density_mlp".to_string(), vec![3, 2], Dtype::F16),
+            ("hash_table".to_string(), vec![5], Dtype::F16),
+            ("occupancy_grid".to_string(), vec![64], Dtype::F32),
+        ]
+    );
+    assert_eq!(
+        report.dropped,
+        [
+            "density_mlp.adam_m",
+            "density_mlp.adam_v",
+            "hash_table.adam_m",
+            "hash_table.adam_v"
+        ]
+    );
+    common::assert_contains(
+        &report.summary(),
+        &[
+            "checkpoint.safetensors",
+            "half.safetensors",
+            "hash_table [5] F16 (10 bytes)",
+            "occupancy_grid [64] F32 (256 bytes)",
+            "left out (optimiser state): density_mlp.adam_m",
+        ],
+    );
+    assert_eq!(
+        Checkpoint::load(&out).unwrap(),
+        training_sample().for_distribution(Dtype::F16).unwrap()
+    );
+    let err = export(&input, &input, Dtype::F16).unwrap_err().to_string();
+    common::assert_contains(&err, &["checkpoint.safetensors", "--out is the checkpoint"]);
+    assert_eq!(std::fs::read(&input).unwrap(), before);
+    // No temporary file is left beside the export.
+    assert_eq!(common::files_under(&dir.path().join("sub")).len(), 1);
+}
