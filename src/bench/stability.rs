@@ -817,6 +817,29 @@ fn fmt_pose(p: Option<PoseErr>) -> String {
     )
 }
 
+/// "commit X", or for a merged study's rows "commits X (n rows), Y (m
+/// rows)".
+fn commits(r: &StabilityReport) -> String {
+    let mut commits: Vec<(String, usize)> = Vec::new();
+    for c in &r.cells {
+        let k = c.git_commit.as_deref().unwrap_or(&r.git_commit);
+        match commits.iter_mut().find(|e| e.0 == k) {
+            Some(e) => e.1 += 1,
+            None => commits.push((k.to_string(), 1)),
+        }
+    }
+    match commits.as_slice() {
+        [] | [_] => format!("commit {}", r.git_commit),
+        many => format!(
+            "commits {}",
+            many.iter()
+                .map(|(k, n)| format!("{k} ({n} rows)"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
+}
+
 /// The report as markdown: a header (budget, held-out views, seed, date,
 /// commit, device), then one table per scene (axis, setting, PSNR, SSIM,
 /// steps, pose error given and refined, command; a failed cell's message in
@@ -828,26 +851,7 @@ pub fn format_markdown(r: &StabilityReport) -> String {
         .iter()
         .find_map(|c| c.device.clone())
         .unwrap_or_else(|| "?".into());
-    // The rows' commits, with how many rows each ran (a merged study's
-    // rows come from several).
-    let mut commits: Vec<(String, usize)> = Vec::new();
-    for c in &r.cells {
-        let k = c.git_commit.as_deref().unwrap_or(&r.git_commit);
-        match commits.iter_mut().find(|e| e.0 == k) {
-            Some(e) => e.1 += 1,
-            None => commits.push((k.to_string(), 1)),
-        }
-    }
-    let commit = match commits.as_slice() {
-        [] | [_] => format!("commit {}", r.git_commit),
-        many => format!(
-            "commits {}",
-            many.iter()
-                .map(|(k, n)| format!("{k} ({n} rows)"))
-                .collect::<Vec<_>>()
-                .join(", ")
-        ),
-    };
+    let commit = commits(r);
     let mut s = format!(
         "# Stability\n\n`{}` at {} ({commit}), device {device}: \
          every cell {} s of training (kernel compiles excluded), seed {}, {:.1} min of \
@@ -947,8 +951,9 @@ pub fn write_chart(stem: &Path, r: &StabilityReport) -> Result<(PathBuf, PathBuf
         });
     }
     let title = format!(
-        "held-out PSNR, {} s per cell (commit {})",
-        r.options.seconds, r.git_commit
+        "held-out PSNR, {} s per cell ({})",
+        r.options.seconds,
+        commits(r)
     );
     panel_chart(stem, &title, "held-out PSNR (dB)", &panels)
 }
