@@ -49,9 +49,8 @@ use crate::error::{Error, Result};
 /// Floats of hash table per scene pixel, the rule's constant (module doc).
 pub const TABLE_FLOATS_PER_SCENE_PIXEL: f64 = 4.0;
 
-/// The smallest table the rule picks, 2^14: below it every level past the
-/// fourth is hashed into fewer rows than a 64-pixel image's finest level has
-/// vertices on the object's surface.
+/// The smallest table the rule picks, 2^14: a floor chosen, not measured
+/// (the frontier sweep's 2^13 point is what will test it).
 pub const MIN_AUTO_LOG2_TABLE: u32 = 14;
 
 /// The largest table the rule picks: Instant-NGP's 2^19 for its 800-pixel
@@ -467,7 +466,8 @@ mod tests {
 
     #[test]
     fn the_rule_grows_with_the_images() {
-        // Lego at 200 px (about 28 % of its pixels see the object): 2^17;
+        // Lego at 200 px (30.4 % of its pixels see the object, measured;
+        // 28 % here): 2^17;
         // at 800 px Instant-NGP's 2^19; a 64-pixel scene the floor.
         assert_eq!(auto(&stats(100, 200, 0.28)), 17);
         assert_eq!(auto(&stats(100, 800, 0.28)), 19);
