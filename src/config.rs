@@ -1207,10 +1207,12 @@ impl ModelConfig {
             format!("{}: dense MLP", self.preset)
         } else {
             let e = &self.encoding;
-            let n_max = e.base_resolution as f32 * e.per_level_scale.powi(e.n_levels as i32 - 1);
             format!(
                 "{}: hash grid of {} levels, 2^{} entries, N_max {:.0}",
-                self.preset, e.n_levels, e.log2_hashmap_size, n_max
+                self.preset,
+                e.n_levels,
+                e.log2_hashmap_size,
+                e.max_resolution()
             )
         };
         out += &format!(

@@ -202,8 +202,7 @@ pub fn configurations(
             out.push((format!("{preset} 2^{t}"), cfg, PointKind::Fixed));
         }
         let e = auto.encoding;
-        let n_max = (e.base_resolution as f32 * e.per_level_scale.powi(e.n_levels as i32 - 1))
-            .round() as u32;
+        let n_max = e.max_resolution().round() as u32;
         for &l in opts.levels.iter().filter(|&&l| l != e.n_levels) {
             let mut cfg = auto.clone();
             cfg.encoding = HashGridConfig {
@@ -370,12 +369,23 @@ impl Frontier {
                             100.0 * s.parameters as f64 / best.parameters.max(1) as f64
                         )
                     }
-                    _ => format!(
-                        "no size in the sweep within {AUTO_TOLERANCE_DB} dB of the best has at \
-                         most {:.0} % of its parameters, so the target cannot be met on this \
-                         scene in this budget",
-                        100.0 * AUTO_PARAMETER_SHARE
-                    ),
+                    _ => {
+                        let mut why = format!(
+                            "no size in the sweep within {AUTO_TOLERANCE_DB} dB of the best has \
+                             at most {:.0} % of its parameters, so the target cannot be met on \
+                             this scene in this budget",
+                            100.0 * AUTO_PARAMETER_SHARE
+                        );
+                        if let Some(s) = smallest_good.filter(|_| delta_db < -AUTO_TOLERANCE_DB) {
+                            why += &format!(
+                                "; auto itself is more than {AUTO_TOLERANCE_DB} dB below it, \
+                                 where {} ({:.0} % of the best's parameters) is within",
+                                s.label,
+                                100.0 * s.parameters as f64 / best.parameters.max(1) as f64
+                            );
+                        }
+                        why
+                    }
                 };
                 format!(
                     "auto ({}) is {delta_db:+.2} dB from the best fixed size ({}) with {:.0} % of \
@@ -401,6 +411,26 @@ impl Frontier {
             peers,
             auto_checks,
         }
+    }
+
+    /// This sweep with `other`'s runs added: a run whose label is already
+    /// here replaces it in place (a point rerun on a quieter machine), the
+    /// others follow; the fronts and checks are recomputed, the peers kept.
+    pub fn merge(self, other: Frontier) -> Frontier {
+        let (mut runs, mut points) = (self.runs, self.points);
+        for (run, point) in other.runs.into_iter().zip(other.points) {
+            match points.iter().position(|p| p.label == point.label) {
+                Some(i) => {
+                    runs[i] = run;
+                    points[i] = point;
+                }
+                None => {
+                    runs.push(run);
+                    points.push(point);
+                }
+            }
+        }
+        Frontier::from_points(runs, points, self.peers)
     }
 
     /// A markdown table of the points (and the peers), then the checks.
@@ -558,6 +588,73 @@ pub fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn point(label: &str, kind: PointKind, log2: u32, parameters: u64, psnr: f64) -> FrontierPoint {
+        FrontierPoint {
+            label: label.into(),
+            preset: "instant_ngp".into(),
+            kind,
+            log2_table: Some(log2),
+            levels: Some(16),
+            width: Some(64),
+            parameters,
+            seconds: 300.0,
+            psnr,
+            render_ms: 400.0,
+            front_parameters: false,
+            front_render: false,
+        }
+    }
+
+    fn sweep(points: Vec<FrontierPoint>) -> Frontier {
+        let runs = points
+            .iter()
+            .map(|p| QualityRun {
+                label: p.label.clone(),
+                preset: p.preset.clone(),
+                log2_hashmap_size: p.log2_table.unwrap_or(0),
+                parameters: p.parameters,
+                points: Vec::new(),
+                stage_ms: Vec::new(),
+                samples_per_second: crate::bench::Spread::of(&[1.0]),
+                eval_seconds: crate::bench::Spread::of(&[1.0]),
+                render_ms: None,
+            })
+            .collect();
+        Frontier::from_points(runs, points, Vec::new())
+    }
+
+    #[test]
+    fn a_merge_replaces_a_rerun_point_and_rechecks_auto() {
+        let base = sweep(vec![
+            point("auto (2^15)", PointKind::Auto, 15, 1_000_000, 27.0),
+            point("2^17", PointKind::Fixed, 17, 5_000_000, 28.5),
+            point("2^19", PointKind::Fixed, 19, 10_000_000, 28.0),
+        ]);
+        let c = &base.auto_checks[0];
+        assert!(!c.meets);
+        assert!(c.verdict.contains("cannot be met"), "{}", c.verdict);
+        assert!(
+            c.verdict.contains("more than 0.5 dB below"),
+            "{}",
+            c.verdict
+        );
+        // auto rerun on a quiet machine, and a new size.
+        let rerun = sweep(vec![
+            point("auto (2^15)", PointKind::Auto, 15, 1_000_000, 28.2),
+            point("2^13", PointKind::Fixed, 13, 300_000, 25.0),
+        ]);
+        let merged = base.merge(rerun);
+        let labels: Vec<_> = merged.points.iter().map(|p| p.label.as_str()).collect();
+        assert_eq!(labels, ["auto (2^15)", "2^17", "2^19", "2^13"]);
+        assert_eq!(merged.runs.len(), 4);
+        assert_eq!(merged.points[0].psnr, 28.2);
+        let c = &merged.auto_checks[0];
+        assert!((c.delta_db + 0.3).abs() < 1e-9, "{}", c.delta_db);
+        assert!(c.meets, "{}", c.verdict);
+        assert!(merged.points[0].front_parameters && merged.points[3].front_parameters);
+        assert!(!merged.points[2].front_parameters);
+    }
 
     #[test]
     fn the_front_keeps_what_nothing_beats() {

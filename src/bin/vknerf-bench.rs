@@ -254,9 +254,15 @@ enum Command {
         #[arg(long)]
         name: Option<String>,
         /// Redraw the charts and the table of this frontier JSON (with
-        /// --peers, the peers replaced) without training.
+        /// --peers, the peers replaced) without training; its fronts and
+        /// checks are recomputed and written back.
         #[arg(long)]
         from: Option<PathBuf>,
+        /// With --from: add this frontier JSON's runs (repeatable); a run
+        /// with a label already there replaces it. The merged sweep is
+        /// written back to --from's JSON, with each file's command and commit.
+        #[arg(long, requires = "from")]
+        merge: Vec<PathBuf>,
     },
     /// Redraw the charts of a `quality --json` file without training again.
     Charts {
@@ -845,33 +851,83 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             out,
             name,
             from,
+            merge,
         } => {
             let peer_list = match peers {
                 Some(p) => Some(bench::frontier::read_peers(p)?),
                 None => None,
             };
             if let Some(from) = from {
-                let bytes = std::fs::read(from).map_err(|source| vknerf::Error::Io {
-                    path: from.clone(),
-                    source,
-                })?;
-                let doc: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| {
-                    vknerf::Error::Invalid(format!("{}: not JSON: {e}", from.display()))
-                })?;
-                let mut frontier: bench::frontier::Frontier =
-                    serde_json::from_value(doc["frontier"].clone()).map_err(|e| {
-                        vknerf::Error::Invalid(format!(
-                            "{}: field 'frontier': {e} (is it a `vknerf-bench frontier` JSON?)",
-                            from.display()
-                        ))
+                let read = |path: &PathBuf| -> vknerf::Result<_> {
+                    let bytes = std::fs::read(path).map_err(|source| vknerf::Error::Io {
+                        path: path.clone(),
+                        source,
                     })?;
-                if let Some(p) = peer_list {
-                    frontier =
-                        bench::frontier::Frontier::from_points(frontier.runs, frontier.points, p);
+                    let doc: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| {
+                        vknerf::Error::Invalid(format!("{}: not JSON: {e}", path.display()))
+                    })?;
+                    let frontier: bench::frontier::Frontier =
+                        serde_json::from_value(doc["frontier"].clone()).map_err(|e| {
+                            vknerf::Error::Invalid(format!(
+                                "{}: field 'frontier': {e} (is it a `vknerf-bench frontier` JSON?)",
+                                path.display()
+                            ))
+                        })?;
+                    Ok((doc, frontier))
+                };
+                let (mut doc, mut frontier) = read(from)?;
+                let mut command = doc["command"].as_str().unwrap_or("").to_string();
+                if !merge.is_empty() {
+                    let mut sources = doc["merged"].as_array().cloned().unwrap_or_else(|| {
+                        vec![serde_json::json!({
+                            "command": doc["command"], "git_commit": doc["git_commit"],
+                            "date": doc["date"],
+                            "labels": frontier.points.iter().map(|p| &p.label).collect::<Vec<_>>(),
+                        })]
+                    });
+                    for m in merge {
+                        let (other_doc, other) = read(m)?;
+                        sources.push(serde_json::json!({
+                            "command": other_doc["command"], "git_commit": other_doc["git_commit"],
+                            "date": other_doc["date"],
+                            "labels": other.points.iter().map(|p| &p.label).collect::<Vec<_>>(),
+                        }));
+                        frontier = frontier.merge(other);
+                        println!("merged {}", m.display());
+                    }
+                    command = sources
+                        .iter()
+                        .map(|s| {
+                            format!(
+                                "{}   # commit {}: {}",
+                                s["command"].as_str().unwrap_or("?"),
+                                s["git_commit"].as_str().unwrap_or("?"),
+                                s["labels"]
+                                    .as_array()
+                                    .map(|l| {
+                                        l.iter()
+                                            .filter_map(|v| v.as_str())
+                                            .collect::<Vec<_>>()
+                                            .join(", ")
+                                    })
+                                    .unwrap_or_default()
+                            )
+                        })
+                        .collect::<Vec<_>>()
+                        .join("\n");
+                    doc["merged"] = serde_json::json!(sources);
                 }
+                // The fronts and checks are derived: recomputed on every
+                // redraw, so a file written before a change to them reads anew.
+                let peers = peer_list.unwrap_or_else(|| frontier.peers.clone());
+                frontier =
+                    bench::frontier::Frontier::from_points(frontier.runs, frontier.points, peers);
+                doc["frontier"] = serde_json::json!(frontier);
+                let text = serde_json::to_string_pretty(&doc).expect("JSON of plain data");
+                vknerf::io::write_atomic(from, text.as_bytes())?;
+                println!("wrote {}", from.display());
                 let stem = from.with_extension("");
                 let title = doc["title"].as_str().unwrap_or("frontier").to_string();
-                let command = doc["command"].as_str().unwrap_or("").to_string();
                 write_frontier(&stem, &title, &command, &frontier)?;
                 return Ok(true);
             }

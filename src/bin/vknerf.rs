@@ -341,8 +341,9 @@ enum Command {
         preset: String,
         /// The hash table: `auto` sizes it from the training images (the
         /// pixels that see the scene, within the device's memory; the rule
-        /// is in the README), N fixes it at 2^N entries (10 to 24). Default:
-        /// the preset's own table. Hash-grid presets only.
+        /// is in the README), `preset` (the default) keeps the preset's own
+        /// (Instant-NGP's 2^19), N fixes it at 2^N entries (10 to 24). Dense
+        /// presets keep their size.
         #[arg(long)]
         size: Option<vknerf::config::TableSize>,
         /// Cap the model at N trainable parameters: the hash table is

@@ -28,6 +28,14 @@
 //! such pixel. At 800 pixels the rule gives Instant-NGP's own 2^19 (the
 //! cap), and a 64-pixel test scene 2^14.
 //!
+//! `vknerf-bench frontier` tested it (BENCHMARKS.md, "Model size", one run
+//! a point): on lego at 300 s the rule's 2^17 is in the plateau of 2^16 to
+//! 2^19 (within 0.4 dB), every smaller table about 0.9 dB lower; on the
+//! generated object at 120 s its 2^15 is within 0.4 dB of 2^19; on fox at
+//! 120 s its 2^19 (every pixel of a capture without alpha counts) trails
+//! 2^17 by 1.3 dB, which trains 27 % more steps in the time. The rule reads
+//! the images, not the budget: that is why `auto` is not yet the default.
+//!
 //! # Limits
 //!
 //! The table must fit one storage buffer (`maxStorageBufferRange`) and,
@@ -70,8 +78,11 @@ const TRAINING_BYTES_PER_FLOAT: u64 = 16;
 /// The hash table's size: chosen from the scene, or fixed at 2^N entries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum TableSize {
-    /// [`auto_log2_table`] of the training set.
+    /// [`auto_log2_table`] of the training set (`vknerf train`'s default).
     Auto,
+    /// The preset's own table (`--size preset`: Instant-NGP's 2^19 for
+    /// `instant_ngp`).
+    Preset,
     /// 2^N entries.
     Log2(u32),
 }
@@ -83,9 +94,12 @@ impl FromStr for TableSize {
         if s.eq_ignore_ascii_case("auto") {
             return Ok(TableSize::Auto);
         }
+        if s.eq_ignore_ascii_case("preset") {
+            return Ok(TableSize::Preset);
+        }
         let bad = || {
             Error::Invalid(format!(
-                "--size '{s}': use auto, or N for a table of 2^N entries ({} to {})",
+                "--size '{s}': use auto, preset, or N for a table of 2^N entries ({} to {})",
                 LOG2_TABLE_RANGE.start(),
                 LOG2_TABLE_RANGE.end()
             ))
@@ -102,6 +116,7 @@ impl fmt::Display for TableSize {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             TableSize::Auto => write!(f, "auto"),
+            TableSize::Preset => write!(f, "preset"),
             TableSize::Log2(n) => write!(f, "{n}"),
         }
     }
@@ -173,8 +188,8 @@ impl MemoryLimits {
 /// What a user asks of the model's size.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct SizeRequest {
-    /// The table (`None`: the preset's own, as [`ModelConfig::preset_for`]
-    /// sized it).
+    /// The table (`None` or [`TableSize::Preset`]: the preset's own, as
+    /// [`ModelConfig::preset_for`] sized it).
     pub table: Option<TableSize>,
     /// At most this many parameters (`--max-params`, or `--max-mb` as
     /// `MiB * 2^20 / 4`).
@@ -343,8 +358,7 @@ impl ModelConfig {
             return Ok((self, sizing));
         }
         let e = self.encoding;
-        let n_max = (e.base_resolution as f32 * e.per_level_scale.powi(e.n_levels as i32 - 1))
-            .round() as u32;
+        let n_max = e.max_resolution().round() as u32;
         let floats_at = |t: u32| {
             let mut g = e;
             g.log2_hashmap_size = t;
@@ -494,6 +508,7 @@ mod tests {
     #[test]
     fn table_size_parses() {
         assert_eq!("auto".parse::<TableSize>().unwrap(), TableSize::Auto);
+        assert_eq!("Preset".parse::<TableSize>().unwrap(), TableSize::Preset);
         assert_eq!("17".parse::<TableSize>().unwrap(), TableSize::Log2(17));
         for bad in ["9", "25", "x", "-1", ""] {
             let e = bad.parse::<TableSize>().unwrap_err().to_string();
@@ -578,6 +593,27 @@ mod tests {
         let (c, _) = cfg.sized(&req, &s, &MemoryLimits::NONE).unwrap();
         assert!(c.parameter_count() <= 3_000_000);
         assert!(c.encoding.log2_hashmap_size < 19);
+    }
+
+    #[test]
+    fn size_preset_keeps_the_presets_table() {
+        let cfg = ModelConfig::instant_ngp(512);
+        let s = stats(100, 200, 0.28);
+        let preset = SizeRequest {
+            table: Some(TableSize::Preset),
+            max_params: None,
+        };
+        let (c, z) = cfg.clone().sized(&preset, &s, &MemoryLimits::NONE).unwrap();
+        assert_eq!(c.encoding, cfg.encoding);
+        assert_eq!(z.requested, "preset");
+        let (d, _) = cfg
+            .clone()
+            .sized(&SizeRequest::default(), &s, &MemoryLimits::NONE)
+            .unwrap();
+        assert_eq!(c, d);
+        // auto differs on this scene (2^17 against the preset's 2^19).
+        let (a, _) = cfg.sized(&AUTO, &s, &MemoryLimits::NONE).unwrap();
+        assert_eq!(a.encoding.log2_hashmap_size, 17);
     }
 
     #[test]

@@ -732,7 +732,7 @@ impl Field {
     /// deformable model's coarse-to-fine window and regulariser draw.
     pub fn set_step(&self, step: u32) {
         let e = &self.config.encoding;
-        let n_max = e.base_resolution as f32 * e.per_level_scale.powi(e.n_levels as i32 - 1);
+        let n_max = e.max_resolution();
         let n_min = e.base_resolution as f32;
         let sigma = if let Some(d) = &self.deformation {
             d.set_step(step);

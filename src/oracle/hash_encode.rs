@@ -77,6 +77,12 @@ impl HashGridConfig {
         }
     }
 
+    /// The finest level's resolution N_max = N_min * b^(L - 1), the inverse
+    /// of [`Self::from_max_resolution`].
+    pub fn max_resolution(&self) -> f32 {
+        self.base_resolution as f32 * self.per_level_scale.powi(self.n_levels as i32 - 1)
+    }
+
     /// Checks the parameters and that every table index fits in a `u32`.
     pub fn validate(&self) -> Result<()> {
         if self.n_levels == 0 {
