@@ -57,8 +57,10 @@ use crate::error::{Error, Result};
 /// Floats of hash table per scene pixel, the rule's constant (module doc).
 pub const TABLE_FLOATS_PER_SCENE_PIXEL: f64 = 4.0;
 
-/// The smallest table the rule picks, 2^14: a floor chosen, not measured
-/// (the frontier sweep's 2^13 point is what will test it).
+/// The smallest table the rule picks, 2^14: a floor chosen, not measured.
+/// The frontier's 2^13 points do not support it: 2^13 was within 0.2 dB of
+/// the best on the generated object and the best on the unbounded layout
+/// at 120 s, 0.85 dB below the best on lego at 300 s (BENCHMARKS.md).
 pub const MIN_AUTO_LOG2_TABLE: u32 = 14;
 
 /// The largest table the rule picks: Instant-NGP's 2^19 for its 800-pixel
@@ -78,10 +80,10 @@ const TRAINING_BYTES_PER_FLOAT: u64 = 16;
 /// The hash table's size: chosen from the scene, or fixed at 2^N entries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum TableSize {
-    /// [`auto_log2_table`] of the training set (`vknerf train`'s default).
+    /// [`auto_log2_table`] of the training set.
     Auto,
-    /// The preset's own table (`--size preset`: Instant-NGP's 2^19 for
-    /// `instant_ngp`).
+    /// The preset's own table (`--size preset`, `vknerf train`'s default:
+    /// Instant-NGP's 2^19 for `instant_ngp`).
     Preset,
     /// 2^N entries.
     Log2(u32),
