@@ -203,6 +203,21 @@ fn line_draw<DB: DrawingBackend>(
     let (dots, legend) = (c.dots, c.legend.clone());
     for (i, l) in lines.iter().enumerate() {
         let c = color(i);
+        if let [p] = l.points[..] {
+            // A single figure (a peer's): a large outlined triangle, which
+            // a line of one point would leave as a dot among the others.
+            // (plotters fills its markers: a black one under the colour
+            // draws the outline.)
+            chart
+                .draw_series([TriangleMarker::new(p, 12, BLACK.filled())])
+                .map_err(e)?;
+            chart
+                .draw_series([TriangleMarker::new(p, 9, c.filled())])
+                .map_err(e)?
+                .label(l.label.clone())
+                .legend(move |(x, y)| TriangleMarker::new((x + 10, y), 6, c.filled()));
+            continue;
+        }
         chart
             .draw_series(LineSeries::new(l.points.iter().copied(), c.stroke_width(2)))
             .map_err(e)?
@@ -482,7 +497,12 @@ fn scatter_draw<DB: DrawingBackend>(
         .x_desc(c.x_desc)
         .y_desc(c.y_desc)
         .x_label_formatter(&|v| {
-            if *v >= 1e6 {
+            // The log axis ticks every digit of a decade; labelling 1, 2
+            // and 5 of each keeps the labels apart ("9M10M" otherwise).
+            let lead = *v / 10f64.powf(v.log10().floor());
+            if ![1.0, 2.0, 5.0].iter().any(|d| (lead - d).abs() < 0.05) {
+                String::new()
+            } else if *v >= 1e6 {
                 format!("{:.0}M", v / 1e6)
             } else if *v >= 1e3 {
                 format!("{:.0}k", v / 1e3)

@@ -162,11 +162,14 @@ pub fn read_peers(path: &Path) -> Result<Vec<Peer>> {
 /// The sweep's configurations for `train` on a device of `limits`: per
 /// hash-grid preset the automatic size, each fixed size (but the automatic
 /// one's, which its run stands for), and the automatic size with each other
-/// level count and width; per dense preset its own.
+/// level count and width; per dense preset its own. `budget_samples`: per
+/// preset, the samples its automatic size's run trains in the budget (the
+/// sizing rule's budget term; `None`: the images' table alone).
 pub fn configurations(
     opts: &FrontierOptions,
     train: &Dataset,
     limits: &MemoryLimits,
+    budget_samples: &dyn Fn(&str) -> Option<u64>,
 ) -> Result<Vec<(String, ModelConfig, PointKind)>> {
     let stats = SceneStats::of(train);
     let mut out = Vec::new();
@@ -182,6 +185,7 @@ pub fn configurations(
         let auto_request = SizeRequest {
             table: Some(TableSize::Auto),
             max_params: None,
+            budget_samples: budget_samples(preset),
         };
         let (auto, _) = base.clone().sized(&auto_request, &stats, limits)?;
         let t_auto = auto.encoding.log2_hashmap_size;
@@ -194,6 +198,7 @@ pub fn configurations(
             let request = SizeRequest {
                 table: Some(TableSize::Log2(t)),
                 max_params: None,
+                ..Default::default()
             };
             let (cfg, _) = base
                 .clone()
@@ -379,7 +384,8 @@ impl Frontier {
                         if let Some(s) = smallest_good.filter(|_| delta_db < -AUTO_TOLERANCE_DB) {
                             why += &format!(
                                 "; auto itself is more than {AUTO_TOLERANCE_DB} dB below it, \
-                                 where {} ({:.0} % of the best's parameters) is within",
+                                 and the smallest size within {AUTO_TOLERANCE_DB} dB of it is {} \
+                                 ({:.0} % of the best's parameters)",
                                 s.label,
                                 100.0 * s.parameters as f64 / best.parameters.max(1) as f64
                             );
@@ -387,13 +393,17 @@ impl Frontier {
                         why
                     }
                 };
-                format!(
-                    "auto ({}) is {delta_db:+.2} dB from the best fixed size ({}) with {:.0} % of \
-                     its parameters: {why}",
-                    auto.label,
-                    best.label,
-                    100.0 * share
-                )
+                if best.label == auto.label {
+                    format!("auto ({}) scored best in the sweep: {why}", auto.label)
+                } else {
+                    format!(
+                        "auto ({}) is {delta_db:+.2} dB from the best fixed size ({}) with {:.0} \
+                         % of its parameters: {why}",
+                        auto.label,
+                        best.label,
+                        100.0 * share
+                    )
+                }
             };
             auto_checks.push(AutoCheck {
                 preset: auto.preset.clone(),
@@ -416,8 +426,30 @@ impl Frontier {
     /// This sweep with `other`'s runs added: a run whose label is already
     /// here replaces it in place (a point rerun on a quieter machine), the
     /// others follow; the fronts and checks are recomputed, the peers kept.
+    /// An automatic point of a preset that already has one under another
+    /// label (the rule changed, and chose another size) supersedes it: the
+    /// older run stays as the fixed size it trained (`preset 2^N`, or
+    /// `preset 2^N (earlier auto)` where that label is taken).
     pub fn merge(self, other: Frontier) -> Frontier {
         let (mut runs, mut points) = (self.runs, self.points);
+        for new in other.points.iter().filter(|p| p.kind == PointKind::Auto) {
+            let old: Vec<usize> = (0..points.len())
+                .filter(|&i| {
+                    let p = &points[i];
+                    p.kind == PointKind::Auto && p.preset == new.preset && p.label != new.label
+                })
+                .collect();
+            for i in old {
+                let t = points[i].log2_table.unwrap_or(0);
+                let mut label = format!("{} 2^{t}", points[i].preset);
+                if points.iter().any(|p| p.label == label) {
+                    label += " (earlier auto)";
+                }
+                points[i].kind = PointKind::Fixed;
+                points[i].label = label.clone();
+                runs[i].label = label;
+            }
+        }
         for (run, point) in other.runs.into_iter().zip(other.points) {
             match points.iter().position(|p| p.label == point.label) {
                 Some(i) => {
@@ -573,7 +605,29 @@ pub fn run(
     peers: Vec<Peer>,
 ) -> Result<Frontier> {
     let limits = MemoryLimits::of(ctx.info());
-    let configs = configurations(opts, train, &limits)?;
+    // The budget term of each automatic size: the rate of probe steps on
+    // the images' table, as `vknerf train --size auto` measures it.
+    let mut budgets: Vec<(String, u64)> = Vec::new();
+    for (_, cfg, kind) in configurations(opts, train, &limits, &|_| None)? {
+        if kind == PointKind::Auto {
+            let cfg = match opts.quality.batch_samples {
+                Some(_) => cfg,
+                None => cfg.for_device(ctx.info()),
+            };
+            let mut model = crate::nerf::model::new_model(ctx, train, &cfg, 0)?;
+            let budget = crate::nerf::run::Budget::Seconds(opts.quality.seconds);
+            let samples = crate::nerf::run::budget_samples(model.as_mut(), budget)?;
+            eprintln!(
+                "frontier: {}: {:.1}M samples in {} s at the rate of probe steps",
+                cfg.preset,
+                samples as f64 / 1e6,
+                opts.quality.seconds
+            );
+            budgets.push((cfg.preset.clone(), samples));
+        }
+    }
+    let by_preset = |p: &str| budgets.iter().find(|(q, _)| q == p).map(|b| b.1);
+    let configs = configurations(opts, train, &limits, &by_preset)?;
     let labelled: Vec<(String, ModelConfig)> = configs
         .iter()
         .map(|(l, c, _)| (l.clone(), c.clone()))
@@ -654,6 +708,27 @@ mod tests {
         assert!(c.meets, "{}", c.verdict);
         assert!(merged.points[0].front_parameters && merged.points[3].front_parameters);
         assert!(!merged.points[2].front_parameters);
+        // The rule changed and chose 2^17: the old auto run stays as the
+        // 2^15 it trained, the new one is the preset's only auto point.
+        let newer = sweep(vec![point(
+            "auto (2^17)",
+            PointKind::Auto,
+            17,
+            5_000_000,
+            28.4,
+        )]);
+        let merged = merged.merge(newer);
+        let labels: Vec<_> = merged.points.iter().map(|p| p.label.as_str()).collect();
+        assert_eq!(
+            labels,
+            ["instant_ngp 2^15", "2^17", "2^19", "2^13", "auto (2^17)"]
+        );
+        assert_eq!(merged.runs[0].label, "instant_ngp 2^15");
+        assert_eq!(merged.points[0].kind, PointKind::Fixed);
+        let autos = merged.points.iter().filter(|p| p.kind == PointKind::Auto);
+        assert_eq!(autos.count(), 1);
+        assert_eq!(merged.auto_checks.len(), 1);
+        assert_eq!(merged.auto_checks[0].auto.0, "auto (2^17)");
     }
 
     #[test]

@@ -340,8 +340,10 @@ enum Command {
         #[arg(long, default_value = "instant_ngp")]
         preset: String,
         /// The hash table: `auto` sizes it from the training images (the
-        /// pixels that see the scene, within the device's memory; the rule
-        /// is in the README), `preset` (the default) keeps the preset's own
+        /// pixels that see the scene) and the budget (the samples the run
+        /// trains, from --steps, or from --seconds at the rate of a few probe
+        /// steps), within the device's memory (the rule is in the README),
+        /// `preset` (the default) keeps the preset's own
         /// (Instant-NGP's 2^19), N fixes it at 2^N entries (10 to 24). Dense
         /// presets keep their size.
         #[arg(long)]
@@ -956,14 +958,8 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             let request = vknerf::config::SizeRequest {
                 table: *size,
                 max_params: vknerf::config::SizeRequest::cap(*max_params, *max_mb)?,
+                ..Default::default()
             };
-            let sized = cfg.sized(
-                &request,
-                &vknerf::config::SceneStats::of(&train),
-                &vknerf::config::sizing::MemoryLimits::of(ctx.info()),
-            )?;
-            cfg = sized.0;
-            let sizing = sized.1;
             if *resume && (size.is_some() || request.max_params.is_some()) {
                 return Err(vknerf::Error::Invalid(
                     "--size, --max-params and --max-mb size a new model; --resume keeps the \
@@ -990,6 +986,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             // A resumed run continues the budget: --steps N counts the
             // checkpoint's steps, --seconds S its training seconds.
             let mut prior_seconds = 0.0;
+            let mut sizing = None;
             let mut trainer = if *resume {
                 let (model, ck, from) = model::resume_from_checkpoint(&ctx, &train, &ckpt, preset)?;
                 prior_seconds = run::checkpoint_train_seconds(&ck);
@@ -1001,7 +998,17 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 );
                 model
             } else {
-                model::new_model(&ctx, &train, &cfg, *seed)?
+                // `--size auto` reads the budget: a time budget's rate is
+                // measured by a few probe steps, off the clock.
+                let budget = match (seconds, steps) {
+                    (_, Some(n)) => Budget::Steps(*n),
+                    (Some(s), None) => Budget::Seconds(*s),
+                    (None, None) => Budget::Seconds(120.0),
+                };
+                let (model, sized) =
+                    run::new_sized_model(&ctx, &train, &cfg, &request, budget, *seed)?;
+                sizing = Some(sized);
+                model
             };
             if *deterministic && !trainer.config().deterministic {
                 return Err(vknerf::Error::Invalid(format!(
@@ -1011,7 +1018,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 )));
             }
             println!("model {}", trainer.config().summary());
-            if !*resume {
+            if let Some(sizing) = &sizing {
                 println!("{}", sizing.summary());
             }
             if let Some(sizes) = trainer.sizes_summary() {
@@ -1084,7 +1091,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 "sh_degree": trainer.config().dir_encoding.degree,
                 "no_view_dirs": no_view_dirs,
                 "parameters": trainer.parameter_count(),
-                "sizing": (!*resume).then_some(&sizing),
+                "sizing": &sizing,
             });
             let report = match result {
                 Ok(r) => r,

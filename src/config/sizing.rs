@@ -32,9 +32,30 @@
 //! a point): on lego at 300 s the rule's 2^17 is in the plateau of 2^16 to
 //! 2^19 (within 0.4 dB), every smaller table about 0.9 dB lower; on the
 //! generated object at 120 s its 2^15 is within 0.4 dB of 2^19; on fox at
-//! 120 s its 2^19 (every pixel of a capture without alpha counts) trails
-//! 2^17 by 1.3 dB, which trains 27 % more steps in the time. The rule reads
-//! the images, not the budget: that is why `auto` is not yet the default.
+//! 120 s the images' 2^19 (every pixel of a capture without alpha counts)
+//! trailed 2^17 by 1.3 dB, which trains 27 % more steps in the time.
+//!
+//! # The budget term
+//!
+//! A table entry is also learnt only as often as samples land on it, so a
+//! short run cannot fill a large table. Where the run's samples are known
+//! ([`SizeRequest::budget_samples`]: its steps times its batch, or its
+//! seconds times the rate of a few probe steps on the images' table,
+//! `crate::nerf::run::budget_samples`), the table is no larger than
+//! `2^round(log2(samples / SAMPLES_PER_TABLE_ENTRY))`
+//! ([`budget_log2_table`]); the term only ever lowers the images' table.
+//! The constant, 180 samples per entry, is set from fox at 120 s, where the
+//! budget decided: 2^19 trains about 23 M samples there (193k samples/s),
+//! and 23 M / 180 gives 2^17, the table that scored best. Lego at 300 s
+//! (43 M samples at 2^17's rate, the term's 2^18) keeps the images' 2^17;
+//! a GPU's rate (tens of millions of samples a second) leaves the images'
+//! table in place at any budget worth training. Away from its calibration
+//! (BENCHMARKS.md, "The budget term"): on fox at 300 s its 2^18 is 0.22 dB
+//! under 2^17 and 0.26 dB over 2^19 by the means of two runs each (two runs
+//! of one configuration end up to 0.8 dB apart); on the unbounded layout at
+//! 120 s its 2^17 scored under the images' 2^18. The probe reads the
+//! machine's speed of the moment, so a budget near a boundary between two
+//! tables gets either.
 //!
 //! # Limits
 //!
@@ -56,6 +77,10 @@ use crate::error::{Error, Result};
 
 /// Floats of hash table per scene pixel, the rule's constant (module doc).
 pub const TABLE_FLOATS_PER_SCENE_PIXEL: f64 = 4.0;
+
+/// Trained samples per table entry over a run, the budget term's constant
+/// (module doc).
+pub const SAMPLES_PER_TABLE_ENTRY: f64 = 180.0;
 
 /// The smallest table the rule picks, 2^14: a floor chosen, not measured.
 /// The frontier's 2^13 points do not support it: 2^13 was within 0.2 dB of
@@ -196,6 +221,11 @@ pub struct SizeRequest {
     /// At most this many parameters (`--max-params`, or `--max-mb` as
     /// `MiB * 2^20 / 4`).
     pub max_params: Option<u64>,
+    /// The samples the run will train (its steps times its batch, or its
+    /// seconds times the device's measured rate:
+    /// `crate::nerf::run::budget_samples`): `--size auto` takes no table
+    /// larger than [`budget_log2_table`] of them. `None`: no budget term.
+    pub budget_samples: Option<u64>,
 }
 
 impl SizeRequest {
@@ -231,8 +261,16 @@ pub struct Sizing {
     pub requested: String,
     /// log2 of the table's entries (the hash-grid models; `None`: dense).
     pub log2_table: Option<u32>,
-    /// The rule's own choice before any cap (`--size auto` only).
+    /// The rule's own choice before any cap (`--size auto` only): the
+    /// smaller of the images' table and the budget's.
     pub rule_log2_table: Option<u32>,
+    /// The budget's table ([`budget_log2_table`]), where the run's samples
+    /// were known.
+    #[serde(default)]
+    pub budget_log2_table: Option<u32>,
+    /// The samples the budget term read.
+    #[serde(default)]
+    pub budget_samples: Option<u64>,
     /// Levels and features per level (the hash-grid models).
     pub levels: Option<u32>,
     /// Features per level.
@@ -284,6 +322,14 @@ pub fn auto_log2_table(stats: &SceneStats, levels: u32, features: u32, n_max: u3
         .clamp(MIN_AUTO_LOG2_TABLE, MAX_AUTO_LOG2_TABLE)
 }
 
+/// The budget term's table (log2 of its entries) for a run that trains
+/// `samples` samples: `round(log2(samples / SAMPLES_PER_TABLE_ENTRY))`, within
+/// [`MIN_AUTO_LOG2_TABLE`] and [`MAX_AUTO_LOG2_TABLE`] (module doc).
+pub fn budget_log2_table(samples: u64) -> u32 {
+    let entries = samples.max(1) as f64 / SAMPLES_PER_TABLE_ENTRY;
+    (entries.log2().round().max(0.0) as u32).clamp(MIN_AUTO_LOG2_TABLE, MAX_AUTO_LOG2_TABLE)
+}
+
 impl ModelConfig {
     /// Trainable parameters: what Adam steps (the table, the networks, the
     /// appearance and warp codes, the deformation network).
@@ -327,6 +373,8 @@ impl ModelConfig {
                 .map_or_else(|| "preset".to_string(), |t| t.to_string()),
             log2_table: None,
             rule_log2_table: None,
+            budget_log2_table: None,
+            budget_samples: request.budget_samples,
             levels: None,
             features: None,
             n_max: None,
@@ -403,13 +451,26 @@ impl ModelConfig {
             }
             table => {
                 let start = if table == Some(TableSize::Auto) {
-                    let rule = auto_log2_table(stats, e.n_levels, e.n_features_per_level, n_max);
-                    sizing.rule_log2_table = Some(rule);
+                    let mut rule =
+                        auto_log2_table(stats, e.n_levels, e.n_features_per_level, n_max);
                     notes.push(format!(
                         "auto: {} of {} training pixels see the scene, \
                          {TABLE_FLOATS_PER_SCENE_PIXEL} table floats each -> 2^{rule}",
                         stats.scene_pixels, stats.pixels
                     ));
+                    if let Some(samples) = request.budget_samples {
+                        let b = budget_log2_table(samples);
+                        sizing.budget_log2_table = Some(b);
+                        if b < rule {
+                            rule = b;
+                            notes.push(format!(
+                                "the budget trains about {:.1}M samples, \
+                                 {SAMPLES_PER_TABLE_ENTRY} per table entry -> 2^{b}",
+                                samples as f64 / 1e6
+                            ));
+                        }
+                    }
+                    sizing.rule_log2_table = Some(rule);
                     rule
                 } else {
                     notes.push(format!("the preset's table, 2^{}", e.log2_hashmap_size));
@@ -463,6 +524,7 @@ mod tests {
     const AUTO: SizeRequest = SizeRequest {
         table: Some(TableSize::Auto),
         max_params: None,
+        budget_samples: None,
     };
 
     fn stats(images: u32, side: u32, scene_fraction: f64) -> SceneStats {
@@ -538,6 +600,7 @@ mod tests {
         let req = SizeRequest {
             table: Some(TableSize::Auto),
             max_params: Some(1_000_000),
+            ..Default::default()
         };
         let (c, z) = cfg.clone().sized(&req, &s, &MemoryLimits::NONE).unwrap();
         assert!(z.parameters <= 1_000_000, "{}", z.parameters);
@@ -548,6 +611,7 @@ mod tests {
         let req = SizeRequest {
             table: Some(TableSize::Auto),
             max_params: Some(1000),
+            ..Default::default()
         };
         let e = cfg
             .clone()
@@ -558,6 +622,7 @@ mod tests {
         let req = SizeRequest {
             table: Some(TableSize::Log2(19)),
             max_params: Some(1_000_000),
+            ..Default::default()
         };
         let e = cfg
             .clone()
@@ -571,6 +636,7 @@ mod tests {
         let req = SizeRequest {
             table: Some(TableSize::Log2(19)),
             max_params: None,
+            ..Default::default()
         };
         let e = cfg.clone().sized(&req, &s, &small).unwrap_err();
         assert!(e.to_string().contains("maxStorageBufferRange"), "{e}");
@@ -591,6 +657,7 @@ mod tests {
         let req = SizeRequest {
             table: None,
             max_params: Some(3_000_000),
+            ..Default::default()
         };
         let (c, _) = cfg.sized(&req, &s, &MemoryLimits::NONE).unwrap();
         assert!(c.parameter_count() <= 3_000_000);
@@ -604,6 +671,7 @@ mod tests {
         let preset = SizeRequest {
             table: Some(TableSize::Preset),
             max_params: None,
+            ..Default::default()
         };
         let (c, z) = cfg.clone().sized(&preset, &s, &MemoryLimits::NONE).unwrap();
         assert_eq!(c.encoding, cfg.encoding);
@@ -619,6 +687,80 @@ mod tests {
     }
 
     #[test]
+    fn the_budget_term_only_ever_lowers_the_table() {
+        let cfg = ModelConfig::instant_ngp(512);
+        // Fox at 270x480: every pixel counts, the images' rule gives the cap.
+        let s = stats(50, 480, 1.0);
+        let at = |samples: Option<u64>| {
+            let req = SizeRequest {
+                budget_samples: samples,
+                ..AUTO
+            };
+            cfg.clone().sized(&req, &s, &MemoryLimits::NONE).unwrap()
+        };
+        assert_eq!(at(None).0.encoding.log2_hashmap_size, 19);
+        // 120 s at the 193k samples/s fox's 2^19 trained (BENCHMARKS.md,
+        // "Model size"): 23 M samples -> 2^17, the table that scored best.
+        let (c, z) = at(Some(23_000_000));
+        assert_eq!(c.encoding.log2_hashmap_size, 17);
+        assert_eq!(
+            (z.rule_log2_table, z.budget_log2_table),
+            (Some(17), Some(17))
+        );
+        assert!(
+            z.notes.iter().any(|n| n.contains("budget")),
+            "{:?}",
+            z.notes
+        );
+        // A GPU's budget: the images' table stands, and no note.
+        let (c, z) = at(Some(2_000_000_000));
+        assert_eq!(c.encoding.log2_hashmap_size, 19);
+        assert!(
+            !z.notes.iter().any(|n| n.contains("budget")),
+            "{:?}",
+            z.notes
+        );
+        // A tiny budget: the floor.
+        assert_eq!(
+            at(Some(1000)).0.encoding.log2_hashmap_size,
+            MIN_AUTO_LOG2_TABLE
+        );
+        // More samples never give a smaller table; the term never raises
+        // the images' table (lego at 200 px: 2^17 however long).
+        let lego = stats(100, 200, 0.28);
+        let mut last = 0;
+        for k in 10..34 {
+            let samples = 1u64 << k;
+            let b = budget_log2_table(samples);
+            assert!(b >= last);
+            last = b;
+            let req = SizeRequest {
+                budget_samples: Some(samples),
+                ..AUTO
+            };
+            let (c, _) = cfg.clone().sized(&req, &lego, &MemoryLimits::NONE).unwrap();
+            assert_eq!(c.encoding.log2_hashmap_size, b.min(17));
+        }
+        // The fixed sizes and the preset's table ignore the budget.
+        let req = SizeRequest {
+            table: Some(TableSize::Log2(18)),
+            budget_samples: Some(1000),
+            ..AUTO
+        };
+        let (c, _) = cfg.clone().sized(&req, &s, &MemoryLimits::NONE).unwrap();
+        assert_eq!(c.encoding.log2_hashmap_size, 18);
+        let req = SizeRequest {
+            table: None,
+            budget_samples: Some(1000),
+            ..AUTO
+        };
+        assert_eq!(
+            cfg.clone().sized(&req, &s, &MemoryLimits::NONE).unwrap().0,
+            cfg
+        );
+    }
+
+    #[test]
     fn dense_presets_keep_their_size() {
         let cfg = ModelConfig::nerf();
         let s = stats(100, 200, 0.28);
@@ -628,6 +770,7 @@ mod tests {
         let req = SizeRequest {
             table: Some(TableSize::Log2(16)),
             max_params: None,
+            ..Default::default()
         };
         assert!(cfg.sized(&req, &s, &MemoryLimits::NONE).is_err());
     }

@@ -8,13 +8,15 @@ use std::time::Instant;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
+use crate::config::sizing::{MemoryLimits, SceneStats, SizeRequest, Sizing, TableSize};
 use crate::data::{Camera, Dataset};
 use crate::error::{Error, Result};
 use crate::eval::metrics::{json_f64, psnr, ssim, PerView, Summary};
 use crate::eval::output;
 use crate::eval::video::{VideoChoice, VideoEncoder, VideoFormat};
 use crate::nerf::checkpoint::Checkpoint;
-use crate::nerf::model::Model;
+use crate::nerf::config::ModelConfig;
+use crate::nerf::model::{new_model, Model};
 use crate::nerf::trainer::{BatchStats, Rendered, Trainer};
 use crate::vk::Context;
 
@@ -115,6 +117,79 @@ pub fn warm_up(model: &mut dyn Model) -> Result<f64> {
     }
     model.restore(&saved)?;
     Ok(start.elapsed().as_secs_f64())
+}
+
+/// The fewest steps [`budget_samples`] times for a time budget's rate.
+pub const PROBE_STEPS: u32 = 4;
+
+/// The samples a run of `budget` will train `model` on, for the sizing
+/// rule's budget term ([`crate::config::sizing::budget_log2_table`]): its
+/// steps times its batch, or for a time budget its seconds times the
+/// samples per second of probe steps taken after [`warm_up`] has compiled
+/// the kernels. The probe skips the first step (its occupancy update visits
+/// every cell, once a run) and times one occupancy-update interval of steps
+/// (its update included; at least [`PROBE_STEPS`]), the cycle the early
+/// run repeats. The model is restored to where it was, so the run that
+/// follows starts fresh; both happen off the training clock.
+pub fn budget_samples(model: &mut dyn Model, budget: Budget) -> Result<u64> {
+    match budget {
+        Budget::Steps(n) => Ok(n as u64 * model.config().batch_samples as u64),
+        Budget::Seconds(s) => {
+            warm_up(model)?;
+            let saved = model.checkpoint()?;
+            model.step(false)?;
+            let n = model.config().sampling.update_interval.max(PROBE_STEPS);
+            let start = Instant::now();
+            let mut samples = 0u64;
+            for _ in 0..n {
+                samples += model.step(false)?.samples as u64;
+            }
+            let rate = samples as f64 / start.elapsed().as_secs_f64().max(1e-9);
+            model.restore(&saved)?;
+            Ok((s.max(0.0) * rate) as u64)
+        }
+    }
+}
+
+/// A new model of `config` sized by `request` for `dataset` (statistics
+/// `stats`) on `ctx`'s device, for a run of `budget`, with what was decided.
+/// For `--size auto` the table is the smaller of the images' and the
+/// budget's ([`budget_samples`]: a time budget's rate is measured on the
+/// images' table, and that model is kept where the budget agrees with it).
+/// Compiles the kernels of the model it returns where it probed.
+pub fn new_sized_model<'c>(
+    ctx: &'c Context,
+    dataset: &Dataset,
+    config: &ModelConfig,
+    request: &SizeRequest,
+    budget: Budget,
+    seed: u64,
+) -> Result<(Box<dyn Model + 'c>, Sizing)> {
+    let stats = SceneStats::of(dataset);
+    let limits = MemoryLimits::of(ctx.info());
+    let (first, sizing) = config.clone().sized(request, &stats, &limits)?;
+    let auto = request.table == Some(TableSize::Auto) && config.dense.is_none();
+    if !auto || request.budget_samples.is_some() {
+        return Ok((new_model(ctx, dataset, &first, seed)?, sizing));
+    }
+    let mut model = None;
+    let samples = match budget {
+        Budget::Steps(n) => n as u64 * first.batch_samples as u64,
+        Budget::Seconds(_) => {
+            let m = model.insert(new_model(ctx, dataset, &first, seed)?);
+            budget_samples(m.as_mut(), budget)?
+        }
+    };
+    let with_budget = SizeRequest {
+        budget_samples: Some(samples),
+        ..*request
+    };
+    let (cfg, sizing) = config.clone().sized(&with_budget, &stats, &limits)?;
+    let model = match model {
+        Some(m) if cfg.encoding == first.encoding => m,
+        _ => new_model(ctx, dataset, &cfg, seed)?,
+    };
+    Ok((model, sizing))
 }
 
 /// Whether Mesa's on-disk shader cache is on (its default): not disabled by

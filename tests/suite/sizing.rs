@@ -24,6 +24,7 @@ fn parameter_count_is_what_the_model_trains() {
     let auto = SizeRequest {
         table: Some(TableSize::Auto),
         max_params: None,
+        ..Default::default()
     };
     let (sized, sizing) = common::tiny_config()
         .sized(&auto, &stats, &MemoryLimits::of(ctx.info()))
@@ -45,6 +46,53 @@ fn parameter_count_is_what_the_model_trains() {
             cfg.summary()
         );
     }
+    common::finish(ctx);
+}
+
+/// `--size auto` with a time budget: the probe steps measure a rate and
+/// the budget term reads it; the model handed back has not kept them (step
+/// 0, and it trains as a fresh model of its size does); a step budget needs
+/// no probe.
+#[test]
+fn the_budget_term_probes_and_leaves_a_fresh_model() {
+    use vknerf::nerf::run::{new_sized_model, Budget};
+    let dir = TempDir::new("sizing_budget");
+    let train = common::generated_train(dir.path(), 6, 16, 1);
+    let ctx = common::context();
+    let auto = SizeRequest {
+        table: Some(TableSize::Auto),
+        ..Default::default()
+    };
+    let cfg = common::tiny_config();
+    let (mut model, sizing) =
+        new_sized_model(&ctx, &train, &cfg, &auto, Budget::Seconds(30.0), 1).unwrap();
+    assert_eq!(model.step_count(), 0);
+    let samples = sizing.budget_samples.expect("a time budget is probed");
+    assert!(samples > 0, "{sizing:?}");
+    let images = vknerf::config::sizing::auto_log2_table(
+        &SceneStats::of(&train),
+        cfg.encoding.n_levels,
+        cfg.encoding.n_features_per_level,
+        cfg.encoding.max_resolution().round() as u32,
+    );
+    let budget = vknerf::config::sizing::budget_log2_table(samples);
+    assert_eq!(sizing.budget_log2_table, Some(budget));
+    assert_eq!(sizing.rule_log2_table, Some(images.min(budget)));
+    assert_eq!(
+        model.config().encoding.log2_hashmap_size,
+        images.min(budget)
+    );
+    // The probe left the parameters where a fresh model of the same seed
+    // starts: their first steps' losses agree.
+    let mut fresh = vknerf::nerf::model::new_model(&ctx, &train, model.config(), 1).unwrap();
+    let a = model.step(true).unwrap().loss.unwrap();
+    let b = fresh.step(true).unwrap().loss.unwrap();
+    assert!((a - b).abs() <= 1e-5 * b.abs().max(1.0), "{a} against {b}");
+    // A step budget: steps times the batch, nothing probed.
+    let (m, sizing) = new_sized_model(&ctx, &train, &cfg, &auto, Budget::Steps(7), 1).unwrap();
+    assert_eq!(m.step_count(), 0);
+    assert_eq!(sizing.budget_samples, Some(7 * cfg.batch_samples as u64));
+    drop((model, fresh, m));
     common::finish(ctx);
 }
 
@@ -144,6 +192,8 @@ fn train_honours_the_parameter_cap() {
         serde_json::from_slice(&std::fs::read(o.join("metrics.json")).unwrap()).unwrap();
     let params = m["parameters"].as_u64().unwrap();
     assert!(params <= 262_144, "{params}");
+    // The budget term read the steps: 3 x 4096 samples.
+    assert_eq!(m["sizing"]["budget_samples"].as_u64(), Some(3 * 4096));
     let t = m["sizing"]["log2_table"].as_u64().unwrap() as u32;
     assert!(t < m["sizing"]["rule_log2_table"].as_u64().unwrap() as u32);
     let ck = Checkpoint::load(&o.join("checkpoint.safetensors")).unwrap();
