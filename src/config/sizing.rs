@@ -46,10 +46,11 @@
 //! ([`budget_log2_table`]); the term only ever lowers the images' table.
 //! The constant, 180 samples per entry, is set from fox at 120 s, where the
 //! budget decided: 2^19 trains about 23 M samples there (193k samples/s),
-//! and 23 M / 180 gives 2^17, the table that scored best. Lego at 300 s
-//! (43 M samples at 2^17's rate, the term's 2^18) keeps the images' 2^17;
-//! a GPU's rate (tens of millions of samples a second) leaves the images'
-//! table in place at any budget worth training. Away from its calibration
+//! and 23 M / 180 gives 2^17, the table that scored best. Lego at 300 s and
+//! 600 s and the generated object at 120 s keep the images' 2^17 and 2^15
+//! (their probes' budgets are above them). The term cannot lower 2^19 once
+//! a run trains 67 M samples (180 x 2^18.5): at 120 s, a device of 560k
+//! samples/s, about 2.5 times this CPU's rate. Away from its calibration
 //! (BENCHMARKS.md, "The budget term"): on fox at 300 s its 2^18 is 0.22 dB
 //! under 2^17 and 0.26 dB over 2^19 by the means of two runs each (two runs
 //! of one configuration end up to 0.8 dB apart); on the unbounded layout at
