@@ -339,12 +339,13 @@ enum Command {
         /// Model preset (`vknerf presets`).
         #[arg(long, default_value = "instant_ngp")]
         preset: String,
-        /// The hash table: `auto` sizes it from the training images (the
-        /// pixels that see the scene) and the budget (the samples the run
-        /// trains, from --steps, or from --seconds at the rate of a few probe
-        /// steps), within the device's memory (the rule is in the README),
-        /// `preset` (the default) keeps the preset's own
-        /// (Instant-NGP's 2^19), N fixes it at 2^N entries (10 to 24). Dense
+        /// The hash table: `auto` (the default of the hash-grid presets)
+        /// sizes it from the training images (the pixels that see the scene)
+        /// and the budget (the samples the run trains, from --steps, or from
+        /// --seconds at the rate of a few probe steps), within the device's
+        /// memory (the rule is in the README); `preset` keeps the preset's
+        /// own (Instant-NGP's 2^19; the default of `demo`, sized to the
+        /// built-in scene); N fixes it at 2^N entries (10 to 24). Dense
         /// presets keep their size.
         #[arg(long)]
         size: Option<vknerf::config::TableSize>,

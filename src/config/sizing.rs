@@ -106,10 +106,11 @@ const TRAINING_BYTES_PER_FLOAT: u64 = 16;
 /// The hash table's size: chosen from the scene, or fixed at 2^N entries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum TableSize {
-    /// [`auto_log2_table`] of the training set.
+    /// [`auto_log2_table`] of the training set, lowered by the budget
+    /// (`--size auto`, the default of the hash-grid presets).
     Auto,
-    /// The preset's own table (`--size preset`, `vknerf train`'s default:
-    /// Instant-NGP's 2^19 for `instant_ngp`).
+    /// The preset's own table (`--size preset`: Instant-NGP's 2^19 for
+    /// `instant_ngp`; the default of [`FIXED_SIZE_PRESETS`]).
     Preset,
     /// 2^N entries.
     Log2(u32),
@@ -216,8 +217,10 @@ impl MemoryLimits {
 /// What a user asks of the model's size.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct SizeRequest {
-    /// The table (`None` or [`TableSize::Preset`]: the preset's own, as
-    /// [`ModelConfig::preset_for`] sized it).
+    /// The table (`None`: the preset's default,
+    /// [`ModelConfig::default_table_size`], `auto` for the hash-grid presets;
+    /// [`TableSize::Preset`]: the preset's own, as [`ModelConfig::preset_for`]
+    /// sized it).
     pub table: Option<TableSize>,
     /// At most this many parameters (`--max-params`, or `--max-mb` as
     /// `MiB * 2^20 / 4`).
@@ -229,7 +232,32 @@ pub struct SizeRequest {
     pub budget_samples: Option<u64>,
 }
 
+/// Presets whose table was measured for one scene and is kept unless a
+/// `--size` is given: `demo`, sized to the built-in scene (its 2^17 scored
+/// 27.50 dB against the rule's 2^15 at 27.23 dB on the generated object at
+/// 120 s, `docs/frontier/generated.md`).
+pub const FIXED_SIZE_PRESETS: &[&str] = &["demo"];
+
+impl ModelConfig {
+    /// The table a model of this preset gets where no `--size` is given:
+    /// [`TableSize::Auto`] for the hash-grid presets, [`TableSize::Preset`]
+    /// for [`FIXED_SIZE_PRESETS`] (a dense preset has no table).
+    pub fn default_table_size(&self) -> TableSize {
+        if self.dense.is_some() || FIXED_SIZE_PRESETS.contains(&self.preset.as_str()) {
+            TableSize::Preset
+        } else {
+            TableSize::Auto
+        }
+    }
+}
+
 impl SizeRequest {
+    /// The table asked for: [`SizeRequest::table`], or where that is `None`
+    /// the preset's default ([`ModelConfig::default_table_size`]).
+    pub fn table_for(&self, config: &ModelConfig) -> TableSize {
+        self.table.unwrap_or_else(|| config.default_table_size())
+    }
+
     /// The cap in parameters of `--max-params` and `--max-mb` (the smaller
     /// where both are given).
     pub fn cap(max_params: Option<u64>, max_mb: Option<f64>) -> Result<Option<u64>> {
@@ -369,9 +397,10 @@ impl ModelConfig {
         let mut notes = Vec::new();
         let cap = request.max_params;
         let mut sizing = Sizing {
-            requested: request
-                .table
-                .map_or_else(|| "preset".to_string(), |t| t.to_string()),
+            requested: match request.table {
+                Some(t) => t.to_string(),
+                None => format!("{} (default)", self.default_table_size()),
+            },
             log2_table: None,
             rule_log2_table: None,
             budget_log2_table: None,
@@ -428,8 +457,8 @@ impl ModelConfig {
             c.encoding.log2_hashmap_size = t;
             c.parameter_count()
         };
-        let t = match request.table {
-            Some(TableSize::Log2(t)) => {
+        let t = match request.table_for(&self) {
+            TableSize::Log2(t) => {
                 if !fits(t) {
                     let largest = (1..t).rev().find(|&s| fits(s)).unwrap_or(1);
                     return Err(Error::Invalid(format!(
@@ -451,7 +480,7 @@ impl ModelConfig {
                 t
             }
             table => {
-                let start = if table == Some(TableSize::Auto) {
+                let start = if table == TableSize::Auto {
                     let mut rule =
                         auto_log2_table(stats, e.n_levels, e.n_features_per_level, n_max);
                     notes.push(format!(
@@ -524,6 +553,12 @@ mod tests {
 
     const AUTO: SizeRequest = SizeRequest {
         table: Some(TableSize::Auto),
+        max_params: None,
+        budget_samples: None,
+    };
+
+    const PRESET: SizeRequest = SizeRequest {
+        table: Some(TableSize::Preset),
         max_params: None,
         budget_samples: None,
     };
@@ -649,14 +684,11 @@ mod tests {
             "{:?}",
             z.notes
         );
-        // No --size: the preset's table, lowered only by a cap.
-        let (c, _) = cfg
-            .clone()
-            .sized(&SizeRequest::default(), &s, &MemoryLimits::NONE)
-            .unwrap();
+        // --size preset: the preset's table, lowered only by a cap.
+        let (c, _) = cfg.clone().sized(&PRESET, &s, &MemoryLimits::NONE).unwrap();
         assert_eq!(c, cfg);
         let req = SizeRequest {
-            table: None,
+            table: Some(TableSize::Preset),
             max_params: Some(3_000_000),
             ..Default::default()
         };
@@ -677,14 +709,38 @@ mod tests {
         let (c, z) = cfg.clone().sized(&preset, &s, &MemoryLimits::NONE).unwrap();
         assert_eq!(c.encoding, cfg.encoding);
         assert_eq!(z.requested, "preset");
-        let (d, _) = cfg
-            .clone()
+        // auto differs on this scene (2^17 against the preset's 2^19).
+        let (a, _) = cfg.clone().sized(&AUTO, &s, &MemoryLimits::NONE).unwrap();
+        assert_eq!(a.encoding.log2_hashmap_size, 17);
+        // No --size is auto for the hash-grid presets, and says so.
+        let (d, z) = cfg
             .sized(&SizeRequest::default(), &s, &MemoryLimits::NONE)
             .unwrap();
-        assert_eq!(c, d);
-        // auto differs on this scene (2^17 against the preset's 2^19).
-        let (a, _) = cfg.sized(&AUTO, &s, &MemoryLimits::NONE).unwrap();
-        assert_eq!(a.encoding.log2_hashmap_size, 17);
+        assert_eq!(d, a);
+        assert_eq!(z.requested, "auto (default)");
+        assert_eq!(z.rule_log2_table, Some(17));
+    }
+
+    #[test]
+    fn fixed_size_presets_and_dense_ones_keep_their_size_by_default() {
+        let s = stats(100, 200, 0.28);
+        for cfg in [ModelConfig::demo(), ModelConfig::nerf()] {
+            assert_eq!(
+                cfg.default_table_size(),
+                TableSize::Preset,
+                "{}",
+                cfg.preset
+            );
+            let (c, _) = cfg
+                .clone()
+                .sized(&SizeRequest::default(), &s, &MemoryLimits::NONE)
+                .unwrap();
+            assert_eq!(c, cfg);
+        }
+        for name in ["instant_ngp", "instant_ngp_mip", "nerfies"] {
+            let cfg = ModelConfig::preset(name).unwrap();
+            assert_eq!(cfg.default_table_size(), TableSize::Auto, "{name}");
+        }
     }
 
     #[test]

@@ -168,7 +168,7 @@ pub fn new_sized_model<'c>(
     let stats = SceneStats::of(dataset);
     let limits = MemoryLimits::of(ctx.info());
     let (first, sizing) = config.clone().sized(request, &stats, &limits)?;
-    let auto = request.table == Some(TableSize::Auto) && config.dense.is_none();
+    let auto = request.table_for(config) == TableSize::Auto && config.dense.is_none();
     if !auto || request.budget_samples.is_some() {
         return Ok((new_model(ctx, dataset, &first, seed)?, sizing));
     }
