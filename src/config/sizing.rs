@@ -1,6 +1,9 @@
 //! How big a hash-grid model a scene gets (`vknerf train --size auto|N`,
 //! `--max-params`, `--max-mb`): the table size T from what the training
 //! images can teach, within the device's memory and the user's budget.
+//! `--size auto` is the default of the hash-grid presets
+//! ([`ModelConfig::default_table_size`]); `demo` keeps the table measured for
+//! the built-in scene ([`FIXED_SIZE_PRESETS`]).
 //!
 //! # The rule (`--size auto`)
 //!
@@ -807,7 +810,7 @@ mod tests {
         let (c, _) = cfg.clone().sized(&req, &s, &MemoryLimits::NONE).unwrap();
         assert_eq!(c.encoding.log2_hashmap_size, 18);
         let req = SizeRequest {
-            table: None,
+            table: Some(TableSize::Preset),
             budget_samples: Some(1000),
             ..AUTO
         };
@@ -815,6 +818,14 @@ mod tests {
             cfg.clone().sized(&req, &s, &MemoryLimits::NONE).unwrap().0,
             cfg
         );
+        // No --size is auto, and reads the budget.
+        let req = SizeRequest {
+            table: None,
+            budget_samples: Some(1000),
+            ..AUTO
+        };
+        let (c, _) = cfg.clone().sized(&req, &s, &MemoryLimits::NONE).unwrap();
+        assert_eq!(c.encoding.log2_hashmap_size, MIN_AUTO_LOG2_TABLE);
     }
 
     #[test]

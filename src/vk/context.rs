@@ -77,6 +77,14 @@ pub(crate) struct Inner {
     pub device: ash::Device,
     pub allocator: ManuallyDrop<Mutex<Allocator>>,
     pub pipeline_cache: vk::PipelineCache,
+    /// The pipelines alive in this context by what they were built from
+    /// (`super::pipeline::Pipeline`: the same kernel twice shares one).
+    pub pipelines: Mutex<
+        std::collections::HashMap<
+            super::pipeline::PipelineKey,
+            std::sync::Weak<super::pipeline::PipelineObjects>,
+        >,
+    >,
     /// Where the pipeline cache is persisted (`None`: not persisted).
     pipeline_cache_path: Option<std::path::PathBuf>,
     /// Keeps the messenger's user data alive until the instance is gone.
@@ -129,6 +137,12 @@ pub struct Context {
     validation: bool,
     pub(crate) force_staging: bool,
     limit_overrides: Option<super::device::LimitOverrides>,
+    /// The last [`super::pipeline::KEPT_PIPELINES`] pipelines built or
+    /// shared, kept alive after their models are dropped so that the next
+    /// model of the same configuration compiles nothing; released before the
+    /// device goes.
+    pub(crate) kept_pipelines:
+        Mutex<std::collections::VecDeque<Arc<super::pipeline::PipelineObjects>>>,
 }
 
 /// Device memory held by a context's allocator ([`Context::memory_in_use`]).
@@ -396,6 +410,7 @@ impl Context {
             device,
             allocator: ManuallyDrop::new(Mutex::new(allocator)),
             pipeline_cache: cache,
+            pipelines: Mutex::new(std::collections::HashMap::new()),
             pipeline_cache_path: cache_path,
             _log: log.clone(),
         });
@@ -422,6 +437,7 @@ impl Context {
             validation,
             force_staging: false,
             limit_overrides: None,
+            kept_pipelines: Mutex::new(Default::default()),
         })
     }
 
@@ -519,6 +535,10 @@ impl Context {
 
 impl Drop for Context {
     fn drop(&mut self) {
+        self.kept_pipelines
+            .get_mut()
+            .unwrap_or_else(|e| e.into_inner())
+            .clear();
         unsafe {
             let _ = self.inner.device.device_wait_idle();
             self.profiler.destroy(&self.inner.device);

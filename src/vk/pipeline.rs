@@ -40,7 +40,7 @@ impl Spec {
 
 /// What kind of descriptor one binding of set 0 is. Every kind binds a whole
 /// [`super::Buffer`]; only storage buffers may be written.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Descriptor {
     /// A `buffer` block (the default for every binding).
     Storage,
@@ -199,6 +199,13 @@ impl<'a> PipelineDesc<'a> {
 }
 
 /// A compute pipeline with its layouts.
+///
+/// Pipelines of one context built from the same SPIR-V, bindings, push
+/// constants, workgroup size and specialization constants share one set of
+/// Vulkan objects ([`PipelineObjects`]): a second model of a configuration
+/// (a checkpoint restored beside its trainer, a render-only model, a probe's
+/// model rebuilt) costs no second compile. The objects go with the last
+/// pipeline that holds them.
 pub struct Pipeline {
     pub(crate) raw: vk::Pipeline,
     pub(crate) layout: vk::PipelineLayout,
@@ -209,10 +216,99 @@ pub struct Pipeline {
     pub(crate) push_constant_bytes: u32,
     local_size: [u32; 3],
     name: String,
+    /// Holds the objects above alive (they go with the last holder).
+    _objects: Arc<PipelineObjects>,
+}
+
+/// The Vulkan objects behind one or more [`Pipeline`]s of a context,
+/// destroyed when the last of them is dropped.
+pub(crate) struct PipelineObjects {
+    raw: vk::Pipeline,
+    layout: vk::PipelineLayout,
+    set_layout: vk::DescriptorSetLayout,
     inner: Arc<Inner>,
 }
 
+impl Drop for PipelineObjects {
+    fn drop(&mut self) {
+        unsafe {
+            self.inner.device.destroy_pipeline(self.raw, None);
+            self.inner.device.destroy_pipeline_layout(self.layout, None);
+            self.inner
+                .device
+                .destroy_descriptor_set_layout(self.set_layout, None);
+        }
+    }
+}
+
+/// How many pipelines a context keeps alive after their models drop
+/// ([`Pipeline`]): about four models' kernels, so that a model rebuilt from
+/// a checkpoint, a render-only copy or a probe's model reuses them, while a
+/// sweep over many configurations holds no more than a few models' worth.
+pub const KEPT_PIPELINES: usize = 256;
+
+/// What makes two pipelines the same: 128 bits of two hashes (SipHash and
+/// FNV-1a) of the SPIR-V, the binding kinds, the push-constant layout, the
+/// workgroup size, the specialization constants and the subgroup size.
+pub(crate) type PipelineKey = (u64, u64);
+
+fn pipeline_key(desc: &PipelineDesc<'_>, kinds: &[Descriptor]) -> PipelineKey {
+    use std::hash::{Hash, Hasher};
+    let mut sip = std::collections::hash_map::DefaultHasher::new();
+    let mut fnv = Fnv1a(0xcbf2_9ce4_8422_2325);
+    let spec: Vec<(u32, u32)> = desc.spec.iter().map(|&(id, v)| (id, v.bits())).collect();
+    for h in [&mut sip as &mut dyn Hasher, &mut fnv] {
+        desc.spirv.hash(&mut HashInto(h));
+        kinds.hash(&mut HashInto(h));
+        (desc.push_constant_bytes, desc.push_offsets).hash(&mut HashInto(h));
+        (desc.local_size, &spec, desc.subgroup_size).hash(&mut HashInto(h));
+    }
+    (sip.finish(), fnv.finish())
+}
+
+/// FNV-1a over the bytes it is fed.
+struct Fnv1a(u64);
+
+impl std::hash::Hasher for Fnv1a {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 ^= b as u64;
+            self.0 = self.0.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+}
+
+/// A `&mut dyn Hasher` as a `Hasher` (so `Hash::hash` can feed either).
+struct HashInto<'h>(&'h mut dyn std::hash::Hasher);
+
+impl std::hash::Hasher for HashInto<'_> {
+    fn finish(&self) -> u64 {
+        self.0.finish()
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        self.0.write(bytes)
+    }
+}
+
 impl Pipeline {
+    /// The pipeline `desc` describes, on `objects`.
+    fn of(desc: &PipelineDesc<'_>, kinds: Vec<Descriptor>, objects: Arc<PipelineObjects>) -> Self {
+        Pipeline {
+            raw: objects.raw,
+            layout: objects.layout,
+            set_layout: objects.set_layout,
+            bindings: desc.bindings,
+            descriptors: kinds,
+            push_constant_bytes: desc.push_constant_bytes,
+            local_size: desc.local_size,
+            name: desc.name.to_string(),
+            _objects: objects,
+        }
+    }
+
     /// The debug name.
     pub fn name(&self) -> &str {
         &self.name
@@ -270,19 +366,22 @@ impl std::fmt::Debug for Pipeline {
     }
 }
 
-impl Drop for Pipeline {
-    fn drop(&mut self) {
-        unsafe {
-            self.inner.device.destroy_pipeline(self.raw, None);
-            self.inner.device.destroy_pipeline_layout(self.layout, None);
-            self.inner
-                .device
-                .destroy_descriptor_set_layout(self.set_layout, None);
+impl Context {
+    /// Keeps `objects` among the last [`KEPT_PIPELINES`] (the oldest goes).
+    fn keep(&self, objects: &Arc<PipelineObjects>) {
+        let mut kept = self
+            .kept_pipelines
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        if let Some(i) = kept.iter().position(|k| Arc::ptr_eq(k, objects)) {
+            kept.remove(i);
+        }
+        kept.push_back(objects.clone());
+        while kept.len() > KEPT_PIPELINES {
+            kept.pop_front();
         }
     }
-}
 
-impl Context {
     /// Builds a compute pipeline; checks the workgroup size and push-constant
     /// size against the device's limits.
     pub fn create_pipeline(&self, desc: &PipelineDesc<'_>) -> Result<Pipeline> {
@@ -356,6 +455,18 @@ impl Context {
                 "{}: push-constant block mismatch: GLSL has offsets {:?} ({} bytes), Rust has {:?} ({} bytes)",
                 desc.name, refl.push_offsets, refl.push_bytes, desc.push_offsets, desc.push_constant_bytes
             )));
+        }
+        let key = pipeline_key(desc, &kinds);
+        let shared = self
+            .inner
+            .pipelines
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(&key)
+            .and_then(std::sync::Weak::upgrade);
+        if let Some(objects) = shared {
+            self.keep(&objects);
+            return Ok(Pipeline::of(desc, kinds, objects));
         }
         let device = self.device();
         let module = unsafe {
@@ -454,16 +565,23 @@ impl Context {
                 });
             },
         };
-        Ok(Pipeline {
+        let objects = Arc::new(PipelineObjects {
             raw,
             layout,
             set_layout,
-            bindings: desc.bindings,
-            descriptors: kinds,
-            push_constant_bytes: desc.push_constant_bytes,
-            local_size: desc.local_size,
-            name: desc.name.to_string(),
             inner: self.inner.clone(),
-        })
+        });
+        // Two threads building the same kernel at once both compile it; the
+        // later one's objects are the ones shared from here on.
+        let mut pipelines = self
+            .inner
+            .pipelines
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        pipelines.retain(|_, w| w.strong_count() > 0);
+        pipelines.insert(key, Arc::downgrade(&objects));
+        drop(pipelines);
+        self.keep(&objects);
+        Ok(Pipeline::of(desc, kinds, objects))
     }
 }

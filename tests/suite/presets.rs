@@ -15,7 +15,7 @@
 //! these seeds (white 13.18 dB, mean colour 14.06 dB, so the floor is 18.06
 //! dB) after 150 steps (2026-12-24): nerf 20.32, nerf coarse-only 20.24,
 //! siren 20.19, fourier 19.85, mip_nerf 21.42, nerf with Mip-NeRF's sampling
-//! and one network 20.25 dB: the floor leaves 1.8 to 3.4 dB for run-to-run
+//! and one network 20.25 dB (that variant now trains 20 steps: see its test): the floor leaves 1.8 to 3.4 dB for run-to-run
 //! differences (atomic summation order; 0.08 dB at most between two runs at
 //! 200 steps, where the same models scored 20.7 to 22.2 dB). `mip_nerf` is
 //! held to the same floor as `nerf`.
@@ -243,11 +243,16 @@ fn fourier_preset_trains_on_a_tiny_scene() {
     );
 }
 
+/// Mip-NeRF's sampling and training without its encoding: intervals, the
+/// fine pass resampled from the blurred coarse weights through the same
+/// network, the coarse loss weighted 0.1. The checkpoint holds one field,
+/// and a few steps train with finite losses. Its training to the floor is
+/// `mip_nerf_preset_trains_on_a_tiny_scene`'s: the same sampling and one
+/// network, with the integrated encoding in front (whose kernel has its own
+/// oracle tests), so a second 150-step run here (85 s of the suite) checked
+/// nothing that one does not.
 #[test]
-fn nerf_with_mip_sampling_and_one_network_trains_on_a_tiny_scene() {
-    // Mip-NeRF's sampling and training without its encoding: intervals, the
-    // fine pass resampled from the blurred coarse weights through the same
-    // network, the coarse loss weighted 0.1. The checkpoint holds one field.
+fn nerf_with_mip_sampling_and_one_network_keeps_one_field_and_trains() {
     let mut cfg = ModelConfig::nerf_with(SMALL);
     let d = cfg.dense.as_mut().unwrap();
     d.hierarchical = HierarchicalMode::MipNerf;
@@ -269,12 +274,19 @@ fn nerf_with_mip_sampling_and_one_network_trains_on_a_tiny_scene() {
         "hierarchical (coarse + fine, one network)"
     );
     drop(model);
+    cfg.optimizer.learning_rate *= 5.0;
+    let mut model = new_model(&ctx, &train, &cfg, 7).unwrap();
+    let mut losses = Vec::new();
+    for i in 0..20 {
+        if let Some(l) = model.step(i % 5 == 4).unwrap().loss {
+            assert!(l.is_finite(), "loss {l} at step {i}");
+            losses.push(l);
+        }
+    }
+    assert_eq!(losses.len(), 4, "{losses:?}");
+    drop(model);
     common::finish(ctx);
     let _ = std::fs::remove_dir_all(&dir);
-    assert_floor(
-        "nerf, Mip-NeRF sampling, one network",
-        train_and_score("shared", cfg, STEPS),
-    );
 }
 
 #[test]
