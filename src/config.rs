@@ -395,6 +395,10 @@ pub struct DeformationConfig {
     pub network: MlpConfig,
     /// Training images, one warp code each (set from the training split).
     pub images: u32,
+    /// Learned codes (Nerfies) or a fixed encoding of each frame's time
+    /// (checkpoints before it: learned).
+    #[serde(default)]
+    pub codes: WarpCodes,
     /// Steps over which the window's alpha grows from 0 to `n_freqs`; 0: the
     /// whole encoding from the start (no coarse-to-fine).
     pub alpha_steps: u32,
@@ -429,6 +433,38 @@ pub struct DeformationConfig {
     pub background_points: u32,
 }
 
+/// What a frame's warp code is.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WarpCodes {
+    /// A learned latent code per warp id (Nerfies), from zero.
+    #[default]
+    Learned,
+    /// A fixed Fourier encoding of the frame's capture time,
+    /// [`time_code`] (D-NeRF's time input, through the code slot): the
+    /// deformation network learns the motion as a function of time from
+    /// every ray, where a learned code learns only from its own frame's.
+    /// Needs every training frame's time.
+    Time,
+}
+
+/// The [`WarpCodes::Time`] code of time `t` (in `[0, 1]`), `dims` wide:
+/// `sin(pi 2^k t), cos(pi 2^k t)` for `k = 0, 1, ...` (a trailing odd
+/// column holds `sin` of the next frequency). The lowest frequency turns
+/// half a period over the capture, so no two instants share a code.
+pub fn time_code(t: f32, dims: u32) -> Vec<f32> {
+    (0..dims)
+        .map(|j| {
+            let phase = std::f32::consts::PI * (1u32 << (j / 2)) as f32 * t;
+            if j % 2 == 0 {
+                phase.sin()
+            } else {
+                phase.cos()
+            }
+        })
+        .collect()
+}
+
 /// Nerfies' elastic loss weight (`elastic_init_weight`, `gpu_vrig_paper.gin`).
 pub const NERFIES_ELASTIC_WEIGHT: f32 = 1e-3;
 /// Nerfies' background loss weight (`background_loss_weight`).
@@ -459,6 +495,7 @@ impl DeformationConfig {
             encoding,
             network: MlpConfig::new(encoding.width(), 64, 2, 6, OutputActivation::None),
             images,
+            codes: WarpCodes::Learned,
             alpha_steps: 200,
             learning_rate: 1e-3,
             canonical_window_steps: 200,
@@ -1583,7 +1620,37 @@ pub fn n_max_for_image(side: u32) -> u32 {
 
 #[cfg(test)]
 mod tests {
-    use super::n_max_for_image;
+    use super::{n_max_for_image, time_code};
+
+    #[test]
+    fn a_time_code_is_its_fourier_features() {
+        let c = time_code(0.0, 8);
+        assert_eq!(c, vec![0.0, 1.0, 0.0, 1.0, 0.0, 1.0, 0.0, 1.0]);
+        let t = 0.3f32;
+        let c = time_code(t, 5);
+        let pi = std::f32::consts::PI;
+        let want = [
+            (pi * t).sin(),
+            (pi * t).cos(),
+            (2.0 * pi * t).sin(),
+            (2.0 * pi * t).cos(),
+            (4.0 * pi * t).sin(),
+        ];
+        for (a, b) in c.iter().zip(want) {
+            assert!((a - b).abs() < 1e-6, "{c:?} against {want:?}");
+        }
+        // No two instants of a capture share a code: the lowest frequency
+        // alone (cos(pi t)) falls strictly over [0, 1].
+        let codes: Vec<Vec<f32>> = (0..=100).map(|i| time_code(i as f32 / 100.0, 8)).collect();
+        for w in codes.windows(2) {
+            assert!(
+                w[1][1] < w[0][1],
+                "cos(pi t) does not fall: {:?} {:?}",
+                w[0],
+                w[1]
+            );
+        }
+    }
 
     #[test]
     fn n_max_follows_the_image_size() {

@@ -17,8 +17,9 @@
 //! file) in `src/` against it, naming the file and line that breaks it; the
 //! binaries, tests and benches use the library from above all of them.
 //!
-//! 1. `error`, `rng`, `compare`, `shaders`: the error type, the seeded RNG,
-//!    error statistics, the SPIR-V `build.rs` compiled from `glsl/`
+//! 1. `error`, `rng`, `hash`, `compare`, `shaders`: the error type, the seeded
+//!    RNG, FNV-1a for cache keys, error statistics, the SPIR-V `build.rs`
+//!    compiled from `glsl/`
 //! 2. `io`, `vk::profiler`: atomic writes and timestamps; the timestamp
 //!    profiler, which the context owns (it takes the device, not the context)
 //! 3. `data`, `vk`: dataset loaders and cameras; the Vulkan wrappers
@@ -49,6 +50,7 @@ pub mod eval;
 pub mod fit_image;
 pub mod fuzz;
 pub mod geometry;
+pub mod hash;
 pub mod io;
 pub mod kernels;
 pub mod nerf;

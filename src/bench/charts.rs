@@ -470,8 +470,12 @@ fn scatter_draw<DB: DrawingBackend>(
         xs.clone().fold(f64::INFINITY, f64::min),
         xs.fold(0.0f64, f64::max),
     );
+    // plotters' log axis puts its ticks (and so its labels) at the decades
+    // and at steps above each decade inside the range, none below the
+    // first: the range starts at a decade, so a sweep within one decade
+    // (fox's 11 to 33 s renders) still gets labels.
     let (x_lo, x_hi) = if x_lo.is_finite() {
-        (x_lo / 2.0, x_hi * 2.0)
+        (10f64.powf((0.9 * x_lo).log10().floor()), x_hi * 2.0)
     } else {
         (1.0, 10.0)
     };

@@ -610,10 +610,7 @@ pub fn run(
     let mut budgets: Vec<(String, u64)> = Vec::new();
     for (_, cfg, kind) in configurations(opts, train, &limits, &|_| None)? {
         if kind == PointKind::Auto {
-            let cfg = match opts.quality.batch_samples {
-                Some(_) => cfg,
-                None => cfg.for_device(ctx.info()),
-            };
+            let cfg = opts.quality.device_config(cfg, ctx);
             let mut model = crate::nerf::model::new_model(ctx, train, &cfg, 0)?;
             let budget = crate::nerf::run::Budget::Seconds(opts.quality.seconds);
             let samples = crate::nerf::run::budget_samples(model.as_mut(), budget)?;

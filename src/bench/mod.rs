@@ -52,7 +52,8 @@ impl Default for BenchOptions<'_> {
 /// Median, min and max of repeated measurements.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Spread {
-    /// Median (the upper one of an even count).
+    /// Median (of an even count, the mean of the middle two: of two
+    /// repeats, their mean).
     pub median: f64,
     /// Smallest.
     pub min: f64,
@@ -69,7 +70,11 @@ impl Spread {
         v.sort_by(|a, b| a.total_cmp(b));
         match (v.first(), v.last()) {
             (Some(&min), Some(&max)) => Spread {
-                median: v[v.len() / 2],
+                median: if v.len().is_multiple_of(2) {
+                    (v[v.len() / 2 - 1] + v[v.len() / 2]) / 2.0
+                } else {
+                    v[v.len() / 2]
+                },
                 min,
                 max,
                 n: v.len(),
@@ -498,4 +503,19 @@ pub fn format_markdown(rows: &[StageReport]) -> String {
         );
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Spread;
+
+    #[test]
+    fn a_spread_takes_the_middle_of_its_samples() {
+        let odd = Spread::of(&[5.0, 1.0, 2.0]);
+        assert_eq!((odd.median, odd.min, odd.max, odd.n), (2.0, 1.0, 5.0, 3));
+        // Two repeats: their mean, not the better one.
+        assert_eq!(Spread::of(&[23.0, 20.0]).median, 21.5);
+        assert_eq!(Spread::of(&[4.0, 1.0, 3.0, 2.0]).median, 2.5);
+        assert!(Spread::of(&[]).median.is_nan());
+    }
 }

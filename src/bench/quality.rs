@@ -45,6 +45,18 @@ pub struct QualityOptions {
     pub multiscale: bool,
 }
 
+impl QualityOptions {
+    /// `cfg` at the batch these options train: `batch_samples` where given
+    /// (set by [`configurations`]), else what `vknerf train` picks on
+    /// `ctx`'s device ([`ModelConfig::for_device`]).
+    pub fn device_config(&self, cfg: ModelConfig, ctx: &Context) -> ModelConfig {
+        match self.batch_samples {
+            Some(_) => cfg,
+            None => cfg.for_device(ctx.info()),
+        }
+    }
+}
+
 /// One scale's scores at one evaluation point, over its repeats.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct ScalePoint {
@@ -236,10 +248,7 @@ pub fn run_configs(
     let train = &train;
     let mut runs = Vec::new();
     for (label, cfg) in configs {
-        let cfg = match opts.batch_samples {
-            Some(_) => cfg,
-            None => cfg.for_device(ctx.info()),
-        };
+        let cfg = opts.device_config(cfg, ctx);
         let k = opts.fractions.len();
         let (mut secs, mut steps, mut psnrs) = (vec![vec![]; k], vec![vec![]; k], vec![vec![]; k]);
         let mut by_scale: Vec<Vec<ScaleSamples>> = vec![Vec::new(); k];

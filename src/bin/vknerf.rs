@@ -19,6 +19,9 @@ use vknerf::nerf::trainer::Trainer;
 use vknerf::nerf::watchdog::{WatchdogConfig, Watchdogs};
 use vknerf::vk::{Context, DeviceArgs};
 
+/// `vknerf train`'s budget when neither `--seconds` nor `--steps` is given.
+const DEFAULT_TRAIN_SECONDS: f64 = 120.0;
+
 #[derive(Parser)]
 #[command(
     name = "vknerf",
@@ -75,6 +78,24 @@ impl WarpArg {
         match self {
             WarpArg::Se3 => vknerf::nerf::config::WarpMode::Se3,
             WarpArg::Translation => vknerf::nerf::config::WarpMode::Translation,
+        }
+    }
+}
+
+/// `--warp-codes`: what a frame's warp code is.
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum WarpCodesArg {
+    /// A learned latent code per frame (Nerfies).
+    Learned,
+    /// A fixed encoding of the frame's capture time (D-NeRF's time input).
+    Time,
+}
+
+impl WarpCodesArg {
+    fn codes(self) -> vknerf::nerf::config::WarpCodes {
+        match self {
+            WarpCodesArg::Learned => vknerf::nerf::config::WarpCodes::Learned,
+            WarpCodesArg::Time => vknerf::nerf::config::WarpCodes::Time,
         }
     }
 }
@@ -420,6 +441,11 @@ enum Command {
         /// ablation) [default: se3].
         #[arg(long)]
         warp: Option<WarpArg>,
+        /// nerfies: each frame's warp code, learned (Nerfies) or a fixed
+        /// encoding of its capture time (needs every frame's time)
+        /// [default: learned].
+        #[arg(long)]
+        warp_codes: Option<WarpCodesArg>,
         /// nerfies: weight of the elastic regulariser (0: off; the loss is
         /// weight c^2 rho, Nerfies' 1e-3 c rho being 1e-3 / 0.03) [default: 0.0333].
         #[arg(long)]
@@ -813,6 +839,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             appearance,
             multiscale,
             warp,
+            warp_codes,
             elastic,
             background_loss,
             warp_window_steps,
@@ -931,6 +958,9 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     if let Some(w) = warp {
                         *d = d.with_mode(w.mode());
                     }
+                    if let Some(c) = warp_codes {
+                        d.codes = c.codes();
+                    }
                     d.elastic_weight = elastic.unwrap_or(d.elastic_weight);
                     d.background_weight = background_loss.unwrap_or(d.background_weight);
                     d.alpha_steps = warp_window_steps.unwrap_or(d.alpha_steps);
@@ -943,13 +973,14 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     }
                 }
                 None if warp.is_some()
+                    || warp_codes.is_some()
                     || warp_lr.is_some()
                     || elastic.is_some()
                     || background_loss.is_some()
                     || warp_window_steps.is_some() =>
                 {
                     return Err(vknerf::Error::Invalid(format!(
-                        "--warp, --warp-lr, --elastic, --background-loss and --warp-window-steps apply to \
+                        "--warp, --warp-codes, --warp-lr, --elastic, --background-loss and --warp-window-steps apply to \
                          the deformable preset (nerfies), not to '{preset}'"
                     )));
                 }
@@ -987,6 +1018,12 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             // A resumed run continues the budget: --steps N counts the
             // checkpoint's steps, --seconds S its training seconds.
             let mut prior_seconds = 0.0;
+            // The budget left after `done` steps and `prior` seconds.
+            let budget_after = |done: u32, prior: f64| match (seconds, steps) {
+                (_, Some(n)) => Budget::Steps(n.saturating_sub(done)),
+                (Some(s), None) => Budget::Seconds((s - prior).max(0.0)),
+                (None, None) => Budget::Seconds((DEFAULT_TRAIN_SECONDS - prior).max(0.0)),
+            };
             let mut sizing = None;
             let mut trainer = if *resume {
                 let (model, ck, from) = model::resume_from_checkpoint(&ctx, &train, &ckpt, preset)?;
@@ -1001,13 +1038,14 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             } else {
                 // `--size auto` reads the budget: a time budget's rate is
                 // measured by a few probe steps, off the clock.
-                let budget = match (seconds, steps) {
-                    (_, Some(n)) => Budget::Steps(*n),
-                    (Some(s), None) => Budget::Seconds(*s),
-                    (None, None) => Budget::Seconds(120.0),
-                };
-                let (model, sized) =
-                    run::new_sized_model(&ctx, &train, &cfg, &request, budget, *seed)?;
+                let (model, sized) = run::new_sized_model(
+                    &ctx,
+                    &train,
+                    &cfg,
+                    &request,
+                    budget_after(0, 0.0),
+                    *seed,
+                )?;
                 sizing = Some(sized);
                 model
             };
@@ -1026,11 +1064,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                 println!("sizes {sizes} (--batch-samples changes the batch)");
             }
             let done = trainer.step_count();
-            let budget = match (seconds, steps) {
-                (_, Some(n)) => Budget::Steps(n.saturating_sub(done)),
-                (Some(s), None) => Budget::Seconds((s - prior_seconds).max(0.0)),
-                (None, None) => Budget::Seconds((120.0 - prior_seconds).max(0.0)),
-            };
+            let budget = budget_after(done, prior_seconds);
             if checkpoint_every.is_nan() || *checkpoint_every <= 0.0 {
                 return Err(vknerf::Error::Invalid(format!(
                     "--checkpoint-every must be a positive number of seconds, not {checkpoint_every}"

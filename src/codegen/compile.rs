@@ -12,6 +12,7 @@ use std::time::Instant;
 use glslang_link as _;
 
 use crate::error::{Error, Result};
+use crate::hash::Fnv1a;
 
 /// Bumped whenever the compile options change, so stale cache files are ignored.
 const CACHE_VERSION: &str = "vknerf-mlp-fast-spirv-1";
@@ -31,15 +32,16 @@ pub struct CompileInfo {
     pub pipeline_ms: f64,
 }
 
+/// FNV-1a of `parts`, each followed by a 0xff byte (no UTF-8 text holds
+/// one, so the parts' boundaries are part of the key).
 fn fnv1a64(parts: &[&str]) -> u64 {
-    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    use std::hash::Hasher;
+    let mut h = Fnv1a::new();
     for p in parts {
-        for b in p.bytes().chain(std::iter::once(0xff)) {
-            h ^= b as u64;
-            h = h.wrapping_mul(0x0000_0100_0000_01b3);
-        }
+        h.write(p.as_bytes());
+        h.write_u8(0xff);
     }
-    h
+    h.finish()
 }
 
 fn memory_cache() -> &'static Mutex<HashMap<u64, Arc<Vec<u8>>>> {

@@ -56,8 +56,11 @@
 //! samples/s, about 2.5 times this CPU's rate. Away from its calibration
 //! (BENCHMARKS.md, "The budget term"): on fox at 300 s its 2^18 is 0.22 dB
 //! under 2^17 and 0.26 dB over 2^19 by the means of two runs each (two runs
-//! of one configuration end up to 0.8 dB apart); on the unbounded layout at
-//! 120 s its 2^17 scored under the images' 2^18. The probe reads the
+//! of one configuration end up to 0.8 dB apart). On the unbounded layout at
+//! 300 s it leaves the images' 2^18, the best of 2^15, 2^17 and 2^18 by the
+//! mean of two runs each (27.44 against 26.79 and 26.31 dB); at 120 s, where
+//! it lowers 2^18 to 2^17, that scene is still haze and two seeds of one
+//! table end up to 3.9 dB apart. The probe reads the
 //! machine's speed of the moment, so a budget near a boundary between two
 //! tables gets either.
 //!
@@ -87,9 +90,10 @@ pub const TABLE_FLOATS_PER_SCENE_PIXEL: f64 = 4.0;
 pub const SAMPLES_PER_TABLE_ENTRY: f64 = 180.0;
 
 /// The smallest table the rule picks, 2^14: a floor chosen, not measured.
-/// The frontier's 2^13 points do not support it: 2^13 was within 0.2 dB of
-/// the best on the generated object and the best on the unbounded layout
-/// at 120 s, 0.85 dB below the best on lego at 300 s (BENCHMARKS.md).
+/// The frontier's 2^13 points neither support nor refute it: 2^13 was within
+/// 0.2 dB of the best on the generated object and 0.85 dB below the best on
+/// lego at 300 s; on the unbounded layout at 120 s its two seeds ended 3.2
+/// dB apart (BENCHMARKS.md).
 pub const MIN_AUTO_LOG2_TABLE: u32 = 14;
 
 /// The largest table the rule picks: Instant-NGP's 2^19 for its 800-pixel

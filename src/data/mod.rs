@@ -361,6 +361,48 @@ impl Dataset {
             .map_or(0, |m| m + 1)
     }
 
+    /// The capture time of each of the `n` warp codes (`n` at least
+    /// [`Dataset::n_warp_codes`]): the time of the frames with that
+    /// `warp_id`, for codes that encode time (`WarpCodes::Time` of the
+    /// model's configuration); 0 for a code no frame uses. An error names a
+    /// frame without a time, a warp id beyond `n`, and two frames of one
+    /// code at different times.
+    pub fn warp_code_times(&self, n: u32) -> Result<Vec<f32>, DatasetError> {
+        let mut times: Vec<Option<f32>> = vec![None; n as usize];
+        for (i, f) in self.frames.iter().enumerate() {
+            let Some(w) = f.warp_id else { continue };
+            let Some(t) = f.time.filter(|t| t.is_finite()) else {
+                return Err(DatasetError::MissingField {
+                    path: self.source.clone(),
+                    field: format!("frames[{i}].time"),
+                    hint: format!(
+                        " ({}, warp id {w}): time-encoded warp codes need every frame's \
+                         capture time; train with learned codes (--warp-codes learned)",
+                        f.file.display()
+                    ),
+                });
+            };
+            let invalid = |message: String| DatasetError::InvalidValue {
+                path: self.source.clone(),
+                field: format!("frames[{i}].time"),
+                message,
+            };
+            let slot = times.get_mut(w as usize).ok_or_else(|| {
+                invalid(format!("warp id {w} is beyond the model's {n} warp codes"))
+            })?;
+            match *slot {
+                Some(u) if (u - t).abs() > 1e-6 => {
+                    return Err(invalid(format!(
+                        "{t}, where another frame of warp id {w} is at {u}"
+                    )))
+                }
+                _ => *slot = Some(t),
+            }
+        }
+        // A code no frame uses is never read: time 0.
+        Ok(times.into_iter().map(|t| t.unwrap_or(0.0)).collect())
+    }
+
     /// Frame `i`'s float RGB composited on the dataset's background.
     pub fn rgb_f32(&self, i: usize) -> Vec<f32> {
         self.frames[i].image.rgb_f32(self.background)

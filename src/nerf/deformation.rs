@@ -25,7 +25,7 @@ use crate::kernels::deform_probe::DeformProbe;
 use crate::kernels::elastic_loss::ElasticLoss;
 use crate::kernels::se3_warp::Se3Warp;
 use crate::kernels::BatchLayout;
-use crate::nerf::config::{DeformationConfig, ModelConfig};
+use crate::nerf::config::{time_code, DeformationConfig, ModelConfig, WarpCodes};
 use crate::nerf::field::{Appearance, Network, ParamGroup};
 use crate::nerf::stages;
 use crate::oracle::adam::AdamConfig;
@@ -49,9 +49,10 @@ pub struct Deformation {
     expand: AppearanceKernels,
     /// Deformation MLP weights.
     pub weights: ParamGroup,
-    /// `[images, code_dims]` f32: a warp code per training image (zero at
-    /// first, as Nerfies' embeddings start near zero: the warp starts as the
-    /// same for every image).
+    /// `[images, code_dims]` f32: a warp code per training image (learned:
+    /// zero at first, as Nerfies' embeddings start near zero, so the warp
+    /// starts as the same for every image; [`WarpCodes::Time`]: fixed,
+    /// [`Deformation::set_time_codes`]).
     pub codes: ParamGroup,
     /// `[capacity]` u32: each sample's row of `codes`.
     pub sample_image: Buffer,
@@ -197,6 +198,22 @@ impl Deformation {
         Ok(())
     }
 
+    /// The codes of [`WarpCodes::Time`]: row `w` is [`time_code`] of
+    /// `times[w]`, the capture time of the frames of warp id `w`. Called
+    /// once a trainer is built (a checkpoint's restore then overwrites them
+    /// with the same values).
+    pub fn set_time_codes(&self, ctx: &Context, times: &[f32]) -> Result<()> {
+        let (rows, dims) = (self.config.images, self.config.encoding.code_dims);
+        if times.len() != rows as usize {
+            return Err(Error::Invalid(format!(
+                "deformation: {} times for {rows} warp codes",
+                times.len()
+            )));
+        }
+        let codes: Vec<f32> = times.iter().flat_map(|&t| time_code(t, dims)).collect();
+        ctx.upload(&self.codes.values, &codes)
+    }
+
     /// Sets the step (1-based) the next forward and backward belong to: the
     /// window's alpha and the regularisers' seed.
     pub fn set_step(&self, step: u32) {
@@ -339,6 +356,10 @@ impl Deformation {
             &self.weights.grads,
             n,
         )?;
+        if self.config.codes == WarpCodes::Time {
+            // Fixed codes: nothing to learn.
+            return Ok(());
+        }
         self.encode
             .record_backward_codes(rec, &self.d_input, image, &self.codes.grads, n)
     }
@@ -456,6 +477,9 @@ impl Deformation {
     ) -> Result<()> {
         let w = &self.weights;
         adam.record(rec, cfg, step, 1.0, w.len, &w.values, &w.grads, &w.m, &w.v)?;
+        if self.config.codes == WarpCodes::Time {
+            return Ok(());
+        }
         let g = &self.codes;
         adam.record(
             rec, codes_cfg, step, 1.0, g.len, &g.values, &g.grads, &g.m, &g.v,

@@ -132,23 +132,37 @@ pub const PROBE_STEPS: u32 = 4;
 /// run repeats. The model is restored to where it was, so the run that
 /// follows starts fresh; both happen off the training clock.
 pub fn budget_samples(model: &mut dyn Model, budget: Budget) -> Result<u64> {
-    match budget {
-        Budget::Steps(n) => Ok(n as u64 * model.config().batch_samples as u64),
-        Budget::Seconds(s) => {
-            warm_up(model)?;
-            let saved = model.checkpoint()?;
-            model.step(false)?;
-            let n = model.config().sampling.update_interval.max(PROBE_STEPS);
-            let start = Instant::now();
-            let mut samples = 0u64;
-            for _ in 0..n {
-                samples += model.step(false)?.samples as u64;
-            }
-            let rate = samples as f64 / start.elapsed().as_secs_f64().max(1e-9);
-            model.restore(&saved)?;
-            Ok((s.max(0.0) * rate) as u64)
+    let batch = model.config().batch_samples;
+    budget.samples(batch, || probe_rate(model))
+}
+
+impl Budget {
+    /// The samples a run of this budget trains: its steps times `batch`,
+    /// or its seconds times `rate()` samples per second (called for a time
+    /// budget only).
+    fn samples(self, batch: u32, rate: impl FnOnce() -> Result<f64>) -> Result<u64> {
+        match self {
+            Budget::Steps(n) => Ok(n as u64 * batch as u64),
+            Budget::Seconds(s) => Ok((s.max(0.0) * rate()?) as u64),
         }
     }
+}
+
+/// The samples per second of [`budget_samples`]'s probe steps on `model`,
+/// which is restored to where it was.
+fn probe_rate(model: &mut dyn Model) -> Result<f64> {
+    warm_up(model)?;
+    let saved = model.checkpoint()?;
+    model.step(false)?;
+    let n = model.config().sampling.update_interval.max(PROBE_STEPS);
+    let start = Instant::now();
+    let mut samples = 0u64;
+    for _ in 0..n {
+        samples += model.step(false)?.samples as u64;
+    }
+    let rate = samples as f64 / start.elapsed().as_secs_f64().max(1e-9);
+    model.restore(&saved)?;
+    Ok(rate)
 }
 
 /// A new model of `config` sized by `request` for `dataset` (statistics
@@ -173,13 +187,10 @@ pub fn new_sized_model<'c>(
         return Ok((new_model(ctx, dataset, &first, seed)?, sizing));
     }
     let mut model = None;
-    let samples = match budget {
-        Budget::Steps(n) => n as u64 * first.batch_samples as u64,
-        Budget::Seconds(_) => {
-            let m = model.insert(new_model(ctx, dataset, &first, seed)?);
-            budget_samples(m.as_mut(), budget)?
-        }
-    };
+    let samples = budget.samples(first.batch_samples, || {
+        let m = model.insert(new_model(ctx, dataset, &first, seed)?);
+        probe_rate(m.as_mut())
+    })?;
     let with_budget = SizeRequest {
         budget_samples: Some(samples),
         ..*request

@@ -23,7 +23,7 @@ use crate::kernels::render_fused::{
 };
 use crate::kernels::sample_footprint::{grid_units_per_world, SampleFootprint};
 use crate::nerf::checkpoint::{Checkpoint, Tensor, OCCUPANCY_TENSOR};
-use crate::nerf::config::ModelConfig;
+use crate::nerf::config::{ModelConfig, WarpCodes};
 use crate::nerf::field::{Appearance, Field};
 use crate::nerf::poses::PoseRefinement;
 pub use crate::nerf::scene::SceneInfo;
@@ -290,6 +290,9 @@ impl<'c> Trainer<'c> {
                 .filter(|p| p.iter().all(|c| (0.0..=1.0).contains(c)))
                 .collect();
             d.set_static_points(ctx, &points)?;
+            if d.config.codes == WarpCodes::Time {
+                d.set_time_codes(ctx, &dataset.warp_code_times(d.config.images)?)?;
+            }
         }
         Ok(t)
     }

@@ -255,7 +255,7 @@ pub(crate) type PipelineKey = (u64, u64);
 fn pipeline_key(desc: &PipelineDesc<'_>, kinds: &[Descriptor]) -> PipelineKey {
     use std::hash::{Hash, Hasher};
     let mut sip = std::collections::hash_map::DefaultHasher::new();
-    let mut fnv = Fnv1a(0xcbf2_9ce4_8422_2325);
+    let mut fnv = crate::hash::Fnv1a::new();
     let spec: Vec<(u32, u32)> = desc.spec.iter().map(|&(id, v)| (id, v.bits())).collect();
     for h in [&mut sip as &mut dyn Hasher, &mut fnv] {
         desc.spirv.hash(&mut HashInto(h));
@@ -264,21 +264,6 @@ fn pipeline_key(desc: &PipelineDesc<'_>, kinds: &[Descriptor]) -> PipelineKey {
         (desc.local_size, &spec, desc.subgroup_size).hash(&mut HashInto(h));
     }
     (sip.finish(), fnv.finish())
-}
-
-/// FNV-1a over the bytes it is fed.
-struct Fnv1a(u64);
-
-impl std::hash::Hasher for Fnv1a {
-    fn finish(&self) -> u64 {
-        self.0
-    }
-    fn write(&mut self, bytes: &[u8]) {
-        for &b in bytes {
-            self.0 ^= b as u64;
-            self.0 = self.0.wrapping_mul(0x0000_0100_0000_01b3);
-        }
-    }
 }
 
 /// A `&mut dyn Hasher` as a `Hasher` (so `Hash::hash` can feed either).

@@ -136,6 +136,62 @@ fn an_untrained_warp_is_near_the_identity() {
     common::finish(ctx);
 }
 
+/// `--warp-codes time`: each warp code is [`time_code`] of its frames'
+/// capture time and stays fixed under training (Adam moves the network's
+/// weights, not the codes); a training frame without a time is an error
+/// that names the field and the way out.
+#[test]
+fn time_codes_encode_each_frames_time_and_stay_fixed() {
+    use vknerf::nerf::config::{time_code, WarpCodes};
+    let (_dir, train_set, _test) = moving_scene("nerfies-time", 1.0);
+    let mut cfg = tiny_config("nerfies", &train_set);
+    cfg.deformation.as_mut().unwrap().codes = WarpCodes::Time;
+    let ctx = common::context();
+    let mut trainer = Trainer::new(&ctx, &train_set, &cfg, 3).unwrap();
+    let read = |t: &Trainer| {
+        let d = t.field.deformation.as_ref().unwrap();
+        let codes: Vec<f32> = ctx.download(&d.codes.values).unwrap();
+        let weights: Vec<f32> = ctx.download(&d.weights.values).unwrap();
+        (codes, weights, d.config.encoding.code_dims as usize)
+    };
+    let (codes, weights, dims) = read(&trainer);
+    for f in &train_set.frames {
+        let w = f.warp_id.unwrap() as usize;
+        let want = time_code(f.time.unwrap(), dims as u32);
+        assert_eq!(&codes[w * dims..(w + 1) * dims], &want[..], "warp id {w}");
+    }
+    train(&mut trainer, 10, "time codes");
+    let (codes_after, weights_after, _) = read(&trainer);
+    assert!(
+        codes
+            .iter()
+            .zip(&codes_after)
+            .all(|(a, b)| a.to_bits() == b.to_bits()),
+        "training moved the time codes"
+    );
+    let moved = weights
+        .iter()
+        .zip(&weights_after)
+        .filter(|(a, b)| a != b)
+        .count();
+    // (The encoding's window is nearly shut in 10 steps: the columns of
+    // its finer frequencies get no gradient yet.)
+    assert!(
+        moved > weights.len() / 3,
+        "{moved} of {} weights moved",
+        weights.len()
+    );
+    drop(trainer);
+    let mut bad = train_set.clone();
+    bad.frames[3].time = None;
+    let e = Trainer::new(&ctx, &bad, &cfg, 3).err().unwrap().to_string();
+    assert!(
+        e.contains("frames[3].time") && e.contains("--warp-codes learned"),
+        "{e}"
+    );
+    common::finish(ctx);
+}
+
 /// Trains 40 steps (so that there is density to compare), then puts the
 /// warp (its weights and codes) back to its initial state, keeping the
 /// trained canonical field.
