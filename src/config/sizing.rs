@@ -58,8 +58,9 @@
 //! under 2^17 and 0.26 dB over 2^19 by the means of two runs each (two runs
 //! of one configuration end up to 0.8 dB apart), and one run of 2^15 (27.5 %
 //! of 2^17's parameters) came within 0.43 dB of 2^17: a constant about four
-//! times larger would fit fox at 300 s, not yet measured on the other
-//! scenes. On the unbounded layout at 300 s it leaves the images' 2^18, the
+//! times larger would fit fox at 300 s, but would give the unbounded layout
+//! at 300 s 2^16, which scored 1.8 dB under 2^18 in one run. On the
+//! unbounded layout at 300 s it leaves the images' 2^18, the
 //! best of 2^15, 2^17 and 2^18 by the mean of two runs each (27.44 against
 //! 26.79 and 26.31 dB); at 120 s, where it lowers 2^18 to 2^17, that scene
 //! is still haze and two seeds of one table end up to 3.9 dB apart. The
