@@ -207,25 +207,23 @@ impl<'a> PipelineDesc<'a> {
 /// model rebuilt) costs no second compile. The objects go with the last
 /// pipeline that holds them.
 pub struct Pipeline {
-    pub(crate) raw: vk::Pipeline,
-    pub(crate) layout: vk::PipelineLayout,
-    pub(crate) set_layout: vk::DescriptorSetLayout,
+    /// The Vulkan objects, shared with the context's other pipelines of the
+    /// same kernel (they go with the last holder).
+    pub(crate) objects: Arc<PipelineObjects>,
     pub(crate) bindings: u32,
     /// The kind of every binding.
     pub(crate) descriptors: Vec<Descriptor>,
     pub(crate) push_constant_bytes: u32,
     local_size: [u32; 3],
     name: String,
-    /// Holds the objects above alive (they go with the last holder).
-    _objects: Arc<PipelineObjects>,
 }
 
 /// The Vulkan objects behind one or more [`Pipeline`]s of a context,
 /// destroyed when the last of them is dropped.
 pub(crate) struct PipelineObjects {
-    raw: vk::Pipeline,
-    layout: vk::PipelineLayout,
-    set_layout: vk::DescriptorSetLayout,
+    pub(crate) raw: vk::Pipeline,
+    pub(crate) layout: vk::PipelineLayout,
+    pub(crate) set_layout: vk::DescriptorSetLayout,
     inner: Arc<Inner>,
 }
 
@@ -282,15 +280,12 @@ impl Pipeline {
     /// The pipeline `desc` describes, on `objects`.
     fn of(desc: &PipelineDesc<'_>, kinds: Vec<Descriptor>, objects: Arc<PipelineObjects>) -> Self {
         Pipeline {
-            raw: objects.raw,
-            layout: objects.layout,
-            set_layout: objects.set_layout,
+            objects,
             bindings: desc.bindings,
             descriptors: kinds,
             push_constant_bytes: desc.push_constant_bytes,
             local_size: desc.local_size,
             name: desc.name.to_string(),
-            _objects: objects,
         }
     }
 

@@ -568,7 +568,7 @@ impl Context {
                             push,
                             groups,
                         } => {
-                            let layouts = [pipeline.set_layout];
+                            let layouts = [pipeline.objects.set_layout];
                             let set = device
                                 .allocate_descriptor_sets(
                                     &vk::DescriptorSetAllocateInfo::default()
@@ -629,12 +629,12 @@ impl Context {
                             device.cmd_bind_pipeline(
                                 cmd,
                                 vk::PipelineBindPoint::COMPUTE,
-                                pipeline.raw,
+                                pipeline.objects.raw,
                             );
                             device.cmd_bind_descriptor_sets(
                                 cmd,
                                 vk::PipelineBindPoint::COMPUTE,
-                                pipeline.layout,
+                                pipeline.objects.layout,
                                 0,
                                 &[set],
                                 &[],
@@ -642,7 +642,7 @@ impl Context {
                             if !push.is_empty() {
                                 device.cmd_push_constants(
                                     cmd,
-                                    pipeline.layout,
+                                    pipeline.objects.layout,
                                     vk::ShaderStageFlags::COMPUTE,
                                     0,
                                     push,
