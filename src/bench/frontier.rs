@@ -613,7 +613,8 @@ pub fn run(
             let cfg = opts.quality.device_config(cfg, ctx);
             let mut model = crate::nerf::model::new_model(ctx, train, &cfg, 0)?;
             let budget = crate::nerf::run::Budget::Seconds(opts.quality.seconds);
-            let samples = crate::nerf::run::budget_samples(model.as_mut(), budget)?;
+            let samples = crate::nerf::run::budget_samples(model.as_mut(), budget)?
+                .ok_or_else(|| Error::Invalid("frontier: a time budget probes".into()))?;
             eprintln!(
                 "frontier: {}: {:.1}M samples in {} s at the rate of probe steps",
                 cfg.preset,

@@ -362,8 +362,8 @@ enum Command {
         preset: String,
         /// The hash table: `auto` (the default of the hash-grid presets)
         /// sizes it from the training images (the pixels that see the scene)
-        /// and the budget (the samples the run trains, from --steps, or from
-        /// --seconds at the rate of a few probe steps), within the device's
+        /// and a --seconds budget (the samples the run trains at the rate of
+        /// a few probe steps; a --steps budget keeps the images'), within the device's
         /// memory (the rule is in the README); `preset` keeps the preset's
         /// own (Instant-NGP's 2^19; the default of `demo`, sized to the
         /// built-in scene); N fixes it at 2^N entries (10 to 24). Dense

@@ -41,31 +41,33 @@
 //! # The budget term
 //!
 //! A table entry is also learnt only as often as samples land on it, so a
-//! short run cannot fill a large table. Where the run's samples are known
-//! ([`SizeRequest::budget_samples`]: its steps times its batch, or its
-//! seconds times the rate of a few probe steps on the images' table,
-//! `crate::nerf::run::budget_samples`), the table is no larger than
+//! short run cannot fill a large table, and a smaller table trains more
+//! steps in the same time. For a time budget, where the run's samples are
+//! known ([`SizeRequest::budget_samples`]: its seconds times the rate of a
+//! few probe steps on the images' table, `crate::nerf::run::budget_samples`),
+//! the table is no larger than
 //! `2^round(log2(samples / SAMPLES_PER_TABLE_ENTRY))`
 //! ([`budget_log2_table`]); the term only ever lowers the images' table.
-//! The constant, 180 samples per entry, is set from fox at 120 s, where the
-//! budget decided: 2^19 trains about 23 M samples there (193k samples/s),
-//! and 23 M / 180 gives 2^17, the table that scored best. Lego at 300 s and
-//! 600 s and the generated object at 120 s keep the images' 2^17 and 2^15
-//! (their probes' budgets are above them). The term cannot lower 2^19 once
-//! a run trains 67 M samples (180 x 2^18.5): at 120 s, a device of 560k
-//! samples/s, about 2.5 times this CPU's rate. Away from its calibration
-//! (BENCHMARKS.md, "The budget term"): on fox at 300 s its 2^18 is 0.22 dB
-//! under 2^17 and 0.26 dB over 2^19 by the means of two runs each (two runs
-//! of one configuration end up to 0.8 dB apart), and one run of 2^15 (27.5 %
-//! of 2^17's parameters) came within 0.43 dB of 2^17: a constant about four
-//! times larger would fit fox at 300 s, but would give the unbounded layout
-//! at 300 s 2^16, which scored 1.8 dB under 2^18 in one run. On the
-//! unbounded layout at 300 s it leaves the images' 2^18, the
-//! best of 2^15, 2^17 and 2^18 by the mean of two runs each (27.44 against
-//! 26.79 and 26.31 dB); at 120 s, where it lowers 2^18 to 2^17, that scene
-//! is still haze and two seeds of one table end up to 3.9 dB apart. The
-//! probe reads the machine's speed of the moment, so a budget near a
-//! boundary between two tables gets either.
+//! The constant, 720 samples per entry, is the one of the constants
+//! measured that puts each scene and budget of the frontier at its best
+//! table or within the run-to-run spread of it (BENCHMARKS.md, "The budget
+//! term"; means of the runs at each table, held-out PSNR): fox at 300 s
+//! (about 55 M samples -> 2^16, the best: 26.70 dB against 26.20 for 2^17
+//! and 26.16 for 2^18), lego at 300 s (-> 2^16, the best of the sweep),
+//! fox at 120 s (19-36 M samples as the machine's speed moves -> 2^15 or
+//! 2^16: 23.35 and 23.61 dB in one run each, against 23.74 for 2^17's mean
+//! of three), the unbounded layout at 120 s (24-26 M -> 2^15, its best
+//! mean, where the haze makes seeds differ by 3.9 dB). The first
+//! constant, 180 (set from fox at 120 s alone), gave fox at 300 s 2^18 and
+//! lego at 300 s 2^17, each below 2^16. Where it costs: the unbounded
+//! layout at 300 s (58-97 M samples -> 2^16 or 2^17) scored best at 2^18
+//! (27.44 dB by the mean of two runs, 26.31 for 2^17, 25.87 for one run of
+//! 2^16), on 3 held-out views whose seeds spread by 2 dB. Lego at 600 s
+//! and the generated object at 120 s keep the images' 2^17 and 2^15 (their
+//! budgets are above them). The term cannot lower 2^19 once a run trains
+//! 267 M samples (720 x 2^18.5): at 120 s, a device of 2.2 M samples/s,
+//! about ten times this CPU's rate. The probe reads the machine's speed of
+//! the moment, so a budget near a boundary between two tables gets either.
 //!
 //! # Limits
 //!
@@ -90,7 +92,7 @@ pub const TABLE_FLOATS_PER_SCENE_PIXEL: f64 = 4.0;
 
 /// Trained samples per table entry over a run, the budget term's constant
 /// (module doc).
-pub const SAMPLES_PER_TABLE_ENTRY: f64 = 180.0;
+pub const SAMPLES_PER_TABLE_ENTRY: f64 = 720.0;
 
 /// The smallest table the rule picks, 2^14: a floor chosen, not measured.
 /// The frontier's 2^13 points neither support nor refute it: 2^13 was within
@@ -235,10 +237,11 @@ pub struct SizeRequest {
     /// At most this many parameters (`--max-params`, or `--max-mb` as
     /// `MiB * 2^20 / 4`).
     pub max_params: Option<u64>,
-    /// The samples the run will train (its steps times its batch, or its
-    /// seconds times the device's measured rate:
-    /// `crate::nerf::run::budget_samples`): `--size auto` takes no table
-    /// larger than [`budget_log2_table`] of them. `None`: no budget term.
+    /// The samples a time budget will train (its seconds times the
+    /// device's measured rate: `crate::nerf::run::budget_samples`): `--size
+    /// auto` takes no table larger than [`budget_log2_table`] of them.
+    /// `None`: no budget term (a step budget: a smaller table trains no
+    /// more steps of a fixed count).
     pub budget_samples: Option<u64>,
 }
 
@@ -766,14 +769,15 @@ mod tests {
             cfg.clone().sized(&req, &s, &MemoryLimits::NONE).unwrap()
         };
         assert_eq!(at(None).0.encoding.log2_hashmap_size, 19);
-        // 120 s at the 193k samples/s fox's 2^19 trained (BENCHMARKS.md,
-        // "Model size"): 23 M samples -> 2^17, the table that scored best.
-        let (c, z) = at(Some(23_000_000));
-        assert_eq!(c.encoding.log2_hashmap_size, 17);
+        // 300 s at fox's rate (BENCHMARKS.md, "The budget term"): 55 M
+        // samples -> 2^16, the table that scored best; 120 s: 23 M -> 2^15.
+        let (c, z) = at(Some(55_000_000));
+        assert_eq!(c.encoding.log2_hashmap_size, 16);
         assert_eq!(
             (z.rule_log2_table, z.budget_log2_table),
-            (Some(17), Some(17))
+            (Some(16), Some(16))
         );
+        assert_eq!(at(Some(23_000_000)).0.encoding.log2_hashmap_size, 15);
         assert!(
             z.notes.iter().any(|n| n.contains("budget")),
             "{:?}",

@@ -123,27 +123,29 @@ pub fn warm_up(model: &mut dyn Model) -> Result<f64> {
 pub const PROBE_STEPS: u32 = 4;
 
 /// The samples a run of `budget` will train `model` on, for the sizing
-/// rule's budget term ([`crate::config::sizing::budget_log2_table`]): its
-/// steps times its batch, or for a time budget its seconds times the
-/// samples per second of probe steps taken after [`warm_up`] has compiled
-/// the kernels. The probe skips the first step (its occupancy update visits
-/// every cell, once a run) and times one occupancy-update interval of steps
-/// (its update included; at least [`PROBE_STEPS`]), the cycle the early
-/// run repeats. The model is restored to where it was, so the run that
-/// follows starts fresh; both happen off the training clock.
-pub fn budget_samples(model: &mut dyn Model, budget: Budget) -> Result<u64> {
-    let batch = model.config().batch_samples;
-    budget.samples(batch, || probe_rate(model))
+/// rule's budget term ([`crate::config::sizing::budget_log2_table`]): for
+/// a time budget its seconds times the samples per second of probe steps
+/// taken after [`warm_up`] has compiled the kernels; `None` for a step
+/// budget, which the term does not read (a smaller table trains no more
+/// steps of a fixed count: lego at 300 steps scored 24.70 dB at 2^15
+/// against 25.97 at 2^17, BENCHMARKS.md). The probe skips the first step
+/// (its occupancy update visits every cell, once a run) and times one
+/// occupancy-update interval of steps (its update included; at least
+/// [`PROBE_STEPS`]), the cycle the early run repeats. The model is
+/// restored to where it was, so the run that follows starts fresh; both
+/// happen off the training clock.
+pub fn budget_samples(model: &mut dyn Model, budget: Budget) -> Result<Option<u64>> {
+    budget.samples(|| probe_rate(model))
 }
 
 impl Budget {
-    /// The samples a run of this budget trains: its steps times `batch`,
-    /// or its seconds times `rate()` samples per second (called for a time
-    /// budget only).
-    fn samples(self, batch: u32, rate: impl FnOnce() -> Result<f64>) -> Result<u64> {
+    /// The samples a time budget trains: its seconds times `rate()`
+    /// samples per second (called for a time budget only); `None` for a
+    /// step budget.
+    fn samples(self, rate: impl FnOnce() -> Result<f64>) -> Result<Option<u64>> {
         match self {
-            Budget::Steps(n) => Ok(n as u64 * batch as u64),
-            Budget::Seconds(s) => Ok((s.max(0.0) * rate()?) as u64),
+            Budget::Steps(_) => Ok(None),
+            Budget::Seconds(s) => Ok(Some((s.max(0.0) * rate()?) as u64)),
         }
     }
 }
@@ -187,10 +189,13 @@ pub fn new_sized_model<'c>(
         return Ok((new_model(ctx, dataset, &first, seed)?, sizing));
     }
     let mut model = None;
-    let samples = budget.samples(first.batch_samples, || {
+    let samples = budget.samples(|| {
         let m = model.insert(new_model(ctx, dataset, &first, seed)?);
         probe_rate(m.as_mut())
     })?;
+    let Some(samples) = samples else {
+        return Ok((new_model(ctx, dataset, &first, seed)?, sizing));
+    };
     let with_budget = SizeRequest {
         budget_samples: Some(samples),
         ..*request

@@ -784,7 +784,8 @@ impl<'c> Trainer<'c> {
 
     /// The staged path for `n_rays` rays whose origins and directions are in
     /// `rays`: marching in rounds of growing length (8, 16, 32, ... samples per
-    /// ray), each round's samples through the field's batched kernels and
+    /// ray; a round the field's slots cannot hold for every ray keeps its
+    /// length for the next), each round's samples through the field's batched kernels and
     /// composited onto per-ray state, so that rays stop being marched, and
     /// their samples evaluated, once they terminate. Appends to `out`.
     fn render_rounds(
@@ -848,7 +849,14 @@ impl<'c> Trainer<'c> {
             round.record(&mut rec, &self.sample_buffers(), &state, &t_state, n_rays)?;
             rec.end_scope()?;
             out.add_stages(self.ctx.submit(rec)?);
-            limit = (2 * limit).min(max);
+            // A round that could not take every ray's samples (n < wanted)
+            // left the rays it could not take where they were: they get the
+            // same limit next round. Doubling it anyway let a ray first taken
+            // in a late round march a long round past its termination (fox:
+            // 158 samples a pixel evaluated for 76 composited).
+            if n >= wanted {
+                limit = (2 * limit).min(max);
+            }
         }
         let st: Vec<f32> = self.ctx.download(&state)?;
         for v in st.chunks_exact(ROUND_STATE) {

@@ -52,7 +52,7 @@ fn parameter_count_is_what_the_model_trains() {
 /// `--size auto` with a time budget: the probe steps measure a rate and
 /// the budget term reads it; the model handed back has not kept them (step
 /// 0, and it trains as a fresh model of its size does); a step budget needs
-/// no probe.
+/// no probe and has no budget term.
 #[test]
 fn the_budget_term_probes_and_leaves_a_fresh_model() {
     use vknerf::nerf::run::{new_sized_model, Budget};
@@ -88,10 +88,13 @@ fn the_budget_term_probes_and_leaves_a_fresh_model() {
     let a = model.step(true).unwrap().loss.unwrap();
     let b = fresh.step(true).unwrap().loss.unwrap();
     assert!((a - b).abs() <= 1e-5 * b.abs().max(1.0), "{a} against {b}");
-    // A step budget: steps times the batch, nothing probed.
+    // A step budget: nothing probed, no budget term (a smaller table trains
+    // no more steps of a fixed count), the images' table.
     let (m, sizing) = new_sized_model(&ctx, &train, &cfg, &auto, Budget::Steps(7), 1).unwrap();
     assert_eq!(m.step_count(), 0);
-    assert_eq!(sizing.budget_samples, Some(7 * cfg.batch_samples as u64));
+    assert_eq!(sizing.budget_samples, None);
+    assert_eq!(sizing.budget_log2_table, None);
+    assert_eq!(m.config().encoding.log2_hashmap_size, images);
     drop((model, fresh, m));
     common::finish(ctx);
 }
@@ -192,8 +195,8 @@ fn train_honours_the_parameter_cap() {
         serde_json::from_slice(&std::fs::read(o.join("metrics.json")).unwrap()).unwrap();
     let params = m["parameters"].as_u64().unwrap();
     assert!(params <= 262_144, "{params}");
-    // The budget term read the steps: 3 x 4096 samples.
-    assert_eq!(m["sizing"]["budget_samples"].as_u64(), Some(3 * 4096));
+    // A step budget has no budget term: the cap lowered the images' table.
+    assert!(m["sizing"]["budget_samples"].is_null(), "{}", m["sizing"]);
     let t = m["sizing"]["log2_table"].as_u64().unwrap() as u32;
     assert!(t < m["sizing"]["rule_log2_table"].as_u64().unwrap() as u32);
     let ck = Checkpoint::load(&o.join("checkpoint.safetensors")).unwrap();
