@@ -612,9 +612,7 @@ pub fn run(
         if kind == PointKind::Auto {
             let cfg = opts.quality.device_config(cfg, ctx);
             let mut model = crate::nerf::model::new_model(ctx, train, &cfg, 0)?;
-            let budget = crate::nerf::run::Budget::Seconds(opts.quality.seconds);
-            let samples = crate::nerf::run::budget_samples(model.as_mut(), budget)?
-                .ok_or_else(|| Error::Invalid("frontier: a time budget probes".into()))?;
+            let samples = crate::nerf::run::budget_samples(model.as_mut(), opts.quality.seconds)?;
             eprintln!(
                 "frontier: {}: {:.1}M samples in {} s at the rate of probe steps",
                 cfg.preset,

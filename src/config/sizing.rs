@@ -48,12 +48,13 @@
 //! the table is no larger than
 //! `2^round(log2(samples / SAMPLES_PER_TABLE_ENTRY))`
 //! ([`budget_log2_table`]); the term only ever lowers the images' table.
-//! The constant, 720 samples per entry, is the one of the constants
-//! measured that puts each scene and budget of the frontier at its best
-//! table or within the run-to-run spread of it (BENCHMARKS.md, "The budget
-//! term"; means of the runs at each table, held-out PSNR): fox at 300 s
-//! (about 55 M samples -> 2^16, the best: 26.70 dB against 26.20 for 2^17
-//! and 26.16 for 2^18), lego at 300 s (-> 2^16, the best of the sweep),
+//! The constant, 720 samples per entry, puts most scenes and budgets of
+//! the frontier at their best table or within the run-to-run spread of it
+//! (BENCHMARKS.md, "The budget term at 720 samples per table entry"; means
+//! of the runs at each table, held-out PSNR): fox at 300 s (about 55 M
+//! samples -> 2^16, the best: 26.51 dB against 26.20 for 2^17 and 26.13
+//! for 2^18; 2^17 in the machine's faster minutes, over 66.7 M samples),
+//! lego at 300 s (-> 2^16, the best of the sweep),
 //! fox at 120 s (19-36 M samples as the machine's speed moves -> 2^15 or
 //! 2^16: 23.35 and 23.61 dB in one run each, against 23.74 for 2^17's mean
 //! of three), the unbounded layout at 120 s (24-26 M -> 2^15, its best

@@ -119,35 +119,22 @@ pub fn warm_up(model: &mut dyn Model) -> Result<f64> {
     Ok(start.elapsed().as_secs_f64())
 }
 
-/// The fewest steps [`budget_samples`] times for a time budget's rate.
+/// The fewest steps [`budget_samples`] times for its rate.
 pub const PROBE_STEPS: u32 = 4;
 
-/// The samples a run of `budget` will train `model` on, for the sizing
-/// rule's budget term ([`crate::config::sizing::budget_log2_table`]): for
-/// a time budget its seconds times the samples per second of probe steps
-/// taken after [`warm_up`] has compiled the kernels; `None` for a step
-/// budget, which the term does not read (a smaller table trains no more
-/// steps of a fixed count: lego at 300 steps scored 24.70 dB at 2^15
-/// against 25.97 at 2^17, BENCHMARKS.md). The probe skips the first step
-/// (its occupancy update visits every cell, once a run) and times one
-/// occupancy-update interval of steps (its update included; at least
-/// [`PROBE_STEPS`]), the cycle the early run repeats. The model is
-/// restored to where it was, so the run that follows starts fresh; both
-/// happen off the training clock.
-pub fn budget_samples(model: &mut dyn Model, budget: Budget) -> Result<Option<u64>> {
-    budget.samples(|| probe_rate(model))
-}
-
-impl Budget {
-    /// The samples a time budget trains: its seconds times `rate()`
-    /// samples per second (called for a time budget only); `None` for a
-    /// step budget.
-    fn samples(self, rate: impl FnOnce() -> Result<f64>) -> Result<Option<u64>> {
-        match self {
-            Budget::Steps(_) => Ok(None),
-            Budget::Seconds(s) => Ok(Some((s.max(0.0) * rate()?) as u64)),
-        }
-    }
+/// The samples a time budget of `seconds` will train `model` on, for the
+/// sizing rule's budget term ([`crate::config::sizing::budget_log2_table`]):
+/// `seconds` times the samples per second of probe steps taken after
+/// [`warm_up`] has compiled the kernels. A step budget has no budget term
+/// ([`new_sized_model`]: a smaller table trains no more steps of a fixed
+/// count; lego at 300 steps scored 24.70 dB at 2^15 against 25.97 at 2^17,
+/// BENCHMARKS.md). The probe skips the first step (its occupancy update
+/// visits every cell, once a run) and times one occupancy-update interval
+/// of steps (its update included; at least [`PROBE_STEPS`]), the cycle the
+/// early run repeats. The model is restored to where it was, so the run
+/// that follows starts fresh; both happen off the training clock.
+pub fn budget_samples(model: &mut dyn Model, seconds: f64) -> Result<u64> {
+    Ok((seconds.max(0.0) * probe_rate(model)?) as u64)
 }
 
 /// The samples per second of [`budget_samples`]'s probe steps on `model`,
@@ -185,26 +172,21 @@ pub fn new_sized_model<'c>(
     let limits = MemoryLimits::of(ctx.info());
     let (first, sizing) = config.clone().sized(request, &stats, &limits)?;
     let auto = request.table_for(config) == TableSize::Auto && config.dense.is_none();
-    if !auto || request.budget_samples.is_some() {
-        return Ok((new_model(ctx, dataset, &first, seed)?, sizing));
-    }
-    let mut model = None;
-    let samples = budget.samples(|| {
-        let m = model.insert(new_model(ctx, dataset, &first, seed)?);
-        probe_rate(m.as_mut())
-    })?;
-    let Some(samples) = samples else {
-        return Ok((new_model(ctx, dataset, &first, seed)?, sizing));
+    // Only a time budget has a budget term (budget_samples).
+    let seconds = match budget {
+        Budget::Seconds(s) if auto && request.budget_samples.is_none() => s,
+        _ => return Ok((new_model(ctx, dataset, &first, seed)?, sizing)),
     };
+    let mut model = new_model(ctx, dataset, &first, seed)?;
+    let samples = budget_samples(model.as_mut(), seconds)?;
     let with_budget = SizeRequest {
         budget_samples: Some(samples),
         ..*request
     };
     let (cfg, sizing) = config.clone().sized(&with_budget, &stats, &limits)?;
-    let model = match model {
-        Some(m) if cfg.encoding == first.encoding => m,
-        _ => new_model(ctx, dataset, &cfg, seed)?,
-    };
+    if cfg.encoding != first.encoding {
+        model = new_model(ctx, dataset, &cfg, seed)?;
+    }
     Ok((model, sizing))
 }
 
