@@ -156,9 +156,10 @@ fn probe_rate(model: &mut dyn Model) -> Result<f64> {
 
 /// A new model of `config` sized by `request` for `dataset` (statistics
 /// `stats`) on `ctx`'s device, for a run of `budget`, with what was decided.
-/// For `--size auto` the table is the smaller of the images' and the
-/// budget's ([`budget_samples`]: a time budget's rate is measured on the
-/// images' table, and that model is kept where the budget agrees with it).
+/// For `--size auto` with a time budget the table is the smaller of the
+/// images' and the budget's ([`budget_samples`]: the rate is measured on the
+/// images' table, and that model is kept where the budget agrees with it);
+/// a step budget keeps the images'.
 /// Compiles the kernels of the model it returns where it probed.
 pub fn new_sized_model<'c>(
     ctx: &'c Context,
