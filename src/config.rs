@@ -346,8 +346,48 @@ pub struct BatchFit {
 
 /// Instant-NGP's cone angle for scenes larger than the unit box
 /// (`aabb_scale > 1`): steps grow as `t / 256`, so a ray's samples spread
-/// evenly in log-distance through the outer cascades.
+/// evenly in log-distance through the outer cascades. The finest cone angle
+/// [`cone_angle_for`] gives.
 pub const UNBOUNDED_CONE_ANGLE: f32 = 1.0 / 256.0;
+
+/// The coarsest cone angle [`cone_angle_for`] gives: the coarsest measured
+/// (fox at `--downscale 4`, where the rule gives it, and the generated
+/// unbounded layout at 128 pixels, where the rule is capped to it).
+pub const UNBOUNDED_CONE_ANGLE_MAX: f32 = 1.0 / 64.0;
+
+/// Pixel footprints a step of Instant-NGP's [`UNBOUNDED_CONE_ANGLE`] spans
+/// on the capture its defaults are known for, fox at full resolution
+/// (`fl_x` 1375.52 pixels): 1375.52 / 256 = 5.37.
+pub const UNBOUNDED_STEP_FOOTPRINTS: f32 = 1375.52 / 256.0;
+
+/// The cone angle of an unbounded scene's march: a step `t * angle` spans
+/// [`UNBOUNDED_STEP_FOOTPRINTS`] pixel footprints (`t / f`) at the training
+/// views' median focal length `f` (pixels, the smaller of `fx` and `fy`),
+/// as Instant-NGP's 1/256 does on fox at full resolution, within
+/// [`UNBOUNDED_CONE_ANGLE`] and [`UNBOUNDED_CONE_ANGLE_MAX`]. Instant-NGP
+/// keeps 1/256 at every resolution; at a quarter of it each ray then marches
+/// four times the samples its pixels resolve. Fox at `--downscale 4` (f =
+/// 344, angle 1/64; 300 s on 2 lavapipe cores, paired runs): 27.22 dB
+/// against 25.94 dB with 1/256, 52 samples a ray against about 170
+/// (BENCHMARKS.md, "Steps of a few pixel footprints on unbounded scenes").
+pub fn cone_angle_for(dataset: &crate::data::Dataset) -> f32 {
+    let mut f: Vec<f32> = dataset
+        .frames
+        .iter()
+        .map(|fr| fr.camera.intrinsics.fx.min(fr.camera.intrinsics.fy))
+        .filter(|f| f.is_finite() && *f > 0.0)
+        .collect();
+    if f.is_empty() {
+        return UNBOUNDED_CONE_ANGLE;
+    }
+    f.sort_by(f32::total_cmp);
+    cone_angle_for_focal(f[f.len() / 2])
+}
+
+/// [`cone_angle_for`]'s rule for a focal length of `focal` pixels.
+pub fn cone_angle_for_focal(focal: f32) -> f32 {
+    (UNBOUNDED_STEP_FOOTPRINTS / focal).clamp(UNBOUNDED_CONE_ANGLE, UNBOUNDED_CONE_ANGLE_MAX)
+}
 
 /// Cells per axis of each cascade of an unbounded scene's occupancy grid.
 pub const UNBOUNDED_GRID_RESOLUTION: u32 = 64;
@@ -1306,7 +1346,7 @@ impl ModelConfig {
     /// [`ModelConfig::preset`] sized to a dataset: `instant_ngp`'s finest
     /// hash-grid resolution N_max follows [`n_max_for_image`] over the scene
     /// box; the occupancy grid gets the dataset's cascades, and steps grow
-    /// with distance ([`UNBOUNDED_CONE_ANGLE`]) where there are several.
+    /// with distance ([`cone_angle_for`]) where there are several.
     /// Unbounded scenes contract positions before the hash grid
     /// (`contraction`; N_max doubles, the box filling half the grid); without
     /// contraction N_max is multiplied by `2^(cascades - 1)` (as instant-ngp
@@ -1355,7 +1395,7 @@ impl ModelConfig {
         }
         cfg.sampling.cascades = dataset.cascades;
         if dataset.cascades > 1 {
-            cfg.sampling.cone_angle = UNBOUNDED_CONE_ANGLE;
+            cfg.sampling.cone_angle = cone_angle_for(dataset);
             // A grid refresh evaluates the density at every cell during
             // warm-up: 128^3 cells per cascade cost 5 cascades x 2.1M cells
             // = 11 s a refresh on 2 lavapipe cores (the generated unbounded
@@ -1369,7 +1409,9 @@ impl ModelConfig {
             // space between cameras and surfaces is still haze), so the
             // inference pass buys few dropped samples. On fox (--downscale
             // 4, 150 s, paired runs on 2 lavapipe cores): 165 steps and
-            // 21.38 dB without it, 110 steps and 19.26 dB with it.
+            // 21.38 dB without it, 110 steps and 19.26 dB with it; on
+            // test_colmap (300 s, 2026-12-25) 16.99 dB without it, 16.30 dB
+            // with it.
             cfg.sampling.compact_samples = false;
         }
         if dataset.kind == crate::data::SceneKind::Unbounded {
@@ -1620,7 +1662,32 @@ pub fn n_max_for_image(side: u32) -> u32 {
 
 #[cfg(test)]
 mod tests {
-    use super::{n_max_for_image, time_code};
+    use super::{
+        cone_angle_for_focal, n_max_for_image, time_code, UNBOUNDED_CONE_ANGLE,
+        UNBOUNDED_CONE_ANGLE_MAX,
+    };
+
+    #[test]
+    fn the_cone_angle_follows_the_pixel_footprint() {
+        // Instant-NGP's 1/256 on fox at full resolution, where it was tuned.
+        assert!((cone_angle_for_focal(1375.52) - UNBOUNDED_CONE_ANGLE).abs() < 1e-7);
+        // Fox at --downscale 4 (fl_x 343.9): 1/64, the coarsest measured.
+        let quarter = cone_angle_for_focal(1375.52 / 4.0);
+        assert!((quarter - 1.0 / 64.0).abs() < 1e-6, "{quarter}");
+        // Never finer than Instant-NGP's, never coarser than the cap.
+        assert_eq!(cone_angle_for_focal(4000.0), UNBOUNDED_CONE_ANGLE);
+        assert_eq!(cone_angle_for_focal(50.0), UNBOUNDED_CONE_ANGLE_MAX);
+        // Between: a step spans the same pixel footprints at any focal.
+        let a = cone_angle_for_focal(700.0);
+        assert!((a * 700.0 - 1375.52 / 256.0).abs() < 1e-4, "{a}");
+        // A longer focal length (finer pixels) never gets coarser steps.
+        let mut last = f32::MAX;
+        for f in (10..5000).step_by(7) {
+            let a = cone_angle_for_focal(f as f32);
+            assert!(a <= last, "focal {f}: {a} after {last}");
+            last = a;
+        }
+    }
 
     #[test]
     fn a_time_code_is_its_fourier_features() {

@@ -423,6 +423,12 @@ enum Command {
         /// haze; default: the preset's, which depends on the scene kind).
         #[arg(long)]
         distortion: Option<f32>,
+        /// Hash-grid presets: steps grow as `t * CONE_ANGLE` (at least the
+        /// scene box's diagonal / 1024, at most an outer cell), 0 for
+        /// constant steps (default: the preset's for the scene; on unbounded
+        /// scenes about 5 pixel footprints a step, 1/256 to 1/64).
+        #[arg(long)]
+        cone_angle: Option<f32>,
         /// Per-image appearance codes of N dims (a multiple of 4 up to 32;
         /// NeRF-W / nerfacto, for captures whose exposure or white balance
         /// changes between photos), 0 for none. Stored in the checkpoint
@@ -836,6 +842,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             rays_per_batch,
             contraction,
             distortion,
+            cone_angle,
             appearance,
             multiscale,
             warp,
@@ -916,6 +923,14 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             }
             if let Some(d) = distortion {
                 cfg.sampling.distortion = *d;
+            }
+            if let Some(c) = cone_angle {
+                if !(c.is_finite() && (0.0..=1.0).contains(c)) {
+                    return Err(vknerf::Error::Invalid(format!(
+                        "--cone-angle must be a number from 0 to 1, not {c}"
+                    )));
+                }
+                cfg.sampling.cone_angle = *c;
             }
             match batch_samples {
                 Some(b) => cfg.batch_samples = *b,

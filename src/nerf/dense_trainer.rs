@@ -508,6 +508,7 @@ impl<'c> DenseTrainer<'c> {
             rays: n_rays,
             samples,
             marched: samples,
+            wanted: samples,
             loss,
             stages,
             ..Default::default()

@@ -457,9 +457,16 @@ pub fn train_resumed(
                 // summed over 3 channels: MSE ~ 2 loss / 3.
                 let psnr_est = -10.0 * (2.0 * l as f64 / 3.0).max(1e-12).log10();
                 let filled = (frac.clamp(0.0, 1.0) * 20.0).round() as usize;
+                // Rays the marcher's capacity cut from this batch, when any
+                // (their samples beyond the capacity were not trained).
+                let cut = match 100.0 * (1.0 - st.marched as f64 / st.wanted.max(1) as f64) {
+                    p if p >= 1.0 => format!("  {p:>3.0}% of rays cut"),
+                    p if p > 0.0 => "  <1% of rays cut".to_string(),
+                    _ => String::new(),
+                };
                 eprint!(
                     "\r[{}{}] {:>3.0}%  step {:>6}  loss {:.5}  ~PSNR {:5.2} dB  {:>9.0} samples/s  \
-                     {:>6.1} samples/ray  ETA {:>5.0} s   ",
+                     {:>6.1} samples/ray{}  ETA {:>5.0} s   ",
                     "#".repeat(filled),
                     ".".repeat(20 - filled),
                     100.0 * frac.clamp(0.0, 1.0),
@@ -468,6 +475,7 @@ pub fn train_resumed(
                     psnr_est,
                     samples as f64 / elapsed.max(1e-9),
                     st.samples as f64 / st.rays.max(1) as f64,
+                    cut,
                     (elapsed / frac.max(1e-9) - elapsed).max(0.0)
                 );
             }

@@ -110,6 +110,9 @@ pub struct StepStats {
     pub samples: u32,
     /// Samples marched (with compaction, evaluated by the inference pass).
     pub marched: u32,
+    /// Samples the batch's rays asked the marcher for: above `marched`, the
+    /// marcher's capacity cut the batch and its last rays were not trained.
+    pub wanted: u32,
     /// Mean loss per ray, when it was read back this step.
     pub loss: Option<f32>,
     /// Device time of each stage of the step (timestamp scopes).
@@ -1252,6 +1255,7 @@ impl<'c> Trainer<'c> {
             rays: n_rays,
             samples: n,
             marched,
+            wanted,
             loss,
             stages,
             batch: batch_stats,

@@ -7,8 +7,6 @@
 
 use crate::common;
 
-use std::process::Command;
-
 use common::{assert_contains, TempDir};
 use vknerf::config::sizing::{MemoryLimits, SceneStats, SizeRequest, TableSize};
 use vknerf::nerf::checkpoint::Checkpoint;
@@ -125,25 +123,12 @@ fn scene_pixels_are_the_ones_with_alpha() {
     );
 }
 
-/// Runs the binary `exe` with `args` under validation; its exit code and
-/// its stdout and stderr.
-fn run(exe: &str, args: &[&str]) -> (Option<i32>, String) {
-    let o = Command::new(exe)
-        .env("VKNERF_VALIDATION", "1")
-        .args(args)
-        .output()
-        .unwrap();
-    let text =
-        String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr);
-    (o.status.code(), text)
-}
-
 fn vknerf(args: &[&str]) -> (Option<i32>, String) {
-    run(env!("CARGO_BIN_EXE_vknerf"), args)
+    common::run_exe(env!("CARGO_BIN_EXE_vknerf"), args)
 }
 
 fn bench(args: &[&str]) -> (Option<i32>, String) {
-    run(env!("CARGO_BIN_EXE_vknerf-bench"), args)
+    common::run_exe(env!("CARGO_BIN_EXE_vknerf-bench"), args)
 }
 
 /// The built-in scene, 8 views of `size` pixels from `seed`'s cameras,

@@ -9,7 +9,7 @@ use crate::common;
 
 use vknerf::data::{load, SceneKind, Split};
 use vknerf::eval::metrics::psnr;
-use vknerf::nerf::config::ModelConfig;
+use vknerf::nerf::config::{cone_angle_for, ModelConfig, UNBOUNDED_CONE_ANGLE_MAX};
 use vknerf::nerf::trainer::Trainer;
 use vknerf::scene::generator::{generate_layout, GenerateOptions};
 
@@ -123,10 +123,25 @@ fn train_layout(kind: SceneKind, views: usize, steps: u32) -> (f64, f64, f64) {
     assert_eq!(train.kind, kind);
     let ctx = common::context();
     let cfg = tiny_config(&train);
+    if train.cascades > 1 {
+        // Steps of about 5 pixel footprints: at 40 pixels, the cap.
+        assert_eq!(cfg.sampling.cone_angle, cone_angle_for(&train));
+        assert_eq!(cfg.sampling.cone_angle, UNBOUNDED_CONE_ANGLE_MAX);
+    }
     let mut trainer = Trainer::new(&ctx, &train, &cfg, 11).unwrap();
+    let mut cut_steps = 0;
     for i in 0..steps {
         let stats = trainer.step(i % 50 == 49).unwrap();
         assert!(stats.samples > 0, "step {}: no samples marched", stats.step);
+        // The marcher writes what fits of what the rays ask for.
+        assert!(
+            stats.wanted >= stats.marched,
+            "step {}: {} samples marched of {} wanted",
+            stats.step,
+            stats.marched,
+            stats.wanted
+        );
+        cut_steps += (stats.wanted > stats.marched) as u32;
         if let Some(l) = stats.loss {
             assert!(l.is_finite(), "loss {l} at step {}", stats.step);
         }
@@ -135,7 +150,7 @@ fn train_layout(kind: SceneKind, views: usize, steps: u32) -> (f64, f64, f64) {
     check_render_only(&ctx, &trainer, &test.frames[0].camera);
     eprintln!(
         "{kind}: held-out PSNR {:.2} dB, mean-colour baseline {:.2} dB, median relative depth \
-         error {:.3}",
+         error {:.3}; {cut_steps} of {steps} steps cut rays at the marcher's capacity",
         s.0, s.1, s.2
     );
     drop(trainer);
@@ -162,15 +177,18 @@ fn forward_facing_rig_trains_in_ndc() {
 }
 
 /// The unbounded walk trains with cascades out to its sky, the scene
-/// contraction and a near distance. Floor: the model reached 19.74 dB
-/// against the mean colour's 16.27 dB (+3.5 dB; 18.70 and 18.71 dB with the
-/// contraction's box the scene box and no near distance, 18.96 dB with the
-/// box grown to hold the cameras); baseline + 2 dB leaves 1.5 dB for noise
-/// and fails a model that learned only the mean colour or the sky. No depth
-/// floor: at 40 pixels and 32 views this tiny model still puts a haze
-/// between the near distance and the surfaces that renders each camera's
-/// own photo (median relative depth error, printed: 0.63 here, 0.84 before
-/// the near distance).
+/// contraction, a near distance and steps of a few pixel footprints
+/// (`cone_angle_for`: at 40 pixels its cap, 1/64). Floor: the model reached
+/// 20.76 dB against the mean colour's 16.27 dB (+4.5 dB; 19.74 dB with
+/// Instant-NGP's 1/256, 18.70 and 18.71 dB with the contraction's box the
+/// scene box and no near distance, 18.96 dB with the box grown to hold the
+/// cameras); baseline + 2 dB leaves 2.5 dB for noise and fails a model that
+/// learned only the mean colour or the sky. No depth floor: at 40 pixels and
+/// 32 views this tiny model still puts a haze between the near distance and
+/// the surfaces that renders each camera's own photo (median relative depth
+/// error, printed: 0.50 here, 0.63 with steps of 1/256, 0.84 before the near
+/// distance). Every step's rays ask for more samples than its batch of 2^15
+/// holds (the progress line's "rays cut", printed).
 #[test]
 fn unbounded_walk_trains_with_cascades() {
     let (psnr, base, _depth) = train_layout(SceneKind::Unbounded, 32, 300);
@@ -178,4 +196,64 @@ fn unbounded_walk_trains_with_cascades() {
         psnr > base + 2.0,
         "PSNR {psnr:.2} dB, baseline {base:.2} dB"
     );
+}
+
+/// `vknerf train --cone-angle` sets the march's cone angle (printed and
+/// stored in the checkpoint); without it an unbounded scene takes
+/// `cone_angle_for`'s; a value outside 0 to 1 is refused naming the flag,
+/// before anything is written.
+#[test]
+fn train_takes_the_cone_angle_from_the_flag() {
+    let dir = common::TempDir::new("cone-angle-cli");
+    let scene = dir.path().join("scene");
+    generate_layout(
+        &scene,
+        &GenerateOptions {
+            views: 8,
+            size: 24,
+            seed: 3,
+            motion: None,
+            specular: false,
+        },
+        SceneKind::Unbounded,
+    )
+    .unwrap();
+    let train = load(&scene, Split::Train, 1).unwrap();
+    let run = |extra: &[&str], out: &str| {
+        let out = dir.path().join(out);
+        let mut args = vec!["train", "--data", scene.to_str().unwrap(), "--steps", "2"];
+        args.extend([
+            "--eval-every",
+            "0",
+            "--batch-samples",
+            "4096",
+            "--size",
+            "12",
+        ]);
+        args.extend(["--out", out.to_str().unwrap()]);
+        args.extend(extra);
+        common::run_exe(env!("CARGO_BIN_EXE_vknerf"), &args)
+    };
+    let stored = |out: &str| {
+        vknerf::nerf::checkpoint::Checkpoint::load(
+            &dir.path().join(out).join("checkpoint.safetensors"),
+        )
+        .unwrap()
+        .config
+        .sampling
+        .cone_angle
+    };
+    let (code, text) = run(&["--cone-angle", "0.02"], "set");
+    assert_eq!(code, Some(0), "{text}");
+    common::assert_contains(&text, &["cone angle 0.02"]);
+    assert_eq!(stored("set"), 0.02);
+    let (code, text) = run(&[], "default");
+    assert_eq!(code, Some(0), "{text}");
+    assert_eq!(stored("default"), cone_angle_for(&train));
+    for bad in ["--cone-angle=2", "--cone-angle=-0.1", "--cone-angle=NaN"] {
+        let (code, text) = run(&[bad], "refused");
+        assert_ne!(code, Some(0), "{text}");
+        common::assert_contains(&text, &["--cone-angle must be a number from 0 to 1"]);
+        assert!(!dir.path().join("refused").exists(), "{bad}: wrote output");
+    }
 }

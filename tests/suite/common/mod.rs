@@ -178,6 +178,19 @@ pub fn trained_tiny_trainer(ctx: &Context) -> vknerf::nerf::trainer::Trainer<'_>
     trainer
 }
 
+/// Runs the binary `exe` with `args` under validation; its exit code and
+/// its stdout and stderr.
+pub fn run_exe(exe: &str, args: &[&str]) -> (Option<i32>, String) {
+    let o = std::process::Command::new(exe)
+        .env("VKNERF_VALIDATION", "1")
+        .args(args)
+        .output()
+        .unwrap();
+    let text =
+        String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr);
+    (o.status.code(), text)
+}
+
 /// Panics unless `text` contains every one of `wants`, naming the first
 /// missing one and printing `text`.
 pub fn assert_contains(text: &str, wants: &[&str]) {
