@@ -1598,8 +1598,16 @@ impl ModelConfig {
     }
 }
 
-/// [`near_for`]'s fraction of the nearest depth bound.
-pub const NEAR_FRACTION: f32 = 0.5;
+/// [`near_for`]'s fraction of the nearest depth bound: rays start in front
+/// of the nearest surface any view sees, a fifth of its depth to spare (a
+/// bound from sparse points is a percentile: a few points lie nearer). The
+/// bounds are z-depths, so a ray's distance to that surface is at least as
+/// long. On test_colmap (`--downscale 4 --steps 1000`, its 3 val views,
+/// 2026-12-25): 16.27 dB at 0.5 (the earlier value), 18.60 dB at 0.8 and
+/// 19.21 dB at 0.91, within the 0.7 dB two runs of one configuration
+/// differ by; the space between half and 0.8 of the way to the subject is
+/// where each camera grew a haze that renders its own photo and no other.
+pub const NEAR_FRACTION: f32 = 0.8;
 
 /// The near distance of an unbounded scene: [`NEAR_FRACTION`] of the least
 /// near depth bound over its views (COLMAP's sparse points at each view's

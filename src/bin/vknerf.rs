@@ -429,6 +429,12 @@ enum Command {
         /// scenes about 5 pixel footprints a step, 1/256 to 1/64).
         #[arg(long)]
         cone_angle: Option<f32>,
+        /// Rays start this far from their camera, in the scene's units
+        /// (Instant-NGP's `near_distance`; the data line prints the cameras'
+        /// distance). Default: on unbounded scenes 0.8 of the nearest depth
+        /// bound (COLMAP's sparse points, LLFF's bounds), else 0.
+        #[arg(long)]
+        near: Option<f32>,
         /// Per-image appearance codes of N dims (a multiple of 4 up to 32;
         /// NeRF-W / nerfacto, for captures whose exposure or white balance
         /// changes between photos), 0 for none. Stored in the checkpoint
@@ -843,6 +849,7 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
             contraction,
             distortion,
             cone_angle,
+            near,
             appearance,
             multiscale,
             warp,
@@ -931,6 +938,14 @@ fn run(cli: &Cli) -> vknerf::Result<bool> {
                     )));
                 }
                 cfg.sampling.cone_angle = *c;
+            }
+            if let Some(n) = near {
+                if !(n.is_finite() && *n >= 0.0) {
+                    return Err(vknerf::Error::Invalid(format!(
+                        "--near must be a distance of 0 or more, not {n}"
+                    )));
+                }
+                cfg.sampling.near = *n;
             }
             match batch_samples {
                 Some(b) => cfg.batch_samples = *b,

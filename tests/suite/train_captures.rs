@@ -179,15 +179,16 @@ fn forward_facing_rig_trains_in_ndc() {
 /// The unbounded walk trains with cascades out to its sky, the scene
 /// contraction, a near distance and steps of a few pixel footprints
 /// (`cone_angle_for`: at 40 pixels its cap, 1/64). Floor: the model reached
-/// 20.76 dB against the mean colour's 16.27 dB (+4.5 dB; 19.74 dB with
-/// Instant-NGP's 1/256, 18.70 and 18.71 dB with the contraction's box the
-/// scene box and no near distance, 18.96 dB with the box grown to hold the
-/// cameras); baseline + 2 dB leaves 2.5 dB for noise and fails a model that
-/// learned only the mean colour or the sky. No depth floor: at 40 pixels and
-/// 32 views this tiny model still puts a haze between the near distance and
-/// the surfaces that renders each camera's own photo (median relative depth
-/// error, printed: 0.50 here, 0.63 with steps of 1/256, 0.84 before the near
-/// distance). Every step's rays ask for more samples than its batch of 2^15
+/// 22.40 dB against the mean colour's 16.27 dB (+6.1 dB; 20.76 dB with rays
+/// starting at half the nearest depth instead of `near_for`'s 0.8, 19.74 dB
+/// with Instant-NGP's 1/256 as well, 18.70 and 18.71 dB with the
+/// contraction's box the scene box and no near distance, 18.96 dB with the
+/// box grown to hold the cameras); baseline + 2 dB leaves 4 dB for noise and
+/// fails a model that learned only the mean colour or the sky. No depth
+/// floor: at 40 pixels and 32 views this tiny model still puts some haze
+/// between the near distance and the surfaces (median relative depth error,
+/// printed: 0.32 here, 0.50 with the near distance at half the nearest
+/// depth, 0.63 with steps of 1/256 as well, 0.84 before the near distance). Every step's rays ask for more samples than its batch of 2^15
 /// holds (the progress line's "rays cut", printed).
 #[test]
 fn unbounded_walk_trains_with_cascades() {
@@ -198,12 +199,13 @@ fn unbounded_walk_trains_with_cascades() {
     );
 }
 
-/// `vknerf train --cone-angle` sets the march's cone angle (printed and
-/// stored in the checkpoint); without it an unbounded scene takes
-/// `cone_angle_for`'s; a value outside 0 to 1 is refused naming the flag,
-/// before anything is written.
+/// `vknerf train --cone-angle` and `--near` set the march's cone angle and
+/// near distance (printed and stored in the checkpoint); without them an
+/// unbounded scene takes `cone_angle_for`'s angle and `near_for`'s distance;
+/// a value out of range is refused naming the flag, before anything is
+/// written.
 #[test]
-fn train_takes_the_cone_angle_from_the_flag() {
+fn train_takes_the_cone_angle_and_the_near_distance_from_flags() {
     let dir = common::TempDir::new("cone-angle-cli");
     let scene = dir.path().join("scene");
     generate_layout(
@@ -241,19 +243,42 @@ fn train_takes_the_cone_angle_from_the_flag() {
         .unwrap()
         .config
         .sampling
-        .cone_angle
     };
-    let (code, text) = run(&["--cone-angle", "0.02"], "set");
+    let (code, text) = run(&["--cone-angle", "0.02", "--near", "0.3"], "set");
     assert_eq!(code, Some(0), "{text}");
-    common::assert_contains(&text, &["cone angle 0.02"]);
-    assert_eq!(stored("set"), 0.02);
+    common::assert_contains(
+        &text,
+        &["cone angle 0.02", "rays start 0.300 from the camera"],
+    );
+    assert_eq!(stored("set").cone_angle, 0.02);
+    assert_eq!(stored("set").near, 0.3);
     let (code, text) = run(&[], "default");
     assert_eq!(code, Some(0), "{text}");
-    assert_eq!(stored("default"), cone_angle_for(&train));
+    assert_eq!(stored("default").cone_angle, cone_angle_for(&train));
+    // The default near distance: 0.8 of the nearest z-depth any training
+    // view sees (the generator writes exact bounds), so no ray starts
+    // behind a surface, and every view keeps its own nearest surface.
+    let nearest = train
+        .frames
+        .iter()
+        .map(|f| f.bounds.expect("the generator writes bounds")[0])
+        .fold(f32::INFINITY, f32::min);
+    let near = stored("default").near;
+    assert!(nearest.is_finite() && nearest > 0.0, "{nearest}");
+    assert!(
+        (near - 0.8 * nearest).abs() <= 1e-6 * nearest,
+        "{near} against {nearest}"
+    );
     for bad in ["--cone-angle=2", "--cone-angle=-0.1", "--cone-angle=NaN"] {
         let (code, text) = run(&[bad], "refused");
         assert_ne!(code, Some(0), "{text}");
         common::assert_contains(&text, &["--cone-angle must be a number from 0 to 1"]);
+        assert!(!dir.path().join("refused").exists(), "{bad}: wrote output");
+    }
+    for bad in ["--near=-1", "--near=NaN", "--near=inf"] {
+        let (code, text) = run(&[bad], "refused");
+        assert_ne!(code, Some(0), "{text}");
+        common::assert_contains(&text, &["--near must be a distance of 0 or more"]);
         assert!(!dir.path().join("refused").exists(), "{bad}: wrote output");
     }
 }
