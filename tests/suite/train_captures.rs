@@ -188,7 +188,8 @@ fn forward_facing_rig_trains_in_ndc() {
 /// floor: at 40 pixels and 32 views this tiny model still puts some haze
 /// between the near distance and the surfaces (median relative depth error,
 /// printed: 0.32 here, 0.50 with the near distance at half the nearest
-/// depth, 0.63 with steps of 1/256 as well, 0.84 before the near distance). Every step's rays ask for more samples than its batch of 2^15
+/// depth, 0.63 with steps of 1/256 as well, 0.84 before the near
+/// distance). Every step's rays ask for more samples than its batch of 2^15
 /// holds (the progress line's "rays cut", printed).
 #[test]
 fn unbounded_walk_trains_with_cascades() {
